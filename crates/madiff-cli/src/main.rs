@@ -1,0 +1,59 @@
+//! `madiff`: the command-line front end. Thin: parses arguments, calls the library crates,
+//! prints results, and turns errors into one message and a non-zero exit.
+
+mod bench;
+
+use clap::{Parser, Subcommand};
+use madiff_model::Kernels;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "madiff", version, about = "MADiff hand trajectory prediction (motion-aware Mamba diffusion)")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Recompute every tensor of a golden file and compare within tolerance (exit 1 if any fails).
+    Golden {
+        /// A safetensors file in the layout of shared/golden/README.md.
+        file: PathBuf,
+        /// Use the plain tensor-op oracle instead of the fused kernels.
+        #[arg(long)]
+        reference: bool,
+    },
+    /// Measure the hot path.
+    Bench {
+        #[command(subcommand)]
+        what: bench::BenchCommand,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        Command::Golden { file, reference } => golden(&file, reference),
+        Command::Bench { what } => bench::run(what),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("madiff: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn golden(file: &std::path::Path, reference: bool) -> anyhow::Result<ExitCode> {
+    let kernels = if reference { Kernels::Reference } else { Kernels::Fused };
+    let report = madiff_model::golden::run(file, kernels)?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(if report.ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}

@@ -1,0 +1,135 @@
+//! The loss-aware second-moment timestep sampler with importance weights (official-code.md §5.6).
+
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// Losses remembered per timestep before the sampler leaves its uniform warm-up.
+pub const HISTORY: usize = 10;
+/// Probability mass mixed in uniformly once warmed up.
+pub const UNIFORM_MIX: f64 = 0.001;
+
+/// A batch of timesteps with their importance weights w = 1/(T·p_t).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimestepDraw {
+    /// One timestep per batch item.
+    pub t: Vec<usize>,
+    /// One importance weight per batch item.
+    pub weights: Vec<f32>,
+}
+
+/// Samples timesteps ∝ sqrt(E[loss²]) over each timestep's last [`HISTORY`] losses.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LossAwareSampler {
+    history: Vec<VecDeque<f64>>,
+    rng_state: u64,
+    #[serde(skip, default = "fresh_rng")]
+    rng: Option<StdRng>,
+    draws: u64,
+}
+
+fn fresh_rng() -> Option<StdRng> {
+    None
+}
+
+impl LossAwareSampler {
+    /// A sampler over `steps` timesteps seeded with `seed`.
+    pub fn new(steps: usize, seed: u64) -> Self {
+        Self { history: vec![VecDeque::with_capacity(HISTORY); steps], rng_state: seed, rng: None, draws: 0 }
+    }
+
+    /// True once every timestep has [`HISTORY`] recorded losses.
+    pub fn warmed_up(&self) -> bool {
+        self.history.iter().all(|h| h.len() == HISTORY)
+    }
+
+    /// The sampling probabilities p_t.
+    pub fn probabilities(&self) -> Vec<f64> {
+        let n = self.history.len();
+        if !self.warmed_up() {
+            return vec![1.0 / n as f64; n];
+        }
+        let w: Vec<f64> =
+            self.history.iter().map(|h| (h.iter().map(|l| l * l).sum::<f64>() / h.len() as f64).sqrt()).collect();
+        let total: f64 = w.iter().sum();
+        w.iter().map(|wi| (1.0 - UNIFORM_MIX) * wi / total + UNIFORM_MIX / n as f64).collect()
+    }
+
+    fn rng(&mut self) -> &mut StdRng {
+        let (seed, draws) = (self.rng_state, self.draws);
+        self.rng.get_or_insert_with(|| {
+            // Resumable: the generator is re-derived from the seed and the number of draws.
+            let mut r = StdRng::seed_from_u64(seed);
+            for _ in 0..draws {
+                let _: f64 = r.random();
+            }
+            r
+        })
+    }
+
+    /// Draws `batch` timesteps and their importance weights.
+    pub fn sample(&mut self, batch: usize) -> TimestepDraw {
+        let p = self.probabilities();
+        let n = p.len();
+        let mut cdf = Vec::with_capacity(n);
+        let mut acc = 0.0;
+        for pi in &p {
+            acc += pi;
+            cdf.push(acc);
+        }
+        let mut t = Vec::with_capacity(batch);
+        for _ in 0..batch {
+            let u: f64 = self.rng().random::<f64>() * acc;
+            self.draws += 1;
+            t.push(cdf.partition_point(|&c| c <= u).min(n - 1));
+        }
+        let weights = t.iter().map(|&ti| (1.0 / (n as f64 * p[ti])) as f32).collect();
+        TimestepDraw { t, weights }
+    }
+
+    /// Records each sample's total loss at its timestep (a FIFO of [`HISTORY`] per timestep).
+    pub fn update(&mut self, t: &[usize], losses: &[f64]) {
+        for (&ti, &l) in t.iter().zip(losses) {
+            let h = &mut self.history[ti];
+            if h.len() == HISTORY {
+                h.pop_front();
+            }
+            h.push_back(l);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uniform_until_warm_then_weighted() {
+        let mut s = LossAwareSampler::new(4, 1);
+        let d = s.sample(8);
+        assert!(d.weights.iter().all(|&w| (w - 1.0).abs() < 1e-6));
+        for _ in 0..HISTORY {
+            s.update(&[0, 1, 2, 3], &[1.0, 1.0, 1.0, 3.0]);
+        }
+        assert!(s.warmed_up());
+        let p = s.probabilities();
+        assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!((p[3] - (0.999 * 0.5 + 0.001 / 4.0)).abs() < 1e-12);
+        let d = s.sample(4);
+        for (&t, &w) in d.t.iter().zip(&d.weights) {
+            assert!((w as f64 - 1.0 / (4.0 * p[t])).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn deterministic_and_resumable() {
+        let mut a = LossAwareSampler::new(1000, 7);
+        let first = a.sample(5);
+        let saved = serde_json::to_string(&a).unwrap();
+        let next = a.sample(5);
+        let mut b: LossAwareSampler = serde_json::from_str(&saved).unwrap();
+        assert_eq!(b.sample(5), next);
+        let mut c = LossAwareSampler::new(1000, 7);
+        assert_eq!(c.sample(5), first);
+    }
+}

@@ -1,0 +1,32 @@
+//! # madiff-model
+//!
+//! The MADiff network (motion-aware Mamba diffusion for hand trajectory prediction), its latent
+//! diffusion, losses and checkpoints, matching the official PyTorch modules
+//! (IRMVLab/MADiff 94b6580) and their state-dict names.
+//!
+//! What it is for: building, loading, running and differentiating the model on CPU.
+//! What it is not for: datasets, homographies or the training loop (see the other crates).
+//!
+//! Layout: [`config`] (sizes and presets) → [`ops`] (fused kernels with backward) →
+//! [`linear`], [`encoders`], [`mamba`], [`denoiser`] (modules) → [`madiff`] (the whole
+//! network) ; [`diffusion`] (schedule, sampler, sampling loops, training objective) and
+//! [`losses`] are separate from the network; [`checkpoint`] reads official `.pth.tar` files and
+//! writes our safetensors; [`golden`] checks parity against reference tensors.
+
+pub mod config;
+pub mod denoiser;
+pub mod diffusion;
+pub mod encoders;
+pub mod error;
+pub mod golden;
+pub mod linear;
+pub mod losses;
+pub mod madiff;
+pub mod mamba;
+pub mod ops;
+pub mod params;
+
+pub use config::{ModelConfig, MotionFusion, ScanDirection};
+pub use error::{Error, Result};
+pub use madiff::{Batch, Encoded, Madiff, Masks};
+pub use params::{Kernels, ParamStore};

@@ -1,0 +1,179 @@
+//! The whole MADiff network: encoders, denoiser and decoder, built from one config.
+
+use crate::config::ModelConfig;
+use crate::denoiser::HoiMamba;
+use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
+use crate::error::{Error, Result};
+use crate::params::ParamStore;
+use candle_core::{Device, Tensor};
+
+/// Per-batch inputs, as the official loaders produce them (centred, normalised waypoints).
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// (B, L, 2) waypoints, zeros on padding.
+    pub traj: Tensor,
+    /// (B, L, C, h, w) visual feature maps.
+    pub glip: Tensor,
+    /// (B, L, 3, 3) homographies frame → canvas (zeros on padding).
+    pub motion: Tensor,
+    /// Valid frames per clip (n ≤ L).
+    pub n_valid: Vec<usize>,
+}
+
+/// The observation masks of a batch (float 0/1, shape (B, L)).
+#[derive(Debug, Clone)]
+pub struct Masks {
+    /// 1 for observed frames l < n_obs.
+    pub obs: Tensor,
+    /// 1 for future frames n_obs ≤ l < n.
+    pub future: Tensor,
+    /// 1 for all valid frames l < n.
+    pub valid: Tensor,
+    /// Observed frames per clip: floor(0.6·n).
+    pub n_obs: Vec<usize>,
+}
+
+/// Observed frames for a clip of `n` valid frames at the official ratio 0.6.
+pub fn observed_frames(n: usize) -> usize {
+    (n as f64 * 0.6).floor() as usize
+}
+
+impl Masks {
+    /// Masks for clips of `n_valid` frames padded to `len`, with n_obs = floor(0.6·n).
+    pub fn new(n_valid: &[usize], len: usize, device: &Device) -> Result<Self> {
+        let n_obs: Vec<usize> = n_valid.iter().map(|&n| observed_frames(n)).collect();
+        Self::with_observed(n_valid, &n_obs, len, device)
+    }
+
+    /// Masks with explicit observed counts.
+    pub fn with_observed(n_valid: &[usize], n_obs: &[usize], len: usize, device: &Device) -> Result<Self> {
+        let b = n_valid.len();
+        let (mut o, mut u) = (vec![0f32; b * len], vec![0f32; b * len]);
+        for (i, (&n, &no)) in n_valid.iter().zip(n_obs).enumerate() {
+            if n > len || no > n {
+                return Err(Error::input("n_valid", format!("clip {i}: n = {n}, n_obs = {no}, padded length {len}")));
+            }
+            o[i * len..i * len + no].fill(1.0);
+            u[i * len + no..i * len + n].fill(1.0);
+        }
+        let obs = Tensor::from_vec(o, (b, len), device)?;
+        let future = Tensor::from_vec(u, (b, len), device)?;
+        let valid = (&obs + &future)?;
+        Ok(Self { obs, future, valid, n_obs: n_obs.to_vec() })
+    }
+}
+
+/// The encoded batch: egomotion m, visual g, location p and the clean latent f = x0.
+#[derive(Debug, Clone)]
+pub struct Encoded {
+    /// MotionEncoder output (B, L, H).
+    pub motion: Tensor,
+    /// GLIPEncoder output (B, L, H).
+    pub glip: Tensor,
+    /// LocEncoder output of traj·mask_valid (B, L, H).
+    pub loc: Tensor,
+    /// PreEncoder output f (B, L, H): the diffusion latent x0.
+    pub latent: Tensor,
+}
+
+/// MADiff: GLIP/Loc/Pre/Motion encoders, the HOIMamba denoiser and the PostEncoder decoder.
+#[derive(Debug, Clone)]
+pub struct Madiff {
+    /// The configuration the network was built from.
+    pub cfg: ModelConfig,
+    /// `glip_encoder.*`
+    pub glip_encoder: GlipEncoder,
+    /// `loc_encoder.*`
+    pub loc_encoder: LocEncoder,
+    /// `pre_encoder.*`
+    pub pre_encoder: PreEncoder,
+    /// `motion_encoder.*`
+    pub motion_encoder: MotionEncoder,
+    /// `post_encoder.*`
+    pub post_encoder: PostEncoder,
+    /// `model_denoise.*`
+    pub denoiser: HoiMamba,
+}
+
+impl Madiff {
+    /// Builds every module, creating its parameters in `store` under the official names.
+    pub fn new(cfg: &ModelConfig, store: &ParamStore) -> Result<Self> {
+        cfg.validate().map_err(Error::Config)?;
+        let s = store.root();
+        Ok(Self {
+            cfg: cfg.clone(),
+            glip_encoder: GlipEncoder::new(cfg, &s.pp("glip_encoder"))?,
+            loc_encoder: LocEncoder::new(cfg, &s.pp("loc_encoder"))?,
+            pre_encoder: PreEncoder::new(cfg, &s.pp("pre_encoder"))?,
+            motion_encoder: MotionEncoder::new(cfg, &s.pp("motion_encoder"))?,
+            post_encoder: PostEncoder::new(cfg, &s.pp("post_encoder"))?,
+            denoiser: HoiMamba::new(cfg, &s.pp("model_denoise"))?,
+        })
+    }
+
+    /// Checks a batch's shapes and values, naming the first bad field.
+    pub fn check_batch(&self, b: &Batch) -> Result<()> {
+        let (bs, l, two) = b.traj.dims3().map_err(|_| Error::input("traj", format!("shape {:?}, expected (B, L, 2)", b.traj.dims())))?;
+        let c = &self.cfg;
+        let checks: [(&str, &Tensor, Vec<usize>); 3] = [
+            ("traj", &b.traj, vec![bs, l, 2]),
+            ("glip", &b.glip, vec![bs, l, c.glip_channels, c.glip_h, c.glip_w]),
+            ("motion", &b.motion, vec![bs, l, 3, 3]),
+        ];
+        let _ = two;
+        for (name, t, want) in checks {
+            if t.dims() != want.as_slice() {
+                return Err(Error::input(name, format!("shape {:?}, expected {:?}", t.dims(), want)));
+            }
+            let bad = t.flatten_all()?.to_vec1::<f32>()?.iter().position(|v| !v.is_finite());
+            if let Some(i) = bad {
+                return Err(Error::input(name, format!("non-finite value at flat index {i}")));
+            }
+        }
+        if b.n_valid.len() != bs {
+            return Err(Error::input("n_valid", format!("{} entries for a batch of {bs}", b.n_valid.len())));
+        }
+        Ok(())
+    }
+
+    /// Encodes a batch (official-code.md §1.2). LocEncoder sees traj·mask_valid.
+    pub fn encode(&self, b: &Batch, masks: &Masks) -> Result<Encoded> {
+        self.check_batch(b)?;
+        let motion = self.motion_encoder.forward(&b.motion)?;
+        let glip = self.glip_encoder.forward(&b.glip)?;
+        let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
+        let latent = self.pre_encoder.forward(&glip, &loc)?;
+        Ok(Encoded { motion, glip, loc, latent })
+    }
+
+    /// Decodes latents (B, L, H) to centred waypoints (B, L, 2).
+    pub fn decode(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(self.post_encoder.forward(x)?)
+    }
+
+    /// Re-encodes waypoints (B, L, 2) and fuses them with visual features g (B, L, H): the
+    /// discrete → continuous half of the CDC operation.
+    pub fn reencode(&self, traj: &Tensor, glip: &Tensor) -> Result<Tensor> {
+        Ok(self.pre_encoder.forward(glip, &self.loc_encoder.forward(traj)?)?)
+    }
+}
+
+/// The test-time hold of future egomotion: motion[n_obs..n] ← motion[n_obs − 1] per clip
+/// (official-code.md §8.4). Padding stays as it is.
+pub fn hold_future_motion(motion: &Tensor, masks: &Masks) -> Result<Tensor> {
+    let (b, l, _, _) = motion.dims4()?;
+    let n_valid: Vec<usize> = masks.valid.sum(1)?.to_vec1::<f32>()?.iter().map(|&v| v as usize).collect();
+    let mut v = motion.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+    for i in 0..b {
+        let no = masks.n_obs[i];
+        if no == 0 {
+            continue;
+        }
+        let src = (i * l + no - 1) * 9;
+        let last: Vec<f32> = v[src..src + 9].to_vec();
+        for j in no..n_valid[i] {
+            v[(i * l + j) * 9..(i * l + j + 1) * 9].copy_from_slice(&last);
+        }
+    }
+    Ok(Tensor::from_vec(v, (b, l, 3, 3), motion.device())?)
+}

@@ -1,0 +1,149 @@
+//! Causal depthwise Conv1d (left padding d_conv − 1) fused with its bias and SiLU.
+
+use super::kernel::{reduce_partials, silu, silu_grad, slice, with_data, SharedMut};
+use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+/// xc[b,l,d] = SiLU(bias[d] + Σ_k w[d,k]·x[b, l − (K−1) + k, d]), with x the first D channels of
+/// `xz` (B, L, 2D) — the in_proj output, whose second half (the gate z) is not read.
+///
+/// `weight` is the official (D, 1, K) Conv1d weight, `bias` is (D). With `reverse` the
+/// convolution is anti-causal (x[l + (K−1) − k]), equal to flip → causal conv → flip.
+pub fn causal_conv1d_silu(xz: &Tensor, weight: &Tensor, bias: &Tensor, reverse: bool) -> Result<Tensor> {
+    let (b, l, w2) = xz.dims3()?;
+    let (d, one, k) = weight.dims3()?;
+    if one != 1 || w2 != 2 * d || bias.dims() != [d] {
+        bail!(
+            "causal_conv1d_silu: xz {:?}, weight {:?}, bias {:?} do not fit together",
+            xz.dims(),
+            weight.dims(),
+            bias.dims()
+        );
+    }
+    let op = Conv { b, l, d, k, reverse };
+    xz.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)
+}
+
+struct Conv {
+    b: usize,
+    l: usize,
+    d: usize,
+    k: usize,
+    reverse: bool,
+}
+
+impl Conv {
+    /// Source position of tap `j` for output position `l`, if inside the sequence.
+    #[inline(always)]
+    fn src(&self, l: usize, j: usize) -> Option<usize> {
+        let off = self.k - 1 - j;
+        if self.reverse {
+            (l + off < self.l).then_some(l + off)
+        } else {
+            l.checked_sub(off)
+        }
+    }
+
+    /// Pre-activation of row (b, l) into `out` (length D).
+    fn pre(&self, xz: &[f32], w: &[f32], bias: &[f32], b: usize, l: usize, out: &mut [f32]) {
+        out.copy_from_slice(bias);
+        for j in 0..self.k {
+            if let Some(s) = self.src(l, j) {
+                let xr = &xz[(b * self.l + s) * 2 * self.d..][..self.d];
+                for d in 0..self.d {
+                    out[d] += w[d * self.k + j] * xr[d];
+                }
+            }
+        }
+    }
+}
+
+impl CustomOp3 for Conv {
+    fn name(&self) -> &'static str {
+        "madiff-causal-conv1d-silu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (xz, w, bias) = (slice(s1, l1, "conv xz")?, slice(s2, l2, "conv weight")?, slice(s3, l3, "conv bias")?);
+        let mut y = vec![0f32; self.b * self.l * self.d];
+        y.par_chunks_mut(self.d).enumerate().for_each(|(row, out)| {
+            self.pre(xz, w, bias, row / self.l, row % self.l, out);
+            for v in out.iter_mut() {
+                *v = silu(*v);
+            }
+        });
+        Ok((CpuStorage::F32(y), Shape::from((self.b, self.l, self.d))))
+    }
+
+    fn bwd(
+        &self,
+        xz: &Tensor,
+        weight: &Tensor,
+        bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (bn, ln, dn, kn) = (self.b, self.l, self.d, self.k);
+        let mut gxz = vec![0f32; bn * ln * 2 * dn];
+        let mut gpart = vec![0f32; bn * dn * (kn + 1)];
+        let gxp = SharedMut(gxz.as_mut_ptr());
+        with_data(xz, "conv xz", |x| {
+            with_data(weight, "conv weight", |w| {
+                with_data(bias, "conv bias", |bs| {
+                    with_data(grad, "conv grad", |g| {
+                        gpart.par_chunks_mut(dn * (kn + 1)).enumerate().for_each(|(b, gp)| {
+                            let mut pre = vec![0f32; dn];
+                            // Each batch item owns its rows of gxz: scatter taps into them.
+                            let mut gx = vec![0f32; ln * dn];
+                            for l in 0..ln {
+                                self.pre(x, w, bs, b, l, &mut pre);
+                                let gr = &g[(b * ln + l) * dn..][..dn];
+                                for d in 0..dn {
+                                    pre[d] = gr[d] * silu_grad(pre[d]);
+                                    gp[d * (kn + 1) + kn] += pre[d];
+                                }
+                                for j in 0..kn {
+                                    if let Some(s) = self.src(l, j) {
+                                        let xr = &x[(b * ln + s) * 2 * dn..][..dn];
+                                        let gxr = &mut gx[s * dn..(s + 1) * dn];
+                                        for d in 0..dn {
+                                            gp[d * (kn + 1) + j] += pre[d] * xr[d];
+                                            gxr[d] += pre[d] * w[d * kn + j];
+                                        }
+                                    }
+                                }
+                            }
+                            for l in 0..ln {
+                                for d in 0..dn {
+                                    unsafe { gxp.write((b * ln + l) * 2 * dn + d, gx[l * dn + d]) };
+                                }
+                            }
+                        });
+                        Ok(())
+                    })
+                })
+            })
+        })?;
+        let gp = reduce_partials(&gpart, dn * (kn + 1));
+        let mut gw = vec![0f32; dn * kn];
+        let mut gb = vec![0f32; dn];
+        for d in 0..dn {
+            gw[d * kn..(d + 1) * kn].copy_from_slice(&gp[d * (kn + 1)..d * (kn + 1) + kn]);
+            gb[d] = gp[d * (kn + 1) + kn];
+        }
+        let dev = xz.device();
+        Ok((
+            Some(Tensor::from_vec(gxz, (bn, ln, 2 * dn), dev)?),
+            Some(Tensor::from_vec(gw, (dn, 1, kn), dev)?),
+            Some(Tensor::from_vec(gb, dn, dev)?),
+        ))
+    }
+}

@@ -1,0 +1,139 @@
+//! Shared helpers of the fused kernels: slice access, a vectorisable exp, disjoint parallel writes.
+
+use candle_core::{bail, CpuStorage, Layout, Result, Storage, Tensor};
+
+/// The f32 data of a contiguous CPU storage.
+pub(crate) fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+    let data = match s {
+        CpuStorage::F32(d) => d,
+        _ => bail!("{what}: expected an f32 tensor"),
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&data[a..b]),
+        None => bail!("{what}: expected a contiguous tensor"),
+    }
+}
+
+/// Runs `f` on the f32 data of `t` (made contiguous first), on the CPU.
+pub(crate) fn with_data<R>(t: &Tensor, what: &str, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
+    let t = t.contiguous()?;
+    let (st, l) = t.storage_and_layout();
+    match &*st {
+        Storage::Cpu(c) => f(slice(c, l, what)?),
+        _ => bail!("{what}: fused kernels run on the CPU only"),
+    }
+}
+
+/// A raw pointer that tasks writing disjoint ranges may share.
+#[derive(Clone, Copy)]
+pub(crate) struct SharedMut(pub *mut f32);
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+impl SharedMut {
+    /// Writes `v` at `i`. Callers guarantee that no two tasks write the same index.
+    #[inline(always)]
+    pub(crate) unsafe fn write(self, i: usize, v: f32) {
+        *self.0.add(i) = v;
+    }
+}
+
+/// exp(x) for f32 with a relative error below 2e-7 on [-87, 88], branch-free so loops vectorise.
+#[inline(always)]
+pub(crate) fn exp(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    // Round to nearest with the 1.5·2^23 trick (vectorises without SSE4.1).
+    let n = (x * std::f32::consts::LOG2_E + 12_582_912.0) - 12_582_912.0;
+    // Cody-Waite reduction: r = x - n·ln2 in two parts.
+    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+    // Degree-6 Taylor/minimax polynomial of exp on [-ln2/2, ln2/2].
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (0.166_666_67 + r * (0.041_666_668 + r * (0.008_333_457 + r * 0.001_388_939)))));
+    let bits = ((n as i32 + 127) as u32) << 23;
+    p * f32::from_bits(bits)
+}
+
+/// softplus(x) = log(1 + e^x), with PyTorch's threshold of 20 (identity above).
+#[inline(always)]
+pub(crate) fn softplus(x: f32) -> f32 {
+    if x > 20.0 {
+        x
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+/// The logistic function.
+#[inline(always)]
+pub(crate) fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// SiLU(x) = x·σ(x).
+#[inline(always)]
+pub(crate) fn silu(x: f32) -> f32 {
+    x * sigmoid(x)
+}
+
+/// d SiLU / dx = σ(x)·(1 + x·(1 − σ(x))).
+#[inline(always)]
+pub(crate) fn silu_grad(x: f32) -> f32 {
+    let s = sigmoid(x);
+    s * (1.0 + x * (1.0 - s))
+}
+
+/// Sums per-task partial buffers of length `n` (laid end to end) in a fixed order.
+pub(crate) fn reduce_partials(parts: &[f32], n: usize) -> Vec<f32> {
+    let mut out = vec![0f32; n];
+    for p in parts.chunks_exact(n) {
+        for (o, v) in out.iter_mut().zip(p) {
+            *o += v;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_is_accurate() {
+        let mut worst = 0f64;
+        let mut x = -80.0f32;
+        while x < 80.0 {
+            let r = (exp(x) as f64 - (x as f64).exp()).abs() / (x as f64).exp();
+            worst = worst.max(r);
+            x += 0.0137;
+        }
+        assert!(worst < 3e-7, "worst relative error {worst}");
+        assert_eq!(exp(-200.0) < 1e-37, true);
+    }
+
+    #[test]
+    fn softplus_matches_definition() {
+        for &x in &[-30.0f32, -2.0, 0.0, 1.5, 19.0, 25.0] {
+            let r = (1.0 + (x as f64).exp()).ln();
+            assert!((softplus(x) as f64 - r).abs() < 1e-5 * (1.0 + r), "{x}");
+        }
+    }
+}
+
+/// Dot product with eight independent lanes, so it vectorises without reassociation flags.
+#[inline(always)]
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0f32; 8];
+    let full = a.len() / 8 * 8;
+    for (ca, cb) in a[..full].chunks_exact(8).zip(b[..full].chunks_exact(8)) {
+        for j in 0..8 {
+            lanes[j] += ca[j] * cb[j];
+        }
+    }
+    let mut s = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5])) + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
+    for j in full..a.len() {
+        s += a[j] * b[j];
+    }
+    s
+}
