@@ -1,8 +1,15 @@
-//! `madiff bench`: throughput of the denoiser (inference and training step) against a same-run
-//! sgemm yardstick.
+//! `madiff bench`: throughput of the denoiser (inference, or a training step with backward and
+//! AdamW) against a same-run sgemm yardstick on the same threads.
 
+use anyhow::Context;
+use candle_core::{Device, Tensor};
 use clap::Subcommand;
+use madiff_model::diffusion::{NoiseSource, SeededNoise};
+use madiff_model::optim::{AdamW, AdamWConfig};
+use madiff_model::{ModelConfig, ParamStore};
+use serde_json::json;
 use std::process::ExitCode;
+use std::time::Instant;
 
 /// What to benchmark.
 #[derive(Subcommand)]
@@ -30,6 +37,122 @@ pub enum BenchCommand {
 /// Runs a benchmark and prints its JSON.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        BenchCommand::Denoiser { .. } => anyhow::bail!("not yet"),
+        BenchCommand::Denoiser {
+            preset,
+            batch,
+            len,
+            train,
+            iters,
+        } => {
+            let cfg = ModelConfig::preset(&preset)
+                .with_context(|| format!("unknown preset `{preset}` (official, paper)"))?;
+            let out = denoiser(&cfg, &preset, batch, len, train, iters.max(1))?;
+            println!("{}", serde_json::to_string_pretty(&out)?);
+            Ok(ExitCode::SUCCESS)
+        }
     }
+}
+
+/// Matrix-product FLOPs of one denoiser call on one clip of `len` frames.
+pub fn denoiser_flops(cfg: &ModelConfig, len: usize) -> f64 {
+    let (dm, di, r, n, k) = (
+        cfg.d_model(),
+        cfg.d_inner(),
+        cfg.dt_rank(),
+        cfg.d_state,
+        cfg.d_conv,
+    );
+    let branches = if cfg.scan == madiff_model::ScanDirection::Bidirectional {
+        2
+    } else {
+        1
+    };
+    let l = len as f64;
+    let per_branch = 2.0 * l * (di * (r + 2 * n)) as f64
+        + 2.0 * l * (r * di) as f64
+        + 2.0 * l * (di * k) as f64
+        + 6.0 * l * (di * n) as f64;
+    let per_layer =
+        2.0 * l * (dm * 2 * di) as f64 + 2.0 * l * (di * dm) as f64 + branches as f64 * per_branch;
+    let h = cfg.hidden as f64;
+    cfg.n_layers as f64 * per_layer + 2.0 * (h * 2.0 * h * 2.0)
+}
+
+fn time<F: FnMut() -> anyhow::Result<()>>(iters: usize, mut f: F) -> anyhow::Result<f64> {
+    f()?;
+    let t0 = Instant::now();
+    for _ in 0..iters {
+        f()?;
+    }
+    Ok(t0.elapsed().as_secs_f64() / iters as f64)
+}
+
+/// sgemm yardstick: the in_proj-shaped product (B·L, d_model) × (d_model, 2·d_inner), GFLOP/s.
+fn sgemm_gflops(cfg: &ModelConfig, rows: usize, iters: usize) -> anyhow::Result<f64> {
+    let dev = Device::Cpu;
+    let a = Tensor::randn(0f32, 1.0, (rows, cfg.d_model()), &dev)?;
+    let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), cfg.d_model()), &dev)?;
+    let secs = time(iters.max(3), || {
+        a.matmul(&b.t()?)?;
+        Ok(())
+    })?;
+    Ok(2.0 * rows as f64 * cfg.d_model() as f64 * 2.0 * cfg.d_inner() as f64 / secs / 1e9)
+}
+
+fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+fn denoiser(
+    cfg: &ModelConfig,
+    preset: &str,
+    batch: usize,
+    len: usize,
+    train: bool,
+    iters: usize,
+) -> anyhow::Result<serde_json::Value> {
+    let dev = Device::Cpu;
+    let store = ParamStore::new(&dev, 1, train);
+    let model = madiff_model::denoiser::HoiMamba::new(cfg, &store.root().pp("model_denoise"))?;
+    let mut noise = SeededNoise::new(2);
+    let shape = [batch, len, cfg.hidden];
+    let x = noise.draw(&shape, &dev)?;
+    let m = noise.draw(&shape, &dev)?;
+    let probe = noise.draw(&shape, &dev)?;
+    let t: Vec<f32> = (0..batch).map(|i| ((i * 337) % 1000) as f32).collect();
+    let flops = denoiser_flops(cfg, len) * if train { 3.0 } else { 1.0 };
+    let secs = if train {
+        let mut opt = AdamW::official(store.vars(), AdamWConfig::default());
+        time(iters, || {
+            let out = model.forward(&x, &t, &m)?;
+            let grads = out.mul(&probe)?.sum_all()?.backward()?;
+            opt.step(&grads)?;
+            Ok(())
+        })?
+    } else {
+        time(iters, || {
+            model.forward(&x, &t, &m)?;
+            Ok(())
+        })?
+    };
+    let gflops = flops * batch as f64 / secs / 1e9;
+    let sgemm = sgemm_gflops(cfg, batch * len, iters)?;
+    Ok(json!({
+        "preset": preset,
+        "mode": if train { "train_step" } else { "denoiser_call" },
+        "batch": batch,
+        "len": len,
+        "threads": rayon::current_num_threads(),
+        "params": store.num_params(),
+        "ms_per_batch": secs * 1e3,
+        "ms_per_clip": secs * 1e3 / batch as f64,
+        "gflop_per_clip": flops / 1e9,
+        "gflops": gflops,
+        "sgemm_gflops": sgemm,
+        "efficiency": gflops / sgemm,
+        "peak_rss_mib": peak_rss_mib(),
+    }))
 }

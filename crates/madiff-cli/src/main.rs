@@ -2,6 +2,7 @@
 //! prints results, and turns errors into one message and a non-zero exit.
 
 mod bench;
+mod demo;
 
 use clap::{Parser, Subcommand};
 use madiff_model::Kernels;
@@ -9,7 +10,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "madiff", version, about = "MADiff hand trajectory prediction (motion-aware Mamba diffusion)")]
+#[command(
+    name = "madiff",
+    version,
+    about = "MADiff hand trajectory prediction (motion-aware Mamba diffusion)"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Command,
@@ -24,6 +29,18 @@ enum Command {
         /// Use the plain tensor-op oracle instead of the fused kernels.
         #[arg(long)]
         reference: bool,
+    },
+    /// Train a small MADiff on embedded synthetic clips, sample held-out clips, compare with CVH.
+    Demo {
+        /// Output folder for report.json.
+        #[arg(long, default_value = "madiff-demo")]
+        out: PathBuf,
+        /// Training steps (batches of 32).
+        #[arg(long, default_value_t = 400)]
+        steps: usize,
+        /// Seed of data, initialisation and sampling.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Measure the hot path.
     Bench {
@@ -41,6 +58,7 @@ fn main() -> ExitCode {
     let result = match cli.cmd {
         Command::Golden { file, reference } => golden(&file, reference),
         Command::Bench { what } => bench::run(what),
+        Command::Demo { out, steps, seed } => demo::run(&out, steps, seed),
     };
     match result {
         Ok(code) => code,
@@ -52,8 +70,16 @@ fn main() -> ExitCode {
 }
 
 fn golden(file: &std::path::Path, reference: bool) -> anyhow::Result<ExitCode> {
-    let kernels = if reference { Kernels::Reference } else { Kernels::Fused };
+    let kernels = if reference {
+        Kernels::Reference
+    } else {
+        Kernels::Fused
+    };
     let report = madiff_model::golden::run(file, kernels)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
-    Ok(if report.ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if report.ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

@@ -50,7 +50,10 @@ const DROPPED_BUFFERS: [&str; 1] = ["model_denoise.position_ids"];
 /// tensor at fault if it is not a readable PyTorch zip checkpoint (wrong format, truncated), if
 /// a state-dict key is missing or holds no tensors, or if a tensor cannot be read.
 pub fn read_official(path: &Path) -> Result<Vec<(String, Tensor)>> {
-    std::fs::File::open(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    std::fs::File::open(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     // Parse the archive and its pickle once without a key, so that a damaged file is reported
     // as such rather than as a missing state dict.
     candle_core::pickle::read_pth_tensor_info(path, false, None).map_err(|e| {
@@ -87,7 +90,11 @@ pub fn read_official(path: &Path) -> Result<Vec<(String, Tensor)>> {
                 ));
             }
             let cannot = |e: candle_core::Error| {
-                Error::format(path, &full, format!("cannot read tensor `{name}` of `{key}`: {e}"))
+                Error::format(
+                    path,
+                    &full,
+                    format!("cannot read tensor `{name}` of `{key}`: {e}"),
+                )
             };
             let tensor = pth
                 .get(name)
@@ -109,12 +116,11 @@ struct Shapes<'a> {
 
 impl<'a> Shapes<'a> {
     fn new(tensors: &'a [(String, Tensor)], path: &'a Path) -> Self {
-        let shapes = tensors.iter().map(|(n, t)| (n.as_str(), t.dims())).collect();
+        let shapes = tensors
+            .iter()
+            .map(|(n, t)| (n.as_str(), t.dims()))
+            .collect();
         Self { shapes, path }
-    }
-
-    fn contains(&self, name: &str) -> bool {
-        self.shapes.contains_key(name)
     }
 
     /// Size of dimension `i` of tensor `name`; errors name the tensor.
@@ -124,7 +130,11 @@ impl<'a> Shapes<'a> {
             .get(name)
             .ok_or_else(|| Error::format(self.path, name, "missing tensor"))?;
         shape.get(i).copied().ok_or_else(|| {
-            Error::format(self.path, name, format!("shape {shape:?} has no dimension {i}"))
+            Error::format(
+                self.path,
+                name,
+                format!("shape {shape:?} has no dimension {i}"),
+            )
         })
     }
 
@@ -139,8 +149,8 @@ impl<'a> Shapes<'a> {
 /// * `hidden` = length of `model_denoise.LayerNorm.weight`; `n_layers` = number of
 ///   `model_denoise.mamba_encoder.layers.<i>.norm.weight` (indices must be 0…n−1);
 ///   `d_model` = length of layer 0's `norm.weight`.
-/// * `motion_fusion`: `Concat` if d_model = 2·hidden; if d_model = hidden, `Sum` when a motion
-///   encoder (`motion_encoder.feat_embed.0.weight`) is present and `None` otherwise.
+/// * `motion_fusion`: `Concat` if d_model = 2·hidden; if d_model = hidden, `Sum` when a
+///   motion encoder is present and `None` (ablation v1, which has no motion encoder) otherwise.
 /// * From layer 0's mixer: `expand` = (rows of `in_proj.weight` / 2) / d_model, `d_conv` =
 ///   dim 2 of `conv1d.weight`, `d_state` = dim 1 of `A_log`, `dt_rank` = dim 1 of
 ///   `dt_proj.weight` (kept as `Some` only when it differs from ceil(d_model/16)).
@@ -170,7 +180,10 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
     let mut layers: Vec<usize> = tensors
         .iter()
         .filter_map(|(n, _)| {
-            n.strip_prefix(layer_prefix)?.strip_suffix(".norm.weight")?.parse().ok()
+            n.strip_prefix(layer_prefix)?
+                .strip_suffix(".norm.weight")?
+                .parse()
+                .ok()
         })
         .collect();
     layers.sort_unstable();
@@ -189,7 +202,10 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
     let motion_fusion = if d_model == 2 * hidden {
         MotionFusion::Concat
     } else if d_model == hidden {
-        if s.contains("motion_encoder.feat_embed.0.weight") {
+        if tensors
+            .iter()
+            .any(|(n, _)| n.starts_with("motion_encoder."))
+        {
             MotionFusion::Sum
         } else {
             MotionFusion::None
@@ -217,7 +233,11 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
 
     let glip_channels = s.dim("glip_encoder.conv1x1.weight", 1)?;
     let cells = s.dim("glip_encoder.feat_embed.0.weight", 1)?;
-    let (glip_h, glip_w) = if cells % 7 == 0 { (7, cells / 7) } else { (1, cells) };
+    let (glip_h, glip_w) = if cells % 7 == 0 {
+        (7, cells / 7)
+    } else {
+        (1, cells)
+    };
     let loc_mid = s.dim("loc_encoder.fc1.weight", 0)?;
     let post_h1 = s.dim("post_encoder.feat_embed.0.weight", 0)?;
     let post_h2 = s.dim("post_encoder.feat_embed.1.weight", 0)?;
@@ -247,7 +267,9 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
         rms_eps: 1e-5,
         ln_eps: 1e-5,
     };
-    config.validate().map_err(|msg| Error::format(path, "config", msg))?;
+    config
+        .validate()
+        .map_err(|msg| Error::format(path, "config", msg))?;
     Ok(config)
 }
 
@@ -276,7 +298,10 @@ static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// A fresh temporary path in the directory of `path` (so that a rename is atomic).
 fn temp_path_beside(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
     path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()))
 }
@@ -319,22 +344,34 @@ pub fn save(
         let cannot = |e: candle_core::Error| {
             Error::format(path, name, format!("cannot convert tensor to f32: {e}"))
         };
-        let values: Vec<f32> =
-            tensor.to_dtype(DType::F32).and_then(|t| t.flatten_all()?.to_vec1()).map_err(cannot)?;
+        let values: Vec<f32> = tensor
+            .to_dtype(DType::F32)
+            .and_then(|t| t.flatten_all()?.to_vec1())
+            .map_err(cannot)?;
         let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        data.push((name.as_str(), F32Bytes { shape: tensor.dims().to_vec(), bytes }));
+        data.push((
+            name.as_str(),
+            F32Bytes {
+                shape: tensor.dims().to_vec(),
+                bytes,
+            },
+        ));
     }
 
     let tmp = temp_path_beside(path);
     let result = (|| -> Result<()> {
         let views = data.iter().map(|(n, b)| (*n, b));
         safetensors::serialize_to_file(views, Some(metadata), &tmp).map_err(|e| match e {
-            safetensors::SafeTensorError::IoError(source) => {
-                Error::Io { path: path.to_path_buf(), source }
-            }
+            safetensors::SafeTensorError::IoError(source) => Error::Io {
+                path: path.to_path_buf(),
+                source,
+            },
             other => Error::format(path, "safetensors", other.to_string()),
         })?;
-        let io = |source| Error::Io { path: path.to_path_buf(), source };
+        let io = |source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         std::fs::OpenOptions::new()
             .write(true)
             .open(&tmp)
@@ -350,13 +387,21 @@ pub fn save(
     // Make the rename itself durable (best effort: not every file system supports it).
     #[cfg(unix)]
     if let Some(dir) = path.parent() {
-        let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+        let dir = if dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            dir
+        };
         if let Ok(d) = std::fs::File::open(dir) {
             let _ = d.sync_all();
         }
     }
     Ok(())
 }
+
+/// What [`load`] returns: the configuration, the tensors sorted by name, and the metadata
+/// entries other than [`CONFIG_KEY`] (the `extra` given to [`save`]).
+pub type Loaded = (ModelConfig, Vec<(String, Tensor)>, BTreeMap<String, String>);
 
 /// Loads a checkpoint written by [`save`]: its configuration, its tensors (f32 on
 /// [`Device::Cpu`], sorted by name) and the other metadata entries.
@@ -365,25 +410,49 @@ pub fn save(
 /// [`Error::Io`] if the file cannot be read; [`Error::Format`] naming the file and the field:
 /// `safetensors` for a truncated or malformed file, [`CONFIG_KEY`] for missing or invalid
 /// configuration metadata, or the tensor's name for a tensor that is not f32.
-pub fn load(path: &Path) -> Result<(ModelConfig, Vec<(String, Tensor)>, BTreeMap<String, String>)> {
-    let bytes =
-        std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+pub fn load(path: &Path) -> Result<Loaded> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| {
-        Error::format(path, "safetensors", format!("not a complete safetensors file: {e}"))
+        Error::format(
+            path,
+            "safetensors",
+            format!("not a complete safetensors file: {e}"),
+        )
     })?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| {
-        Error::format(path, "safetensors", format!("not a complete safetensors file: {e}"))
+        Error::format(
+            path,
+            "safetensors",
+            format!("not a complete safetensors file: {e}"),
+        )
     })?;
 
-    let mut extra: BTreeMap<String, String> =
-        header.metadata().clone().unwrap_or_default().into_iter().collect();
+    let mut extra: BTreeMap<String, String> = header
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect();
     let json = extra.remove(CONFIG_KEY).ok_or_else(|| {
-        Error::format(path, CONFIG_KEY, "missing from the metadata (not a madiff-model checkpoint)")
+        Error::format(
+            path,
+            CONFIG_KEY,
+            "missing from the metadata (not a madiff-model checkpoint)",
+        )
     })?;
     let config: ModelConfig = serde_json::from_str(&json).map_err(|e| {
-        Error::format(path, CONFIG_KEY, format!("invalid model configuration: {e}"))
+        Error::format(
+            path,
+            CONFIG_KEY,
+            format!("invalid model configuration: {e}"),
+        )
     })?;
-    config.validate().map_err(|msg| Error::format(path, CONFIG_KEY, msg))?;
+    config
+        .validate()
+        .map_err(|msg| Error::format(path, CONFIG_KEY, msg))?;
 
     let mut tensors = Vec::with_capacity(st.len());
     for (name, view) in st.tensors() {
@@ -431,14 +500,21 @@ pub fn check_against(
                 ))
             }
             Some(&got) if got != shape.as_slice() => {
-                return Err(Error::format(path, name, format!("shape {got:?}, expected {shape:?}")))
+                return Err(Error::format(
+                    path,
+                    name,
+                    format!("shape {got:?}, expected {shape:?}"),
+                ))
             }
             Some(_) => {}
         }
     }
     let expected_names: HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
-    let extras: Vec<&str> =
-        found.iter().map(|(n, _)| n.as_str()).filter(|n| !expected_names.contains(n)).collect();
+    let extras: Vec<&str> = found
+        .iter()
+        .map(|(n, _)| n.as_str())
+        .filter(|n| !expected_names.contains(n))
+        .collect();
     if let Some(first) = extras.first() {
         let msg = if extras.len() == 1 {
             "unexpected tensor (not part of this model)".to_string()
@@ -448,7 +524,11 @@ pub fn check_against(
                 "unexpected tensor (not part of this model); {} unexpected in all: {}{}",
                 extras.len(),
                 shown.join(", "),
-                if extras.len() > shown.len() { ", …" } else { "" }
+                if extras.len() > shown.len() {
+                    ", …"
+                } else {
+                    ""
+                }
             )
         };
         return Err(Error::format(path, *first, msg));
@@ -460,14 +540,22 @@ pub fn check_against(
 mod tests {
     use super::*;
 
-    const GOLDEN: &str =
-        concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/golden/madiff_small.safetensors");
-    const FIXTURE: &str =
-        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small.pth.tar");
-    const FIXTURE_MISSING: &str =
-        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small_missing_module.pth.tar");
-    const FIXTURE_SHORT: &str =
-        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small_short_storage.pth.tar");
+    const GOLDEN: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/golden/madiff_small.safetensors"
+    );
+    const FIXTURE: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/madiff_small.pth.tar"
+    );
+    const FIXTURE_MISSING: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/madiff_small_missing_module.pth.tar"
+    );
+    const FIXTURE_SHORT: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/madiff_small_short_storage.pth.tar"
+    );
 
     /// A directory removed when dropped.
     struct TempDir(PathBuf);
@@ -476,8 +564,10 @@ mod tests {
         fn new(tag: &str) -> Self {
             static N: AtomicU64 = AtomicU64::new(0);
             let n = N.fetch_add(1, Ordering::Relaxed);
-            let dir = std::env::temp_dir()
-                .join(format!("madiff-checkpoint-{tag}-{}-{n}", std::process::id()));
+            let dir = std::env::temp_dir().join(format!(
+                "madiff-checkpoint-{tag}-{}-{n}",
+                std::process::id()
+            ));
             let _ = std::fs::remove_dir_all(&dir);
             std::fs::create_dir_all(&dir).unwrap();
             Self(dir)
@@ -506,14 +596,24 @@ mod tests {
         let all = candle_core::safetensors::load(GOLDEN, &Device::Cpu).unwrap();
         let mut v: Vec<(String, Tensor)> = all
             .into_iter()
-            .filter(|(n, _)| OFFICIAL_MODULES.iter().any(|m| n.starts_with(&format!("{m}."))))
+            .filter(|(n, _)| {
+                OFFICIAL_MODULES
+                    .iter()
+                    .any(|m| n.starts_with(&format!("{m}.")))
+            })
             .collect();
         v.sort_by(|a, b| a.0.cmp(&b.0));
         v
     }
 
     fn bits(t: &Tensor) -> Vec<u32> {
-        t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+        t.flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect()
     }
 
     fn assert_same(a: &[(String, Tensor)], b: &[(String, Tensor)]) {
@@ -528,11 +628,17 @@ mod tests {
     }
 
     fn shapes(tensors: &[(String, Tensor)]) -> Vec<(String, Vec<usize>)> {
-        tensors.iter().map(|(n, t)| (n.clone(), t.dims().to_vec())).collect()
+        tensors
+            .iter()
+            .map(|(n, t)| (n.clone(), t.dims().to_vec()))
+            .collect()
     }
 
     fn zeros(name: &str, shape: &[usize]) -> (String, Tensor) {
-        (name.to_string(), Tensor::zeros(shape, DType::F32, &Device::Cpu).unwrap())
+        (
+            name.to_string(),
+            Tensor::zeros(shape, DType::F32, &Device::Cpu).unwrap(),
+        )
     }
 
     fn err_string<T: std::fmt::Debug>(r: Result<T>) -> String {
@@ -556,7 +662,9 @@ mod tests {
         ] {
             assert!(names.contains(name), "{name}");
         }
-        assert!(!names.iter().any(|n| n.contains("position_ids") || n.contains("module.")));
+        assert!(!names
+            .iter()
+            .any(|n| n.contains("position_ids") || n.contains("module.")));
         assert!(!names.iter().any(|n| n.contains("_metadata")));
     }
 
@@ -576,7 +684,10 @@ mod tests {
         assert_eq!(c.motion_fusion, MotionFusion::Concat);
         assert_eq!(c, ModelConfig::small());
         // The golden file's own weights give the same configuration.
-        assert_eq!(infer_config(&golden_weights(), Path::new(GOLDEN)).unwrap(), c);
+        assert_eq!(
+            infer_config(&golden_weights(), Path::new(GOLDEN)).unwrap(),
+            c
+        );
     }
 
     #[test]
@@ -596,9 +707,15 @@ mod tests {
                 }
             })
             .collect();
-        v.push(zeros("model_denoise.mamba_encoder.layers.0.mixer.A_b_log", &[128, 16]));
+        v.push(zeros(
+            "model_denoise.mamba_encoder.layers.0.mixer.A_b_log",
+            &[128, 16],
+        ));
         let c = infer_config(&v, path).unwrap();
-        assert_eq!((c.n_layers, c.dt_rank, c.scan), (1, Some(7), ScanDirection::Bidirectional));
+        assert_eq!(
+            (c.n_layers, c.dt_rank, c.scan),
+            (1, Some(7), ScanDirection::Bidirectional)
+        );
 
         let narrow: Vec<(String, Tensor)> = base
             .iter()
@@ -613,10 +730,25 @@ mod tests {
             })
             .collect();
         let c = infer_config(&narrow, path).unwrap();
-        assert_eq!((c.motion_fusion, c.expand, c.dt_rank), (MotionFusion::Sum, 2, Some(4)));
-        let no_motion: Vec<_> =
-            narrow.iter().filter(|(n, _)| !n.starts_with("motion_encoder.")).cloned().collect();
-        assert_eq!(infer_config(&no_motion, path).unwrap().motion_fusion, MotionFusion::None);
+        assert_eq!(
+            (c.motion_fusion, c.expand, c.dt_rank),
+            (MotionFusion::Sum, 2, Some(4))
+        );
+        let odd: Vec<_> = narrow
+            .iter()
+            .map(|(n, t)| {
+                if n.ends_with("layers.0.norm.weight") {
+                    zeros(n, &[48])
+                } else {
+                    (n.clone(), t.clone())
+                }
+            })
+            .collect();
+        let e = err_string(infer_config(&odd, path));
+        assert!(
+            e.contains("layers.0.norm.weight") && e.contains("48"),
+            "{e}"
+        );
 
         // Missing tensors are named.
         for missing in [
@@ -629,7 +761,10 @@ mod tests {
         ] {
             let v: Vec<_> = base.iter().filter(|(n, _)| n != missing).cloned().collect();
             let e = err_string(infer_config(&v, path));
-            assert!(e.contains(missing) && e.contains("variant.pth.tar"), "{missing}: {e}");
+            assert!(
+                e.contains(missing) && e.contains("variant.pth.tar"),
+                "{missing}: {e}"
+            );
         }
         // A wrong-rank tensor is named too.
         let v: Vec<_> = base
@@ -667,7 +802,10 @@ mod tests {
         // Overwriting works and still leaves no temporary file; non-f32 input is stored as f32.
         let mut other = config.clone();
         other.dt_rank = Some(5);
-        let f64s = vec![("a.b".to_string(), Tensor::new(&[1.5f64, -2.0], &Device::Cpu).unwrap())];
+        let f64s = vec![(
+            "a.b".to_string(),
+            Tensor::new(&[1.5f64, -2.0], &Device::Cpu).unwrap(),
+        )];
         save(&path, &f64s, &other, &BTreeMap::new()).unwrap();
         assert_eq!(dir.entries(), vec!["small.safetensors".to_string()]);
         let (c, t, e) = load(&path).unwrap();
@@ -686,8 +824,14 @@ mod tests {
         assert!(e.contains(CONFIG_KEY), "{e}");
         let dup = vec![zeros("w", &[2]), zeros("w", &[3])];
         let e = err_string(save(&path, &dup, &ModelConfig::small(), &BTreeMap::new()));
-        assert!(e.contains("x.safetensors") && e.contains("duplicate"), "{e}");
-        let bad = ModelConfig { hidden: 0, ..ModelConfig::small() };
+        assert!(
+            e.contains("x.safetensors") && e.contains("duplicate"),
+            "{e}"
+        );
+        let bad = ModelConfig {
+            hidden: 0,
+            ..ModelConfig::small()
+        };
         assert!(save(&path, &t, &bad, &BTreeMap::new()).is_err());
         assert!(dir.entries().is_empty(), "{:?}", dir.entries());
 
@@ -705,11 +849,17 @@ mod tests {
         save(&good, &t, &ModelConfig::small(), &BTreeMap::new()).unwrap();
         let bytes = std::fs::read(&good).unwrap();
 
-        for (i, keep) in [0, 5, 8, 40, bytes.len() / 2, bytes.len() - 1].into_iter().enumerate() {
+        for (i, keep) in [0, 5, 8, 40, bytes.len() / 2, bytes.len() - 1]
+            .into_iter()
+            .enumerate()
+        {
             let p = dir.path(&format!("cut{i}.safetensors"));
             std::fs::write(&p, &bytes[..keep]).unwrap();
             let e = err_string(load(&p));
-            assert!(e.contains(&format!("cut{i}.safetensors")), "{keep} bytes kept: {e}");
+            assert!(
+                e.contains(&format!("cut{i}.safetensors")),
+                "{keep} bytes kept: {e}"
+            );
         }
         let p = dir.path("garbage.safetensors");
         std::fs::write(&p, b"this is not a safetensors file at all, just text").unwrap();
@@ -729,34 +879,55 @@ mod tests {
         };
         let p = write("plain.safetensors", None, Dtype::F32);
         let e = err_string(load(&p));
-        assert!(e.contains("plain.safetensors") && e.contains(CONFIG_KEY), "{e}");
+        assert!(
+            e.contains("plain.safetensors") && e.contains(CONFIG_KEY),
+            "{e}"
+        );
         let bad = HashMap::from([(CONFIG_KEY.to_string(), "{\"hidden\": 3}".to_string())]);
         let p = write("badmeta.safetensors", Some(bad), Dtype::F32);
         let e = err_string(load(&p));
-        assert!(e.contains("badmeta.safetensors") && e.contains(CONFIG_KEY), "{e}");
+        assert!(
+            e.contains("badmeta.safetensors") && e.contains(CONFIG_KEY),
+            "{e}"
+        );
         let json = serde_json::to_string(&ModelConfig::small()).unwrap();
         let ok = HashMap::from([(CONFIG_KEY.to_string(), json)]);
         let p = write("f64.safetensors", Some(ok), Dtype::F64);
         let e = err_string(load(&p));
-        assert!(e.contains("f64.safetensors") && e.contains(": v:") && e.contains("F64"), "{e}");
+        assert!(
+            e.contains("f64.safetensors") && e.contains(": v:") && e.contains("F64"),
+            "{e}"
+        );
     }
 
     #[test]
     fn read_official_rejects_damaged_files() {
         let dir = TempDir::new("pth");
         let bytes = std::fs::read(FIXTURE).unwrap();
-        for (i, keep) in [0, 100, bytes.len() / 2, bytes.len() - 10].into_iter().enumerate() {
+        for (i, keep) in [0, 100, bytes.len() / 2, bytes.len() - 10]
+            .into_iter()
+            .enumerate()
+        {
             let p = dir.path(&format!("cut{i}.pth.tar"));
             std::fs::write(&p, &bytes[..keep]).unwrap();
             let e = err_string(read_official(&p));
-            assert!(e.contains(&format!("cut{i}.pth.tar")), "{keep} bytes kept: {e}");
+            assert!(
+                e.contains(&format!("cut{i}.pth.tar")),
+                "{keep} bytes kept: {e}"
+            );
         }
         let p = dir.path("garbage.pth.tar");
         std::fs::write(&p, vec![0x42u8; 4096]).unwrap();
         assert!(err_string(read_official(&p)).contains("garbage.pth.tar"));
         // Our own format is not an official checkpoint.
         let p = dir.path("ours.safetensors");
-        save(&p, &[zeros("w", &[2])], &ModelConfig::small(), &BTreeMap::new()).unwrap();
+        save(
+            &p,
+            &[zeros("w", &[2])],
+            &ModelConfig::small(),
+            &BTreeMap::new(),
+        )
+        .unwrap();
         assert!(err_string(read_official(&p)).contains("ours.safetensors"));
         let e = err_string(read_official(&dir.path("absent.pth.tar")));
         assert!(e.contains("absent.pth.tar"), "{e}");
@@ -801,9 +972,18 @@ mod tests {
         let name = "model_denoise.mamba_encoder.layers.1.mixer.A_log";
         let misshapen: Vec<_> = found
             .iter()
-            .map(|(n, t)| if n == name { zeros(n, &[128, 8]) } else { (n.clone(), t.clone()) })
+            .map(|(n, t)| {
+                if n == name {
+                    zeros(n, &[128, 8])
+                } else {
+                    (n.clone(), t.clone())
+                }
+            })
             .collect();
         let e = err_string(check_against(&expected, &misshapen, path));
-        assert!(e.contains(name) && e.contains("[128, 8]") && e.contains("[128, 16]"), "{e}");
+        assert!(
+            e.contains(name) && e.contains("[128, 8]") && e.contains("[128, 16]"),
+            "{e}"
+        );
     }
 }

@@ -13,6 +13,7 @@
 //! [`losses`] are separate from the network; [`checkpoint`] reads official `.pth.tar` files and
 //! writes our safetensors; [`golden`] checks parity against reference tensors.
 
+pub mod checkpoint;
 pub mod config;
 pub mod denoiser;
 pub mod diffusion;
@@ -24,6 +25,7 @@ pub mod losses;
 pub mod madiff;
 pub mod mamba;
 pub mod ops;
+pub mod optim;
 pub mod params;
 
 pub use config::{ModelConfig, MotionFusion, ScanDirection};

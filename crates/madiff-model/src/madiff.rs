@@ -46,12 +46,20 @@ impl Masks {
     }
 
     /// Masks with explicit observed counts.
-    pub fn with_observed(n_valid: &[usize], n_obs: &[usize], len: usize, device: &Device) -> Result<Self> {
+    pub fn with_observed(
+        n_valid: &[usize],
+        n_obs: &[usize],
+        len: usize,
+        device: &Device,
+    ) -> Result<Self> {
         let b = n_valid.len();
         let (mut o, mut u) = (vec![0f32; b * len], vec![0f32; b * len]);
         for (i, (&n, &no)) in n_valid.iter().zip(n_obs).enumerate() {
             if n > len || no > n {
-                return Err(Error::input("n_valid", format!("clip {i}: n = {n}, n_obs = {no}, padded length {len}")));
+                return Err(Error::input(
+                    "n_valid",
+                    format!("clip {i}: n = {n}, n_obs = {no}, padded length {len}"),
+                ));
             }
             o[i * len..i * len + no].fill(1.0);
             u[i * len + no..i * len + n].fill(1.0);
@@ -59,14 +67,19 @@ impl Masks {
         let obs = Tensor::from_vec(o, (b, len), device)?;
         let future = Tensor::from_vec(u, (b, len), device)?;
         let valid = (&obs + &future)?;
-        Ok(Self { obs, future, valid, n_obs: n_obs.to_vec() })
+        Ok(Self {
+            obs,
+            future,
+            valid,
+            n_obs: n_obs.to_vec(),
+        })
     }
 }
 
 /// The encoded batch: egomotion m, visual g, location p and the clean latent f = x0.
 #[derive(Debug, Clone)]
 pub struct Encoded {
-    /// MotionEncoder output (B, L, H).
+    /// MotionEncoder output (B, L, H); zeros for a model without egomotion.
     pub motion: Tensor,
     /// GLIPEncoder output (B, L, H).
     pub glip: Tensor,
@@ -87,8 +100,8 @@ pub struct Madiff {
     pub loc_encoder: LocEncoder,
     /// `pre_encoder.*`
     pub pre_encoder: PreEncoder,
-    /// `motion_encoder.*`
-    pub motion_encoder: MotionEncoder,
+    /// `motion_encoder.*`; absent without egomotion (ablation v1).
+    pub motion_encoder: Option<MotionEncoder>,
     /// `post_encoder.*`
     pub post_encoder: PostEncoder,
     /// `model_denoise.*`
@@ -105,7 +118,10 @@ impl Madiff {
             glip_encoder: GlipEncoder::new(cfg, &s.pp("glip_encoder"))?,
             loc_encoder: LocEncoder::new(cfg, &s.pp("loc_encoder"))?,
             pre_encoder: PreEncoder::new(cfg, &s.pp("pre_encoder"))?,
-            motion_encoder: MotionEncoder::new(cfg, &s.pp("motion_encoder"))?,
+            motion_encoder: match cfg.motion_fusion {
+                crate::config::MotionFusion::None => None,
+                _ => Some(MotionEncoder::new(cfg, &s.pp("motion_encoder"))?),
+            },
             post_encoder: PostEncoder::new(cfg, &s.pp("post_encoder"))?,
             denoiser: HoiMamba::new(cfg, &s.pp("model_denoise"))?,
         })
@@ -113,25 +129,47 @@ impl Madiff {
 
     /// Checks a batch's shapes and values, naming the first bad field.
     pub fn check_batch(&self, b: &Batch) -> Result<()> {
-        let (bs, l, two) = b.traj.dims3().map_err(|_| Error::input("traj", format!("shape {:?}, expected (B, L, 2)", b.traj.dims())))?;
+        let (bs, l, two) = b.traj.dims3().map_err(|_| {
+            Error::input(
+                "traj",
+                format!("shape {:?}, expected (B, L, 2)", b.traj.dims()),
+            )
+        })?;
         let c = &self.cfg;
         let checks: [(&str, &Tensor, Vec<usize>); 3] = [
             ("traj", &b.traj, vec![bs, l, 2]),
-            ("glip", &b.glip, vec![bs, l, c.glip_channels, c.glip_h, c.glip_w]),
+            (
+                "glip",
+                &b.glip,
+                vec![bs, l, c.glip_channels, c.glip_h, c.glip_w],
+            ),
             ("motion", &b.motion, vec![bs, l, 3, 3]),
         ];
         let _ = two;
         for (name, t, want) in checks {
             if t.dims() != want.as_slice() {
-                return Err(Error::input(name, format!("shape {:?}, expected {:?}", t.dims(), want)));
+                return Err(Error::input(
+                    name,
+                    format!("shape {:?}, expected {:?}", t.dims(), want),
+                ));
             }
-            let bad = t.flatten_all()?.to_vec1::<f32>()?.iter().position(|v| !v.is_finite());
+            let bad = t
+                .flatten_all()?
+                .to_vec1::<f32>()?
+                .iter()
+                .position(|v| !v.is_finite());
             if let Some(i) = bad {
-                return Err(Error::input(name, format!("non-finite value at flat index {i}")));
+                return Err(Error::input(
+                    name,
+                    format!("non-finite value at flat index {i}"),
+                ));
             }
         }
         if b.n_valid.len() != bs {
-            return Err(Error::input("n_valid", format!("{} entries for a batch of {bs}", b.n_valid.len())));
+            return Err(Error::input(
+                "n_valid",
+                format!("{} entries for a batch of {bs}", b.n_valid.len()),
+            ));
         }
         Ok(())
     }
@@ -139,11 +177,22 @@ impl Madiff {
     /// Encodes a batch (official-code.md §1.2). LocEncoder sees traj·mask_valid.
     pub fn encode(&self, b: &Batch, masks: &Masks) -> Result<Encoded> {
         self.check_batch(b)?;
-        let motion = self.motion_encoder.forward(&b.motion)?;
         let glip = self.glip_encoder.forward(&b.glip)?;
-        let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
+        let motion = match &self.motion_encoder {
+            Some(enc) => enc.forward(&b.motion)?,
+            // Unused by a denoiser without egomotion; zeros keep the shapes uniform.
+            None => glip.zeros_like()?,
+        };
+        let loc = self
+            .loc_encoder
+            .forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
         let latent = self.pre_encoder.forward(&glip, &loc)?;
-        Ok(Encoded { motion, glip, loc, latent })
+        Ok(Encoded {
+            motion,
+            glip,
+            loc,
+            latent,
+        })
     }
 
     /// Decodes latents (B, L, H) to centred waypoints (B, L, 2).
@@ -154,7 +203,9 @@ impl Madiff {
     /// Re-encodes waypoints (B, L, 2) and fuses them with visual features g (B, L, H): the
     /// discrete → continuous half of the CDC operation.
     pub fn reencode(&self, traj: &Tensor, glip: &Tensor) -> Result<Tensor> {
-        Ok(self.pre_encoder.forward(glip, &self.loc_encoder.forward(traj)?)?)
+        Ok(self
+            .pre_encoder
+            .forward(glip, &self.loc_encoder.forward(traj)?)?)
     }
 }
 
@@ -162,8 +213,17 @@ impl Madiff {
 /// (official-code.md §8.4). Padding stays as it is.
 pub fn hold_future_motion(motion: &Tensor, masks: &Masks) -> Result<Tensor> {
     let (b, l, _, _) = motion.dims4()?;
-    let n_valid: Vec<usize> = masks.valid.sum(1)?.to_vec1::<f32>()?.iter().map(|&v| v as usize).collect();
-    let mut v = motion.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+    let n_valid: Vec<usize> = masks
+        .valid
+        .sum(1)?
+        .to_vec1::<f32>()?
+        .iter()
+        .map(|&v| v as usize)
+        .collect();
+    let mut v = motion
+        .to_dtype(candle_core::DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
     for i in 0..b {
         let no = masks.n_obs[i];
         if no == 0 {

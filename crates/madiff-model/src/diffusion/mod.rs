@@ -7,7 +7,9 @@ pub mod schedule;
 pub mod timestep_sampler;
 pub mod training;
 
-pub use sampling::{sample, CdcGrid, GivenNoise, NoiseSource, SampleOptions, SamplerKind, SeededNoise, Trajectory};
+pub use sampling::{
+    sample, CdcGrid, GivenNoise, NoiseSource, SampleOptions, SamplerKind, SeededNoise, Trajectory,
+};
 pub use schedule::NoiseSchedule;
 pub use timestep_sampler::{LossAwareSampler, TimestepDraw};
 pub use training::{training_losses, TrainingLosses};

@@ -37,12 +37,20 @@ pub struct CdcGrid {
 impl CdcGrid {
     /// EgoPAT3D-DT clips: 960×540, coordinates x/960 − 0.5.
     pub fn egopat3d() -> Self {
-        Self { width: 960.0, height: 540.0, scale: 1.0, offset: 0.5 }
+        Self {
+            width: 960.0,
+            height: 540.0,
+            scale: 1.0,
+            offset: 0.5,
+        }
     }
 
     /// Rounds centred waypoints (…, 2) to the nearest pixel centre of the grid.
     pub fn round(&self, traj: &Tensor) -> candle_core::Result<Tensor> {
-        let size = Tensor::new(&[self.width / self.scale, self.height / self.scale], traj.device())?;
+        let size = Tensor::new(
+            &[self.width / self.scale, self.height / self.scale],
+            traj.device(),
+        )?;
         let px = (traj + self.offset as f64)?.broadcast_mul(&size)?.round()?;
         px.broadcast_div(&size)? - self.offset as f64
     }
@@ -62,7 +70,11 @@ pub struct SampleOptions {
 impl SampleOptions {
     /// The official EgoPAT3D-DT sampler: gap 333, skipped DDPM, no CDC.
     pub fn official() -> Self {
-        Self { gap: 333, kind: SamplerKind::SkippedDdpm, cdc: None }
+        Self {
+            gap: 333,
+            kind: SamplerKind::SkippedDdpm,
+            cdc: None,
+        }
     }
 }
 
@@ -96,9 +108,15 @@ pub struct GivenNoise(pub std::collections::VecDeque<Tensor>);
 
 impl NoiseSource for GivenNoise {
     fn draw(&mut self, shape: &[usize], _device: &Device) -> Result<Tensor> {
-        let t = self.0.pop_front().ok_or_else(|| crate::Error::input("noise", "ran out of given noise tensors"))?;
+        let t = self
+            .0
+            .pop_front()
+            .ok_or_else(|| crate::Error::input("noise", "ran out of given noise tensors"))?;
         if t.dims() != shape {
-            return Err(crate::Error::input("noise", format!("given {:?}, needed {:?}", t.dims(), shape)));
+            return Err(crate::Error::input(
+                "noise",
+                format!("given {:?}, needed {:?}", t.dims(), shape),
+            ));
         }
         Ok(t)
     }
@@ -143,7 +161,9 @@ pub fn sample(
     let mut x = start.clone();
     let mut states = Vec::with_capacity(steps.len());
     for (k, &t) in steps.iter().enumerate() {
-        let mut x0 = model.denoiser.forward(&x, &vec![t as f32; b], &enc.motion)?;
+        let mut x0 = model
+            .denoiser
+            .forward(&x, &vec![t as f32; b], &enc.motion)?;
         if let Some(grid) = &opts.cdc {
             // CDC: continuous latents → discrete pixels → continuous latents.
             let px = grid.round(&model.decode(&x0)?)?;
@@ -162,9 +182,13 @@ pub fn sample(
             }
             SamplerKind::Ddim { eta } => {
                 let a_t = schedule.alphas_cumprod[t];
-                let a_prev = steps.get(k + 1).map_or(1.0, |&p| schedule.alphas_cumprod[p]);
+                let a_prev = steps
+                    .get(k + 1)
+                    .map_or(1.0, |&p| schedule.alphas_cumprod[p]);
                 let eps = ((&x - x0.affine(a_t.sqrt(), 0.0)?)? / (1.0 - a_t).sqrt())?;
-                let sigma = eta * ((1.0 - a_prev) / (1.0 - a_t)).sqrt() * (1.0 - a_t / a_prev).max(0.0).sqrt();
+                let sigma = eta
+                    * ((1.0 - a_prev) / (1.0 - a_t)).sqrt()
+                    * (1.0 - a_t / a_prev).max(0.0).sqrt();
                 let dir = (1.0 - a_prev - sigma * sigma).max(0.0).sqrt();
                 let mut next = (x0.affine(a_prev.sqrt(), 0.0)? + eps.affine(dir, 0.0)?)?;
                 if sigma > 0.0 {
@@ -177,5 +201,9 @@ pub fn sample(
         states.push(x.clone());
     }
     let waypoints = model.decode(&x)?;
-    Ok(Trajectory { steps, states, waypoints })
+    Ok(Trajectory {
+        steps,
+        states,
+        waypoints,
+    })
 }

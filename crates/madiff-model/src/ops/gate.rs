@@ -8,7 +8,11 @@ use rayon::prelude::*;
 pub fn silu_gate(y: &Tensor, xz: &Tensor) -> Result<Tensor> {
     let (b, l, d) = y.dims3()?;
     if xz.dims() != [b, l, 2 * d] {
-        bail!("silu_gate: y {:?} and xz {:?} do not fit together", y.dims(), xz.dims());
+        bail!(
+            "silu_gate: y {:?} and xz {:?} do not fit together",
+            y.dims(),
+            xz.dims()
+        );
     }
     y.contiguous()?.apply_op2(&xz.contiguous()?, Gate { d })
 }
@@ -22,19 +26,34 @@ impl CustomOp2 for Gate {
         "madiff-silu-gate"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let (y, xz) = (slice(s1, l1, "gate y")?, slice(s2, l2, "gate xz")?);
         let d = self.d;
         let mut out = vec![0f32; y.len()];
-        out.par_chunks_mut(d).zip(y.par_chunks(d)).zip(xz.par_chunks(2 * d)).for_each(|((o, yr), xr)| {
-            for i in 0..d {
-                o[i] = yr[i] * silu(xr[d + i]);
-            }
-        });
+        out.par_chunks_mut(d)
+            .zip(y.par_chunks(d))
+            .zip(xz.par_chunks(2 * d))
+            .for_each(|((o, yr), xr)| {
+                for i in 0..d {
+                    o[i] = yr[i] * silu(xr[d + i]);
+                }
+            });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
-    fn bwd(&self, y: &Tensor, xz: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        y: &Tensor,
+        xz: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.d;
         let (gy, gxz) = with_data(y, "gate y", |yv| {
             with_data(xz, "gate xz", |xv| {
@@ -45,7 +64,11 @@ impl CustomOp2 for Gate {
                         .zip(gxz.par_chunks_mut(2 * d))
                         .enumerate()
                         .for_each(|(r, (gyr, gxr))| {
-                            let (yr, xr, gr) = (&yv[r * d..][..d], &xv[r * 2 * d..][..2 * d], &g[r * d..][..d]);
+                            let (yr, xr, gr) = (
+                                &yv[r * d..][..d],
+                                &xv[r * 2 * d..][..2 * d],
+                                &g[r * d..][..d],
+                            );
                             for i in 0..d {
                                 let z = xr[d + i];
                                 gyr[i] = gr[i] * silu(z);
@@ -57,6 +80,9 @@ impl CustomOp2 for Gate {
             })
         })?;
         let dev = y.device();
-        Ok((Some(Tensor::from_vec(gy, y.shape(), dev)?), Some(Tensor::from_vec(gxz, xz.shape(), dev)?)))
+        Ok((
+            Some(Tensor::from_vec(gy, y.shape(), dev)?),
+            Some(Tensor::from_vec(gxz, xz.shape(), dev)?),
+        ))
     }
 }

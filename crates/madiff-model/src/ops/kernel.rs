@@ -15,7 +15,11 @@ pub(crate) fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a
 }
 
 /// Runs `f` on the f32 data of `t` (made contiguous first), on the CPU.
-pub(crate) fn with_data<R>(t: &Tensor, what: &str, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
+pub(crate) fn with_data<R>(
+    t: &Tensor,
+    what: &str,
+    f: impl FnOnce(&[f32]) -> Result<R>,
+) -> Result<R> {
     let t = t.contiguous()?;
     let (st, l) = t.storage_and_layout();
     match &*st {
@@ -38,20 +42,25 @@ impl SharedMut {
     }
 }
 
-/// exp(x) for f32 with a relative error below 2e-7 on [-87, 88], branch-free so loops vectorise.
+/// exp(x) for f32 with a relative error below 3e-7 on [-87, 88]; branch-free and free of
+/// checked arithmetic, so loops over it vectorise.
 #[inline(always)]
 pub(crate) fn exp(x: f32) -> f32 {
-    let x = x.clamp(-87.0, 88.0);
-    // Round to nearest with the 1.5·2^23 trick (vectorises without SSE4.1).
-    let n = (x * std::f32::consts::LOG2_E + 12_582_912.0) - 12_582_912.0;
+    let x = x.max(-87.0).min(88.0);
+    // Round x·log2(e) to the nearest integer n with the 1.5·2^23 trick: n sits in the low
+    // mantissa bits of `t`.
+    let t = x * std::f32::consts::LOG2_E + 12_582_912.0;
+    let n = t - 12_582_912.0;
     // Cody-Waite reduction: r = x - n·ln2 in two parts.
     let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
-    // Degree-6 Taylor/minimax polynomial of exp on [-ln2/2, ln2/2].
+    // Degree-6 polynomial of exp on [-ln2/2, ln2/2].
     let p = 1.0
         + r * (1.0
             + r * (0.5
-                + r * (0.166_666_67 + r * (0.041_666_668 + r * (0.008_333_457 + r * 0.001_388_939)))));
-    let bits = ((n as i32 + 127) as u32) << 23;
+                + r * (0.166_666_67
+                    + r * (0.041_666_668 + r * (0.008_333_457 + r * 0.001_388_939)))));
+    // 2^n from the integer in t's mantissa: ((n + 127) << 23).
+    let bits = t.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127) << 23;
     p * f32::from_bits(bits)
 }
 
@@ -131,7 +140,8 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
             lanes[j] += ca[j] * cb[j];
         }
     }
-    let mut s = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5])) + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
+    let mut s = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
+        + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
     for j in full..a.len() {
         s += a[j] * b[j];
     }

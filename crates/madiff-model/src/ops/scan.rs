@@ -20,7 +20,12 @@ const CHUNK: usize = 64;
 ///
 /// Returns y (B, L, D). `reverse` scans from the last position to the first (anti-causal branch
 /// of the bidirectional ablation).
-pub fn selective_scan(xc: &Tensor, dtbc: &Tensor, params: &Tensor, reverse: bool) -> Result<Tensor> {
+pub fn selective_scan(
+    xc: &Tensor,
+    dtbc: &Tensor,
+    params: &Tensor,
+    reverse: bool,
+) -> Result<Tensor> {
     let (b, l, d) = xc.dims3()?;
     let (b2, l2, w) = dtbc.dims3()?;
     let (d2, p) = params.dims2()?;
@@ -32,8 +37,12 @@ pub fn selective_scan(xc: &Tensor, dtbc: &Tensor, params: &Tensor, reverse: bool
             params.dims()
         );
     }
-    let op = Scan { dims: Dims { b, l, d, n: p - 2 }, reverse };
-    xc.contiguous()?.apply_op3(&dtbc.contiguous()?, &params.contiguous()?, op)
+    let op = Scan {
+        dims: Dims { b, l, d, n: p - 2 },
+        reverse,
+    };
+    xc.contiguous()?
+        .apply_op3(&dtbc.contiguous()?, &params.contiguous()?, op)
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -85,7 +94,15 @@ struct Inputs<'a> {
 
 /// Forward of one (batch item, channel chunk) task; optionally records every state.
 #[inline(always)]
-fn forward_task(inp: &Inputs, dm: Dims, rev: bool, b: usize, c: usize, y: SharedMut, mut hist: Option<&mut [f32]>) {
+fn forward_task(
+    inp: &Inputs,
+    dm: Dims,
+    rev: bool,
+    b: usize,
+    c: usize,
+    y: SharedMut,
+    mut hist: Option<&mut [f32]>,
+) {
     let (n, w) = (dm.n, dm.w());
     let d0 = c * CHUNK;
     let d1 = (d0 + CHUNK).min(dm.d);
@@ -103,8 +120,8 @@ fn forward_task(inp: &Inputs, dm: Dims, rev: bool, b: usize, c: usize, y: Shared
             let dx = delta * x;
             let hs = &mut h[(d - d0) * n..(d - d0 + 1) * n];
             let a = &inp.a[d * n..(d + 1) * n];
-            for k in 0..n {
-                hs[k] = exp(delta * a[k]) * hs[k] + dx * bl[k];
+            for ((h, &ak), &bk) in hs.iter_mut().zip(a).zip(bl) {
+                *h = exp(delta * ak) * *h + dx * bk;
             }
             // Eqn (mdss2): y = C h + D x.
             let v = dot(hs, cl) + pr[n] * x;
@@ -135,7 +152,15 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, b: usize, c: usi
     let d1 = (d0 + CHUNK).min(dm.d);
     let cw = (d1 - d0) * n;
     let mut hist = vec![0f32; dm.l * cw];
-    forward_task(inp, dm, rev, b, c, SharedMut(std::ptr::null_mut()), Some(&mut hist));
+    forward_task(
+        inp,
+        dm,
+        rev,
+        b,
+        c,
+        SharedMut(std::ptr::null_mut()),
+        Some(&mut hist),
+    );
     let zeros = vec![0f32; cw];
     let mut gh = vec![0f32; cw];
     let mut gbc = vec![0f32; dm.l * 2 * n];
@@ -148,7 +173,11 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, b: usize, c: usi
         let gyr = &gy[row * dm.d..(row + 1) * dm.d];
         let (bl, cl) = (&dr[dm.d..dm.d + n], &dr[dm.d + n..w]);
         let hcur = &hist[step * cw..(step + 1) * cw];
-        let hprev = if step > 0 { &hist[(step - 1) * cw..step * cw] } else { &zeros[..] };
+        let hprev = if step > 0 {
+            &hist[(step - 1) * cw..step * cw]
+        } else {
+            &zeros[..]
+        };
         let (gbl, gcl) = gbc[l * 2 * n..(l + 1) * 2 * n].split_at_mut(n);
         for d in d0..d1 {
             let i = d - d0;
@@ -216,7 +245,7 @@ macro_rules! multiversion {
     };
 }
 
-
+#[inline(always)]
 fn fwd_generic(inp: &Inputs, dm: Dims, rev: bool, b: usize, c: usize, y: SharedMut) {
     forward_task(inp, dm, rev, b, c, y, None)
 }
@@ -240,7 +269,12 @@ impl CustomOp3 for Scan {
         let dm = self.dims;
         let params = slice(s3, l3, "scan params")?;
         let a = decay(params, dm);
-        let inp = Inputs { x: slice(s1, l1, "scan x")?, dbc: slice(s2, l2, "scan dtbc")?, params, a: &a };
+        let inp = Inputs {
+            x: slice(s1, l1, "scan x")?,
+            dbc: slice(s2, l2, "scan dtbc")?,
+            params,
+            a: &a,
+        };
         let mut y = vec![0f32; dm.b * dm.l * dm.d];
         let yp = SharedMut(y.as_mut_ptr());
         (0..dm.b * dm.chunks()).into_par_iter().for_each(|t| {
@@ -275,9 +309,22 @@ impl CustomOp3 for Scan {
                 with_data(params, "scan params", |pr| {
                     with_data(grad, "scan grad", |gy| {
                         let a = decay(pr, dm);
-                        let inp = Inputs { x, dbc, params: pr, a: &a };
+                        let inp = Inputs {
+                            x,
+                            dbc,
+                            params: pr,
+                            a: &a,
+                        };
                         (0..tasks).into_par_iter().for_each(|t| {
-                            bwd_dispatch(&inp, gy, dm, self.reverse, t / dm.chunks(), t % dm.chunks(), &g)
+                            bwd_dispatch(
+                                &inp,
+                                gy,
+                                dm,
+                                self.reverse,
+                                t / dm.chunks(),
+                                t % dm.chunks(),
+                                &g,
+                            )
                         });
                         Ok(())
                     })

@@ -1,0 +1,271 @@
+//! AdamW with per-group weight decay, updating each parameter in place in one fused pass.
+//!
+//! candle's CPU AdamW chains a dozen tensor ops per parameter; this one reads the gradient and
+//! writes the parameter and both moments in a single loop (decoupled decay as PyTorch).
+
+use crate::error::{Error, Result};
+use candle_core::backprop::GradStore;
+use candle_core::{bail, CpuStorage, InplaceOp2, Layout, Var};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::Mutex;
+
+/// AdamW hyper-parameters (PyTorch defaults except the learning rate).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdamWConfig {
+    /// Learning rate (official 1e-4).
+    pub lr: f64,
+    /// β1.
+    pub beta1: f64,
+    /// β2.
+    pub beta2: f64,
+    /// ε.
+    pub eps: f64,
+}
+
+impl Default for AdamWConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+/// One optimised parameter with its moments.
+struct Slot {
+    name: String,
+    var: Var,
+    weight_decay: f64,
+    m: Vec<f32>,
+    v: Vec<f32>,
+}
+
+/// The optimizer: parameters, their decay and their first and second moments.
+pub struct AdamW {
+    cfg: AdamWConfig,
+    slots: Vec<Slot>,
+    step: u64,
+}
+
+/// The optimizer's state, for checkpoints.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct AdamWState {
+    /// Steps taken.
+    pub step: u64,
+    /// (name, m, v) per parameter.
+    pub moments: Vec<(String, Vec<f32>, Vec<f32>)>,
+}
+
+struct Update<'a> {
+    m: Mutex<&'a mut [f32]>,
+    v: Mutex<&'a mut [f32]>,
+    lr: f32,
+    decay: f32,
+    b1: f32,
+    b2: f32,
+    /// 1 − β1 and 1 − β2, formed in f64 as PyTorch does (1 − f32(0.999) is off by 1e-5).
+    c1: f32,
+    c2: f32,
+    bc1: f32,
+    bc2: f32,
+    eps: f32,
+}
+
+impl InplaceOp2 for Update<'_> {
+    fn name(&self) -> &'static str {
+        "madiff-adamw"
+    }
+
+    fn cpu_fwd(
+        &self,
+        dst: &mut CpuStorage,
+        dl: &Layout,
+        src: &CpuStorage,
+        sl: &Layout,
+    ) -> candle_core::Result<()> {
+        let (CpuStorage::F32(p), CpuStorage::F32(g)) = (dst, src) else {
+            bail!("adamw: f32 parameters only")
+        };
+        let (Some((p0, p1)), Some((g0, g1))) = (dl.contiguous_offsets(), sl.contiguous_offsets())
+        else {
+            bail!("adamw: contiguous tensors only")
+        };
+        let (p, g) = (&mut p[p0..p1], &g[g0..g1]);
+        let mut m = self.m.lock().unwrap_or_else(|e| e.into_inner());
+        let mut v = self.v.lock().unwrap_or_else(|e| e.into_inner());
+        const CH: usize = 4096;
+        p.par_chunks_mut(CH)
+            .zip(g.par_chunks(CH))
+            .zip(m.par_chunks_mut(CH))
+            .zip(v.par_chunks_mut(CH))
+            .for_each(|(((p, g), m), v)| {
+                for i in 0..p.len() {
+                    p[i] -= self.lr * self.decay * p[i];
+                    m[i] = self.b1 * m[i] + self.c1 * g[i];
+                    v[i] = self.b2 * v[i] + self.c2 * g[i] * g[i];
+                    let mh = m[i] / self.bc1;
+                    let vh = v[i] / self.bc2;
+                    p[i] -= self.lr * mh / (vh.sqrt() + self.eps);
+                }
+            });
+        Ok(())
+    }
+}
+
+impl AdamW {
+    /// An optimizer over `(name, var, weight_decay)` triples.
+    pub fn new(params: Vec<(String, Var, f64)>, cfg: AdamWConfig) -> Self {
+        let slots = params
+            .into_iter()
+            .map(|(name, var, weight_decay)| {
+                let n = var.elem_count();
+                Slot {
+                    name,
+                    var,
+                    weight_decay,
+                    m: vec![0.0; n],
+                    v: vec![0.0; n],
+                }
+            })
+            .collect();
+        Self {
+            cfg,
+            slots,
+            step: 0,
+        }
+    }
+
+    /// The official grouping: no decay for `model_denoise.*`, 0.01 for every other module.
+    pub fn official(vars: Vec<(String, Var)>, cfg: AdamWConfig) -> Self {
+        let params = vars
+            .into_iter()
+            .map(|(n, v)| {
+                let wd = if n.starts_with("model_denoise.") {
+                    0.0
+                } else {
+                    0.01
+                };
+                (n, v, wd)
+            })
+            .collect();
+        Self::new(params, cfg)
+    }
+
+    /// Sets the learning rate (for schedules).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.cfg.lr = lr;
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// One update from `grads`. Parameters without a gradient are left as they are (PyTorch
+    /// skips them too). Returns the names of those parameters.
+    pub fn step(&mut self, grads: &GradStore) -> Result<Vec<String>> {
+        self.step += 1;
+        let t = self.step as i32;
+        let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
+        let mut missing = Vec::new();
+        for s in &mut self.slots {
+            let Some(g) = grads.get(s.var.as_tensor()) else {
+                missing.push(s.name.clone());
+                continue;
+            };
+            let g = g.contiguous()?;
+            let op = Update {
+                m: Mutex::new(&mut s.m),
+                v: Mutex::new(&mut s.v),
+                lr: self.cfg.lr as f32,
+                decay: s.weight_decay as f32,
+                b1: b1 as f32,
+                b2: b2 as f32,
+                c1: (1.0 - b1) as f32,
+                c2: (1.0 - b2) as f32,
+                bc1: (1.0 - b1.powi(t)) as f32,
+                bc2: (1.0 - b2.powi(t)) as f32,
+                eps: self.cfg.eps as f32,
+            };
+            s.var.as_tensor().inplace_op2(&g, &op)?;
+        }
+        Ok(missing)
+    }
+
+    /// The moments and step count.
+    pub fn state(&self) -> AdamWState {
+        AdamWState {
+            step: self.step,
+            moments: self
+                .slots
+                .iter()
+                .map(|s| (s.name.clone(), s.m.clone(), s.v.clone()))
+                .collect(),
+        }
+    }
+
+    /// Restores moments saved by [`AdamW::state`]; names and sizes must match.
+    pub fn load_state(&mut self, st: AdamWState) -> Result<()> {
+        if st.moments.len() != self.slots.len() {
+            return Err(Error::Config(format!(
+                "optimizer state has {} parameters, model {}",
+                st.moments.len(),
+                self.slots.len()
+            )));
+        }
+        for (s, (name, m, v)) in self.slots.iter_mut().zip(st.moments) {
+            if s.name != name || m.len() != s.m.len() || v.len() != s.v.len() {
+                return Err(Error::Config(format!(
+                    "optimizer state for {name} does not fit parameter {}",
+                    s.name
+                )));
+            }
+            s.m = m;
+            s.v = v;
+        }
+        self.step = st.step;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Tensor};
+
+    /// The fused update equals PyTorch's AdamW formula evaluated by hand in f64.
+    #[test]
+    fn matches_the_adamw_formula() {
+        let dev = Device::Cpu;
+        let p0 = [0.5f32, -1.0, 2.0];
+        let var = Var::from_tensor(&Tensor::new(&p0, &dev).unwrap()).unwrap();
+        let cfg = AdamWConfig {
+            lr: 0.1,
+            ..Default::default()
+        };
+        let mut opt = AdamW::new(vec![("w".into(), var.clone(), 0.01)], cfg);
+        let (mut p, mut m, mut v) = (p0.map(|x| x as f64), [0f64; 3], [0f64; 3]);
+        for step in 1..=3 {
+            let loss = var.as_tensor().sqr().unwrap().sum_all().unwrap();
+            let grads = loss.backward().unwrap();
+            assert!(opt.step(&grads).unwrap().is_empty());
+            for i in 0..3 {
+                let g = 2.0 * p[i];
+                p[i] -= 0.1 * 0.01 * p[i];
+                m[i] = 0.9 * m[i] + 0.1 * g;
+                v[i] = 0.999 * v[i] + 0.001 * g * g;
+                let mh = m[i] / (1.0 - 0.9f64.powi(step));
+                let vh = v[i] / (1.0 - 0.999f64.powi(step));
+                p[i] -= 0.1 * mh / (vh.sqrt() + 1e-8);
+            }
+        }
+        let got = var.as_tensor().to_vec1::<f32>().unwrap();
+        for i in 0..3 {
+            assert!((got[i] as f64 - p[i]).abs() < 1e-6, "{got:?} vs {p:?}");
+        }
+    }
+}

@@ -1,0 +1,194 @@
+//! The fused kernels against the plain tensor-op oracle: values and gradients, both scan
+//! directions, channel counts that do and do not fill a parallel chunk.
+
+use candle_core::{Device, Tensor, Var};
+use madiff_model::ops::{self, reference};
+
+fn randn(shape: &[usize], seed: u64, scale: f32) -> Tensor {
+    let mut noise = madiff_model::diffusion::SeededNoise::new(seed);
+    use madiff_model::diffusion::NoiseSource;
+    (noise.draw(shape, &Device::Cpu).unwrap() * scale as f64).unwrap()
+}
+
+fn max_rel(a: &Tensor, b: &Tensor) -> f32 {
+    let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs() / (1.0 + y.abs()))
+        .fold(0.0, f32::max)
+}
+
+fn rel_l2(a: &Tensor, b: &Tensor) -> f32 {
+    let num = (a - b)
+        .unwrap()
+        .sqr()
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+        .sqrt();
+    let den = b
+        .sqr()
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+        .sqrt();
+    num / den.max(1e-30)
+}
+
+/// Runs `f` on fused and reference kernels over the same variables and compares the outputs
+/// and the gradients of a random projection of the output with respect to every input.
+fn check<F, G>(inputs: Vec<Tensor>, fused: F, oracle: G, what: &str)
+where
+    F: Fn(&[Tensor]) -> Tensor,
+    G: Fn(&[Tensor]) -> Tensor,
+{
+    let vars: Vec<Var> = inputs
+        .iter()
+        .map(|t| Var::from_tensor(t).unwrap())
+        .collect();
+    let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    let (yf, yr) = (fused(&ts), oracle(&ts));
+    assert!(
+        max_rel(&yf, &yr) < 2e-5,
+        "{what}: outputs differ by {}",
+        max_rel(&yf, &yr)
+    );
+    let probe = randn(yf.dims(), 99, 1.0);
+    let gf = yf
+        .mul(&probe)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let gr = yr
+        .mul(&probe)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    for (i, v) in vars.iter().enumerate() {
+        let a = gf
+            .get(v.as_tensor())
+            .unwrap_or_else(|| panic!("{what}: input {i} got no fused gradient"));
+        let b = gr
+            .get(v.as_tensor())
+            .unwrap_or_else(|| panic!("{what}: input {i} got no oracle gradient"));
+        let e = rel_l2(a, b);
+        assert!(
+            e < 1e-4,
+            "{what}: gradient of input {i} differs, relative L2 {e}"
+        );
+    }
+}
+
+fn scan_inputs(b: usize, l: usize, d: usize, n: usize, seed: u64) -> Vec<Tensor> {
+    let xc = randn(&[b, l, d], seed, 1.0);
+    let dtbc = randn(&[b, l, d + 2 * n], seed + 1, 0.7);
+    let a_log = randn(&[d, n], seed + 2, 0.5);
+    let dskip = randn(&[d, 1], seed + 3, 1.0);
+    let dt_bias = (randn(&[d, 1], seed + 4, 0.5) - 2.0).unwrap();
+    let params = Tensor::cat(&[&a_log, &dskip, &dt_bias], 1).unwrap();
+    vec![xc, dtbc, params]
+}
+
+#[test]
+fn selective_scan_matches_the_oracle() {
+    for &(b, l, d, n, rev) in &[
+        (2, 7, 16, 16, false),
+        (3, 12, 70, 16, false),
+        (2, 9, 130, 5, true),
+        (1, 1, 3, 4, false),
+    ] {
+        check(
+            scan_inputs(b, l, d, n, 10 + d as u64),
+            |t| ops::selective_scan(&t[0], &t[1], &t[2], rev).unwrap(),
+            |t| reference::selective_scan(&t[0], &t[1], &t[2], rev).unwrap(),
+            &format!("scan b{b} l{l} d{d} n{n} rev{rev}"),
+        );
+    }
+}
+
+#[test]
+fn causal_conv_matches_the_oracle() {
+    for &(l, d, k, rev) in &[
+        (10, 8, 4, false),
+        (5, 70, 2, false),
+        (6, 9, 4, true),
+        (2, 3, 4, false),
+    ] {
+        let xz = randn(&[2, l, 2 * d], 1, 1.0);
+        let w = randn(&[d, 1, k], 2, 0.5);
+        let bias = randn(&[d], 3, 0.5);
+        check(
+            vec![xz, w, bias],
+            |t| ops::causal_conv1d_silu(&t[0], &t[1], &t[2], rev).unwrap(),
+            |t| reference::causal_conv1d_silu(&t[0], &t[1], &t[2], rev).unwrap(),
+            &format!("conv l{l} d{d} k{k} rev{rev}"),
+        );
+    }
+}
+
+#[test]
+fn gate_and_norms_match_the_oracle() {
+    let y = randn(&[3, 5, 24], 4, 1.0);
+    let xz = randn(&[3, 5, 48], 5, 2.0);
+    check(
+        vec![y, xz],
+        |t| ops::silu_gate(&t[0], &t[1]).unwrap(),
+        |t| reference::silu_gate(&t[0], &t[1]).unwrap(),
+        "gate",
+    );
+    // More rows than one backward task (256) to exercise the partial weight gradients.
+    let x = randn(&[3, 100, 40], 6, 3.0);
+    let w = (randn(&[40], 7, 0.3) + 1.0).unwrap();
+    let b = randn(&[40], 8, 0.3);
+    check(
+        vec![x.clone(), w.clone()],
+        |t| ops::rms_norm(&t[0], &t[1], 1e-5).unwrap(),
+        |t| reference::rms_norm(&t[0], &t[1], 1e-5).unwrap(),
+        "rms",
+    );
+    check(
+        vec![x, w, b],
+        |t| ops::layer_norm(&t[0], &t[1], &t[2], 1e-5).unwrap(),
+        |t| reference::layer_norm(&t[0], &t[1], &t[2], 1e-5).unwrap(),
+        "layer_norm",
+    );
+}
+
+#[test]
+fn scan_is_causal_and_reverse_is_anticausal() {
+    let t = scan_inputs(1, 8, 20, 16, 3);
+    let y = ops::selective_scan(&t[0], &t[1], &t[2], false).unwrap();
+    let yr = ops::selective_scan(&t[0], &t[1], &t[2], true).unwrap();
+    // Perturb the input at position 5 only.
+    let mut x = t[0].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    for v in &mut x[5 * 20..6 * 20] {
+        *v += 1.0;
+    }
+    let x2 = Tensor::from_vec(x, (1, 8, 20), &Device::Cpu).unwrap();
+    let y2 = ops::selective_scan(&x2, &t[1], &t[2], false).unwrap();
+    let yr2 = ops::selective_scan(&x2, &t[1], &t[2], true).unwrap();
+    let diff = |a: &Tensor, b: &Tensor, p: usize| {
+        max_rel(&a.narrow(1, p, 1).unwrap(), &b.narrow(1, p, 1).unwrap())
+    };
+    for p in 0..5 {
+        assert_eq!(diff(&y, &y2, p), 0.0, "forward scan at {p} saw the future");
+        assert!(
+            diff(&yr, &yr2, p) > 0.0,
+            "reverse scan at {p} must see position 5"
+        );
+    }
+    for p in 6..8 {
+        assert_eq!(diff(&yr, &yr2, p), 0.0, "reverse scan at {p} saw the past");
+        assert!(diff(&y, &y2, p) > 0.0);
+    }
+}
