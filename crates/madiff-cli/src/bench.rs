@@ -32,6 +32,18 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 3)]
         iters: usize,
     },
+    /// The fused selective scan alone (forward, and forward + backward), official widths.
+    Scan {
+        /// Clips per batch.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Sequence length.
+        #[arg(long, default_value_t = 40)]
+        len: usize,
+        /// Timed repetitions (after one warm-up).
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
+    },
 }
 
 /// Runs a benchmark and prints its JSON.
@@ -50,7 +62,43 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
+        BenchCommand::Scan { batch, len, iters } => {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&scan(batch, len, iters.max(1))?)?
+            );
+            Ok(ExitCode::SUCCESS)
+        }
     }
+}
+
+fn scan(batch: usize, len: usize, iters: usize) -> anyhow::Result<serde_json::Value> {
+    let (d, n) = (ModelConfig::official().d_inner(), 16);
+    let dev = Device::Cpu;
+    let mut r = SeededNoise::new(1);
+    let x = candle_core::Var::from_tensor(&r.draw(&[batch, len, d], &dev)?)?;
+    let dbc = candle_core::Var::from_tensor(&(r.draw(&[batch, len, d + 2 * n], &dev)? * 0.5)?)?;
+    let p = candle_core::Var::from_tensor(&(r.draw(&[d, n + 2], &dev)? * 0.5)?)?;
+    let fwd = time(iters, || {
+        madiff_model::ops::selective_scan(
+            &x.as_detached_tensor(),
+            &dbc.as_detached_tensor(),
+            &p.as_detached_tensor(),
+            false,
+        )?;
+        Ok(())
+    })?;
+    let fwd_bwd = time(iters, || {
+        let y = madiff_model::ops::selective_scan(&x, &dbc, &p, false)?;
+        y.sum_all()?.backward()?;
+        Ok(())
+    })?;
+    let updates = (batch * len * d * n) as f64;
+    Ok(json!({
+        "batch": batch, "len": len, "d_inner": d, "d_state": n,
+        "forward_ms": fwd * 1e3, "forward_backward_ms": fwd_bwd * 1e3,
+        "ns_per_state_update_forward": fwd * 1e9 / updates,
+    }))
 }
 
 /// Matrix-product FLOPs of one denoiser call on one clip of `len` frames.
@@ -78,13 +126,17 @@ pub fn denoiser_flops(cfg: &ModelConfig, len: usize) -> f64 {
     cfg.n_layers as f64 * per_layer + 2.0 * (h * 2.0 * h * 2.0)
 }
 
+/// Best time of `iters` runs after one warm-up (the minimum is the least noisy estimate on a
+/// shared machine, and the same statistic is used for the yardstick).
 fn time<F: FnMut() -> anyhow::Result<()>>(iters: usize, mut f: F) -> anyhow::Result<f64> {
     f()?;
-    let t0 = Instant::now();
+    let mut best = f64::INFINITY;
     for _ in 0..iters {
+        let t0 = Instant::now();
         f()?;
+        best = best.min(t0.elapsed().as_secs_f64());
     }
-    Ok(t0.elapsed().as_secs_f64() / iters as f64)
+    Ok(best)
 }
 
 /// sgemm yardstick: the in_proj-shaped product (B·L, d_model) × (d_model, 2·d_inner), GFLOP/s.
@@ -92,7 +144,7 @@ fn sgemm_gflops(cfg: &ModelConfig, rows: usize, iters: usize) -> anyhow::Result<
     let dev = Device::Cpu;
     let a = Tensor::randn(0f32, 1.0, (rows, cfg.d_model()), &dev)?;
     let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), cfg.d_model()), &dev)?;
-    let secs = time(iters.max(3), || {
+    let secs = time(iters.max(10), || {
         a.matmul(&b.t()?)?;
         Ok(())
     })?;

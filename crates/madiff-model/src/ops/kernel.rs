@@ -64,16 +64,6 @@ pub(crate) fn exp(x: f32) -> f32 {
     p * f32::from_bits(bits)
 }
 
-/// softplus(x) = log(1 + e^x), with PyTorch's threshold of 20 (identity above).
-#[inline(always)]
-pub(crate) fn softplus(x: f32) -> f32 {
-    if x > 20.0 {
-        x
-    } else {
-        x.exp().ln_1p()
-    }
-}
-
 /// The logistic function.
 #[inline(always)]
 pub(crate) fn sigmoid(x: f32) -> f32 {
@@ -122,28 +112,73 @@ mod tests {
     }
 
     #[test]
-    fn softplus_matches_definition() {
-        for &x in &[-30.0f32, -2.0, 0.0, 1.5, 19.0, 25.0] {
-            let r = (1.0 + (x as f64).exp()).ln();
-            assert!((softplus(x) as f64 - r).abs() < 1e-5 * (1.0 + r), "{x}");
+    fn vector_softplus_matches_definition() {
+        let xs: Vec<f32> = (0..400).map(|i| -30.0 + i as f32 * 0.15).collect();
+        let mut out = vec![0f32; xs.len()];
+        softplus_into(&xs, &vec![0.0; xs.len()], &mut out);
+        for (x, o) in xs.iter().zip(&out) {
+            let r = (1.0 + (*x as f64).exp()).ln();
+            assert!(
+                (*o as f64 - r).abs() <= 3e-7 * r.max(1e-30) + 1e-12,
+                "{x}: {o} vs {r}"
+            );
+        }
+    }
+
+    #[test]
+    fn dot_matches_sequential_sum() {
+        for n in [1usize, 5, 16, 17, 40] {
+            let a: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
+            let b: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
+            let r: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+            assert!((dot(&a, &b) as f64 - r).abs() < 1e-5, "{n}");
         }
     }
 }
 
-/// Dot product with eight independent lanes, so it vectorises without reassociation flags.
+/// Dot product with sixteen independent lanes (one AVX-512 register), so it vectorises
+/// without reassociation flags.
 #[inline(always)]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut lanes = [0f32; 8];
-    let full = a.len() / 8 * 8;
-    for (ca, cb) in a[..full].chunks_exact(8).zip(b[..full].chunks_exact(8)) {
-        for j in 0..8 {
+    let mut lanes = [0f32; 16];
+    let full = a.len() / 16 * 16;
+    for (ca, cb) in a[..full].chunks_exact(16).zip(b[..full].chunks_exact(16)) {
+        for j in 0..16 {
             lanes[j] += ca[j] * cb[j];
         }
     }
-    let mut s = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
-        + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
     for j in full..a.len() {
-        s += a[j] * b[j];
+        lanes[j - full] += a[j] * b[j];
     }
-    s
+    let mut w = 8;
+    while w > 0 {
+        for j in 0..w {
+            lanes[j] += lanes[j + w];
+        }
+        w /= 2;
+    }
+    lanes[0]
+}
+
+/// ln(1 + u) for u in [0, 1] via 2·atanh(u / (2 + u)), relative error below 1e-7; vectorisable.
+#[inline(always)]
+fn ln_1p_unit(u: f32) -> f32 {
+    let s = u / (2.0 + u);
+    let s2 = s * s;
+    let p = 1.0
+        + s2 * (1.0 / 3.0
+            + s2 * (0.2
+                + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0 + s2 * (1.0 / 11.0 + s2 * (1.0 / 13.0))))));
+    2.0 * s * p
+}
+
+/// softplus over a slice: out[i] = log(1 + e^{x[i] + bias[i]}), computed as
+/// max(x, 0) + ln(1 + e^{−|x|}) with the vectorisable [`exp`]; matches PyTorch's softplus to
+/// f32 rounding (its threshold-20 identity differs by < 2.1e-9).
+#[inline(always)]
+pub(crate) fn softplus_into(x: &[f32], bias: &[f32], out: &mut [f32]) {
+    for ((o, &v), &b) in out.iter_mut().zip(x).zip(bias) {
+        let v = v + b;
+        *o = v.max(0.0) + ln_1p_unit(exp(-v.abs()));
+    }
 }

@@ -5,7 +5,7 @@
 //! y_l = C_l·h_l + D·x_l, with A = −exp(A_log). The state lives in a per-task buffer; the
 //! backward pass recomputes it chunk by chunk, so no B×L×D×N tensor is ever allocated.
 
-use super::kernel::{dot, exp, reduce_partials, sigmoid, slice, softplus, with_data, SharedMut};
+use super::kernel::{exp, reduce_partials, sigmoid, slice, softplus_into, with_data, SharedMut};
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -74,65 +74,177 @@ struct Scan {
     reverse: bool,
 }
 
-/// A = −exp(A_log), row-major (D, N).
-fn decay(params: &[f32], dm: Dims) -> Vec<f32> {
-    let mut a = vec![0f32; dm.d * dm.n];
+/// A = −exp(A_log), transposed to (N, D) so the kernels vectorise across channels.
+fn decay_t(params: &[f32], dm: Dims) -> Vec<f32> {
+    let mut a = vec![0f32; dm.n * dm.d];
     for d in 0..dm.d {
         for n in 0..dm.n {
-            a[d * dm.n + n] = -params[d * (dm.n + 2) + n].exp();
+            a[n * dm.d + d] = -params[d * (dm.n + 2) + n].exp();
         }
     }
     a
+}
+
+/// dt_bias as a contiguous (D) vector.
+fn dt_bias(params: &[f32], dm: Dims) -> Vec<f32> {
+    (0..dm.d)
+        .map(|d| params[d * (dm.n + 2) + dm.n + 1])
+        .collect()
 }
 
 struct Inputs<'a> {
     x: &'a [f32],
     dbc: &'a [f32],
     params: &'a [f32],
-    a: &'a [f32],
+    /// A = −exp(A_log), (N, D).
+    a_t: &'a [f32],
+    /// dt_bias, (D).
+    bias: &'a [f32],
 }
 
-/// Forward of one (batch item, channel chunk) task; optionally records every state.
+/// The (batch item, channel chunk) a task owns, with row accessors.
+#[derive(Clone, Copy)]
+struct Task {
+    b: usize,
+    d0: usize,
+    d1: usize,
+}
+
+impl Task {
+    fn new(dm: Dims, t: usize) -> Self {
+        let (b, c) = (t / dm.chunks(), t % dm.chunks());
+        let d0 = c * CHUNK;
+        Self {
+            b,
+            d0,
+            d1: (d0 + CHUNK).min(dm.d),
+        }
+    }
+    fn width(&self) -> usize {
+        self.d1 - self.d0
+    }
+}
+
+/// Forward of one task. The state is laid out (N, chunk) so that every update runs across
+/// channels: h[n][d] ← exp(Δ_d·A[n][d])·h[n][d] + Δ_d·x_d·B[n], y_d += C[n]·h[n][d].
+/// With `hist`, the state after every step is recorded (backward's recomputation).
 #[inline(always)]
 fn forward_task(
     inp: &Inputs,
     dm: Dims,
     rev: bool,
-    b: usize,
-    c: usize,
+    task: Task,
     y: SharedMut,
     mut hist: Option<&mut [f32]>,
 ) {
-    let (n, w) = (dm.n, dm.w());
-    let d0 = c * CHUNK;
-    let d1 = (d0 + CHUNK).min(dm.d);
-    let mut h = vec![0f32; (d1 - d0) * n];
+    let (n, w, cw) = (dm.n, dm.w(), task.width());
+    let (d0, d1) = (task.d0, task.d1);
+    let mut h = vec![0f32; n * cw];
+    let mut delta = vec![0f32; cw];
+    let mut dx = vec![0f32; cw];
+    let mut acc = vec![0f32; cw];
     for step in 0..dm.l {
         let l = dm.pos(step, rev);
-        let row = b * dm.l + l;
-        let xr = &inp.x[row * dm.d..(row + 1) * dm.d];
+        let row = task.b * dm.l + l;
+        let xr = &inp.x[row * dm.d + d0..row * dm.d + d1];
         let dr = &inp.dbc[row * w..(row + 1) * w];
         let (bl, cl) = (&dr[dm.d..dm.d + n], &dr[dm.d + n..w]);
-        for d in d0..d1 {
-            let pr = &inp.params[d * (n + 2)..(d + 1) * (n + 2)];
-            let delta = softplus(dr[d] + pr[n + 1]);
-            let x = xr[d];
-            let dx = delta * x;
-            let hs = &mut h[(d - d0) * n..(d - d0 + 1) * n];
-            let a = &inp.a[d * n..(d + 1) * n];
-            for ((h, &ak), &bk) in hs.iter_mut().zip(a).zip(bl) {
-                *h = exp(delta * ak) * *h + dx * bk;
-            }
-            // Eqn (mdss2): y = C h + D x.
-            let v = dot(hs, cl) + pr[n] * x;
-            if !y.0.is_null() {
-                unsafe { y.write(row * dm.d + d, v) };
+        softplus_into(&dr[d0..d1], &inp.bias[d0..d1], &mut delta);
+        for i in 0..cw {
+            dx[i] = delta[i] * xr[i];
+            // Eqn (mdss2): the skip term D·x.
+            acc[i] = inp.params[(d0 + i) * (n + 2) + n] * xr[i];
+        }
+        for k in 0..n {
+            let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
+            state_row(
+                &mut h[k * cw..(k + 1) * cw],
+                &mut acc,
+                &delta,
+                &dx,
+                ak,
+                bl[k],
+                cl[k],
+            );
+        }
+        if !y.0.is_null() {
+            for (i, v) in acc.iter().enumerate() {
+                unsafe { y.write(row * dm.d + d0 + i, *v) };
             }
         }
         if let Some(hist) = hist.as_deref_mut() {
             hist[step * h.len()..(step + 1) * h.len()].copy_from_slice(&h);
         }
     }
+}
+
+/// One state row across channels. Eqn (mamba_ori1 / mdss1): h = Ā h + B̄ x with
+/// Ā = exp(ΔA), B̄x = ΔBx; then y += C h. Separate `&mut` arguments let LLVM vectorise it.
+#[inline(always)]
+fn state_row(
+    h: &mut [f32],
+    acc: &mut [f32],
+    delta: &[f32],
+    dx: &[f32],
+    a: &[f32],
+    bk: f32,
+    ck: f32,
+) {
+    for ((((h, acc), &dl), &dx), &a) in h.iter_mut().zip(acc.iter_mut()).zip(delta).zip(dx).zip(a) {
+        *h = exp(dl * a) * *h + dx * bk;
+        *acc += ck * *h;
+    }
+}
+
+/// One adjoint row across channels (see [`backward_task`]). The per-channel terms of ∂L/∂C[k]
+/// and ∂L/∂B[k] go to `tc` and `tb`, summed by the caller.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn adjoint_row(
+    gh: &mut [f32],
+    ga_log: &mut [f32],
+    gdelta: &mut [f32],
+    gxs: &mut [f32],
+    (tc, tb): (&mut [f32], &mut [f32]),
+    (gy, hc, hp): (&[f32], &[f32], &[f32]),
+    (delta, x, a): (&[f32], &[f32], &[f32]),
+    (bk, ck): (f32, f32),
+) {
+    let out = gh
+        .iter_mut()
+        .zip(ga_log.iter_mut())
+        .zip(gdelta.iter_mut())
+        .zip(gxs.iter_mut())
+        .zip(tc.iter_mut())
+        .zip(tb.iter_mut());
+    let inp = gy.iter().zip(hc).zip(hp).zip(delta).zip(x).zip(a);
+    for ((((((gh, gal), gdl), gx), tc), tb), (((((&gy, &hc), &hp), &dl), &x), &a)) in out.zip(inp) {
+        *gh += gy * ck;
+        *tc = gy * hc;
+        let ab = exp(dl * a);
+        let ga = *gh * hp * ab; // ∂L/∂(ΔA)
+        *gdl += ga * a + *gh * bk * x;
+        *gal += ga * dl * a; // ∂A/∂A_log = A
+        *tb = *gh * dl * x;
+        *gx += *gh * bk;
+        *gh *= ab;
+    }
+}
+
+/// Sum with sixteen independent lanes (vectorises without reassociation flags).
+#[inline(always)]
+fn sum16(v: &[f32]) -> f32 {
+    let mut lanes = [0f32; 16];
+    let mut chunks = v.chunks_exact(16);
+    for c in &mut chunks {
+        for j in 0..16 {
+            lanes[j] += c[j];
+        }
+    }
+    for (l, x) in lanes.iter_mut().zip(chunks.remainder()) {
+        *l += x;
+    }
+    lanes.iter().sum()
 }
 
 struct Grads {
@@ -144,82 +256,89 @@ struct Grads {
     gp_part: SharedMut,
 }
 
-/// Backward of one task: recompute the states, then run the adjoint recurrence in reverse.
+/// Backward of one task: recompute the states, then run the adjoint recurrence in reverse,
+/// vectorised across channels like the forward pass.
 #[inline(always)]
-fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, b: usize, c: usize, g: &Grads) {
-    let (n, w) = (dm.n, dm.w());
-    let d0 = c * CHUNK;
-    let d1 = (d0 + CHUNK).min(dm.d);
-    let cw = (d1 - d0) * n;
-    let mut hist = vec![0f32; dm.l * cw];
+fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads) {
+    let (n, w, cw) = (dm.n, dm.w(), task.width());
+    let (d0, d1) = (task.d0, task.d1);
+    let sw = n * cw;
+    let mut hist = vec![0f32; dm.l * sw];
     forward_task(
         inp,
         dm,
         rev,
-        b,
-        c,
+        task,
         SharedMut(std::ptr::null_mut()),
         Some(&mut hist),
     );
-    let zeros = vec![0f32; cw];
-    let mut gh = vec![0f32; cw];
+    let zeros = vec![0f32; sw];
+    let mut gh = vec![0f32; sw];
     let mut gbc = vec![0f32; dm.l * 2 * n];
-    let mut gp = vec![0f32; (d1 - d0) * (n + 2)];
+    let mut ga_log = vec![0f32; sw]; // (N, chunk)
+    let (mut gd, mut gbias) = (vec![0f32; cw], vec![0f32; cw]);
+    let mut delta = vec![0f32; cw];
+    let (mut gdelta, mut gxs) = (vec![0f32; cw], vec![0f32; cw]);
+    let (mut tc, mut tb) = (vec![0f32; cw], vec![0f32; cw]);
     for step in (0..dm.l).rev() {
         let l = dm.pos(step, rev);
-        let row = b * dm.l + l;
-        let xr = &inp.x[row * dm.d..(row + 1) * dm.d];
+        let row = task.b * dm.l + l;
+        let xr = &inp.x[row * dm.d + d0..row * dm.d + d1];
         let dr = &inp.dbc[row * w..(row + 1) * w];
-        let gyr = &gy[row * dm.d..(row + 1) * dm.d];
+        let gyr = &gy[row * dm.d + d0..row * dm.d + d1];
         let (bl, cl) = (&dr[dm.d..dm.d + n], &dr[dm.d + n..w]);
-        let hcur = &hist[step * cw..(step + 1) * cw];
+        let hcur = &hist[step * sw..(step + 1) * sw];
         let hprev = if step > 0 {
-            &hist[(step - 1) * cw..step * cw]
+            &hist[(step - 1) * sw..step * sw]
         } else {
             &zeros[..]
         };
+        softplus_into(&dr[d0..d1], &inp.bias[d0..d1], &mut delta);
+        gdelta.fill(0.0);
+        gxs.fill(0.0);
         let (gbl, gcl) = gbc[l * 2 * n..(l + 1) * 2 * n].split_at_mut(n);
-        for d in d0..d1 {
-            let i = d - d0;
-            let pr = &inp.params[d * (n + 2)..(d + 1) * (n + 2)];
-            let dt = dr[d] + pr[n + 1];
-            let delta = softplus(dt);
-            let x = xr[d];
-            let gyv = gyr[d];
-            let a = &inp.a[d * n..(d + 1) * n];
-            let ghs = &mut gh[i * n..(i + 1) * n];
-            let hc = &hcur[i * n..(i + 1) * n];
-            let hp = &hprev[i * n..(i + 1) * n];
-            let gpr = &mut gp[i * (n + 2)..(i + 1) * (n + 2)];
-            let mut gdelta = 0f32;
-            let mut gxs = 0f32;
-            for k in 0..n {
-                ghs[k] += gyv * cl[k];
-                gcl[k] += gyv * hc[k];
-                let ak = exp(delta * a[k]);
-                let ga = ghs[k] * hp[k] * ak;
-                gdelta += ga * a[k] + ghs[k] * bl[k] * x;
-                gpr[k] += ga * delta * a[k]; // dA_log = dA·A
-                gbl[k] += ghs[k] * delta * x;
-                gxs += ghs[k] * bl[k];
-                ghs[k] *= ak;
-            }
-            let gdt = gdelta * sigmoid(dt);
-            gpr[n] += gyv * x;
-            gpr[n + 1] += gdt;
+        for k in 0..n {
+            let r = k * cw..(k + 1) * cw;
+            let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
+            adjoint_row(
+                &mut gh[r.clone()],
+                &mut ga_log[r.clone()],
+                &mut gdelta,
+                &mut gxs,
+                (&mut tc, &mut tb),
+                (gyr, &hcur[r.clone()], &hprev[r]),
+                (&delta, xr, ak),
+                (bl[k], cl[k]),
+            );
+            gcl[k] += sum16(&tc);
+            gbl[k] += sum16(&tb);
+        }
+        for i in 0..cw {
+            let d = d0 + i;
+            let gdt = gdelta[i] * sigmoid(dr[d] + inp.bias[d]);
+            gd[i] += gyr[i] * xr[i];
+            gbias[i] += gdt;
             unsafe {
-                g.gx.write(row * dm.d + d, gyv * pr[n] + gxs * delta);
+                g.gx.write(
+                    row * dm.d + d,
+                    gyr[i] * inp.params[d * (n + 2) + n] + gxs[i] * delta[i],
+                );
                 g.gdbc.write(row * w + d, gdt);
             }
         }
     }
-    let task = b * dm.chunks() + c;
+    let t = task.b * dm.chunks() + d0 / CHUNK;
     unsafe {
         for (j, v) in gbc.iter().enumerate() {
-            g.gbc_part.write(task * gbc.len() + j, *v);
+            g.gbc_part.write(t * gbc.len() + j, *v);
         }
-        for (j, v) in gp.iter().enumerate() {
-            g.gp_part.write(b * dm.d * (n + 2) + d0 * (n + 2) + j, *v);
+        for i in 0..cw {
+            let base = task.b * dm.d * (n + 2) + (d0 + i) * (n + 2);
+            for k in 0..n {
+                g.gp_part.write(base + k, ga_log[k * cw + i]);
+            }
+            g.gp_part.write(base + n, gd[i]);
+            g.gp_part.write(base + n + 1, gbias[i]);
         }
     }
 }
@@ -246,11 +365,11 @@ macro_rules! multiversion {
 }
 
 #[inline(always)]
-fn fwd_generic(inp: &Inputs, dm: Dims, rev: bool, b: usize, c: usize, y: SharedMut) {
-    forward_task(inp, dm, rev, b, c, y, None)
+fn fwd_generic(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut) {
+    forward_task(inp, dm, rev, task, y, None)
 }
-multiversion!(fwd_dispatch, fwd_generic, (inp: &Inputs, dm: Dims, rev: bool, b: usize, c: usize, y: SharedMut));
-multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, b: usize, c: usize, g: &Grads));
+multiversion!(fwd_dispatch, fwd_generic, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut));
+multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads));
 
 impl CustomOp3 for Scan {
     fn name(&self) -> &'static str {
@@ -268,18 +387,19 @@ impl CustomOp3 for Scan {
     ) -> Result<(CpuStorage, Shape)> {
         let dm = self.dims;
         let params = slice(s3, l3, "scan params")?;
-        let a = decay(params, dm);
+        let (a, bias) = (decay_t(params, dm), dt_bias(params, dm));
         let inp = Inputs {
             x: slice(s1, l1, "scan x")?,
             dbc: slice(s2, l2, "scan dtbc")?,
             params,
-            a: &a,
+            a_t: &a,
+            bias: &bias,
         };
         let mut y = vec![0f32; dm.b * dm.l * dm.d];
         let yp = SharedMut(y.as_mut_ptr());
-        (0..dm.b * dm.chunks()).into_par_iter().for_each(|t| {
-            fwd_dispatch(&inp, dm, self.reverse, t / dm.chunks(), t % dm.chunks(), yp)
-        });
+        (0..dm.b * dm.chunks())
+            .into_par_iter()
+            .for_each(|t| fwd_dispatch(&inp, dm, self.reverse, Task::new(dm, t), yp));
         Ok((CpuStorage::F32(y), Shape::from((dm.b, dm.l, dm.d))))
     }
 
@@ -308,23 +428,16 @@ impl CustomOp3 for Scan {
             with_data(dtbc, "scan dtbc", |dbc| {
                 with_data(params, "scan params", |pr| {
                     with_data(grad, "scan grad", |gy| {
-                        let a = decay(pr, dm);
+                        let (a, bias) = (decay_t(pr, dm), dt_bias(pr, dm));
                         let inp = Inputs {
                             x,
                             dbc,
                             params: pr,
-                            a: &a,
+                            a_t: &a,
+                            bias: &bias,
                         };
                         (0..tasks).into_par_iter().for_each(|t| {
-                            bwd_dispatch(
-                                &inp,
-                                gy,
-                                dm,
-                                self.reverse,
-                                t / dm.chunks(),
-                                t % dm.chunks(),
-                                &g,
-                            )
+                            bwd_dispatch(&inp, gy, dm, self.reverse, Task::new(dm, t), &g)
                         });
                         Ok(())
                     })
