@@ -101,7 +101,8 @@ fn scan(batch: usize, len: usize, iters: usize) -> anyhow::Result<serde_json::Va
     }))
 }
 
-/// Matrix-product FLOPs of one denoiser call on one clip of `len` frames.
+/// FLOPs of one denoiser call on one clip of `len` frames, as executed: with concatenated
+/// motion only the latent half of out_proj is computed (the motion half is discarded).
 pub fn denoiser_flops(cfg: &ModelConfig, len: usize) -> f64 {
     let (dm, di, r, n, k) = (
         cfg.d_model(),

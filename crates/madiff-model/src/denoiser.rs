@@ -118,9 +118,12 @@ impl HoiMamba {
             MotionFusion::Concat => {
                 let mu = self.layer_norm(&pos.broadcast_add(m)?)?;
                 for blk in &self.blocks {
-                    // Motion re-injected before every block (Eq. mdss3); its output half is dropped.
-                    let u = Tensor::cat(&[&hs.narrow(2, 0, h)?, &mu], 2)?;
-                    hs = blk.forward(&u)?;
+                    // Motion re-injected before every block (Eq. mdss3): u = [h, μ]. The block's
+                    // output is u + Mixer(RMSNorm(u)), of which only the first H channels survive
+                    // (the motion half is replaced by μ again), so only those are computed:
+                    // h ← h + Mixer(RMSNorm(u))[..H], identical to the official result.
+                    let u = Tensor::cat(&[&hs, &mu], 2)?;
+                    hs = (&hs + blk.mix_head(&u, Some(h))?)?;
                 }
             }
             MotionFusion::Sum => {
@@ -135,6 +138,6 @@ impl HoiMamba {
                 }
             }
         }
-        Ok(self.layer_norm(&hs.narrow(2, 0, h)?)?)
+        Ok(self.layer_norm(&hs)?)
     }
 }

@@ -34,9 +34,16 @@ impl Linear {
         &self.weight
     }
 
-    /// Applies the layer to (…, in), giving (…, out). Leading dimensions are flattened into one
-    /// matrix product.
+    /// Applies the layer to (…, in), giving (…, out), as one fused graph node on the CPU.
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 {
+            return crate::ops::linear(x, &self.weight, self.bias.as_ref());
+        }
+        self.forward_plain(x)
+    }
+
+    /// The same layer from candle's elementary ops (reshape, matmul, broadcast-add): the oracle.
+    pub fn forward_plain(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let dims = x.dims();
         let d_in = *dims
             .last()

@@ -122,6 +122,12 @@ impl MambaMixer {
 
     /// (B, L, d_model) → (B, L, d_model).
     pub fn forward(&self, u: &Tensor) -> candle_core::Result<Tensor> {
+        self.forward_head(u, None)
+    }
+
+    /// Like [`MambaMixer::forward`], but computes only the first `rows` output channels (the
+    /// rest of out_proj is skipped): MADiff discards the motion half of every block's output.
+    pub fn forward_head(&self, u: &Tensor, rows: Option<usize>) -> candle_core::Result<Tensor> {
         let xz = self.in_proj.forward(u)?;
         let mut y = self.branches[0].forward(&xz, self.kernels)?;
         for b in &self.branches[1..] {
@@ -131,7 +137,10 @@ impl MambaMixer {
             Kernels::Fused => ops::silu_gate(&y, &xz)?,
             Kernels::Reference => reference::silu_gate(&y, &xz)?,
         };
-        self.out_proj.forward(&gated)
+        match rows {
+            Some(r) => Linear::from_parts(self.out_proj.weight().narrow(0, 0, r)?, None).forward(&gated),
+            None => self.out_proj.forward(&gated),
+        }
     }
 }
 
@@ -160,11 +169,16 @@ impl MambaBlock {
 
     /// Mixer(RMSNorm(u)) without the residual.
     pub fn mix(&self, u: &Tensor) -> candle_core::Result<Tensor> {
+        self.mix_head(u, None)
+    }
+
+    /// The first `rows` channels of Mixer(RMSNorm(u)) (all with `None`).
+    pub fn mix_head(&self, u: &Tensor, rows: Option<usize>) -> candle_core::Result<Tensor> {
         let n = match self.kernels {
             Kernels::Fused => ops::rms_norm(u, &self.norm, self.eps)?,
             Kernels::Reference => reference::rms_norm(u, &self.norm, self.eps)?,
         };
-        self.mixer.forward(&n)
+        self.mixer.forward_head(&n, rows)
     }
 
     /// u + Mixer(RMSNorm(u)).

@@ -64,10 +64,10 @@ pub(crate) fn exp(x: f32) -> f32 {
     p * f32::from_bits(bits)
 }
 
-/// The logistic function.
+/// The logistic function, with the vectorisable [`exp`].
 #[inline(always)]
 pub(crate) fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    1.0 / (1.0 + exp(-x))
 }
 
 /// SiLU(x) = x·σ(x).
@@ -125,39 +125,6 @@ mod tests {
         }
     }
 
-    #[test]
-    fn dot_matches_sequential_sum() {
-        for n in [1usize, 5, 16, 17, 40] {
-            let a: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
-            let b: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
-            let r: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
-            assert!((dot(&a, &b) as f64 - r).abs() < 1e-5, "{n}");
-        }
-    }
-}
-
-/// Dot product with sixteen independent lanes (one AVX-512 register), so it vectorises
-/// without reassociation flags.
-#[inline(always)]
-pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut lanes = [0f32; 16];
-    let full = a.len() / 16 * 16;
-    for (ca, cb) in a[..full].chunks_exact(16).zip(b[..full].chunks_exact(16)) {
-        for j in 0..16 {
-            lanes[j] += ca[j] * cb[j];
-        }
-    }
-    for j in full..a.len() {
-        lanes[j - full] += a[j] * b[j];
-    }
-    let mut w = 8;
-    while w > 0 {
-        for j in 0..w {
-            lanes[j] += lanes[j + w];
-        }
-        w /= 2;
-    }
-    lanes[0]
 }
 
 /// ln(1 + u) for u in [0, 1] via 2·atanh(u / (2 + u)), relative error below 1e-7; vectorisable.

@@ -2,17 +2,19 @@
 //!
 //! candle's fast norms have no backward and a Mamba step built from small tensor ops is slow, so
 //! the hot path of the denoiser is written here: the selective scan (no B×L×D×N tensor is ever
-//! materialised), the causal depthwise convolution with SiLU, the SiLU gate, RMSNorm and
-//! LayerNorm. [`reference`] keeps plain tensor-op versions as the test oracle.
+//! materialised), the causal depthwise convolution with SiLU, the SiLU gate, RMSNorm,
+//! LayerNorm, and the linear layer as a single graph node. [`reference`] keeps plain tensor-op versions as the test oracle.
 
 mod conv;
 mod gate;
 mod kernel;
+mod linear;
 mod norm;
 pub mod reference;
 mod scan;
 
 pub use conv::causal_conv1d_silu;
 pub use gate::silu_gate;
+pub use linear::linear;
 pub use norm::{layer_norm, rms_norm};
 pub use scan::selective_scan;

@@ -1,0 +1,119 @@
+//! y = x·Wᵀ (+ b) over the last dimension as one graph node.
+//!
+//! Through candle's ops a linear layer on (B, L, in) is reshape → matmul → broadcast-add →
+//! reshape: four nodes, and candle's backward allocates zeros and adds for every node's input.
+//! Here the forward is one gemm call on the original layout, and the backward three matrix
+//! products, so a (B·L × 4096) activation gradient is touched once instead of four times.
+
+use super::kernel::slice;
+use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, D};
+
+/// x (…, in) · weight (out, in)ᵀ + bias (out), with the weight as PyTorch stores it.
+pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    let (out, d_in) = weight.dims2()?;
+    if x.dim(D::Minus1)? != d_in || bias.is_some_and(|b| b.dims() != [out]) {
+        bail!("linear: input {:?}, weight {:?}, bias {:?} do not fit", x.dims(), weight.dims(), bias.map(|b| b.dims().to_vec()));
+    }
+    let op = Gemm { rows: x.elem_count() / d_in.max(1), d_in, out };
+    let (x, w) = (x.contiguous()?, weight.contiguous()?);
+    match bias {
+        Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
+        None => x.apply_op2(&w, op),
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Gemm {
+    rows: usize,
+    d_in: usize,
+    out: usize,
+}
+
+impl Gemm {
+    fn forward(&self, x: &[f32], l: &Layout, w: &[f32], b: Option<&[f32]>) -> Result<(CpuStorage, Shape)> {
+        let (m, n, k) = (self.rows, self.out, self.d_in);
+        let mut y = vec![0f32; m * n];
+        if let Some(b) = b {
+            for r in y.chunks_exact_mut(n) {
+                r.copy_from_slice(b);
+            }
+        }
+        // SAFETY: the slices hold m·k, n·k and m·n contiguous f32 values, as the strides say.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                y.as_mut_ptr(),
+                1,
+                n as isize,
+                b.is_some(),
+                x.as_ptr(),
+                1,
+                k as isize,
+                w.as_ptr(),
+                k as isize,
+                1,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::Rayon(rayon::current_num_threads()),
+            );
+        }
+        let mut dims = l.shape().dims().to_vec();
+        *dims.last_mut().expect("rank ≥ 1") = n;
+        Ok((CpuStorage::F32(y), Shape::from(dims)))
+    }
+
+    fn backward(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+        let g = grad.reshape((self.rows, self.out))?;
+        let x2 = x.reshape((self.rows, self.d_in))?;
+        let gx = g.matmul(w)?.reshape(x.shape())?;
+        let gw = g.t()?.matmul(&x2)?;
+        let gb = g.sum(0)?;
+        Ok((gx, gw, gb))
+    }
+}
+
+impl CustomOp2 for Gemm {
+    fn name(&self) -> &'static str {
+        "madiff-linear"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        self.forward(slice(s1, l1, "linear x")?, l1, slice(s2, l2, "linear weight")?, None)
+    }
+    fn bwd(&self, x: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (gx, gw, _) = self.backward(x, w, grad)?;
+        Ok((Some(gx), Some(gw)))
+    }
+}
+
+impl CustomOp3 for Gemm {
+    fn name(&self) -> &'static str {
+        "madiff-linear-bias"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.forward(slice(s1, l1, "linear x")?, l1, slice(s2, l2, "linear weight")?, Some(slice(s3, l3, "linear bias")?))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (gx, gw, gb) = self.backward(x, w, grad)?;
+        Ok((Some(gx), Some(gw), Some(gb)))
+    }
+}
