@@ -16,9 +16,12 @@ use std::time::Instant;
 pub enum BenchCommand {
     /// One denoiser call (or with --train a forward + backward + AdamW step) on random inputs.
     Denoiser {
-        /// `official` or `paper`.
+        /// `official`, `paper` or `small`.
         #[arg(long, default_value = "official")]
         preset: String,
+        /// A JSON model configuration (any sizes), instead of the preset.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
         /// Clips per batch.
         #[arg(long, default_value_t = 64)]
         batch: usize,
@@ -51,13 +54,31 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         BenchCommand::Denoiser {
             preset,
+            config,
             batch,
             len,
             train,
             iters,
         } => {
-            let cfg = ModelConfig::preset(&preset)
-                .with_context(|| format!("unknown preset `{preset}` (official, paper)"))?;
+            let cfg = match &config {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    let cfg: ModelConfig = serde_json::from_str(&text)
+                        .with_context(|| format!("{}: invalid model config", path.display()))?;
+                    cfg.validate()
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                    cfg
+                }
+                None => ModelConfig::preset(&preset).with_context(|| {
+                    format!("unknown preset `{preset}` (official, paper, small)")
+                })?,
+            };
+            anyhow::ensure!(
+                batch > 0 && len > 0 && len <= cfg.max_positions,
+                "--batch must be positive and --len in 1..={}",
+                cfg.max_positions
+            );
             let out = denoiser(&cfg, &preset, batch, len, train, iters.max(1))?;
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)

@@ -36,7 +36,7 @@ enum Command {
         #[arg(long, default_value = "madiff-demo")]
         out: PathBuf,
         /// Training steps (batches of 32).
-        #[arg(long, default_value_t = 400)]
+        #[arg(long, default_value_t = 1500)]
         steps: usize,
         /// Seed of data, initialisation and sampling.
         #[arg(long, default_value_t = 1)]

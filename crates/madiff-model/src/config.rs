@@ -116,11 +116,12 @@ impl ModelConfig {
         }
     }
 
-    /// A named preset: `official` or `paper`.
+    /// A named network preset: `official`, `paper`, or `small` (tests and the demo).
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "official" => Some(Self::official()),
             "paper" => Some(Self::paper()),
+            "small" => Some(Self::small()),
             _ => None,
         }
     }

@@ -27,8 +27,10 @@ pub mod mamba;
 pub mod ops;
 pub mod optim;
 pub mod params;
+pub mod presets;
 
 pub use config::{ModelConfig, MotionFusion, ScanDirection};
 pub use error::{Error, Result};
 pub use madiff::{Batch, Encoded, Madiff, Masks};
 pub use params::{Kernels, ParamStore};
+pub use presets::Preset;

@@ -138,7 +138,9 @@ impl MambaMixer {
             Kernels::Reference => reference::silu_gate(&y, &xz)?,
         };
         match rows {
-            Some(r) => Linear::from_parts(self.out_proj.weight().narrow(0, 0, r)?, None).forward(&gated),
+            Some(r) => {
+                Linear::from_parts(self.out_proj.weight().narrow(0, 0, r)?, None).forward(&gated)
+            }
             None => self.out_proj.forward(&gated),
         }
     }

@@ -350,3 +350,43 @@ fn bad_inputs_name_the_field() {
         .to_string()
         .contains("n_valid"));
 }
+
+#[test]
+fn many_samples_per_clip_differ_and_keep_the_past() {
+    let cfg = ModelConfig::small();
+    let store = ParamStore::new(&Device::Cpu, 6, false);
+    let model = Madiff::new(&cfg, &store).unwrap();
+    let b = batch(&cfg, &[12, 8], 12, 5);
+    let masks = Masks::new(&b.n_valid, 12, &Device::Cpu).unwrap();
+    let enc = model.encode(&b, &masks).unwrap();
+    let sched = NoiseSchedule::sqrt(1000);
+    let w = madiff_model::diffusion::sample_many(
+        &model,
+        &enc,
+        &masks,
+        &sched,
+        &SampleOptions::official(),
+        &mut SeededNoise::new(4),
+        5,
+    )
+    .unwrap();
+    assert_eq!(w.dims(), &[5, 2, 12, 2]);
+    let first = w
+        .get(0)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let second = w
+        .get(1)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    // Past waypoints decode the same anchored latent in every sample; the future differs.
+    let past = 7 * 2; // n_obs of the first clip (floor(0.6·12) = 7)
+    assert_eq!(&first[..past], &second[..past]);
+    assert_ne!(&first[past..24], &second[past..24]);
+}

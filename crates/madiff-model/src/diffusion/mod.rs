@@ -8,7 +8,8 @@ pub mod timestep_sampler;
 pub mod training;
 
 pub use sampling::{
-    sample, CdcGrid, GivenNoise, NoiseSource, SampleOptions, SamplerKind, SeededNoise, Trajectory,
+    sample, sample_many, CdcGrid, GivenNoise, NoiseSource, SampleOptions, SamplerKind, SeededNoise,
+    Trajectory,
 };
 pub use schedule::NoiseSchedule;
 pub use timestep_sampler::{LossAwareSampler, TimestepDraw};

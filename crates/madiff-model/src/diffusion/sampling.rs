@@ -207,3 +207,40 @@ pub fn sample(
         waypoints,
     })
 }
+
+/// Draws `k` samples per clip in one batched run: the batch is tiled k times (sample-major),
+/// each copy with its own noise. Returns waypoints of shape (k, B, L, 2).
+pub fn sample_many(
+    model: &Madiff,
+    enc: &Encoded,
+    masks: &Masks,
+    schedule: &NoiseSchedule,
+    opts: &SampleOptions,
+    noise: &mut dyn NoiseSource,
+    k: usize,
+) -> Result<Tensor> {
+    let (b, l, _) = enc.latent.dims3()?;
+    let tile = |t: &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&vec![t; k.max(1)], 0) };
+    let enc_k = Encoded {
+        motion: tile(&enc.motion)?,
+        glip: tile(&enc.glip)?,
+        loc: tile(&enc.loc)?,
+        latent: tile(&enc.latent)?,
+    };
+    let n_obs: Vec<usize> = (0..k.max(1))
+        .flat_map(|_| masks.n_obs.iter().copied())
+        .collect();
+    let n_valid: Vec<usize> = {
+        let v: Vec<usize> = masks
+            .valid
+            .sum(1)?
+            .to_vec1::<f32>()?
+            .iter()
+            .map(|&x| x as usize)
+            .collect();
+        (0..k.max(1)).flat_map(|_| v.iter().copied()).collect()
+    };
+    let masks_k = Masks::with_observed(&n_valid, &n_obs, l, enc.latent.device())?;
+    let run = sample(model, &enc_k, &masks_k, schedule, opts, noise)?;
+    Ok(run.waypoints.reshape((k.max(1), b, l, 2))?)
+}

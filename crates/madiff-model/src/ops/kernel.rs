@@ -124,7 +124,6 @@ mod tests {
             );
         }
     }
-
 }
 
 /// ln(1 + u) for u in [0, 1] via 2·atanh(u / (2 + u)), relative error below 1e-7; vectorisable.

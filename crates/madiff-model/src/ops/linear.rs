@@ -12,9 +12,18 @@ use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape,
 pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     let (out, d_in) = weight.dims2()?;
     if x.dim(D::Minus1)? != d_in || bias.is_some_and(|b| b.dims() != [out]) {
-        bail!("linear: input {:?}, weight {:?}, bias {:?} do not fit", x.dims(), weight.dims(), bias.map(|b| b.dims().to_vec()));
+        bail!(
+            "linear: input {:?}, weight {:?}, bias {:?} do not fit",
+            x.dims(),
+            weight.dims(),
+            bias.map(|b| b.dims().to_vec())
+        );
     }
-    let op = Gemm { rows: x.elem_count() / d_in.max(1), d_in, out };
+    let op = Gemm {
+        rows: x.elem_count() / d_in.max(1),
+        d_in,
+        out,
+    };
     let (x, w) = (x.contiguous()?, weight.contiguous()?);
     match bias {
         Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
@@ -30,7 +39,13 @@ struct Gemm {
 }
 
 impl Gemm {
-    fn forward(&self, x: &[f32], l: &Layout, w: &[f32], b: Option<&[f32]>) -> Result<(CpuStorage, Shape)> {
+    fn forward(
+        &self,
+        x: &[f32],
+        l: &Layout,
+        w: &[f32],
+        b: Option<&[f32]>,
+    ) -> Result<(CpuStorage, Shape)> {
         let (m, n, k) = (self.rows, self.out, self.d_in);
         let mut y = vec![0f32; m * n];
         if let Some(b) = b {
@@ -81,10 +96,27 @@ impl CustomOp2 for Gemm {
     fn name(&self) -> &'static str {
         "madiff-linear"
     }
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        self.forward(slice(s1, l1, "linear x")?, l1, slice(s2, l2, "linear weight")?, None)
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.forward(
+            slice(s1, l1, "linear x")?,
+            l1,
+            slice(s2, l2, "linear weight")?,
+            None,
+        )
     }
-    fn bwd(&self, x: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (gx, gw, _) = self.backward(x, w, grad)?;
         Ok((Some(gx), Some(gw)))
     }
@@ -103,7 +135,12 @@ impl CustomOp3 for Gemm {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        self.forward(slice(s1, l1, "linear x")?, l1, slice(s2, l2, "linear weight")?, Some(slice(s3, l3, "linear bias")?))
+        self.forward(
+            slice(s1, l1, "linear x")?,
+            l1,
+            slice(s2, l2, "linear weight")?,
+            Some(slice(s3, l3, "linear bias")?),
+        )
     }
     fn bwd(
         &self,
