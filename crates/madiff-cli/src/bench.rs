@@ -52,27 +52,18 @@ pub enum BenchCommand {
 /// Runs a benchmark and prints its JSON.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        BenchCommand::Denoiser {
-            preset,
-            config,
-            batch,
-            len,
-            train,
-            iters,
-        } => {
+        BenchCommand::Denoiser { preset, config, batch, len, train, iters } => {
             let cfg = match &config {
                 Some(path) => {
                     let text = std::fs::read_to_string(path)
                         .with_context(|| format!("reading {}", path.display()))?;
                     let cfg: ModelConfig = serde_json::from_str(&text)
                         .with_context(|| format!("{}: invalid model config", path.display()))?;
-                    cfg.validate()
-                        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                    cfg.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
                     cfg
                 }
-                None => ModelConfig::preset(&preset).with_context(|| {
-                    format!("unknown preset `{preset}` (official, paper, small)")
-                })?,
+                None => ModelConfig::preset(&preset)
+                    .with_context(|| format!("unknown preset `{preset}` (official, paper, small)"))?,
             };
             anyhow::ensure!(
                 batch > 0 && len > 0 && len <= cfg.max_positions,
@@ -84,10 +75,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Scan { batch, len, iters } => {
-            println!(
-                "{}",
-                serde_json::to_string_pretty(&scan(batch, len, iters.max(1))?)?
-            );
+            println!("{}", serde_json::to_string_pretty(&scan(batch, len, iters.max(1))?)?);
             Ok(ExitCode::SUCCESS)
         }
     }
@@ -125,18 +113,8 @@ fn scan(batch: usize, len: usize, iters: usize) -> anyhow::Result<serde_json::Va
 /// FLOPs of one denoiser call on one clip of `len` frames, as executed: with concatenated
 /// motion only the latent half of out_proj is computed (the motion half is discarded).
 pub fn denoiser_flops(cfg: &ModelConfig, len: usize) -> f64 {
-    let (dm, di, r, n, k) = (
-        cfg.d_model(),
-        cfg.d_inner(),
-        cfg.dt_rank(),
-        cfg.d_state,
-        cfg.d_conv,
-    );
-    let branches = if cfg.scan == madiff_model::ScanDirection::Bidirectional {
-        2
-    } else {
-        1
-    };
+    let (dm, di, r, n, k) = (cfg.d_model(), cfg.d_inner(), cfg.dt_rank(), cfg.d_state, cfg.d_conv);
+    let branches = if cfg.scan == madiff_model::ScanDirection::Bidirectional { 2 } else { 1 };
     let l = len as f64;
     let per_branch = 2.0 * l * (di * (r + 2 * n)) as f64
         + 2.0 * l * (r * di) as f64

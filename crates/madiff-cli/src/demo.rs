@@ -45,24 +45,15 @@ fn clip(cfg: &ModelConfig, rng: &mut StdRng) -> Clip {
     let n = rng.random_range(14..=LEN);
     let (cells_h, cells_w, c) = (cfg.glip_h, cfg.glip_w, cfg.glip_channels);
     // Canvas-frame start (lower border) and target; a lateral bow; reach ends at 60-100 % of the clip.
-    let start = [
-        rng.random_range(0.2..0.8f32),
-        rng.random_range(0.85..0.98f32),
-    ];
-    let target = [
-        rng.random_range(0.15..0.85f32),
-        rng.random_range(0.2..0.6f32),
-    ];
+    let start = [rng.random_range(0.2..0.8f32), rng.random_range(0.85..0.98f32)];
+    let target = [rng.random_range(0.15..0.85f32), rng.random_range(0.2..0.6f32)];
     let bow = rng.random_range(-0.15..0.15f32);
     let end = rng.random_range(0.6..1.0f32) * n as f32;
     // Camera pan in pixels per frame (some heads nearly still).
     let pan = if rng.random_bool(0.2) {
         [0.0, 0.0]
     } else {
-        [
-            rng.random_range(-3.0..3.0f32),
-            rng.random_range(-1.5..1.5f32),
-        ]
+        [rng.random_range(-3.0..3.0f32), rng.random_range(-1.5..1.5f32)]
     };
     let mut traj = vec![0f32; LEN * 2];
     let mut glip = vec![0f32; LEN * c * cells_h * cells_w];
@@ -72,10 +63,7 @@ fn clip(cfg: &ModelConfig, rng: &mut StdRng) -> Clip {
         let dir = [target[0] - start[0], target[1] - start[1]];
         let side = [-dir[1], dir[0]];
         let b = bow * (std::f32::consts::PI * s).sin();
-        let canvas = [
-            start[0] + s * dir[0] + b * side[0],
-            start[1] + s * dir[1] + b * side[1],
-        ];
+        let canvas = [start[0] + s * dir[0] + b * side[0], start[1] + s * dir[1] + b * side[1]];
         // Frame l sees the canvas shifted by the accumulated pan: x_l = x_canvas − pan·l.
         let off = [pan[0] * l as f32 / W, pan[1] * l as f32 / H];
         let own = [canvas[0] - off[0], canvas[1] - off[1]];
@@ -83,17 +71,7 @@ fn clip(cfg: &ModelConfig, rng: &mut StdRng) -> Clip {
         traj[l * 2 + 1] = own[1] - 0.5;
         // H_l maps frame-l pixels into the canvas: a translation by +pan·l.
         let m = &mut motion[l * 9..(l + 1) * 9];
-        m.copy_from_slice(&[
-            1.0,
-            0.0,
-            pan[0] * l as f32,
-            0.0,
-            1.0,
-            pan[1] * l as f32,
-            0.0,
-            0.0,
-            1.0,
-        ]);
+        m.copy_from_slice(&[1.0, 0.0, pan[0] * l as f32, 0.0, 1.0, pan[1] * l as f32, 0.0, 0.0, 1.0]);
         // Features: channel 0 shows the target, channel 1 the hand (in this frame's view).
         let tgt = [target[0] - off[0], target[1] - off[1]];
         for (ch, p) in [(0usize, tgt), (1usize, own)] {
@@ -112,29 +90,17 @@ fn clip(cfg: &ModelConfig, rng: &mut StdRng) -> Clip {
             }
         }
     }
-    Clip {
-        traj,
-        glip,
-        motion,
-        n,
-    }
+    Clip { traj, glip, motion, n }
 }
 
 fn to_batch(cfg: &ModelConfig, clips: &[Clip], dev: &Device) -> anyhow::Result<Batch> {
     let b = clips.len();
     let cat = |f: &dyn Fn(&Clip) -> &Vec<f32>| {
-        clips
-            .iter()
-            .flat_map(|c| f(c).iter().copied())
-            .collect::<Vec<f32>>()
+        clips.iter().flat_map(|c| f(c).iter().copied()).collect::<Vec<f32>>()
     };
     Ok(Batch {
         traj: Tensor::from_vec(cat(&|c| &c.traj), (b, LEN, 2), dev)?,
-        glip: Tensor::from_vec(
-            cat(&|c| &c.glip),
-            (b, LEN, cfg.glip_channels, cfg.glip_h, cfg.glip_w),
-            dev,
-        )?,
+        glip: Tensor::from_vec(cat(&|c| &c.glip), (b, LEN, cfg.glip_channels, cfg.glip_h, cfg.glip_w), dev)?,
         motion: Tensor::from_vec(cat(&|c| &c.motion), (b, LEN, 3, 3), dev)?,
         n_valid: clips.iter().map(|c| c.n).collect(),
     })
@@ -177,11 +143,7 @@ fn cvh(clips: &[Clip], masks: &Masks) -> Vec<f32> {
 /// Runs the demo and writes `out/report.json`.
 pub fn run(out: &Path, steps: usize, seed: u64) -> anyhow::Result<ExitCode> {
     let dev = Device::Cpu;
-    let cfg = ModelConfig {
-        hidden: 64,
-        n_layers: 2,
-        ..ModelConfig::small()
-    };
+    let cfg = ModelConfig { hidden: 64, n_layers: 2, ..ModelConfig::small() };
     let mut rng = StdRng::seed_from_u64(seed);
     let train: Vec<Clip> = (0..512).map(|_| clip(&cfg, &mut rng)).collect();
     let mut test_rng = StdRng::seed_from_u64(seed ^ 0x7e57);
@@ -189,13 +151,7 @@ pub fn run(out: &Path, steps: usize, seed: u64) -> anyhow::Result<ExitCode> {
 
     let store = ParamStore::new(&dev, seed, true);
     let model = Madiff::new(&cfg, &store)?;
-    let mut opt = AdamW::official(
-        store.vars(),
-        AdamWConfig {
-            lr: 1e-3,
-            ..Default::default()
-        },
-    );
+    let mut opt = AdamW::official(store.vars(), AdamWConfig { lr: 1e-3, ..Default::default() });
     let sched = NoiseSchedule::sqrt(1000);
     let mut sampler = LossAwareSampler::new(1000, seed);
     let mut noise = SeededNoise::new(seed + 1);
@@ -203,8 +159,7 @@ pub fn run(out: &Path, steps: usize, seed: u64) -> anyhow::Result<ExitCode> {
     let bs = 32;
     let bar = indicatif::ProgressBar::new(steps as u64);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg}")
-            .context("progress style")?,
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg}").context("progress style")?,
     );
     let t0 = Instant::now();
     let mut curve = Vec::with_capacity(steps);
@@ -224,17 +179,9 @@ pub fn run(out: &Path, steps: usize, seed: u64) -> anyhow::Result<ExitCode> {
         let draw = sampler.sample(bs);
         let l = training_losses(&model, &batch, &masks, &sched, &draw, &weights, &mut noise)?;
         let loss = l.loss.to_scalar::<f32>()?;
-        anyhow::ensure!(
-            loss.is_finite(),
-            "training diverged at step {step} (loss {loss})"
-        );
+        anyhow::ensure!(loss.is_finite(), "training diverged at step {step} (loss {loss})");
         opt.step(&l.loss.backward()?)?;
-        let totals: Vec<f64> = l
-            .total
-            .to_vec1::<f32>()?
-            .iter()
-            .map(|&v| v as f64)
-            .collect();
+        let totals: Vec<f64> = l.total.to_vec1::<f32>()?.iter().map(|&v| v as f64).collect();
         sampler.update(&draw.t, &totals);
         curve.push(loss);
         bar.set_message(format!("loss {loss:.4}"));
@@ -245,19 +192,10 @@ pub fn run(out: &Path, steps: usize, seed: u64) -> anyhow::Result<ExitCode> {
 
     let batch = to_batch(&cfg, &test, &dev)?;
     let masks = Masks::new(&batch.n_valid, LEN, &dev)?;
-    let held = Batch {
-        motion: hold_future_motion(&batch.motion, &masks)?,
-        ..batch
-    };
+    let held = Batch { motion: hold_future_motion(&batch.motion, &masks)?, ..batch };
     let enc = model.encode(&held, &masks)?;
-    let run = sample(
-        &model,
-        &enc,
-        &masks,
-        &sched,
-        &SampleOptions::official(),
-        &mut SeededNoise::new(seed + 2),
-    )?;
+    let run =
+        sample(&model, &enc, &masks, &sched, &SampleOptions::official(), &mut SeededNoise::new(seed + 2))?;
     let pred = run.waypoints.flatten_all()?.to_vec1::<f32>()?;
     let (ade, fde) = displacement(&pred, &test, &masks);
     let (cade, cfde) = displacement(&cvh(&test, &masks), &test, &masks);

@@ -79,16 +79,8 @@ fn main() -> ExitCode {
 }
 
 fn golden(file: &std::path::Path, reference: bool) -> anyhow::Result<ExitCode> {
-    let kernels = if reference {
-        Kernels::Reference
-    } else {
-        Kernels::Fused
-    };
+    let kernels = if reference { Kernels::Reference } else { Kernels::Fused };
     let report = madiff_model::golden::run(file, kernels)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
-    Ok(if report.ok {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
-    })
+    Ok(if report.ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -8,10 +8,7 @@ fn madiff() -> Command {
 }
 
 fn golden_file() -> PathBuf {
-    let shared = std::env::var_os("MADIFF_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
-    shared.join("golden/madiff_small.safetensors")
+    madiff_model::golden::shared_dir().join("golden/madiff_small.safetensors")
 }
 
 fn scratch(name: &str) -> PathBuf {
@@ -23,18 +20,12 @@ fn scratch(name: &str) -> PathBuf {
 #[test]
 fn golden_on_the_shared_file_prints_ok_true() {
     let out = madiff().arg("golden").arg(golden_file()).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["ok"], true);
     let t = v["tensors"].as_object().unwrap();
     assert!(t.len() >= 45, "only {} tensors compared", t.len());
-    assert!(t
-        .values()
-        .all(|c| c["ok"] == true && c["max_abs"].is_number() && c["rel_l2"].is_number()));
+    assert!(t.values().all(|c| c["ok"] == true && c["max_abs"].is_number() && c["rel_l2"].is_number()));
 }
 
 #[test]
@@ -43,11 +34,7 @@ fn golden_with_a_perturbed_reference_exits_1() {
     let bytes = std::fs::read(golden_file()).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    let start = header["denoise.output"]["data_offsets"][0]
-        .as_u64()
-        .unwrap() as usize
-        + 8
-        + n;
+    let start = header["denoise.output"]["data_offsets"][0].as_u64().unwrap() as usize + 8 + n;
     let mut bad = bytes.clone();
     let v = f32::from_le_bytes(bad[start..start + 4].try_into().unwrap()) + 0.5;
     bad[start..start + 4].copy_from_slice(&v.to_le_bytes());
@@ -77,18 +64,12 @@ fn golden_on_a_truncated_file_is_a_clear_error() {
 fn bench_prints_the_promised_fields() {
     for train in [false, true] {
         let mut cmd = madiff();
-        cmd.args([
-            "bench", "denoiser", "--preset", "small", "--batch", "2", "--len", "8", "--iters", "1",
-        ]);
+        cmd.args(["bench", "denoiser", "--preset", "small", "--batch", "2", "--len", "8", "--iters", "1"]);
         if train {
             cmd.arg("--train");
         }
         let out = cmd.output().unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         for key in ["ms_per_clip", "gflops", "sgemm_gflops", "efficiency"] {
             assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {v}");
@@ -100,11 +81,7 @@ fn bench_prints_the_promised_fields() {
 fn bench_rejects_an_unknown_config_key_naming_it() {
     let path = scratch("config").join("model.json");
     std::fs::write(&path, r#"{"hidden": 8, "n_layer": 1}"#).unwrap();
-    let out = madiff()
-        .args(["bench", "denoiser", "--config"])
-        .arg(&path)
-        .output()
-        .unwrap();
+    let out = madiff().args(["bench", "denoiser", "--config"]).arg(&path).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("model.json"), "{err}");
@@ -115,24 +92,13 @@ fn bench_rejects_an_unknown_config_key_naming_it() {
 #[ignore = "heavy: trains a model for about a minute"]
 fn demo_trains_and_beats_constant_velocity() {
     let dir = scratch("demo");
-    let out = madiff()
-        .args(["demo", "--steps", "800", "--out"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = madiff().args(["demo", "--steps", "800", "--out"]).arg(&dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
     let m = &v["methods"];
     for metric in ["ADE", "FDE"] {
-        let (ours, cvh) = (
-            m["madiff"][metric].as_f64().unwrap(),
-            m["cvh"][metric].as_f64().unwrap(),
-        );
+        let (ours, cvh) = (m["madiff"][metric].as_f64().unwrap(), m["cvh"][metric].as_f64().unwrap());
         assert!(ours < cvh, "{metric}: madiff {ours} vs cvh {cvh}");
     }
     assert!(v["train"]["last_loss"].as_f64().unwrap() < v["train"]["first_loss"].as_f64().unwrap());
@@ -149,11 +115,7 @@ fn official_training_step_fits_in_memory() {
         ])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rss = v["peak_rss_mib"].as_f64().unwrap();
     assert!(rss < 8192.0, "peak RSS {rss} MiB");

@@ -21,14 +21,8 @@ use crate::error::{Error, Result};
 /// The six learned modules of an official checkpoint, in the order of the official checkpoint
 /// dict. Module `m` is stored under the key `<m>_state_dict`, and its tensors are named
 /// `<m>.<state-dict name>` by [`read_official`].
-pub const OFFICIAL_MODULES: [&str; 6] = [
-    "pre_encoder",
-    "model_denoise",
-    "post_encoder",
-    "motion_encoder",
-    "loc_encoder",
-    "glip_encoder",
-];
+pub const OFFICIAL_MODULES: [&str; 6] =
+    ["pre_encoder", "model_denoise", "post_encoder", "motion_encoder", "loc_encoder", "glip_encoder"];
 
 /// Safetensors metadata key that holds the [`ModelConfig`] (as JSON) in this crate's checkpoints.
 pub const CONFIG_KEY: &str = "madiff_config";
@@ -50,10 +44,7 @@ const DROPPED_BUFFERS: [&str; 1] = ["model_denoise.position_ids"];
 /// tensor at fault if it is not a readable PyTorch zip checkpoint (wrong format, truncated), if
 /// a state-dict key is missing or holds no tensors, or if a tensor cannot be read.
 pub fn read_official(path: &Path) -> Result<Vec<(String, Tensor)>> {
-    std::fs::File::open(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    std::fs::File::open(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
     // Parse the archive and its pickle once without a key, so that a damaged file is reported
     // as such rather than as a missing state dict.
     candle_core::pickle::read_pth_tensor_info(path, false, None).map_err(|e| {
@@ -68,9 +59,8 @@ pub fn read_official(path: &Path) -> Result<Vec<(String, Tensor)>> {
     let mut seen: HashSet<String> = HashSet::new();
     for module in OFFICIAL_MODULES {
         let key = format!("{module}_state_dict");
-        let pth = PthTensors::new(path, Some(&key)).map_err(|e| {
-            Error::format(path, &key, format!("state dict missing or unreadable: {e}"))
-        })?;
+        let pth = PthTensors::new(path, Some(&key))
+            .map_err(|e| Error::format(path, &key, format!("state dict missing or unreadable: {e}")))?;
         let mut names: Vec<&String> = pth.tensor_infos().keys().collect();
         if names.is_empty() {
             return Err(Error::format(path, &key, "state dict holds no tensors"));
@@ -90,11 +80,7 @@ pub fn read_official(path: &Path) -> Result<Vec<(String, Tensor)>> {
                 ));
             }
             let cannot = |e: candle_core::Error| {
-                Error::format(
-                    path,
-                    &full,
-                    format!("cannot read tensor `{name}` of `{key}`: {e}"),
-                )
+                Error::format(path, &full, format!("cannot read tensor `{name}` of `{key}`: {e}"))
             };
             let tensor = pth
                 .get(name)
@@ -116,26 +102,17 @@ struct Shapes<'a> {
 
 impl<'a> Shapes<'a> {
     fn new(tensors: &'a [(String, Tensor)], path: &'a Path) -> Self {
-        let shapes = tensors
-            .iter()
-            .map(|(n, t)| (n.as_str(), t.dims()))
-            .collect();
+        let shapes = tensors.iter().map(|(n, t)| (n.as_str(), t.dims())).collect();
         Self { shapes, path }
     }
 
     /// Size of dimension `i` of tensor `name`; errors name the tensor.
     fn dim(&self, name: &str, i: usize) -> Result<usize> {
-        let shape = self
-            .shapes
-            .get(name)
-            .ok_or_else(|| Error::format(self.path, name, "missing tensor"))?;
-        shape.get(i).copied().ok_or_else(|| {
-            Error::format(
-                self.path,
-                name,
-                format!("shape {shape:?} has no dimension {i}"),
-            )
-        })
+        let shape = self.shapes.get(name).ok_or_else(|| Error::format(self.path, name, "missing tensor"))?;
+        shape
+            .get(i)
+            .copied()
+            .ok_or_else(|| Error::format(self.path, name, format!("shape {shape:?} has no dimension {i}")))
     }
 
     fn error(&self, name: &str, msg: impl Into<String>) -> Error {
@@ -179,12 +156,7 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
     let layer_prefix = "model_denoise.mamba_encoder.layers.";
     let mut layers: Vec<usize> = tensors
         .iter()
-        .filter_map(|(n, _)| {
-            n.strip_prefix(layer_prefix)?
-                .strip_suffix(".norm.weight")?
-                .parse()
-                .ok()
-        })
+        .filter_map(|(n, _)| n.strip_prefix(layer_prefix)?.strip_suffix(".norm.weight")?.parse().ok())
         .collect();
     layers.sort_unstable();
     layers.dedup();
@@ -202,28 +174,23 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
     let motion_fusion = if d_model == 2 * hidden {
         MotionFusion::Concat
     } else if d_model == hidden {
-        if tensors
-            .iter()
-            .any(|(n, _)| n.starts_with("motion_encoder."))
-        {
+        if tensors.iter().any(|(n, _)| n.starts_with("motion_encoder.")) {
             MotionFusion::Sum
         } else {
             MotionFusion::None
         }
     } else {
-        return Err(s.error(
-            &norm,
-            format!("width {d_model} is neither the hidden width {hidden} nor twice it"),
-        ));
+        return Err(
+            s.error(&norm, format!("width {d_model} is neither the hidden width {hidden} nor twice it"))
+        );
     };
 
     let in_proj = format!("{l0}mixer.in_proj.weight");
     let in_rows = s.dim(&in_proj, 0)?;
     if in_rows == 0 || in_rows % 2 != 0 || (in_rows / 2) % d_model != 0 {
-        return Err(s.error(
-            &in_proj,
-            format!("{in_rows} rows is not 2·expand·d_model for d_model {d_model}"),
-        ));
+        return Err(
+            s.error(&in_proj, format!("{in_rows} rows is not 2·expand·d_model for d_model {d_model}"))
+        );
     }
     let expand = in_rows / 2 / d_model;
     let d_conv = s.dim(&format!("{l0}mixer.conv1d.weight"), 2)?;
@@ -233,11 +200,7 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
 
     let glip_channels = s.dim("glip_encoder.conv1x1.weight", 1)?;
     let cells = s.dim("glip_encoder.feat_embed.0.weight", 1)?;
-    let (glip_h, glip_w) = if cells % 7 == 0 {
-        (7, cells / 7)
-    } else {
-        (1, cells)
-    };
+    let (glip_h, glip_w) = if cells % 7 == 0 { (7, cells / 7) } else { (1, cells) };
     let loc_mid = s.dim("loc_encoder.fc1.weight", 0)?;
     let post_h1 = s.dim("post_encoder.feat_embed.0.weight", 0)?;
     let post_h2 = s.dim("post_encoder.feat_embed.1.weight", 0)?;
@@ -267,9 +230,7 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
         rms_eps: 1e-5,
         ln_eps: 1e-5,
     };
-    config
-        .validate()
-        .map_err(|msg| Error::format(path, "config", msg))?;
+    config.validate().map_err(|msg| Error::format(path, "config", msg))?;
     Ok(config)
 }
 
@@ -298,10 +259,7 @@ static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// A fresh temporary path in the directory of `path` (so that a rename is atomic).
 fn temp_path_beside(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
     path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()))
 }
@@ -330,8 +288,7 @@ pub fn save(
             "checkpoint metadata key `{CONFIG_KEY}` is reserved for the model configuration"
         )));
     }
-    let mut metadata: HashMap<String, String> =
-        extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let mut metadata: HashMap<String, String> = extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let json = serde_json::to_string(config).map_err(|e| Error::Config(e.to_string()))?;
     metadata.insert(CONFIG_KEY.to_string(), json);
 
@@ -341,42 +298,23 @@ pub fn save(
         if !seen.insert(name.as_str()) {
             return Err(Error::format(path, name, "duplicate tensor name"));
         }
-        let cannot = |e: candle_core::Error| {
-            Error::format(path, name, format!("cannot convert tensor to f32: {e}"))
-        };
-        let values: Vec<f32> = tensor
-            .to_dtype(DType::F32)
-            .and_then(|t| t.flatten_all()?.to_vec1())
-            .map_err(cannot)?;
+        let cannot =
+            |e: candle_core::Error| Error::format(path, name, format!("cannot convert tensor to f32: {e}"));
+        let values: Vec<f32> =
+            tensor.to_dtype(DType::F32).and_then(|t| t.flatten_all()?.to_vec1()).map_err(cannot)?;
         let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        data.push((
-            name.as_str(),
-            F32Bytes {
-                shape: tensor.dims().to_vec(),
-                bytes,
-            },
-        ));
+        data.push((name.as_str(), F32Bytes { shape: tensor.dims().to_vec(), bytes }));
     }
 
     let tmp = temp_path_beside(path);
     let result = (|| -> Result<()> {
         let views = data.iter().map(|(n, b)| (*n, b));
         safetensors::serialize_to_file(views, Some(metadata), &tmp).map_err(|e| match e {
-            safetensors::SafeTensorError::IoError(source) => Error::Io {
-                path: path.to_path_buf(),
-                source,
-            },
+            safetensors::SafeTensorError::IoError(source) => Error::Io { path: path.to_path_buf(), source },
             other => Error::format(path, "safetensors", other.to_string()),
         })?;
-        let io = |source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        std::fs::OpenOptions::new()
-            .write(true)
-            .open(&tmp)
-            .and_then(|f| f.sync_all())
-            .map_err(io)?;
+        let io = |source| Error::Io { path: path.to_path_buf(), source };
+        std::fs::OpenOptions::new().write(true).open(&tmp).and_then(|f| f.sync_all()).map_err(io)?;
         std::fs::rename(&tmp, path).map_err(io)?;
         Ok(())
     })();
@@ -387,11 +325,7 @@ pub fn save(
     // Make the rename itself durable (best effort: not every file system supports it).
     #[cfg(unix)]
     if let Some(dir) = path.parent() {
-        let dir = if dir.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            dir
-        };
+        let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
         if let Ok(d) = std::fs::File::open(dir) {
             let _ = d.sync_all();
         }
@@ -411,63 +345,28 @@ pub type Loaded = (ModelConfig, Vec<(String, Tensor)>, BTreeMap<String, String>)
 /// `safetensors` for a truncated or malformed file, [`CONFIG_KEY`] for missing or invalid
 /// configuration metadata, or the tensor's name for a tensor that is not f32.
 pub fn load(path: &Path) -> Result<Loaded> {
-    let bytes = std::fs::read(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| {
-        Error::format(
-            path,
-            "safetensors",
-            format!("not a complete safetensors file: {e}"),
-        )
-    })?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| {
-        Error::format(
-            path,
-            "safetensors",
-            format!("not a complete safetensors file: {e}"),
-        )
-    })?;
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    let (_, header) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| Error::format(path, "safetensors", format!("not a complete safetensors file: {e}")))?;
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|e| Error::format(path, "safetensors", format!("not a complete safetensors file: {e}")))?;
 
-    let mut extra: BTreeMap<String, String> = header
-        .metadata()
-        .clone()
-        .unwrap_or_default()
-        .into_iter()
-        .collect();
+    let mut extra: BTreeMap<String, String> =
+        header.metadata().clone().unwrap_or_default().into_iter().collect();
     let json = extra.remove(CONFIG_KEY).ok_or_else(|| {
-        Error::format(
-            path,
-            CONFIG_KEY,
-            "missing from the metadata (not a madiff-model checkpoint)",
-        )
+        Error::format(path, CONFIG_KEY, "missing from the metadata (not a madiff-model checkpoint)")
     })?;
-    let config: ModelConfig = serde_json::from_str(&json).map_err(|e| {
-        Error::format(
-            path,
-            CONFIG_KEY,
-            format!("invalid model configuration: {e}"),
-        )
-    })?;
-    config
-        .validate()
-        .map_err(|msg| Error::format(path, CONFIG_KEY, msg))?;
+    let config: ModelConfig = serde_json::from_str(&json)
+        .map_err(|e| Error::format(path, CONFIG_KEY, format!("invalid model configuration: {e}")))?;
+    config.validate().map_err(|msg| Error::format(path, CONFIG_KEY, msg))?;
 
     let mut tensors = Vec::with_capacity(st.len());
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(Error::format(
-                path,
-                &name,
-                format!("dtype {:?}, expected F32", view.dtype()),
-            ));
+            return Err(Error::format(path, &name, format!("dtype {:?}, expected F32", view.dtype())));
         }
-        let values: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
+        let values: Vec<f32> =
+            view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         let tensor = Tensor::from_vec(values, view.shape(), &Device::Cpu)
             .map_err(|e| Error::format(path, &name, e.to_string()))?;
         tensors.push((name, tensor));
@@ -488,33 +387,21 @@ pub fn check_against(
     found: &[(String, Tensor)],
     path: &Path,
 ) -> Result<()> {
-    let found_shapes: HashMap<&str, &[usize]> =
-        found.iter().map(|(n, t)| (n.as_str(), t.dims())).collect();
+    let found_shapes: HashMap<&str, &[usize]> = found.iter().map(|(n, t)| (n.as_str(), t.dims())).collect();
     for (name, shape) in expected {
         match found_shapes.get(name.as_str()) {
             None => {
-                return Err(Error::format(
-                    path,
-                    name,
-                    format!("missing tensor (expected shape {shape:?})"),
-                ))
+                return Err(Error::format(path, name, format!("missing tensor (expected shape {shape:?})")))
             }
             Some(&got) if got != shape.as_slice() => {
-                return Err(Error::format(
-                    path,
-                    name,
-                    format!("shape {got:?}, expected {shape:?}"),
-                ))
+                return Err(Error::format(path, name, format!("shape {got:?}, expected {shape:?}")))
             }
             Some(_) => {}
         }
     }
     let expected_names: HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
-    let extras: Vec<&str> = found
-        .iter()
-        .map(|(n, _)| n.as_str())
-        .filter(|n| !expected_names.contains(n))
-        .collect();
+    let extras: Vec<&str> =
+        found.iter().map(|(n, _)| n.as_str()).filter(|n| !expected_names.contains(n)).collect();
     if let Some(first) = extras.first() {
         let msg = if extras.len() == 1 {
             "unexpected tensor (not part of this model)".to_string()
@@ -524,11 +411,7 @@ pub fn check_against(
                 "unexpected tensor (not part of this model); {} unexpected in all: {}{}",
                 extras.len(),
                 shown.join(", "),
-                if extras.len() > shown.len() {
-                    ", …"
-                } else {
-                    ""
-                }
+                if extras.len() > shown.len() { ", …" } else { "" }
             )
         };
         return Err(Error::format(path, *first, msg));
@@ -540,22 +423,13 @@ pub fn check_against(
 mod tests {
     use super::*;
 
-    const GOLDEN: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/golden/madiff_small.safetensors"
-    );
-    const FIXTURE: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/madiff_small.pth.tar"
-    );
-    const FIXTURE_MISSING: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/madiff_small_missing_module.pth.tar"
-    );
-    const FIXTURE_SHORT: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/madiff_small_short_storage.pth.tar"
-    );
+    const GOLDEN: &str =
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/golden/madiff_small.safetensors");
+    const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small.pth.tar");
+    const FIXTURE_MISSING: &str =
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small_missing_module.pth.tar");
+    const FIXTURE_SHORT: &str =
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small_short_storage.pth.tar");
 
     /// A directory removed when dropped.
     struct TempDir(PathBuf);
@@ -564,10 +438,8 @@ mod tests {
         fn new(tag: &str) -> Self {
             static N: AtomicU64 = AtomicU64::new(0);
             let n = N.fetch_add(1, Ordering::Relaxed);
-            let dir = std::env::temp_dir().join(format!(
-                "madiff-checkpoint-{tag}-{}-{n}",
-                std::process::id()
-            ));
+            let dir =
+                std::env::temp_dir().join(format!("madiff-checkpoint-{tag}-{}-{n}", std::process::id()));
             let _ = std::fs::remove_dir_all(&dir);
             std::fs::create_dir_all(&dir).unwrap();
             Self(dir)
@@ -596,24 +468,14 @@ mod tests {
         let all = candle_core::safetensors::load(GOLDEN, &Device::Cpu).unwrap();
         let mut v: Vec<(String, Tensor)> = all
             .into_iter()
-            .filter(|(n, _)| {
-                OFFICIAL_MODULES
-                    .iter()
-                    .any(|m| n.starts_with(&format!("{m}.")))
-            })
+            .filter(|(n, _)| OFFICIAL_MODULES.iter().any(|m| n.starts_with(&format!("{m}."))))
             .collect();
         v.sort_by(|a, b| a.0.cmp(&b.0));
         v
     }
 
     fn bits(t: &Tensor) -> Vec<u32> {
-        t.flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap()
-            .iter()
-            .map(|v| v.to_bits())
-            .collect()
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
     }
 
     fn assert_same(a: &[(String, Tensor)], b: &[(String, Tensor)]) {
@@ -628,17 +490,11 @@ mod tests {
     }
 
     fn shapes(tensors: &[(String, Tensor)]) -> Vec<(String, Vec<usize>)> {
-        tensors
-            .iter()
-            .map(|(n, t)| (n.clone(), t.dims().to_vec()))
-            .collect()
+        tensors.iter().map(|(n, t)| (n.clone(), t.dims().to_vec())).collect()
     }
 
     fn zeros(name: &str, shape: &[usize]) -> (String, Tensor) {
-        (
-            name.to_string(),
-            Tensor::zeros(shape, DType::F32, &Device::Cpu).unwrap(),
-        )
+        (name.to_string(), Tensor::zeros(shape, DType::F32, &Device::Cpu).unwrap())
     }
 
     fn err_string<T: std::fmt::Debug>(r: Result<T>) -> String {
@@ -662,9 +518,7 @@ mod tests {
         ] {
             assert!(names.contains(name), "{name}");
         }
-        assert!(!names
-            .iter()
-            .any(|n| n.contains("position_ids") || n.contains("module.")));
+        assert!(!names.iter().any(|n| n.contains("position_ids") || n.contains("module.")));
         assert!(!names.iter().any(|n| n.contains("_metadata")));
     }
 
@@ -684,10 +538,7 @@ mod tests {
         assert_eq!(c.motion_fusion, MotionFusion::Concat);
         assert_eq!(c, ModelConfig::small());
         // The golden file's own weights give the same configuration.
-        assert_eq!(
-            infer_config(&golden_weights(), Path::new(GOLDEN)).unwrap(),
-            c
-        );
+        assert_eq!(infer_config(&golden_weights(), Path::new(GOLDEN)).unwrap(), c);
     }
 
     #[test]
@@ -707,15 +558,9 @@ mod tests {
                 }
             })
             .collect();
-        v.push(zeros(
-            "model_denoise.mamba_encoder.layers.0.mixer.A_b_log",
-            &[128, 16],
-        ));
+        v.push(zeros("model_denoise.mamba_encoder.layers.0.mixer.A_b_log", &[128, 16]));
         let c = infer_config(&v, path).unwrap();
-        assert_eq!(
-            (c.n_layers, c.dt_rank, c.scan),
-            (1, Some(7), ScanDirection::Bidirectional)
-        );
+        assert_eq!((c.n_layers, c.dt_rank, c.scan), (1, Some(7), ScanDirection::Bidirectional));
 
         let narrow: Vec<(String, Tensor)> = base
             .iter()
@@ -730,25 +575,20 @@ mod tests {
             })
             .collect();
         let c = infer_config(&narrow, path).unwrap();
-        assert_eq!(
-            (c.motion_fusion, c.expand, c.dt_rank),
-            (MotionFusion::Sum, 2, Some(4))
-        );
-        let odd: Vec<_> = narrow
-            .iter()
-            .map(|(n, t)| {
-                if n.ends_with("layers.0.norm.weight") {
-                    zeros(n, &[48])
-                } else {
-                    (n.clone(), t.clone())
-                }
-            })
-            .collect();
+        assert_eq!((c.motion_fusion, c.expand, c.dt_rank), (MotionFusion::Sum, 2, Some(4)));
+        let odd: Vec<_> =
+            narrow
+                .iter()
+                .map(|(n, t)| {
+                    if n.ends_with("layers.0.norm.weight") {
+                        zeros(n, &[48])
+                    } else {
+                        (n.clone(), t.clone())
+                    }
+                })
+                .collect();
         let e = err_string(infer_config(&odd, path));
-        assert!(
-            e.contains("layers.0.norm.weight") && e.contains("48"),
-            "{e}"
-        );
+        assert!(e.contains("layers.0.norm.weight") && e.contains("48"), "{e}");
 
         // Missing tensors are named.
         for missing in [
@@ -761,10 +601,7 @@ mod tests {
         ] {
             let v: Vec<_> = base.iter().filter(|(n, _)| n != missing).cloned().collect();
             let e = err_string(infer_config(&v, path));
-            assert!(
-                e.contains(missing) && e.contains("variant.pth.tar"),
-                "{missing}: {e}"
-            );
+            assert!(e.contains(missing) && e.contains("variant.pth.tar"), "{missing}: {e}");
         }
         // A wrong-rank tensor is named too.
         let v: Vec<_> = base
@@ -802,10 +639,7 @@ mod tests {
         // Overwriting works and still leaves no temporary file; non-f32 input is stored as f32.
         let mut other = config.clone();
         other.dt_rank = Some(5);
-        let f64s = vec![(
-            "a.b".to_string(),
-            Tensor::new(&[1.5f64, -2.0], &Device::Cpu).unwrap(),
-        )];
+        let f64s = vec![("a.b".to_string(), Tensor::new(&[1.5f64, -2.0], &Device::Cpu).unwrap())];
         save(&path, &f64s, &other, &BTreeMap::new()).unwrap();
         assert_eq!(dir.entries(), vec!["small.safetensors".to_string()]);
         let (c, t, e) = load(&path).unwrap();
@@ -824,14 +658,8 @@ mod tests {
         assert!(e.contains(CONFIG_KEY), "{e}");
         let dup = vec![zeros("w", &[2]), zeros("w", &[3])];
         let e = err_string(save(&path, &dup, &ModelConfig::small(), &BTreeMap::new()));
-        assert!(
-            e.contains("x.safetensors") && e.contains("duplicate"),
-            "{e}"
-        );
-        let bad = ModelConfig {
-            hidden: 0,
-            ..ModelConfig::small()
-        };
+        assert!(e.contains("x.safetensors") && e.contains("duplicate"), "{e}");
+        let bad = ModelConfig { hidden: 0, ..ModelConfig::small() };
         assert!(save(&path, &t, &bad, &BTreeMap::new()).is_err());
         assert!(dir.entries().is_empty(), "{:?}", dir.entries());
 
@@ -849,17 +677,11 @@ mod tests {
         save(&good, &t, &ModelConfig::small(), &BTreeMap::new()).unwrap();
         let bytes = std::fs::read(&good).unwrap();
 
-        for (i, keep) in [0, 5, 8, 40, bytes.len() / 2, bytes.len() - 1]
-            .into_iter()
-            .enumerate()
-        {
+        for (i, keep) in [0, 5, 8, 40, bytes.len() / 2, bytes.len() - 1].into_iter().enumerate() {
             let p = dir.path(&format!("cut{i}.safetensors"));
             std::fs::write(&p, &bytes[..keep]).unwrap();
             let e = err_string(load(&p));
-            assert!(
-                e.contains(&format!("cut{i}.safetensors")),
-                "{keep} bytes kept: {e}"
-            );
+            assert!(e.contains(&format!("cut{i}.safetensors")), "{keep} bytes kept: {e}");
         }
         let p = dir.path("garbage.safetensors");
         std::fs::write(&p, b"this is not a safetensors file at all, just text").unwrap();
@@ -872,76 +694,52 @@ mod tests {
         let view = safetensors::tensor::TensorView::new(Dtype::F32, vec![2], &data).unwrap();
         let write = |name: &str, meta: Option<HashMap<String, String>>, dtype: Dtype| {
             let p = dir.path(name);
-            let v = safetensors::tensor::TensorView::new(dtype, vec![64 / dtype.bitsize()], &data)
-                .unwrap();
+            let v = safetensors::tensor::TensorView::new(dtype, vec![64 / dtype.bitsize()], &data).unwrap();
             safetensors::serialize_to_file([("w", view.clone()), ("v", v)], meta, &p).unwrap();
             p
         };
         let p = write("plain.safetensors", None, Dtype::F32);
         let e = err_string(load(&p));
-        assert!(
-            e.contains("plain.safetensors") && e.contains(CONFIG_KEY),
-            "{e}"
-        );
+        assert!(e.contains("plain.safetensors") && e.contains(CONFIG_KEY), "{e}");
         let bad = HashMap::from([(CONFIG_KEY.to_string(), "{\"hidden\": 3}".to_string())]);
         let p = write("badmeta.safetensors", Some(bad), Dtype::F32);
         let e = err_string(load(&p));
-        assert!(
-            e.contains("badmeta.safetensors") && e.contains(CONFIG_KEY),
-            "{e}"
-        );
+        assert!(e.contains("badmeta.safetensors") && e.contains(CONFIG_KEY), "{e}");
         let json = serde_json::to_string(&ModelConfig::small()).unwrap();
         let ok = HashMap::from([(CONFIG_KEY.to_string(), json)]);
         let p = write("f64.safetensors", Some(ok), Dtype::F64);
         let e = err_string(load(&p));
-        assert!(
-            e.contains("f64.safetensors") && e.contains(": v:") && e.contains("F64"),
-            "{e}"
-        );
+        assert!(e.contains("f64.safetensors") && e.contains(": v:") && e.contains("F64"), "{e}");
     }
 
     #[test]
     fn read_official_rejects_damaged_files() {
         let dir = TempDir::new("pth");
         let bytes = std::fs::read(FIXTURE).unwrap();
-        for (i, keep) in [0, 100, bytes.len() / 2, bytes.len() - 10]
-            .into_iter()
-            .enumerate()
-        {
+        for (i, keep) in [0, 100, bytes.len() / 2, bytes.len() - 10].into_iter().enumerate() {
             let p = dir.path(&format!("cut{i}.pth.tar"));
             std::fs::write(&p, &bytes[..keep]).unwrap();
             let e = err_string(read_official(&p));
-            assert!(
-                e.contains(&format!("cut{i}.pth.tar")),
-                "{keep} bytes kept: {e}"
-            );
+            assert!(e.contains(&format!("cut{i}.pth.tar")), "{keep} bytes kept: {e}");
         }
         let p = dir.path("garbage.pth.tar");
         std::fs::write(&p, vec![0x42u8; 4096]).unwrap();
         assert!(err_string(read_official(&p)).contains("garbage.pth.tar"));
         // Our own format is not an official checkpoint.
         let p = dir.path("ours.safetensors");
-        save(
-            &p,
-            &[zeros("w", &[2])],
-            &ModelConfig::small(),
-            &BTreeMap::new(),
-        )
-        .unwrap();
+        save(&p, &[zeros("w", &[2])], &ModelConfig::small(), &BTreeMap::new()).unwrap();
         assert!(err_string(read_official(&p)).contains("ours.safetensors"));
         let e = err_string(read_official(&dir.path("absent.pth.tar")));
         assert!(e.contains("absent.pth.tar"), "{e}");
 
         let e = err_string(read_official(Path::new(FIXTURE_MISSING)));
         assert!(
-            e.contains("madiff_small_missing_module.pth.tar")
-                && e.contains("model_denoise_state_dict"),
+            e.contains("madiff_small_missing_module.pth.tar") && e.contains("model_denoise_state_dict"),
             "{e}"
         );
         let e = err_string(read_official(Path::new(FIXTURE_SHORT)));
         assert!(
-            e.contains("madiff_small_short_storage.pth.tar")
-                && e.contains("pre_encoder.feat_embed.0.bias"),
+            e.contains("madiff_small_short_storage.pth.tar") && e.contains("pre_encoder.feat_embed.0.bias"),
             "{e}"
         );
     }
@@ -955,35 +753,20 @@ mod tests {
 
         let missing: Vec<_> = found[1..].to_vec();
         let e = err_string(check_against(&expected, &missing, path));
-        assert!(
-            e.contains("ckpt.safetensors") && e.contains(&found[0].0) && e.contains("missing"),
-            "{e}"
-        );
+        assert!(e.contains("ckpt.safetensors") && e.contains(&found[0].0) && e.contains("missing"), "{e}");
 
         let mut extra = found.clone();
         extra.push(zeros("model_denoise.bogus", &[3]));
         extra.push(zeros("model_denoise.bogus2", &[3]));
         let e = err_string(check_against(&expected, &extra, path));
-        assert!(
-            e.contains("model_denoise.bogus") && e.contains("unexpected") && e.contains("2"),
-            "{e}"
-        );
+        assert!(e.contains("model_denoise.bogus") && e.contains("unexpected") && e.contains("2"), "{e}");
 
         let name = "model_denoise.mamba_encoder.layers.1.mixer.A_log";
         let misshapen: Vec<_> = found
             .iter()
-            .map(|(n, t)| {
-                if n == name {
-                    zeros(n, &[128, 8])
-                } else {
-                    (n.clone(), t.clone())
-                }
-            })
+            .map(|(n, t)| if n == name { zeros(n, &[128, 8]) } else { (n.clone(), t.clone()) })
             .collect();
         let e = err_string(check_against(&expected, &misshapen, path));
-        assert!(
-            e.contains(name) && e.contains("[128, 8]") && e.contains("[128, 16]"),
-            "{e}"
-        );
+        assert!(e.contains(name) && e.contains("[128, 8]") && e.contains("[128, 16]"), "{e}");
     }
 }

@@ -109,11 +109,7 @@ impl ModelConfig {
 
     /// The paper's stated configuration (expand 1, d_conv 2, d_state 16, 6 blocks).
     pub fn paper() -> Self {
-        Self {
-            expand: 1,
-            d_conv: 2,
-            ..Self::official()
-        }
+        Self { expand: 1, d_conv: 2, ..Self::official() }
     }
 
     /// A named network preset: `official`, `paper`, or `small` (tests and the demo).
@@ -208,9 +204,7 @@ mod tests {
     fn unknown_keys_are_rejected() {
         let mut v = serde_json::to_value(ModelConfig::small()).unwrap();
         v["hiden"] = 3.into();
-        let err = serde_json::from_value::<ModelConfig>(v)
-            .unwrap_err()
-            .to_string();
+        let err = serde_json::from_value::<ModelConfig>(v).unwrap_err().to_string();
         assert!(err.contains("hiden"), "{err}");
     }
 

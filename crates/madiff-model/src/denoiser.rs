@@ -13,9 +13,8 @@ use candle_core::{Device, Tensor};
 /// Computed as PyTorch does in f32: freq_k = exp(−ln(10⁴)·k/half), arg = t·freq_k.
 pub fn timestep_embedding(t: &[f32], dim: usize, device: &Device) -> candle_core::Result<Tensor> {
     let half = dim / 2;
-    let freqs: Vec<f32> = (0..half)
-        .map(|k| ((-(10000f64.ln()) * k as f64 / half as f64).exp()) as f32)
-        .collect();
+    let freqs: Vec<f32> =
+        (0..half).map(|k| ((-(10000f64.ln()) * k as f64 / half as f64).exp()) as f32).collect();
     let mut out = vec![0f32; t.len() * dim];
     for (b, &tb) in t.iter().enumerate() {
         for (k, &f) in freqs.iter().enumerate() {
@@ -47,11 +46,8 @@ impl HoiMamba {
         let h = cfg.hidden;
         let time_in = Linear::new(&s.pp("time_embed.0"), h, 2 * h, true)?;
         let time_out = Linear::new(&s.pp("time_embed.2"), 2 * h, h, true)?;
-        let positions = s.pp("position_embeddings").param(
-            "weight",
-            &[cfg.max_positions, h],
-            Init::Normal(1.0),
-        )?;
+        let positions =
+            s.pp("position_embeddings").param("weight", &[cfg.max_positions, h], Init::Normal(1.0))?;
         let ln = s.pp("LayerNorm");
         let ln_w = ln.param("weight", &[h], Init::Const(1.0))?;
         let ln_b = ln.param("bias", &[h], Init::Const(0.0))?;
@@ -59,16 +55,7 @@ impl HoiMamba {
         let blocks = (0..cfg.n_layers)
             .map(|i| MambaBlock::new(cfg, &layers.pp(i.to_string())))
             .collect::<Result<_>>()?;
-        Ok(Self {
-            time_in,
-            time_out,
-            positions,
-            ln_w,
-            ln_b,
-            blocks,
-            cfg: cfg.clone(),
-            kernels: s.kernels(),
-        })
+        Ok(Self { time_in, time_out, positions, ln_w, ln_b, blocks, cfg: cfg.clone(), kernels: s.kernels() })
     }
 
     fn layer_norm(&self, x: &Tensor) -> candle_core::Result<Tensor> {
@@ -103,10 +90,7 @@ impl HoiMamba {
         if l > self.cfg.max_positions {
             return Err(Error::input(
                 "x_t",
-                format!(
-                    "length {l} exceeds the position table ({})",
-                    self.cfg.max_positions
-                ),
+                format!("length {l} exceeds the position table ({})", self.cfg.max_positions),
             ));
         }
         let emb = self.time_embedding(t, x_t.device())?;

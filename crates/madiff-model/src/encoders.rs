@@ -19,22 +19,10 @@ impl GlipEncoder {
     /// Creates `glip_encoder.conv1x1.weight` (H, C, 1, 1) and `glip_encoder.feat_embed.0.weight`.
     pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
         let (c, h, cells) = (cfg.glip_channels, cfg.hidden, cfg.glip_cells());
-        let conv = s.pp("conv1x1").param(
-            "weight",
-            &[h, c, 1, 1],
-            Init::Uniform(1.0 / (c as f32).sqrt()),
-        )?;
-        let pool = s.pp("feat_embed.0").param(
-            "weight",
-            &[1, cells],
-            Init::Uniform(1.0 / (cells as f32).sqrt()),
-        )?;
-        Ok(Self {
-            conv,
-            pool,
-            channels: c,
-            cells,
-        })
+        let conv = s.pp("conv1x1").param("weight", &[h, c, 1, 1], Init::Uniform(1.0 / (c as f32).sqrt()))?;
+        let pool =
+            s.pp("feat_embed.0").param("weight", &[1, cells], Init::Uniform(1.0 / (cells as f32).sqrt()))?;
+        Ok(Self { conv, pool, channels: c, cells })
     }
 
     /// (B, L, C, h, w) feature maps → (B, L, H).
@@ -44,15 +32,10 @@ impl GlipEncoder {
     pub fn forward(&self, glip: &Tensor) -> candle_core::Result<Tensor> {
         let dims = glip.dims();
         let (b, l) = (dims[0], dims[1]);
-        let pooled = glip
-            .reshape((b * l * self.channels, self.cells))?
-            .matmul(&self.pool.t()?)?;
+        let pooled = glip.reshape((b * l * self.channels, self.cells))?.matmul(&self.pool.t()?)?;
         let h = self.conv.dim(0)?;
         let w = self.conv.reshape((h, self.channels))?;
-        pooled
-            .reshape((b * l, self.channels))?
-            .matmul(&w.t()?)?
-            .reshape((b, l, h))
+        pooled.reshape((b * l, self.channels))?.matmul(&w.t()?)?.reshape((b, l, h))
     }
 }
 
@@ -87,9 +70,7 @@ pub struct PreEncoder {
 impl PreEncoder {
     /// Creates `pre_encoder.feat_embed.0.*`.
     pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
-        Ok(Self {
-            lin: Linear::new(&s.pp("feat_embed.0"), 2 * cfg.hidden, cfg.hidden, true)?,
-        })
+        Ok(Self { lin: Linear::new(&s.pp("feat_embed.0"), 2 * cfg.hidden, cfg.hidden, true)? })
     }
 
     /// f = Linear(concat[g, p]): the clean diffusion latent x0 (B, L, H).
@@ -107,9 +88,7 @@ pub struct MotionEncoder {
 impl MotionEncoder {
     /// Creates `motion_encoder.feat_embed.0.weight`.
     pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
-        Ok(Self {
-            lin: Linear::new(&s.pp("feat_embed.0"), 9, cfg.hidden, false)?,
-        })
+        Ok(Self { lin: Linear::new(&s.pp("feat_embed.0"), 9, cfg.hidden, false)? })
     }
 
     /// (B, L, 3, 3) homographies (raw pixel units, as official) → (B, L, H).

@@ -44,22 +44,11 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 impl Error {
     /// A format error for `path` at `field`.
-    pub fn format(
-        path: impl Into<PathBuf>,
-        field: impl Into<String>,
-        msg: impl Into<String>,
-    ) -> Self {
-        Error::Format {
-            path: path.into(),
-            field: field.into(),
-            msg: msg.into(),
-        }
+    pub fn format(path: impl Into<PathBuf>, field: impl Into<String>, msg: impl Into<String>) -> Self {
+        Error::Format { path: path.into(), field: field.into(), msg: msg.into() }
     }
     /// An input error for `field`.
     pub fn input(field: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::Input {
-            field: field.into(),
-            msg: msg.into(),
-        }
+        Error::Input { field: field.into(), msg: msg.into() }
     }
 }

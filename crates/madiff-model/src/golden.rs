@@ -11,6 +11,14 @@ use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
+/// The project's shared folder: `$MADIFF_SHARED`, else `shared/` beside the repository
+/// checkout (where CI and developers have it).
+pub fn shared_dir() -> std::path::PathBuf {
+    std::env::var_os("MADIFF_SHARED")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"))
+}
+
 /// Output tolerance: max |Δ| ≤ OUT_TOL·(1 + |ref|) element-wise.
 pub const OUT_TOL: f64 = 1e-4;
 /// Gradient tolerance: ‖Δ‖₂ / ‖ref‖₂ ≤ GRAD_TOL.
@@ -46,22 +54,9 @@ pub fn compare(got: &[f64], want: &[f64], gradient: bool) -> TensorCheck {
         den += w * w;
         elem_ok &= d <= OUT_TOL * (1.0 + w.abs());
     }
-    let rel_l2 = if den > 0.0 {
-        (num / den).sqrt()
-    } else {
-        num.sqrt()
-    };
-    let ok = got.len() == want.len()
-        && if gradient {
-            rel_l2 <= GRAD_TOL
-        } else {
-            elem_ok
-        };
-    TensorCheck {
-        max_abs,
-        rel_l2,
-        ok,
-    }
+    let rel_l2 = if den > 0.0 { (num / den).sqrt() } else { num.sqrt() };
+    let ok = got.len() == want.len() && if gradient { rel_l2 <= GRAD_TOL } else { elem_ok };
+    TensorCheck { max_abs, rel_l2, ok }
 }
 
 fn flat(t: &Tensor) -> Result<Vec<f64>> {
@@ -69,16 +64,10 @@ fn flat(t: &Tensor) -> Result<Vec<f64>> {
 }
 
 fn meta_usize(meta: &HashMap<String, String>, key: &str, path: &Path) -> Result<usize> {
-    let v = meta
-        .get(key)
-        .ok_or_else(|| Error::format(path, format!("metadata.{key}"), "missing"))?;
-    v.trim().parse().map_err(|_| {
-        Error::format(
-            path,
-            format!("metadata.{key}"),
-            format!("not an integer: {v}"),
-        )
-    })
+    let v = meta.get(key).ok_or_else(|| Error::format(path, format!("metadata.{key}"), "missing"))?;
+    v.trim()
+        .parse()
+        .map_err(|_| Error::format(path, format!("metadata.{key}"), format!("not an integer: {v}")))
 }
 
 /// The model configuration recorded in a golden file's metadata.
@@ -115,8 +104,7 @@ pub fn config_from_metadata(
     if let Some(t) = tensors.get("model_denoise.position_embeddings.weight") {
         cfg.max_positions = t.dim(0)?;
     }
-    cfg.validate()
-        .map_err(|e| Error::format(path, "metadata", e))?;
+    cfg.validate().map_err(|e| Error::format(path, "metadata", e))?;
     Ok(cfg)
 }
 
@@ -127,36 +115,22 @@ struct Golden<'a> {
 
 impl Golden<'_> {
     fn get(&self, name: &str) -> Result<&Tensor> {
-        self.tensors
-            .get(name)
-            .ok_or_else(|| Error::format(self.path, name, "reference tensor missing"))
+        self.tensors.get(name).ok_or_else(|| Error::format(self.path, name, "reference tensor missing"))
     }
     fn values(&self, name: &str) -> Result<Vec<f32>> {
-        Ok(self
-            .get(name)?
-            .to_dtype(DType::F32)?
-            .flatten_all()?
-            .to_vec1::<f32>()?)
+        Ok(self.get(name)?.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
     }
 }
 
 /// Loads `path`, recomputes every reference tensor with `kernels` and compares.
 pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
     let dev = Device::Cpu;
-    let bytes = std::fs::read(path).map_err(|source| Error::Io {
-        path: path.into(),
-        source,
-    })?;
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.into(), source })?;
     let st = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| Error::format(path, "header", e.to_string()))?;
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| Error::format(path, "header", e.to_string()))?;
-    let meta: HashMap<String, String> = header
-        .metadata()
-        .clone()
-        .unwrap_or_default()
-        .into_iter()
-        .collect();
+    let meta: HashMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
     let tensors: HashMap<String, Tensor> = candle_core::safetensors::load_buffer(&bytes, &dev)
         .map_err(|e| Error::format(path, "tensors", e.to_string()))?;
     drop(st);
@@ -177,10 +151,7 @@ pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
         ("coef2", &sched.coef2),
         ("model_log_variance", &sched.model_log_variance),
     ] {
-        got.insert(
-            format!("schedule.{name}"),
-            (Tensor::from_vec(v.clone(), v.len(), &dev)?, false),
-        );
+        got.insert(format!("schedule.{name}"), (Tensor::from_vec(v.clone(), v.len(), &dev)?, false));
     }
 
     // Denoiser probe: output and gradients of sum(output · R).
@@ -200,18 +171,12 @@ pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
         }
     }
     for (name, v) in [("x_t", &x_t), ("motion", &m)] {
-        let g = grads
-            .get(v.as_tensor())
-            .ok_or_else(|| Error::format(path, name, "received no gradient"))?;
+        let g = grads.get(v.as_tensor()).ok_or_else(|| Error::format(path, name, "received no gradient"))?;
         got.insert(format!("denoise.grad.{name}"), (g.clone(), true));
     }
 
     // Encoders on the inputs (test-time motion).
-    let n_valid: Vec<usize> = gold
-        .values("input.n_valid")?
-        .iter()
-        .map(|&v| v as usize)
-        .collect();
+    let n_valid: Vec<usize> = gold.values("input.n_valid")?.iter().map(|&v| v as usize).collect();
     let traj = gold.get("input.traj")?.clone();
     let len = traj.dim(1)?;
     let masks = Masks::new(&n_valid, len, &dev)?;
@@ -230,37 +195,20 @@ pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
     got.insert("encode.glip".into(), (enc.glip.clone(), false));
     got.insert("encode.loc".into(), (enc.loc.clone(), false));
     got.insert("encode.latent".into(), (enc.latent.clone(), false));
-    got.insert(
-        "encode.decoded_latent".into(),
-        (model.decode(&enc.latent)?, false),
-    );
+    got.insert("encode.decoded_latent".into(), (model.decode(&enc.latent)?, false));
 
     // Sampling with the file's noise.
-    let gap = meta
-        .get("gap")
-        .map(|_| meta_usize(&meta, "gap", path))
-        .transpose()?
-        .unwrap_or(333);
+    let gap = meta.get("gap").map(|_| meta_usize(&meta, "gap", path)).transpose()?.unwrap_or(333);
     let steps = sched.skipped_timesteps(gap);
     let mut given = std::collections::VecDeque::new();
     given.push_back(gold.get("sample.start_noise")?.clone());
     for k in 0..steps.len() {
         given.push_back(gold.get(&format!("sample.z.{k}"))?.clone());
     }
-    let opts = SampleOptions {
-        gap,
-        kind: SamplerKind::SkippedDdpm,
-        cdc: None,
-    };
+    let opts = SampleOptions { gap, kind: SamplerKind::SkippedDdpm, cdc: None };
     let run = sample(&model, &enc, &masks, &sched, &opts, &mut GivenNoise(given))?;
     let steps_t: Vec<f32> = run.steps.iter().map(|&s| s as f32).collect();
-    got.insert(
-        "sample.steps".into(),
-        (
-            Tensor::from_vec(steps_t.clone(), steps_t.len(), &dev)?,
-            false,
-        ),
-    );
+    got.insert("sample.steps".into(), (Tensor::from_vec(steps_t.clone(), steps_t.len(), &dev)?, false));
     for (k, x) in run.states.iter().enumerate() {
         got.insert(format!("sample.x.{k}"), (x.clone(), false));
     }
@@ -281,27 +229,15 @@ pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
     }
     // Every reference tensor must have been recomputed (weights and given inputs excepted).
     for name in gold.tensors.keys() {
-        let given_input = name.starts_with("input.")
-            || name.starts_with("sample.z.")
-            || name == "sample.start_noise";
-        let computed_from = name.starts_with("denoise.")
-            && !name.starts_with("denoise.grad.")
-            && name != "denoise.output";
+        let given_input =
+            name.starts_with("input.") || name.starts_with("sample.z.") || name == "sample.start_noise";
+        let computed_from =
+            name.starts_with("denoise.") && !name.starts_with("denoise.grad.") && name != "denoise.output";
         let weight = store.get(name).is_some();
         if !(given_input || computed_from || weight || report.contains_key(name)) {
-            report.insert(
-                name.clone(),
-                TensorCheck {
-                    max_abs: f64::NAN,
-                    rel_l2: f64::NAN,
-                    ok: false,
-                },
-            );
+            report.insert(name.clone(), TensorCheck { max_abs: f64::NAN, rel_l2: f64::NAN, ok: false });
         }
     }
     let ok = report.values().all(|c| c.ok);
-    Ok(GoldenReport {
-        tensors: report,
-        ok,
-    })
+    Ok(GoldenReport { tensors: report, ok })
 }

@@ -16,11 +16,7 @@ impl Linear {
     pub fn new(scope: &Scope, d_in: usize, d_out: usize, bias: bool) -> Result<Self> {
         let bound = 1.0 / (d_in as f32).sqrt();
         let weight = scope.param("weight", &[d_out, d_in], Init::Uniform(bound))?;
-        let bias = if bias {
-            Some(scope.param("bias", &[d_out], Init::Uniform(bound))?)
-        } else {
-            None
-        };
+        let bias = if bias { Some(scope.param("bias", &[d_out], Init::Uniform(bound))?) } else { None };
         Ok(Self { weight, bias })
     }
 
@@ -45,9 +41,7 @@ impl Linear {
     /// The same layer from candle's elementary ops (reshape, matmul, broadcast-add): the oracle.
     pub fn forward_plain(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let dims = x.dims();
-        let d_in = *dims
-            .last()
-            .expect("linear input has at least one dimension");
+        let d_in = *dims.last().expect("linear input has at least one dimension");
         let rows = x.elem_count() / d_in.max(1);
         let y = x.reshape((rows, d_in))?.matmul(&self.weight.t()?)?;
         let y = match &self.bias {

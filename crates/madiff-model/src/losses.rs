@@ -25,21 +25,11 @@ pub struct LossWeights {
 impl LossWeights {
     /// The release's EgoPAT3D-DT weights (no length loss).
     pub fn official() -> Self {
-        Self {
-            latent: 1.0,
-            prior: 1.0,
-            decoded: 1.0,
-            reg: 0.2,
-            angle: 0.01,
-            length: 0.0,
-        }
+        Self { latent: 1.0, prior: 1.0, decoded: 1.0, reg: 0.2, angle: 0.01, length: 0.0 }
     }
     /// The paper's losses: the official ones plus the length loss.
     pub fn paper() -> Self {
-        Self {
-            length: 0.01,
-            ..Self::official()
-        }
+        Self { length: 0.01, ..Self::official() }
     }
 }
 
@@ -115,16 +105,10 @@ mod tests {
         let gt = t(&[0., 0., 1., 0., 1., 2., 1., 3.], &[1, 4, 2]);
         let mask = t(&[0., 1., 1., 1.], &[1, 4]);
         // l=1: cos(+x, +2y) = 0 → 1; l=2: cos(+y, +y) = 1 → 0; l=3: last → 0.
-        let a = angle_loss(&pred, &gt, &mask)
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
+        let a = angle_loss(&pred, &gt, &mask).unwrap().to_vec1::<f32>().unwrap();
         assert!((a[0] - 1.0).abs() < 1e-6, "{a:?}");
         // l=1: |1 − 2| = 1; l=2: |1 − 1| = 0.
-        let len = length_loss(&pred, &gt, &mask)
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
+        let len = length_loss(&pred, &gt, &mask).unwrap().to_vec1::<f32>().unwrap();
         assert!((len[0] - 1.0).abs() < 1e-5, "{len:?}");
     }
 
@@ -133,10 +117,7 @@ mod tests {
         let pred = t(&[0., 0., 0., 0., 0., 0.], &[1, 3, 2]);
         let gt = t(&[0., 0., 1., 0., 2., 0.], &[1, 3, 2]);
         let mask = t(&[1., 1., 1.], &[1, 3]);
-        let a = angle_loss(&pred, &gt, &mask)
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
+        let a = angle_loss(&pred, &gt, &mask).unwrap().to_vec1::<f32>().unwrap();
         assert!((a[0] - 2.0).abs() < 1e-6);
     }
 
@@ -145,20 +126,8 @@ mod tests {
         let pred = t(&[1., 2., 3., 4.], &[1, 2, 2]);
         let gt = t(&[0., 0., 3., 2.], &[1, 2, 2]);
         let mask = t(&[1., 0.], &[1, 2]);
-        assert_eq!(
-            trajectory_sq_error(&pred, &gt, &mask)
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap(),
-            vec![5.0]
-        );
-        assert_eq!(
-            latent_mse(&gt, &pred, &mask)
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap(),
-            vec![5.0 / 4.0]
-        );
+        assert_eq!(trajectory_sq_error(&pred, &gt, &mask).unwrap().to_vec1::<f32>().unwrap(), vec![5.0]);
+        assert_eq!(latent_mse(&gt, &pred, &mask).unwrap().to_vec1::<f32>().unwrap(), vec![5.0 / 4.0]);
         let p = prior_term(&pred, 0.5).unwrap().to_vec1::<f32>().unwrap();
         assert!((p[0] - 0.5 * 30.0 / 4.0).abs() < 1e-6);
     }

@@ -31,6 +31,8 @@ pub struct Masks {
     pub valid: Tensor,
     /// Observed frames per clip: floor(0.6·n).
     pub n_obs: Vec<usize>,
+    /// Valid frames per clip.
+    pub n_valid: Vec<usize>,
 }
 
 /// Observed frames for a clip of `n` valid frames at the official ratio 0.6.
@@ -46,12 +48,7 @@ impl Masks {
     }
 
     /// Masks with explicit observed counts.
-    pub fn with_observed(
-        n_valid: &[usize],
-        n_obs: &[usize],
-        len: usize,
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn with_observed(n_valid: &[usize], n_obs: &[usize], len: usize, device: &Device) -> Result<Self> {
         let b = n_valid.len();
         let (mut o, mut u) = (vec![0f32; b * len], vec![0f32; b * len]);
         for (i, (&n, &no)) in n_valid.iter().zip(n_obs).enumerate() {
@@ -67,12 +64,7 @@ impl Masks {
         let obs = Tensor::from_vec(o, (b, len), device)?;
         let future = Tensor::from_vec(u, (b, len), device)?;
         let valid = (&obs + &future)?;
-        Ok(Self {
-            obs,
-            future,
-            valid,
-            n_obs: n_obs.to_vec(),
-        })
+        Ok(Self { obs, future, valid, n_obs: n_obs.to_vec(), n_valid: n_valid.to_vec() })
     }
 }
 
@@ -129,47 +121,28 @@ impl Madiff {
 
     /// Checks a batch's shapes and values, naming the first bad field.
     pub fn check_batch(&self, b: &Batch) -> Result<()> {
-        let (bs, l, two) = b.traj.dims3().map_err(|_| {
-            Error::input(
-                "traj",
-                format!("shape {:?}, expected (B, L, 2)", b.traj.dims()),
-            )
-        })?;
+        let (bs, l, two) = b
+            .traj
+            .dims3()
+            .map_err(|_| Error::input("traj", format!("shape {:?}, expected (B, L, 2)", b.traj.dims())))?;
         let c = &self.cfg;
         let checks: [(&str, &Tensor, Vec<usize>); 3] = [
             ("traj", &b.traj, vec![bs, l, 2]),
-            (
-                "glip",
-                &b.glip,
-                vec![bs, l, c.glip_channels, c.glip_h, c.glip_w],
-            ),
+            ("glip", &b.glip, vec![bs, l, c.glip_channels, c.glip_h, c.glip_w]),
             ("motion", &b.motion, vec![bs, l, 3, 3]),
         ];
         let _ = two;
         for (name, t, want) in checks {
             if t.dims() != want.as_slice() {
-                return Err(Error::input(
-                    name,
-                    format!("shape {:?}, expected {:?}", t.dims(), want),
-                ));
+                return Err(Error::input(name, format!("shape {:?}, expected {:?}", t.dims(), want)));
             }
-            let bad = t
-                .flatten_all()?
-                .to_vec1::<f32>()?
-                .iter()
-                .position(|v| !v.is_finite());
+            let bad = t.flatten_all()?.to_vec1::<f32>()?.iter().position(|v| !v.is_finite());
             if let Some(i) = bad {
-                return Err(Error::input(
-                    name,
-                    format!("non-finite value at flat index {i}"),
-                ));
+                return Err(Error::input(name, format!("non-finite value at flat index {i}")));
             }
         }
         if b.n_valid.len() != bs {
-            return Err(Error::input(
-                "n_valid",
-                format!("{} entries for a batch of {bs}", b.n_valid.len()),
-            ));
+            return Err(Error::input("n_valid", format!("{} entries for a batch of {bs}", b.n_valid.len())));
         }
         Ok(())
     }
@@ -183,16 +156,9 @@ impl Madiff {
             // Unused by a denoiser without egomotion; zeros keep the shapes uniform.
             None => glip.zeros_like()?,
         };
-        let loc = self
-            .loc_encoder
-            .forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
+        let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
         let latent = self.pre_encoder.forward(&glip, &loc)?;
-        Ok(Encoded {
-            motion,
-            glip,
-            loc,
-            latent,
-        })
+        Ok(Encoded { motion, glip, loc, latent })
     }
 
     /// Decodes latents (B, L, H) to centred waypoints (B, L, 2).
@@ -203,9 +169,7 @@ impl Madiff {
     /// Re-encodes waypoints (B, L, 2) and fuses them with visual features g (B, L, H): the
     /// discrete → continuous half of the CDC operation.
     pub fn reencode(&self, traj: &Tensor, glip: &Tensor) -> Result<Tensor> {
-        Ok(self
-            .pre_encoder
-            .forward(glip, &self.loc_encoder.forward(traj)?)?)
+        Ok(self.pre_encoder.forward(glip, &self.loc_encoder.forward(traj)?)?)
     }
 }
 
@@ -213,17 +177,7 @@ impl Madiff {
 /// (official-code.md §8.4). Padding stays as it is.
 pub fn hold_future_motion(motion: &Tensor, masks: &Masks) -> Result<Tensor> {
     let (b, l, _, _) = motion.dims4()?;
-    let n_valid: Vec<usize> = masks
-        .valid
-        .sum(1)?
-        .to_vec1::<f32>()?
-        .iter()
-        .map(|&v| v as usize)
-        .collect();
-    let mut v = motion
-        .to_dtype(candle_core::DType::F32)?
-        .flatten_all()?
-        .to_vec1::<f32>()?;
+    let mut v = motion.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
     for i in 0..b {
         let no = masks.n_obs[i];
         if no == 0 {
@@ -231,7 +185,7 @@ pub fn hold_future_motion(motion: &Tensor, masks: &Masks) -> Result<Tensor> {
         }
         let src = (i * l + no - 1) * 9;
         let last: Vec<f32> = v[src..src + 9].to_vec();
-        for j in no..n_valid[i] {
+        for j in no..masks.n_valid[i] {
             v[(i * l + j) * 9..(i * l + j + 1) * 9].copy_from_slice(&last);
         }
     }

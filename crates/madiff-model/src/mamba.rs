@@ -40,40 +40,23 @@ impl ScanBranch {
             (0..di)
                 .map(|_| {
                     let u: f64 = rng.random();
-                    let dt = (u * (0.1f64.ln() - 0.001f64.ln()) + 0.001f64.ln())
-                        .exp()
-                        .max(1e-4);
+                    let dt = (u * (0.1f64.ln() - 0.001f64.ln()) + 0.001f64.ln()).exp().max(1e-4);
                     (dt + (-(-dt).exp_m1()).ln()) as f32
                 })
                 .collect()
         });
         let dt_b = dt.param("bias", &[di], Init::Values(bias))?;
         // S4D-real: A = −(1, 2, …, N) for every channel.
-        let a: Vec<f32> = (0..di)
-            .flat_map(|_| (1..=n).map(|v| (v as f32).ln()))
-            .collect();
+        let a: Vec<f32> = (0..di).flat_map(|_| (1..=n).map(|v| (v as f32).ln())).collect();
         let a_log = s.param(&format!("A{sfx}_log"), &[di, n], Init::Values(a))?;
         let d = s.param(&format!("D{sfx}"), &[di], Init::Const(1.0))?;
-        Ok(Self {
-            conv_w,
-            conv_b,
-            x_proj,
-            dt_w,
-            dt_b,
-            a_log,
-            d,
-            dt_rank: r,
-            d_state: n,
-            reverse,
-        })
+        Ok(Self { conv_w, conv_b, x_proj, dt_w, dt_b, a_log, d, dt_rank: r, d_state: n, reverse })
     }
 
     /// y (B, L, D_inner) from the in_proj output xz (B, L, 2·D_inner).
     fn forward(&self, xz: &Tensor, kernels: Kernels) -> candle_core::Result<Tensor> {
         let xc = match kernels {
-            Kernels::Fused => {
-                ops::causal_conv1d_silu(xz, &self.conv_w, &self.conv_b, self.reverse)?
-            }
+            Kernels::Fused => ops::causal_conv1d_silu(xz, &self.conv_w, &self.conv_b, self.reverse)?,
             Kernels::Reference => {
                 reference::causal_conv1d_silu(xz, &self.conv_w, &self.conv_b, self.reverse)?
             }
@@ -82,10 +65,7 @@ impl ScanBranch {
         let dt_in = xdbl.narrow(2, 0, self.dt_rank)?.contiguous()?;
         let dt = Linear::from_parts(self.dt_w.clone(), None).forward(&dt_in)?;
         let dtbc = Tensor::cat(&[&dt, &xdbl.narrow(2, self.dt_rank, 2 * self.d_state)?], 2)?;
-        let params = Tensor::cat(
-            &[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?],
-            1,
-        )?;
+        let params = Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)?;
         match kernels {
             Kernels::Fused => ops::selective_scan(&xc, &dtbc, &params, self.reverse),
             Kernels::Reference => reference::selective_scan(&xc, &dtbc, &params, self.reverse),
@@ -112,12 +92,7 @@ impl MambaMixer {
             branches.push(ScanBranch::new(cfg, s, "_b", true)?);
         }
         let out_proj = Linear::new(&s.pp("out_proj"), di, dm, false)?;
-        Ok(Self {
-            in_proj,
-            out_proj,
-            branches,
-            kernels: s.kernels(),
-        })
+        Ok(Self { in_proj, out_proj, branches, kernels: s.kernels() })
     }
 
     /// (B, L, d_model) → (B, L, d_model).
@@ -138,9 +113,7 @@ impl MambaMixer {
             Kernels::Reference => reference::silu_gate(&y, &xz)?,
         };
         match rows {
-            Some(r) => {
-                Linear::from_parts(self.out_proj.weight().narrow(0, 0, r)?, None).forward(&gated)
-            }
+            Some(r) => Linear::from_parts(self.out_proj.weight().narrow(0, 0, r)?, None).forward(&gated),
             None => self.out_proj.forward(&gated),
         }
     }
@@ -158,9 +131,7 @@ pub struct MambaBlock {
 impl MambaBlock {
     /// Creates `norm.weight` and `mixer.*` under `s` (a `mamba_encoder.layers.<i>` scope).
     pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
-        let norm = s
-            .pp("norm")
-            .param("weight", &[cfg.d_model()], Init::Const(1.0))?;
+        let norm = s.pp("norm").param("weight", &[cfg.d_model()], Init::Const(1.0))?;
         Ok(Self {
             norm,
             mixer: MambaMixer::new(cfg, &s.pp("mixer"))?,

@@ -26,12 +26,7 @@ pub struct AdamWConfig {
 
 impl Default for AdamWConfig {
     fn default() -> Self {
-        Self {
-            lr: 1e-4,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-        }
+        Self { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
     }
 }
 
@@ -90,8 +85,7 @@ impl InplaceOp2 for Update<'_> {
         let (CpuStorage::F32(p), CpuStorage::F32(g)) = (dst, src) else {
             bail!("adamw: f32 parameters only")
         };
-        let (Some((p0, p1)), Some((g0, g1))) = (dl.contiguous_offsets(), sl.contiguous_offsets())
-        else {
+        let (Some((p0, p1)), Some((g0, g1))) = (dl.contiguous_offsets(), sl.contiguous_offsets()) else {
             bail!("adamw: contiguous tensors only")
         };
         let (p, g) = (&mut p[p0..p1], &g[g0..g1]);
@@ -123,20 +117,10 @@ impl AdamW {
             .into_iter()
             .map(|(name, var, weight_decay)| {
                 let n = var.elem_count();
-                Slot {
-                    name,
-                    var,
-                    weight_decay,
-                    m: vec![0.0; n],
-                    v: vec![0.0; n],
-                }
+                Slot { name, var, weight_decay, m: vec![0.0; n], v: vec![0.0; n] }
             })
             .collect();
-        Self {
-            cfg,
-            slots,
-            step: 0,
-        }
+        Self { cfg, slots, step: 0 }
     }
 
     /// The official grouping: no decay for `model_denoise.*`, 0.01 for every other module.
@@ -144,11 +128,7 @@ impl AdamW {
         let params = vars
             .into_iter()
             .map(|(n, v)| {
-                let wd = if n.starts_with("model_denoise.") {
-                    0.0
-                } else {
-                    0.01
-                };
+                let wd = if n.starts_with("model_denoise.") { 0.0 } else { 0.01 };
                 (n, v, wd)
             })
             .collect();
@@ -200,11 +180,7 @@ impl AdamW {
     pub fn state(&self) -> AdamWState {
         AdamWState {
             step: self.step,
-            moments: self
-                .slots
-                .iter()
-                .map(|s| (s.name.clone(), s.m.clone(), s.v.clone()))
-                .collect(),
+            moments: self.slots.iter().map(|s| (s.name.clone(), s.m.clone(), s.v.clone())).collect(),
         }
     }
 
@@ -243,10 +219,7 @@ mod tests {
         let dev = Device::Cpu;
         let p0 = [0.5f32, -1.0, 2.0];
         let var = Var::from_tensor(&Tensor::new(&p0, &dev).unwrap()).unwrap();
-        let cfg = AdamWConfig {
-            lr: 0.1,
-            ..Default::default()
-        };
+        let cfg = AdamWConfig { lr: 0.1, ..Default::default() };
         let mut opt = AdamW::new(vec![("w".into(), var.clone(), 0.01)], cfg);
         let (mut p, mut m, mut v) = (p0.map(|x| x as f64), [0f64; 3], [0f64; 3]);
         for step in 1..=3 {

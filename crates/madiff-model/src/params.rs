@@ -49,10 +49,7 @@ impl ParamStore {
     /// modules hold detached tensors (no autograd graph is recorded: inference only).
     pub fn new(device: &Device, seed: u64, trainable: bool) -> Self {
         Self {
-            inner: Arc::new(Mutex::new(Inner {
-                vars: BTreeMap::new(),
-                rng: StdRng::seed_from_u64(seed),
-            })),
+            inner: Arc::new(Mutex::new(Inner { vars: BTreeMap::new(), rng: StdRng::seed_from_u64(seed) })),
             device: device.clone(),
             trainable,
             kernels: Kernels::Fused,
@@ -67,10 +64,7 @@ impl ParamStore {
 
     /// The root scope (no prefix).
     pub fn root(&self) -> Scope {
-        Scope {
-            store: self.clone(),
-            prefix: String::new(),
-        }
+        Scope { store: self.clone(), prefix: String::new() }
     }
 
     /// The device parameters live on.
@@ -84,11 +78,7 @@ impl ParamStore {
 
     /// All parameters, sorted by name.
     pub fn vars(&self) -> Vec<(String, Var)> {
-        self.lock()
-            .vars
-            .iter()
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect()
+        self.lock().vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
     }
 
     /// The parameter called `name`, if any.
@@ -98,11 +88,7 @@ impl ParamStore {
 
     /// Names and shapes of every parameter (what a checkpoint for this model must hold).
     pub fn expected(&self) -> Vec<(String, Vec<usize>)> {
-        self.lock()
-            .vars
-            .iter()
-            .map(|(k, v)| (k.clone(), v.dims().to_vec()))
-            .collect()
+        self.lock().vars.iter().map(|(k, v)| (k.clone(), v.dims().to_vec())).collect()
     }
 
     /// Total number of scalar parameters.
@@ -123,19 +109,11 @@ impl ParamStore {
                 return Err(Error::format(
                     path,
                     name,
-                    format!(
-                        "shape {:?} in the file, the model expects {:?}",
-                        t.dims(),
-                        var.dims()
-                    ),
+                    format!("shape {:?} in the file, the model expects {:?}", t.dims(), var.dims()),
                 ));
             }
             let t = t.to_dtype(DType::F32)?.to_device(&self.device)?;
-            let finite = t
-                .flatten_all()?
-                .to_vec1::<f32>()?
-                .iter()
-                .all(|v| v.is_finite());
+            let finite = t.flatten_all()?.to_vec1::<f32>()?.iter().all(|v| v.is_finite());
             if !finite {
                 return Err(Error::format(path, name, "holds NaN or infinite values"));
             }
@@ -146,20 +124,14 @@ impl ParamStore {
 
     /// Current values of every parameter, sorted by name (for saving).
     pub fn tensors(&self) -> Vec<(String, Tensor)> {
-        self.lock()
-            .vars
-            .iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
-            .collect()
+        self.lock().vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect()
     }
 
     fn create(&self, name: String, shape: &[usize], init: &Init) -> Result<Tensor> {
         let mut inner = self.lock();
         if let Some(v) = inner.vars.get(&name) {
             if v.dims() != shape {
-                return Err(Error::Config(format!(
-                    "parameter {name} requested twice with different shapes"
-                )));
+                return Err(Error::Config(format!("parameter {name} requested twice with different shapes")));
             }
             return Ok(self.expose(v));
         }
@@ -167,9 +139,7 @@ impl ParamStore {
         let values: Vec<f32> = match init {
             Init::Const(c) => vec![*c; n],
             Init::Uniform(a) => (0..n).map(|_| inner.rng.random_range(-*a..=*a)).collect(),
-            Init::Normal(s) => (0..n)
-                .map(|_| s * standard_normal(&mut inner.rng))
-                .collect(),
+            Init::Normal(s) => (0..n).map(|_| s * standard_normal(&mut inner.rng)).collect(),
             Init::Values(v) if v.len() == n => v.clone(),
             Init::Values(v) => {
                 return Err(Error::Config(format!(
@@ -215,10 +185,7 @@ pub struct Scope {
 impl Scope {
     /// The sub-scope `prefix.name`.
     pub fn pp(&self, name: impl AsRef<str>) -> Scope {
-        Scope {
-            store: self.store.clone(),
-            prefix: self.path(name.as_ref()),
-        }
+        Scope { store: self.store.clone(), prefix: self.path(name.as_ref()) }
     }
 
     fn path(&self, name: &str) -> String {

@@ -32,10 +32,7 @@ impl Preset {
     pub fn paper() -> Self {
         Self {
             model: ModelConfig::paper(),
-            sampling: SampleOptions {
-                cdc: Some(CdcGrid::egopat3d()),
-                ..SampleOptions::official()
-            },
+            sampling: SampleOptions { cdc: Some(CdcGrid::egopat3d()), ..SampleOptions::official() },
             losses: LossWeights::paper(),
         }
     }

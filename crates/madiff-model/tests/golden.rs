@@ -3,12 +3,9 @@
 use madiff_model::{golden, Kernels};
 use std::path::PathBuf;
 
-/// `shared/golden/madiff_small.safetensors`, beside the repository (or under $MADIFF_SHARED).
+/// `shared/golden/madiff_small.safetensors` (see [`madiff_model::golden::shared_dir`]).
 fn golden_file() -> PathBuf {
-    let shared = std::env::var_os("MADIFF_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
-    shared.join("golden/madiff_small.safetensors")
+    madiff_model::golden::shared_dir().join("golden/madiff_small.safetensors")
 }
 
 fn assert_parity(kernels: Kernels) {
@@ -25,16 +22,9 @@ fn assert_parity(kernels: Kernels) {
         "sample.x.",
         "sample.pred_traj",
     ] {
-        assert!(
-            report.tensors.keys().any(|k| k.starts_with(prefix)),
-            "nothing checked under {prefix}"
-        );
+        assert!(report.tensors.keys().any(|k| k.starts_with(prefix)), "nothing checked under {prefix}");
     }
-    let grads = report
-        .tensors
-        .keys()
-        .filter(|k| k.starts_with("denoise.grad.model_denoise."))
-        .count();
+    let grads = report.tensors.keys().filter(|k| k.starts_with("denoise.grad.model_denoise.")).count();
     assert_eq!(grads, 27, "one gradient per denoiser parameter");
 }
 

@@ -14,30 +14,12 @@ fn max_rel(a: &Tensor, b: &Tensor) -> f32 {
     let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs() / (1.0 + y.abs()))
-        .fold(0.0, f32::max)
+    a.iter().zip(&b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0, f32::max)
 }
 
 fn rel_l2(a: &Tensor, b: &Tensor) -> f32 {
-    let num = (a - b)
-        .unwrap()
-        .sqr()
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-        .sqrt();
-    let den = b
-        .sqr()
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-        .sqrt();
+    let num = (a - b).unwrap().sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap().sqrt();
+    let den = b.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap().sqrt();
     num / den.max(1e-30)
 }
 
@@ -48,44 +30,18 @@ where
     F: Fn(&[Tensor]) -> Tensor,
     G: Fn(&[Tensor]) -> Tensor,
 {
-    let vars: Vec<Var> = inputs
-        .iter()
-        .map(|t| Var::from_tensor(t).unwrap())
-        .collect();
+    let vars: Vec<Var> = inputs.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
     let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
     let (yf, yr) = (fused(&ts), oracle(&ts));
-    assert!(
-        max_rel(&yf, &yr) < 2e-5,
-        "{what}: outputs differ by {}",
-        max_rel(&yf, &yr)
-    );
+    assert!(max_rel(&yf, &yr) < 2e-5, "{what}: outputs differ by {}", max_rel(&yf, &yr));
     let probe = randn(yf.dims(), 99, 1.0);
-    let gf = yf
-        .mul(&probe)
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    let gr = yr
-        .mul(&probe)
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
+    let gf = yf.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
+    let gr = yr.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
     for (i, v) in vars.iter().enumerate() {
-        let a = gf
-            .get(v.as_tensor())
-            .unwrap_or_else(|| panic!("{what}: input {i} got no fused gradient"));
-        let b = gr
-            .get(v.as_tensor())
-            .unwrap_or_else(|| panic!("{what}: input {i} got no oracle gradient"));
+        let a = gf.get(v.as_tensor()).unwrap_or_else(|| panic!("{what}: input {i} got no fused gradient"));
+        let b = gr.get(v.as_tensor()).unwrap_or_else(|| panic!("{what}: input {i} got no oracle gradient"));
         let e = rel_l2(a, b);
-        assert!(
-            e < 1e-4,
-            "{what}: gradient of input {i} differs, relative L2 {e}"
-        );
+        assert!(e < 1e-4, "{what}: gradient of input {i} differs, relative L2 {e}");
     }
 }
 
@@ -101,12 +57,9 @@ fn scan_inputs(b: usize, l: usize, d: usize, n: usize, seed: u64) -> Vec<Tensor>
 
 #[test]
 fn selective_scan_matches_the_oracle() {
-    for &(b, l, d, n, rev) in &[
-        (2, 7, 16, 16, false),
-        (3, 12, 70, 16, false),
-        (2, 9, 130, 5, true),
-        (1, 1, 3, 4, false),
-    ] {
+    for &(b, l, d, n, rev) in
+        &[(2, 7, 16, 16, false), (3, 12, 70, 16, false), (2, 9, 130, 5, true), (1, 1, 3, 4, false)]
+    {
         check(
             scan_inputs(b, l, d, n, 10 + d as u64),
             |t| ops::selective_scan(&t[0], &t[1], &t[2], rev).unwrap(),
@@ -118,12 +71,7 @@ fn selective_scan_matches_the_oracle() {
 
 #[test]
 fn causal_conv_matches_the_oracle() {
-    for &(l, d, k, rev) in &[
-        (10, 8, 4, false),
-        (5, 70, 2, false),
-        (6, 9, 4, true),
-        (2, 3, 4, false),
-    ] {
+    for &(l, d, k, rev) in &[(10, 8, 4, false), (5, 70, 2, false), (6, 9, 4, true), (2, 3, 4, false)] {
         let xz = randn(&[2, l, 2 * d], 1, 1.0);
         let w = randn(&[d, 1, k], 2, 0.5);
         let bias = randn(&[d], 3, 0.5);
@@ -177,15 +125,11 @@ fn scan_is_causal_and_reverse_is_anticausal() {
     let x2 = Tensor::from_vec(x, (1, 8, 20), &Device::Cpu).unwrap();
     let y2 = ops::selective_scan(&x2, &t[1], &t[2], false).unwrap();
     let yr2 = ops::selective_scan(&x2, &t[1], &t[2], true).unwrap();
-    let diff = |a: &Tensor, b: &Tensor, p: usize| {
-        max_rel(&a.narrow(1, p, 1).unwrap(), &b.narrow(1, p, 1).unwrap())
-    };
+    let diff =
+        |a: &Tensor, b: &Tensor, p: usize| max_rel(&a.narrow(1, p, 1).unwrap(), &b.narrow(1, p, 1).unwrap());
     for p in 0..5 {
         assert_eq!(diff(&y, &y2, p), 0.0, "forward scan at {p} saw the future");
-        assert!(
-            diff(&yr, &yr2, p) > 0.0,
-            "reverse scan at {p} must see position 5"
-        );
+        assert!(diff(&yr, &yr2, p) > 0.0, "reverse scan at {p} must see position 5");
     }
     for p in 6..8 {
         assert_eq!(diff(&yr, &yr2, p), 0.0, "reverse scan at {p} saw the past");

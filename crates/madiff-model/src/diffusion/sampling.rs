@@ -37,20 +37,12 @@ pub struct CdcGrid {
 impl CdcGrid {
     /// EgoPAT3D-DT clips: 960×540, coordinates x/960 − 0.5.
     pub fn egopat3d() -> Self {
-        Self {
-            width: 960.0,
-            height: 540.0,
-            scale: 1.0,
-            offset: 0.5,
-        }
+        Self { width: 960.0, height: 540.0, scale: 1.0, offset: 0.5 }
     }
 
     /// Rounds centred waypoints (…, 2) to the nearest pixel centre of the grid.
     pub fn round(&self, traj: &Tensor) -> candle_core::Result<Tensor> {
-        let size = Tensor::new(
-            &[self.width / self.scale, self.height / self.scale],
-            traj.device(),
-        )?;
+        let size = Tensor::new(&[self.width / self.scale, self.height / self.scale], traj.device())?;
         let px = (traj + self.offset as f64)?.broadcast_mul(&size)?.round()?;
         px.broadcast_div(&size)? - self.offset as f64
     }
@@ -70,11 +62,7 @@ pub struct SampleOptions {
 impl SampleOptions {
     /// The official EgoPAT3D-DT sampler: gap 333, skipped DDPM, no CDC.
     pub fn official() -> Self {
-        Self {
-            gap: 333,
-            kind: SamplerKind::SkippedDdpm,
-            cdc: None,
-        }
+        Self { gap: 333, kind: SamplerKind::SkippedDdpm, cdc: None }
     }
 }
 
@@ -113,10 +101,7 @@ impl NoiseSource for GivenNoise {
             .pop_front()
             .ok_or_else(|| crate::Error::input("noise", "ran out of given noise tensors"))?;
         if t.dims() != shape {
-            return Err(crate::Error::input(
-                "noise",
-                format!("given {:?}, needed {:?}", t.dims(), shape),
-            ));
+            return Err(crate::Error::input("noise", format!("given {:?}, needed {:?}", t.dims(), shape)));
         }
         Ok(t)
     }
@@ -161,9 +146,7 @@ pub fn sample(
     let mut x = start.clone();
     let mut states = Vec::with_capacity(steps.len());
     for (k, &t) in steps.iter().enumerate() {
-        let mut x0 = model
-            .denoiser
-            .forward(&x, &vec![t as f32; b], &enc.motion)?;
+        let mut x0 = model.denoiser.forward(&x, &vec![t as f32; b], &enc.motion)?;
         if let Some(grid) = &opts.cdc {
             // CDC: continuous latents → discrete pixels → continuous latents.
             let px = grid.round(&model.decode(&x0)?)?;
@@ -182,13 +165,10 @@ pub fn sample(
             }
             SamplerKind::Ddim { eta } => {
                 let a_t = schedule.alphas_cumprod[t];
-                let a_prev = steps
-                    .get(k + 1)
-                    .map_or(1.0, |&p| schedule.alphas_cumprod[p]);
+                let a_prev = steps.get(k + 1).map_or(1.0, |&p| schedule.alphas_cumprod[p]);
                 let eps = ((&x - x0.affine(a_t.sqrt(), 0.0)?)? / (1.0 - a_t).sqrt())?;
-                let sigma = eta
-                    * ((1.0 - a_prev) / (1.0 - a_t)).sqrt()
-                    * (1.0 - a_t / a_prev).max(0.0).sqrt();
+                let sigma =
+                    eta * ((1.0 - a_prev) / (1.0 - a_t)).sqrt() * (1.0 - a_t / a_prev).max(0.0).sqrt();
                 let dir = (1.0 - a_prev - sigma * sigma).max(0.0).sqrt();
                 let mut next = (x0.affine(a_prev.sqrt(), 0.0)? + eps.affine(dir, 0.0)?)?;
                 if sigma > 0.0 {
@@ -201,11 +181,7 @@ pub fn sample(
         states.push(x.clone());
     }
     let waypoints = model.decode(&x)?;
-    Ok(Trajectory {
-        steps,
-        states,
-        waypoints,
-    })
+    Ok(Trajectory { steps, states, waypoints })
 }
 
 /// Draws `k` samples per clip in one batched run: the batch is tiled k times (sample-major),
@@ -227,19 +203,8 @@ pub fn sample_many(
         loc: tile(&enc.loc)?,
         latent: tile(&enc.latent)?,
     };
-    let n_obs: Vec<usize> = (0..k.max(1))
-        .flat_map(|_| masks.n_obs.iter().copied())
-        .collect();
-    let n_valid: Vec<usize> = {
-        let v: Vec<usize> = masks
-            .valid
-            .sum(1)?
-            .to_vec1::<f32>()?
-            .iter()
-            .map(|&x| x as usize)
-            .collect();
-        (0..k.max(1)).flat_map(|_| v.iter().copied()).collect()
-    };
+    let n_obs: Vec<usize> = (0..k.max(1)).flat_map(|_| masks.n_obs.iter().copied()).collect();
+    let n_valid: Vec<usize> = (0..k.max(1)).flat_map(|_| masks.n_valid.iter().copied()).collect();
     let masks_k = Masks::with_observed(&n_valid, &n_obs, l, enc.latent.device())?;
     let run = sample(model, &enc_k, &masks_k, schedule, opts, noise)?;
     Ok(run.waypoints.reshape((k.max(1), b, l, 2))?)

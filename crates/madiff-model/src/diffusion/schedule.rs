@@ -26,9 +26,8 @@ impl NoiseSchedule {
     pub fn sqrt(steps: usize) -> Self {
         let abar = |s: f64| 1.0 - (s + 1e-4).sqrt();
         let t = steps as f64;
-        let betas: Vec<f64> = (0..steps)
-            .map(|i| (1.0 - abar((i + 1) as f64 / t) / abar(i as f64 / t)).min(0.999))
-            .collect();
+        let betas: Vec<f64> =
+            (0..steps).map(|i| (1.0 - abar((i + 1) as f64 / t) / abar(i as f64 / t)).min(0.999)).collect();
         Self::from_betas(betas)
     }
 
@@ -41,9 +40,8 @@ impl NoiseSchedule {
             acc *= 1.0 - b;
             alphas_cumprod.push(acc);
         }
-        let alphas_cumprod_prev: Vec<f64> = (0..n)
-            .map(|i| if i == 0 { 1.0 } else { alphas_cumprod[i - 1] })
-            .collect();
+        let alphas_cumprod_prev: Vec<f64> =
+            (0..n).map(|i| if i == 0 { 1.0 } else { alphas_cumprod[i - 1] }).collect();
         let mut posterior_variance = vec![0.0; n];
         let mut coef1 = vec![0.0; n];
         let mut coef2 = vec![0.0; n];
@@ -53,16 +51,8 @@ impl NoiseSchedule {
             coef1[i] = b * ap.sqrt() / (1.0 - a);
             coef2[i] = (1.0 - ap) * (1.0 - b).sqrt() / (1.0 - a);
         }
-        let model_log_variance = (0..n)
-            .map(|i| {
-                if i == 0 {
-                    posterior_variance[1.min(n - 1)]
-                } else {
-                    betas[i]
-                }
-                .ln()
-            })
-            .collect();
+        let model_log_variance =
+            (0..n).map(|i| if i == 0 { posterior_variance[1.min(n - 1)] } else { betas[i] }.ln()).collect();
         Self {
             betas,
             alphas_cumprod,
@@ -97,22 +87,10 @@ impl NoiseSchedule {
 
     /// Partial noising q(x_t | x0): sqrt(ᾱ_t)·x0 + sqrt(1 − ᾱ_t)·ε where `mask` (B, L) is 1,
     /// x0 elsewhere; `t` holds one timestep per batch item.
-    pub fn q_sample(
-        &self,
-        x0: &Tensor,
-        t: &[usize],
-        noise: &Tensor,
-        mask: &Tensor,
-    ) -> Result<Tensor> {
+    pub fn q_sample(&self, x0: &Tensor, t: &[usize], noise: &Tensor, mask: &Tensor) -> Result<Tensor> {
         let dev = x0.device();
-        let a: Vec<f32> = t
-            .iter()
-            .map(|&i| self.alphas_cumprod[i].sqrt() as f32)
-            .collect();
-        let s: Vec<f32> = t
-            .iter()
-            .map(|&i| (1.0 - self.alphas_cumprod[i]).sqrt() as f32)
-            .collect();
+        let a: Vec<f32> = t.iter().map(|&i| self.alphas_cumprod[i].sqrt() as f32).collect();
+        let s: Vec<f32> = t.iter().map(|&i| (1.0 - self.alphas_cumprod[i]).sqrt() as f32).collect();
         let a = Tensor::from_vec(a, (t.len(), 1, 1), dev)?;
         let s = Tensor::from_vec(s, (t.len(), 1, 1), dev)?;
         let noised = (x0.broadcast_mul(&a)? + noise.broadcast_mul(&s)?)?;

@@ -35,12 +35,7 @@ fn fresh_rng() -> Option<StdRng> {
 impl LossAwareSampler {
     /// A sampler over `steps` timesteps seeded with `seed`.
     pub fn new(steps: usize, seed: u64) -> Self {
-        Self {
-            history: vec![VecDeque::with_capacity(HISTORY); steps],
-            rng_state: seed,
-            rng: None,
-            draws: 0,
-        }
+        Self { history: vec![VecDeque::with_capacity(HISTORY); steps], rng_state: seed, rng: None, draws: 0 }
     }
 
     /// True once every timestep has [`HISTORY`] recorded losses.
@@ -60,9 +55,7 @@ impl LossAwareSampler {
             .map(|h| (h.iter().map(|l| l * l).sum::<f64>() / h.len() as f64).sqrt())
             .collect();
         let total: f64 = w.iter().sum();
-        w.iter()
-            .map(|wi| (1.0 - UNIFORM_MIX) * wi / total + UNIFORM_MIX / n as f64)
-            .collect()
+        w.iter().map(|wi| (1.0 - UNIFORM_MIX) * wi / total + UNIFORM_MIX / n as f64).collect()
     }
 
     fn rng(&mut self) -> &mut StdRng {
@@ -93,10 +86,7 @@ impl LossAwareSampler {
             self.draws += 1;
             t.push(cdf.partition_point(|&c| c <= u).min(n - 1));
         }
-        let weights = t
-            .iter()
-            .map(|&ti| (1.0 / (n as f64 * p[ti])) as f32)
-            .collect();
+        let weights = t.iter().map(|&ti| (1.0 / (n as f64 * p[ti])) as f32).collect();
         TimestepDraw { t, weights }
     }
 

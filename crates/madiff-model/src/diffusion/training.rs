@@ -45,24 +45,15 @@ pub fn training_losses(
     let f = &enc.latent;
     let dev = f.device();
     // Embedding jitter on every slot, then noise on future and padding slots only.
-    let x_tilde = (f + noise
-        .draw(f.dims(), dev)?
-        .affine(schedule.jitter_std(), 0.0)?)?;
+    let x_tilde = (f + noise.draw(f.dims(), dev)?.affine(schedule.jitter_std(), 0.0)?)?;
     let noised = (1.0 - &masks.obs)?;
     let x_t = schedule.q_sample(&x_tilde, &draw.t, &noise.draw(f.dims(), dev)?, &noised)?;
     let t: Vec<f32> = draw.t.iter().map(|&v| v as f32).collect();
     let x0_hat = model.denoiser.forward(&x_t, &t, &enc.motion)?;
     // At t = 0 the target is the un-jittered f.
-    let at_zero: Vec<f32> = draw
-        .t
-        .iter()
-        .map(|&v| if v == 0 { 1.0 } else { 0.0 })
-        .collect();
+    let at_zero: Vec<f32> = draw.t.iter().map(|&v| if v == 0 { 1.0 } else { 0.0 }).collect();
     let at_zero = Tensor::from_vec(at_zero, (t.len(), 1), dev)?.broadcast_as(masks.obs.shape())?;
-    let target = at_zero
-        .unsqueeze(2)?
-        .broadcast_as(f.shape())?
-        .where_cond_f32(f, &x_tilde)?;
+    let target = at_zero.unsqueeze(2)?.broadcast_as(f.shape())?.where_cond_f32(f, &x_tilde)?;
     let mse = losses::latent_mse(&target, &x0_hat, &masks.valid)?;
     let prior = losses::prior_term(&x_tilde, *schedule.alphas_cumprod.last().unwrap_or(&0.0))?;
     let gt = batch.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?;
@@ -81,14 +72,5 @@ pub fn training_losses(
         + length.affine(w.length, 0.0)?)?;
     let iw = Tensor::from_vec(draw.weights.clone(), draw.weights.len(), dev)?;
     let loss = (&total * iw)?.mean_all()?;
-    Ok(TrainingLosses {
-        mse,
-        prior,
-        decoded,
-        reg,
-        angle,
-        length,
-        total,
-        loss,
-    })
+    Ok(TrainingLosses { mse, prior, decoded, reg, angle, length, total, loss })
 }

@@ -9,12 +9,7 @@ use rayon::prelude::*;
 ///
 /// `weight` is the official (D, 1, K) Conv1d weight, `bias` is (D). With `reverse` the
 /// convolution is anti-causal (x[l + (K−1) − k]), equal to flip → causal conv → flip.
-pub fn causal_conv1d_silu(
-    xz: &Tensor,
-    weight: &Tensor,
-    bias: &Tensor,
-    reverse: bool,
-) -> Result<Tensor> {
+pub fn causal_conv1d_silu(xz: &Tensor, weight: &Tensor, bias: &Tensor, reverse: bool) -> Result<Tensor> {
     let (b, l, w2) = xz.dims3()?;
     let (d, one, k) = weight.dims3()?;
     if one != 1 || w2 != 2 * d || bias.dims() != [d] {
@@ -25,15 +20,8 @@ pub fn causal_conv1d_silu(
             bias.dims()
         );
     }
-    let op = Conv {
-        b,
-        l,
-        d,
-        k,
-        reverse,
-    };
-    xz.contiguous()?
-        .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)
+    let op = Conv { b, l, d, k, reverse };
+    xz.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)
 }
 
 struct Conv {
@@ -84,11 +72,8 @@ impl CustomOp3 for Conv {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (xz, w, bias) = (
-            slice(s1, l1, "conv xz")?,
-            slice(s2, l2, "conv weight")?,
-            slice(s3, l3, "conv bias")?,
-        );
+        let (xz, w, bias) =
+            (slice(s1, l1, "conv xz")?, slice(s2, l2, "conv weight")?, slice(s3, l3, "conv bias")?);
         let mut y = vec![0f32; self.b * self.l * self.d];
         y.par_chunks_mut(self.d).enumerate().for_each(|(row, out)| {
             self.pre(xz, w, bias, row / self.l, row % self.l, out);
@@ -115,39 +100,34 @@ impl CustomOp3 for Conv {
             with_data(weight, "conv weight", |w| {
                 with_data(bias, "conv bias", |bs| {
                     with_data(grad, "conv grad", |g| {
-                        gpart
-                            .par_chunks_mut(dn * (kn + 1))
-                            .enumerate()
-                            .for_each(|(b, gp)| {
-                                let mut pre = vec![0f32; dn];
-                                // Each batch item owns its rows of gxz: scatter taps into them.
-                                let mut gx = vec![0f32; ln * dn];
-                                for l in 0..ln {
-                                    self.pre(x, w, bs, b, l, &mut pre);
-                                    let gr = &g[(b * ln + l) * dn..][..dn];
-                                    for d in 0..dn {
-                                        pre[d] = gr[d] * silu_grad(pre[d]);
-                                        gp[d * (kn + 1) + kn] += pre[d];
-                                    }
-                                    for j in 0..kn {
-                                        if let Some(s) = self.src(l, j) {
-                                            let xr = &x[(b * ln + s) * 2 * dn..][..dn];
-                                            let gxr = &mut gx[s * dn..(s + 1) * dn];
-                                            for d in 0..dn {
-                                                gp[d * (kn + 1) + j] += pre[d] * xr[d];
-                                                gxr[d] += pre[d] * w[d * kn + j];
-                                            }
+                        gpart.par_chunks_mut(dn * (kn + 1)).enumerate().for_each(|(b, gp)| {
+                            let mut pre = vec![0f32; dn];
+                            // Each batch item owns its rows of gxz: scatter taps into them.
+                            let mut gx = vec![0f32; ln * dn];
+                            for l in 0..ln {
+                                self.pre(x, w, bs, b, l, &mut pre);
+                                let gr = &g[(b * ln + l) * dn..][..dn];
+                                for d in 0..dn {
+                                    pre[d] = gr[d] * silu_grad(pre[d]);
+                                    gp[d * (kn + 1) + kn] += pre[d];
+                                }
+                                for j in 0..kn {
+                                    if let Some(s) = self.src(l, j) {
+                                        let xr = &x[(b * ln + s) * 2 * dn..][..dn];
+                                        let gxr = &mut gx[s * dn..(s + 1) * dn];
+                                        for d in 0..dn {
+                                            gp[d * (kn + 1) + j] += pre[d] * xr[d];
+                                            gxr[d] += pre[d] * w[d * kn + j];
                                         }
                                     }
                                 }
-                                for l in 0..ln {
-                                    for d in 0..dn {
-                                        unsafe {
-                                            gxp.write((b * ln + l) * 2 * dn + d, gx[l * dn + d])
-                                        };
-                                    }
+                            }
+                            for l in 0..ln {
+                                for d in 0..dn {
+                                    unsafe { gxp.write((b * ln + l) * 2 * dn + d, gx[l * dn + d]) };
                                 }
-                            });
+                            }
+                        });
                         Ok(())
                     })
                 })

@@ -8,11 +8,7 @@ use rayon::prelude::*;
 pub fn silu_gate(y: &Tensor, xz: &Tensor) -> Result<Tensor> {
     let (b, l, d) = y.dims3()?;
     if xz.dims() != [b, l, 2 * d] {
-        bail!(
-            "silu_gate: y {:?} and xz {:?} do not fit together",
-            y.dims(),
-            xz.dims()
-        );
+        bail!("silu_gate: y {:?} and xz {:?} do not fit together", y.dims(), xz.dims());
     }
     y.contiguous()?.apply_op2(&xz.contiguous()?, Gate { d })
 }
@@ -36,14 +32,11 @@ impl CustomOp2 for Gate {
         let (y, xz) = (slice(s1, l1, "gate y")?, slice(s2, l2, "gate xz")?);
         let d = self.d;
         let mut out = vec![0f32; y.len()];
-        out.par_chunks_mut(d)
-            .zip(y.par_chunks(d))
-            .zip(xz.par_chunks(2 * d))
-            .for_each(|((o, yr), xr)| {
-                for i in 0..d {
-                    o[i] = yr[i] * silu(xr[d + i]);
-                }
-            });
+        out.par_chunks_mut(d).zip(y.par_chunks(d)).zip(xz.par_chunks(2 * d)).for_each(|((o, yr), xr)| {
+            for i in 0..d {
+                o[i] = yr[i] * silu(xr[d + i]);
+            }
+        });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
@@ -60,29 +53,22 @@ impl CustomOp2 for Gate {
                 with_data(grad, "gate grad", |g| {
                     let mut gy = vec![0f32; yv.len()];
                     let mut gxz = vec![0f32; xv.len()];
-                    gy.par_chunks_mut(d)
-                        .zip(gxz.par_chunks_mut(2 * d))
-                        .enumerate()
-                        .for_each(|(r, (gyr, gxr))| {
-                            let (yr, xr, gr) = (
-                                &yv[r * d..][..d],
-                                &xv[r * 2 * d..][..2 * d],
-                                &g[r * d..][..d],
-                            );
+                    gy.par_chunks_mut(d).zip(gxz.par_chunks_mut(2 * d)).enumerate().for_each(
+                        |(r, (gyr, gxr))| {
+                            let (yr, xr, gr) =
+                                (&yv[r * d..][..d], &xv[r * 2 * d..][..2 * d], &g[r * d..][..d]);
                             for i in 0..d {
                                 let z = xr[d + i];
                                 gyr[i] = gr[i] * silu(z);
                                 gxr[d + i] = gr[i] * yr[i] * silu_grad(z);
                             }
-                        });
+                        },
+                    );
                     Ok((gy, gxz))
                 })
             })
         })?;
         let dev = y.device();
-        Ok((
-            Some(Tensor::from_vec(gy, y.shape(), dev)?),
-            Some(Tensor::from_vec(gxz, xz.shape(), dev)?),
-        ))
+        Ok((Some(Tensor::from_vec(gy, y.shape(), dev)?), Some(Tensor::from_vec(gxz, xz.shape(), dev)?)))
     }
 }

@@ -15,11 +15,7 @@ pub(crate) fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a
 }
 
 /// Runs `f` on the f32 data of `t` (made contiguous first), on the CPU.
-pub(crate) fn with_data<R>(
-    t: &Tensor,
-    what: &str,
-    f: impl FnOnce(&[f32]) -> Result<R>,
-) -> Result<R> {
+pub(crate) fn with_data<R>(t: &Tensor, what: &str, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
     let t = t.contiguous()?;
     let (st, l) = t.storage_and_layout();
     match &*st {
@@ -56,9 +52,7 @@ pub(crate) fn exp(x: f32) -> f32 {
     // Degree-6 polynomial of exp on [-ln2/2, ln2/2].
     let p = 1.0
         + r * (1.0
-            + r * (0.5
-                + r * (0.166_666_67
-                    + r * (0.041_666_668 + r * (0.008_333_457 + r * 0.001_388_939)))));
+            + r * (0.5 + r * (0.166_666_67 + r * (0.041_666_668 + r * (0.008_333_457 + r * 0.001_388_939)))));
     // 2^n from the integer in t's mantissa: ((n + 127) << 23).
     let bits = t.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127) << 23;
     p * f32::from_bits(bits)
@@ -118,10 +112,7 @@ mod tests {
         softplus_into(&xs, &vec![0.0; xs.len()], &mut out);
         for (x, o) in xs.iter().zip(&out) {
             let r = (1.0 + (*x as f64).exp()).ln();
-            assert!(
-                (*o as f64 - r).abs() <= 3e-7 * r.max(1e-30) + 1e-12,
-                "{x}: {o} vs {r}"
-            );
+            assert!((*o as f64 - r).abs() <= 3e-7 * r.max(1e-30) + 1e-12, "{x}: {o} vs {r}");
         }
     }
 }
@@ -133,8 +124,7 @@ fn ln_1p_unit(u: f32) -> f32 {
     let s2 = s * s;
     let p = 1.0
         + s2 * (1.0 / 3.0
-            + s2 * (0.2
-                + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0 + s2 * (1.0 / 11.0 + s2 * (1.0 / 13.0))))));
+            + s2 * (0.2 + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0 + s2 * (1.0 / 11.0 + s2 * (1.0 / 13.0))))));
     2.0 * s * p
 }
 

@@ -19,11 +19,7 @@ pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
             bias.map(|b| b.dims().to_vec())
         );
     }
-    let op = Gemm {
-        rows: x.elem_count() / d_in.max(1),
-        d_in,
-        out,
-    };
+    let op = Gemm { rows: x.elem_count() / d_in.max(1), d_in, out };
     let (x, w) = (x.contiguous()?, weight.contiguous()?);
     match bias {
         Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
@@ -39,13 +35,7 @@ struct Gemm {
 }
 
 impl Gemm {
-    fn forward(
-        &self,
-        x: &[f32],
-        l: &Layout,
-        w: &[f32],
-        b: Option<&[f32]>,
-    ) -> Result<(CpuStorage, Shape)> {
+    fn forward(&self, x: &[f32], l: &Layout, w: &[f32], b: Option<&[f32]>) -> Result<(CpuStorage, Shape)> {
         let (m, n, k) = (self.rows, self.out, self.d_in);
         let mut y = vec![0f32; m * n];
         if let Some(b) = b {
@@ -103,12 +93,7 @@ impl CustomOp2 for Gemm {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        self.forward(
-            slice(s1, l1, "linear x")?,
-            l1,
-            slice(s2, l2, "linear weight")?,
-            None,
-        )
+        self.forward(slice(s1, l1, "linear x")?, l1, slice(s2, l2, "linear weight")?, None)
     }
     fn bwd(
         &self,

@@ -11,32 +11,18 @@ const ROWS: usize = 256;
 pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
     let d = x.dim(candle_core::D::Minus1)?;
     if w.dims() != [d] {
-        bail!(
-            "rms_norm: weight {:?} does not fit input {:?}",
-            w.dims(),
-            x.dims()
-        );
+        bail!("rms_norm: weight {:?} does not fit input {:?}", w.dims(), x.dims());
     }
-    x.contiguous()?
-        .apply_op2(&w.contiguous()?, Rms { d, eps: eps as f32 })
+    x.contiguous()?.apply_op2(&w.contiguous()?, Rms { d, eps: eps as f32 })
 }
 
 /// LayerNorm (PyTorch): y = (x − mean) · rsqrt(var + eps) · w + b, biased variance.
 pub fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Result<Tensor> {
     let d = x.dim(candle_core::D::Minus1)?;
     if w.dims() != [d] || b.dims() != [d] {
-        bail!(
-            "layer_norm: weight {:?} / bias {:?} do not fit input {:?}",
-            w.dims(),
-            b.dims(),
-            x.dims()
-        );
+        bail!("layer_norm: weight {:?} / bias {:?} do not fit input {:?}", w.dims(), b.dims(), x.dims());
     }
-    x.contiguous()?.apply_op3(
-        &w.contiguous()?,
-        &b.contiguous()?,
-        Ln { d, eps: eps as f32 },
-    )
+    x.contiguous()?.apply_op3(&w.contiguous()?, &b.contiguous()?, Ln { d, eps: eps as f32 })
 }
 
 struct Rms {
@@ -62,19 +48,14 @@ impl CustomOp2 for Rms {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (x, w) = (
-            slice(s1, l1, "rms_norm x")?,
-            slice(s2, l2, "rms_norm weight")?,
-        );
+        let (x, w) = (slice(s1, l1, "rms_norm x")?, slice(s2, l2, "rms_norm weight")?);
         let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(self.d)
-            .zip(x.par_chunks(self.d))
-            .for_each(|(yr, xr)| {
-                let r = inv_rms(xr, self.eps);
-                for i in 0..self.d {
-                    yr[i] = xr[i] * r * w[i];
-                }
-            });
+        y.par_chunks_mut(self.d).zip(x.par_chunks(self.d)).for_each(|(yr, xr)| {
+            let r = inv_rms(xr, self.eps);
+            for i in 0..self.d {
+                yr[i] = xr[i] * r * w[i];
+            }
+        });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -92,10 +73,8 @@ impl CustomOp2 for Rms {
                     let mut gx = vec![0f32; xv.len()];
                     let tasks = xv.len().div_ceil(ROWS * d);
                     let mut gw_part = vec![0f32; tasks * d];
-                    gx.par_chunks_mut(ROWS * d)
-                        .zip(gw_part.par_chunks_mut(d))
-                        .enumerate()
-                        .for_each(|(t, (gxc, gwp))| {
+                    gx.par_chunks_mut(ROWS * d).zip(gw_part.par_chunks_mut(d)).enumerate().for_each(
+                        |(t, (gxc, gwp))| {
                             for (j, gxr) in gxc.chunks_mut(d).enumerate() {
                                 let row = t * ROWS + j;
                                 let (xr, gr) = (&xv[row * d..][..d], &g[row * d..][..d]);
@@ -111,16 +90,14 @@ impl CustomOp2 for Rms {
                                     gxr[i] = r * (gr[i] * wv[i] - xr[i] * r * m);
                                 }
                             }
-                        });
+                        },
+                    );
                     Ok((gx, reduce_partials(&gw_part, d)))
                 })
             })
         })?;
         let dev = x.device();
-        Ok((
-            Some(Tensor::from_vec(gx, x.shape(), dev)?),
-            Some(Tensor::from_vec(gw, d, dev)?),
-        ))
+        Ok((Some(Tensor::from_vec(gx, x.shape(), dev)?), Some(Tensor::from_vec(gw, d, dev)?)))
     }
 }
 
@@ -153,19 +130,14 @@ impl CustomOp3 for Ln {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let x = slice(s1, l1, "layer_norm x")?;
-        let (w, b) = (
-            slice(s2, l2, "layer_norm weight")?,
-            slice(s3, l3, "layer_norm bias")?,
-        );
+        let (w, b) = (slice(s2, l2, "layer_norm weight")?, slice(s3, l3, "layer_norm bias")?);
         let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(self.d)
-            .zip(x.par_chunks(self.d))
-            .for_each(|(yr, xr)| {
-                let (mu, r) = moments(xr, self.eps);
-                for i in 0..self.d {
-                    yr[i] = (xr[i] - mu) * r * w[i] + b[i];
-                }
-            });
+        y.par_chunks_mut(self.d).zip(x.par_chunks(self.d)).for_each(|(yr, xr)| {
+            let (mu, r) = moments(xr, self.eps);
+            for i in 0..self.d {
+                yr[i] = (xr[i] - mu) * r * w[i] + b[i];
+            }
+        });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -184,10 +156,8 @@ impl CustomOp3 for Ln {
                     let mut gx = vec![0f32; xv.len()];
                     let tasks = xv.len().div_ceil(ROWS * d);
                     let mut part = vec![0f32; tasks * 2 * d];
-                    gx.par_chunks_mut(ROWS * d)
-                        .zip(part.par_chunks_mut(2 * d))
-                        .enumerate()
-                        .for_each(|(t, (gxc, p))| {
+                    gx.par_chunks_mut(ROWS * d).zip(part.par_chunks_mut(2 * d)).enumerate().for_each(
+                        |(t, (gxc, p))| {
                             let (gwp, gbp) = p.split_at_mut(d);
                             for (j, gxr) in gxc.chunks_mut(d).enumerate() {
                                 let row = t * ROWS + j;
@@ -210,7 +180,8 @@ impl CustomOp3 for Ln {
                                     gxr[i] = r * (gr[i] * wv[i] - m1 - xh * m2);
                                 }
                             }
-                        });
+                        },
+                    );
                     Ok((gx, reduce_partials(&part, 2 * d)))
                 })
             })

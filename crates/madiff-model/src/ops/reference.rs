@@ -13,9 +13,7 @@ pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
 pub fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Result<Tensor> {
     let mu = x.mean_keepdim(D::Minus1)?;
     let xc = x.broadcast_sub(&mu)?;
-    let r = (xc.sqr()?.mean_keepdim(D::Minus1)? + eps)?
-        .sqrt()?
-        .recip()?;
+    let r = (xc.sqr()?.mean_keepdim(D::Minus1)? + eps)?.sqrt()?.recip()?;
     xc.broadcast_mul(&r)?.broadcast_mul(w)?.broadcast_add(b)
 }
 
@@ -30,24 +28,12 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
 }
 
 /// Causal (or with `reverse` anti-causal) depthwise conv + bias + SiLU on the first half of xz.
-pub fn causal_conv1d_silu(
-    xz: &Tensor,
-    weight: &Tensor,
-    bias: &Tensor,
-    reverse: bool,
-) -> Result<Tensor> {
+pub fn causal_conv1d_silu(xz: &Tensor, weight: &Tensor, bias: &Tensor, reverse: bool) -> Result<Tensor> {
     let (_, l, w2) = xz.dims3()?;
     let (d, _, k) = weight.dims3()?;
     let x = xz.narrow(2, 0, w2 / 2)?;
-    let padded = if reverse {
-        x.pad_with_zeros(1, 0, k - 1)?
-    } else {
-        x.pad_with_zeros(1, k - 1, 0)?
-    };
-    let mut acc = bias
-        .reshape((1, 1, d))?
-        .broadcast_as(x.shape())?
-        .contiguous()?;
+    let padded = if reverse { x.pad_with_zeros(1, 0, k - 1)? } else { x.pad_with_zeros(1, k - 1, 0)? };
+    let mut acc = bias.reshape((1, 1, d))?.broadcast_as(x.shape())?.contiguous()?;
     for j in 0..k {
         let start = if reverse { k - 1 - j } else { j };
         let tap = weight.narrow(2, j, 1)?.reshape((1, 1, d))?;
@@ -57,12 +43,7 @@ pub fn causal_conv1d_silu(
 }
 
 /// The selective scan by a sequential loop of tensor ops (materialises exp(Δ·A): test sizes only).
-pub fn selective_scan(
-    xc: &Tensor,
-    dtbc: &Tensor,
-    params: &Tensor,
-    reverse: bool,
-) -> Result<Tensor> {
+pub fn selective_scan(xc: &Tensor, dtbc: &Tensor, params: &Tensor, reverse: bool) -> Result<Tensor> {
     let (b, l, d) = xc.dims3()?;
     let n = params.dim(1)? - 2;
     let a = params.narrow(1, 0, n)?.exp()?.neg()?; // (D, N)
@@ -78,18 +59,12 @@ pub fn selective_scan(
         let dl = delta.narrow(1, t, 1)?.squeeze(1)?; // (B, D)
         let xl = xc.narrow(1, t, 1)?.squeeze(1)?;
         let abar = dl.unsqueeze(2)?.broadcast_mul(&a.unsqueeze(0)?)?.exp()?;
-        let bx = dl
-            .mul(&xl)?
-            .unsqueeze(2)?
-            .broadcast_mul(&bm.narrow(1, t, 1)?)?; // (B, D, N)
+        let bx = dl.mul(&xl)?.unsqueeze(2)?.broadcast_mul(&bm.narrow(1, t, 1)?)?; // (B, D, N)
         h = (abar.mul(&h)? + bx)?;
         let y = h.broadcast_mul(&cm.narrow(1, t, 1)?)?.sum(2)?; // (B, D)
         ys[t] = Some((y + xl.broadcast_mul(&dskip)?)?);
     }
-    let ys: Vec<Tensor> = ys
-        .into_iter()
-        .map(|y| y.expect("every position scanned"))
-        .collect();
+    let ys: Vec<Tensor> = ys.into_iter().map(|y| y.expect("every position scanned")).collect();
     Tensor::stack(&ys, 1)
 }
 

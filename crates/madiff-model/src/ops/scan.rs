@@ -20,12 +20,7 @@ const CHUNK: usize = 64;
 ///
 /// Returns y (B, L, D). `reverse` scans from the last position to the first (anti-causal branch
 /// of the bidirectional ablation).
-pub fn selective_scan(
-    xc: &Tensor,
-    dtbc: &Tensor,
-    params: &Tensor,
-    reverse: bool,
-) -> Result<Tensor> {
+pub fn selective_scan(xc: &Tensor, dtbc: &Tensor, params: &Tensor, reverse: bool) -> Result<Tensor> {
     let (b, l, d) = xc.dims3()?;
     let (b2, l2, w) = dtbc.dims3()?;
     let (d2, p) = params.dims2()?;
@@ -37,12 +32,8 @@ pub fn selective_scan(
             params.dims()
         );
     }
-    let op = Scan {
-        dims: Dims { b, l, d, n: p - 2 },
-        reverse,
-    };
-    xc.contiguous()?
-        .apply_op3(&dtbc.contiguous()?, &params.contiguous()?, op)
+    let op = Scan { dims: Dims { b, l, d, n: p - 2 }, reverse };
+    xc.contiguous()?.apply_op3(&dtbc.contiguous()?, &params.contiguous()?, op)
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -87,9 +78,7 @@ fn decay_t(params: &[f32], dm: Dims) -> Vec<f32> {
 
 /// dt_bias as a contiguous (D) vector.
 fn dt_bias(params: &[f32], dm: Dims) -> Vec<f32> {
-    (0..dm.d)
-        .map(|d| params[d * (dm.n + 2) + dm.n + 1])
-        .collect()
+    (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n + 1]).collect()
 }
 
 struct Inputs<'a> {
@@ -114,11 +103,7 @@ impl Task {
     fn new(dm: Dims, t: usize) -> Self {
         let (b, c) = (t / dm.chunks(), t % dm.chunks());
         let d0 = c * CHUNK;
-        Self {
-            b,
-            d0,
-            d1: (d0 + CHUNK).min(dm.d),
-        }
+        Self { b, d0, d1: (d0 + CHUNK).min(dm.d) }
     }
     fn width(&self) -> usize {
         self.d1 - self.d0
@@ -129,14 +114,7 @@ impl Task {
 /// channels: h[n][d] ← exp(Δ_d·A[n][d])·h[n][d] + Δ_d·x_d·B[n], y_d += C[n]·h[n][d].
 /// With `hist`, the state after every step is recorded (backward's recomputation).
 #[inline(always)]
-fn forward_task(
-    inp: &Inputs,
-    dm: Dims,
-    rev: bool,
-    task: Task,
-    y: SharedMut,
-    mut hist: Option<&mut [f32]>,
-) {
+fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, mut hist: Option<&mut [f32]>) {
     let (n, w, cw) = (dm.n, dm.w(), task.width());
     let (d0, d1) = (task.d0, task.d1);
     let mut h = vec![0f32; n * cw];
@@ -157,15 +135,7 @@ fn forward_task(
         }
         for k in 0..n {
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
-            state_row(
-                &mut h[k * cw..(k + 1) * cw],
-                &mut acc,
-                &delta,
-                &dx,
-                ak,
-                bl[k],
-                cl[k],
-            );
+            state_row(&mut h[k * cw..(k + 1) * cw], &mut acc, &delta, &dx, ak, bl[k], cl[k]);
         }
         if !y.0.is_null() {
             for (i, v) in acc.iter().enumerate() {
@@ -181,15 +151,7 @@ fn forward_task(
 /// One state row across channels. Eqn (mamba_ori1 / mdss1): h = Ā h + B̄ x with
 /// Ā = exp(ΔA), B̄x = ΔBx; then y += C h. Separate `&mut` arguments let LLVM vectorise it.
 #[inline(always)]
-fn state_row(
-    h: &mut [f32],
-    acc: &mut [f32],
-    delta: &[f32],
-    dx: &[f32],
-    a: &[f32],
-    bk: f32,
-    ck: f32,
-) {
+fn state_row(h: &mut [f32], acc: &mut [f32], delta: &[f32], dx: &[f32], a: &[f32], bk: f32, ck: f32) {
     for ((((h, acc), &dl), &dx), &a) in h.iter_mut().zip(acc.iter_mut()).zip(delta).zip(dx).zip(a) {
         *h = exp(dl * a) * *h + dx * bk;
         *acc += ck * *h;
@@ -264,14 +226,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
     let (d0, d1) = (task.d0, task.d1);
     let sw = n * cw;
     let mut hist = vec![0f32; dm.l * sw];
-    forward_task(
-        inp,
-        dm,
-        rev,
-        task,
-        SharedMut(std::ptr::null_mut()),
-        Some(&mut hist),
-    );
+    forward_task(inp, dm, rev, task, SharedMut(std::ptr::null_mut()), Some(&mut hist));
     let zeros = vec![0f32; sw];
     let mut gh = vec![0f32; sw];
     let mut gbc = vec![0f32; dm.l * 2 * n];
@@ -288,11 +243,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
         let gyr = &gy[row * dm.d + d0..row * dm.d + d1];
         let (bl, cl) = (&dr[dm.d..dm.d + n], &dr[dm.d + n..w]);
         let hcur = &hist[step * sw..(step + 1) * sw];
-        let hprev = if step > 0 {
-            &hist[(step - 1) * sw..step * sw]
-        } else {
-            &zeros[..]
-        };
+        let hprev = if step > 0 { &hist[(step - 1) * sw..step * sw] } else { &zeros[..] };
         softplus_into(&dr[d0..d1], &inp.bias[d0..d1], &mut delta);
         gdelta.fill(0.0);
         gxs.fill(0.0);
@@ -319,10 +270,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
             gd[i] += gyr[i] * xr[i];
             gbias[i] += gdt;
             unsafe {
-                g.gx.write(
-                    row * dm.d + d,
-                    gyr[i] * inp.params[d * (n + 2) + n] + gxs[i] * delta[i],
-                );
+                g.gx.write(row * dm.d + d, gyr[i] * inp.params[d * (n + 2) + n] + gxs[i] * delta[i]);
                 g.gdbc.write(row * w + d, gdt);
             }
         }
@@ -429,16 +377,10 @@ impl CustomOp3 for Scan {
                 with_data(params, "scan params", |pr| {
                     with_data(grad, "scan grad", |gy| {
                         let (a, bias) = (decay_t(pr, dm), dt_bias(pr, dm));
-                        let inp = Inputs {
-                            x,
-                            dbc,
-                            params: pr,
-                            a_t: &a,
-                            bias: &bias,
-                        };
-                        (0..tasks).into_par_iter().for_each(|t| {
-                            bwd_dispatch(&inp, gy, dm, self.reverse, Task::new(dm, t), &g)
-                        });
+                        let inp = Inputs { x, dbc, params: pr, a_t: &a, bias: &bias };
+                        (0..tasks)
+                            .into_par_iter()
+                            .for_each(|t| bwd_dispatch(&inp, gy, dm, self.reverse, Task::new(dm, t), &g));
                         Ok(())
                     })
                 })
