@@ -110,9 +110,10 @@ fn scan(batch: usize, len: usize, iters: usize) -> anyhow::Result<serde_json::Va
     }))
 }
 
-/// FLOPs of one denoiser call on one clip of `len` frames, as executed: with concatenated
-/// motion only the latent half of out_proj is computed (the motion half is discarded).
-pub fn denoiser_flops(cfg: &ModelConfig, len: usize) -> f64 {
+/// FLOPs of one denoiser call on one clip of `len` frames. `executed`: what this implementation
+/// computes (with concatenated motion only the latent half of out_proj, since the motion half
+/// is discarded); otherwise the official computation's count (≈ 3.2 GFLOP, official preset).
+pub fn denoiser_flops(cfg: &ModelConfig, len: usize, executed: bool) -> f64 {
     let (dm, di, r, n, k) = (cfg.d_model(), cfg.d_inner(), cfg.dt_rank(), cfg.d_state, cfg.d_conv);
     let branches = if cfg.scan == madiff_model::ScanDirection::Bidirectional { 2 } else { 1 };
     let l = len as f64;
@@ -120,8 +121,10 @@ pub fn denoiser_flops(cfg: &ModelConfig, len: usize) -> f64 {
         + 2.0 * l * (r * di) as f64
         + 2.0 * l * (di * k) as f64
         + 6.0 * l * (di * n) as f64;
+    let concat = cfg.motion_fusion == madiff_model::MotionFusion::Concat;
+    let out_rows = if executed && concat { cfg.hidden } else { dm };
     let per_layer =
-        2.0 * l * (dm * 2 * di) as f64 + 2.0 * l * (di * dm) as f64 + branches as f64 * per_branch;
+        2.0 * l * (dm * 2 * di) as f64 + 2.0 * l * (di * out_rows) as f64 + branches as f64 * per_branch;
     let h = cfg.hidden as f64;
     cfg.n_layers as f64 * per_layer + 2.0 * (h * 2.0 * h * 2.0)
 }
@@ -175,7 +178,9 @@ fn denoiser(
     let m = noise.draw(&shape, &dev)?;
     let probe = noise.draw(&shape, &dev)?;
     let t: Vec<f32> = (0..batch).map(|i| ((i * 337) % 1000) as f32).collect();
-    let flops = denoiser_flops(cfg, len) * if train { 3.0 } else { 1.0 };
+    let passes = if train { 3.0 } else { 1.0 };
+    let flops = denoiser_flops(cfg, len, true) * passes;
+    let nominal = denoiser_flops(cfg, len, false) * passes;
     let secs = if train {
         let mut opt = AdamW::official(store.vars(), AdamWConfig::default());
         time(iters, || {
@@ -191,6 +196,7 @@ fn denoiser(
         })?
     };
     let gflops = flops * batch as f64 / secs / 1e9;
+    let effective = nominal * batch as f64 / secs / 1e9;
     let sgemm = sgemm_gflops(cfg, batch * len, iters)?;
     Ok(json!({
         "preset": preset,
@@ -205,6 +211,9 @@ fn denoiser(
         "gflops": gflops,
         "sgemm_gflops": sgemm,
         "efficiency": gflops / sgemm,
+        "nominal_gflop_per_clip": nominal / 1e9,
+        "effective_gflops": effective,
+        "effective_efficiency": effective / sgemm,
         "peak_rss_mib": peak_rss_mib(),
     }))
 }
