@@ -126,14 +126,11 @@ impl Golden<'_> {
 pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
     let dev = Device::Cpu;
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.into(), source })?;
-    let st = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| Error::format(path, "header", e.to_string()))?;
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| Error::format(path, "header", e.to_string()))?;
     let meta: HashMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
     let tensors: HashMap<String, Tensor> = candle_core::safetensors::load_buffer(&bytes, &dev)
         .map_err(|e| Error::format(path, "tensors", e.to_string()))?;
-    drop(st);
     let cfg = config_from_metadata(&meta, &tensors, path)?;
     let gold = Golden { tensors, path };
     let store = ParamStore::new(&dev, 0, true).with_kernels(kernels);
