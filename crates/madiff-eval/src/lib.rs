@@ -1,0 +1,1 @@
+//! Trajectory and hotspot metrics exactly as the peers compute them, and the CVH baseline.

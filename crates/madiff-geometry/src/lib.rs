@@ -1,0 +1,1 @@
+//! SIFT keypoints, matching, RANSAC homographies, chaining and frame/video input.

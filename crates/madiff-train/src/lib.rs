@@ -1,0 +1,1 @@
+//! Training, evaluation and prediction loops joining data, model and metrics.

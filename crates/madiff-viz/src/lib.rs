@@ -1,0 +1,1 @@
+//! PNG figures: loss curves, trajectories over frames, hotspot maps.
