@@ -2,7 +2,11 @@
 //! prints results, and turns errors into one message and a non-zero exit.
 
 mod bench;
+mod data_cmd;
 mod demo;
+mod homography_cmd;
+mod synth_cmd;
+mod train_cmd;
 
 use clap::{Parser, Subcommand};
 use madiff_model::Kernels;
@@ -22,6 +26,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Camera egomotion: pair homographies and frame → canvas stacks (SIFT + RANSAC).
+    Homography {
+        #[command(subcommand)]
+        what: homography_cmd::HomographyCommand,
+    },
     /// Recompute every tensor of a golden file and compare within tolerance (exit 1 if any fails).
     Golden {
         /// A safetensors file in the layout of shared/golden/README.md.
@@ -30,22 +39,28 @@ enum Command {
         #[arg(long)]
         reference: bool,
     },
-    /// Train a small MADiff on embedded synthetic clips, sample held-out clips, compare with CVH.
-    Demo {
-        /// Output folder for report.json.
-        #[arg(long, default_value = "madiff-demo")]
-        out: PathBuf,
-        /// Training steps (batches of 32).
-        #[arg(long, default_value_t = 1500)]
-        steps: usize,
-        /// Seed of data, initialisation and sampling.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-    },
+    /// The embedded default: synthesise clips, estimate homographies, train MADiff, its
+    /// ablations and the baselines, evaluate them and write report.md / report.json.
+    Demo(demo::DemoArgs),
+    /// Train an experiment (TOML config) on a dataset into a run folder.
+    Train(train_cmd::TrainArgs),
+    /// Evaluate a run (and CVH) on a split with the benchmarks' metrics.
+    Eval(train_cmd::EvalArgs),
+    /// Predict future waypoints of clips and draw them.
+    Predict(train_cmd::PredictArgs),
+    /// Lay several runs' evaluations side by side in one table.
+    Report(train_cmd::ReportArgs),
+    /// Write a synthetic egocentric dataset (EgoPAT3D-DT layout plus synth_manifest.json).
+    Synth(synth_cmd::SynthArgs),
     /// Measure the hot path.
     Bench {
         #[command(subcommand)]
         what: bench::BenchCommand,
+    },
+    /// Dataset utilities (export a split as JSON lines).
+    Data {
+        #[command(subcommand)]
+        what: data_cmd::DataCommand,
     },
 }
 
@@ -67,7 +82,14 @@ fn main() -> ExitCode {
     let result = match cli.cmd {
         Command::Golden { file, reference } => golden(&file, reference),
         Command::Bench { what } => bench::run(what),
-        Command::Demo { out, steps, seed } => demo::run(&out, steps, seed),
+        Command::Homography { what } => homography_cmd::run(what),
+        Command::Data { what } => data_cmd::run(what),
+        Command::Synth(args) => synth_cmd::run(args),
+        Command::Demo(args) => demo::run(args),
+        Command::Train(args) => train_cmd::train(args),
+        Command::Eval(args) => train_cmd::eval(args),
+        Command::Predict(args) => train_cmd::predict(args),
+        Command::Report(args) => train_cmd::report(args),
     };
     match result {
         Ok(code) => code,

@@ -1,1 +1,37 @@
-//! SIFT keypoints, matching, RANSAC homographies, chaining and frame/video input.
+//! Camera egomotion for MADiff: SIFT keypoints and descriptors, ratio-test matching, robust
+//! homographies (normalised DLT, RANSAC, Levenberg-Marquardt on tightening inlier sets),
+//! chaining into frame → canvas stacks, and frame/video input — in pure Rust.
+//!
+//! The pipeline mirrors the one behind the official motion files (official-code.md §3.4;
+//! peers.md §1.6): per consecutive pair, OpenCV-default SIFT on both frames, brute-force 2-NN
+//! with Lowe's ratio 0.7 (frame k queries frame k−1), a RANSAC homography at 4 px mapping frame k
+//! into frame k−1 (identity plus a flag on failure), chained to the first or last frame.
+//!
+//! Not in this crate: hand/object detection (masks are given as boxes), and writing `.npy`
+//! files (the CLI does that). Library code never prints and never panics on bad input.
+
+pub mod blur;
+pub mod chain;
+pub mod clip;
+pub mod error;
+pub mod frames;
+pub mod homography;
+pub mod image;
+pub mod matching;
+pub mod pair;
+pub mod ransac;
+pub mod sift;
+
+pub use chain::{chain_to_canvas, reanchor, CanvasChoice};
+pub use clip::{clip_homographies, clip_homographies_stream, OnlineEstimator, PairReport};
+pub use error::{GeometryError, Result};
+pub use frames::FrameReader;
+pub use homography::{Mat3, IDENTITY};
+pub use image::GreyImage;
+pub use matching::{match_features, Match};
+pub use pair::{estimate_images, estimate_pair, frame_features, PairFailure, PairParams, PairResult};
+pub use ransac::{find_homography, find_homography_weighted, RansacParams};
+pub use sift::{detect, detect_masked, Features, Keypoint, MaskBox, SiftParams};
+
+/// Alias of [`Features`] (the keypoints and descriptors of one image).
+pub type Keypoints = Features;

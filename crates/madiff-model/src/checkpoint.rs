@@ -229,6 +229,7 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
         motion_fusion,
         rms_eps: 1e-5,
         ln_eps: 1e-5,
+        ..ModelConfig::official() // official files: Mamba denoiser, visual input
     };
     config.validate().map_err(|msg| Error::format(path, "config", msg))?;
     Ok(config)

@@ -1,4 +1,5 @@
-//! Model configuration: widths, depths and the MDSS variant, with the `official` and `paper` presets.
+//! Model configuration: widths, depths, the MDSS variant and the ablation switches (denoiser
+//! kind, egomotion fusion, visual input), with the `official` and `paper` presets.
 
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +23,29 @@ pub enum MotionFusion {
     Sum,
     /// No egomotion at all: vanilla selective scan, Mamba width H (paper ablation v1).
     None,
+    /// μ fused once into the denoiser's input latents, h0 = LN(P + x_t + e) + μ, then plain
+    /// blocks of width H (paper ablation v2, "early feature merging" instead of MDSS guidance).
+    ///
+    /// The paper merges μ with the fusion module's output before the diffusion; here it is added
+    /// to the latents as they enter the denoiser, so the diffusion target stays F and anchoring
+    /// and CDC are unchanged. Either way μ enters once, before any block, not at every block.
+    Early,
+}
+
+/// Which network denoises the latents (paper "Ablation Study on the Number of Mamba Blocks":
+/// 0 (MLP) and 0 (trans) baselines in place of Mamba).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DenoiserKind {
+    /// HOIMamba, the motion-aware Mamba denoiser (MADiff; official names and numerics).
+    #[default]
+    Mamba,
+    /// Per-frame residual MLP blocks on [x_t, μ, time embedding], with an optional causal
+    /// mean-pool temporal mixing ([`ModelConfig::mlp_temporal_mix`]).
+    Mlp,
+    /// Pre-norm Transformer in the Diff-IP2D style: self-attention over frames, cross-attention
+    /// to the encoded homographies, feed-forward (peers.md §3.2).
+    Transformer,
 }
 
 /// Every size and switch of a MADiff network. Widths follow the official state-dict shapes.
@@ -68,6 +92,25 @@ pub struct ModelConfig {
     /// Epsilon of the shared LayerNorm.
     #[serde(default = "default_eps")]
     pub ln_eps: f64,
+    /// The denoiser network (Mamba = MADiff; MLP and Transformer are ablation baselines).
+    #[serde(default)]
+    pub denoiser: DenoiserKind,
+    /// Whether visual features enter the latent. `false` is the trajectory-only ablation: no
+    /// GLIPEncoder is built, `Batch::glip` is ignored and PreEncoder sees zeros in its visual
+    /// half, so F = W_loc·p + b is a location-only fusion with unchanged parameter shapes.
+    #[serde(default = "default_true")]
+    pub use_visual: bool,
+    /// Attention heads of the Transformer denoiser (must divide `hidden`); `None` means
+    /// [`ModelConfig::attn_heads`]'s automatic choice (head width 64, at most 8 heads).
+    #[serde(default)]
+    pub attn_heads: Option<usize>,
+    /// Feed-forward width of the MLP and Transformer denoisers, as a multiple of `hidden`.
+    #[serde(default = "default_ff_mult")]
+    pub ff_mult: usize,
+    /// MLP denoiser only: add a causal temporal mixing (a linear map of the running mean of the
+    /// previous frames) to every block; without it every frame is denoised on its own.
+    #[serde(default = "default_true")]
+    pub mlp_temporal_mix: bool,
 }
 
 fn default_max_positions() -> usize {
@@ -81,6 +124,12 @@ fn default_fusion() -> MotionFusion {
 }
 fn default_eps() -> f64 {
     1e-5
+}
+fn default_true() -> bool {
+    true
+}
+fn default_ff_mult() -> usize {
+    4
 }
 
 impl ModelConfig {
@@ -104,6 +153,11 @@ impl ModelConfig {
             motion_fusion: MotionFusion::Concat,
             rms_eps: 1e-5,
             ln_eps: 1e-5,
+            denoiser: DenoiserKind::Mamba,
+            use_visual: true,
+            attn_heads: None,
+            ff_mult: default_ff_mult(),
+            mlp_temporal_mix: true,
         }
     }
 
@@ -139,8 +193,22 @@ impl ModelConfig {
     pub fn d_model(&self) -> usize {
         match self.motion_fusion {
             MotionFusion::Concat => 2 * self.hidden,
-            MotionFusion::Sum | MotionFusion::None => self.hidden,
+            MotionFusion::Sum | MotionFusion::None | MotionFusion::Early => self.hidden,
         }
+    }
+
+    /// Whether the network has a MotionEncoder (every fusion but `None`).
+    pub fn uses_motion(&self) -> bool {
+        self.motion_fusion != MotionFusion::None
+    }
+
+    /// Heads of the Transformer denoiser: the configured number, else the largest divisor of
+    /// `hidden` not above min(8, hidden/64) (Vaswani et al.'s head width 64; at least 1).
+    pub fn attn_heads(&self) -> usize {
+        self.attn_heads.unwrap_or_else(|| {
+            let most = (self.hidden / 64).clamp(1, 8);
+            (1..=most).rev().find(|h| self.hidden % h == 0).unwrap_or(1)
+        })
     }
 
     /// Inner width of the mixer: expand · d_model.
@@ -174,6 +242,8 @@ impl ModelConfig {
             ("post_h2", self.post_h2),
             ("max_positions", self.max_positions),
             ("dt_rank", self.dt_rank()),
+            ("attn_heads", self.attn_heads()),
+            ("ff_mult", self.ff_mult),
         ];
         for (name, v) in fields {
             if v == 0 {
@@ -182,6 +252,13 @@ impl ModelConfig {
         }
         if !(self.rms_eps > 0.0 && self.ln_eps > 0.0) {
             return Err("model config fields `rms_eps` and `ln_eps` must be positive".into());
+        }
+        if self.denoiser == DenoiserKind::Transformer && self.hidden % self.attn_heads() != 0 {
+            return Err(format!(
+                "model config field `attn_heads` ({}) must divide `hidden` ({})",
+                self.attn_heads(),
+                self.hidden
+            ));
         }
         Ok(())
     }
@@ -206,6 +283,45 @@ mod tests {
         v["hiden"] = 3.into();
         let err = serde_json::from_value::<ModelConfig>(v).unwrap_err().to_string();
         assert!(err.contains("hiden"), "{err}");
+    }
+
+    #[test]
+    fn configs_without_the_ablation_fields_read_as_the_default_model() {
+        let mut v = serde_json::to_value(ModelConfig::small()).unwrap();
+        let obj = v.as_object_mut().unwrap();
+        for k in ["denoiser", "use_visual", "attn_heads", "ff_mult", "mlp_temporal_mix"] {
+            assert!(obj.remove(k).is_some(), "{k} is serialised");
+        }
+        assert_eq!(serde_json::from_value::<ModelConfig>(v).unwrap(), ModelConfig::small());
+    }
+
+    #[test]
+    fn ablation_switches_parse_by_name() {
+        let mut v = serde_json::to_value(ModelConfig::small()).unwrap();
+        v["denoiser"] = "transformer".into();
+        v["motion_fusion"] = "early".into();
+        v["use_visual"] = false.into();
+        let c: ModelConfig = serde_json::from_value(v.clone()).unwrap();
+        assert_eq!(
+            (c.denoiser, c.motion_fusion, c.use_visual),
+            (DenoiserKind::Transformer, MotionFusion::Early, false)
+        );
+        assert_eq!(c.d_model(), c.hidden);
+        v["denoiser"] = "rnn".into();
+        assert!(serde_json::from_value::<ModelConfig>(v).is_err());
+    }
+
+    #[test]
+    fn heads_must_divide_the_width_of_a_transformer() {
+        let c =
+            ModelConfig { denoiser: DenoiserKind::Transformer, attn_heads: Some(5), ..ModelConfig::small() };
+        assert!(c.validate().unwrap_err().contains("attn_heads"));
+        assert_eq!(ModelConfig::official().attn_heads(), 8);
+        assert_eq!(ModelConfig::small().attn_heads(), 1);
+        assert_eq!(ModelConfig { hidden: 192, ..ModelConfig::small() }.attn_heads(), 3);
+        assert_eq!(ModelConfig { hidden: 320, ..ModelConfig::small() }.attn_heads(), 5);
+        // Irrelevant to the Mamba denoiser.
+        assert!(ModelConfig { attn_heads: Some(5), ..ModelConfig::small() }.validate().is_ok());
     }
 
     #[test]

@@ -8,14 +8,16 @@
 //! What it is not for: datasets, homographies or the training loop (see the other crates).
 //!
 //! Layout: [`config`] (sizes and presets) → [`ops`] (fused kernels with backward) →
-//! [`linear`], [`encoders`], [`mamba`], [`denoiser`] (modules) → [`madiff`] (the whole
-//! network) ; [`diffusion`] (schedule, sampler, sampling loops, training objective) and
-//! [`losses`] are separate from the network; [`checkpoint`] reads official `.pth.tar` files and
+//! [`linear`], [`encoders`], [`mamba`], [`denoiser`] (modules), [`denoisers`] (the ablation
+//! denoisers MLP and Transformer behind one [`Denoiser`]) → [`madiff`] (the whole network);
+//! [`seq2seq`] is the recurrent encoder-decoder baseline; [`diffusion`] (schedule, sampler,
+//! sampling loops, training objective) and [`losses`] are separate from the network; [`checkpoint`] reads official `.pth.tar` files and
 //! writes our safetensors; [`golden`] checks parity against reference tensors.
 
 pub mod checkpoint;
 pub mod config;
 pub mod denoiser;
+pub mod denoisers;
 pub mod diffusion;
 pub mod encoders;
 pub mod error;
@@ -28,8 +30,10 @@ pub mod ops;
 pub mod optim;
 pub mod params;
 pub mod presets;
+pub mod seq2seq;
 
-pub use config::{ModelConfig, MotionFusion, ScanDirection};
+pub use config::{DenoiserKind, ModelConfig, MotionFusion, ScanDirection};
+pub use denoisers::Denoiser;
 pub use error::{Error, Result};
 pub use madiff::{Batch, Encoded, Madiff, Masks};
 pub use params::{Kernels, ParamStore};

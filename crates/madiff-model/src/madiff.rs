@@ -1,7 +1,7 @@
 //! The whole MADiff network: encoders, denoiser and decoder, built from one config.
 
 use crate::config::ModelConfig;
-use crate::denoiser::HoiMamba;
+use crate::denoisers::Denoiser;
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -12,7 +12,8 @@ use candle_core::{Device, Tensor};
 pub struct Batch {
     /// (B, L, 2) waypoints, zeros on padding.
     pub traj: Tensor,
-    /// (B, L, C, h, w) visual feature maps.
+    /// (B, L, C, h, w) visual feature maps; ignored (any shape) by a trajectory-only model
+    /// (`ModelConfig::use_visual` false).
     pub glip: Tensor,
     /// (B, L, 3, 3) homographies frame → canvas (zeros on padding).
     pub motion: Tensor,
@@ -73,7 +74,7 @@ impl Masks {
 pub struct Encoded {
     /// MotionEncoder output (B, L, H); zeros for a model without egomotion.
     pub motion: Tensor,
-    /// GLIPEncoder output (B, L, H).
+    /// GLIPEncoder output (B, L, H); zeros for a trajectory-only model.
     pub glip: Tensor,
     /// LocEncoder output of traj·mask_valid (B, L, H).
     pub loc: Tensor,
@@ -81,13 +82,14 @@ pub struct Encoded {
     pub latent: Tensor,
 }
 
-/// MADiff: GLIP/Loc/Pre/Motion encoders, the HOIMamba denoiser and the PostEncoder decoder.
+/// MADiff: GLIP/Loc/Pre/Motion encoders, the denoiser (HOIMamba, or an ablation baseline) and
+/// the PostEncoder decoder.
 #[derive(Debug, Clone)]
 pub struct Madiff {
     /// The configuration the network was built from.
     pub cfg: ModelConfig,
-    /// `glip_encoder.*`
-    pub glip_encoder: GlipEncoder,
+    /// `glip_encoder.*`; absent in the trajectory-only ablation (`use_visual` false).
+    pub glip_encoder: Option<GlipEncoder>,
     /// `loc_encoder.*`
     pub loc_encoder: LocEncoder,
     /// `pre_encoder.*`
@@ -96,8 +98,8 @@ pub struct Madiff {
     pub motion_encoder: Option<MotionEncoder>,
     /// `post_encoder.*`
     pub post_encoder: PostEncoder,
-    /// `model_denoise.*`
-    pub denoiser: HoiMamba,
+    /// `model_denoise.*`: the network `cfg.denoiser` selects.
+    pub denoiser: Denoiser,
 }
 
 impl Madiff {
@@ -107,30 +109,34 @@ impl Madiff {
         let s = store.root();
         Ok(Self {
             cfg: cfg.clone(),
-            glip_encoder: GlipEncoder::new(cfg, &s.pp("glip_encoder"))?,
+            glip_encoder: match cfg.use_visual {
+                true => Some(GlipEncoder::new(cfg, &s.pp("glip_encoder"))?),
+                false => None,
+            },
             loc_encoder: LocEncoder::new(cfg, &s.pp("loc_encoder"))?,
             pre_encoder: PreEncoder::new(cfg, &s.pp("pre_encoder"))?,
-            motion_encoder: match cfg.motion_fusion {
-                crate::config::MotionFusion::None => None,
-                _ => Some(MotionEncoder::new(cfg, &s.pp("motion_encoder"))?),
+            motion_encoder: match cfg.uses_motion() {
+                true => Some(MotionEncoder::new(cfg, &s.pp("motion_encoder"))?),
+                false => None,
             },
             post_encoder: PostEncoder::new(cfg, &s.pp("post_encoder"))?,
-            denoiser: HoiMamba::new(cfg, &s.pp("model_denoise"))?,
+            denoiser: Denoiser::new(cfg, &s.pp("model_denoise"))?,
         })
     }
 
-    /// Checks a batch's shapes and values, naming the first bad field.
+    /// Checks a batch's shapes and values, naming the first bad field (`glip` only when the
+    /// model uses visual features).
     pub fn check_batch(&self, b: &Batch) -> Result<()> {
         let (bs, l, two) = b
             .traj
             .dims3()
             .map_err(|_| Error::input("traj", format!("shape {:?}, expected (B, L, 2)", b.traj.dims())))?;
         let c = &self.cfg;
-        let checks: [(&str, &Tensor, Vec<usize>); 3] = [
-            ("traj", &b.traj, vec![bs, l, 2]),
-            ("glip", &b.glip, vec![bs, l, c.glip_channels, c.glip_h, c.glip_w]),
-            ("motion", &b.motion, vec![bs, l, 3, 3]),
-        ];
+        let mut checks: Vec<(&str, &Tensor, Vec<usize>)> =
+            vec![("traj", &b.traj, vec![bs, l, 2]), ("motion", &b.motion, vec![bs, l, 3, 3])];
+        if c.use_visual {
+            checks.insert(1, ("glip", &b.glip, vec![bs, l, c.glip_channels, c.glip_h, c.glip_w]));
+        }
         let _ = two;
         for (name, t, want) in checks {
             if t.dims() != want.as_slice() {
@@ -150,13 +156,17 @@ impl Madiff {
     /// Encodes a batch (official-code.md §1.2). LocEncoder sees traj·mask_valid.
     pub fn encode(&self, b: &Batch, masks: &Masks) -> Result<Encoded> {
         self.check_batch(b)?;
-        let glip = self.glip_encoder.forward(&b.glip)?;
+        let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
+        let glip = match &self.glip_encoder {
+            Some(enc) => enc.forward(&b.glip)?,
+            // Trajectory-only: PreEncoder's visual half sees zeros, a location-only fusion.
+            None => loc.zeros_like()?,
+        };
         let motion = match &self.motion_encoder {
             Some(enc) => enc.forward(&b.motion)?,
             // Unused by a denoiser without egomotion; zeros keep the shapes uniform.
-            None => glip.zeros_like()?,
+            None => loc.zeros_like()?,
         };
-        let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
         let latent = self.pre_encoder.forward(&glip, &loc)?;
         Ok(Encoded { motion, glip, loc, latent })
     }

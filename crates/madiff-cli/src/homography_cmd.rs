@@ -1,0 +1,217 @@
+//! `madiff homography`: camera egomotion from images or video (madiff-geometry).
+//!
+//! * `pair A B --json` prints `{"H": [[…],[…],[…]], "inliers": n, "matches": m, …}`, `H` mapping
+//!   B's pixel coordinates into A (official-code.md §3.4: B = frame k, A = frame k−1).
+//! * `clip INPUT --canvas first|last --out motion.npy` writes the (F, 3, 3) float64 stack of
+//!   frame → canvas homographies (the layout of the official motion files), atomically.
+
+use anyhow::{bail, Context};
+use clap::{Subcommand, ValueEnum};
+use madiff_data::npy::{self, NdArray};
+use madiff_geometry::{
+    clip_homographies_stream, estimate_pair, frame_features, frames, CanvasChoice, GreyImage, PairParams,
+};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Which frame the clip's stack maps into.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Canvas {
+    /// Frame 0 (EgoPAT3D-DT, H2O-PT, MADiff release).
+    First,
+    /// The last frame (EK55/EK100/EGTEA protocol).
+    Last,
+}
+
+/// Options shared by both subcommands.
+#[derive(clap::Args, Clone, Debug)]
+pub struct EstimateOpts {
+    /// Detect keypoints on frames shrunk by this factor (1 = native; H stays in native pixels).
+    #[arg(long, default_value_t = 1.0)]
+    downscale: f64,
+    /// Do not double the image before detection (faster, fewer small-scale keypoints).
+    #[arg(long)]
+    no_upsample: bool,
+    /// Keep only mutual nearest-neighbour matches.
+    #[arg(long)]
+    mutual: bool,
+    /// RANSAC reprojection threshold in pixels.
+    #[arg(long, default_value_t = 4.0)]
+    threshold: f64,
+    /// RANSAC seed.
+    #[arg(long, default_value_t = 0x5eed)]
+    seed: u64,
+}
+
+impl EstimateOpts {
+    fn params(&self) -> anyhow::Result<PairParams> {
+        if !(self.downscale.is_finite() && self.downscale >= 1.0) {
+            bail!("--downscale must be a number >= 1, got {}", self.downscale);
+        }
+        if !(self.threshold.is_finite() && self.threshold > 0.0) {
+            bail!("--threshold must be a positive number of pixels, got {}", self.threshold);
+        }
+        let mut p = PairParams { downscale: self.downscale, mutual: self.mutual, ..PairParams::default() };
+        p.sift.upsample = !self.no_upsample;
+        p.ransac.threshold = self.threshold;
+        p.ransac.seed = self.seed;
+        Ok(p)
+    }
+}
+
+/// The `homography` subcommands.
+#[derive(Subcommand)]
+pub enum HomographyCommand {
+    /// Homography mapping image B's pixels into image A.
+    Pair {
+        /// The earlier frame (the train set; H's target).
+        a: PathBuf,
+        /// The later frame (the queries; H's source).
+        b: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Also report timings (median of --repeat runs, images already decoded): both detections
+    /// + estimate, and the online figure (one new frame's keypoints + estimate).
+        #[arg(long)]
+        timing: bool,
+        /// Runs for --timing.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+        #[command(flatten)]
+        opts: EstimateOpts,
+    },
+    /// Frame → canvas homographies of a folder of frames or a video, as an (F,3,3) float64 .npy.
+    Clip {
+        /// A folder of PNG/JPEG frames (sorted by name) or a video file (decoded by ffmpeg).
+        input: PathBuf,
+        /// The canvas frame.
+        #[arg(long, value_enum, default_value = "first")]
+        canvas: Canvas,
+        /// Output .npy file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the per-pair report (keypoints, matches, inliers, failures) as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        #[command(flatten)]
+        opts: EstimateOpts,
+    },
+}
+
+/// Runs a `homography` subcommand.
+pub fn run(cmd: HomographyCommand) -> anyhow::Result<ExitCode> {
+    match cmd {
+        HomographyCommand::Pair { a, b, json, timing, repeat, opts } => pair(&a, &b, json, timing, repeat.max(1), &opts),
+        HomographyCommand::Clip { input, canvas, out, report, opts } => clip(&input, canvas, &out, report.as_deref(), &opts),
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn pair(a: &Path, b: &Path, as_json: bool, timing: bool, repeat: usize, opts: &EstimateOpts) -> anyhow::Result<ExitCode> {
+    let params = opts.params()?;
+    let ia = GreyImage::load(a)?;
+    let ib = GreyImage::load(b)?;
+    let (mut det_ms, mut est_ms, mut online_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut result = None;
+    let mut counts = (0, 0);
+    for _ in 0..repeat {
+        let t0 = Instant::now();
+        let (fa, fb) = rayon::join(|| frame_features(&ia, &params, &[]), || frame_features(&ib, &params, &[]));
+        let t1 = Instant::now();
+        let r = estimate_pair(&fa, &fb, &params);
+        let t2 = Instant::now();
+        det_ms.push((t1 - t0).as_secs_f64() * 1e3);
+        est_ms.push((t2 - t1).as_secs_f64() * 1e3);
+        counts = (fa.len(), fb.len());
+        result = Some(r);
+        if timing {
+            // Online use: only the new frame's keypoints (the previous frame's are kept).
+            let t3 = Instant::now();
+            let fb2 = frame_features(&ib, &params, &[]);
+            let _ = estimate_pair(&fa, &fb2, &params);
+            online_ms.push(t3.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let r = result.expect("repeat >= 1");
+    let mut v = json!({
+        "H": r.h,
+        "inliers": r.inliers,
+        "matches": r.matches,
+        "ok": r.ok,
+        "failure": r.failure,
+        "keypoints": [counts.0, counts.1],
+    });
+    if timing {
+        let (d, e) = (median(det_ms), median(est_ms));
+        v["detect_ms"] = json!(d);
+        v["estimate_ms"] = json!(e);
+        v["total_ms"] = json!(d + e);
+        v["online_ms"] = json!(median(online_ms));
+        v["threads"] = json!(rayon::current_num_threads());
+    }
+    if as_json {
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        println!("H (maps {} into {}):", b.display(), a.display());
+        for row in r.h {
+            println!("  [{:>14.8e} {:>14.8e} {:>14.8e}]", row[0], row[1], row[2]);
+        }
+        println!("inliers {} of {} matches (keypoints {} / {})", r.inliers, r.matches, counts.0, counts.1);
+        if let Some(f) = r.failure {
+            println!("estimate failed ({f:?}): H is the identity");
+        }
+        if timing {
+            println!("detect {:.1} ms, estimate {:.1} ms", v["detect_ms"], v["estimate_ms"]);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn clip(input: &Path, canvas: Canvas, out: &Path, report: Option<&Path>, opts: &EstimateOpts) -> anyhow::Result<ExitCode> {
+    let params = opts.params()?;
+    let reader = frames::open(input)?;
+    let canvas = match canvas {
+        Canvas::First => CanvasChoice::First,
+        Canvas::Last => CanvasChoice::Last,
+    };
+    let t0 = Instant::now();
+    let (stack, pairs) = clip_homographies_stream(reader, canvas, &params).with_context(|| format!("{}", input.display()))?;
+    let secs = t0.elapsed().as_secs_f64();
+    let data: Vec<f64> = stack.iter().flat_map(|m| m.iter().flatten().copied()).collect();
+    let arr = NdArray::from_f64(vec![stack.len(), 3, 3], data).map_err(anyhow::Error::msg)?;
+    npy::write(out, &arr)?;
+    let failed: Vec<usize> = pairs.iter().filter(|p| !p.ok).map(|p| p.frame).collect();
+    if let Some(path) = report {
+        let text = serde_json::to_string_pretty(&json!({ "input": input, "pairs": pairs }))?;
+        write_atomic(path, text.as_bytes())?;
+    }
+    let summary = json!({
+        "frames": stack.len(),
+        "pairs": pairs.len(),
+        "failed_pairs": failed,
+        "out": out,
+        "seconds": secs,
+    });
+    println!("{}", serde_json::to_string(&summary)?);
+    if stack.len() == 1 {
+        eprintln!("madiff: warning: {} has one frame: the stack is the identity", input.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Writes through a temporary file in the same folder, then renames.
+fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().with_context(|| format!("{}: not a file path", path.display()))?;
+    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("{}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("{}", path.display()))?;
+    Ok(())
+}

@@ -1,0 +1,89 @@
+//! `madiff synth`: write a synthetic egocentric dataset in the EgoPAT3D-DT layout, with a
+//! progress bar and a closing speed line.
+
+use anyhow::Context;
+use madiff_synth::{parse_size, write_dataset_with_progress, SplitMix, SynthConfig};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Options of `madiff synth`.
+#[derive(clap::Args, Debug)]
+pub struct SynthArgs {
+    /// Output folder (created; existing clip files are overwritten).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of clips.
+    #[arg(long, default_value_t = 100)]
+    pub clips: usize,
+    /// Seed of every random choice (same seed, same bytes).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Frame size WxH.
+    #[arg(long, default_value = "320x180")]
+    pub size: String,
+    /// Frames per second.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Frames per clip.
+    #[arg(long, default_value_t = 40)]
+    pub frames: usize,
+    /// Split weights train,val,test,test_unseen.
+    #[arg(long, default_value = "0.7,0.1,0.1,0.1")]
+    pub split_mix: String,
+    /// Folder of real photos for table textures [default: .assets/skimage when present].
+    #[arg(long)]
+    pub photos: Option<PathBuf>,
+    /// Procedural textures only, even when photos are present.
+    #[arg(long)]
+    pub no_photos: bool,
+}
+
+/// Where photos are looked for when `--photos` is not given: `./.assets/skimage`, then the
+/// repository's `.assets/skimage` (as installed by `scripts/setup-assets.sh`).
+fn default_photo_dir() -> Option<PathBuf> {
+    let here = PathBuf::from(".assets/skimage");
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.assets/skimage");
+    [here, repo].into_iter().find(|p| p.is_dir())
+}
+
+/// Run `madiff synth`.
+pub fn run(args: SynthArgs) -> anyhow::Result<ExitCode> {
+    let (width, height) = parse_size(&args.size)?;
+    let photo_dir = if args.no_photos { None } else { args.photos.clone().or_else(default_photo_dir) };
+    if let Some(p) = &args.photos {
+        anyhow::ensure!(p.is_dir(), "--photos {}: not a folder", p.display());
+    }
+    let cfg = SynthConfig {
+        clips: args.clips,
+        seed: args.seed,
+        width,
+        height,
+        fps: args.fps,
+        frames: args.frames,
+        split_mix: SplitMix::parse(&args.split_mix)?,
+        photo_dir: photo_dir.clone(),
+    };
+    cfg.validate()?;
+    let bar = indicatif::ProgressBar::new(cfg.clips as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("synth {bar:40} {pos}/{len} clips {elapsed} eta {eta}")
+            .context("progress bar template")?,
+    );
+    let t0 = Instant::now();
+    let manifest = write_dataset_with_progress(&args.out, &cfg, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    let n = manifest.clips.len();
+    eprintln!(
+        "madiff synth: {n} clips of {} frames at {width}x{height} in {secs:.1} s ({:.1} clips/s), {} -> {}",
+        cfg.frames,
+        n as f64 / secs.max(1e-9),
+        match &photo_dir {
+            Some(p) => format!("photos from {}", p.display()),
+            None => "procedural textures only".to_string(),
+        },
+        args.out.join("synth_manifest.json").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

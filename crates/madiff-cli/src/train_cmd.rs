@@ -1,0 +1,156 @@
+//! `madiff train | eval | predict | report`: argument parsing over `madiff_train::commands`.
+
+use anyhow::Context;
+use clap::Args;
+use madiff_train::commands::{self, EvalRunOptions};
+use madiff_train::dataset::{parse_format, parse_split};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// `madiff train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Experiment definition (TOML; see configs/).
+    #[arg(long)]
+    config: PathBuf,
+    /// Dataset root.
+    #[arg(long)]
+    data: PathBuf,
+    /// Dataset format (auto: synth if DIR/synth_manifest.json exists, else egopat3d).
+    #[arg(long, default_value = "auto")]
+    format: String,
+    /// Run folder (checkpoints, metrics.jsonl, loss.png).
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out exactly where it stopped.
+    #[arg(long)]
+    resume: bool,
+}
+
+/// `madiff eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Run folder (best.safetensors, else last.safetensors) or a checkpoint file.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Dataset root.
+    #[arg(long)]
+    data: PathBuf,
+    /// Dataset format.
+    #[arg(long, default_value = "auto")]
+    format: String,
+    /// Split: train, val, test, test_unseen (alias test_novel).
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Samples per clip.
+    #[arg(long, default_value_t = 10)]
+    samples: usize,
+    /// Best-of-K instead of the mean over samples.
+    #[arg(long)]
+    best_of_k: bool,
+    /// Reproduce a peer's bug: `oct-swap` (OCT's swapped ADE/FDE), `usst-concat` (USST's
+    /// pre-fix concatenated ADE and single-point FDE). Repeatable.
+    #[arg(long)]
+    compat: Vec<String>,
+    /// Sampling seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the full report as JSON (otherwise a table).
+    #[arg(long)]
+    json: bool,
+}
+
+/// `madiff predict`.
+#[derive(Args)]
+pub struct PredictArgs {
+    /// Run folder or checkpoint file.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// A clip: a folder in the user layout (frames + waypoints.csv), or a dataset root with --id.
+    #[arg(long)]
+    clip: PathBuf,
+    /// Clip id inside a dataset root (with --format and --split).
+    #[arg(long)]
+    id: Option<String>,
+    /// Dataset format of --clip (user for a single clip folder).
+    #[arg(long, default_value = "user")]
+    format: String,
+    /// Split holding --id.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Samples.
+    #[arg(long, default_value_t = 10)]
+    samples: usize,
+    /// Sampling seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (predictions.json and one PNG per clip).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `madiff report`.
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Run folders with an eval-<split>.json each.
+    runs: Vec<PathBuf>,
+    /// Which evaluation to tabulate.
+    #[arg(long, default_value = "test")]
+    split: String,
+}
+
+/// Runs `madiff train`.
+pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
+    let format = parse_format(&a.format, &a.data)?;
+    let s = commands::train_run(&a.config, format, &a.data, &a.out, a.resume, true)?;
+    println!("{}", serde_json::to_string_pretty(&s)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `madiff eval`.
+pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    let format = parse_format(&a.format, &a.data)?;
+    let split = parse_split(&a.split, &a.data)?;
+    let mut metrics = madiff_eval::EvalOptions::default();
+    if a.best_of_k {
+        metrics.reduction = madiff_eval::SampleReduction::BestOfK;
+    }
+    for c in &a.compat {
+        match c.as_str() {
+            "oct-swap" => metrics.compat.oct_swapped_ade_fde = true,
+            "usst-concat" => metrics.compat.usst_concatenated = true,
+            other => anyhow::bail!("--compat {other}: expected oct-swap or usst-concat"),
+        }
+    }
+    let o = EvalRunOptions { samples: a.samples, seed: a.seed, metrics, cvh: true, progress: !a.json };
+    let out = commands::eval_run(&a.checkpoint, format, &a.data, split, &a.split, &o)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        let rows: Vec<_> = out.methods.iter().map(|(k, r)| (k.clone(), r.overall)).collect();
+        print!("{}", madiff_train::report::markdown_table(&rows));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `madiff predict`.
+pub fn predict(a: PredictArgs) -> anyhow::Result<ExitCode> {
+    let format = parse_format(&a.format, &a.clip)?;
+    let split = parse_split(&a.split, &a.clip)?;
+    let mut clips = madiff_train::dataset::load_split(format, &a.clip, split)?;
+    if let Some(id) = &a.id {
+        clips.retain(|c| &c.id == id);
+        anyhow::ensure!(!clips.is_empty(), "{}: no clip with id {id} in split {}", a.clip.display(), a.split);
+    }
+    let preds = commands::predict_run(&a.checkpoint, &clips, a.samples, a.seed, &a.out)
+        .with_context(|| format!("predicting {}", a.clip.display()))?;
+    println!("{}", serde_json::to_string_pretty(&preds)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `madiff report`.
+pub fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(!a.runs.is_empty(), "give at least one run folder");
+    print!("{}", commands::report_table(&a.runs, &a.split)?);
+    Ok(ExitCode::SUCCESS)
+}

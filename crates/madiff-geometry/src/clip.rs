@@ -1,0 +1,150 @@
+//! Whole clips: per-frame features computed once (each frame serves both of its pairs), pair
+//! homographies k → k−1, and the chained frame → canvas stack; plus an online estimator that
+//! takes one new frame at a time.
+
+use crate::chain::{chain_to_canvas, CanvasChoice};
+use crate::error::{GeometryError, Result};
+use crate::homography::Mat3;
+use crate::image::GreyImage;
+use crate::pair::{estimate_pair, frame_features, PairFailure, PairParams, PairResult};
+use crate::sift::Features;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// What happened on the pair (frame − 1, frame).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairReport {
+    /// Index of the later frame of the pair (1..F).
+    pub frame: usize,
+    /// Keypoints of the later frame.
+    pub keypoints: usize,
+    /// Ratio-test matches.
+    pub matches: usize,
+    /// RANSAC inliers.
+    pub inliers: usize,
+    /// False if the pair got the identity.
+    pub ok: bool,
+    /// Why it failed.
+    pub failure: Option<PairFailure>,
+}
+
+fn report(frame: usize, later: &Features, r: &PairResult) -> PairReport {
+    PairReport { frame, keypoints: later.len(), matches: r.matches, inliers: r.inliers, ok: r.ok, failure: r.failure }
+}
+
+/// Frames detected per parallel batch when streaming (bounds memory for long videos).
+const BATCH: usize = 8;
+
+/// Homographies of a clip held in memory: returns one matrix per frame (frame → canvas) and one
+/// report per pair. An empty slice gives empty results; one frame gives `[I]` and no pairs.
+pub fn clip_homographies(frames: &[GreyImage], canvas: CanvasChoice, params: &PairParams) -> (Vec<Mat3>, Vec<PairReport>) {
+    let feats: Vec<Features> = frames.par_iter().map(|f| frame_features(f, params, &[])).collect();
+    let results: Vec<PairResult> = (1..feats.len()).into_par_iter().map(|k| estimate_pair(&feats[k - 1], &feats[k], params)).collect();
+    let reports = results.iter().enumerate().map(|(i, r)| report(i + 1, &feats[i + 1], r)).collect();
+    if frames.is_empty() {
+        return (Vec::new(), reports);
+    }
+    let pairs: Vec<Mat3> = results.iter().map(|r| r.h).collect();
+    (chain_to_canvas(&pairs, canvas), reports)
+}
+
+/// As [`clip_homographies`] over a stream of frames (a [`crate::frames::FrameReader`]), keeping
+/// only a small batch of frames in memory. Errors of the stream are returned as they are; a
+/// stream without frames is an error. Frames of different sizes are an error naming the frame.
+pub fn clip_homographies_stream<I>(frames: I, canvas: CanvasChoice, params: &PairParams) -> Result<(Vec<Mat3>, Vec<PairReport>)>
+where
+    I: Iterator<Item = Result<GreyImage>>,
+{
+    let mut frames = frames.peekable();
+    let mut online = OnlineEstimator::new(params.clone());
+    let mut pairs = Vec::new();
+    let mut reports = Vec::new();
+    let mut size: Option<(usize, usize)> = None;
+    let mut index = 0usize;
+    loop {
+        let mut batch = Vec::with_capacity(BATCH);
+        while batch.len() < BATCH {
+            match frames.next() {
+                Some(f) => {
+                    let f = f?;
+                    let s = (f.width(), f.height());
+                    if *size.get_or_insert(s) != s {
+                        return Err(GeometryError::BadImage {
+                            what: format!("frame {}", index + batch.len()),
+                            message: format!("size {}x{} differs from the first frame's {}x{}", s.0, s.1, size.unwrap().0, size.unwrap().1),
+                        });
+                    }
+                    batch.push(f);
+                }
+                None => break,
+            }
+        }
+        if batch.is_empty() {
+            break;
+        }
+        let feats: Vec<Features> = batch.par_iter().map(|f| frame_features(f, params, &[])).collect();
+        for f in feats {
+            if let Some((r, kp)) = online.push_features(f) {
+                reports.push(PairReport { frame: index, keypoints: kp, matches: r.matches, inliers: r.inliers, ok: r.ok, failure: r.failure });
+                pairs.push(r.h);
+            }
+            index += 1;
+        }
+    }
+    if index == 0 {
+        return Err(GeometryError::NoFrames { path: "input".into(), message: "the input produced no frames".into() });
+    }
+    Ok((chain_to_canvas(&pairs, canvas), reports))
+}
+
+/// Online use: push frames one at a time; each push detects the new frame's keypoints once and
+/// estimates its pair with the previous frame (whose keypoints are kept).
+pub struct OnlineEstimator {
+    params: PairParams,
+    prev: Option<Features>,
+}
+
+impl OnlineEstimator {
+    /// A new estimator without a previous frame.
+    pub fn new(params: PairParams) -> Self {
+        Self { params, prev: None }
+    }
+
+    /// Adds a frame; returns the pair result H(new → previous), or `None` for the first frame.
+    pub fn push(&mut self, frame: &GreyImage) -> Option<PairResult> {
+        let f = frame_features(frame, &self.params, &[]);
+        self.push_features(f).map(|(r, _)| r)
+    }
+
+    /// Adds precomputed features; returns the pair result and the new frame's keypoint count.
+    pub fn push_features(&mut self, f: Features) -> Option<(PairResult, usize)> {
+        let out = self.prev.as_ref().map(|p| (estimate_pair(p, &f, &self.params), f.len()));
+        self.prev = Some(f);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::homography::IDENTITY;
+
+    #[test]
+    fn degenerate_clips() {
+        let p = PairParams::default();
+        let (h, r) = clip_homographies(&[], CanvasChoice::First, &p);
+        assert!(h.is_empty() && r.is_empty());
+        let one = GreyImage::filled(64, 48, 10.0);
+        let (h, r) = clip_homographies(std::slice::from_ref(&one), CanvasChoice::Last, &p);
+        assert_eq!((h, r.len()), (vec![IDENTITY], 0));
+        let (h, r) = clip_homographies(&[one.clone(), one.clone(), one.clone()], CanvasChoice::First, &p);
+        assert_eq!(h, vec![IDENTITY; 3]);
+        assert!(r.iter().all(|r| !r.ok && r.failure == Some(PairFailure::TooFewKeypoints)));
+        assert!(clip_homographies_stream(std::iter::empty(), CanvasChoice::First, &p).is_err());
+        let mixed = vec![Ok(one.clone()), Ok(GreyImage::filled(30, 30, 0.0))];
+        let e = clip_homographies_stream(mixed.into_iter(), CanvasChoice::First, &p).unwrap_err().to_string();
+        assert!(e.contains("frame 1"), "{e}");
+        let (h, r) = clip_homographies_stream(vec![Ok(one.clone()), Ok(one)].into_iter(), CanvasChoice::First, &p).unwrap();
+        assert_eq!((h.len(), r.len(), r[0].frame), (2, 1, 1));
+    }
+}

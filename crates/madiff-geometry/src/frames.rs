@@ -1,0 +1,254 @@
+//! Frame input: a folder of PNG/JPEG frames (sorted by file name) or a video file decoded by the
+//! ffmpeg executable (raw RGB frames over a pipe, converted to grey with OpenCV's weights).
+//!
+//! ffmpeg is looked up as `$MADIFF_FFMPEG`, then `<repo>/.assets/ffmpeg/ffmpeg` (installed by
+//! `scripts/setup-assets.sh`; searched upwards from the current directory), then `ffmpeg` on PATH.
+
+use crate::error::{GeometryError, Result};
+use crate::image::GreyImage;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+
+/// A source of grey frames, in order.
+pub enum FrameReader {
+    /// Image files of a folder.
+    Folder {
+        /// The files, sorted by name.
+        files: Vec<PathBuf>,
+        /// Next file to read.
+        next: usize,
+    },
+    /// A video decoded by ffmpeg.
+    Video(VideoDecoder),
+}
+
+/// A running ffmpeg process producing raw RGB frames.
+pub struct VideoDecoder {
+    path: PathBuf,
+    width: usize,
+    height: usize,
+    child: Option<Child>,
+    stdout: Option<ChildStdout>,
+    frames_read: usize,
+}
+
+/// Opens a folder of frames or a video file.
+pub fn open(path: &Path) -> Result<FrameReader> {
+    let meta = std::fs::metadata(path).map_err(|source| GeometryError::Io { path: path.into(), source })?;
+    if meta.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+            .map_err(|source| GeometryError::Io { path: path.into(), source })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file() && is_image_file(p))
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(GeometryError::NoFrames { path: path.into(), message: "no .png/.jpg/.jpeg files in the folder".into() });
+        }
+        Ok(FrameReader::Folder { files, next: 0 })
+    } else {
+        Ok(FrameReader::Video(VideoDecoder::open(path)?))
+    }
+}
+
+fn is_image_file(p: &Path) -> bool {
+    matches!(
+        p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
+        Some("png" | "jpg" | "jpeg")
+    )
+}
+
+/// Finds the ffmpeg executable (see the module doc); `None` if there is none.
+pub fn find_ffmpeg() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("MADIFF_FFMPEG") {
+        let p = PathBuf::from(p);
+        if p.is_file() {
+            return Some(p);
+        }
+    }
+    let mut dir = std::env::current_dir().ok();
+    while let Some(d) = dir {
+        let cand = d.join(".assets/ffmpeg/ffmpeg");
+        if cand.is_file() {
+            return Some(cand);
+        }
+        dir = d.parent().map(Path::to_path_buf);
+    }
+    // The repository this crate was built in (tests and development builds).
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.assets/ffmpeg/ffmpeg");
+    if repo.is_file() {
+        return Some(repo);
+    }
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path).map(|d| d.join("ffmpeg")).find(|p| p.is_file())
+}
+
+/// Parses the first video stream's `WxH` from ffmpeg's stream banner, e.g.
+/// `Stream #0:0: Video: cinepak (cvid / 0x64697663), rgb24, 320x240, 15 fps`.
+pub fn parse_video_size(banner: &str) -> Option<(usize, usize)> {
+    for line in banner.lines().filter(|l| l.contains("Video:")) {
+        let after = &line[line.find("Video:")? + 6..];
+        for tok in after.split([' ', ',']) {
+            let Some((a, b)) = tok.split_once('x') else { continue };
+            if a.is_empty() || b.is_empty() || a.starts_with('0') || !a.bytes().all(|c| c.is_ascii_digit()) || !b.bytes().all(|c| c.is_ascii_digit()) {
+                continue;
+            }
+            if let (Ok(w), Ok(h)) = (a.parse::<usize>(), b.parse::<usize>()) {
+                if w > 0 && h > 0 {
+                    return Some((w, h));
+                }
+            }
+        }
+    }
+    None
+}
+
+impl VideoDecoder {
+    /// Probes the video's size and starts decoding.
+    pub fn open(path: &Path) -> Result<Self> {
+        let ffmpeg = find_ffmpeg().ok_or_else(|| GeometryError::FfmpegMissing { path: path.into() })?;
+        let probe = Command::new(&ffmpeg)
+            .args(["-hide_banner", "-nostdin", "-i"])
+            .arg(path)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .output()
+            .map_err(|e| GeometryError::Ffmpeg { path: path.into(), message: format!("cannot run {}: {e}", ffmpeg.display()) })?;
+        let banner = String::from_utf8_lossy(&probe.stderr);
+        let (width, height) = parse_video_size(&banner).ok_or_else(|| GeometryError::Ffmpeg {
+            path: path.into(),
+            message: format!(
+                "no video stream found: {}",
+                banner.lines().filter(|l| !l.trim().is_empty()).last().unwrap_or("no output").trim()
+            ),
+        })?;
+        let mut child = Command::new(&ffmpeg)
+            .args(["-v", "error", "-nostdin", "-i"])
+            .arg(path)
+            .args(["-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| GeometryError::Ffmpeg { path: path.into(), message: format!("cannot run {}: {e}", ffmpeg.display()) })?;
+        let stdout = child.stdout.take();
+        Ok(Self { path: path.into(), width, height, child: Some(child), stdout, frames_read: 0 })
+    }
+
+    /// Frame width.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Frame height.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Reads the next frame; `Ok(None)` at the end of the stream.
+    pub fn next_frame(&mut self) -> Result<Option<GreyImage>> {
+        let Some(out) = self.stdout.as_mut() else { return Ok(None) };
+        let mut buf = vec![0u8; self.width * self.height * 3];
+        let mut filled = 0;
+        while filled < buf.len() {
+            match out.read(&mut buf[filled..]) {
+                Ok(0) => break,
+                Ok(n) => filled += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(source) => return Err(GeometryError::Io { path: self.path.clone(), source }),
+            }
+        }
+        if filled == buf.len() {
+            self.frames_read += 1;
+            return GreyImage::from_rgb8(self.width, self.height, &buf).map(Some);
+        }
+        // End of stream: check how ffmpeg ended.
+        self.stdout = None;
+        let child = self.child.take();
+        let status = child.map(|c| c.wait_with_output());
+        if let Some(Ok(o)) = status {
+            if !o.status.success() {
+                let msg = String::from_utf8_lossy(&o.stderr);
+                return Err(GeometryError::Ffmpeg {
+                    path: self.path.clone(),
+                    message: format!("decoding failed after {} frames: {}", self.frames_read, msg.trim()),
+                });
+            }
+        }
+        if filled > 0 {
+            tracing::warn!(path = %self.path.display(), bytes = filled, "ignoring a truncated last frame");
+        }
+        if self.frames_read == 0 {
+            return Err(GeometryError::NoFrames { path: self.path.clone(), message: "the video decoded to no frames".into() });
+        }
+        Ok(None)
+    }
+}
+
+impl Drop for VideoDecoder {
+    fn drop(&mut self) {
+        self.stdout = None;
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Iterator for FrameReader {
+    type Item = Result<GreyImage>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            FrameReader::Folder { files, next } => {
+                let p = files.get(*next)?;
+                *next += 1;
+                Some(GreyImage::load(p))
+            }
+            FrameReader::Video(v) => v.next_frame().transpose(),
+        }
+    }
+}
+
+/// Reads every frame of a folder or video.
+pub fn read_all(path: &Path) -> Result<Vec<GreyImage>> {
+    open(path)?.collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_ffmpeg_banner() {
+        let b = "Input #0, avi, from 'tree.avi':\n  Stream #0:0: Video: cinepak (cvid / 0x64697663), rgb24, 320x240, 15 fps\n";
+        assert_eq!(parse_video_size(b), Some((320, 240)));
+        let b = "  Stream #0:0(und): Video: h264 (High) (avc1 / 0x31637661), yuv420p(tv, bt709), 1920x1080 [SAR 1:1 DAR 16:9], 30 fps";
+        assert_eq!(parse_video_size(b), Some((1920, 1080)));
+        assert_eq!(parse_video_size("Stream #0:0: Audio: mp3, 44100 Hz"), None);
+    }
+
+    #[test]
+    fn folder_errors_name_the_path() {
+        let dir = std::env::temp_dir().join(format!("madiff-geom-frames-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = open(&dir).err().unwrap().to_string();
+        assert!(e.contains("no frames") && e.contains("madiff-geom-frames"), "{e}");
+        let missing = dir.join("nope.mp4");
+        assert!(open(&missing).err().unwrap().to_string().contains("nope.mp4"));
+        // Frames are read in name order; a corrupt one is an error naming it.
+        let img = image::GrayImage::from_fn(20, 10, |x, y| image::Luma([(x * 10 + y) as u8]));
+        img.save(dir.join("b.png")).unwrap();
+        image::GrayImage::from_pixel(20, 10, image::Luma([7])).save(dir.join("a.png")).unwrap();
+        std::fs::write(dir.join("c.jpg"), b"garbage").unwrap();
+        std::fs::write(dir.join("notes.txt"), b"ignored").unwrap();
+        let frames: Vec<_> = open(&dir).unwrap().collect();
+        assert_eq!(frames.len(), 3);
+        assert_eq!(frames[0].as_ref().unwrap().at(3, 3), 7.0);
+        assert_eq!(frames[1].as_ref().unwrap().at(3, 2), 32.0);
+        assert!(frames[2].as_ref().err().unwrap().to_string().contains("c.jpg"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,190 @@
+//! DoG extrema: 26-neighbour test, quadratic sub-pixel refinement, contrast and edge rejection
+//! (Lowe 2004 §4, eqs. 2-4; OpenCV `findScaleSpaceExtrema` / `adjustLocalExtrema`).
+
+use super::scale_space::{Octave, IMG_BORDER};
+use super::SiftParams;
+use rayon::prelude::*;
+
+/// Refinement iterations before a candidate is dropped (OpenCV `SIFT_MAX_INTERP_STEPS`).
+const MAX_INTERP_STEPS: usize = 5;
+
+/// A refined extremum in its octave's pixel grid.
+#[derive(Clone, Copy, Debug)]
+pub struct Extremum {
+    /// Pyramid octave index (0 = base).
+    pub octave: usize,
+    /// DoG layer (1..=n_octave_layers) after refinement.
+    pub layer: usize,
+    /// Integer column and row after refinement.
+    pub c: usize,
+    /// Integer row.
+    pub r: usize,
+    /// Sub-pixel column in octave pixels.
+    pub x: f32,
+    /// Sub-pixel row in octave pixels.
+    pub y: f32,
+    /// |interpolated DoG| in 0..1 units.
+    pub response: f32,
+    /// Scale of the keypoint in octave pixels: `sigma * 2^((layer + xi) / n_layers)`.
+    pub scale: f32,
+}
+
+/// Finds and refines the extrema of one octave, rows in parallel, in a deterministic order.
+pub fn find_extrema(oct: &Octave, octave: usize, params: &SiftParams) -> Vec<Extremum> {
+    let n = params.n_octave_layers;
+    let (w, h) = (oct.dog[0].width(), oct.dog[0].height());
+    if w < 2 * IMG_BORDER + 3 || h < 2 * IMG_BORDER + 3 {
+        return Vec::new();
+    }
+    // Pre-threshold in 0..255 units (OpenCV: floor(0.5 * contrast / n_layers * 255)).
+    let threshold = (0.5 * params.contrast_threshold / n as f64 * 255.0).floor() as f32;
+    let mut out = Vec::new();
+    for layer in 1..=n {
+        let found: Vec<Vec<Extremum>> = (IMG_BORDER..h - IMG_BORDER)
+            .into_par_iter()
+            .map(|r| {
+                let mut v = Vec::new();
+                let prev = oct.dog[layer - 1].data();
+                let cur = oct.dog[layer].data();
+                let next = oct.dog[layer + 1].data();
+                for c in IMG_BORDER..w - IMG_BORDER {
+                    let i = r * w + c;
+                    let val = cur[i];
+                    if val.abs() <= threshold {
+                        continue;
+                    }
+                    if is_extremum(prev, cur, next, i, w, val) {
+                        if let Some(e) = refine(oct, octave, layer, r, c, params) {
+                            v.push(e);
+                        }
+                    }
+                }
+                v
+            })
+            .collect();
+        out.extend(found.into_iter().flatten());
+    }
+    out
+}
+
+/// True if `val` (at `i` in `cur`) is >= all 26 neighbours (positive) or <= all (negative).
+#[inline]
+fn is_extremum(prev: &[f32], cur: &[f32], next: &[f32], i: usize, w: usize, val: f32) -> bool {
+    let offs = [i - w - 1, i - w, i - w + 1, i - 1, i, i + 1, i + w - 1, i + w, i + w + 1];
+    if val > 0.0 {
+        offs.iter().all(|&j| val >= prev[j] && val >= next[j] && (j == i || val >= cur[j]))
+    } else {
+        offs.iter().all(|&j| val <= prev[j] && val <= next[j] && (j == i || val <= cur[j]))
+    }
+}
+
+/// Solves the 3x3 system `h x = b` by Cramer's rule; `None` if singular.
+fn solve3(h: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
+    let det = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(h);
+    if d.abs() < 1e-300 || !d.is_finite() {
+        return None;
+    }
+    let mut x = [0.0; 3];
+    for (k, xk) in x.iter_mut().enumerate() {
+        let mut m = h;
+        for row in 0..3 {
+            m[row][k] = b[row];
+        }
+        *xk = det(m) / d;
+    }
+    Some(x)
+}
+
+/// Quadratic refinement of a candidate (Lowe eq. 3), then the contrast test (eq. 4 value
+/// `|D(x^)| * n_layers >= contrast_threshold`) and the edge test (`tr^2 / det < (r+1)^2 / r`).
+fn refine(oct: &Octave, octave: usize, layer0: usize, r0: usize, c0: usize, p: &SiftParams) -> Option<Extremum> {
+    let n = p.n_octave_layers;
+    let (w, h) = (oct.dog[0].width(), oct.dog[0].height());
+    let img_scale = 1.0 / 255.0f64;
+    let deriv = img_scale * 0.5;
+    let second = img_scale;
+    let cross = img_scale * 0.25;
+    let (mut layer, mut r, mut c) = (layer0 as isize, r0 as isize, c0 as isize);
+    let (mut xi, mut xr, mut xc) = (0.0, 0.0, 0.0);
+    let mut converged = false;
+    let mut grad = [0.0; 3];
+    let mut hess = [[0.0; 3]; 3];
+    for _ in 0..MAX_INTERP_STEPS {
+        let (l, rr, cc) = (layer as usize, r as usize, c as usize);
+        let at = |dl: isize, dr: isize, dc: isize| -> f64 {
+            let img = &oct.dog[(l as isize + dl) as usize];
+            img.data()[(rr as isize + dr) as usize * w + (cc as isize + dc) as usize] as f64
+        };
+        let v2 = at(0, 0, 0) * 2.0;
+        grad = [
+            (at(0, 0, 1) - at(0, 0, -1)) * deriv,
+            (at(0, 1, 0) - at(0, -1, 0)) * deriv,
+            (at(1, 0, 0) - at(-1, 0, 0)) * deriv,
+        ];
+        let dxx = (at(0, 0, 1) + at(0, 0, -1) - v2) * second;
+        let dyy = (at(0, 1, 0) + at(0, -1, 0) - v2) * second;
+        let dss = (at(1, 0, 0) + at(-1, 0, 0) - v2) * second;
+        let dxy = (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1)) * cross;
+        let dxs = (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1)) * cross;
+        let dys = (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0)) * cross;
+        hess = [[dxx, dxy, dxs], [dxy, dyy, dys], [dxs, dys, dss]];
+        let x = solve3(hess, grad)?;
+        (xc, xr, xi) = (-x[0], -x[1], -x[2]);
+        if xc.abs() < 0.5 && xr.abs() < 0.5 && xi.abs() < 0.5 {
+            converged = true;
+            break;
+        }
+        if xc.abs() > 1e6 || xr.abs() > 1e6 || xi.abs() > 1e6 {
+            return None;
+        }
+        c += xc.round() as isize;
+        r += xr.round() as isize;
+        layer += xi.round() as isize;
+        let b = IMG_BORDER as isize;
+        if layer < 1 || layer > n as isize || c < b || c >= w as isize - b || r < b || r >= h as isize - b {
+            return None;
+        }
+    }
+    if !converged {
+        return None;
+    }
+    let (l, rr, cc) = (layer as usize, r as usize, c as usize);
+    let t = grad[0] * xc + grad[1] * xr + grad[2] * xi;
+    let contr = oct.dog[l].data()[rr * w + cc] as f64 * img_scale + t * 0.5;
+    if contr.abs() * (n as f64) < p.contrast_threshold {
+        return None;
+    }
+    let (dxx, dyy, dxy) = (hess[0][0], hess[1][1], hess[0][1]);
+    let tr = dxx + dyy;
+    let det = dxx * dyy - dxy * dxy;
+    let e = p.edge_threshold;
+    if det <= 0.0 || tr * tr * e >= (e + 1.0) * (e + 1.0) * det {
+        return None;
+    }
+    Some(Extremum {
+        octave,
+        layer: l,
+        c: cc,
+        r: rr,
+        x: (cc as f64 + xc) as f32,
+        y: (rr as f64 + xr) as f32,
+        response: contr.abs() as f32,
+        scale: (p.sigma * 2f64.powf((l as f64 + xi) / n as f64)) as f32,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solve3_solves() {
+        let x = solve3([[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]], [3.0, 5.0, 5.0]).unwrap();
+        assert!((x[0] - 1.0).abs() < 1e-12 && (x[1] - 1.0).abs() < 1e-12 && (x[2] - 1.0).abs() < 1e-12);
+        assert!(solve3([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]], [1.0, 1.0, 1.0]).is_none());
+    }
+}

@@ -1,0 +1,95 @@
+//! `synth_manifest.json`: the dataset-wide ground truth file, written last and atomically.
+
+use crate::error::SynthError;
+use crate::SynthClip;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// One clip's entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestClip {
+    /// `<scene>/<record>/<clip>`.
+    pub id: String,
+    /// `train`, `val`, `test` or `test_unseen`.
+    pub split: String,
+    /// `left` or `right`.
+    pub hand: String,
+    /// `reach`, `put`, `pull`, `shake` or `cut`.
+    pub verb: String,
+    /// Contact points on the target, normalised `[0, 1]` first-frame coordinates.
+    pub affordance: Vec<[f64; 2]>,
+    /// Number of frames.
+    pub n_frames: usize,
+    /// Palm centre per frame in that frame's pixels.
+    pub hands_local: Vec<[f64; 2]>,
+    /// Palm centre per frame in first-frame pixels.
+    pub hands_canvas: Vec<[f64; 2]>,
+}
+
+/// The whole manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// `[width, height]` of every frame.
+    pub frame_size: [u32; 2],
+    /// Frames per second.
+    pub fps: f64,
+    /// The generating seed.
+    pub seed: u64,
+    /// Clips in clip-id order.
+    pub clips: Vec<ManifestClip>,
+}
+
+impl ManifestClip {
+    /// The entry of `clip`.
+    pub fn of(clip: &SynthClip) -> Self {
+        Self {
+            id: clip.id.clone(),
+            split: clip.split.label().to_string(),
+            hand: match clip.hand {
+                madiff_data::Hand::Left => "left",
+                madiff_data::Hand::Right => "right",
+            }
+            .to_string(),
+            verb: clip.verb.label().to_string(),
+            affordance: clip.affordance.clone(),
+            n_frames: clip.frames.len(),
+            hands_local: clip.hands_local.clone(),
+            hands_canvas: clip.hands_canvas.clone(),
+        }
+    }
+}
+
+impl Manifest {
+    /// Write as pretty JSON to `path` via a temporary file in the same folder and a rename.
+    pub fn write(&self, path: &Path) -> Result<(), SynthError> {
+        let json = serde_json::to_vec_pretty(self).map_err(|e| SynthError::Data { path: path.to_path_buf(), message: e.to_string() })?;
+        write_atomic(path, &json)
+    }
+
+    /// Read a manifest back.
+    pub fn read(path: &Path) -> Result<Self, SynthError> {
+        let bytes = std::fs::read(path).map_err(|source| SynthError::Io { path: path.to_path_buf(), source })?;
+        serde_json::from_slice(&bytes).map_err(|e| SynthError::Data { path: path.to_path_buf(), message: format!("not a synth manifest: {e}") })
+    }
+}
+
+/// Write `bytes` to `path` through a temporary sibling file and a rename, so readers never see
+/// a half-written file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
+    use std::io::Write;
+    let io = |source| SynthError::Io { path: path.to_path_buf(), source };
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
+    }
+    Ok(())
+}

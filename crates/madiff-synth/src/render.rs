@@ -1,0 +1,105 @@
+//! Rendering one frame: inverse-warp the table texture and the flat objects through the
+//! frame's plane homography (bilinear / trilinear sampling), then cast the hands' shadows and
+//! draw the hands on top.
+
+use crate::camera::{CameraPose, Intrinsics};
+use crate::hand::{self, Canvas, Capsule};
+use crate::linalg;
+use crate::objects::Object;
+use crate::texture::PlaneTexture;
+use image::RgbImage;
+
+/// Per-recording lighting of the table: a broad light pool on a dim ambient, and a colour cast.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TableLight {
+    /// Centre of the light pool on the plane (m).
+    pub centre: [f64; 2],
+    /// Radius of the light pool (m).
+    pub radius: f64,
+    /// Brightness far from the pool.
+    pub ambient: f32,
+    /// Extra brightness at the pool centre.
+    pub pool: f32,
+    /// Per-channel colour cast of the light.
+    pub tint: [f32; 3],
+}
+
+impl TableLight {
+    #[inline]
+    fn gain(&self, x: f64, y: f64) -> f32 {
+        let dx = x - self.centre[0];
+        let dy = y - self.centre[1];
+        // A smooth bell (1 + d²/r²)⁻², cheaper than a Gaussian and as soft.
+        let q = 1.0 + (dx * dx + dy * dy) / (self.radius * self.radius);
+        let g = (1.0 / (q * q)) as f32;
+        self.ambient + self.pool * g
+    }
+}
+
+/// Everything drawn in one frame.
+pub struct FrameScene<'a> {
+    /// Table texture.
+    pub texture: &'a PlaneTexture,
+    /// Table lighting.
+    pub light: TableLight,
+    /// Objects at their initial placement.
+    pub objects: &'a [Object],
+    /// Index of the target in `objects`.
+    pub target: usize,
+    /// Displacement and rotation of the target in this frame.
+    pub target_motion: ([f64; 2], f64),
+    /// Hand capsules, in drawing order (farther hand first).
+    pub hands: Vec<Vec<Capsule>>,
+}
+
+/// Render `scene` as seen by camera `pose` with intrinsics `k` into a `w × h` image. Pixel
+/// `(i, j)` shows the ray through the continuous image point `(i, j)` (pixel centres at integer
+/// coordinates, as OpenCV and the homographies assume).
+pub fn render(scene: &FrameScene, pose: &CameraPose, k: &Intrinsics, w: u32, h: u32) -> RgbImage {
+    let (w, h) = (w as usize, h as usize);
+    let mut px = vec![[0f32; 3]; w * h];
+    let to_plane = linalg::inverse(&pose.plane_to_image(k));
+    let det = to_plane.map(|m| linalg::det(&m).abs()).unwrap_or(0.0);
+    let back_wall = [70.0f32, 66.0, 62.0];
+    for (y, row) in px.chunks_mut(w).enumerate() {
+        let Some(m) = to_plane else {
+            row.fill(back_wall);
+            continue;
+        };
+        // q = M (x, y, 1)ᵀ, stepped along the row by M's first column.
+        let mut q = linalg::matvec(&m, [0.0, y as f64, 1.0]);
+        let step = [m[0][0], m[1][0], m[2][0]];
+        for out in row.iter_mut() {
+            let here = q;
+            q = [q[0] + step[0], q[1] + step[1], q[2] + step[2]];
+            let q = here;
+            if q[2] <= 1e-9 {
+                *out = back_wall;
+                continue;
+            }
+            let (pxl, pyl) = (q[0] / q[2], q[1] / q[2]);
+            // Side length (m) of the plane patch this pixel covers: sqrt|det J| of the
+            // projective map, |det J| = |det M| / |w|³.
+            let footprint = (det / (q[2] * q[2] * q[2]).abs()).sqrt();
+            let mut c = scene.texture.sample(pxl, pyl, footprint);
+            for (i, o) in scene.objects.iter().enumerate() {
+                let (shift, turn) = if i == scene.target { scene.target_motion } else { ([0.0, 0.0], 0.0) };
+                c = o.shade([pxl, pyl], footprint, shift, turn, c);
+            }
+            let g = scene.light.gain(pxl, pyl);
+            *out = [c[0] * g * scene.light.tint[0], c[1] * g * scene.light.tint[1], c[2] * g * scene.light.tint[2]];
+        }
+    }
+    let mut canvas = Canvas { w, h, px: &mut px };
+    let all: Vec<Capsule> = scene.hands.iter().flatten().copied().collect();
+    hand::draw_shadows(&mut canvas, pose, k, &all);
+    for caps in &scene.hands {
+        hand::draw_capsules(&mut canvas, pose, k, caps);
+    }
+    let mut img = RgbImage::new(w as u32, h as u32);
+    for (dst, src) in img.pixels_mut().zip(px.iter()) {
+        // Round half up (values are non-negative after the clamp).
+        dst.0 = [(src[0].clamp(0.0, 255.0) + 0.5) as u8, (src[1].clamp(0.0, 255.0) + 0.5) as u8, (src[2].clamp(0.0, 255.0) + 0.5) as u8];
+    }
+    img
+}

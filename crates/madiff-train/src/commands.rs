@@ -1,0 +1,168 @@
+//! The experiment-level operations behind `madiff train | eval | predict | report`, as library
+//! functions (the CLI only parses arguments and prints).
+
+use crate::config::TrainConfig;
+use crate::dataset::load_split;
+use crate::error::{Result, TrainError};
+use crate::evaluate::{predict_clips, predict_cvh, score};
+use crate::experiment::Experiment;
+use crate::prepare::prepare;
+use crate::trainer::{train, TrainOptions, TrainSummary};
+use candle_core::Device;
+use madiff_data::{Clip, Format, Split};
+use madiff_eval::{EvalOptions, EvalReport, Prediction};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// `madiff train`: trains the experiment of `config` on `root`'s train split, validating on its
+/// val split, into the run folder `out`.
+pub fn train_run(config: &Path, format: Format, root: &Path, out: &Path, resume: bool, progress: bool) -> Result<TrainSummary> {
+    let cfg = TrainConfig::load(config)?;
+    let train_clips = load_split(format, root, Split::Train)?;
+    let val_clips = load_split(format, root, Split::Val).unwrap_or_default();
+    let mut exp = Experiment::new(&cfg, &Device::Cpu, true)?;
+    let opts = exp.prepare_options();
+    let train_p = prepare(&train_clips, &opts)?;
+    let val_p = prepare(&val_clips, &opts)?;
+    std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
+    let text = std::fs::read(config).map_err(|e| TrainError::io(config, e))?;
+    crate::atomic::write(&out.join("config.toml"), &text)?;
+    let frame_size = train_clips.first().map_or((960, 540), |c| c.frame_size);
+    train(&mut exp, &train_p, &val_p, out, &TrainOptions { resume, progress, stop_after: None, frame_size })
+}
+
+/// The checkpoint file a run folder (or file path) designates: `best.safetensors` when it
+/// exists, else `last.safetensors`.
+pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    if path.is_file() {
+        return Ok(path.to_path_buf());
+    }
+    for name in ["best.safetensors", "last.safetensors"] {
+        let p = path.join(name);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    Err(TrainError::input(path, "checkpoint", "no best.safetensors or last.safetensors here"))
+}
+
+/// What `madiff eval` prints and writes to `RUN/eval-<split>.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalOutput {
+    /// The split evaluated.
+    pub split: String,
+    /// The checkpoint scored.
+    pub checkpoint: String,
+    /// Reports by method (`madiff` or the run's method, and the baselines).
+    pub methods: BTreeMap<String, EvalReport>,
+}
+
+/// Options of [`eval_run`].
+#[derive(Debug, Clone)]
+pub struct EvalRunOptions {
+    /// Samples per clip.
+    pub samples: usize,
+    /// Sampling seed.
+    pub seed: u64,
+    /// Metric options (reduction, compat flags, jitter).
+    pub metrics: EvalOptions,
+    /// Also score CVH on the same clips.
+    pub cvh: bool,
+    /// Progress bar.
+    pub progress: bool,
+}
+
+/// `madiff eval`: scores a checkpoint (and CVH) on one split.
+pub fn eval_run(checkpoint: &Path, format: Format, root: &Path, split: Split, split_name: &str, o: &EvalRunOptions) -> Result<EvalOutput> {
+    let file = resolve_checkpoint(checkpoint)?;
+    let (exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
+    let clips = load_split(format, root, split)?;
+    if clips.is_empty() {
+        return Err(TrainError::input(root, split_name, "the split has no clips"));
+    }
+    let mut methods = BTreeMap::new();
+    let preds = predict_clips(&exp, &clips, o.samples, o.seed, o.progress)?;
+    methods.insert(method_name(&exp.cfg), score(&clips, &preds, &o.metrics)?);
+    if o.cvh {
+        methods.insert("cvh".to_string(), score(&clips, &predict_cvh(&clips)?, &o.metrics)?);
+    }
+    let out = EvalOutput { split: split_name.to_string(), checkpoint: file.display().to_string(), methods };
+    if checkpoint.is_dir() {
+        let json = serde_json::to_string_pretty(&out).map_err(|e| TrainError::input(checkpoint, "eval", e.to_string()))?;
+        crate::atomic::write(&checkpoint.join(format!("eval-{split_name}.json")), json.as_bytes())?;
+    }
+    Ok(out)
+}
+
+/// The report name of a run's method.
+pub fn method_name(cfg: &TrainConfig) -> String {
+    match cfg.method {
+        crate::config::Method::Madiff => "madiff".to_string(),
+        crate::config::Method::Seq2seq => "seq2seq".to_string(),
+    }
+}
+
+/// `madiff report`: one markdown table over several runs' `eval-<split>.json`.
+pub fn report_table(runs: &[PathBuf], split: &str) -> Result<String> {
+    let mut rows = Vec::new();
+    for run in runs {
+        let path = run.join(format!("eval-{split}.json"));
+        let text = std::fs::read_to_string(&path).map_err(|e| TrainError::io(&path, e))?;
+        let out: EvalOutput = serde_json::from_str(&text).map_err(|e| TrainError::input(&path, "json", e.to_string()))?;
+        let name = run.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        for (method, rep) in &out.methods {
+            rows.push((format!("{name}/{method}"), rep.overall));
+        }
+    }
+    Ok(crate::report::markdown_table(&rows))
+}
+
+/// Predictions of one clip, as `madiff predict` writes them.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ClipPrediction {
+    /// The clip's id.
+    pub id: String,
+    /// Observed waypoints (normalised).
+    pub past: Vec<[f32; 2]>,
+    /// Every sample's future waypoints (normalised).
+    pub samples: Vec<Vec<[f32; 2]>>,
+    /// Their waypoint-wise mean.
+    pub mean: Vec<[f32; 2]>,
+    /// The true future, when known.
+    pub truth: Option<Vec<[f32; 2]>>,
+}
+
+/// `madiff predict`: predictions of a checkpoint for `clips`, with a PNG per clip in `out`.
+pub fn predict_run(checkpoint: &Path, clips: &[Clip], samples: usize, seed: u64, out: &Path) -> Result<Vec<ClipPrediction>> {
+    let file = resolve_checkpoint(checkpoint)?;
+    let (exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
+    let preds = predict_clips(&exp, clips, samples, seed, false)?;
+    std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
+    let mut all = Vec::with_capacity(clips.len());
+    for (clip, pred) in clips.iter().zip(&preds) {
+        let cp = clip_prediction(clip, pred);
+        crate::figures::prediction_png(&out.join(format!("{}.png", safe_name(&clip.id))), clip, &cp)?;
+        all.push(cp);
+    }
+    let json = serde_json::to_string_pretty(&all).map_err(|e| TrainError::input(out, "json", e.to_string()))?;
+    crate::atomic::write(&out.join("predictions.json"), json.as_bytes())?;
+    Ok(all)
+}
+
+/// Packs a clip's prediction for output.
+pub fn clip_prediction(clip: &Clip, pred: &Prediction) -> ClipPrediction {
+    let known = clip.future_valid().iter().any(|&v| v);
+    ClipPrediction {
+        id: clip.id.clone(),
+        past: clip.past().to_vec(),
+        samples: pred.samples.clone(),
+        mean: pred.mean(),
+        truth: known.then(|| clip.future().to_vec()),
+    }
+}
+
+/// A clip id as a file name (anything but `[A-Za-z0-9._-]` becomes `_`).
+pub fn safe_name(id: &str) -> String {
+    id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' }).collect()
+}

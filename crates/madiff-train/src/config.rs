@@ -1,0 +1,440 @@
+//! The experiment definition: one TOML file fixes the method, the model, the features, the
+//! optimiser, the losses, the sampler and the run cadence. Unknown keys are errors.
+//!
+//! ```toml
+//! method = "madiff"          # madiff | seq2seq
+//! preset = "small"           # official | paper | small: model sizes, sampler, loss weights
+//! seed = 1
+//! [model]                    # any ModelConfig field, overriding the preset
+//! hidden = 64
+//! [features]
+//! source = "backbone"        # backbone | npy | none
+//! [optim]
+//! lr = 1e-3
+//! ```
+
+use crate::error::{Result, TrainError};
+use madiff_model::diffusion::{CdcGrid, SampleOptions, SamplerKind};
+use madiff_model::losses::LossWeights;
+use madiff_model::{ModelConfig, Preset};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Which model the run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// MADiff (or one of its ablations, chosen by the `[model]` switches).
+    Madiff,
+    /// The recurrent encoder-decoder baseline.
+    Seq2seq,
+}
+
+/// Where the visual features come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureKind {
+    /// A compact residual CNN trained from scratch with the model (the paper's ResNet ablation).
+    Backbone,
+    /// Precomputed `(F, C, 7, 12)` maps from `.npy` files in the official naming (GLIP).
+    Npy,
+    /// No visual input (trajectory-only ablation): zero maps.
+    None,
+}
+
+/// Units of the homographies fed to MotionEncoder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionUnits {
+    /// Pixel homographies, as the official loaders feed them.
+    Pixels,
+    /// Homographies between normalised [0,1] coordinates (S·H·S⁻¹, S = diag(1/w, 1/h, 1)):
+    /// frame-size independent and well scaled.
+    Normalised,
+}
+
+/// Learning-rate schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// Constant after warm-up.
+    Constant,
+    /// Cosine decay to zero over the run after warm-up (the official choice).
+    Cosine,
+}
+
+/// Visual feature settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FeatureConfig {
+    /// Feature source.
+    pub source: FeatureKind,
+    /// Backbone input size `[width, height]` (frames are resized to it).
+    pub input_size: [usize; 2],
+    /// Residual blocks of the backbone.
+    pub blocks: usize,
+    /// Directory of the `.npy` feature files (source = npy); defaults to `<data>/glip_feats`.
+    pub npy_dir: Option<String>,
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        Self { source: FeatureKind::Backbone, input_size: [96, 56], blocks: 2, npy_dir: None }
+    }
+}
+
+/// Optimiser settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Schedule after warm-up.
+    pub schedule: LrSchedule,
+    /// Linear warm-up steps.
+    pub warmup_steps: usize,
+    /// Weight decay of every module but the denoiser (the denoiser gets 0, as official).
+    pub weight_decay: f64,
+    /// Clips per batch.
+    pub batch_size: usize,
+    /// Passes over the training clips.
+    pub epochs: usize,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-4,
+            schedule: LrSchedule::Cosine,
+            warmup_steps: 0,
+            weight_decay: 0.01,
+            batch_size: 64,
+            epochs: 800,
+        }
+    }
+}
+
+/// Sampling settings for validation, evaluation and prediction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplingConfig {
+    /// Stride through the 1000 timesteps (333: t = 999, 666, 333, 0); `None` = the preset's.
+    pub gap: Option<usize>,
+    /// `ddpm` (official skipped-step ancestral) or `ddim`.
+    pub kind: Option<String>,
+    /// DDIM η.
+    pub eta: f64,
+    /// CDC rounding between steps; `None` = the preset's.
+    pub cdc: Option<bool>,
+    /// Samples per clip at evaluation.
+    pub samples: usize,
+}
+
+impl Default for SamplingConfig {
+    fn default() -> Self {
+        Self { gap: None, kind: None, eta: 0.0, cdc: None, samples: 10 }
+    }
+}
+
+/// Run cadence and data shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Write `last.safetensors` every N epochs (and at the end).
+    pub checkpoint_every: usize,
+    /// Validate every N epochs (0: never); the best checkpoint by validation ADE is kept.
+    pub validate_every: usize,
+    /// Padded clip length L (EgoPAT3D-DT 40, H2O-PT 64, EK 14).
+    pub max_len: usize,
+    /// Homography units fed to MotionEncoder.
+    pub motion_units: MotionUnits,
+    /// Stop when a loss exceeds this multiple of the first epoch's mean loss.
+    pub divergence_factor: f64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            checkpoint_every: 1,
+            validate_every: 1,
+            max_len: 40,
+            motion_units: MotionUnits::Normalised,
+            divergence_factor: 1e3,
+        }
+    }
+}
+
+/// Seq2Seq baseline sizes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Seq2seqConfig {
+    /// GRU hidden width.
+    pub hidden: usize,
+}
+
+impl Default for Seq2seqConfig {
+    fn default() -> Self {
+        Self { hidden: 128 }
+    }
+}
+
+/// The whole experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Method trained.
+    pub method: Method,
+    /// Preset name the model, sampler and losses start from.
+    pub preset: String,
+    /// Seed of initialisation, shuffling, timesteps and noise.
+    pub seed: u64,
+    /// The network.
+    pub model: ModelConfig,
+    /// Loss weights.
+    pub losses: LossWeights,
+    /// Features.
+    pub features: FeatureConfig,
+    /// Optimiser.
+    pub optim: OptimConfig,
+    /// Sampler.
+    pub sampling: SamplingConfig,
+    /// Cadence.
+    pub run: RunConfig,
+    /// Seq2Seq sizes (method = seq2seq).
+    pub seq2seq: Seq2seqConfig,
+}
+
+const TOP_KEYS: &[&str] =
+    &["method", "preset", "seed", "model", "losses", "features", "optim", "sampling", "run", "seq2seq"];
+
+impl TrainConfig {
+    /// The configuration a preset implies, with no overrides.
+    pub fn from_preset(name: &str) -> Option<Self> {
+        let (model, losses) = match name {
+            "small" => (ModelConfig::small(), LossWeights::official()),
+            other => {
+                let p = Preset::named(other)?;
+                (p.model, p.losses)
+            }
+        };
+        Some(Self {
+            method: Method::Madiff,
+            preset: name.to_string(),
+            seed: 1,
+            model,
+            losses,
+            features: FeatureConfig::default(),
+            optim: OptimConfig::default(),
+            sampling: SamplingConfig::default(),
+            run: RunConfig::default(),
+            seq2seq: Seq2seqConfig::default(),
+        })
+    }
+
+    /// Parses TOML text; `path` names the source in errors.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
+        Self::from_toml_layers(&[text], path)
+    }
+
+    /// Parses several TOML texts, each overriding the ones before it key by key (a base
+    /// experiment and an ablation's changes).
+    pub fn from_toml_layers(layers: &[&str], path: &Path) -> Result<Self> {
+        let mut table = toml::Table::new();
+        for text in layers {
+            let layer: toml::Table =
+                toml::from_str(text).map_err(|e| TrainError::config(path, "toml", e.to_string()))?;
+            merge_tables(&mut table, layer);
+        }
+        for key in table.keys() {
+            if !TOP_KEYS.contains(&key.as_str()) {
+                return Err(TrainError::config(path, key, format!("unknown key (known: {})", TOP_KEYS.join(", "))));
+            }
+        }
+        let preset = match table.get("preset") {
+            None => "small".to_string(),
+            Some(toml::Value::String(s)) => s.clone(),
+            Some(_) => return Err(TrainError::config(path, "preset", "must be a string")),
+        };
+        let base = Self::from_preset(&preset).ok_or_else(|| {
+            TrainError::config(path, "preset", format!("unknown preset `{preset}` (official, paper, small)"))
+        })?;
+        // Overlay the file on the preset, section by section, so partial tables work.
+        let mut merged = serde_json::to_value(&base).map_err(|e| TrainError::config(path, "<preset>", e.to_string()))?;
+        let overlay = serde_json::to_value(&table).map_err(|e| TrainError::config(path, "toml", e.to_string()))?;
+        merge(&mut merged, &overlay);
+        let cfg: Self = serde_path(merged, path)?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// Reads a TOML file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Checks value ranges, naming the field.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        self.model.validate().map_err(|m| TrainError::config(path, "model", m))?;
+        let checks: [(&str, bool, &str); 7] = [
+            ("optim.lr", self.optim.lr > 0.0 && self.optim.lr.is_finite(), "must be positive"),
+            ("optim.batch_size", self.optim.batch_size > 0, "must be at least 1"),
+            ("optim.epochs", self.optim.epochs > 0, "must be at least 1"),
+            ("run.max_len", self.run.max_len >= 2, "must be at least 2"),
+            ("run.max_len", self.run.max_len <= self.model.max_positions, "exceeds model.max_positions"),
+            ("sampling.samples", self.sampling.samples > 0, "must be at least 1"),
+            ("features.blocks", self.features.blocks <= 8, "at most 8 residual blocks"),
+        ];
+        for (field, ok, msg) in checks {
+            if !ok {
+                return Err(TrainError::config(path, field, msg));
+            }
+        }
+        if let Some(kind) = &self.sampling.kind {
+            if kind != "ddpm" && kind != "ddim" {
+                return Err(TrainError::config(path, "sampling.kind", format!("`{kind}`: expected ddpm or ddim")));
+            }
+        }
+        if self.features.source == FeatureKind::Backbone && (self.model.glip_h != 7 || self.model.glip_w != 12) {
+            return Err(TrainError::config(path, "model.glip_h", "the backbone makes C×7×12 maps: set glip_h = 7, glip_w = 12"));
+        }
+        let [w, h] = self.features.input_size;
+        if self.features.source == FeatureKind::Backbone && (w % 12 != 0 || h % 7 != 0) {
+            return Err(TrainError::config(
+                path,
+                "features.input_size",
+                format!("[{w}, {h}]: width must be a multiple of 12 and height of 7 (one patch per cell)"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The sampler options this run evaluates with: the preset's, overridden by `[sampling]`.
+    /// CDC rounds to the pixel grid of frames of `frame_size`.
+    pub fn sample_options(&self, frame_size: (u32, u32)) -> SampleOptions {
+        let base = Preset::named(&self.preset).map(|p| p.sampling).unwrap_or_else(SampleOptions::official);
+        let kind = match self.sampling.kind.as_deref() {
+            Some("ddim") => SamplerKind::Ddim { eta: self.sampling.eta },
+            Some(_) => SamplerKind::SkippedDdpm,
+            None => base.kind,
+        };
+        let cdc_on = self.sampling.cdc.unwrap_or(base.cdc.is_some());
+        let cdc = cdc_on.then_some(CdcGrid {
+            width: frame_size.0 as f32,
+            height: frame_size.1 as f32,
+            scale: 1.0,
+            offset: 0.5,
+        });
+        SampleOptions { gap: self.sampling.gap.unwrap_or(base.gap), kind, cdc }
+    }
+}
+
+/// Recursively overlays TOML table `b` on `a`.
+fn merge_tables(a: &mut toml::Table, b: toml::Table) {
+    for (k, v) in b {
+        match (a.get_mut(&k), v) {
+            (Some(toml::Value::Table(at)), toml::Value::Table(bt)) => merge_tables(at, bt),
+            (_, v) => {
+                a.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Recursively overlays `b` on `a` (objects merge key by key; anything else replaces).
+fn merge(a: &mut serde_json::Value, b: &serde_json::Value) {
+    match (a, b) {
+        (serde_json::Value::Object(a), serde_json::Value::Object(b)) => {
+            for (k, v) in b {
+                match a.get_mut(k) {
+                    Some(slot) if slot.is_object() && v.is_object() => merge(slot, v),
+                    _ => {
+                        a.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (a, b) => *a = b.clone(),
+    }
+}
+
+/// Deserialises the merged value, turning serde's message into a dotted field name.
+fn serde_path(v: serde_json::Value, path: &Path) -> Result<TrainConfig> {
+    // Check each section separately so the error names its section.
+    if let serde_json::Value::Object(map) = &v {
+        for (section, value) in map {
+            let res: std::result::Result<(), serde_json::Error> = match section.as_str() {
+                "model" => serde_json::from_value::<ModelConfig>(value.clone()).map(|_| ()),
+                "losses" => serde_json::from_value::<LossWeights>(value.clone()).map(|_| ()),
+                "features" => serde_json::from_value::<FeatureConfig>(value.clone()).map(|_| ()),
+                "optim" => serde_json::from_value::<OptimConfig>(value.clone()).map(|_| ()),
+                "sampling" => serde_json::from_value::<SamplingConfig>(value.clone()).map(|_| ()),
+                "run" => serde_json::from_value::<RunConfig>(value.clone()).map(|_| ()),
+                "seq2seq" => serde_json::from_value::<Seq2seqConfig>(value.clone()).map(|_| ()),
+                "method" => serde_json::from_value::<Method>(value.clone()).map(|_| ()),
+                _ => Ok(()),
+            };
+            res.map_err(|e| TrainError::config(path, section.as_str(), e.to_string()))?;
+        }
+    }
+    serde_json::from_value(v).map_err(|e| TrainError::config(path, "<config>", e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_tables_override_the_preset() {
+        let cfg = TrainConfig::from_toml(
+            "preset = \"small\"\nseed = 7\n[model]\nhidden = 48\n[optim]\nlr = 0.002\n[features]\nsource = \"none\"\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!(cfg.seed, 7);
+        assert_eq!(cfg.model.hidden, 48);
+        assert_eq!(cfg.model.n_layers, ModelConfig::small().n_layers);
+        assert_eq!(cfg.optim.lr, 0.002);
+        assert_eq!(cfg.optim.batch_size, OptimConfig::default().batch_size);
+    }
+
+    #[test]
+    fn layers_override_in_order() {
+        let cfg = TrainConfig::from_toml_layers(
+            &["[model]\nhidden = 48\nn_layers = 3\n", "[model]\nmotion_fusion = \"sum\"\n"],
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!((cfg.model.hidden, cfg.model.n_layers), (48, 3));
+        assert_eq!(cfg.model.motion_fusion, madiff_model::MotionFusion::Sum);
+    }
+
+    #[test]
+    fn unknown_keys_name_the_field() {
+        let e = TrainConfig::from_toml("[optim]\nlearning_rate = 1.0\n", Path::new("a.toml")).unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("a.toml") && s.contains("optim") && s.contains("learning_rate"), "{s}");
+        let e = TrainConfig::from_toml("colour = 1\n", Path::new("a.toml")).unwrap_err().to_string();
+        assert!(e.contains("colour"), "{e}");
+        let e = TrainConfig::from_toml("[model]\nhiden = 3\n", Path::new("a.toml")).unwrap_err().to_string();
+        assert!(e.contains("model") && e.contains("hiden"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_are_rejected() {
+        let e = TrainConfig::from_toml("[optim]\nlr = -1.0\n", Path::new("a.toml")).unwrap_err().to_string();
+        assert!(e.contains("optim.lr"), "{e}");
+        let e = TrainConfig::from_toml("preset = \"huge\"\n", Path::new("a.toml")).unwrap_err().to_string();
+        assert!(e.contains("preset"), "{e}");
+    }
+
+    #[test]
+    fn official_preset_samples_with_gap_333_and_no_cdc() {
+        let mut cfg = TrainConfig::from_preset("official").unwrap();
+        cfg.features.source = FeatureKind::Npy;
+        let o = cfg.sample_options((960, 540));
+        assert_eq!(o.gap, 333);
+        assert!(o.cdc.is_none());
+        let p = TrainConfig::from_preset("paper").unwrap().sample_options((320, 180));
+        assert_eq!(p.cdc.unwrap().width, 320.0);
+    }
+}

@@ -1,0 +1,173 @@
+//! One trainable experiment: the network chosen by the config, its feature source, the noise
+//! schedule and the parameter store they share; batching, the loss, sampling and checkpoints.
+
+use crate::config::{FeatureKind, Method, TrainConfig};
+use crate::error::{Result, TrainError};
+use crate::features::{Backbone, FeatureSource, NoFeatures, NpyFeatures};
+use crate::prepare::{PrepareOptions, Prepared};
+use candle_core::{Device, Tensor};
+use madiff_model::diffusion::{sample_many, training_losses, NoiseSchedule, SeededNoise, TimestepDraw};
+use madiff_model::madiff::hold_future_motion;
+use madiff_model::{Batch, Madiff, Masks, ParamStore};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+/// Metadata key of the experiment configuration inside a checkpoint.
+pub const TRAIN_CONFIG_KEY: &str = "madiff_train_config";
+
+/// The network of an experiment.
+pub enum Net {
+    /// MADiff or one of its ablations.
+    Madiff(Madiff),
+    /// The recurrent encoder-decoder baseline.
+    Seq2seq(madiff_model::seq2seq::Seq2Seq),
+}
+
+/// The per-batch loss and what the timestep sampler records.
+pub struct StepLoss {
+    /// Scalar loss to back-propagate.
+    pub loss: Tensor,
+    /// Per-sample weighted totals (for the loss-aware sampler; empty for Seq2Seq).
+    pub totals: Vec<f64>,
+}
+
+/// Network + features + schedule over one parameter store.
+pub struct Experiment {
+    /// The configuration.
+    pub cfg: TrainConfig,
+    /// Every parameter (network and backbone), by name.
+    pub store: ParamStore,
+    /// The network.
+    pub net: Net,
+    /// The visual feature source.
+    pub features: Box<dyn FeatureSource + Send + Sync>,
+    /// The sqrt noise schedule (1000 steps).
+    pub schedule: NoiseSchedule,
+    device: Device,
+}
+
+impl Experiment {
+    /// Builds a freshly initialised experiment (seeded by `cfg.seed`).
+    pub fn new(cfg: &TrainConfig, device: &Device, trainable: bool) -> Result<Self> {
+        let store = ParamStore::new(device, cfg.seed, trainable);
+        let net = match cfg.method {
+            Method::Madiff => Net::Madiff(Madiff::new(&cfg.model, &store)?),
+            Method::Seq2seq => Net::Seq2seq(madiff_model::seq2seq::Seq2Seq::new(
+                &cfg.model,
+                cfg.seq2seq.hidden,
+                &store,
+            )?),
+        };
+        let c = cfg.model.glip_channels;
+        let features: Box<dyn FeatureSource + Send + Sync> = match cfg.features.source {
+            FeatureKind::Backbone => Box::new(Backbone::new(
+                &store.root().pp("backbone"),
+                cfg.features.input_size,
+                c,
+                cfg.features.blocks,
+            )?),
+            FeatureKind::Npy => Box::new(NpyFeatures { channels: c, device: device.clone() }),
+            FeatureKind::None => Box::new(NoFeatures { channels: c, device: device.clone() }),
+        };
+        Ok(Self { cfg: cfg.clone(), store, net, features, schedule: NoiseSchedule::sqrt(1000), device: device.clone() })
+    }
+
+    /// How clips must be prepared for this experiment.
+    pub fn prepare_options(&self) -> PrepareOptions {
+        PrepareOptions {
+            max_len: self.cfg.run.max_len,
+            motion_units: self.cfg.run.motion_units,
+            image_size: (self.cfg.features.source == FeatureKind::Backbone).then_some(self.cfg.features.input_size),
+            npy_channels: (self.cfg.features.source == FeatureKind::Npy).then_some(self.cfg.model.glip_channels),
+        }
+    }
+
+    /// Stacks prepared clips into a batch and its masks.
+    pub fn batch(&self, items: &[&Prepared]) -> Result<(Batch, Masks)> {
+        let l = self.cfg.run.max_len;
+        let b = items.len();
+        let traj: Vec<f32> = items.iter().flat_map(|p| p.traj.iter().copied()).collect();
+        let motion: Vec<f32> = items.iter().flat_map(|p| p.motion.iter().copied()).collect();
+        let n_valid: Vec<usize> = items.iter().map(|p| p.n_valid).collect();
+        let n_obs: Vec<usize> = items.iter().map(|p| p.n_obs).collect();
+        let batch = Batch {
+            traj: Tensor::from_vec(traj, (b, l, 2), &self.device)?,
+            glip: self.features.batch_features(items, l)?,
+            motion: Tensor::from_vec(motion, (b, l, 3, 3), &self.device)?,
+            n_valid: n_valid.clone(),
+        };
+        let masks = Masks::with_observed(&n_valid, &n_obs, l, &self.device)?;
+        Ok((batch, masks))
+    }
+
+    /// The training loss of one batch.
+    pub fn loss(&self, items: &[&Prepared], draw: &TimestepDraw, noise_seed: u64) -> Result<StepLoss> {
+        let (batch, masks) = self.batch(items)?;
+        match &self.net {
+            Net::Madiff(m) => {
+                let mut noise = SeededNoise::new(noise_seed);
+                let l = training_losses(m, &batch, &masks, &self.schedule, draw, &self.cfg.losses, &mut noise)?;
+                let totals = l.total.to_vec1::<f32>()?.iter().map(|&v| v as f64).collect();
+                Ok(StepLoss { loss: l.loss, totals })
+            }
+            Net::Seq2seq(s) => Ok(StepLoss { loss: s.loss(&batch, &masks)?, totals: Vec::new() }),
+        }
+    }
+
+    /// `k` predictions per clip: for every clip, `k` samples of its future waypoints in
+    /// normalised [0, 1] coordinates (uncentred). Future egomotion is held at the last observed
+    /// homography, as the official test loaders do.
+    pub fn predict(&self, items: &[&Prepared], k: usize, seed: u64, frame_size: (u32, u32)) -> Result<Vec<Vec<Vec<[f32; 2]>>>> {
+        let (batch, masks) = self.batch(items)?;
+        let held = Batch { motion: hold_future_motion(&batch.motion, &masks)?, ..batch };
+        let (k, flat) = match &self.net {
+            Net::Madiff(m) => {
+                let enc = m.encode(&held, &masks)?;
+                let opts = self.cfg.sample_options(frame_size);
+                let w = sample_many(m, &enc, &masks, &self.schedule, &opts, &mut SeededNoise::new(seed), k)?;
+                (k, w.flatten_all()?.to_vec1::<f32>()?)
+            }
+            Net::Seq2seq(s) => (1, s.predict(&held, &masks)?.flatten_all()?.to_vec1::<f32>()?),
+        };
+        let (b, l) = (items.len(), self.cfg.run.max_len);
+        Ok(items
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                (0..k)
+                    .map(|s| {
+                        (p.n_obs..p.n_valid)
+                            .map(|t| {
+                                let o = ((s * b + i) * l + t) * 2;
+                                [flat[o] + 0.5, flat[o + 1] + 0.5]
+                            })
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+
+    /// Writes the parameters and the experiment config atomically to `path`.
+    pub fn save(&self, path: &Path, extra: &BTreeMap<String, String>) -> Result<()> {
+        let mut extra = extra.clone();
+        let json = serde_json::to_string(&self.cfg).map_err(|e| TrainError::config(path, "config", e.to_string()))?;
+        extra.insert(TRAIN_CONFIG_KEY.to_string(), json);
+        madiff_model::checkpoint::save(path, &self.store.tensors(), &self.cfg.model, &extra)?;
+        Ok(())
+    }
+
+    /// Loads an experiment saved by [`Experiment::save`], with its metadata.
+    pub fn load(path: &Path, device: &Device, trainable: bool) -> Result<(Self, BTreeMap<String, String>)> {
+        let (_, tensors, mut extra) = madiff_model::checkpoint::load(path)?;
+        let json = extra.remove(TRAIN_CONFIG_KEY).ok_or_else(|| {
+            TrainError::input(path, TRAIN_CONFIG_KEY, "missing: not a checkpoint written by `madiff train`")
+        })?;
+        let cfg: TrainConfig =
+            serde_json::from_str(&json).map_err(|e| TrainError::input(path, TRAIN_CONFIG_KEY, e.to_string()))?;
+        let exp = Self::new(&cfg, device, trainable)?;
+        let map: HashMap<String, Tensor> = tensors.into_iter().collect();
+        exp.store.load(&map, path)?;
+        Ok((exp, extra))
+    }
+}

@@ -1,0 +1,227 @@
+//! Clips → the padded, centred arrays a batch is cut from, computed once per run.
+//!
+//! Coordinates: the model sees `x − 0.5, y − 0.5` of the normalised `[0,1]` waypoints (the
+//! official EgoPAT3D-DT centring, used for every dataset here) and predictions are shifted back
+//! by `+0.5` before evaluation. Padding slots hold zeros (waypoints and homographies), as the
+//! official loaders pad.
+
+use crate::config::MotionUnits;
+use crate::error::{Result, TrainError};
+use madiff_data::{Clip, FrameSource, Homography};
+use rayon::prelude::*;
+use std::path::Path;
+
+/// One clip ready for batching.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// Index of the clip in the list it was prepared from.
+    pub index: usize,
+    /// Valid slots used (≤ the padded length).
+    pub n_valid: usize,
+    /// Observed slots.
+    pub n_obs: usize,
+    /// (L, 2) centred waypoints, zero padded.
+    pub traj: Vec<f32>,
+    /// (L, 3, 3) homographies frame → canvas, zero padded.
+    pub motion: Vec<f32>,
+    /// (3, h, w) RGB of the last observed frame in [−0.5, 0.5], when the backbone needs it.
+    pub image: Option<Vec<f32>>,
+    /// (L, C, 7, 12) precomputed feature maps, when read from `.npy`.
+    pub glip: Option<Vec<f32>>,
+}
+
+/// What [`prepare`] needs to know.
+#[derive(Debug, Clone)]
+pub struct PrepareOptions {
+    /// Padded length L.
+    pub max_len: usize,
+    /// Units of the homographies.
+    pub motion_units: MotionUnits,
+    /// Load and resize the last observed frame to `[w, h]` for the backbone.
+    pub image_size: Option<[usize; 2]>,
+    /// Load `(L, C, 7, 12)` features with this many channels from each clip's `features`.
+    pub npy_channels: Option<usize>,
+}
+
+/// Prepares every clip (in parallel), failing on the first clip that cannot be read.
+pub fn prepare(clips: &[Clip], opts: &PrepareOptions) -> Result<Vec<Prepared>> {
+    clips.par_iter().enumerate().map(|(i, c)| prepare_one(i, c, opts)).collect()
+}
+
+/// Prepares one clip.
+pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<Prepared> {
+    let l = opts.max_len;
+    let src = Path::new(&clip.id);
+    if clip.n_obs < 1 || clip.n_obs >= clip.n_valid() {
+        return Err(TrainError::input(
+            src,
+            "n_obs",
+            format!("{} observed of {} points: need at least one past and one future point", clip.n_obs, clip.n_valid()),
+        ));
+    }
+    let n = clip.n_valid().min(l);
+    let n_obs = clip.n_obs.min(n - 1);
+    let mut traj = vec![0f32; l * 2];
+    for (k, p) in clip.points[..n].iter().enumerate() {
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return Err(TrainError::input(src, format!("points[{k}]"), "non-finite waypoint"));
+        }
+        traj[k * 2] = p[0] - 0.5;
+        traj[k * 2 + 1] = p[1] - 0.5;
+    }
+    let mut motion = vec![0f32; l * 9];
+    for k in 0..n {
+        let h = match &clip.homographies {
+            Some(hs) => *hs.get(k).ok_or_else(|| {
+                TrainError::input(src, "homographies", format!("{} matrices for {} points", hs.len(), clip.n_valid()))
+            })?,
+            None => IDENTITY,
+        };
+        let h = match opts.motion_units {
+            MotionUnits::Pixels => h,
+            MotionUnits::Normalised => normalise(&h, clip.frame_size),
+        };
+        for (j, v) in h.iter().flatten().enumerate() {
+            if !v.is_finite() {
+                return Err(TrainError::input(src, format!("homographies[{k}]"), "non-finite entry"));
+            }
+            motion[k * 9 + j] = *v as f32;
+        }
+    }
+    let image = match opts.image_size {
+        Some(size) => Some(load_frame(clip, n_obs - 1, size)?),
+        None => None,
+    };
+    let glip = match opts.npy_channels {
+        Some(c) => Some(load_features(clip, n, l, c)?),
+        None => None,
+    };
+    Ok(Prepared { index, n_valid: n, n_obs, traj, motion, image, glip })
+}
+
+/// The identity homography.
+pub const IDENTITY: Homography = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+/// S·H·S⁻¹ with S = diag(1/w, 1/h, 1): the same map between normalised coordinates.
+pub fn normalise(h: &Homography, (w, hh): (u32, u32)) -> Homography {
+    let s = [1.0 / w as f64, 1.0 / hh as f64, 1.0];
+    let mut out = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = s[i] * h[i][j] / s[j];
+        }
+    }
+    out
+}
+
+/// Loads frame `k` of a clip, resized to `[w, h]`, as (3, h, w) values in [−0.5, 0.5].
+pub fn load_frame(clip: &Clip, k: usize, [w, h]: [usize; 2]) -> Result<Vec<f32>> {
+    let img = crate::frames::clip_frame(clip, k)?;
+    let small = image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Triangle);
+    let mut out = vec![0f32; 3 * h * w];
+    for (x, y, px) in small.enumerate_pixels() {
+        for c in 0..3 {
+            out[(c * h + y as usize) * w + x as usize] = px.0[c] as f32 / 255.0 - 0.5;
+        }
+    }
+    Ok(out)
+}
+
+/// Reads rows of a `(F, C, 7, 12)` feature file for the clip's `n` valid slots, padded to `l`.
+fn load_features(clip: &Clip, n: usize, l: usize, channels: usize) -> Result<Vec<f32>> {
+    let src = Path::new(&clip.id);
+    let fr = clip.features.as_ref().ok_or_else(|| {
+        TrainError::input(src, "features", "the run reads .npy features but this clip has none")
+    })?;
+    let arr = madiff_data::npy::read(&fr.path)?;
+    let want = [channels, 7, 12];
+    if arr.shape.len() != 4 || arr.shape[1..] != want {
+        return Err(TrainError::input(
+            &fr.path,
+            "shape",
+            format!("{:?}, expected (F, {channels}, 7, 12)", arr.shape),
+        ));
+    }
+    if fr.frames.end > arr.shape[0] || fr.frames.len() < n {
+        return Err(TrainError::input(
+            &fr.path,
+            "frames",
+            format!("rows {:?} needed for {n} slots, the file has {}", fr.frames, arr.shape[0]),
+        ));
+    }
+    let values = arr.to_f32();
+    let per = channels * 84;
+    let mut out = vec![0f32; l * per];
+    for k in 0..n {
+        let row = fr.frames.start + k;
+        out[k * per..(k + 1) * per].copy_from_slice(&values[row * per..(row + 1) * per]);
+    }
+    if let Some(bad) = out.iter().position(|v| !v.is_finite()) {
+        return Err(TrainError::input(&fr.path, "values", format!("non-finite value at {bad}")));
+    }
+    Ok(out)
+}
+
+/// Checks that [`FrameSource`] paths exist, naming the first missing one.
+pub fn check_frames(clip: &Clip) -> Result<()> {
+    match &clip.frames {
+        Some(FrameSource::Files(files)) => match files.iter().find(|p| !p.exists()) {
+            Some(p) => Err(TrainError::input(p, "frames", format!("missing frame of clip {}", clip.id))),
+            None => Ok(()),
+        },
+        Some(FrameSource::Video { path, .. }) if !path.exists() => {
+            Err(TrainError::input(path, "frames", format!("missing video of clip {}", clip.id)))
+        }
+        _ => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use madiff_data::Canvas;
+
+    fn clip(n: usize, n_obs: usize) -> Clip {
+        Clip {
+            id: "s/r/c".into(),
+            hand: None,
+            frame_size: (320, 180),
+            points: (0..n).map(|k| [0.1 * k as f32, 0.5]).collect(),
+            point_valid: vec![true; n],
+            n_obs,
+            frame_ids: (0..n as u32).collect(),
+            canvas: Canvas::Local,
+            homographies: Some(vec![[[1.0, 0.0, 32.0], [0.0, 1.0, -18.0], [0.0, 0.0, 1.0]]; n]),
+            features: None,
+            frames: None,
+            affordance: vec![],
+            verb: None,
+        }
+    }
+
+    #[test]
+    fn centres_pads_and_normalises() {
+        let opts =
+            PrepareOptions { max_len: 8, motion_units: MotionUnits::Normalised, image_size: None, npy_channels: None };
+        let p = prepare_one(0, &clip(5, 3), &opts).unwrap();
+        assert_eq!((p.n_valid, p.n_obs), (5, 3));
+        assert!((p.traj[2] - (0.1 - 0.5)).abs() < 1e-6 && p.traj[3] == 0.0);
+        assert_eq!(&p.traj[10..], &[0.0; 6]);
+        // Translation (32, −18) px of a 320×180 frame is (0.1, −0.1) normalised.
+        assert!((p.motion[2] - 0.1).abs() < 1e-6 && (p.motion[5] + 0.1).abs() < 1e-6);
+        assert_eq!(&p.motion[45..], &[0.0; 27]);
+    }
+
+    #[test]
+    fn long_clips_are_truncated_and_bad_clips_named() {
+        let opts = PrepareOptions { max_len: 4, motion_units: MotionUnits::Pixels, image_size: None, npy_channels: None };
+        let p = prepare_one(0, &clip(10, 6), &opts).unwrap();
+        assert_eq!((p.n_valid, p.n_obs), (4, 3));
+        let e = prepare_one(0, &clip(3, 3), &opts).unwrap_err().to_string();
+        assert!(e.contains("s/r/c") && e.contains("n_obs"), "{e}");
+        let mut c = clip(5, 3);
+        c.points[1][0] = f32::NAN;
+        let e = prepare_one(0, &c, &opts).unwrap_err().to_string();
+        assert!(e.contains("points[1]"), "{e}");
+    }
+}

@@ -1,0 +1,154 @@
+//! The training loop end to end on tiny in-memory clips: exact resumption, divergence handling,
+//! checkpoints that evaluate, and learning that beats constant velocity.
+
+use candle_core::Device;
+use madiff_data::{Canvas, Clip};
+use madiff_train::evaluate::{predict_clips, predict_cvh, score};
+use madiff_train::trainer::{read_metrics, train, TrainOptions};
+use madiff_train::{Experiment, TrainConfig, TrainError};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use std::path::Path;
+
+const TINY: &str = r#"
+preset = "small"
+seed = 3
+[model]
+hidden = 16
+n_layers = 1
+glip_channels = 4
+loc_mid = 8
+post_h1 = 16
+post_h2 = 8
+[features]
+source = "none"
+[optim]
+lr = 3e-3
+batch_size = 8
+epochs = 4
+warmup_steps = 2
+[run]
+max_len = 12
+checkpoint_every = 1
+validate_every = 2
+"#;
+
+/// Curved, decelerating reaches toward a target: the future is not a straight continuation.
+fn clips(n: usize, seed: u64) -> Vec<Clip> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    (0..n)
+        .map(|i| {
+            let len = rng.random_range(9..=12);
+            let start = [rng.random_range(0.2..0.8f32), 0.9];
+            let target = [rng.random_range(0.2..0.8f32), rng.random_range(0.2..0.5f32)];
+            let points: Vec<[f32; 2]> = (0..len)
+                .map(|k| {
+                    let s = k as f32 / (len - 1) as f32;
+                    let m = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+                    [start[0] + m * (target[0] - start[0]), start[1] + m * (target[1] - start[1])]
+                })
+                .collect();
+            Clip {
+                id: format!("s/r/c{i}"),
+                hand: None,
+                frame_size: (320, 180),
+                point_valid: vec![true; len],
+                n_obs: (len as f64 * 0.6).floor() as usize,
+                frame_ids: (0..len as u32).collect(),
+                canvas: Canvas::Local,
+                homographies: None,
+                features: None,
+                frames: None,
+                affordance: vec![target],
+                verb: Some(if i % 2 == 0 { "reach" } else { "put" }.into()),
+                points,
+            }
+        })
+        .collect()
+}
+
+fn setup(dir: &Path, resume: bool, stop_after: Option<usize>, cfg: &TrainConfig) -> Result<madiff_train::TrainSummary, TrainError> {
+    let mut exp = Experiment::new(cfg, &Device::Cpu, true)?;
+    let opts = exp.prepare_options();
+    let tr = madiff_train::prepare::prepare(&clips(24, 1), &opts)?;
+    let va = madiff_train::prepare::prepare(&clips(8, 2), &opts)?;
+    train(&mut exp, &tr, &va, dir, &TrainOptions { resume, progress: false, stop_after, frame_size: (320, 180) })
+}
+
+fn params(path: &Path) -> Vec<(String, Vec<f32>)> {
+    let (exp, _) = Experiment::load(path, &Device::Cpu, false).unwrap();
+    exp.store.tensors().into_iter().map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap())).collect()
+}
+
+#[test]
+fn resumed_training_is_bit_identical_to_uninterrupted_training() {
+    let cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    setup(a.path(), false, None, &cfg).unwrap();
+    setup(b.path(), false, Some(2), &cfg).unwrap();
+    let resumed = setup(b.path(), true, None, &cfg).unwrap();
+    assert_eq!(resumed.epochs.len(), 4);
+    assert_eq!(params(&a.path().join("last.safetensors")), params(&b.path().join("last.safetensors")));
+    let strip = |p: &Path| {
+        read_metrics(&p.join("metrics.jsonl"))
+            .unwrap()
+            .into_iter()
+            .map(|mut m| {
+                m.clips_per_second = 0.0;
+                m
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(strip(a.path()), strip(b.path()));
+    assert!(a.path().join("loss.png").exists() && a.path().join("best.safetensors").exists());
+}
+
+#[test]
+fn resume_refuses_another_configuration() {
+    let cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    setup(d.path(), false, Some(1), &cfg).unwrap();
+    let mut other = cfg.clone();
+    other.optim.lr = 1e-2;
+    let e = setup(d.path(), true, None, &other).unwrap_err().to_string();
+    assert!(e.contains("configuration"), "{e}");
+}
+
+#[test]
+fn divergence_stops_with_the_last_good_checkpoint_intact() {
+    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    // Any loss above a vanishing multiple of epoch 1's mean counts as divergence in epoch 2.
+    cfg.run.divergence_factor = 1e-9;
+    let d = tempfile::tempdir().unwrap();
+    let e = setup(d.path(), false, None, &cfg).unwrap_err();
+    match &e {
+        TrainError::Diverged { epoch, last_good, .. } => {
+            assert_eq!(*epoch, 2);
+            assert!(last_good.ends_with("last.safetensors"), "{e}");
+        }
+        other => panic!("expected divergence, got {other}"),
+    }
+    let (_, meta) = Experiment::load(&d.path().join("last.safetensors"), &Device::Cpu, false).unwrap();
+    assert_eq!(meta.get("epoch").map(String::as_str), Some("1"));
+}
+
+#[test]
+fn a_trained_model_beats_constant_velocity_on_decelerating_reaches() {
+    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    cfg.optim.epochs = 150;
+    cfg.model.hidden = 32;
+    cfg.optim.lr = 5e-3;
+    cfg.run.validate_every = 0;
+    let d = tempfile::tempdir().unwrap();
+    let mut exp = Experiment::new(&cfg, &Device::Cpu, true).unwrap();
+    let opts = exp.prepare_options();
+    let train_clips = clips(64, 5);
+    let tr = madiff_train::prepare::prepare(&train_clips, &opts).unwrap();
+    train(&mut exp, &tr, &[], d.path(), &TrainOptions { frame_size: (320, 180), ..Default::default() }).unwrap();
+    let test = clips(32, 9);
+    let ours = score(&test, &predict_clips(&exp, &test, 4, 0, false).unwrap(), &Default::default()).unwrap();
+    let cvh = score(&test, &predict_cvh(&test).unwrap(), &Default::default()).unwrap();
+    let (a, c) = (ours.overall.ade.unwrap(), cvh.overall.ade.unwrap());
+    assert!(a < c, "MADiff ADE {a} vs CVH {c}");
+    assert!(ours.per_verb.contains_key("reach") && ours.overall.sim.is_some());
+}

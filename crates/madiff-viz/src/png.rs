@@ -1,0 +1,59 @@
+//! Atomic PNG output: encode to a temporary file in the destination folder, then rename, so a
+//! reader never sees half a file.
+
+use crate::error::{Result, VizError};
+use image::RgbImage;
+use std::io::Write;
+use std::path::Path;
+
+/// Writes `img` as a PNG at `path` atomically (temporary sibling + rename).
+pub fn write_png_atomic(path: &Path, img: &RgbImage) -> Result<()> {
+    let io = |source| VizError::Io { path: path.to_path_buf(), source };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = path.file_name().ok_or_else(|| VizError::BadInput {
+        path: path.to_path_buf(),
+        field: "path".into(),
+        reason: "has no file name".into(),
+    })?;
+    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
+    let result = (|| {
+        let file = std::fs::File::create(&tmp).map_err(io)?;
+        let mut w = std::io::BufWriter::new(file);
+        img.write_to(&mut w, image::ImageFormat::Png)
+            .map_err(|e| VizError::Encode { path: path.to_path_buf(), message: e.to_string() })?;
+        w.flush().map_err(io)?;
+        w.get_ref().sync_all().map_err(io)?;
+        drop(w);
+        std::fs::rename(&tmp, path).map_err(io)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_a_readable_png_and_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.png");
+        let img = RgbImage::from_pixel(3, 2, image::Rgb([1, 2, 3]));
+        write_png_atomic(&p, &img).unwrap();
+        let back = image::open(&p).unwrap().to_rgb8();
+        assert_eq!(back, img);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn missing_folder_is_an_error_naming_the_file() {
+        let img = RgbImage::new(1, 1);
+        let err = write_png_atomic(Path::new("/nonexistent-dir-xyz/a.png"), &img).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent-dir-xyz/a.png"));
+    }
+}
