@@ -14,8 +14,9 @@ Reports (JSON on stdout and in --out):
   warps:     per-warp corner errors on random warps of scikit-image photos (rotation <= 15 deg,
              scale 0.8-1.25, perspective <= 1e-4, noise, JPEG), medians, ratio madiff/OpenCV
   downscale: the same warps at 960x540 with --downscale 2 (the accuracy it costs)
-  speed:     per pair at 960x540 and 456x256 (both detections + matching + homography), medians,
-             ratio madiff/OpenCV, and madiff's online figure (one new frame + estimate)
+  speed:     per pair at 960x540 and 456x256 (both detections + matching + homography), medians
+             of wall time and of process CPU time (less sensitive to other load), ratios
+             madiff/OpenCV, and madiff's online figure (one new frame + estimate)
 Pairs and warps are deterministic for --seed.
 """
 import argparse
@@ -50,7 +51,7 @@ class OpenCV:
 
     def pair(self, a, b):
         """H mapping b's pixels into a's, inliers, matches, seconds (detect both + match + RANSAC)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ka, da = self.sift.detectAndCompute(a, None)
         kb, db = self.sift.detectAndCompute(b, None)
         good = []
@@ -65,6 +66,7 @@ class OpenCV:
             est, mask = cv2.findHomography(src, dst, cv2.RANSAC, 4.0)
             if est is not None and abs(np.linalg.det(est)) > 1e-12:
                 h, inl = est, int(mask.sum())
+        self.last_cpu = time.process_time() - c0
         return h, inl, len(good), time.perf_counter() - t0
 
 
@@ -212,7 +214,7 @@ def main():
     if "speed" not in skip:
         speed = {}
         for size in [(960, 540), (456, 256)]:
-            cv_t, md_t, md_online, md_det = [], [], [], []
+            cv_t, md_t, md_online, md_det, cv_cpu, md_cpu = [], [], [], [], [], []
             for i in range(args.speed_pairs):
                 name, img = pics[(3 * i + 1) % len(pics)]
                 a, b, _ = make_pair(rng, img, size)
@@ -222,7 +224,9 @@ def main():
                 # Interleaved: OpenCV, madiff, OpenCV, madiff, ...
                 for _ in range(args.repeat):
                     cv_t.append(cv.pair(a, b)[3] * 1e3)
-                    r = madiff_pair(args.madiff, pa, pb, args.threads)
+                    cv_cpu.append(cv.last_cpu * 1e3)
+                    r = madiff_pair(args.madiff, pa, pb, args.threads, repeat=5)
+                    md_cpu.append(r["cpu_ms"])
                     md_t.append(r["total_ms"])
                     md_online.append(r["online_ms"])
                     md_det.append(r["detect_ms"])
@@ -232,6 +236,8 @@ def main():
                 "ratio_madiff_over_opencv": statistics.median(md_t) / statistics.median(cv_t),
                 "madiff_detect_both_ms": statistics.median(md_det),
                 "madiff_online_ms": statistics.median(md_online), "samples": len(cv_t),
+                "opencv_cpu_ms": statistics.median(cv_cpu), "madiff_cpu_ms": statistics.median(md_cpu),
+                "cpu_ratio_madiff_over_opencv": statistics.median(md_cpu) / statistics.median(cv_cpu),
             }
             print(json.dumps({k: speed[k]}), file=sys.stderr)
         report["speed"] = speed

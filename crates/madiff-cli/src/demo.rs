@@ -15,7 +15,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Clips of the training world.
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = 500)]
     train_clips: usize,
     /// Clips of the held-out world.
     #[arg(long, default_value_t = 320)]
@@ -32,6 +32,12 @@ pub struct DemoArgs {
     /// Samples per clip at evaluation.
     #[arg(long, default_value_t = 10)]
     samples: usize,
+    /// Frames per clip.
+    #[arg(long, default_value_t = 24)]
+    frames: usize,
+    /// Frame size WxH.
+    #[arg(long, default_value = "320x180")]
+    size: String,
 }
 
 /// Runs the demo and prints the report's method table as JSON.
@@ -45,6 +51,8 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
         methods: a.methods,
         samples: a.samples,
         true_homographies: a.true_homographies,
+        frames: a.frames,
+        size: madiff_synth::parse_size(&a.size)?,
         ..DemoOptions::default()
     };
     let report = run_demo(&o)?;

@@ -109,6 +109,17 @@ pub fn run(cmd: HomographyCommand) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// CPU time of the whole process (all threads) in milliseconds, from `/proc/self/stat`
+/// (utime + stime, clock ticks of 10 ms); `None` where that file is unavailable.
+fn process_cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks * 10.0)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -121,12 +132,15 @@ fn pair(a: &Path, b: &Path, as_json: bool, timing: bool, repeat: usize, opts: &E
     let (mut det_ms, mut est_ms, mut online_ms) = (Vec::new(), Vec::new(), Vec::new());
     let mut result = None;
     let mut counts = (0, 0);
+    let mut cpu_ms = 0.0;
     for _ in 0..repeat {
+        let c0 = process_cpu_ms();
         let t0 = Instant::now();
         let (fa, fb) = rayon::join(|| frame_features(&ia, &params, &[]), || frame_features(&ib, &params, &[]));
         let t1 = Instant::now();
         let r = estimate_pair(&fa, &fb, &params);
         let t2 = Instant::now();
+        cpu_ms += process_cpu_ms().zip(c0).map(|(a, b)| a - b).unwrap_or(f64::NAN);
         det_ms.push((t1 - t0).as_secs_f64() * 1e3);
         est_ms.push((t2 - t1).as_secs_f64() * 1e3);
         counts = (fa.len(), fb.len());
@@ -154,6 +168,8 @@ fn pair(a: &Path, b: &Path, as_json: bool, timing: bool, repeat: usize, opts: &E
         v["estimate_ms"] = json!(e);
         v["total_ms"] = json!(d + e);
         v["online_ms"] = json!(median(online_ms));
+        // Mean process CPU time (all threads) of one detect-both + estimate run (10 ms ticks).
+        v["cpu_ms"] = json!(cpu_ms / repeat as f64);
         v["threads"] = json!(rayon::current_num_threads());
     }
     if as_json {

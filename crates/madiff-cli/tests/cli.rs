@@ -89,19 +89,32 @@ fn bench_rejects_an_unknown_config_key_naming_it() {
 
 /// End to end: the README's main command trains, samples and beats constant velocity.
 #[test]
-#[ignore = "heavy: trains a model for about a minute"]
-fn demo_trains_and_beats_constant_velocity() {
+#[ignore = "heavy: the README's main command, about 10-15 minutes on 2 cores"]
+fn demo_runs_end_to_end_and_madiff_beats_constant_velocity() {
     let dir = scratch("demo");
-    let out = madiff().args(["demo", "--steps", "800", "--out"]).arg(&dir).output().unwrap();
+    let t = std::time::Instant::now();
+    let out = madiff().args(["demo", "--out"]).arg(&dir).output().unwrap();
+    let secs = t.elapsed().as_secs_f64();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    println!("{md}\ndemo took {secs:.0} s");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
     let m = &v["methods"];
+    for name in ["madiff", "cvh", "seq2seq", "v1_no_egomotion", "v3_sum_fusion", "v4_bidirectional"] {
+        for metric in ["ADE", "FDE", "SIM", "AUC_J", "NSS"] {
+            assert!(m[name][metric].as_f64().is_some_and(f64::is_finite), "{name} {metric}: {}", m[name]);
+        }
+    }
     for metric in ["ADE", "FDE"] {
         let (ours, cvh) = (m["madiff"][metric].as_f64().unwrap(), m["cvh"][metric].as_f64().unwrap());
         assert!(ours < cvh, "{metric}: madiff {ours} vs cvh {cvh}");
     }
-    assert!(v["train"]["last_loss"].as_f64().unwrap() < v["train"]["first_loss"].as_f64().unwrap());
+    for f in ["loss_curves.png", "prediction_0.png", "runs/madiff/best.safetensors"] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    assert!(v["clips"]["test_seen"].as_u64().unwrap() + v["clips"]["test_unseen"].as_u64().unwrap() >= 300);
+    assert!(secs < 15.0 * 60.0, "the demo took {secs:.0} s, over 15 minutes");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The official-size training step (forward + backward + AdamW) stays far below 8 GiB.

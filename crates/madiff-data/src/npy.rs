@@ -188,34 +188,38 @@ pub(crate) fn decode_raw(descr: &str, shape: &[usize], fortran: bool, raw: &[u8]
             raw.len()
         ));
     }
-    fn words<const N: usize>(raw: &[u8], big: bool) -> impl Iterator<Item = [u8; N]> + '_ {
-        raw.chunks_exact(N).map(move |c| {
-            let mut a = [0u8; N];
-            a.copy_from_slice(c);
-            if big {
-                a.reverse();
-            }
-            a
-        })
+    /// Decode fixed-size words; the little-endian branch is a plain loop the compiler vectorises.
+    fn words<const N: usize, T>(raw: &[u8], big: bool, f: impl Fn([u8; N]) -> T) -> Vec<T> {
+        let chunk = |c: &[u8]| -> [u8; N] { c.try_into().unwrap_or([0; N]) };
+        if big {
+            raw.chunks_exact(N)
+                .map(|c| {
+                    let mut a = chunk(c);
+                    a.reverse();
+                    f(a)
+                })
+                .collect()
+        } else {
+            raw.chunks_exact(N).map(|c| f(chunk(c))).collect()
+        }
     }
     let data = match code {
-        "f4" => ArrayData::F32(words::<4>(raw, big).map(f32::from_le_bytes).collect()),
-        "f8" => ArrayData::F64(words::<8>(raw, big).map(f64::from_le_bytes).collect()),
-        "f2" => ArrayData::F32(words::<2>(raw, big).map(|w| f16_to_f32(u16::from_le_bytes(w))).collect()),
-        "i8" => ArrayData::I64(words::<8>(raw, big).map(i64::from_le_bytes).collect()),
-        "i4" => ArrayData::I32(words::<4>(raw, big).map(i32::from_le_bytes).collect()),
-        "i2" => ArrayData::I32(words::<2>(raw, big).map(|w| i16::from_le_bytes(w) as i32).collect()),
+        "f4" => ArrayData::F32(words::<4, _>(raw, big, f32::from_le_bytes)),
+        "f8" => ArrayData::F64(words::<8, _>(raw, big, f64::from_le_bytes)),
+        "f2" => ArrayData::F32(words::<2, _>(raw, big, |w| f16_to_f32(u16::from_le_bytes(w)))),
+        "i8" => ArrayData::I64(words::<8, _>(raw, big, i64::from_le_bytes)),
+        "i4" => ArrayData::I32(words::<4, _>(raw, big, i32::from_le_bytes)),
+        "i2" => ArrayData::I32(words::<2, _>(raw, big, |w| i16::from_le_bytes(w) as i32)),
         "i1" => ArrayData::I32(raw.iter().map(|&b| b as i8 as i32).collect()),
         "u1" => ArrayData::U8(raw.to_vec()),
-        "u2" => ArrayData::I32(words::<2>(raw, big).map(|w| u16::from_le_bytes(w) as i32).collect()),
-        "u4" => ArrayData::I64(words::<4>(raw, big).map(|w| u32::from_le_bytes(w) as i64).collect()),
+        "u2" => ArrayData::I32(words::<2, _>(raw, big, |w| u16::from_le_bytes(w) as i32)),
+        "u4" => ArrayData::I64(words::<4, _>(raw, big, |w| u32::from_le_bytes(w) as i64)),
         "u8" => {
-            let mut v = Vec::with_capacity(n);
-            for w in words::<8>(raw, big) {
-                let x = u64::from_le_bytes(w);
-                v.push(i64::try_from(x).map_err(|_| format!("uint64 value {x} does not fit int64"))?);
+            let v = words::<8, _>(raw, big, u64::from_le_bytes);
+            if let Some(x) = v.iter().find(|&&x| i64::try_from(x).is_err()) {
+                return Err(format!("uint64 value {x} does not fit int64"));
             }
-            ArrayData::I64(v)
+            ArrayData::I64(v.into_iter().map(|x| x as i64).collect())
         }
         "b1" => ArrayData::Bool(raw.iter().map(|&b| b != 0).collect()),
         _ => return Err(format!("unsupported dtype `{descr}`")),

@@ -17,9 +17,17 @@ fn main() {
     }
     if let Ok(v) = std::env::var("SIGEXP") { p.sigma_exponent = v.parse().unwrap(); }
     if let Ok(v) = std::env::var("ROBUST") { p.ransac.robust_scale = v.parse().unwrap(); }
+    let reps: usize = std::env::var("REPEAT").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
+    let mut best = f64::MAX;
+    for _ in 1..reps {
+        let t = Instant::now();
+        let _ = rayon::join(|| frame_features(&a, &p, &[]), || frame_features(&b, &p, &[]));
+        best = best.min(t.elapsed().as_secs_f64() * 1e3);
+    }
     let t0 = Instant::now();
     let (fa, fb) = rayon::join(|| frame_features(&a, &p, &[]), || frame_features(&b, &p, &[]));
     let t1 = Instant::now();
+    if reps > 1 { println!("min detect {:.1} ms over {reps}", best.min((t1 - t0).as_secs_f64() * 1e3)); }
     let r = estimate_pair(&fa, &fb, &p);
     let t2 = Instant::now();
     println!("kp {} {} matches {} inliers {} ok {} detect {:.1} ms pair {:.1} ms", fa.len(), fb.len(), r.matches, r.inliers, r.ok,

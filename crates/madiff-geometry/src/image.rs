@@ -89,6 +89,22 @@ impl GreyImage {
         Ok(grey)
     }
 
+    /// Writes an 8-bit grey PNG (values rounded and clamped to 0..=255) through a temporary
+    /// file in the same folder, renamed into place.
+    pub fn save_png(&self, path: &Path) -> Result<()> {
+        let px: Vec<u8> = self.data.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect();
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, px).ok_or_else(|| GeometryError::BadImage {
+            what: path.display().to_string(),
+            message: "size does not fit a PNG".into(),
+        })?;
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+        img.save_with_format(&tmp, image::ImageFormat::Png)
+            .map_err(|e| GeometryError::Decode { path: tmp.clone(), message: format!("cannot encode PNG: {e}") })?;
+        std::fs::rename(&tmp, path).map_err(|source| GeometryError::Io { path: path.into(), source })
+    }
+
     /// Width in pixels.
     pub fn width(&self) -> usize {
         self.width
@@ -228,6 +244,10 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let missing = dir.join("missing.png");
         assert!(GreyImage::load(&missing).unwrap_err().to_string().contains("missing.png"));
+        let img = GreyImage::new(3, 2, vec![0.0, 100.4, 255.0, 7.0, 300.0, -4.0]).unwrap();
+        let png = dir.join("round.png");
+        img.save_png(&png).unwrap();
+        assert_eq!(GreyImage::load(&png).unwrap().data(), &[0.0, 100.0, 255.0, 7.0, 255.0, 0.0]);
         let corrupt = dir.join("corrupt.png");
         std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\nnot really").unwrap();
         let e = GreyImage::load(&corrupt).unwrap_err().to_string();

@@ -135,7 +135,9 @@ impl Madiff {
         let mut checks: Vec<(&str, &Tensor, Vec<usize>)> =
             vec![("traj", &b.traj, vec![bs, l, 2]), ("motion", &b.motion, vec![bs, l, 3, 3])];
         if c.use_visual {
-            checks.insert(1, ("glip", &b.glip, vec![bs, l, c.glip_channels, c.glip_h, c.glip_w]));
+            // One map per slot, or one map per clip shared by every slot (L = 1).
+            let gl = if b.glip.dims().get(1) == Some(&1) { 1 } else { l };
+            checks.insert(1, ("glip", &b.glip, vec![bs, gl, c.glip_channels, c.glip_h, c.glip_w]));
         }
         let _ = two;
         for (name, t, want) in checks {
@@ -158,6 +160,10 @@ impl Madiff {
         self.check_batch(b)?;
         let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
         let glip = match &self.glip_encoder {
+            // A per-clip map (L = 1) is encoded once and shared by every slot.
+            Some(enc) if b.glip.dim(1)? == 1 && loc.dim(1)? > 1 => {
+                enc.forward(&b.glip)?.broadcast_as(loc.shape())?.contiguous()?
+            }
             Some(enc) => enc.forward(&b.glip)?,
             // Trajectory-only: PreEncoder's visual half sees zeros, a location-only fusion.
             None => loc.zeros_like()?,

@@ -29,12 +29,18 @@ fn main() {
     for c in &clips {
         for f in &c.frames {
             let mut out = Vec::new();
-            jpeg_encoder::Encoder::new(&mut out, 90).encode(f.as_raw(), f.width() as u16, f.height() as u16, jpeg_encoder::ColorType::Rgb).expect("encode");
+            jpeg_encoder::Encoder::new(&mut out, 90)
+                .encode(f.as_raw(), f.width() as u16, f.height() as u16, jpeg_encoder::ColorType::Rgb)
+                .expect("encode");
             bytes2 += out.len();
         }
     }
     let jpeg2 = t3.elapsed().as_secs_f64();
-    println!("jpeg-encoder: {:.1} ms/frame, {} KiB/frame", jpeg2 * 1e3 / (n * cfg.frames) as f64, bytes2 / 1024 / (n * cfg.frames));
+    println!(
+        "jpeg-encoder: {:.1} ms/frame, {} KiB/frame",
+        jpeg2 * 1e3 / (n * cfg.frames) as f64,
+        bytes2 / 1024 / (n * cfg.frames)
+    );
     println!("{n} clips: world setup {setup:.2} s, generate+render {gen:.2} s ({:.1} ms/frame), jpeg {jpeg:.2} s ({:.1} ms/frame, {} KiB/frame)",
         gen * 1e3 / (n * cfg.frames) as f64, jpeg * 1e3 / (n * cfg.frames) as f64, bytes / 1024 / (n * cfg.frames));
 }

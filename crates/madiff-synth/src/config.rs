@@ -102,7 +102,10 @@ impl SynthConfig {
     pub fn validate(&self) -> Result<(), SynthError> {
         let bad = |m: String| Err(SynthError::Config(m));
         if self.width < 32 || self.height < 32 || self.width > 4096 || self.height > 4096 {
-            return bad(format!("size {}x{}: width and height must be in 32..=4096", self.width, self.height));
+            return bad(format!(
+                "size {}x{}: width and height must be in 32..=4096",
+                self.width, self.height
+            ));
         }
         if !self.fps.is_finite() || self.fps < 1.0 || self.fps > 240.0 {
             return bad(format!("fps {}: must be in 1..=240", self.fps));

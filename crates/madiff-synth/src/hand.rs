@@ -34,7 +34,7 @@ pub struct HandLook {
 }
 
 /// Resting height of the palm centre above the plane (m).
-pub const PALM_HEIGHT: f64 = 0.022;
+pub const PALM_HEIGHT: f64 = 0.014;
 
 /// Build the capsules of one hand and forearm. `shoulder` is the shoulder joint in world
 /// coordinates; the palm faces down with its centre above `state.palm`.
@@ -45,7 +45,9 @@ pub fn skeleton(state: &HandState, shoulder: Vec3, side: Side, look: &HandLook) 
     let n = (to[0] * to[0] + to[1] * to[1]).sqrt().max(1e-6);
     let f = [to[0] / n, to[1] / n];
     let l = [-f[1], f[0]];
-    let at = |along: f64, lateral: f64, z: f64| -> Vec3 { [p[0] + f[0] * along + l[0] * lateral, p[1] + f[1] * along + l[1] * lateral, z] };
+    let at = |along: f64, lateral: f64, z: f64| -> Vec3 {
+        [p[0] + f[0] * along + l[0] * lateral, p[1] + f[1] * along + l[1] * lateral, z]
+    };
     let skin = look.skin;
     let mut caps = Vec::with_capacity(8);
     let wrist = at(-0.055, 0.0, h + 0.008);
@@ -62,7 +64,13 @@ pub fn skeleton(state: &HandState, shoulder: Vec3, side: Side, look: &HandLook) 
     caps.push(Capsule { a: at(-0.03, 0.0, h), b: at(0.022, 0.0, h), ra: 0.034, rb: 0.036, colour: skin });
     // The thumb sits on the inner side: the wearer's left for the right hand, palm down.
     let thumb = side;
-    caps.push(Capsule { a: at(-0.005, thumb * 0.028, h - 0.004), b: at(0.045, thumb * 0.058, h - 0.01), ra: 0.012, rb: 0.009, colour: skin });
+    caps.push(Capsule {
+        a: at(-0.005, thumb * 0.028, h - 0.004),
+        b: at(0.045, thumb * 0.058, h - 0.01),
+        ra: 0.012,
+        rb: 0.009,
+        colour: skin,
+    });
     for (lat, len) in [(0.024, 0.068), (0.008, 0.076), (-0.008, 0.071), (-0.024, 0.058)] {
         let base = at(0.048, thumb * lat, h);
         let tip = at(0.048 + len, thumb * lat * 1.1, (h - 0.012).max(0.008));
@@ -102,7 +110,14 @@ struct Projected {
 }
 
 /// Clip the segment to the camera's near plane and project it; `None` when fully behind.
-fn project_capsule(pose: &CameraPose, k: &Intrinsics, a: Vec3, b: Vec3, ra: f64, rb: f64) -> Option<Projected> {
+fn project_capsule(
+    pose: &CameraPose,
+    k: &Intrinsics,
+    a: Vec3,
+    b: Vec3,
+    ra: f64,
+    rb: f64,
+) -> Option<Projected> {
     const NEAR: f64 = 0.05;
     let (mut ca, mut cb) = (pose.to_camera(a), pose.to_camera(b));
     let (mut ra, mut rb) = (ra, rb);
@@ -150,6 +165,7 @@ fn for_each_pixel(c: &Projected, w: usize, h: usize, grow: f64, mut f: impl FnMu
 /// Darken the plane under the hands: soft shadows of every capsule cast along the light.
 pub fn draw_shadows(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, capsules: &[Capsule]) {
     let mut mask = vec![0f32; canvas.w * canvas.h];
+    let (mut lo, mut hi) = (usize::MAX, 0usize);
     let onto_plane = |p: Vec3| [p[0] + SHADOW_OFFSET[0] * p[2], p[1] + SHADOW_OFFSET[1] * p[2], 0.0];
     for c in capsules {
         if let Some(pc) = project_capsule(pose, k, onto_plane(c.a), onto_plane(c.b), c.ra, c.rb) {
@@ -157,11 +173,18 @@ pub fn draw_shadows(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, caps
                 let d = (off[0] * off[0] + off[1] * off[1]).sqrt();
                 let soft = (r * 0.6).max(1.0);
                 let v = ((r + soft - d) / (2.0 * soft)).clamp(0.0, 1.0) as f32;
-                mask[i] = mask[i].max(v);
+                if v > 0.0 {
+                    mask[i] = mask[i].max(v);
+                    lo = lo.min(i);
+                    hi = hi.max(i);
+                }
             });
         }
     }
-    for (p, m) in canvas.px.iter_mut().zip(&mask) {
+    if lo > hi {
+        return;
+    }
+    for (p, m) in canvas.px[lo..=hi].iter_mut().zip(&mask[lo..=hi]) {
         let k = 1.0 - 0.42 * m;
         p[0] *= k;
         p[1] *= k;
@@ -222,7 +245,13 @@ mod tests {
         let palm = crate::camera::project(&pose, &k, [0.0, 0.35, PALM_HEIGHT]).unwrap();
         let mut px = vec![[100f32; 3]; 320 * 180];
         let mut canvas = Canvas { w: 320, h: 180, px: &mut px };
-        let cap = Capsule { a: [-0.02, 0.35, PALM_HEIGHT], b: [0.02, 0.35, PALM_HEIGHT], ra: 0.03, rb: 0.03, colour: [220.0, 40.0, 40.0] };
+        let cap = Capsule {
+            a: [-0.02, 0.35, PALM_HEIGHT],
+            b: [0.02, 0.35, PALM_HEIGHT],
+            ra: 0.03,
+            rb: 0.03,
+            colour: [220.0, 40.0, 40.0],
+        };
         draw_capsules(&mut canvas, &pose, &k, &[cap]);
         let i = palm[1].round() as usize * 320 + palm[0].round() as usize;
         assert!(px[i][0] > 1.5 * px[i][1], "{:?}", px[i]);

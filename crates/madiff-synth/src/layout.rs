@@ -46,9 +46,21 @@ pub const UNSEEN_SCENES: [u32; 3] = [13, 14, 15];
 pub fn records(scene: u32, split: Split) -> Vec<u32> {
     let seen = SEEN_SCENES.contains(&scene);
     match split {
-        Split::Train if seen => if matches!(scene, 3 | 5 | 6) { (1..=6).collect() } else { (1..=7).collect() },
+        Split::Train if seen => {
+            if matches!(scene, 3 | 5 | 6) {
+                (1..=6).collect()
+            } else {
+                (1..=7).collect()
+            }
+        }
         Split::Val if seen => vec![if matches!(scene, 3 | 5 | 6) { 7 } else { 8 }],
-        Split::Test if seen => if matches!(scene, 5 | 6) { vec![8, 9] } else { vec![9, 10] },
+        Split::Test if seen => {
+            if matches!(scene, 5 | 6) {
+                vec![8, 9]
+            } else {
+                vec![9, 10]
+            }
+        }
         Split::TestUnseen => match scene {
             13 | 15 => (1..=10).collect(),
             14 => (2..=10).collect(),
@@ -90,7 +102,14 @@ pub fn record_dir(scene: u32, record: u32) -> String {
 
 /// Clip name `c<id>_s<start>_e<end>_sx<x>_sy<y>_ex<x>_ey<y>` (frames in the virtual recording;
 /// hand centre in pixels at the first and last frame, rounded and clamped into the image).
-pub fn clip_name(id: usize, start: usize, end: usize, first: [f64; 2], last: [f64; 2], size: (u32, u32)) -> String {
+pub fn clip_name(
+    id: usize,
+    start: usize,
+    end: usize,
+    first: [f64; 2],
+    last: [f64; 2],
+    size: (u32, u32),
+) -> String {
     let px = |v: f64, n: u32| v.round().clamp(0.0, (n.max(1) - 1) as f64) as i64;
     format!(
         "c{id}_s{start}_e{end}_sx{}_sy{}_ex{}_ey{}",
@@ -108,7 +127,9 @@ pub fn assign_splits(n: usize, weights: [f64; 4], rng: &mut impl Rng) -> Vec<Spl
     let exact: Vec<f64> = weights.iter().map(|w| w / total * n as f64).collect();
     let mut counts: Vec<usize> = exact.iter().map(|e| e.floor() as usize).collect();
     let mut order: Vec<usize> = (0..4).collect();
-    order.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())).then(a.cmp(&b)));
+    order.sort_by(|&a, &b| {
+        (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())).then(a.cmp(&b))
+    });
     let mut left = n - counts.iter().sum::<usize>();
     for &i in order.iter().cycle() {
         if left == 0 {
@@ -119,7 +140,8 @@ pub fn assign_splits(n: usize, weights: [f64; 4], rng: &mut impl Rng) -> Vec<Spl
             left -= 1;
         }
     }
-    let mut out: Vec<Split> = Split::ALL.iter().zip(&counts).flat_map(|(&s, &c)| std::iter::repeat_n(s, c)).collect();
+    let mut out: Vec<Split> =
+        Split::ALL.iter().zip(&counts).flat_map(|(&s, &c)| std::iter::repeat_n(s, c)).collect();
     out.shuffle(rng);
     out
 }
@@ -152,7 +174,9 @@ impl ClipPaths {
         Self {
             trajectory: root.join("trajectory_repair").join(&rel).join(format!("{clip}.pkl")),
             odometry: root.join("odometry").join(&rel).join(format!("{clip}.npy")),
-            motion: root.join("motion_feats").join(format!("video_clips_hand__{scene}__{record}__{clip}.npy")),
+            motion: root
+                .join("motion_feats")
+                .join(format!("video_clips_hand__{scene}__{record}__{clip}.npy")),
             frames_dir: root.join("video_clips_hand").join(&rel).join(clip),
         }
     }
@@ -202,7 +226,10 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
         let s = assign_splits(100, [0.7, 0.1, 0.1, 0.1], &mut rng);
         let count = |x: Split| s.iter().filter(|&&v| v == x).count();
-        assert_eq!((count(Split::Train), count(Split::Val), count(Split::Test), count(Split::TestUnseen)), (70, 10, 10, 10));
+        assert_eq!(
+            (count(Split::Train), count(Split::Val), count(Split::Test), count(Split::TestUnseen)),
+            (70, 10, 10, 10)
+        );
         let s = assign_splits(7, [1.0, 0.0, 1.0, 0.0], &mut rng);
         assert_eq!(s.len(), 7);
         assert!(!s.contains(&Split::Val) && !s.contains(&Split::TestUnseen));
@@ -214,8 +241,17 @@ mod tests {
         let n = clip_name(12, 600, 639, [100.4, 170.6], [-3.0, 400.0], (320, 180));
         assert_eq!(n, "c12_s600_e639_sx100_sy171_ex0_ey179");
         let p = ClipPaths::new(Path::new("/d"), 6, "kitchenCounter_3", &n);
-        assert_eq!(p.trajectory, Path::new("/d/trajectory_repair/6/kitchenCounter_3").join(format!("{n}.pkl")));
-        assert_eq!(p.motion, Path::new("/d/motion_feats").join(format!("video_clips_hand__6__kitchenCounter_3__{n}.npy")));
-        assert_eq!(p.frame(7), Path::new("/d/video_clips_hand/6/kitchenCounter_3").join(&n).join("00007.jpg"));
+        assert_eq!(
+            p.trajectory,
+            Path::new("/d/trajectory_repair/6/kitchenCounter_3").join(format!("{n}.pkl"))
+        );
+        assert_eq!(
+            p.motion,
+            Path::new("/d/motion_feats").join(format!("video_clips_hand__6__kitchenCounter_3__{n}.npy"))
+        );
+        assert_eq!(
+            p.frame(7),
+            Path::new("/d/video_clips_hand/6/kitchenCounter_3").join(&n).join("00007.jpg")
+        );
     }
 }

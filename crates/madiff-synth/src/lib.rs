@@ -14,6 +14,8 @@
 //! Entry points: [`generate`] (in memory), [`write_dataset`] (to disk, EgoPAT3D-DT layout plus
 //! `synth_manifest.json`). See `docs/synth.md`.
 
+#![warn(missing_docs)]
+
 pub mod camera;
 pub mod config;
 pub mod error;

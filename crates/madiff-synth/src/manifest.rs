@@ -62,29 +62,44 @@ impl ManifestClip {
 impl Manifest {
     /// Write as pretty JSON to `path` via a temporary file in the same folder and a rename.
     pub fn write(&self, path: &Path) -> Result<(), SynthError> {
-        let json = serde_json::to_vec_pretty(self).map_err(|e| SynthError::Data { path: path.to_path_buf(), message: e.to_string() })?;
+        let json = serde_json::to_vec_pretty(self)
+            .map_err(|e| SynthError::Data { path: path.to_path_buf(), message: e.to_string() })?;
         write_atomic(path, &json)
     }
 
     /// Read a manifest back.
     pub fn read(path: &Path) -> Result<Self, SynthError> {
-        let bytes = std::fs::read(path).map_err(|source| SynthError::Io { path: path.to_path_buf(), source })?;
-        serde_json::from_slice(&bytes).map_err(|e| SynthError::Data { path: path.to_path_buf(), message: format!("not a synth manifest: {e}") })
+        let bytes =
+            std::fs::read(path).map_err(|source| SynthError::Io { path: path.to_path_buf(), source })?;
+        serde_json::from_slice(&bytes).map_err(|e| SynthError::Data {
+            path: path.to_path_buf(),
+            message: format!("not a synth manifest: {e}"),
+        })
     }
 }
 
-/// Write `bytes` to `path` through a temporary sibling file and a rename, so readers never see
-/// a half-written file.
+/// Write `bytes` to `path` through a temporary sibling file, flushed to disk, and a rename, so
+/// readers never see a half-written file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
+    write_via_rename(path, bytes, true)
+}
+
+/// [`write_atomic`] with the flush to disk optional: frames skip it (thousands of `fsync`s
+/// dominate writing time, and the manifest, written last and flushed, marks a complete set).
+pub fn write_via_rename(path: &Path, bytes: &[u8], durable: bool) -> Result<(), SynthError> {
     use std::io::Write;
     let io = |source| SynthError::Io { path: path.to_path_buf(), source };
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{name}.tmp{}-{n}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
-        f.sync_all()?;
+        if durable {
+            f.sync_all()?;
+        }
         std::fs::rename(&tmp, path)
     })();
     if let Err(e) = result {

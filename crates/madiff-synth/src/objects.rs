@@ -9,13 +9,29 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "snake_case")]
 pub enum Shape {
     /// A disc of radius `r` (cups, plates seen from above).
-    Disc { r: f64 },
+    Disc {
+        /// Radius.
+        r: f64,
+    },
     /// A rounded rectangle of half sizes `hx`, `hy` (boxes, books, bars).
-    Box { hx: f64, hy: f64 },
+    Box {
+        /// Half width along the object's x axis.
+        hx: f64,
+        /// Half height along the object's y axis.
+        hy: f64,
+    },
     /// An equilateral triangle of inradius `r` (unseen family).
-    Triangle { r: f64 },
+    Triangle {
+        /// Inradius.
+        r: f64,
+    },
     /// A plus sign: two crossed bars, half length `half`, half width `arm` (unseen family).
-    Cross { half: f64, arm: f64 },
+    Cross {
+        /// Half length of each bar.
+        half: f64,
+        /// Half width of each bar.
+        arm: f64,
+    },
 }
 
 impl Shape {
@@ -33,7 +49,9 @@ impl Shape {
                     })
                     .fold(f64::MIN, f64::max)
             }
-            Shape::Cross { half, arm } => rounded_box(p, half, arm, 0.003).min(rounded_box(p, arm, half, 0.003)),
+            Shape::Cross { half, arm } => {
+                rounded_box(p, half, arm, 0.003).min(rounded_box(p, arm, half, 0.003))
+            }
         }
     }
 
@@ -116,11 +134,24 @@ impl Object {
         self.shape.sdf(self.local(p, shift, turn))
     }
 
+    /// Radius (m) of the plane disc around the (displaced) centre outside which [`Self::shade`]
+    /// leaves the plane colour unchanged, for a pixel footprint up to `footprint`.
+    pub fn influence_radius(&self, footprint: f64) -> f64 {
+        self.shape.bounding_radius() + OBJECT_HEIGHT * 0.5 + footprint + 0.02
+    }
+
     /// Composite this object (displaced by `shift`, turned by `turn`) and its drop shadow over
     /// the plane colour `under` at plane point `p`; `footprint` is the pixel size on the plane
     /// (m), used as the anti-aliasing width.
-    pub fn shade(&self, p: [f64; 2], footprint: f64, shift: [f64; 2], turn: f64, under: [f32; 3]) -> [f32; 3] {
-        let reach = self.shape.bounding_radius() + OBJECT_HEIGHT * 0.5 + footprint + 0.02;
+    pub fn shade(
+        &self,
+        p: [f64; 2],
+        footprint: f64,
+        shift: [f64; 2],
+        turn: f64,
+        under: [f32; 3],
+    ) -> [f32; 3] {
+        let reach = self.influence_radius(footprint);
         let dx = p[0] - self.centre[0] - shift[0];
         let dy = p[1] - self.centre[1] - shift[1];
         if dx * dx + dy * dy > reach * reach {
@@ -140,7 +171,10 @@ impl Object {
         }
         // Bevelled rim: darker toward the outline, lit from the light side.
         let bevel = 0.65 + 0.35 * smoothstep(0.0, 0.006, -d);
-        let lit = 1.0 + 0.12 * (-(q[0] * SHADOW_OFFSET[0] + q[1] * SHADOW_OFFSET[1]) / self.shape.bounding_radius()).clamp(-1.0, 1.0);
+        let lit = 1.0
+            + 0.12
+                * (-(q[0] * SHADOW_OFFSET[0] + q[1] * SHADOW_OFFSET[1]) / self.shape.bounding_radius())
+                    .clamp(-1.0, 1.0);
         let mut c = [self.colour[0] as f64, self.colour[1] as f64, self.colour[2] as f64];
         let ir = self.shape.inner_radius();
         match self.marker {
@@ -153,7 +187,8 @@ impl Object {
             }
             Marker::TargetRing => {
                 let r = (q[0] * q[0] + q[1] * q[1]).sqrt();
-                let ring = smoothstep(ir * 0.38 - aa, ir * 0.38 + aa, r) * (1.0 - smoothstep(ir * 0.62 - aa, ir * 0.62 + aa, r));
+                let ring = smoothstep(ir * 0.38 - aa, ir * 0.38 + aa, r)
+                    * (1.0 - smoothstep(ir * 0.62 - aa, ir * 0.62 + aa, r));
                 let dot = 1.0 - smoothstep(ir * 0.2 - aa, ir * 0.2 + aa, r);
                 for v in c.iter_mut() {
                     *v = *v * (1.0 - ring) + 245.0 * ring;

@@ -98,7 +98,14 @@ impl ReachPlan {
     /// Draw a plan: from `start`, first heading to `aim` (a decoy direction), then corrected to
     /// `goal` (the grasp point on the target) so that contact happens at 66–84 % of a
     /// `clip_s`-second clip; 30 % of plans hesitate.
-    pub fn draw(rng: &mut impl Rng, verb: Verb, start: [f64; 2], aim: [f64; 2], goal: [f64; 2], clip_s: f64) -> Self {
+    pub fn draw(
+        rng: &mut impl Rng,
+        verb: Verb,
+        start: [f64; 2],
+        aim: [f64; 2],
+        goal: [f64; 2],
+        clip_s: f64,
+    ) -> Self {
         let t = clip_s;
         let t1 = rng.random_range(0.0..0.08) * t;
         let end1 = rng.random_range(0.52..0.72) * t;
@@ -113,25 +120,57 @@ impl ReachPlan {
         };
         let noise = [0, 1].map(|_| {
             (0..3)
-                .map(|_| (rng.random_range(0.001..0.004), rng.random_range(1.0..4.5), rng.random_range(0.0..std::f64::consts::TAU)))
+                .map(|_| {
+                    (
+                        rng.random_range(0.001..0.004),
+                        rng.random_range(1.0..4.5),
+                        rng.random_range(0.0..std::f64::consts::TAU),
+                    )
+                })
                 .collect()
         });
         let forward = unit(sub(goal, start));
         let side = [-forward[1], forward[0]];
         let side_sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let manip = match verb {
-            Verb::Reach => Manipulation { vector: [forward[0] * 0.012, forward[1] * 0.012], duration: 0.3, amplitude: 0.0, freq: 0.0 },
+            Verb::Reach => Manipulation {
+                vector: [forward[0] * 0.012, forward[1] * 0.012],
+                duration: 0.3,
+                amplitude: 0.0,
+                freq: 0.0,
+            },
             Verb::Put => {
                 let d = rng.random_range(0.10..0.20);
-                let dir = unit([side[0] * side_sign + forward[0] * 0.3, side[1] * side_sign + forward[1] * 0.3]);
-                Manipulation { vector: [dir[0] * d, dir[1] * d], duration: rng.random_range(0.5..0.8), amplitude: 0.0, freq: 0.0 }
+                let dir =
+                    unit([side[0] * side_sign + forward[0] * 0.3, side[1] * side_sign + forward[1] * 0.3]);
+                Manipulation {
+                    vector: [dir[0] * d, dir[1] * d],
+                    duration: rng.random_range(0.5..0.8),
+                    amplitude: 0.0,
+                    freq: 0.0,
+                }
             }
             Verb::Pull => {
                 let d = rng.random_range(0.08..0.16);
-                Manipulation { vector: [-forward[0] * d, -forward[1] * d], duration: rng.random_range(0.4..0.6), amplitude: 0.0, freq: 0.0 }
+                Manipulation {
+                    vector: [-forward[0] * d, -forward[1] * d],
+                    duration: rng.random_range(0.4..0.6),
+                    amplitude: 0.0,
+                    freq: 0.0,
+                }
             }
-            Verb::Shake => Manipulation { vector: side, duration: 0.15, amplitude: rng.random_range(0.02..0.035), freq: rng.random_range(3.0..4.5) },
-            Verb::Cut => Manipulation { vector: forward, duration: 0.0, amplitude: rng.random_range(0.025..0.04), freq: rng.random_range(1.8..2.8) },
+            Verb::Shake => Manipulation {
+                vector: side,
+                duration: 0.15,
+                amplitude: rng.random_range(0.02..0.035),
+                freq: rng.random_range(3.0..4.5),
+            },
+            Verb::Cut => Manipulation {
+                vector: forward,
+                duration: 0.0,
+                amplitude: rng.random_range(0.025..0.04),
+                freq: rng.random_range(1.8..2.8),
+            },
         };
         Self {
             verb,
@@ -194,7 +233,9 @@ impl ReachPlan {
             let m = &self.manip;
             let tau2pi = std::f64::consts::TAU;
             let offset = match self.verb {
-                Verb::Reach => [m.vector[0] * min_jerk(tau_c / m.duration), m.vector[1] * min_jerk(tau_c / m.duration)],
+                Verb::Reach => {
+                    [m.vector[0] * min_jerk(tau_c / m.duration), m.vector[1] * min_jerk(tau_c / m.duration)]
+                }
                 Verb::Put | Verb::Pull => {
                     let s = min_jerk((tau_c - 0.08) / m.duration);
                     if self.verb == Verb::Put {
@@ -223,7 +264,8 @@ impl ReachPlan {
         }
         // Smooth physiological noise (a few mm) on top of the planned path.
         for (axis, terms) in self.noise.iter().enumerate() {
-            palm[axis] += terms.iter().map(|&(a, f, p)| a * (std::f64::consts::TAU * f * t + p).sin()).sum::<f64>();
+            palm[axis] +=
+                terms.iter().map(|&(a, f, p)| a * (std::f64::consts::TAU * f * t + p).sin()).sum::<f64>();
         }
         HandState { palm, lift, object_shift: shift, object_turn: turn }
     }
@@ -252,7 +294,10 @@ mod tests {
             let verb = Verb::Reach;
             let p = ReachPlan::draw(&mut rng, verb, [0.1, 0.05], [0.0, 0.3], [0.05, 0.35], clip);
             // At contact the palm is within the noise amplitude of the goal.
-            let tc = (0..4000).map(|i| i as f64 * clip / 4000.0).find(|&t| p.clock(t) >= p.contact_clock()).unwrap_or(clip);
+            let tc = (0..4000)
+                .map(|i| i as f64 * clip / 4000.0)
+                .find(|&t| p.clock(t) >= p.contact_clock())
+                .unwrap_or(clip);
             let s = p.state(tc);
             let d = ((s.palm[0] - 0.05).powi(2) + (s.palm[1] - 0.35).powi(2)).sqrt();
             assert!(d < 0.025, "palm {:?} {d} m from the goal", s.palm);

@@ -52,6 +52,31 @@ pub struct FrameScene<'a> {
     pub hands: Vec<Vec<Capsule>>,
 }
 
+/// Image-space box `[x0, x1, y0, y1]` containing the projection of the plane disc of
+/// `radius` around `centre` (the whole image when part of the disc is behind the camera).
+fn image_box(
+    pose: &CameraPose,
+    k: &Intrinsics,
+    centre: [f64; 2],
+    radius: f64,
+    w: usize,
+    h: usize,
+) -> [f64; 4] {
+    let mut b = [f64::MAX, f64::MIN, f64::MAX, f64::MIN];
+    // The projection of a disc lies inside the projection of its circumscribed square (the map
+    // is projective, so convex hulls map to convex hulls in front of the camera).
+    for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+        let p = [centre[0] + sx * radius, centre[1] + sy * radius, 0.0];
+        match crate::camera::project(pose, k, p) {
+            Some(q) => {
+                b = [b[0].min(q[0]), b[1].max(q[0]), b[2].min(q[1]), b[3].max(q[1])];
+            }
+            None => return [0.0, w as f64, 0.0, h as f64],
+        }
+    }
+    [b[0] - 1.0, b[1] + 1.0, b[2] - 1.0, b[3] + 1.0]
+}
+
 /// Render `scene` as seen by camera `pose` with intrinsics `k` into a `w × h` image. Pixel
 /// `(i, j)` shows the ray through the continuous image point `(i, j)` (pixel centres at integer
 /// coordinates, as OpenCV and the homographies assume).
@@ -61,15 +86,29 @@ pub fn render(scene: &FrameScene, pose: &CameraPose, k: &Intrinsics, w: u32, h: 
     let to_plane = linalg::inverse(&pose.plane_to_image(k));
     let det = to_plane.map(|m| linalg::det(&m).abs()).unwrap_or(0.0);
     let back_wall = [70.0f32, 66.0, 62.0];
+    let boxes: Vec<[f64; 4]> = scene
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            let shift = if i == scene.target { scene.target_motion.0 } else { [0.0, 0.0] };
+            let centre = [o.centre[0] + shift[0], o.centre[1] + shift[1]];
+            image_box(pose, k, centre, o.influence_radius(0.05), w, h)
+        })
+        .collect();
     for (y, row) in px.chunks_mut(w).enumerate() {
         let Some(m) = to_plane else {
             row.fill(back_wall);
             continue;
         };
         // q = M (x, y, 1)ᵀ, stepped along the row by M's first column.
+        let yf = y as f64;
+        let active: Vec<usize> =
+            (0..boxes.len()).filter(|&i| boxes[i][2] <= yf && yf <= boxes[i][3]).collect();
         let mut q = linalg::matvec(&m, [0.0, y as f64, 1.0]);
         let step = [m[0][0], m[1][0], m[2][0]];
-        for out in row.iter_mut() {
+        for (x, out) in row.iter_mut().enumerate() {
+            let xf = x as f64;
             let here = q;
             q = [q[0] + step[0], q[1] + step[1], q[2] + step[2]];
             let q = here;
@@ -82,12 +121,20 @@ pub fn render(scene: &FrameScene, pose: &CameraPose, k: &Intrinsics, w: u32, h: 
             // projective map, |det J| = |det M| / |w|³.
             let footprint = (det / (q[2] * q[2] * q[2]).abs()).sqrt();
             let mut c = scene.texture.sample(pxl, pyl, footprint);
-            for (i, o) in scene.objects.iter().enumerate() {
+            for &i in &active {
+                if xf < boxes[i][0] || xf > boxes[i][1] {
+                    continue;
+                }
+                let o = &scene.objects[i];
                 let (shift, turn) = if i == scene.target { scene.target_motion } else { ([0.0, 0.0], 0.0) };
                 c = o.shade([pxl, pyl], footprint, shift, turn, c);
             }
             let g = scene.light.gain(pxl, pyl);
-            *out = [c[0] * g * scene.light.tint[0], c[1] * g * scene.light.tint[1], c[2] * g * scene.light.tint[2]];
+            *out = [
+                c[0] * g * scene.light.tint[0],
+                c[1] * g * scene.light.tint[1],
+                c[2] * g * scene.light.tint[2],
+            ];
         }
     }
     let mut canvas = Canvas { w, h, px: &mut px };
@@ -99,7 +146,11 @@ pub fn render(scene: &FrameScene, pose: &CameraPose, k: &Intrinsics, w: u32, h: 
     let mut img = RgbImage::new(w as u32, h as u32);
     for (dst, src) in img.pixels_mut().zip(px.iter()) {
         // Round half up (values are non-negative after the clamp).
-        dst.0 = [(src[0].clamp(0.0, 255.0) + 0.5) as u8, (src[1].clamp(0.0, 255.0) + 0.5) as u8, (src[2].clamp(0.0, 255.0) + 0.5) as u8];
+        dst.0 = [
+            (src[0].clamp(0.0, 255.0) + 0.5) as u8,
+            (src[1].clamp(0.0, 255.0) + 0.5) as u8,
+            (src[2].clamp(0.0, 255.0) + 0.5) as u8,
+        ];
     }
     img
 }

@@ -120,7 +120,11 @@ impl PlaneTexture {
                     (TableKind::Marble, _) => marble(px, py, seed, &palette),
                     _ => cloth(px, py, seed, &palette),
                 };
-                *out = [c[0].clamp(0.0, 255.0) as u8, c[1].clamp(0.0, 255.0) as u8, c[2].clamp(0.0, 255.0) as u8];
+                *out = [
+                    c[0].clamp(0.0, 255.0) as u8,
+                    c[1].clamp(0.0, 255.0) as u8,
+                    c[2].clamp(0.0, 255.0) as u8,
+                ];
             }
         });
         let mut levels = vec![Level { w, h, data }];
@@ -189,7 +193,9 @@ fn hue(seed: u64, k: i64) -> f32 {
 impl Palette {
     fn draw(kind: TableKind, seed: u64) -> Self {
         let r = |k: i64| hue(seed, k);
-        let mix = |c: [f32; 3], d: [f32; 3], t: f32| [c[0] + (d[0] - c[0]) * t, c[1] + (d[1] - c[1]) * t, c[2] + (d[2] - c[2]) * t];
+        let mix = |c: [f32; 3], d: [f32; 3], t: f32| {
+            [c[0] + (d[0] - c[0]) * t, c[1] + (d[1] - c[1]) * t, c[2] + (d[2] - c[2]) * t]
+        };
         let (a, b) = match kind {
             TableKind::Wood => {
                 let light = mix([196.0, 150.0, 100.0], [222.0, 186.0, 140.0], r(1));
@@ -234,20 +240,32 @@ fn wood(x: f32, y: f32, seed: u64, p: &Palette) -> [f32; 3] {
     let fine = noise::fbm(u * 40.0, v * 400.0, 2, seed ^ 0xA5);
     let t = (ring.powf(2.5) * 0.75 + fine * 0.35).clamp(0.0, 1.0);
     let plank = noise::lattice((v * 5.0 * p.scale).floor() as i64, 3, seed);
+    // Dark knots and pores: blob-like detail across the grain.
+    let knots = smooth(0.78, 0.84, noise::value(u * 12.0, v * 30.0, seed ^ 0x4B));
+    let pores = smooth(0.72, 0.78, noise::value(u * 60.0, v * 160.0, seed ^ 0x90));
+    let t = (t + 0.7 * knots + 0.35 * pores).min(1.0);
     let c = lerp3(p.a, p.b, t);
     let seam = ((v * 5.0 * p.scale).fract() - 0.5).abs() > 0.49;
     let k = (0.88 + 0.22 * plank) * if seam { 0.55 } else { 1.0 };
     [c[0] * k, c[1] * k, c[2] * k]
 }
 
+fn smooth(e0: f32, e1: f32, x: f32) -> f32 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
 fn cloth(x: f32, y: f32, seed: u64, p: &Palette) -> [f32; 3] {
-    // Blotches, a woven thread pattern and specks: detail at every scale a camera sees.
-    let n = noise::fbm(x * 18.0 * p.scale, y * 18.0 * p.scale, 4, seed);
-    let grain = noise::fbm(x * 120.0, y * 120.0, 2, seed ^ 0x5C);
-    let weave = ((x * 700.0).sin() * (y * 700.0).sin()) * 0.5 + 0.5;
-    let speck = noise::value(x * 330.0, y * 330.0, seed ^ 0x33);
-    let t = n * 1.2 - 0.2 + 0.35 * (grain - 0.5) + 0.12 * weave + 0.3 * (speck - 0.5);
-    lerp3(p.a, p.b, t.clamp(0.0, 1.0))
+    // Speckled laminate: soft blotches, then sharp-edged dark spots and light flecks of
+    // 5–20 mm (the blob- and corner-like detail a feature matcher needs), and fine grain.
+    let n = noise::fbm(x * 18.0 * p.scale, y * 18.0 * p.scale, 3, seed);
+    let grain = noise::value(x * 160.0, y * 160.0, seed ^ 0x5C);
+    let spots = smooth(0.76, 0.81, noise::value(x * 55.0 * p.scale, y * 55.0 * p.scale, seed ^ 0x33));
+    let flecks = smooth(0.80, 0.84, noise::value(x * 95.0 + 3.1, y * 95.0 - 1.7, seed ^ 0x71));
+    let t = (n * 1.1 - 0.1 + 0.3 * (grain - 0.5)).clamp(0.0, 1.0);
+    let base = lerp3(p.a, p.b, t);
+    let dark = lerp3(base, [p.b[0] * 0.45, p.b[1] * 0.45, p.b[2] * 0.45], spots);
+    lerp3(dark, [235.0, 232.0, 225.0], flecks * 0.8)
 }
 
 fn tiles(x: f32, y: f32, seed: u64, p: &Palette) -> [f32; 3] {
@@ -322,7 +340,8 @@ mod tests {
             let a = PlaneTexture::build(kind, 5, 0.01, None);
             let b = PlaneTexture::build(kind, 5, 0.01, None);
             let pts: Vec<[f32; 3]> = (0..50).map(|i| a.sample(-0.5 + i as f64 * 0.02, 0.4, 0.002)).collect();
-            let again: Vec<[f32; 3]> = (0..50).map(|i| b.sample(-0.5 + i as f64 * 0.02, 0.4, 0.002)).collect();
+            let again: Vec<[f32; 3]> =
+                (0..50).map(|i| b.sample(-0.5 + i as f64 * 0.02, 0.4, 0.002)).collect();
             assert_eq!(pts, again);
             let mean = pts.iter().map(|c| c[0]).sum::<f32>() / 50.0;
             let var = pts.iter().map(|c| (c[0] - mean).powi(2)).sum::<f32>() / 50.0;
@@ -335,7 +354,9 @@ mod tests {
         let t = PlaneTexture::build(TableKind::Tiles, 1, 0.005, None);
         let fine: Vec<f32> = (0..200).map(|i| t.sample(i as f64 * 0.0031, 0.5, 0.005)[0]).collect();
         let coarse: Vec<f32> = (0..200).map(|i| t.sample(i as f64 * 0.0031, 0.5, 0.16)[0]).collect();
-        let spread = |v: &[f32]| v.iter().cloned().fold(f32::MIN, f32::max) - v.iter().cloned().fold(f32::MAX, f32::min);
+        let spread = |v: &[f32]| {
+            v.iter().cloned().fold(f32::MIN, f32::max) - v.iter().cloned().fold(f32::MAX, f32::min)
+        };
         assert!(spread(&coarse) < spread(&fine));
     }
 }

@@ -54,7 +54,9 @@ pub fn load_photos(dir: Option<&Path>) -> Vec<RgbImage> {
     let Ok(entries) = std::fs::read_dir(dir) else { return Vec::new() };
     let mut paths: Vec<_> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png") || x.eq_ignore_ascii_case("jpg")))
+        .filter(|p| {
+            p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png") || x.eq_ignore_ascii_case("jpg"))
+        })
         .collect();
     let rank = |p: &std::path::PathBuf| {
         let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -175,7 +177,14 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 /// Whether a plane point is seen in frame 0 inside the given fractions of the image.
-fn visible(pose: &CameraPose, k: &Intrinsics, p: [f64; 2], size: (u32, u32), fx: (f64, f64), fy: (f64, f64)) -> bool {
+fn visible(
+    pose: &CameraPose,
+    k: &Intrinsics,
+    p: [f64; 2],
+    size: (u32, u32),
+    fx: (f64, f64),
+    fy: (f64, f64),
+) -> bool {
     camera::project(pose, k, [p[0], p[1], 0.0]).is_some_and(|q| {
         let (u, v) = (q[0] / size.0 as f64, q[1] / size.1 as f64);
         u >= fx.0 && u <= fx.1 && v >= fy.0 && v <= fy.1
@@ -183,7 +192,14 @@ fn visible(pose: &CameraPose, k: &Intrinsics, p: [f64; 2], size: (u32, u32), fx:
 }
 
 /// Plane point under a random pixel of frame 0 within the given image fractions.
-fn plane_point_in_view(rng: &mut impl Rng, pose: &CameraPose, k: &Intrinsics, size: (u32, u32), fx: (f64, f64), fy: (f64, f64)) -> [f64; 2] {
+fn plane_point_in_view(
+    rng: &mut impl Rng,
+    pose: &CameraPose,
+    k: &Intrinsics,
+    size: (u32, u32),
+    fx: (f64, f64),
+    fy: (f64, f64),
+) -> [f64; 2] {
     loop {
         let u = rng.random_range(fx.0..fx.1) * size.0 as f64;
         let v = rng.random_range(fy.0..fy.1) * size.1 as f64;
@@ -195,14 +211,23 @@ fn plane_point_in_view(rng: &mut impl Rng, pose: &CameraPose, k: &Intrinsics, si
 
 /// Objects of a clip: the target (index 0, with the ring marker), one or two distractors in a
 /// direction from the hand start similar to the target's, and free distractors.
-fn place_objects(rng: &mut impl Rng, pose: &CameraPose, k: &Intrinsics, size: (u32, u32), start: [f64; 2], unseen: bool) -> (Vec<Object>, Vec<usize>) {
+fn place_objects(
+    rng: &mut impl Rng,
+    pose: &CameraPose,
+    k: &Intrinsics,
+    size: (u32, u32),
+    start: [f64; 2],
+    unseen: bool,
+) -> (Vec<Object>, Vec<usize>) {
     let mut colours = if unseen { UNSEEN_COLOURS } else { SEEN_COLOURS };
     colours.shuffle(rng);
     let n = rng.random_range(4..=6usize);
     let mut objects: Vec<Object> = Vec::with_capacity(n);
     let mut similar = Vec::new();
     let fits = |objects: &[Object], c: [f64; 2], shape: &Shape| {
-        objects.iter().all(|o| dist(o.centre, c) > o.shape.bounding_radius() + shape.bounding_radius() + 0.015)
+        objects
+            .iter()
+            .all(|o| dist(o.centre, c) > o.shape.bounding_radius() + shape.bounding_radius() + 0.015)
             && dist(start, c) > 0.12
     };
     let view_x = (0.08, 0.92);
@@ -212,7 +237,13 @@ fn place_objects(rng: &mut impl Rng, pose: &CameraPose, k: &Intrinsics, size: (u
         let shape = draw_shape(rng, unseen);
         let c = plane_point_in_view(rng, pose, k, size, (0.18, 0.82), (0.2, 0.62));
         if dist(c, start) > 0.18 || objects.is_empty() && rng.random_bool(0.05) {
-            objects.push(Object { shape, colour: colours[0], centre: c, angle: rng.random_range(0.0..std::f64::consts::PI), marker: Marker::TargetRing });
+            objects.push(Object {
+                shape,
+                colour: colours[0],
+                centre: c,
+                angle: rng.random_range(0.0..std::f64::consts::PI),
+                marker: Marker::TargetRing,
+            });
             break;
         }
     }
@@ -233,7 +264,13 @@ fn place_objects(rng: &mut impl Rng, pose: &CameraPose, k: &Intrinsics, size: (u
             };
             if fits(&objects, c, &shape) && visible(pose, k, c, size, view_x, (0.08, 0.8)) {
                 let marker = if rng.random_bool(0.4) { Marker::Stripe } else { Marker::None };
-                objects.push(Object { shape, colour: colours[i % colours.len()], centre: c, angle: rng.random_range(0.0..std::f64::consts::PI), marker });
+                objects.push(Object {
+                    shape,
+                    colour: colours[i % colours.len()],
+                    centre: c,
+                    angle: rng.random_range(0.0..std::f64::consts::PI),
+                    marker,
+                });
                 if i <= n_similar {
                     similar.push(objects.len() - 1);
                 }
@@ -252,10 +289,14 @@ fn decoy_aim(rng: &mut impl Rng, start: [f64; 2], target: [f64; 2], decoy: Optio
     let dir = match decoy {
         Some(d) => {
             let lambda = rng.random_range(0.5..1.0);
-            [(1.0 - lambda) * to_t[0] + lambda * (d[0] - start[0]), (1.0 - lambda) * to_t[1] + lambda * (d[1] - start[1])]
+            [
+                (1.0 - lambda) * to_t[0] + lambda * (d[0] - start[0]),
+                (1.0 - lambda) * to_t[1] + lambda * (d[1] - start[1]),
+            ]
         }
         None => {
-            let a = rng.random_range(15.0f64..30.0).to_radians() * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let a =
+                rng.random_range(15.0f64..30.0).to_radians() * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             let (s, c) = a.sin_cos();
             [c * to_t[0] - s * to_t[1], s * to_t[0] + c * to_t[1]]
         }
@@ -279,7 +320,8 @@ fn record_light(seed: u64, scene: u32, record: u32) -> TableLight {
     }
 }
 
-const IDENTITY4: [[f64; 4]; 4] = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+const IDENTITY4: [[f64; 4]; 4] =
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
 
 fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
     let cfg = &world.cfg;
@@ -323,7 +365,9 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
         None
     };
     let skin = lerp([241.0, 194.0, 160.0], [112.0, 72.0, 48.0], rng.random_range(0.0..1.0));
-    let sleeve = rng.random_bool(0.5).then(|| [rng.random_range(20.0..200.0), rng.random_range(20.0..200.0), rng.random_range(20.0..200.0)]);
+    let sleeve = rng.random_bool(0.5).then(|| {
+        [rng.random_range(20.0..200.0), rng.random_range(20.0..200.0), rng.random_range(20.0..200.0)]
+    });
     let look = HandLook { skin, sleeve };
     let light = record_light(cfg.seed, slot.scene, slot.record);
     let texture = &world.textures[&slot.scene];
@@ -360,7 +404,10 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
         let state = plan.state(t);
         let palm = [state.palm[0], state.palm[1], 0.0];
         let (head_c, yaw) = head.centre_and_yaw(t);
-        let mut hands = vec![(pose.to_camera(palm)[2], hand::skeleton(&state, hand::shoulder(head_c, yaw, side), side, &look))];
+        let mut hands = vec![(
+            pose.to_camera(palm)[2],
+            hand::skeleton(&state, hand::shoulder(head_c, yaw, side), side, &look),
+        )];
         if let Some(p) = &other {
             let s = p.state(t);
             let depth = pose.to_camera([s.palm[0], s.palm[1], 0.0])[2];
@@ -387,7 +434,8 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
             clip.homographies.push(crate::linalg::IDENTITY);
             clip.odometry.push(IDENTITY4);
         } else {
-            clip.homographies.push(camera::frame_to_canvas(&pose0, &pose, &k).unwrap_or(crate::linalg::IDENTITY));
+            clip.homographies
+                .push(camera::frame_to_canvas(&pose0, &pose, &k).unwrap_or(crate::linalg::IDENTITY));
             clip.odometry.push(pose.odometry_into(&prev_pose));
         }
         clip.poses.push(pose);

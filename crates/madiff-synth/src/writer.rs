@@ -4,7 +4,7 @@
 
 use crate::error::SynthError;
 use crate::layout::ClipPaths;
-use crate::manifest::{write_atomic, Manifest, ManifestClip};
+use crate::manifest::{write_via_rename, Manifest, ManifestClip};
 use crate::{SynthClip, SynthConfig, World};
 use madiff_data::{npy, pickle, ArrayData, NdArray, Value};
 use rayon::prelude::*;
@@ -22,7 +22,11 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<Manifest, SynthErr
 /// [`write_dataset`], calling `on_clip` after each clip is written (from worker threads).
 /// Clips are generated and written in parallel and dropped once on disk, so memory stays
 /// bounded by the number of threads.
-pub fn write_dataset_with_progress(dir: &Path, cfg: &SynthConfig, on_clip: &(dyn Fn() + Sync)) -> Result<Manifest, SynthError> {
+pub fn write_dataset_with_progress(
+    dir: &Path,
+    cfg: &SynthConfig,
+    on_clip: &(dyn Fn() + Sync),
+) -> Result<Manifest, SynthError> {
     let world = World::new(cfg)?;
     std::fs::create_dir_all(dir).map_err(|source| SynthError::Io { path: dir.to_path_buf(), source })?;
     let clips = world
@@ -88,12 +92,15 @@ pub fn write_clip(root: &Path, clip: &SynthClip) -> Result<(), SynthError> {
         let mut bytes = Vec::with_capacity(frame.len() / 4);
         let (w, h) = (u16::try_from(frame.width()), u16::try_from(frame.height()));
         let (Ok(w), Ok(h)) = (w, h) else {
-            return Err(SynthError::Clip { clip: clip.id.clone(), message: format!("frame {}x{} too large for JPEG", frame.width(), frame.height()) });
+            return Err(SynthError::Clip {
+                clip: clip.id.clone(),
+                message: format!("frame {}x{} too large for JPEG", frame.width(), frame.height()),
+            });
         };
         jpeg_encoder::Encoder::new(&mut bytes, JPEG_QUALITY)
             .encode(frame.as_raw(), w, h, jpeg_encoder::ColorType::Rgb)
             .map_err(|e| SynthError::Jpeg { path: path.clone(), message: e.to_string() })?;
-        write_atomic(&path, &bytes)?;
+        write_via_rename(&path, &bytes, false)?;
     }
     Ok(())
 }

@@ -15,7 +15,10 @@ fn all_files(root: &Path) -> BTreeMap<String, Vec<u8>> {
             if p.is_dir() {
                 stack.push(p);
             } else {
-                out.insert(p.strip_prefix(root).unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap());
+                out.insert(
+                    p.strip_prefix(root).unwrap().to_string_lossy().into_owned(),
+                    std::fs::read(&p).unwrap(),
+                );
             }
         }
     }
@@ -30,7 +33,8 @@ fn cfg(seed: u64) -> SynthConfig {
 fn layout_files_and_manifest_schema() {
     let dir = tempfile::tempdir().unwrap();
     let m = write_dataset(dir.path(), &cfg(3)).unwrap();
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("synth_manifest.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("synth_manifest.json")).unwrap()).unwrap();
     assert_eq!(json["frame_size"], serde_json::json!([96, 64]));
     assert_eq!(json["fps"], 30.0);
     assert_eq!(json["seed"], 3);
@@ -52,9 +56,19 @@ fn layout_files_and_manifest_schema() {
     let back = Manifest::read(&dir.path().join("synth_manifest.json")).unwrap();
     assert_eq!(back.clips.len(), m.clips.len());
     for (a, b) in back.clips.iter().zip(&m.clips) {
-        assert_eq!((&a.id, &a.split, &a.hand, &a.verb, a.n_frames), (&b.id, &b.split, &b.hand, &b.verb, b.n_frames));
-        let close = |x: &[[f64; 2]], y: &[[f64; 2]]| x.len() == y.len() && x.iter().flatten().zip(y.iter().flatten()).all(|(u, v)| (u - v).abs() < 1e-9);
-        assert!(close(&a.hands_local, &b.hands_local) && close(&a.hands_canvas, &b.hands_canvas) && close(&a.affordance, &b.affordance));
+        assert_eq!(
+            (&a.id, &a.split, &a.hand, &a.verb, a.n_frames),
+            (&b.id, &b.split, &b.hand, &b.verb, b.n_frames)
+        );
+        let close = |x: &[[f64; 2]], y: &[[f64; 2]]| {
+            x.len() == y.len()
+                && x.iter().flatten().zip(y.iter().flatten()).all(|(u, v)| (u - v).abs() < 1e-9)
+        };
+        assert!(
+            close(&a.hands_local, &b.hands_local)
+                && close(&a.hands_canvas, &b.hands_canvas)
+                && close(&a.affordance, &b.affordance)
+        );
     }
 
     for c in &m.clips {
@@ -76,7 +90,10 @@ fn layout_files_and_manifest_schema() {
         assert_eq!(e - s + 1, 12);
 
         let root = dir.path();
-        let pkl = pickle::read(&root.join("trajectory_repair").join(scene).join(record).join(format!("{name}.pkl"))).unwrap();
+        let pkl = pickle::read(
+            &root.join("trajectory_repair").join(scene).join(record).join(format!("{name}.pkl")),
+        )
+        .unwrap();
         let t2 = pkl.get("traj2d").and_then(|v| v.as_array()).unwrap();
         assert_eq!(t2.shape, vec![12, 2]);
         assert!(matches!(t2.data, madiff_data::ArrayData::F32(_)));
@@ -90,13 +107,17 @@ fn layout_files_and_manifest_schema() {
         assert!(t3.to_f64().chunks(3).all(|p| p[2] > 0.1), "palm in front of the camera");
         assert_eq!(pkl.get("num_preserve"), Some(&madiff_data::Value::Int(12)));
 
-        let odo = npy::read(&root.join("odometry").join(scene).join(record).join(format!("{name}.npy"))).unwrap();
+        let odo =
+            npy::read(&root.join("odometry").join(scene).join(record).join(format!("{name}.npy"))).unwrap();
         assert_eq!(odo.shape, vec![12, 4, 4]);
         let o = odo.to_f64();
         for (i, v) in o[..16].iter().enumerate() {
             assert_eq!(*v, if i % 5 == 0 { 1.0 } else { 0.0 }, "odometry[0] is the identity");
         }
-        let mot = npy::read(&root.join("motion_feats").join(format!("video_clips_hand__{scene}__{record}__{name}.npy"))).unwrap();
+        let mot = npy::read(
+            &root.join("motion_feats").join(format!("video_clips_hand__{scene}__{record}__{name}.npy")),
+        )
+        .unwrap();
         assert_eq!(mot.shape, vec![12, 3, 3]);
         let h = mot.to_f64();
         for (i, lp) in c.hands_local.iter().enumerate() {
@@ -107,11 +128,18 @@ fn layout_files_and_manifest_schema() {
             assert!((x - c.hands_canvas[i][0]).abs() < 1e-6 && (y - c.hands_canvas[i][1]).abs() < 1e-6);
         }
         for i in 0..12 {
-            let f = root.join("video_clips_hand").join(scene).join(record).join(name).join(format!("{i:05}.jpg"));
+            let f =
+                root.join("video_clips_hand").join(scene).join(record).join(name).join(format!("{i:05}.jpg"));
             let img = image::open(&f).unwrap();
             assert_eq!((img.width(), img.height()), (96, 64));
         }
-        assert!(!root.join("video_clips_hand").join(scene).join(record).join(name).join("00012.jpg").exists());
+        assert!(!root
+            .join("video_clips_hand")
+            .join(scene)
+            .join(record)
+            .join(name)
+            .join("00012.jpg")
+            .exists());
     }
     // No temporary files are left behind.
     assert!(all_files(dir.path()).keys().all(|k| !k.contains(".tmp")));
@@ -119,7 +147,8 @@ fn layout_files_and_manifest_schema() {
 
 #[test]
 fn same_seed_same_bytes() {
-    let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (a, b, c) =
+        (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     write_dataset(a.path(), &cfg(11)).unwrap();
     write_dataset(b.path(), &cfg(11)).unwrap();
     write_dataset(c.path(), &cfg(12)).unwrap();
@@ -144,15 +173,75 @@ fn bad_config_and_unwritable_output_are_errors() {
     assert!(e.contains("a_file"), "{e}");
 }
 
+/// CPU seconds (user + system) this process has used, from `/proc/self/stat` (Linux, clock
+/// ticks of 1/100 s); `None` elsewhere.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 /// Speed of the full write path at the default size; run with `--ignored --nocapture`.
+/// Other builds share the machine, so the bound is on CPU time: under 2 cores × 60 s.
 #[test]
 #[ignore]
 fn speed_300_clips_at_320x180() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = SynthConfig { clips: 300, seed: 1, ..Default::default() };
-    let t0 = std::time::Instant::now();
+    let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
     write_dataset(dir.path(), &cfg).unwrap();
     let secs = t0.elapsed().as_secs_f64();
-    println!("synth speed: 300 clips x 40 frames at 320x180 in {secs:.1} s = {:.1} clips/s ({} threads)", 300.0 / secs, rayon::current_num_threads());
-    assert!(secs < 60.0, "{secs} s for 300 clips");
+    let cpu = cpu_seconds().zip(c0).map(|(a, b)| a - b);
+    println!(
+        "synth speed: 300 clips x 40 frames at 320x180 in {secs:.1} s wall = {:.1} clips/s ({} threads); CPU {} s",
+        300.0 / secs,
+        rayon::current_num_threads(),
+        cpu.map_or("n/a".to_string(), |c| format!("{c:.1}"))
+    );
+    let budget = cpu.unwrap_or(secs * 2.0);
+    assert!(budget < 120.0, "{budget} CPU s for 300 clips");
+}
+
+#[test]
+fn the_data_crate_loads_what_is_written() {
+    use madiff_data::{load, Format, LoadOptions, Split};
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SynthConfig { clips: 10, seed: 4, width: 96, height: 64, frames: 40, ..Default::default() };
+    let m = write_dataset(dir.path(), &cfg).unwrap();
+    for format in [Format::Synth, Format::EgoPat3d] {
+        let mut total = 0;
+        for split in [Split::Train, Split::Val, Split::Test, Split::TestUnseen] {
+            let clips = load(format, dir.path(), split, &LoadOptions::default())
+                .unwrap_or_else(|e| panic!("{format:?} {split:?}: {e}"));
+            let expected: Vec<_> = m.clips.iter().filter(|c| c.split == split.name()).collect();
+            assert_eq!(clips.len(), expected.len(), "{format:?} {split:?}");
+            for clip in &clips {
+                let truth = m
+                    .clips
+                    .iter()
+                    .find(|c| c.id == clip.id)
+                    .unwrap_or_else(|| panic!("unknown id {}", clip.id));
+                assert_eq!(clip.frame_size, (96, 64));
+                assert_eq!(clip.n_valid(), 40);
+                assert_eq!(clip.n_obs, 24);
+                for (p, q) in clip.points.iter().zip(&truth.hands_local) {
+                    assert!(
+                        (p[0] as f64 - q[0] / 96.0).abs() < 1e-5 && (p[1] as f64 - q[1] / 64.0).abs() < 1e-5,
+                        "{}",
+                        clip.id
+                    );
+                }
+                let h = clip.homographies.as_ref().expect("motion features found");
+                assert_eq!(h.len(), 40);
+                if format == Format::Synth {
+                    assert_eq!(clip.verb.as_deref(), Some(truth.verb.as_str()));
+                    assert_eq!(clip.affordance.len(), truth.affordance.len());
+                }
+            }
+            total += clips.len();
+        }
+        assert_eq!(total, 10, "{format:?}");
+    }
 }

@@ -70,7 +70,15 @@ fn grey_at(img: &image::RgbImage, x: f64, y: f64) -> Option<f64> {
 fn frames_are_rendered_through_the_true_homographies() {
     // Warping a later frame's pixels into frame 0 with the true H matches frame 0's content far
     // better than assuming no head motion (pixels on the hands differ either way).
-    let set = generate(&SynthConfig { clips: 12, seed: 3, width: 160, height: 90, frames: 20, ..Default::default() }).unwrap();
+    let set = generate(&SynthConfig {
+        clips: 12,
+        seed: 3,
+        width: 160,
+        height: 90,
+        frames: 20,
+        ..Default::default()
+    })
+    .unwrap();
     let mut tested = 0;
     for clip in set.iter().filter(|c| c.head_speed != HeadSpeed::Still) {
         let last = clip.frames.len() - 1;
@@ -94,7 +102,10 @@ fn frames_are_rendered_through_the_true_homographies() {
         err_h.sort_by(f64::total_cmp);
         err_id.sort_by(f64::total_cmp);
         let (med_h, med_id) = (err_h[n / 2], err_id[n / 2]);
-        println!("{}: median |frame_k(H x) - frame_0| {med_h:.2} grey levels vs {med_id:.2} with no motion", clip.id);
+        println!(
+            "{}: median |frame_k(H x) - frame_0| {med_h:.2} grey levels vs {med_id:.2} with no motion",
+            clip.id
+        );
         assert!(med_h < 4.0, "{}: median error {med_h} through the true H", clip.id);
         if med_id > 6.0 {
             assert!(med_h < 0.5 * med_id, "{}: {med_h} vs identity {med_id}", clip.id);
@@ -162,7 +173,10 @@ fn the_past_track_points_at_a_distractor_often() {
             ambiguous += 1;
         }
     }
-    println!("past direction at least as aligned with a distractor as with the target: {ambiguous}/{}", set.len());
+    println!(
+        "past direction at least as aligned with a distractor as with the target: {ambiguous}/{}",
+        set.len()
+    );
     assert!(ambiguous * 4 >= set.len(), "only {ambiguous}/{} clips ambiguous", set.len());
     assert!(ambiguous < set.len(), "the target is never the best aligned: the hand never turns to it");
 }
@@ -180,7 +194,10 @@ fn egomotion_moves_the_local_track() {
         .collect();
     assert!(!moving.is_empty());
     let mean = moving.iter().sum::<f64>() / moving.len() as f64;
-    println!("fast-turning heads: mean |local - canvas| at the last frame {mean:.2} px over {} clips", moving.len());
+    println!(
+        "fast-turning heads: mean |local - canvas| at the last frame {mean:.2} px over {} clips",
+        moving.len()
+    );
     assert!(mean > 5.0, "fast-turning heads shift the last local point by only {mean} px");
 }
 
@@ -188,14 +205,19 @@ fn egomotion_moves_the_local_track() {
 fn target_and_start_are_visible_and_affordance_is_normalised() {
     for c in clips(20, 6) {
         let k = c.intrinsics;
-        let t = madiff_synth::camera::project(&c.poses[0], &k, [c.target_plane[0], c.target_plane[1], 0.0]).unwrap();
+        let t = madiff_synth::camera::project(&c.poses[0], &k, [c.target_plane[0], c.target_plane[1], 0.0])
+            .unwrap();
         assert!(t[0] > 0.0 && t[1] > 0.0 && t[0] < 160.0 && t[1] < 90.0, "{}: target at {t:?}", c.id);
         let s = c.hands_local[0];
         assert!(s[1] > 0.8 * 90.0 && s[1] < 90.0, "{}: hand starts at {s:?}", c.id);
         assert!(c.affordance.len() >= 3);
         assert!(c.affordance.iter().all(|a| (0.0..=1.0).contains(&a[0]) && (0.0..=1.0).contains(&a[1])));
         let a = c.affordance[0];
-        assert!((a[0] * 160.0 - t[0]).hypot(a[1] * 90.0 - t[1]) < 15.0, "{}: contact far from the target", c.id);
+        assert!(
+            (a[0] * 160.0 - t[0]).hypot(a[1] * 90.0 - t[1]) < 15.0,
+            "{}: contact far from the target",
+            c.id
+        );
     }
 }
 
@@ -208,9 +230,35 @@ fn verbs_splits_and_hands_all_occur() {
     for split in madiff_synth::Split::ALL {
         assert!(set.iter().any(|c| c.split == split), "{split:?} missing");
     }
-    assert!(set.iter().any(|c| c.hand == madiff_data::Hand::Left) && set.iter().any(|c| c.hand == madiff_data::Hand::Right));
+    assert!(
+        set.iter().any(|c| c.hand == madiff_data::Hand::Left)
+            && set.iter().any(|c| c.hand == madiff_data::Hand::Right)
+    );
     for c in &set {
-        assert_eq!(madiff_synth::layout::split_of(c.scene, c.record.rsplit('_').next().unwrap().parse().unwrap()), Some(c.split));
+        assert_eq!(
+            madiff_synth::layout::split_of(c.scene, c.record.rsplit('_').next().unwrap().parse().unwrap()),
+            Some(c.split)
+        );
         assert_eq!(c.split == madiff_synth::Split::TestUnseen, c.scene >= 13);
     }
+}
+
+#[test]
+fn rendered_palm_sits_close_to_the_tracked_point() {
+    // The palm is drawn PALM_HEIGHT above its plane point; in the image that is a small offset.
+    let mut offsets = Vec::new();
+    for c in clips(10, 12) {
+        for (i, p) in c.palm_plane.iter().enumerate() {
+            let k = c.intrinsics;
+            let up =
+                madiff_synth::camera::project(&c.poses[i], &k, [p[0], p[1], madiff_synth::hand::PALM_HEIGHT])
+                    .unwrap();
+            let l = c.hands_local[i];
+            offsets.push((up[0] - l[0]).hypot(up[1] - l[1]));
+        }
+    }
+    offsets.sort_by(f64::total_cmp);
+    let median = offsets[offsets.len() / 2];
+    println!("rendered palm centre vs tracked point: median {median:.2} px at 160x90");
+    assert!(median < 2.0, "{median}");
 }

@@ -438,3 +438,25 @@ mod tests {
         assert_eq!(p.cdc.unwrap().width, 320.0);
     }
 }
+
+#[cfg(test)]
+mod repo_configs {
+    use super::*;
+
+    /// Every experiment definition shipped in `configs/` parses and validates.
+    #[test]
+    fn shipped_configs_are_valid() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut n = 0;
+        for dir in ["ablations", "demo"] {
+            for e in std::fs::read_dir(root.join(dir)).unwrap() {
+                let p = e.unwrap().path();
+                if p.extension().is_some_and(|x| x == "toml") {
+                    TrainConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
+                    n += 1;
+                }
+            }
+        }
+        assert!(n >= 16, "{n} configs");
+    }
+}

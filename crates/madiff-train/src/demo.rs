@@ -65,10 +65,10 @@ impl Default for DemoOptions {
         Self {
             out: PathBuf::from("madiff-demo"),
             seed: 1,
-            train_clips: 600,
+            train_clips: 500,
             test_clips: 320,
             size: (320, 180),
-            frames: 40,
+            frames: 24,
             epochs: None,
             methods: Vec::new(),
             samples: 10,
@@ -259,11 +259,20 @@ fn score_or_default(clips: &[Clip], preds: &[Prediction], opts: &EvalOptions) ->
     Ok(score(clips, preds, opts)?.overall)
 }
 
+/// Writes the synthetic world `cfg` to `root`, unless `root` already holds exactly that world
+/// (its `.complete` marker records the same configuration: the generator is deterministic,
+/// so the files would be the same) — a rerun of the demo then skips this stage.
 fn synthesise(root: &Path, cfg: &madiff_synth::SynthConfig, progress: bool, what: &str) -> Result<()> {
+    let marker = root.join(".complete");
+    if std::fs::read_to_string(&marker).ok().as_deref() == Some(format!("{cfg:?}").as_str()) {
+        tracing::info!("{what}: reusing {}", root.display());
+        return Ok(());
+    }
     let bar = if progress { indicatif::ProgressBar::new(cfg.clips as u64) } else { indicatif::ProgressBar::hidden() };
     bar.set_message(what.to_string());
     madiff_synth::write_dataset_with_progress(root, cfg, &|| bar.inc(1))
         .map_err(|e| TrainError::input(root, "synth", e.to_string()))?;
+    crate::atomic::write(&marker, format!("{cfg:?}").as_bytes())?;
     bar.finish_and_clear();
     Ok(())
 }

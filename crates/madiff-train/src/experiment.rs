@@ -90,9 +90,15 @@ impl Experiment {
         let motion: Vec<f32> = items.iter().flat_map(|p| p.motion.iter().copied()).collect();
         let n_valid: Vec<usize> = items.iter().map(|p| p.n_valid).collect();
         let n_obs: Vec<usize> = items.iter().map(|p| p.n_obs).collect();
+        let mut glip = self.features.batch_features(items, l)?;
+        if matches!(self.net, Net::Seq2seq(_)) && glip.dim(1)? == 1 {
+            // Seq2Seq pools one map per frame: give every slot the shared map.
+            let d = glip.dims().to_vec();
+            glip = glip.broadcast_as((b, l, d[2], d[3], d[4]))?.contiguous()?;
+        }
         let batch = Batch {
             traj: Tensor::from_vec(traj, (b, l, 2), &self.device)?,
-            glip: self.features.batch_features(items, l)?,
+            glip,
             motion: Tensor::from_vec(motion, (b, l, 3, 3), &self.device)?,
             n_valid: n_valid.clone(),
         };

@@ -10,7 +10,8 @@ use madiff_model::params::Scope;
 pub trait FeatureSource {
     /// A short name for logs and reports.
     fn name(&self) -> &'static str;
-    /// The maps for `items`, padded length `len`. Trainable sources keep the autograd graph.
+    /// The maps for `items`, padded length `len`: (B, len, C, 7, 12), or (B, 1, C, 7, 12) when
+    /// one map serves every slot of a clip. Trainable sources keep the autograd graph.
     fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor>;
 }
 
@@ -93,15 +94,11 @@ impl Backbone {
         Ok(Self { stem, blocks, input, channels, device: scope.store().device().clone() })
     }
 
-    /// (B, 3, h, w) images → (B, 7, 12, C) maps (channels last).
-    pub fn forward(&self, images: &Tensor) -> candle_core::Result<Tensor> {
-        let (b, _, h, w) = images.dims4()?;
-        let (pw, ph) = (w / 12, h / 7);
-        // Patchify: (B, 3, 7, ph, 12, pw) → (B, 7, 12, 3·ph·pw).
-        let patches =
-            images.reshape((b, 3, 7, ph, 12, pw))?.permute((0, 2, 4, 1, 3, 5))?.reshape((b, 7, 12, 3 * ph * pw))?;
+    /// (B, 7, 12, 3·p_h·p_w) patches (see [`patchify`]) → (B, 7, 12, C) maps (channels last).
+    pub fn forward(&self, patches: &Tensor) -> candle_core::Result<Tensor> {
+        let b = patches.dim(0)?;
         let coords = coord_channels(b, &self.device)?;
-        let mut x = self.stem.forward(&Tensor::cat(&[patches, coords], 3)?)?.relu()?;
+        let mut x = self.stem.forward(&Tensor::cat(&[patches, &coords], 3)?)?.relu()?;
         for (c1, c2) in &self.blocks {
             let y = c1.forward(&im2col3(&x)?)?.relu()?;
             x = (c2.forward(&im2col3(&y)?)? + x)?.relu()?;
@@ -122,16 +119,33 @@ impl FeatureSource for Backbone {
 
     fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
         let [w, h] = self.input;
-        let mut v = Vec::with_capacity(items.len() * 3 * h * w);
+        let per = 3 * h * w;
+        let mut v = Vec::with_capacity(items.len() * per);
         for p in items {
             match &p.image {
-                Some(img) if img.len() == 3 * h * w => v.extend_from_slice(img),
+                Some(img) if img.len() == per => patchify(img, self.input, &mut v),
                 _ => candle_core::bail!("clip {} has no {w}×{h} frame for the backbone", p.index),
             }
         }
-        let images = Tensor::from_vec(v, (items.len(), 3, h, w), &self.device)?;
-        let maps = self.forward(&images)?.permute((0, 3, 1, 2))?; // (B, C, 7, 12)
-        maps.unsqueeze(1)?.broadcast_as((items.len(), len, self.channels, 7, 12))?.contiguous()
+        let patches = Tensor::from_vec(v, (items.len(), 7, 12, per / 84), &self.device)?;
+        let _ = len; // one map per clip: the network shares it across slots (L = 1)
+        self.forward(&patches)?.permute((0, 3, 1, 2))?.unsqueeze(1)?.contiguous() // (B, 1, C, 7, 12)
+    }
+}
+
+/// Appends the 7×12 patches of a (3, h, w) image, each flattened as (3, p_h, p_w): the exact
+/// im2col of a stride-p, kernel-p convolution.
+pub fn patchify(img: &[f32], [w, h]: [usize; 2], out: &mut Vec<f32>) {
+    let (pw, ph) = (w / 12, h / 7);
+    for i in 0..7 {
+        for j in 0..12 {
+            for c in 0..3 {
+                for y in 0..ph {
+                    let row = (c * h + i * ph + y) * w + j * pw;
+                    out.extend_from_slice(&img[row..row + pw]);
+                }
+            }
+        }
     }
 }
 
@@ -185,11 +199,23 @@ mod tests {
     }
 
     #[test]
+    fn patchify_is_the_strided_convolution_im2col() {
+        let (w, h) = (24, 14);
+        let img: Vec<f32> = (0..3 * h * w).map(|i| i as f32).collect();
+        let mut out = Vec::new();
+        patchify(&img, [w, h], &mut out);
+        assert_eq!(out.len(), img.len());
+        // Patch (i = 1, j = 2), channel 1, row 1, col 0 is pixel (x = 4, y = 3) of channel 1.
+        let patch = &out[(12 + 2) * 12..(12 + 3) * 12];
+        assert_eq!(patch[4 + 2], img[(h + 3) * w + 4]);
+    }
+
+    #[test]
     fn backbone_gives_every_parameter_a_gradient() {
         let dev = Device::Cpu;
         let store = ParamStore::new(&dev, 3, true);
         let bb = Backbone::new(&store.root().pp("backbone"), [24, 14], 8, 2).unwrap();
-        let img = Tensor::randn(0f32, 0.3, (2, 3, 14, 24), &dev).unwrap();
+        let img = Tensor::randn(0f32, 0.3, (2, 7, 12, 12), &dev).unwrap();
         let out = bb.forward(&img).unwrap();
         assert_eq!(out.dims(), &[2, 7, 12, 8]);
         let g = out.sqr().unwrap().sum_all().unwrap().backward().unwrap();

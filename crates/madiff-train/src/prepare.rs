@@ -224,4 +224,24 @@ mod tests {
         let e = prepare_one(0, &c, &opts).unwrap_err().to_string();
         assert!(e.contains("points[1]"), "{e}");
     }
+
+    #[test]
+    fn npy_features_are_sliced_by_the_clip_rows_and_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("video_clips_hand__1__r_1__c.npy");
+        // (F = 7, C = 2, 7, 12): value = row·1000 + flat index within the row.
+        let data: Vec<f32> = (0..7).flat_map(|r| (0..168).map(move |i| (r * 1000 + i) as f32)).collect();
+        let arr = madiff_data::NdArray { shape: vec![7, 2, 7, 12], data: madiff_data::ArrayData::F32(data) };
+        madiff_data::npy::write(&path, &arr).unwrap();
+        let mut c = clip(5, 3);
+        c.features = Some(madiff_data::FeatureRef { path: path.clone(), frames: 2..7 });
+        let opts = PrepareOptions { max_len: 6, motion_units: MotionUnits::Pixels, image_size: None, npy_channels: Some(2) };
+        let g = prepare_one(0, &c, &opts).unwrap().glip.unwrap();
+        assert_eq!(g.len(), 6 * 168);
+        assert_eq!((g[0], g[167], g[168], g[4 * 168 + 5]), (2000.0, 2167.0, 3000.0, 6005.0));
+        assert!(g[5 * 168..].iter().all(|&v| v == 0.0));
+        let opts3 = PrepareOptions { npy_channels: Some(3), ..opts };
+        let e = prepare_one(0, &c, &opts3).unwrap_err().to_string();
+        assert!(e.contains("video_clips_hand__1__r_1__c.npy") && e.contains("shape"), "{e}");
+    }
 }

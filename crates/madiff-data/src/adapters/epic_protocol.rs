@@ -398,8 +398,9 @@ impl SampleCtx<'_> {
                 let step = self.label_step(l.frame_indices.len(), "frame_indices")?;
                 let frames = (1..=EK_FUTURE)
                     .map(|j| {
-                        u32::try_from(l.frame_indices[j * step])
-                            .map_err(|_| DataError::field(self.label_path, "frame_indices", "frame number out of range"))
+                        u32::try_from(l.frame_indices[j * step]).map_err(|_| {
+                            DataError::field(self.label_path, "frame_indices", "frame number out of range")
+                        })
                     })
                     .collect::<Result<_, _>>()?;
                 let hs = (l.homography.len() == l.frame_indices.len())

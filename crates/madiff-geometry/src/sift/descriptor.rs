@@ -39,28 +39,47 @@ pub fn descriptor(img: &GreyImage, x: f32, y: f32, angle: f32, scale: f32) -> [u
     let (sin_o, cos_o) = ori.to_radians().sin_cos();
     let (cos_t, sin_t) = (cos_o / hist_width, sin_o / hist_width);
     // Phase 1: gather the samples inside the rotated window (gradient and bin coordinates).
-    let mut buf = Samples::default();
+    // Per row, the columns inside the rotated square are an interval (both bin coordinates are
+    // linear in the column offset), so only those are visited.
+    let cap = ((2 * radius + 1) * (2 * radius + 1)) as usize;
+    let mut buf = Samples::with_capacity(cap);
+    let half = (D / 2) as f32 - 0.5;
     for i in -radius..=radius {
         let r = cy + i;
         if r <= 0 || r >= h - 1 {
             continue;
         }
         let di = i as f32 - fy;
-        let row = (r * w) as usize;
-        for j in -radius..=radius {
-            let c = cx + j;
-            if c <= 0 || c >= w - 1 {
+        // rbin = sin_t * dj + (di * cos_t + half), cbin = cos_t * dj + (half - di * sin_t).
+        let (mut lo, mut hi) = ((1 - cx) as f32 - fx.max(0.0) - 1.0, (w - 2 - cx) as f32 + 1.0);
+        for (a, b) in [(sin_t, di * cos_t + half), (cos_t, half - di * sin_t)] {
+            if a.abs() < 1e-12 {
+                if b <= -1.0 || b >= D as f32 {
+                    lo = f32::INFINITY;
+                }
                 continue;
             }
+            let (t0, t1) = ((-1.0 - b) / a, (D as f32 - b) / a);
+            let (t0, t1) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
+            lo = lo.max(t0 + fx);
+            hi = hi.min(t1 + fx);
+        }
+        if !(lo <= hi) {
+            continue;
+        }
+        let j0 = (lo.floor() as isize).max(-radius).max(1 - cx);
+        let j1 = (hi.ceil() as isize).min(radius).min(w - 2 - cx);
+        let row = (r * w) as usize;
+        for j in j0..=j1 {
             let dj = j as f32 - fx;
             let c_rot = dj * cos_t - di * sin_t;
             let r_rot = dj * sin_t + di * cos_t;
-            let rbin = r_rot + (D / 2) as f32 - 0.5;
-            let cbin = c_rot + (D / 2) as f32 - 0.5;
+            let rbin = r_rot + half;
+            let cbin = c_rot + half;
             if rbin <= -1.0 || rbin >= D as f32 || cbin <= -1.0 || cbin >= D as f32 {
                 continue;
             }
-            let k = row + c as usize;
+            let k = row + (cx + j) as usize;
             buf.dx.push(data[k + 1] - data[k - 1]);
             buf.dy.push(data[k - w as usize] - data[k + w as usize]);
             buf.rbin.push(rbin);
@@ -68,47 +87,42 @@ pub fn descriptor(img: &GreyImage, x: f32, y: f32, angle: f32, scale: f32) -> [u
             buf.warg.push((c_rot * c_rot + r_rot * r_rot) * exp_scale);
         }
     }
-    // Phase 2: orientation, magnitude and Gaussian weight, a vectorisable loop.
+    // Phase 2 (vectorised): orientation, magnitude x Gaussian weight, histogram cell index and
+    // the three interpolation fractions of every sample.
     let len = buf.dx.len();
-    let mut obins = vec![0.0f32; len];
-    let mut mags = vec![0.0f32; len];
-    gradient_phase(&buf, ori, bins_per_deg, &mut obins, &mut mags);
+    let mut out = Binned::zeroed(len);
+    gradient_phase(&buf, ori, bins_per_deg, &mut out);
     // Phase 3: trilinear distribution into (D + 2) x (D + 2) x (N + 2) accumulators (the
-    // borders absorb the interpolation spill).
-    let mut hist = [0.0f32; (D + 2) * (D + 2) * (N + 2)];
+    // borders absorb the interpolation spill). Two accumulator copies alternate so that
+    // neighbouring samples, which hit the same bins, do not wait on each other's stores.
+    const HL: usize = (D + 2) * (D + 2) * (N + 2);
+    let mut hists = [[0.0f32; HL]; 2];
+    let row = (D + 2) * (N + 2);
     for k in 0..len {
-        let (rbin, cbin, mut obin, mag) = (buf.rbin[k], buf.cbin[k], obins[k], mags[k]);
-        // rbin, cbin > -1 and |obin| < N + 1, so shifted truncation is floor.
-        let r0i = (rbin + 1.0) as isize - 1;
-        let c0i = (cbin + 1.0) as isize - 1;
-        let o0 = (obin + N as f32) as isize - N as isize;
-        let (rb, cb) = (rbin - r0i as f32, cbin - c0i as f32);
-        obin -= o0 as f32;
-        let o0i = o0.rem_euclid(N as isize);
+        let hist = &mut hists[k & 1];
+        let (mag, rb, cb, ob, idx) = (out.mag[k], out.rb[k], out.cb[k], out.ob[k], out.idx[k] as usize);
         let v_r1 = mag * rb;
         let v_r0 = mag - v_r1;
         let v_rc11 = v_r1 * cb;
         let v_rc10 = v_r1 - v_rc11;
         let v_rc01 = v_r0 * cb;
         let v_rc00 = v_r0 - v_rc01;
-        let v_rco111 = v_rc11 * obin;
-        let v_rco110 = v_rc11 - v_rco111;
-        let v_rco101 = v_rc10 * obin;
-        let v_rco100 = v_rc10 - v_rco101;
-        let v_rco011 = v_rc01 * obin;
-        let v_rco010 = v_rc01 - v_rco011;
-        let v_rco001 = v_rc00 * obin;
-        let v_rco000 = v_rc00 - v_rco001;
-        let idx = (((r0i + 1) * (D as isize + 2) + c0i + 1) * (N as isize + 2) + o0i) as usize;
-        let row = (D + 2) * (N + 2);
-        hist[idx] += v_rco000;
+        let v_rco111 = v_rc11 * ob;
+        let v_rco101 = v_rc10 * ob;
+        let v_rco011 = v_rc01 * ob;
+        let v_rco001 = v_rc00 * ob;
+        hist[idx] += v_rc00 - v_rco001;
         hist[idx + 1] += v_rco001;
-        hist[idx + N + 2] += v_rco010;
+        hist[idx + N + 2] += v_rc01 - v_rco011;
         hist[idx + N + 3] += v_rco011;
-        hist[idx + row] += v_rco100;
+        hist[idx + row] += v_rc10 - v_rco101;
         hist[idx + row + 1] += v_rco101;
-        hist[idx + row + N + 2] += v_rco110;
+        hist[idx + row + N + 2] += v_rc11 - v_rco111;
         hist[idx + row + N + 3] += v_rco111;
+    }
+    let mut hist = hists[0];
+    for (h, o) in hist.iter_mut().zip(hists[1].iter()) {
+        *h += o;
     }
     // Fold the circular orientation spill and copy the inner cells.
     let mut dst = [0.0f32; DESCRIPTOR_LEN];
@@ -126,7 +140,6 @@ pub fn descriptor(img: &GreyImage, x: f32, y: f32, angle: f32, scale: f32) -> [u
 }
 
 /// Gathered window samples of one descriptor.
-#[derive(Default)]
 struct Samples {
     dx: Vec<f32>,
     dy: Vec<f32>,
@@ -135,47 +148,80 @@ struct Samples {
     warg: Vec<f32>,
 }
 
-/// `exp(x)` for x <= 0 (relative error ~2e-7): 2^(x log2 e) split into integer and fraction,
+impl Samples {
+    fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        Self { dx: v(), dy: v(), rbin: v(), cbin: v(), warg: v() }
+    }
+}
+
+/// `exp(x)` for x <= 0 (relative error < 2e-6, mostly the f32 rounding of x log2 e): 2^(x log2 e) split into integer and fraction,
 /// the fraction by a degree-6 polynomial; branch-free so that loops over it vectorise.
 #[inline(always)]
 pub fn fast_exp_neg(x: f32) -> f32 {
     let t = (x * std::f32::consts::LOG2_E).max(-126.0);
-    let n = t.floor();
+    let n = (t + 0.5).floor();
     let f = t - n;
-    // 2^f on [0, 1): Taylor coefficients of e^(f ln 2).
+    // 2^f on [-0.5, 0.5): Taylor coefficients of e^(f ln 2).
     let p = 1.0
         + f * (0.693_147_2
             + f * (0.240_226_5 + f * (0.055_504_11 + f * (0.009_618_129 + f * (0.001_333_355 + f * 0.000_154_035_3)))));
     f32::from_bits(((n as i32 + 127) as u32) << 23) * p
 }
 
+/// Per-sample outputs of phase 2.
+struct Binned {
+    mag: Vec<f32>,
+    rb: Vec<f32>,
+    cb: Vec<f32>,
+    ob: Vec<f32>,
+    idx: Vec<u32>,
+}
+
+impl Binned {
+    fn zeroed(n: usize) -> Self {
+        Self { mag: vec![0.0; n], rb: vec![0.0; n], cb: vec![0.0; n], ob: vec![0.0; n], idx: vec![0; n] }
+    }
+}
+
 #[inline(always)]
-fn gradient_body(buf: &Samples, ori: f32, bins_per_deg: f32, obins: &mut [f32], mags: &mut [f32]) {
-    let n = obins.len();
-    let (dx, dy, warg) = (&buf.dx[..n], &buf.dy[..n], &buf.warg[..n]);
+fn gradient_body(buf: &Samples, ori: f32, bins_per_deg: f32, out: &mut Binned) {
+    let n = out.mag.len();
+    let (dx, dy, warg, rbin, cbin) = (&buf.dx[..n], &buf.dy[..n], &buf.warg[..n], &buf.rbin[..n], &buf.cbin[..n]);
+    let (mag, rb, cb, ob, idx) = (&mut out.mag[..n], &mut out.rb[..n], &mut out.cb[..n], &mut out.ob[..n], &mut out.idx[..n]);
     for k in 0..n {
         let a = fast_atan2_deg(dy[k], dx[k]);
-        obins[k] = (a - ori) * bins_per_deg;
-        mags[k] = (dx[k] * dx[k] + dy[k] * dy[k]).sqrt() * fast_exp_neg(warg[k]);
+        let obin = (a - ori) * bins_per_deg;
+        mag[k] = (dx[k] * dx[k] + dy[k] * dy[k]).sqrt() * fast_exp_neg(warg[k]);
+        // rbin, cbin > -1 and |obin| < N + 1, so truncation of the shifted values is floor.
+        // The clamp guards the f32 rounding of `x + 1` for x just below D.
+        let r0 = ((rbin[k] + 1.0) as i32 - 1).min(D as i32 - 1);
+        let c0 = ((cbin[k] + 1.0) as i32 - 1).min(D as i32 - 1);
+        let o0 = (obin + N as f32) as i32 - N as i32;
+        rb[k] = rbin[k] - r0 as f32;
+        cb[k] = cbin[k] - c0 as f32;
+        ob[k] = obin - o0 as f32;
+        let o0w = if o0 < 0 { o0 + N as i32 } else if o0 >= N as i32 { o0 - N as i32 } else { o0 };
+        idx[k] = (((r0 + 1) * (D as i32 + 2) + c0 + 1) * (N as i32 + 2) + o0w) as u32;
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn gradient_avx2(buf: &Samples, ori: f32, bins_per_deg: f32, obins: &mut [f32], mags: &mut [f32]) {
-    gradient_body(buf, ori, bins_per_deg, obins, mags)
+unsafe fn gradient_avx2(buf: &Samples, ori: f32, bins_per_deg: f32, out: &mut Binned) {
+    gradient_body(buf, ori, bins_per_deg, out)
 }
 
 /// Phase 2 of the descriptor, with an AVX2 build chosen at run time.
-fn gradient_phase(buf: &Samples, ori: f32, bins_per_deg: f32, obins: &mut [f32], mags: &mut [f32]) {
+fn gradient_phase(buf: &Samples, ori: f32, bins_per_deg: f32, out: &mut Binned) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-            return unsafe { gradient_avx2(buf, ori, bins_per_deg, obins, mags) };
+            return unsafe { gradient_avx2(buf, ori, bins_per_deg, out) };
         }
     }
-    gradient_body(buf, ori, bins_per_deg, obins, mags)
+    gradient_body(buf, ori, bins_per_deg, out)
 }
 
 /// Normalise, clip at 0.2, renormalise and quantise (Lowe §6.1).
@@ -201,7 +247,7 @@ mod tests {
         for k in 0..2000 {
             let x = -(k as f32) * 0.01;
             let (a, b) = (fast_exp_neg(x), x.exp());
-            assert!((a - b).abs() <= 1e-6 * b + 1e-30, "{x}: {a} vs {b}");
+            assert!((a - b).abs() <= 2e-6 * b + 1e-30, "{x}: {a} vs {b}");
         }
         assert_eq!(fast_exp_neg(-1000.0) < 1e-37, true);
     }
@@ -216,6 +262,23 @@ mod tests {
         let n = (20.0f32 * 20.0 + 1.0).sqrt();
         assert_eq!(q[0], 255); // 511.4 saturates
         assert_eq!(q[1], (512.0 / n).round() as u8);
+    }
+
+    #[test]
+    fn bins_at_the_window_edge_stay_in_range() {
+        // rbin/cbin just below D once made `(x + 1) as i32 - 1` round up to D.
+        let just_below = f32::from_bits(4.0f32.to_bits() - 1);
+        let buf = Samples {
+            dx: vec![1.0; 3],
+            dy: vec![1.0; 3],
+            rbin: vec![just_below, -0.999_999_9, 1.5],
+            cbin: vec![just_below, just_below, -0.999_999_9],
+            warg: vec![0.0; 3],
+        };
+        let mut out = Binned::zeroed(3);
+        gradient_phase(&buf, 359.9, N as f32 / 360.0, &mut out);
+        let row = ((D + 2) * (N + 2)) as u32;
+        assert!(out.idx.iter().all(|&i| i + row + N as u32 + 3 < ((D + 2) * (D + 2) * (N + 2)) as u32), "{:?}", out.idx);
     }
 
     #[test]

@@ -58,10 +58,10 @@ pub fn orientations(img: &GreyImage, c: usize, r: usize, scale: f32) -> Vec<f32>
             let k = (y * w + x) as usize;
             let dx = data[k + 1] - data[k - 1];
             let dy = data[k - w as usize] - data[k + w as usize];
-            let weight = (((i * i + j * j) as f32) * expf).exp();
+            let weight = super::descriptor::fast_exp_neg(((i * i + j * j) as f32) * expf);
             let mag = (dx * dx + dy * dy).sqrt();
             let ori = fast_atan2_deg(dy, dx);
-            let mut bin = (ori * (BINS as f32 / 360.0)).round() as isize;
+            let mut bin = (ori * (BINS as f32 / 360.0) + 0.5) as isize; // ori >= 0: round
             if bin >= BINS as isize {
                 bin -= BINS as isize;
             }

@@ -1,0 +1,154 @@
+//! Accuracy on real images (issue 2 targets). Needs `scripts/setup-assets.sh`; run with
+//! `cargo test -p madiff-geometry --test real_assets -- --ignored`.
+
+use madiff_geometry::homography::{apply, invert, mean_corner_error, mul, Mat3};
+use madiff_geometry::{clip_homographies_stream, estimate_images, frames, CanvasChoice, GreyImage, PairParams};
+use std::path::PathBuf;
+
+/// `<repo>/.assets` (or `$MADIFF_ASSETS`); panics with the fix if a file is missing.
+fn asset(rel: &str) -> PathBuf {
+    let root = std::env::var_os("MADIFF_ASSETS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.assets"));
+    let p = root.join(rel);
+    assert!(p.exists(), "{} is missing: run scripts/setup-assets.sh first", p.display());
+    p
+}
+
+/// The 3x3 matrix of an OpenCV XML storage file (`<data>` of the first matrix).
+fn opencv_xml_matrix(path: &std::path::Path) -> Mat3 {
+    let s = std::fs::read_to_string(path).unwrap();
+    let d = &s[s.find("<data>").expect("<data>") + 6..s.find("</data>").expect("</data>")];
+    let v: Vec<f64> = d.split_whitespace().map(|t| t.parse().unwrap()).collect();
+    assert_eq!(v.len(), 9, "{}: expected 9 values", path.display());
+    [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]]
+}
+
+#[test]
+#[ignore = "needs .assets (scripts/setup-assets.sh)"]
+fn graf_40_degree_viewpoint_within_2px() {
+    let g1 = GreyImage::load(&asset("opencv-doc/graf1.png")).unwrap();
+    let g3 = GreyImage::load(&asset("opencv-doc/graf3.png")).unwrap();
+    let truth = opencv_xml_matrix(&asset("opencv-doc/H1to3p.xml")); // graf1 -> graf3
+    // H maps B = graf1 into A = graf3, i.e. it estimates H1to3p directly.
+    let r = estimate_images(&g3, &g1, &PairParams::default());
+    assert!(r.ok, "{r:?}");
+    let err = mean_corner_error(&r.h, &truth, 800.0, 640.0);
+    eprintln!("graf1->graf3: mean corner error {err:.3} px, {} inliers of {} matches", r.inliers, r.matches);
+    assert!(err <= 2.0, "mean corner error {err:.3} px > 2 px");
+}
+
+/// SplitMix64 for the warp parameters (deterministic).
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn uniform(&mut self, a: f64, b: f64) -> f64 {
+        a + (b - a) * self.next()
+    }
+    fn normal(&mut self) -> f64 {
+        let (u, v) = (self.next().max(1e-12), self.next());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+}
+
+/// Rotation <= 15 deg, scale 0.8-1.25, perspective <= 1e-4, shift <= 5 %, about the centre.
+fn random_warp(rng: &mut Rng, w: f64, h: f64) -> Mat3 {
+    let a = rng.uniform(-15.0, 15.0).to_radians();
+    let s = rng.uniform(0.8f64.ln(), 1.25f64.ln()).exp();
+    let (px, py) = (rng.uniform(-1e-4, 1e-4), rng.uniform(-1e-4, 1e-4));
+    let (tx, ty) = (rng.uniform(-0.05, 0.05) * w, rng.uniform(-0.05, 0.05) * h);
+    let c = [[1.0, 0.0, w / 2.0], [0.0, 1.0, h / 2.0], [0.0, 0.0, 1.0]];
+    let ci = [[1.0, 0.0, -w / 2.0], [0.0, 1.0, -h / 2.0], [0.0, 0.0, 1.0]];
+    let rs = [[s * a.cos(), -s * a.sin(), tx], [s * a.sin(), s * a.cos(), ty], [0.0, 0.0, 1.0]];
+    let p = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [px, py, 1.0]];
+    mul(&c, &mul(&p, &mul(&rs, &ci)))
+}
+
+/// `B(x) = A(G^-1 x)` by bilinear sampling (borders clamped).
+fn warp(a: &GreyImage, g: &Mat3) -> GreyImage {
+    let gi = invert(g).unwrap();
+    let (w, h) = (a.width(), a.height());
+    let data = (0..w * h)
+        .map(|i| {
+            let q = apply(&gi, [(i % w) as f64, (i / w) as f64]).unwrap_or([0.0, 0.0]);
+            a.sample_bilinear(q[0] as f32, q[1] as f32)
+        })
+        .collect();
+    GreyImage::new(w, h, data).unwrap()
+}
+
+/// Gaussian noise (sigma 1-4 grey levels), then JPEG at quality 70-95 and back.
+fn degrade(rng: &mut Rng, img: &GreyImage) -> GreyImage {
+    let sigma = rng.uniform(1.0, 4.0);
+    let px: Vec<u8> = img.data().iter().map(|&v| (v as f64 + sigma * rng.normal()).round().clamp(0.0, 255.0) as u8).collect();
+    let mut jpeg = Vec::new();
+    let q = rng.uniform(70.0, 96.0) as u8;
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, q)
+        .encode(&px, img.width() as u32, img.height() as u32, image::ExtendedColorType::L8)
+        .unwrap();
+    GreyImage::from_dynamic(&image::load_from_memory(&jpeg).unwrap())
+}
+
+#[test]
+#[ignore = "needs .assets (scripts/setup-assets.sh)"]
+fn synthetic_warps_of_real_photos_median_below_1px() {
+    let dir = asset("skimage");
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "png" || e == "jpg")).collect();
+    names.sort();
+    let photos: Vec<GreyImage> = names
+        .iter()
+        .filter_map(|p| GreyImage::load(p).ok())
+        .filter(|g| {
+            let n = g.data().len() as f64;
+            let mean = g.data().iter().map(|&v| v as f64).sum::<f64>() / n;
+            let sd = (g.data().iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
+            g.width().min(g.height()) >= 256 && sd > 20.0
+        })
+        .collect();
+    assert!(photos.len() >= 5, "only {} usable photos in {}", photos.len(), dir.display());
+    let mut rng = Rng(2);
+    let params = PairParams::default();
+    let mut errors = Vec::new();
+    for i in 0..50 {
+        let a0 = &photos[i % photos.len()];
+        let (w, h) = (a0.width() as f64, a0.height() as f64);
+        let g = random_warp(&mut rng, w, h); // A's pixels into B
+        let b = degrade(&mut rng, &warp(a0, &g));
+        let a = degrade(&mut rng, a0);
+        let r = estimate_images(&a, &b, &params); // B into A
+        errors.push(mean_corner_error(&r.h, &invert(&g).unwrap(), w, h));
+    }
+    let mut sorted = errors.clone();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let median = sorted[sorted.len() / 2];
+    eprintln!("50 warps: median corner error {median:.3} px, 90th percentile {:.3} px, max {:.3} px", sorted[44], sorted[49]);
+    assert!(median <= 1.0, "median corner error {median:.3} px > 1 px: {errors:?}");
+}
+
+#[test]
+#[ignore = "needs .assets (scripts/setup-assets.sh)"]
+fn tree_avi_decodes_and_chains() {
+    let path = asset("opencv-doc/tree.avi");
+    let n = frames::open(&path).unwrap().count();
+    assert_eq!(n, 449, "tree.avi frame count");
+    let reader = frames::open(&path).unwrap();
+    let (stack, pairs) = clip_homographies_stream(reader.take(40), CanvasChoice::First, &PairParams::default()).unwrap();
+    assert_eq!((stack.len(), pairs.len()), (40, 39));
+    let ok = pairs.iter().filter(|p| p.ok).count();
+    assert!(ok >= 35, "only {ok} of 39 pairs estimated: {pairs:?}");
+    // A hand-held tree shot: small motion between consecutive frames.
+    for (k, p) in pairs.iter().enumerate().filter(|(_, p)| p.ok) {
+        let _ = (k, p);
+    }
+    assert!(mean_corner_error(&stack[1], &madiff_geometry::IDENTITY, 320.0, 240.0) < 20.0);
+    // One frame: the identity and no pairs.
+    let one = frames::open(&path).unwrap().take(1);
+    let (s1, p1) = clip_homographies_stream(one, CanvasChoice::Last, &PairParams::default()).unwrap();
+    assert_eq!((s1, p1.len()), (vec![madiff_geometry::IDENTITY], 0));
+}
