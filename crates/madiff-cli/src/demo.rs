@@ -15,7 +15,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Clips of the training world.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 400)]
     train_clips: usize,
     /// Clips of the held-out world.
     #[arg(long, default_value_t = 320)]
@@ -32,6 +32,9 @@ pub struct DemoArgs {
     /// Samples per clip at evaluation.
     #[arg(long, default_value_t = 10)]
     samples: usize,
+    /// Detect keypoints on frames shrunk by this factor (faster, slightly less accurate).
+    #[arg(long, default_value_t = 2.0)]
+    homography_downscale: f64,
     /// Frames per clip.
     #[arg(long, default_value_t = 24)]
     frames: usize,
@@ -52,6 +55,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
         samples: a.samples,
         true_homographies: a.true_homographies,
         frames: a.frames,
+        homography_downscale: a.homography_downscale,
         size: madiff_synth::parse_size(&a.size)?,
         ..DemoOptions::default()
     };

@@ -58,6 +58,12 @@ pub struct EvalArgs {
     /// Print the full report as JSON (otherwise a table).
     #[arg(long)]
     json: bool,
+    /// Override the run's sampler: ddpm (official skipped-step ancestral) or ddim (η = 0).
+    #[arg(long)]
+    sampler: Option<String>,
+    /// Override the run's sampling gap (333: t = 999, 666, 333, 0).
+    #[arg(long)]
+    gap: Option<usize>,
 }
 
 /// `madiff predict`.
@@ -122,7 +128,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             other => anyhow::bail!("--compat {other}: expected oct-swap or usst-concat"),
         }
     }
-    let o = EvalRunOptions { samples: a.samples, seed: a.seed, metrics, cvh: true, progress: !a.json };
+    let o = EvalRunOptions { samples: a.samples, seed: a.seed, metrics, cvh: true, progress: !a.json, sampler: a.sampler, gap: a.gap };
     let out = commands::eval_run(&a.checkpoint, format, &a.data, split, &a.split, &o)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out)?);

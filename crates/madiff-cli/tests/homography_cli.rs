@@ -168,3 +168,22 @@ fn clip_writes_an_f_by_3_by_3_float64_stack() {
     }
     std::fs::remove_dir_all(&d).ok();
 }
+
+#[test]
+#[ignore = "needs .assets (scripts/setup-assets.sh)"]
+fn clip_of_tree_avi_via_ffmpeg() {
+    let video = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.assets/opencv-doc/tree.avi");
+    assert!(video.exists(), "{} is missing: run scripts/setup-assets.sh first", video.display());
+    let d = scratch("tree");
+    let npy = d.join("tree.npy");
+    let out = madiff().args(["homography", "clip"]).arg(&video).args(["--canvas", "last", "--downscale", "1", "--out"]).arg(&npy).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["frames"], 449, "{summary}");
+    let arr = madiff_data::npy::read(&npy).unwrap();
+    assert_eq!(arr.shape, vec![449, 3, 3]);
+    // Canvas = last frame: its matrix is the identity.
+    let v = arr.to_f64();
+    assert_eq!(&v[448 * 9..], &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -52,7 +52,8 @@ pub struct H2oSegment {
     pub end: u64,
 }
 
-/// Pinhole intrinsics of an H2O-PT video.
+/// Pinhole intrinsics in pixels and the image size they belong to: an H2O-PT video's
+/// `intrinsics`, or EgoPAT3D-DT's Kinect camera ([`Intrinsics::egopat_scaled`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
     /// Focal length x (pixels).
@@ -67,6 +68,27 @@ pub struct Intrinsics {
     pub width: u32,
     /// Image height.
     pub height: u32,
+}
+
+/// EgoPAT3D-DT's Kinect colour intrinsics at 3840×2160, `(fx, fy, ox, oy, w, h)` (peers.md §1.4:
+/// the constants of USST `src/EgoPAT3DLoader.py`).
+const EGOPAT_4K: (f64, f64, f64, f64, f64, f64) =
+    (1808.20276, 1807.94556, 1942.28662, 1123.82178, 3840.0, 2160.0);
+
+impl Intrinsics {
+    /// EgoPAT3D-DT's intrinsics scaled to a `width × height` frame (the 960×540 clips use 0.25;
+    /// any size keeps the real field of view, ≈ 93° × 62°).
+    pub fn egopat_scaled(width: u32, height: u32) -> Self {
+        let (fx, fy, ox, oy, w, h) = EGOPAT_4K;
+        let sx = width as f64 / w;
+        let sy = height as f64 / h;
+        Self { fx: fx * sx, fy: fy * sy, cx: ox * sx, cy: oy * sy, width, height }
+    }
+
+    /// The calibration matrix `K` (row-major).
+    pub fn matrix(&self) -> [[f64; 3]; 3] {
+        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+    }
 }
 
 /// An H2O-PT trajectory file.
@@ -142,4 +164,23 @@ pub fn parse_h2o_trajectory(v: &Value, file: &Path) -> Result<H2oTrajectory, Dat
 /// Read an H2O-PT trajectory pickle.
 pub fn read_h2o_trajectory(path: &Path) -> Result<H2oTrajectory, DataError> {
     parse_h2o_trajectory(&pickle::read(path)?, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn egopat_intrinsics_scale_with_the_frame() {
+        let k = Intrinsics::egopat_scaled(960, 540);
+        assert_eq!((k.width, k.height), (960, 540));
+        assert!((k.fx - 1808.20276 / 4.0).abs() < 1e-9 && (k.fy - 1807.94556 / 4.0).abs() < 1e-9);
+        assert!((k.cx - 1942.28662 / 4.0).abs() < 1e-9 && (k.cy - 1123.82178 / 4.0).abs() < 1e-9);
+        assert_eq!(k.matrix(), [[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]]);
+        // The field of view does not depend on the size: ≈ 93° × 62°.
+        let fov = |f: f64, n: u32| 2.0 * (n as f64 / (2.0 * f)).atan().to_degrees();
+        let small = Intrinsics::egopat_scaled(320, 180);
+        assert!((fov(small.fx, 320) - fov(k.fx, 960)).abs() < 1e-9);
+        assert!((fov(k.fx, 960) - 93.4).abs() < 0.5 && (fov(k.fy, 540) - 61.7).abs() < 0.5);
+    }
 }

@@ -10,7 +10,7 @@
 //! mapping.
 
 use crate::error::EvalError;
-use crate::evaluate::Prediction;
+use crate::evaluate::{check_valid_flags, Prediction};
 use madiff_data::Clip;
 
 /// CVH's predicted future waypoints for `clip` (one per future slot, normalised canvas
@@ -18,13 +18,7 @@ use madiff_data::Clip;
 /// inconsistent lengths.
 pub fn cvh(clip: &Clip) -> Result<Vec<[f32; 2]>, EvalError> {
     let bad = |reason: String| EvalError::BadClip { clip: clip.id.clone(), reason };
-    if clip.point_valid.len() != clip.points.len() {
-        return Err(bad(format!(
-            "`point_valid` has {} entries for {} `points`",
-            clip.point_valid.len(),
-            clip.points.len()
-        )));
-    }
+    check_valid_flags(clip)?;
     if clip.n_obs == 0 || clip.n_obs > clip.points.len() {
         return Err(bad(format!(
             "`n_obs` = {} with {} points: CVH needs at least one observed point",

@@ -116,6 +116,21 @@ fn check_finite(clip: &Clip, field: &str, points: &[[f32; 2]]) -> Result<(), Eva
     }
 }
 
+/// Checks that `clip` has one `point_valid` flag per point.
+pub(crate) fn check_valid_flags(clip: &Clip) -> Result<(), EvalError> {
+    if clip.point_valid.len() != clip.points.len() {
+        return Err(EvalError::BadClip {
+            clip: clip.id.clone(),
+            reason: format!(
+                "`point_valid` has {} entries for {} `points`",
+                clip.point_valid.len(),
+                clip.points.len()
+            ),
+        });
+    }
+    Ok(())
+}
+
 fn validate(clips: &[Clip], preds: &[Prediction], opts: &EvalOptions) -> Result<(), EvalError> {
     if clips.len() != preds.len() {
         return Err(EvalError::CountMismatch { clips: clips.len(), preds: preds.len() });
@@ -135,20 +150,16 @@ fn validate(clips: &[Clip], preds: &[Prediction], opts: &EvalOptions) -> Result<
         }
     }
     for (clip, pred) in clips.iter().zip(preds) {
-        let bad = |reason: String| EvalError::BadClip { clip: clip.id.clone(), reason };
-        if clip.point_valid.len() != clip.points.len() {
-            return Err(bad(format!(
-                "`point_valid` has {} entries for {} `points`",
-                clip.point_valid.len(),
-                clip.points.len()
-            )));
-        }
+        check_valid_flags(clip)?;
         if clip.n_obs >= clip.points.len() {
-            return Err(bad(format!(
-                "`n_obs` = {} leaves no future point among {} `points`",
-                clip.n_obs,
-                clip.points.len()
-            )));
+            return Err(EvalError::BadClip {
+                clip: clip.id.clone(),
+                reason: format!(
+                    "`n_obs` = {} leaves no future point among {} `points`",
+                    clip.n_obs,
+                    clip.points.len()
+                ),
+            });
         }
         check_finite(clip, "points", &clip.points)?;
         check_finite(clip, "affordance", &clip.affordance)?;

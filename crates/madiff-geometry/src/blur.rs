@@ -106,39 +106,43 @@ fn vconv(rows: &[&[f32]], half: &[f32], out: &mut [f32], avx2: bool) {
     vconv_body(rows, half, out)
 }
 
-/// Blurs `src` with a Gaussian of `sigma` (reflect-101 borders), rows processed in parallel;
-/// the inner loops run on AVX2 where the CPU has it.
+/// Blurs `src` with a Gaussian of `sigma` (reflect-101 borders). Bands of output rows are
+/// processed in parallel; each band runs the horizontal pass on the rows it needs into a small
+/// buffer and then the vertical pass from it, so no full-size intermediate image is written.
+/// The inner loops run on AVX2 where the CPU has it.
 pub fn gaussian_blur(src: &GreyImage, sigma: f64) -> GreyImage {
     let (w, h) = (src.width(), src.height());
     let k = gaussian_kernel(sigma);
     let r = k.len() / 2;
     let half: Vec<f32> = k[r..].to_vec();
     let avx2 = has_avx2();
-    // Horizontal pass on a once-padded copy of each row.
-    let mut tmp = vec![0.0f32; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each_init(
-        || vec![0.0f32; w + 2 * r],
-        |pad, (y, out)| {
-            let row = src.row(y);
-            pad[r..r + w].copy_from_slice(row);
-            for i in 0..r {
-                pad[i] = row[reflect101(i as isize - r as isize, w)];
-                pad[r + w + i] = row[reflect101((w + i) as isize, w)];
+    let band = (h / (2 * rayon::current_num_threads().max(1))).clamp(32, 256).max(1);
+    let mut data = vec![0.0f32; w * h];
+    if w == 0 || h == 0 {
+        return GreyImage::from_parts(w, h, data);
+    }
+    data.par_chunks_mut(w * band).enumerate().for_each_init(
+        || (vec![0.0f32; w + 2 * r], Vec::<f32>::new()),
+        |(pad, tmp), (bi, out)| {
+            let y0 = bi * band;
+            let rows_out = out.len() / w;
+            let n_in = rows_out + 2 * r;
+            tmp.resize(n_in * w, 0.0);
+            for t in 0..n_in {
+                let row = src.row(reflect101(y0 as isize + t as isize - r as isize, h));
+                pad[r..r + w].copy_from_slice(row);
+                for i in 0..r {
+                    pad[i] = row[reflect101(i as isize - r as isize, w)];
+                    pad[r + w + i] = row[reflect101((w + i) as isize, w)];
+                }
+                hconv(pad, &half, &mut tmp[t * w..(t + 1) * w], avx2);
             }
-            hconv(pad, &half, out, avx2);
+            for (y, orow) in out.chunks_mut(w).enumerate() {
+                let rows: Vec<&[f32]> = (0..2 * r + 1).map(|ki| &tmp[(y + ki) * w..(y + ki + 1) * w]).collect();
+                vconv(&rows, &half, orow, avx2);
+            }
         },
     );
-    // Vertical pass, vectorised along x.
-    let mut data = vec![0.0f32; w * h];
-    data.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
-        let rows: Vec<&[f32]> = (0..2 * r + 1)
-            .map(|ki| {
-                let sy = reflect101(y as isize + ki as isize - r as isize, h);
-                &tmp[sy * w..(sy + 1) * w]
-            })
-            .collect();
-        vconv(&rows, &half, out, avx2);
-    });
     GreyImage::from_parts(w, h, data)
 }
 
@@ -208,6 +212,28 @@ mod tests {
         let b = gaussian_blur(&GreyImage::new(31, 31, d).unwrap(), 1.5);
         assert!((b.data().iter().sum::<f32>() - 1.0).abs() < 1e-4);
         assert!(b.at(15, 15) > b.at(16, 15) && b.at(16, 15) > b.at(17, 15));
+    }
+
+    #[test]
+    fn banded_blur_matches_a_direct_convolution() {
+        // Non-separable reference: out(x, y) = sum k_i k_j src(reflect(x + j), reflect(y + i)).
+        let (w, h) = (23usize, 300usize); // several bands, borders on both axes
+        let data: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 256) as f32).collect();
+        let img = GreyImage::new(w, h, data).unwrap();
+        let sigma = 1.9;
+        let k = gaussian_kernel(sigma);
+        let r = (k.len() / 2) as isize;
+        let b = gaussian_blur(&img, sigma);
+        for &(x, y) in &[(0usize, 0usize), (5, 31), (5, 32), (22, 150), (11, 299), (0, 64)] {
+            let mut want = 0.0f64;
+            for i in -r..=r {
+                for j in -r..=r {
+                    let (sx, sy) = (reflect101(x as isize + j, w), reflect101(y as isize + i, h));
+                    want += (k[(i + r) as usize] * k[(j + r) as usize]) as f64 * img.at(sx, sy) as f64;
+                }
+            }
+            assert!((b.at(x, y) as f64 - want).abs() < 1e-2, "({x}, {y}): {} vs {want}", b.at(x, y));
+        }
     }
 
     #[test]

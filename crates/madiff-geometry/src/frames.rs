@@ -231,6 +231,21 @@ mod tests {
     }
 
     #[test]
+    fn corrupt_video_is_a_clear_error() {
+        let dir = std::env::temp_dir().join(format!("madiff-geom-video-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("broken.mp4");
+        std::fs::write(&bad, b"this is not a video").unwrap();
+        let err = open(&bad).err().expect("a corrupt video must not open");
+        match find_ffmpeg() {
+            // Without ffmpeg the error says how to get one; with it, ffmpeg's complaint.
+            None => assert!(matches!(err, GeometryError::FfmpegMissing { .. }), "{err}"),
+            Some(_) => assert!(matches!(err, GeometryError::Ffmpeg { .. }) && err.to_string().contains("broken.mp4"), "{err}"),
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn folder_errors_name_the_path() {
         let dir = std::env::temp_dir().join(format!("madiff-geom-frames-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

@@ -2,7 +2,10 @@
 //! egomotion fusion × visual input) and the Seq2Seq baseline builds, runs, trains every
 //! parameter and is deterministic; the default configuration keeps the official names.
 
+mod common;
+
 use candle_core::{DType, Device, Tensor};
+use common::{batch, checkpoint_roundtrip, early_change, max_abs_diff, values};
 use madiff_model::checkpoint;
 use madiff_model::diffusion::{
     sample, training_losses, LossAwareSampler, NoiseSchedule, NoiseSource, SampleOptions, SeededNoise,
@@ -13,17 +16,6 @@ use madiff_model::seq2seq::{Seq2Seq, Seq2SeqConfig};
 use madiff_model::{Batch, DenoiserKind, Madiff, Masks, ModelConfig, MotionFusion, ParamStore};
 
 const LEN: usize = 10;
-
-fn batch(cfg: &ModelConfig, n_valid: &[usize], len: usize, seed: u64) -> Batch {
-    let dev = Device::Cpu;
-    let mut rng = SeededNoise::new(seed);
-    let b = n_valid.len();
-    let traj = (rng.draw(&[b, len, 2], &dev).unwrap() * 0.2).unwrap();
-    let glip = rng.draw(&[b, len, cfg.glip_channels, cfg.glip_h, cfg.glip_w], &dev).unwrap();
-    let eye = Tensor::eye(3, DType::F32, &dev).unwrap().reshape((1, 1, 3, 3)).unwrap();
-    let motion = (rng.draw(&[b, len, 3, 3], &dev).unwrap() * 0.05).unwrap().broadcast_add(&eye).unwrap();
-    Batch { traj, glip, motion, n_valid: n_valid.to_vec() }
-}
 
 /// A tiny configuration: 2 blocks of width 16, 4 attention heads.
 fn tiny() -> ModelConfig {
@@ -66,14 +58,6 @@ fn variants() -> Vec<(String, ModelConfig)> {
         }
     }
     out
-}
-
-fn values(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1().unwrap()
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap()
 }
 
 /// The training loss of one batch for a model built from `seed`.
@@ -188,21 +172,6 @@ fn baseline_denoisers_name_their_parameters_under_model_denoise() {
     )
     .unwrap();
     assert!(store.get("model_denoise.blocks.0.cross_attn.kv_proj.weight").is_none());
-}
-
-/// How much the outputs at frames < 7 change when input frame 7 changes.
-fn early_change(model: &Madiff, hidden: usize) -> f32 {
-    let dev = Device::Cpu;
-    let mut rng = SeededNoise::new(2);
-    let x = rng.draw(&[1, LEN, hidden], &dev).unwrap();
-    let m = rng.draw(&[1, LEN, hidden], &dev).unwrap();
-    let bump = Tensor::zeros((1, LEN, hidden), DType::F32, &dev)
-        .unwrap()
-        .slice_assign(&[0..1, 7..8, 0..hidden], &Tensor::ones((1, 1, hidden), DType::F32, &dev).unwrap())
-        .unwrap();
-    let y = model.denoiser.forward(&x, &[500.0], &m).unwrap();
-    let y2 = model.denoiser.forward(&(&x + &bump).unwrap(), &[500.0], &m).unwrap();
-    max_abs_diff(&y.narrow(1, 0, 7).unwrap(), &y2.narrow(1, 0, 7).unwrap())
 }
 
 #[test]
@@ -343,23 +312,10 @@ fn ablation_checkpoints_roundtrip_with_their_config() {
         use_visual: false,
         ..tiny()
     };
-    let store = ParamStore::new(&Device::Cpu, 8, false);
-    let model = Madiff::new(&cfg, &store).unwrap();
     let dir = std::env::temp_dir().join(format!("madiff-ablation-ckpt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("transformer.safetensors");
-    checkpoint::save(&path, &store.tensors(), &cfg, &Default::default()).unwrap();
-    let (cfg2, tensors, _) = checkpoint::load(&path).unwrap();
-    assert_eq!(cfg2, cfg);
-    let store2 = ParamStore::new(&Device::Cpu, 99, false);
-    let model2 = Madiff::new(&cfg2, &store2).unwrap();
-    store2.load(&tensors.iter().cloned().collect(), &path).unwrap();
-    let b = batch(&cfg, &[LEN], LEN, 3);
-    let masks = Masks::new(&b.n_valid, LEN, &Device::Cpu).unwrap();
-    let (e1, e2) = (model.encode(&b, &masks).unwrap(), model2.encode(&b, &masks).unwrap());
-    let y1 = model.denoiser.forward(&e1.latent, &[10.0], &e1.motion).unwrap();
-    let y2 = model2.denoiser.forward(&e2.latent, &[10.0], &e2.motion).unwrap();
-    assert_eq!(values(&y1), values(&y2));
+    let tensors = checkpoint_roundtrip(&cfg, &path);
     // The default Mamba model cannot take these weights: the error names the file.
     let mamba = ParamStore::new(&Device::Cpu, 0, false);
     Madiff::new(&tiny(), &mamba).unwrap();

@@ -1,7 +1,10 @@
 //! Whole-network behaviour: every parameter trains, the variants run, causality, checkpoints,
 //! sampling determinism and CDC.
 
+mod common;
+
 use candle_core::{Device, Tensor};
+use common::{batch, checkpoint_roundtrip, early_change, max_abs, max_abs_diff, values};
 use madiff_model::checkpoint;
 use madiff_model::diffusion::{
     sample, training_losses, CdcGrid, LossAwareSampler, NoiseSchedule, NoiseSource, SampleOptions,
@@ -9,17 +12,6 @@ use madiff_model::diffusion::{
 };
 use madiff_model::losses::LossWeights;
 use madiff_model::{Batch, Madiff, Masks, ModelConfig, MotionFusion, ParamStore, ScanDirection};
-
-fn batch(cfg: &ModelConfig, n_valid: &[usize], len: usize, seed: u64) -> Batch {
-    let dev = Device::Cpu;
-    let mut rng = SeededNoise::new(seed);
-    let b = n_valid.len();
-    let traj = (rng.draw(&[b, len, 2], &dev).unwrap() * 0.2).unwrap();
-    let glip = rng.draw(&[b, len, cfg.glip_channels, cfg.glip_h, cfg.glip_w], &dev).unwrap();
-    let eye = Tensor::eye(3, candle_core::DType::F32, &dev).unwrap().reshape((1, 1, 3, 3)).unwrap();
-    let motion = (rng.draw(&[b, len, 3, 3], &dev).unwrap() * 0.05).unwrap().broadcast_add(&eye).unwrap();
-    Batch { traj, glip, motion, n_valid: n_valid.to_vec() }
-}
 
 /// A small inference model and an encoded random batch.
 fn encoded(seed: u64, n_valid: &[usize], len: usize) -> (Madiff, Masks, madiff_model::Encoded) {
@@ -82,27 +74,7 @@ fn forward_denoiser_is_causal_bidirectional_is_not() {
     for (name, cfg) in variants() {
         let store = ParamStore::new(&Device::Cpu, 4, false);
         let model = Madiff::new(&cfg, &store).unwrap();
-        let mut rng = SeededNoise::new(2);
-        let dev = Device::Cpu;
-        let x = rng.draw(&[1, 10, cfg.hidden], &dev).unwrap();
-        let m = rng.draw(&[1, 10, cfg.hidden], &dev).unwrap();
-        let y = model.denoiser.forward(&x, &[500.0], &m).unwrap();
-        let bump = Tensor::zeros((1, 10, cfg.hidden), candle_core::DType::F32, &dev)
-            .unwrap()
-            .slice_assign(
-                &[0..1, 7..8, 0..cfg.hidden],
-                &Tensor::ones((1, 1, cfg.hidden), candle_core::DType::F32, &dev).unwrap(),
-            )
-            .unwrap();
-        let y2 = model.denoiser.forward(&(&x + &bump).unwrap(), &[500.0], &m).unwrap();
-        let early = (y.narrow(1, 0, 7).unwrap() - y2.narrow(1, 0, 7).unwrap())
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let early = early_change(&model, cfg.hidden);
         if cfg.scan == ScanDirection::Bidirectional {
             assert!(early > 0.0, "{name}: the anti-causal branch must see the future");
         } else {
@@ -121,35 +93,26 @@ fn sampling_is_deterministic_anchored_and_cdc_lands_on_pixels() {
     let a = run(SampleOptions::official(), 1);
     let a2 = run(SampleOptions::official(), 1);
     let other = run(SampleOptions::official(), 2);
-    let v = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    assert_eq!(v(&a.waypoints), v(&a2.waypoints));
-    assert_ne!(v(&a.waypoints), v(&other.waypoints));
+    assert_eq!(values(&a.waypoints), values(&a2.waypoints));
+    assert_ne!(values(&a.waypoints), values(&other.waypoints));
     assert_eq!(a.steps, vec![999, 666, 333, 0]);
     // Past slots hold the clean latent after every step.
     let obs = masks.obs.unsqueeze(2).unwrap().broadcast_as(enc.latent.shape()).unwrap();
     for s in &a.states {
-        let d = ((s - &enc.latent).unwrap() * &obs)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
-        assert_eq!(d, 0.0);
+        assert_eq!(max_abs(&((s - &enc.latent).unwrap() * &obs).unwrap()), 0.0);
     }
     for kind in [SamplerKind::Ddim { eta: 0.0 }, SamplerKind::Ddim { eta: 1.0 }] {
         let r = run(SampleOptions { gap: 250, kind, cdc: None }, 3);
-        assert!(v(&r.waypoints).iter().all(|x| x.is_finite()));
+        assert!(values(&r.waypoints).iter().all(|x| x.is_finite()));
     }
     let grid = CdcGrid::egopat3d();
     let rounded = grid.round(&a.waypoints).unwrap();
-    for (i, x) in v(&rounded).iter().enumerate() {
+    for (i, x) in values(&rounded).iter().enumerate() {
         let px = (x + 0.5) * if i % 2 == 0 { 960.0 } else { 540.0 };
         assert!((px - px.round()).abs() < 1e-3, "{px} is not on the pixel grid");
     }
     let cdc = run(SampleOptions { cdc: Some(grid), ..SampleOptions::official() }, 1);
-    assert_ne!(v(&cdc.waypoints), v(&a.waypoints));
+    assert_ne!(values(&cdc.waypoints), values(&a.waypoints));
 }
 
 #[test]
@@ -169,41 +132,17 @@ fn official_checkpoint_loads_and_reproduces_the_golden_output() {
         candle_core::safetensors::load(shared.join("golden/madiff_small.safetensors"), &Device::Cpu).unwrap();
     let t: Vec<f32> = gold["denoise.t"].to_vec1().unwrap();
     let out = model.denoiser.forward(&gold["denoise.x_t"], &t, &gold["denoise.motion"]).unwrap();
-    let d = (out - &gold["denoise.output"])
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
+    let d = max_abs_diff(&out, &gold["denoise.output"]);
     assert!(d < 1e-4, "max |Δ| = {d}");
 }
 
 #[test]
 fn own_checkpoint_roundtrip_keeps_outputs_and_rejects_mismatches() {
     let cfg = ModelConfig { scan: ScanDirection::Bidirectional, ..ModelConfig::small() };
-    let store = ParamStore::new(&Device::Cpu, 8, false);
-    let model = Madiff::new(&cfg, &store).unwrap();
     let dir = std::env::temp_dir().join(format!("madiff-ckpt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("model.safetensors");
-    checkpoint::save(&path, &store.tensors(), &cfg, &Default::default()).unwrap();
-    let (cfg2, tensors, _) = checkpoint::load(&path).unwrap();
-    assert_eq!(cfg2, cfg);
-    let store2 = ParamStore::new(&Device::Cpu, 99, false);
-    let model2 = Madiff::new(&cfg2, &store2).unwrap();
-    store2.load(&tensors.iter().cloned().collect(), &path).unwrap();
-    let b = batch(&cfg, &[10], 10, 3);
-    let masks = Masks::new(&b.n_valid, 10, &Device::Cpu).unwrap();
-    let e1 = model.encode(&b, &masks).unwrap();
-    let e2 = model2.encode(&b, &masks).unwrap();
-    let y1 = model.denoiser.forward(&e1.latent, &[10.0], &e1.motion).unwrap();
-    let y2 = model2.denoiser.forward(&e2.latent, &[10.0], &e2.motion).unwrap();
-    assert_eq!(
-        y1.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-        y2.flatten_all().unwrap().to_vec1::<f32>().unwrap()
-    );
+    let tensors = checkpoint_roundtrip(&cfg, &path);
     // A forward-only model cannot take this bidirectional checkpoint.
     let fwd = ParamStore::new(&Device::Cpu, 0, false);
     Madiff::new(&ModelConfig::small(), &fwd).unwrap();
@@ -245,8 +184,7 @@ fn many_samples_per_clip_differ_and_keep_the_past() {
     )
     .unwrap();
     assert_eq!(w.dims(), &[5, 2, 12, 2]);
-    let first = w.get(0).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let second = w.get(1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let (first, second) = (values(&w.get(0).unwrap()), values(&w.get(1).unwrap()));
     // Past waypoints decode the same anchored latent in every sample; the future differs.
     let past = 7 * 2; // n_obs of the first clip (floor(0.6·12) = 7)
     assert_eq!(&first[..past], &second[..past]);

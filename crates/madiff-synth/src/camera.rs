@@ -7,38 +7,9 @@
 
 use crate::linalg::{self, Mat3, Vec3};
 
-/// EgoPAT3D-DT's Kinect colour intrinsics at 3840×2160 (`spec/peers.md` §1.4), scaled to the
-/// rendered frame size so that the synthetic field of view matches the real one (≈ 93° × 62°).
-const EGOPAT_4K: (f64, f64, f64, f64, f64, f64) =
-    (1808.20276, 1807.94556, 1942.28662, 1123.82178, 3840.0, 2160.0);
-
-/// Pinhole intrinsics in pixels.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along x.
-    pub fx: f64,
-    /// Focal length along y.
-    pub fy: f64,
-    /// Principal point x.
-    pub cx: f64,
-    /// Principal point y.
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    /// EgoPAT3D-DT's intrinsics scaled to a `width × height` frame.
-    pub fn egopat_scaled(width: u32, height: u32) -> Self {
-        let (fx, fy, ox, oy, w, h) = EGOPAT_4K;
-        let sx = width as f64 / w;
-        let sy = height as f64 / h;
-        Self { fx: fx * sx, fy: fy * sy, cx: ox * sx, cy: oy * sy }
-    }
-
-    /// The calibration matrix `K`.
-    pub fn matrix(&self) -> Mat3 {
-        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
-    }
-}
+/// Pinhole intrinsics in pixels; [`Intrinsics::egopat_scaled`] gives the synthetic frames the
+/// field of view of EgoPAT3D-DT's camera.
+pub use madiff_data::usst::Intrinsics;
 
 /// A camera pose: world → camera rotation and the camera centre in world coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]

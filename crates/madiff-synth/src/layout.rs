@@ -1,78 +1,18 @@
 //! EgoPAT3D-DT naming: splits by scene and record number, record folder names, clip names and
 //! the paths of every file a clip writes (`spec/peers.md` §1.4, `spec/official-code.md` §8.1).
 
+use madiff_data::adapters::{egopat_split_records, EGOPAT_SEEN_SCENES, EGOPAT_UNSEEN_SCENES};
 use rand::seq::SliceRandom;
 use rand::Rng;
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// A dataset split, as the EgoPAT3D-DT loaders name them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Split {
-    /// Seen scenes, training records.
-    Train,
-    /// Seen scenes, validation record.
-    Val,
-    /// Seen scenes, test records.
-    Test,
-    /// Unseen scenes 13–15.
-    TestUnseen,
-}
-
-impl Split {
-    /// All splits, in the order of [`crate::SplitMix::weights`].
-    pub const ALL: [Split; 4] = [Split::Train, Split::Val, Split::Test, Split::TestUnseen];
-
-    /// The manifest label (`train`, `val`, `test`, `test_unseen`).
-    pub fn label(&self) -> &'static str {
-        match self {
-            Split::Train => "train",
-            Split::Val => "val",
-            Split::Test => "test",
-            Split::TestUnseen => "test_unseen",
-        }
-    }
-}
-
-/// Seen scenes (scene 8 is absent from EgoPAT3D-DT).
-pub const SEEN_SCENES: [u32; 11] = [1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 12];
-/// Unseen ("novel") scenes.
-pub const UNSEEN_SCENES: [u32; 3] = [13, 14, 15];
-
-/// Record numbers of `scene` in `split`, by the hard-coded EgoPAT3D-DT rules: train records
-/// 1–7 (1–6 for scenes 3, 5, 6); val 8 (7 for 3, 5, 6); test 9, 10 (8, 9 for 5, 6);
-/// unseen scenes 13 (1–10), 14 (2–10), 15 (1–10). Empty when the scene is not in the split.
-pub fn records(scene: u32, split: Split) -> Vec<u32> {
-    let seen = SEEN_SCENES.contains(&scene);
-    match split {
-        Split::Train if seen => {
-            if matches!(scene, 3 | 5 | 6) {
-                (1..=6).collect()
-            } else {
-                (1..=7).collect()
-            }
-        }
-        Split::Val if seen => vec![if matches!(scene, 3 | 5 | 6) { 7 } else { 8 }],
-        Split::Test if seen => {
-            if matches!(scene, 5 | 6) {
-                vec![8, 9]
-            } else {
-                vec![9, 10]
-            }
-        }
-        Split::TestUnseen => match scene {
-            13 | 15 => (1..=10).collect(),
-            14 => (2..=10).collect(),
-            _ => vec![],
-        },
-        _ => vec![],
-    }
-}
+/// A dataset split: madiff-data's, whose EgoPAT3D-DT record rules the synthetic world follows.
+pub use madiff_data::Split;
 
 /// The split a `(scene, record)` pair belongs to, or `None` when the loaders use it nowhere.
+/// The rules are [`egopat_split_records`], the ones the EgoPAT3D-DT adapter loads by.
 pub fn split_of(scene: u32, record: u32) -> Option<Split> {
-    Split::ALL.into_iter().find(|&s| records(scene, s).contains(&record))
+    Split::ALL.into_iter().find(|&s| egopat_split_records(s, scene).contains(&record))
 }
 
 /// Scene folder stems (record folders are `<stem>_<record>`), one per scene id 1–15.
@@ -120,8 +60,9 @@ pub fn clip_name(
     )
 }
 
-/// Assign `n` clips to splits in proportion to `weights` (largest remainder), in a shuffled
-/// order drawn from `rng`.
+/// Assign `n` clips to splits in proportion to `weights` (largest remainder; in the order of
+/// [`Split::ALL`], as [`crate::SplitMix::weights`] gives them), in a shuffled order drawn from
+/// `rng`.
 pub fn assign_splits(n: usize, weights: [f64; 4], rng: &mut impl Rng) -> Vec<Split> {
     let total: f64 = weights.iter().sum();
     let exact: Vec<f64> = weights.iter().map(|w| w / total * n as f64).collect();
@@ -148,9 +89,9 @@ pub fn assign_splits(n: usize, weights: [f64; 4], rng: &mut impl Rng) -> Vec<Spl
 
 /// Draw a `(scene, record)` pair of `split`.
 pub fn draw_scene_record(split: Split, rng: &mut impl Rng) -> (u32, u32) {
-    let scenes: &[u32] = if split == Split::TestUnseen { &UNSEEN_SCENES } else { &SEEN_SCENES };
+    let scenes: &[u32] = if split == Split::TestUnseen { &EGOPAT_UNSEEN_SCENES } else { &EGOPAT_SEEN_SCENES };
     let scene = scenes[rng.random_range(0..scenes.len())];
-    let recs = records(scene, split);
+    let recs = egopat_split_records(split, scene);
     (scene, recs[rng.random_range(0..recs.len())])
 }
 
@@ -193,20 +134,14 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn split_rules_match_the_loader() {
-        assert_eq!(records(1, Split::Train), (1..=7).collect::<Vec<_>>());
-        assert_eq!(records(3, Split::Train), (1..=6).collect::<Vec<_>>());
-        assert_eq!(records(3, Split::Val), vec![7]);
-        assert_eq!(records(3, Split::Test), vec![9, 10]);
-        assert_eq!(records(5, Split::Test), vec![8, 9]);
-        assert_eq!(records(12, Split::Val), vec![8]);
-        assert_eq!(records(14, Split::TestUnseen), (2..=10).collect::<Vec<_>>());
-        assert!(records(8, Split::Train).is_empty());
-        assert!(records(13, Split::Train).is_empty());
+    fn split_of_inverts_the_loader_rules() {
+        assert_eq!(split_of(1, 7), Some(Split::Train));
         assert_eq!(split_of(6, 7), Some(Split::Val));
         assert_eq!(split_of(6, 8), Some(Split::Test));
         assert_eq!(split_of(2, 8), Some(Split::Val));
+        assert_eq!(split_of(15, 1), Some(Split::TestUnseen));
         assert_eq!(split_of(3, 8), None);
+        assert_eq!(split_of(8, 1), None);
         assert_eq!(split_of(14, 1), None);
     }
 

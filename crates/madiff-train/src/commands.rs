@@ -71,12 +71,23 @@ pub struct EvalRunOptions {
     pub cvh: bool,
     /// Progress bar.
     pub progress: bool,
+    /// Override the run's sampler: `ddpm` or `ddim`.
+    pub sampler: Option<String>,
+    /// Override the run's sampling gap.
+    pub gap: Option<usize>,
 }
 
 /// `madiff eval`: scores a checkpoint (and CVH) on one split.
 pub fn eval_run(checkpoint: &Path, format: Format, root: &Path, split: Split, split_name: &str, o: &EvalRunOptions) -> Result<EvalOutput> {
     let file = resolve_checkpoint(checkpoint)?;
-    let (exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
+    let (mut exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
+    if let Some(k) = &o.sampler {
+        exp.cfg.sampling.kind = Some(k.clone());
+    }
+    if o.gap.is_some() {
+        exp.cfg.sampling.gap = o.gap;
+    }
+    exp.cfg.validate(&file)?;
     let clips = load_split(format, root, split)?;
     if clips.is_empty() {
         return Err(TrainError::input(root, split_name, "the split has no clips"));

@@ -150,6 +150,9 @@ pub struct RunConfig {
     pub motion_units: MotionUnits,
     /// Stop when a loss exceeds this multiple of the first epoch's mean loss.
     pub divergence_factor: f64,
+    /// Hold future homographies at the last observed one in training too, as evaluation does
+    /// (false = the official loaders: real future egomotion in training, held only at test).
+    pub hold_future_motion_in_training: bool,
 }
 
 impl Default for RunConfig {
@@ -160,6 +163,7 @@ impl Default for RunConfig {
             max_len: 40,
             motion_units: MotionUnits::Normalised,
             divergence_factor: 1e3,
+            hold_future_motion_in_training: false,
         }
     }
 }

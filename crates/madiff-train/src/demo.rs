@@ -56,6 +56,9 @@ pub struct DemoOptions {
     pub samples: usize,
     /// Use the true homographies instead of estimating them (faster; for tests).
     pub true_homographies: bool,
+    /// Detect keypoints on frames shrunk by this factor (speed against accuracy; the report
+    /// gives the corner error it costs).
+    pub homography_downscale: f64,
     /// Progress bars.
     pub progress: bool,
 }
@@ -65,7 +68,7 @@ impl Default for DemoOptions {
         Self {
             out: PathBuf::from("madiff-demo"),
             seed: 1,
-            train_clips: 500,
+            train_clips: 400,
             test_clips: 320,
             size: (320, 180),
             frames: 24,
@@ -73,6 +76,7 @@ impl Default for DemoOptions {
             methods: Vec::new(),
             samples: 10,
             true_homographies: false,
+            homography_downscale: 2.0,
             progress: true,
         }
     }
@@ -152,7 +156,7 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     } else {
         let mut all: Vec<&mut Clip> =
             train_clips.iter_mut().chain(val_clips.iter_mut()).chain(seen.iter_mut()).chain(unseen.iter_mut()).collect();
-        crate::egomotion::estimate_in_place(&mut all, o.progress)?
+        crate::egomotion::estimate_in_place(&mut all, o.homography_downscale, o.progress)?
     };
     seconds.insert("homographies".into(), t.elapsed().as_secs_f64());
 
@@ -163,16 +167,56 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
     let mut madiff_preds: Option<(Vec<Prediction>, Vec<Prediction>)> = None;
     let t_train = Instant::now();
-    for (name, overlay) in METHODS.iter().filter(|(n, _)| wanted(n)) {
-        let mut cfg = TrainConfig::from_toml_layers(&[BASE_CONFIG, overlay], Path::new("configs/demo/base.toml"))?;
-        cfg.seed = o.seed;
-        cfg.run.max_len = o.frames.min(cfg.model.max_positions);
-        if let Some(e) = o.epochs {
-            cfg.optim.epochs = e;
+    let chosen: Vec<(&str, &str)> = METHODS.iter().copied().filter(|(n, _)| wanted(n)).collect();
+    let configs: Vec<(String, TrainConfig)> = chosen
+        .iter()
+        .map(|(name, overlay)| {
+            let mut cfg = TrainConfig::from_toml_layers(&[BASE_CONFIG, overlay], Path::new("configs/demo/base.toml"))?;
+            cfg.seed = o.seed;
+            cfg.run.max_len = o.frames.min(cfg.model.max_positions);
+            if let Some(e) = o.epochs {
+                cfg.optim.epochs = e;
+            }
+            Ok((name.to_string(), cfg))
+        })
+        .collect::<Result<_>>()?;
+    // The demo's models are small enough that one core runs each at full speed (threading
+    // overhead exceeds the work), so methods train side by side, one single-threaded rayon
+    // pool each: results are the same as a sequential run with one thread.
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
+    let bar = if o.progress { indicatif::ProgressBar::new(configs.len() as u64) } else { indicatif::ProgressBar::hidden() };
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} methods trained {elapsed} {msg}") {
+        bar.set_style(style);
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: std::sync::Mutex<Vec<(usize, Result<Trained>)>> = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..workers.min(configs.len()) {
+            scope.spawn(|| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build();
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    let Some((name, cfg)) = configs.get(i) else { break };
+                    tracing::info!(method = %name, "training");
+                    let run = || train_and_predict(cfg, name, o, &train_clips, &val_clips, &seen, &unseen);
+                    let r = match &pool {
+                        Ok(p) => p.install(run),
+                        Err(_) => run(),
+                    };
+                    bar.set_message(name.clone());
+                    bar.inc(1);
+                    results.lock().unwrap_or_else(|e| e.into_inner()).push((i, r));
+                }
+            });
         }
-        tracing::info!(method = name, "training");
-        let (summary, preds_seen, preds_unseen, params) = train_and_predict(&cfg, name, o, &train_clips, &val_clips, &seen, &unseen)?;
-        curves.push((name.to_string(), summary.epochs.iter().map(|m| (m.epoch as f64, m.loss)).collect()));
+    });
+    bar.finish_and_clear();
+    let mut results = results.into_inner().unwrap_or_else(|e| e.into_inner());
+    results.sort_by_key(|(i, _)| *i);
+    for (i, r) in results {
+        let (name, cfg) = &configs[i];
+        let (summary, preds_seen, preds_unseen, params) = r?;
+        curves.push((name.clone(), summary.epochs.iter().map(|m| (m.epoch as f64, m.loss)).collect()));
         let row = MethodResult {
             seen: score(&seen, &preds_seen, &eval_opts)?.overall,
             unseen: score_or_default(&unseen, &preds_unseen, &eval_opts)?,
@@ -180,10 +224,10 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
             train_seconds: Some(train_clips.len() as f64 * cfg.optim.epochs as f64 / summary.clips_per_second.max(1e-9)),
             params: Some(params),
         };
-        if *name == "madiff" {
+        if name == "madiff" {
             madiff_preds = Some((preds_seen, preds_unseen));
         }
-        methods.insert(name.to_string(), row);
+        methods.insert(name.clone(), row);
     }
     seconds.insert("train_and_evaluate".into(), t_train.elapsed().as_secs_f64());
     let cvh_seen = predict_cvh(&seen)?;
@@ -240,7 +284,7 @@ fn train_and_predict(
     let (tp, vp) = (prepare(train_clips, &opts)?, prepare(val_clips, &opts)?);
     let run = o.out.join("runs").join(name);
     let frame_size = (o.size.0, o.size.1);
-    let summary = train(&mut exp, &tp, &vp, &run, &TrainOptions { resume: false, progress: o.progress, stop_after: None, frame_size })?;
+    let summary = train(&mut exp, &tp, &vp, &run, &TrainOptions { resume: false, progress: false, stop_after: None, frame_size })?;
     // Score the best validated parameters, as a user of `madiff eval RUN` would.
     let best = run.join("best.safetensors");
     let exp = if best.exists() { Experiment::load(&best, &Device::Cpu, false)?.0 } else { exp };

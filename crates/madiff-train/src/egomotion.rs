@@ -12,11 +12,12 @@ use std::path::Path;
 /// Replaces each clip's homographies (frame → first frame) with estimates from its frames and
 /// returns a summary: median and 90th-percentile corner error (px) of the last frame's
 /// estimate against the previous homographies (the truth for synthetic clips), and the
-/// number of failed pairs (which got the identity).
-pub fn estimate_in_place(clips: &mut [&mut Clip], progress: bool) -> Result<serde_json::Value> {
+/// number of failed pairs (which got the identity). Keypoints are detected on frames shrunk
+/// by `downscale` (1 = native); homographies are always in native pixels.
+pub fn estimate_in_place(clips: &mut [&mut Clip], downscale: f64, progress: bool) -> Result<serde_json::Value> {
     let bar = if progress { indicatif::ProgressBar::new(clips.len() as u64) } else { indicatif::ProgressBar::hidden() };
     bar.set_message("homographies");
-    let params = PairParams::default();
+    let params = PairParams { downscale, ..PairParams::default() };
     let results: Vec<Result<(f64, usize, usize)>> = clips
         .par_iter_mut()
         .map(|clip| {
@@ -50,6 +51,7 @@ pub fn estimate_in_place(clips: &mut [&mut Clip], progress: bool) -> Result<serd
     let pct = |q: f64| errs.get(((errs.len() as f64 - 1.0) * q).round() as usize).copied();
     Ok(serde_json::json!({
         "estimated": true,
+        "downscale": downscale,
         "clips": clips.len(),
         "pairs": pairs,
         "failed_pairs": failed,

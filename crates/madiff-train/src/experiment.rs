@@ -108,7 +108,10 @@ impl Experiment {
 
     /// The training loss of one batch.
     pub fn loss(&self, items: &[&Prepared], draw: &TimestepDraw, noise_seed: u64) -> Result<StepLoss> {
-        let (batch, masks) = self.batch(items)?;
+        let (mut batch, masks) = self.batch(items)?;
+        if self.cfg.run.hold_future_motion_in_training {
+            batch.motion = hold_future_motion(&batch.motion, &masks)?;
+        }
         match &self.net {
             Net::Madiff(m) => {
                 let mut noise = SeededNoise::new(noise_seed);

@@ -65,22 +65,36 @@ impl FeatureSource for NoFeatures {
 /// stem: a stride-p patch convolution (one p_h×p_w patch per cell of the 7×12 grid, as an
 /// exact im2col + linear) with two coordinate channels appended (CoordConv, so that pooled
 /// features can say *where* an object is) → `blocks` × [3×3 convolution (im2col + linear) →
-/// ReLU → 3×3 convolution, plus the input] → C×7×12.
+/// ReLU → 3×3 convolution, plus the input] → (C − 8)×7×12, plus 8 channels holding the
+/// soft-argmax (x, y) of 4 learned attention maps over the cells (spatial soft-argmax, so the
+/// target's position survives GLIPEncoder's pooling) → C×7×12.
 ///
 /// The map is computed once per clip and held for every slot (only observed frames are seen,
 /// so no future image leaks into the prediction).
 pub struct Backbone {
     stem: Linear,
     blocks: Vec<(Linear, Linear)>,
+    attention: Linear,
     input: [usize; 2],
-    channels: usize,
     device: Device,
 }
+
+/// Spatial soft-argmax heads of the backbone: each contributes the expected (x, y) of its
+/// attention over the 84 cells as two channels.
+pub const WHERE_HEADS: usize = 4;
 
 impl Backbone {
     /// Builds the parameters under `scope` (`backbone.*`); frames are `input` = `[w, h]`.
     pub fn new(scope: &Scope, input: [usize; 2], channels: usize, blocks: usize) -> madiff_model::Result<Self> {
+        if channels <= 2 * WHERE_HEADS {
+            return Err(madiff_model::Error::Config(format!(
+                "the backbone needs more than {} channels ({} hold its soft-argmax coordinates), got {channels}",
+                2 * WHERE_HEADS,
+                2 * WHERE_HEADS
+            )));
+        }
         let (pw, ph) = (input[0] / 12, input[1] / 7);
+        let channels = channels - 2 * WHERE_HEADS;
         let stem = Linear::new(&scope.pp("stem"), 3 * pw * ph + 2, channels, true)?;
         let blocks = (0..blocks)
             .map(|i| {
@@ -91,7 +105,8 @@ impl Backbone {
                 ))
             })
             .collect::<madiff_model::Result<Vec<_>>>()?;
-        Ok(Self { stem, blocks, input, channels, device: scope.store().device().clone() })
+        let attention = Linear::new(&scope.pp("attention"), channels, WHERE_HEADS, true)?;
+        Ok(Self { stem, blocks, attention, input, device: scope.store().device().clone() })
     }
 
     /// (B, 7, 12, 3·p_h·p_w) patches (see [`patchify`]) → (B, 7, 12, C) maps (channels last).
@@ -103,7 +118,14 @@ impl Backbone {
             let y = c1.forward(&im2col3(&x)?)?.relu()?;
             x = (c2.forward(&im2col3(&y)?)? + x)?.relu()?;
         }
-        Ok(x)
+        // Where: spatial soft-argmax of WHERE_HEADS attention maps, broadcast to every cell,
+        // so that GLIPEncoder's pooling over cells can carry an object's position.
+        let logits = self.attention.forward(&x)?.reshape((b, 84, WHERE_HEADS))?;
+        let att = candle_nn::ops::softmax(&logits, 1)?; // (B, 84, k)
+        let grid = coord_channels(1, &self.device)?.reshape((84, 2))?;
+        let where_ = att.transpose(1, 2)?.broadcast_matmul(&grid)?.reshape((b, 1, 1, 2 * WHERE_HEADS))?;
+        let where_ = where_.broadcast_as((b, 7, 12, 2 * WHERE_HEADS))?;
+        Tensor::cat(&[&x, &where_], 3)
     }
 
     /// Input size `[w, h]`.
@@ -214,10 +236,11 @@ mod tests {
     fn backbone_gives_every_parameter_a_gradient() {
         let dev = Device::Cpu;
         let store = ParamStore::new(&dev, 3, true);
-        let bb = Backbone::new(&store.root().pp("backbone"), [24, 14], 8, 2).unwrap();
+        let bb = Backbone::new(&store.root().pp("backbone"), [24, 14], 12, 2).unwrap();
         let img = Tensor::randn(0f32, 0.3, (2, 7, 12, 12), &dev).unwrap();
         let out = bb.forward(&img).unwrap();
-        assert_eq!(out.dims(), &[2, 7, 12, 8]);
+        assert_eq!(out.dims(), &[2, 7, 12, 12]);
+        assert!(Backbone::new(&store.root().pp("b2"), [24, 14], 8, 1).is_err());
         let g = out.sqr().unwrap().sum_all().unwrap().backward().unwrap();
         for (name, var) in store.vars() {
             let gr = g.get(var.as_tensor()).unwrap_or_else(|| panic!("{name} has no gradient"));

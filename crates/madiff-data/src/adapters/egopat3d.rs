@@ -22,11 +22,18 @@ pub const EGOPAT_FRAME: (u32, u32) = (960, 540);
 /// `DATA.max_frames` of every USST / MADiff EgoPAT3D-DT config.
 pub const EGOPAT_MAX_FRAMES: usize = 40;
 
-/// The record numbers of `scene` in `split` (USST `src/EgoPAT3DLoader.py`); empty when the scene
-/// is not part of the split (scene 8 is never used).
+/// The seen scenes of EgoPAT3D-DT (USST `src/EgoPAT3DLoader.py`; scene 8 is absent).
+pub const EGOPAT_SEEN_SCENES: [u32; 11] = [1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 12];
+/// The unseen ("novel") scenes of EgoPAT3D-DT, the whole of [`Split::TestUnseen`].
+pub const EGOPAT_UNSEEN_SCENES: [u32; 3] = [13, 14, 15];
+
+/// The record numbers of `scene` in `split`, by the hard-coded rules of USST
+/// `src/EgoPAT3DLoader.py`: seen scenes train on records 1–7 (1–6 for scenes 3, 5, 6), validate
+/// on 8 (7 for 3, 5, 6) and test on 9, 10 (8, 9 for 5, 6); the unseen scenes 13 and 15 use
+/// records 1–10, scene 14 records 2–10. Empty when the scene is not part of the split.
 pub fn egopat_split_records(split: Split, scene: u32) -> Vec<u32> {
     let short = matches!(scene, 3 | 5 | 6);
-    let seen = matches!(scene, 1..=7 | 9..=12);
+    let seen = EGOPAT_SEEN_SCENES.contains(&scene);
     match split {
         Split::Train if seen => (1..=if short { 6 } else { 7 }).collect(),
         Split::Val if seen => vec![if short { 7 } else { 8 }],
@@ -149,4 +156,27 @@ pub(super) fn frame_source(base: &Path, n: usize) -> Result<Option<FrameSource>,
         }
     }
     Ok(Some(FrameSource::Files(files)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_records_follow_the_usst_loader() {
+        assert_eq!(egopat_split_records(Split::Train, 1), (1..=7).collect::<Vec<_>>());
+        assert_eq!(egopat_split_records(Split::Train, 3), (1..=6).collect::<Vec<_>>());
+        assert_eq!(egopat_split_records(Split::Val, 3), vec![7]);
+        assert_eq!(egopat_split_records(Split::Test, 3), vec![9, 10]);
+        assert_eq!(egopat_split_records(Split::Test, 5), vec![8, 9]);
+        assert_eq!(egopat_split_records(Split::Val, 12), vec![8]);
+        assert_eq!(egopat_split_records(Split::TestUnseen, 14), (2..=10).collect::<Vec<_>>());
+        assert_eq!(egopat_split_records(Split::TestUnseen, 15), (1..=10).collect::<Vec<_>>());
+        assert!(egopat_split_records(Split::Train, 8).is_empty());
+        assert!(egopat_split_records(Split::Train, 13).is_empty());
+        assert!(egopat_split_records(Split::TestUnseen, 12).is_empty());
+        for scene in EGOPAT_UNSEEN_SCENES {
+            assert!(!EGOPAT_SEEN_SCENES.contains(&scene));
+        }
+    }
 }

@@ -7,13 +7,16 @@ mod h2o;
 mod synth;
 mod user;
 
-pub use egopat3d::{egopat_split_records, EGOPAT_FRAME, EGOPAT_MAX_FRAMES};
+pub use egopat3d::{
+    egopat_split_records, EGOPAT_FRAME, EGOPAT_MAX_FRAMES, EGOPAT_SEEN_SCENES, EGOPAT_UNSEEN_SCENES,
+};
 pub use epic_protocol::{ek_observed_times, EK_FUTURE, EK_PAST};
 pub use h2o::{h2o_project, h2o_windows, H2O_STRIDE, H2O_WINDOW};
 pub use synth::{read_manifest, SynthClipMeta, SynthManifest};
 
 use crate::clip::Clip;
 use crate::error::DataError;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -54,8 +57,9 @@ impl FromStr for Format {
     }
 }
 
-/// Which part of a dataset to load.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which part of a dataset to load; serialised as its [`Split::name`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Split {
     /// Training split.
     Train,
@@ -68,6 +72,9 @@ pub enum Split {
 }
 
 impl Split {
+    /// All splits: train, val, test, test_unseen.
+    pub const ALL: [Split; 4] = [Split::Train, Split::Val, Split::Test, Split::TestUnseen];
+
     /// The split's name as the CLI and the synth manifest spell it.
     pub fn name(self) -> &'static str {
         match self {
@@ -76,6 +83,11 @@ impl Split {
             Split::Test => "test",
             Split::TestUnseen => "test_unseen",
         }
+    }
+
+    /// The same as [`Split::name`]: the synth manifest's label of the split.
+    pub fn label(self) -> &'static str {
+        self.name()
     }
 }
 

@@ -42,25 +42,31 @@ pub fn find_extrema(oct: &Octave, octave: usize, params: &SiftParams) -> Vec<Ext
     for layer in 1..=n {
         let found: Vec<Vec<Extremum>> = (IMG_BORDER..h - IMG_BORDER)
             .into_par_iter()
-            .map(|r| {
-                let mut v = Vec::new();
-                let prev = oct.dog[layer - 1].data();
-                let cur = oct.dog[layer].data();
-                let next = oct.dog[layer + 1].data();
-                for c in IMG_BORDER..w - IMG_BORDER {
-                    let i = r * w + c;
-                    let val = cur[i];
-                    if val.abs() <= threshold {
-                        continue;
-                    }
-                    if is_extremum(prev, cur, next, i, w, val) {
-                        if let Some(e) = refine(oct, octave, layer, r, c, params) {
-                            v.push(e);
+            .with_min_len(8)
+            .map_init(
+                || (vec![0.0f32; w], vec![0.0f32; w]),
+                |(mx, mn), r| {
+                    let mut v = Vec::new();
+                    let cur_img = oct.dog[layer].data();
+                    let rows: [&[f32]; 3] = std::array::from_fn(|k| &cur_img[(r + k - 1) * w..(r + k) * w]);
+                    // Vectorised pre-test against the 8 neighbours in the layer, then the full
+                    // 26-neighbour test on the survivors.
+                    neighbourhood_max_min(&rows, mx, mn);
+                    let (prev, cur, next) = (oct.dog[layer - 1].data(), cur_img, oct.dog[layer + 1].data());
+                    let row = rows[1];
+                    for c in IMG_BORDER..w - IMG_BORDER {
+                        let val = row[c];
+                        // The 3x3 max/min include the pixel itself: an extremum equals it.
+                        let cand = (val > threshold && val >= mx[c]) || (val < -threshold && val <= mn[c]);
+                        if cand && is_extremum(prev, cur, next, r * w + c, w, val) {
+                            if let Some(e) = refine(oct, octave, layer, r, c, params) {
+                                v.push(e);
+                            }
                         }
                     }
-                }
-                v
-            })
+                    v
+                },
+            )
             .collect();
         out.extend(found.into_iter().flatten());
     }
@@ -76,6 +82,46 @@ fn is_extremum(prev: &[f32], cur: &[f32], next: &[f32], i: usize, w: usize, val:
     } else {
         offs.iter().all(|&j| val <= prev[j] && val <= next[j] && (j == i || val <= cur[j]))
     }
+}
+
+/// Per column c: max and min over the given rows, columns c−1..=c+1 (three rows of a layer give
+/// its 3x3 neighbourhood); columns 0 and w−1 are left untouched.
+#[inline(always)]
+fn max_min_body<const R: usize>(rows: &[&[f32]; R], mx: &mut [f32], mn: &mut [f32]) {
+    let w = mx.len();
+    if w < 3 {
+        return;
+    }
+    let (mx, mn) = (&mut mx[1..w - 1], &mut mn[1..w - 1]);
+    mx.copy_from_slice(&rows[0][1..w - 1]);
+    mn.copy_from_slice(&rows[0][1..w - 1]);
+    for row in rows.iter() {
+        let (l, c, r) = (&row[..w - 2], &row[1..w - 1], &row[2..]);
+        for k in 0..w - 2 {
+            let hi = l[k].max(c[k]).max(r[k]);
+            let lo = l[k].min(c[k]).min(r[k]);
+            mx[k] = mx[k].max(hi);
+            mn[k] = mn[k].min(lo);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn max_min_avx2<const R: usize>(rows: &[&[f32]; R], mx: &mut [f32], mn: &mut [f32]) {
+    max_min_body(rows, mx, mn)
+}
+
+/// [`max_min_body`] with an AVX2 build chosen at run time.
+fn neighbourhood_max_min<const R: usize>(rows: &[&[f32]; R], mx: &mut [f32], mn: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { max_min_avx2(rows, mx, mn) };
+        }
+    }
+    max_min_body(rows, mx, mn)
 }
 
 /// Solves the 3x3 system `h x = b` by Cramer's rule; `None` if singular.
@@ -180,6 +226,20 @@ fn refine(oct: &Octave, octave: usize, layer0: usize, r0: usize, c0: usize, p: &
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn neighbourhood_max_min_covers_27_values() {
+        let w = 6;
+        let rows_data: Vec<Vec<f32>> = (0..9).map(|k| (0..w).map(|c| ((k * 7 + c * 3) % 11) as f32).collect()).collect();
+        let rows: [&[f32]; 9] = std::array::from_fn(|k| rows_data[k].as_slice());
+        let (mut mx, mut mn) = (vec![0.0; w], vec![0.0; w]);
+        neighbourhood_max_min(&rows, &mut mx, &mut mn);
+        for c in 1..w - 1 {
+            let vals: Vec<f32> = rows.iter().flat_map(|r| r[c - 1..=c + 1].iter().copied()).collect();
+            assert_eq!(mx[c], vals.iter().cloned().fold(f32::MIN, f32::max));
+            assert_eq!(mn[c], vals.iter().cloned().fold(f32::MAX, f32::min));
+        }
+    }
 
     #[test]
     fn solve3_solves() {

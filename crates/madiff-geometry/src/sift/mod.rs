@@ -130,16 +130,19 @@ pub fn detect_masked(img: &GreyImage, params: &SiftParams, masks: &[MaskBox]) ->
         return out;
     }
     let t0 = std::time::Instant::now();
-    let ss = scale_space::ScaleSpace::build(img, params);
+    let mut found = Vec::new();
+    let ss = scale_space::ScaleSpace::build_with(
+        img,
+        params,
+        |o, oct| found.extend(extrema::find_extrema(oct, o, params)),
+        true,
+    );
     let t1 = std::time::Instant::now();
     // Input pixel x maps to base pixel 2x + 0.5 when upsampled (pixel-centre aligned doubling).
     let (base_scale, base_off) = if ss.first_octave < 0 { (2.0f32, 0.5f32) } else { (1.0, 0.0) };
     let to_input = |o: usize, x: f32| ((x * (1u32 << o) as f32) - base_off) / base_scale;
-    let extrema: Vec<extrema::Extremum> = ss
-        .octaves
-        .iter()
-        .enumerate()
-        .flat_map(|(o, oct)| extrema::find_extrema(oct, o, params))
+    let extrema: Vec<extrema::Extremum> = found
+        .into_iter()
         .filter(|e| {
             let (x, y) = (to_input(e.octave, e.x), to_input(e.octave, e.y));
             !masks.iter().any(|m| m.contains(x, y))
@@ -191,8 +194,8 @@ pub fn detect_masked(img: &GreyImage, params: &SiftParams, masks: &[MaskBox]) ->
     let t4 = std::time::Instant::now();
     tracing::debug!(
         keypoints = described.len(),
-        pyramid_ms = (t1 - t0).as_secs_f64() * 1e3,
-        extrema_ms = (t2 - t1).as_secs_f64() * 1e3,
+        pyramid_and_extrema_ms = (t1 - t0).as_secs_f64() * 1e3,
+        mask_ms = (t2 - t1).as_secs_f64() * 1e3,
         orientation_ms = (t3 - t2).as_secs_f64() * 1e3,
         descriptor_ms = (t4 - t3).as_secs_f64() * 1e3,
         "sift"

@@ -36,6 +36,36 @@ pub fn fast_atan2_deg(y: f32, x: f32) -> f32 {
     if a >= 360.0 { a - 360.0 } else { a }
 }
 
+/// Histogram bin (rounded, wrapped) and magnitude x Gaussian weight of each gradient.
+#[inline(always)]
+fn bin_body(gx: &[f32], gy: &[f32], warg: &[f32], bins: &mut [u32], mags: &mut [f32]) {
+    let n = bins.len();
+    let (gx, gy, warg, mags) = (&gx[..n], &gy[..n], &warg[..n], &mut mags[..n]);
+    for k in 0..n {
+        let ori = fast_atan2_deg(gy[k], gx[k]);
+        let b = (ori * (BINS as f32 / 360.0) + 0.5) as u32; // ori >= 0: round
+        bins[k] = if b >= BINS as u32 { b - BINS as u32 } else { b };
+        mags[k] = (gx[k] * gx[k] + gy[k] * gy[k]).sqrt() * super::descriptor::fast_exp_neg(warg[k]);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn bin_avx2(gx: &[f32], gy: &[f32], warg: &[f32], bins: &mut [u32], mags: &mut [f32]) {
+    bin_body(gx, gy, warg, bins, mags)
+}
+
+fn bin_gradients(gx: &[f32], gy: &[f32], warg: &[f32], bins: &mut [u32], mags: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+            return unsafe { bin_avx2(gx, gy, warg, bins, mags) };
+        }
+    }
+    bin_body(gx, gy, warg, bins, mags)
+}
+
 /// Orientations (OpenCV convention: `360 - histogram angle`, degrees) of a keypoint at integer
 /// `(c, r)` of the Gaussian image `img`, with scale `scale` in that image's pixels.
 pub fn orientations(img: &GreyImage, c: usize, r: usize, scale: f32) -> Vec<f32> {
@@ -44,29 +74,30 @@ pub fn orientations(img: &GreyImage, c: usize, r: usize, scale: f32) -> Vec<f32>
     let expf = -1.0 / (2.0 * sigma * sigma);
     let (w, h) = (img.width() as isize, img.height() as isize);
     let data = img.data();
-    let mut raw = [0.0f32; BINS];
+    // Gather the window's gradients, then bin them in a vectorisable pass.
+    let side = (2 * radius + 1).max(0) as usize;
+    let (mut gx, mut gy, mut warg) = (Vec::with_capacity(side * side), Vec::with_capacity(side * side), Vec::with_capacity(side * side));
     for i in -radius..=radius {
         let y = r as isize + i;
         if y <= 0 || y >= h - 1 {
             continue;
         }
-        for j in -radius..=radius {
-            let x = c as isize + j;
-            if x <= 0 || x >= w - 1 {
-                continue;
-            }
+        let x0 = (c as isize - radius).max(1);
+        let x1 = (c as isize + radius).min(w - 2);
+        for x in x0..=x1 {
+            let j = x - c as isize;
             let k = (y * w + x) as usize;
-            let dx = data[k + 1] - data[k - 1];
-            let dy = data[k - w as usize] - data[k + w as usize];
-            let weight = super::descriptor::fast_exp_neg(((i * i + j * j) as f32) * expf);
-            let mag = (dx * dx + dy * dy).sqrt();
-            let ori = fast_atan2_deg(dy, dx);
-            let mut bin = (ori * (BINS as f32 / 360.0) + 0.5) as isize; // ori >= 0: round
-            if bin >= BINS as isize {
-                bin -= BINS as isize;
-            }
-            raw[bin as usize] += weight * mag;
+            gx.push(data[k + 1] - data[k - 1]);
+            gy.push(data[k - w as usize] - data[k + w as usize]);
+            warg.push(((i * i + j * j) as f32) * expf);
         }
+    }
+    let mut bins = vec![0u32; gx.len()];
+    let mut mags = vec![0.0f32; gx.len()];
+    bin_gradients(&gx, &gy, &warg, &mut bins, &mut mags);
+    let mut raw = [0.0f32; BINS];
+    for (&b, &m) in bins.iter().zip(&mags) {
+        raw[b as usize] += m;
     }
     // Smoothing [1 4 6 4 1] / 16, circular.
     let mut hist = [0.0f32; BINS];

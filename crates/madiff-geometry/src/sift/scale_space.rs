@@ -43,8 +43,17 @@ pub fn layer_sigmas(params: &SiftParams) -> Vec<f64> {
 }
 
 impl ScaleSpace {
-    /// Builds the pyramid of `img` (values 0..255).
+    /// Builds the pyramid of `img` (values 0..255), keeping every image.
+    #[cfg(test)]
     pub fn build(img: &GreyImage, params: &SiftParams) -> Self {
+        Self::build_with(img, params, |_, _| {}, false)
+    }
+
+    /// Builds the pyramid, calling `visit(octave_index, &octave)` as each octave is complete.
+    /// With `compact`, the DoG images and the Gaussian layers that orientation and descriptors
+    /// never read (0, n+1, n+2) are released after the visit (emptied, indices unchanged), which
+    /// keeps the peak memory, and so fresh-page zeroing, low.
+    pub fn build_with(img: &GreyImage, params: &SiftParams, mut visit: impl FnMut(usize, &Octave), compact: bool) -> Self {
         let (base_src, first_octave, init) = if params.upsample {
             (upsample2(img), -1, 2.0 * INIT_SIGMA)
         } else {
@@ -52,14 +61,17 @@ impl ScaleSpace {
         };
         let sig_diff = (params.sigma * params.sigma - init * init).max(0.01).sqrt();
         let base = gaussian_blur(&base_src, sig_diff);
-        let min_dim = base.width().min(base.height()).max(1) as f64;
+        drop(base_src);
+        let (base_w, base_h) = (base.width(), base.height());
+        let mut base = Some(base);
+        let min_dim = base_w.min(base_h).max(1) as f64;
         let wanted = ((min_dim.log2() - 2.0).round() as i64).max(1) as usize;
         let sig = layer_sigmas(params);
         let n_gauss = params.n_octave_layers + 3;
         let mut octaves: Vec<Octave> = Vec::with_capacity(wanted);
         for o in 0..wanted {
             let first = if o == 0 {
-                base.clone()
+                base.take().expect("octave 0 takes the base once")
             } else {
                 let prev = &octaves[o - 1].gauss[params.n_octave_layers];
                 downsample2(prev)
@@ -86,8 +98,17 @@ impl ScaleSpace {
                     GreyImage::from_parts(a.width(), a.height(), d)
                 })
                 .collect();
-            octaves.push(Octave { gauss, dog });
-            if o == 0 && (base.width() < 2 * IMG_BORDER + 3 || base.height() < 2 * IMG_BORDER + 3) {
+            let mut oct = Octave { gauss, dog };
+            visit(o, &oct);
+            if compact {
+                let n = params.n_octave_layers;
+                oct.dog.clear();
+                for i in [0, n + 1, n + 2] {
+                    oct.gauss[i] = GreyImage::from_parts(0, 0, Vec::new());
+                }
+            }
+            octaves.push(oct);
+            if o == 0 && (base_w < 2 * IMG_BORDER + 3 || base_h < 2 * IMG_BORDER + 3) {
                 break;
             }
         }

@@ -1,10 +1,11 @@
 //! What every denoiser does to its inputs before its blocks and after them: the sinusoidal
 //! timestep embedding and its MLP, the learned position table shared by the latent and motion
 //! streams, and the one LayerNorm used on both streams and on the output (official-code.md §4.2,
-//! steps 1-4 and 6).
+//! steps 1-4 and 6); and [`BlockStack`], that frame around a stack of residual blocks of one
+//! kind ([`DenoiserBlock`]), with the egomotion fused as [`MotionFusion`] says.
 
 use super::layers::LayerNorm;
-use crate::config::ModelConfig;
+use crate::config::{ModelConfig, MotionFusion};
 use crate::error::{Error, Result};
 use crate::linear::Linear;
 use crate::params::{Init, Scope};
@@ -93,5 +94,81 @@ impl FrameEmbedding {
     /// The output x̂0 = LN(h) (§4.2 step 6: the shared LayerNorm a third time).
     pub fn output(&self, h: &Tensor) -> candle_core::Result<Tensor> {
         self.norm.forward(h)
+    }
+}
+
+/// The egomotion stream μ as one block receives it.
+#[derive(Debug, Clone, Copy)]
+pub enum BlockMotion<'a> {
+    /// [`MotionFusion::Concat`]: re-injected before every block as `[h, μ]` (MDSS, Eq. mdss3).
+    Concat(&'a Tensor),
+    /// [`MotionFusion::Sum`]: re-injected before every block as `h + μ` (ablation v3).
+    Sum(&'a Tensor),
+    /// [`MotionFusion::Early`] (μ already merged into h0) or [`MotionFusion::None`]: h alone.
+    Absent,
+}
+
+/// One residual block kind of a denoiser: its parameters and its update of the latent stream.
+pub trait DenoiserBlock: Sized {
+    /// The sub-scope of the denoiser's scope that holds block `i` as `<SCOPE>.<i>`.
+    const SCOPE: &'static str;
+
+    /// Creates the block's parameters under `s` (a `<SCOPE>.<i>` scope).
+    fn build(cfg: &ModelConfig, s: &Scope) -> Result<Self>;
+
+    /// The updated latent stream from h (B, L, H) and the egomotion as this block sees it.
+    fn apply(&self, h: &Tensor, motion: BlockMotion<'_>) -> candle_core::Result<Tensor>;
+}
+
+/// x̂0 = f(x_t, t, m) for a stack of blocks `B`, parameters under `model_denoise.`
+/// (`time_embed`, `position_embeddings`, `LayerNorm`, then `<B::SCOPE>.<i>.*`): h0 = LN(P + x_t
+/// + e) and μ = LN(P + m) ([`FrameEmbedding`]), μ added once to h0 for Early fusion, the blocks
+/// in order, x̂0 = LN(h).
+#[derive(Debug, Clone)]
+pub struct BlockStack<B> {
+    embed: FrameEmbedding,
+    blocks: Vec<B>,
+    fusion: MotionFusion,
+}
+
+impl<B: DenoiserBlock> BlockStack<B> {
+    /// Creates every parameter (the embedding, then `cfg.n_layers` blocks), in the official order
+    /// and with the official initialisation.
+    pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
+        cfg.validate().map_err(Error::Config)?;
+        let embed = FrameEmbedding::new(cfg, s)?;
+        let layers = s.pp(B::SCOPE);
+        let blocks =
+            (0..cfg.n_layers).map(|i| B::build(cfg, &layers.pp(i.to_string()))).collect::<Result<_>>()?;
+        Ok(Self { embed, blocks, fusion: cfg.motion_fusion })
+    }
+
+    /// The 2-layer SiLU MLP on the sinusoidal embedding of `t` (B,) → (B, H).
+    pub fn time_embedding(&self, t: &[f32], device: &Device) -> candle_core::Result<Tensor> {
+        self.embed.time(t, device)
+    }
+
+    /// Predicts the clean latent from x_t (B, L, H) at timesteps `t` (B,) under encoded
+    /// egomotion m (B, L, H); errors name the input with the wrong shape.
+    pub fn forward(&self, x_t: &Tensor, t: &[f32], m: &Tensor) -> Result<Tensor> {
+        self.embed.check(x_t, t, m)?;
+        let mut h = self.embed.latents(x_t, t)?;
+        let mu = match self.fusion {
+            MotionFusion::None => None,
+            _ => Some(self.embed.motion(m)?),
+        };
+        let motion = match (self.fusion, &mu) {
+            (MotionFusion::Concat, Some(mu)) => BlockMotion::Concat(mu),
+            (MotionFusion::Sum, Some(mu)) => BlockMotion::Sum(mu),
+            (MotionFusion::Early, Some(mu)) => {
+                h = (h + mu)?;
+                BlockMotion::Absent
+            }
+            _ => BlockMotion::Absent,
+        };
+        for blk in &self.blocks {
+            h = blk.apply(&h, motion)?;
+        }
+        Ok(self.embed.output(&h)?)
     }
 }

@@ -7,24 +7,30 @@
 //! mixing, `h ← h + W·mean_{j≤l}(LN(h_j))`, so future frames see a summary of the past; without
 //! it the denoiser is purely per-frame.
 
-use super::embedding::FrameEmbedding;
+use super::embedding::{BlockMotion, BlockStack, DenoiserBlock};
 use super::layers::{causal_mean, FeedForward, LayerNorm};
 use crate::config::{ModelConfig, MotionFusion};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::linear::Linear;
 use crate::params::Scope;
 use candle_core::Tensor;
 
+/// x̂0 = MLP(x_t, t, m), parameters under `model_denoise.` (`time_embed`, `position_embeddings`,
+/// `LayerNorm` as HOIMamba, then `blocks.<i>.*`).
+pub type MlpDenoiser = BlockStack<MlpBlock>;
+
 /// One residual block: `norm` + `ff` (+ `mix_norm` + `mix`).
 #[derive(Debug, Clone)]
-struct MlpBlock {
+pub struct MlpBlock {
     norm: LayerNorm,
     ff: FeedForward,
     mix: Option<(LayerNorm, Linear)>,
 }
 
-impl MlpBlock {
-    fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
+impl DenoiserBlock for MlpBlock {
+    const SCOPE: &'static str = "blocks";
+
+    fn build(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
         let h = cfg.hidden;
         let d_in = if cfg.motion_fusion == MotionFusion::Concat { 2 * h } else { h };
         let mix = if cfg.mlp_temporal_mix {
@@ -39,56 +45,17 @@ impl MlpBlock {
         })
     }
 
-    /// `u` is the block input built from h and μ; the residual is added to h.
-    fn forward(&self, h: &Tensor, u: &Tensor) -> candle_core::Result<Tensor> {
-        let h = (h + self.ff.forward(&self.norm.forward(u)?)?)?;
+    /// The block input u is built from h and μ; the residual is added to h.
+    fn apply(&self, h: &Tensor, motion: BlockMotion<'_>) -> candle_core::Result<Tensor> {
+        let u = match motion {
+            BlockMotion::Concat(mu) => Tensor::cat(&[h, mu], 2)?,
+            BlockMotion::Sum(mu) => (h + mu)?,
+            BlockMotion::Absent => h.clone(),
+        };
+        let h = (h + self.ff.forward(&self.norm.forward(&u)?)?)?;
         match &self.mix {
             Some((norm, lin)) => &h + lin.forward(&causal_mean(&norm.forward(&h)?)?)?,
             None => Ok(h),
         }
-    }
-}
-
-/// x̂0 = MLP(x_t, t, m), parameters under `model_denoise.` (`time_embed`, `position_embeddings`,
-/// `LayerNorm` as HOIMamba, then `blocks.<i>.*`).
-#[derive(Debug, Clone)]
-pub struct MlpDenoiser {
-    embed: FrameEmbedding,
-    blocks: Vec<MlpBlock>,
-    fusion: MotionFusion,
-}
-
-impl MlpDenoiser {
-    /// Creates every parameter (`cfg.n_layers` blocks of width `cfg.hidden`).
-    pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
-        cfg.validate().map_err(Error::Config)?;
-        let embed = FrameEmbedding::new(cfg, s)?;
-        let blocks = (0..cfg.n_layers)
-            .map(|i| MlpBlock::new(cfg, &s.pp(format!("blocks.{i}"))))
-            .collect::<Result<_>>()?;
-        Ok(Self { embed, blocks, fusion: cfg.motion_fusion })
-    }
-
-    /// Predicts the clean latent from x_t (B, L, H) at timesteps `t` (B,) under encoded
-    /// egomotion m (B, L, H).
-    pub fn forward(&self, x_t: &Tensor, t: &[f32], m: &Tensor) -> Result<Tensor> {
-        self.embed.check(x_t, t, m)?;
-        let mut h = self.embed.latents(x_t, t)?;
-        let mu = match self.fusion {
-            MotionFusion::None => None,
-            _ => Some(self.embed.motion(m)?),
-        };
-        if let (MotionFusion::Early, Some(mu)) = (self.fusion, &mu) {
-            h = (h + mu)?;
-        }
-        for blk in &self.blocks {
-            let u = match (self.fusion, &mu) {
-                (MotionFusion::Concat, Some(mu)) => Tensor::cat(&[&h, mu], 2)?,
-                (MotionFusion::Sum, Some(mu)) => (&h + mu)?,
-                _ => h.clone(),
-            };
-            h = blk.forward(&h, &u)?;
-        }
-        Ok(self.embed.output(&h)?)
     }
 }

@@ -8,16 +8,21 @@
 //! also attend to padding slots (the training noise makes them uninformative).
 
 use super::attention::Attention;
-use super::embedding::FrameEmbedding;
+use super::embedding::{BlockMotion, BlockStack, DenoiserBlock};
 use super::layers::{FeedForward, LayerNorm};
 use crate::config::{ModelConfig, MotionFusion};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::params::Scope;
 use candle_core::Tensor;
 
+/// x̂0 = Transformer(x_t, t, m), parameters under `model_denoise.` (`time_embed`,
+/// `position_embeddings`, `LayerNorm` as HOIMamba, then `blocks.<i>.*`), with
+/// [`ModelConfig::attn_heads`] heads.
+pub type TransformerDenoiser = BlockStack<TransformerBlock>;
+
 /// One pre-norm block: `norm1`/`self_attn`, optional `norm2`/`cross_attn`, `norm3`/`ff`.
 #[derive(Debug, Clone)]
-struct TransformerBlock {
+pub struct TransformerBlock {
     norm1: LayerNorm,
     self_attn: Attention,
     cross: Option<(LayerNorm, Attention)>,
@@ -25,8 +30,10 @@ struct TransformerBlock {
     ff: FeedForward,
 }
 
-impl TransformerBlock {
-    fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
+impl DenoiserBlock for TransformerBlock {
+    const SCOPE: &'static str = "blocks";
+
+    fn build(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
         let (h, eps, heads) = (cfg.hidden, cfg.ln_eps, cfg.attn_heads());
         let cross = if cfg.motion_fusion == MotionFusion::Concat {
             Some((LayerNorm::new(&s.pp("norm2"), h, eps)?, Attention::new(&s.pp("cross_attn"), h, heads)?))
@@ -42,55 +49,16 @@ impl TransformerBlock {
         })
     }
 
-    fn forward(&self, h: &Tensor, u: &Tensor, mu: Option<&Tensor>) -> candle_core::Result<Tensor> {
-        let n = self.norm1.forward(u)?;
+    fn apply(&self, h: &Tensor, motion: BlockMotion<'_>) -> candle_core::Result<Tensor> {
+        let u = match motion {
+            BlockMotion::Sum(mu) => (h + mu)?,
+            _ => h.clone(),
+        };
+        let n = self.norm1.forward(&u)?;
         let mut h = (h + self.self_attn.forward(&n, &n)?)?;
-        if let (Some((norm, attn)), Some(mu)) = (&self.cross, mu) {
+        if let (Some((norm, attn)), BlockMotion::Concat(mu)) = (&self.cross, motion) {
             h = (&h + attn.forward(&norm.forward(&h)?, mu)?)?;
         }
         &h + self.ff.forward(&self.norm3.forward(&h)?)?
-    }
-}
-
-/// x̂0 = Transformer(x_t, t, m), parameters under `model_denoise.` (`time_embed`,
-/// `position_embeddings`, `LayerNorm` as HOIMamba, then `blocks.<i>.*`).
-#[derive(Debug, Clone)]
-pub struct TransformerDenoiser {
-    embed: FrameEmbedding,
-    blocks: Vec<TransformerBlock>,
-    fusion: MotionFusion,
-}
-
-impl TransformerDenoiser {
-    /// Creates every parameter (`cfg.n_layers` blocks, [`ModelConfig::attn_heads`] heads).
-    pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
-        cfg.validate().map_err(Error::Config)?;
-        let embed = FrameEmbedding::new(cfg, s)?;
-        let blocks = (0..cfg.n_layers)
-            .map(|i| TransformerBlock::new(cfg, &s.pp(format!("blocks.{i}"))))
-            .collect::<Result<_>>()?;
-        Ok(Self { embed, blocks, fusion: cfg.motion_fusion })
-    }
-
-    /// Predicts the clean latent from x_t (B, L, H) at timesteps `t` (B,) under encoded
-    /// egomotion m (B, L, H).
-    pub fn forward(&self, x_t: &Tensor, t: &[f32], m: &Tensor) -> Result<Tensor> {
-        self.embed.check(x_t, t, m)?;
-        let mut h = self.embed.latents(x_t, t)?;
-        let mu = match self.fusion {
-            MotionFusion::None => None,
-            _ => Some(self.embed.motion(m)?),
-        };
-        if let (MotionFusion::Early, Some(mu)) = (self.fusion, &mu) {
-            h = (h + mu)?;
-        }
-        for blk in &self.blocks {
-            let u = match (self.fusion, &mu) {
-                (MotionFusion::Sum, Some(mu)) => (&h + mu)?,
-                _ => h.clone(),
-            };
-            h = blk.forward(&h, &u, mu.as_ref())?;
-        }
-        Ok(self.embed.output(&h)?)
     }
 }
