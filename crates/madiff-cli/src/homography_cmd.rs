@@ -74,7 +74,7 @@ pub enum HomographyCommand {
         #[arg(long)]
         json: bool,
         /// Also report timings (median of --repeat runs, images already decoded): both detections
-    /// + estimate, and the online figure (one new frame's keypoints + estimate).
+        /// + estimate, and the online figure (one new frame's keypoints + estimate).
         #[arg(long)]
         timing: bool,
         /// Runs for --timing.
@@ -104,8 +104,12 @@ pub enum HomographyCommand {
 /// Runs a `homography` subcommand.
 pub fn run(cmd: HomographyCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        HomographyCommand::Pair { a, b, json, timing, repeat, opts } => pair(&a, &b, json, timing, repeat.max(1), &opts),
-        HomographyCommand::Clip { input, canvas, out, report, opts } => clip(&input, canvas, &out, report.as_deref(), &opts),
+        HomographyCommand::Pair { a, b, json, timing, repeat, opts } => {
+            pair(&a, &b, json, timing, repeat.max(1), &opts)
+        }
+        HomographyCommand::Clip { input, canvas, out, report, opts } => {
+            clip(&input, canvas, &out, report.as_deref(), &opts)
+        }
     }
 }
 
@@ -125,7 +129,14 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn pair(a: &Path, b: &Path, as_json: bool, timing: bool, repeat: usize, opts: &EstimateOpts) -> anyhow::Result<ExitCode> {
+fn pair(
+    a: &Path,
+    b: &Path,
+    as_json: bool,
+    timing: bool,
+    repeat: usize,
+    opts: &EstimateOpts,
+) -> anyhow::Result<ExitCode> {
     let params = opts.params()?;
     let ia = GreyImage::load(a)?;
     let ib = GreyImage::load(b)?;
@@ -136,7 +147,8 @@ fn pair(a: &Path, b: &Path, as_json: bool, timing: bool, repeat: usize, opts: &E
     for _ in 0..repeat {
         let c0 = process_cpu_ms();
         let t0 = Instant::now();
-        let (fa, fb) = rayon::join(|| frame_features(&ia, &params, &[]), || frame_features(&ib, &params, &[]));
+        let (fa, fb) =
+            rayon::join(|| frame_features(&ia, &params, &[]), || frame_features(&ib, &params, &[]));
         let t1 = Instant::now();
         let r = estimate_pair(&fa, &fb, &params);
         let t2 = Instant::now();
@@ -190,7 +202,13 @@ fn pair(a: &Path, b: &Path, as_json: bool, timing: bool, repeat: usize, opts: &E
     Ok(ExitCode::SUCCESS)
 }
 
-fn clip(input: &Path, canvas: Canvas, out: &Path, report: Option<&Path>, opts: &EstimateOpts) -> anyhow::Result<ExitCode> {
+fn clip(
+    input: &Path,
+    canvas: Canvas,
+    out: &Path,
+    report: Option<&Path>,
+    opts: &EstimateOpts,
+) -> anyhow::Result<ExitCode> {
     let params = opts.params()?;
     let reader = frames::open(input)?;
     let canvas = match canvas {
@@ -198,7 +216,8 @@ fn clip(input: &Path, canvas: Canvas, out: &Path, report: Option<&Path>, opts: &
         Canvas::Last => CanvasChoice::Last,
     };
     let t0 = Instant::now();
-    let (stack, pairs) = clip_homographies_stream(reader, canvas, &params).with_context(|| format!("{}", input.display()))?;
+    let (stack, pairs) =
+        clip_homographies_stream(reader, canvas, &params).with_context(|| format!("{}", input.display()))?;
     let secs = t0.elapsed().as_secs_f64();
     let data: Vec<f64> = stack.iter().flat_map(|m| m.iter().flatten().copied()).collect();
     let arr = NdArray::from_f64(vec![stack.len(), 3, 3], data).map_err(anyhow::Error::msg)?;

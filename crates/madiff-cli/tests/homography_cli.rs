@@ -28,7 +28,10 @@ fn scene(w: usize, h: usize) -> GreyImage {
     let data = (0..w * h)
         .map(|i| {
             let (x, y) = ((i % w) as f32, (i / w) as f32);
-            let v: f32 = blobs.iter().map(|&(bx, by, r, a)| a * (-((x - bx).powi(2) + (y - by).powi(2)) / (2.0 * r * r)).exp()).sum();
+            let v: f32 = blobs
+                .iter()
+                .map(|&(bx, by, r, a)| a * (-((x - bx).powi(2) + (y - by).powi(2)) / (2.0 * r * r)).exp())
+                .sum();
             (110.0 + 0.1 * x + v).clamp(0.0, 255.0)
         })
         .collect();
@@ -113,7 +116,13 @@ fn bad_inputs_are_clear_errors() {
     let out = madiff().args(["homography", "pair"]).arg(&corrupt).arg(&corrupt).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("corrupt.jpg") && err.contains("decode"), "{err}");
-    let out = madiff().args(["homography", "pair"]).arg(&corrupt).arg(&corrupt).args(["--downscale", "0.5"]).output().unwrap();
+    let out = madiff()
+        .args(["homography", "pair"])
+        .arg(&corrupt)
+        .arg(&corrupt)
+        .args(["--downscale", "0.5"])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("--downscale"));
     let empty = d.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
@@ -163,7 +172,8 @@ fn clip_writes_an_f_by_3_by_3_float64_stack() {
             let err = mean_corner_error(&m, &expect, 320.0, 240.0);
             assert!(err < 0.3, "{canvas} frame {k}: {err} px, {m:?}");
         }
-        let rep: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        let rep: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
         assert_eq!(rep["pairs"].as_array().unwrap().len(), 2);
     }
     std::fs::remove_dir_all(&d).ok();
@@ -176,7 +186,13 @@ fn clip_of_tree_avi_via_ffmpeg() {
     assert!(video.exists(), "{} is missing: run scripts/setup-assets.sh first", video.display());
     let d = scratch("tree");
     let npy = d.join("tree.npy");
-    let out = madiff().args(["homography", "clip"]).arg(&video).args(["--canvas", "last", "--downscale", "1", "--out"]).arg(&npy).output().unwrap();
+    let out = madiff()
+        .args(["homography", "clip"])
+        .arg(&video)
+        .args(["--canvas", "last", "--downscale", "1", "--out"])
+        .arg(&npy)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(summary["frames"], 449, "{summary}");

@@ -5,7 +5,9 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use madiff_geometry::homography::{apply, invert, Mat3};
-use madiff_geometry::{detect, estimate_pair, frame_features, match_features, GreyImage, PairParams, SiftParams};
+use madiff_geometry::{
+    detect, estimate_pair, frame_features, match_features, GreyImage, PairParams, SiftParams,
+};
 use std::hint::black_box;
 
 fn scene(w: usize, h: usize) -> GreyImage {
@@ -15,8 +17,9 @@ fn scene(w: usize, h: usize) -> GreyImage {
         (s >> 33) as f32 / (1u64 << 31) as f32
     };
     let n = w * h / 700;
-    let blobs: Vec<(f32, f32, f32, f32)> =
-        (0..n).map(|_| (next() * w as f32, next() * h as f32, 1.5 + next() * 7.0, next() * 160.0 - 80.0)).collect();
+    let blobs: Vec<(f32, f32, f32, f32)> = (0..n)
+        .map(|_| (next() * w as f32, next() * h as f32, 1.5 + next() * 7.0, next() * 160.0 - 80.0))
+        .collect();
     let mut data = vec![110.0f32; w * h];
     for &(bx, by, r, a) in &blobs {
         let rad = (3.0 * r) as isize;
@@ -54,7 +57,9 @@ fn bench(c: &mut Criterion) {
         group.sample_size(10);
         group.bench_function("detect", |bch| bch.iter(|| detect(black_box(&a), &SiftParams::default())));
         group.bench_function("match", |bch| bch.iter(|| match_features(black_box(&fb), &fa, 0.7, false)));
-        group.bench_function("estimate_pair (match + RANSAC + refine)", |bch| bch.iter(|| estimate_pair(black_box(&fa), &fb, &p)));
+        group.bench_function("estimate_pair (match + RANSAC + refine)", |bch| {
+            bch.iter(|| estimate_pair(black_box(&fa), &fb, &p))
+        });
         group.bench_function("pair (detect both + estimate)", |bch| {
             bch.iter(|| {
                 let (x, y) = rayon::join(|| frame_features(&a, &p, &[]), || frame_features(&b, &p, &[]));

@@ -138,7 +138,8 @@ pub fn gaussian_blur(src: &GreyImage, sigma: f64) -> GreyImage {
                 hconv(pad, &half, &mut tmp[t * w..(t + 1) * w], avx2);
             }
             for (y, orow) in out.chunks_mut(w).enumerate() {
-                let rows: Vec<&[f32]> = (0..2 * r + 1).map(|ki| &tmp[(y + ki) * w..(y + ki + 1) * w]).collect();
+                let rows: Vec<&[f32]> =
+                    (0..2 * r + 1).map(|ki| &tmp[(y + ki) * w..(y + ki + 1) * w]).collect();
                 vconv(&rows, &half, orow, avx2);
             }
         },

@@ -29,7 +29,14 @@ pub struct PairReport {
 }
 
 fn report(frame: usize, later: &Features, r: &PairResult) -> PairReport {
-    PairReport { frame, keypoints: later.len(), matches: r.matches, inliers: r.inliers, ok: r.ok, failure: r.failure }
+    PairReport {
+        frame,
+        keypoints: later.len(),
+        matches: r.matches,
+        inliers: r.inliers,
+        ok: r.ok,
+        failure: r.failure,
+    }
 }
 
 /// Frames detected per parallel batch when streaming (bounds memory for long videos).
@@ -37,9 +44,14 @@ const BATCH: usize = 8;
 
 /// Homographies of a clip held in memory: returns one matrix per frame (frame → canvas) and one
 /// report per pair. An empty slice gives empty results; one frame gives `[I]` and no pairs.
-pub fn clip_homographies(frames: &[GreyImage], canvas: CanvasChoice, params: &PairParams) -> (Vec<Mat3>, Vec<PairReport>) {
+pub fn clip_homographies(
+    frames: &[GreyImage],
+    canvas: CanvasChoice,
+    params: &PairParams,
+) -> (Vec<Mat3>, Vec<PairReport>) {
     let feats: Vec<Features> = frames.par_iter().map(|f| frame_features(f, params, &[])).collect();
-    let results: Vec<PairResult> = (1..feats.len()).into_par_iter().map(|k| estimate_pair(&feats[k - 1], &feats[k], params)).collect();
+    let results: Vec<PairResult> =
+        (1..feats.len()).into_par_iter().map(|k| estimate_pair(&feats[k - 1], &feats[k], params)).collect();
     let reports = results.iter().enumerate().map(|(i, r)| report(i + 1, &feats[i + 1], r)).collect();
     if frames.is_empty() {
         return (Vec::new(), reports);
@@ -51,7 +63,11 @@ pub fn clip_homographies(frames: &[GreyImage], canvas: CanvasChoice, params: &Pa
 /// As [`clip_homographies`] over a stream of frames (a [`crate::frames::FrameReader`]), keeping
 /// only a small batch of frames in memory. Errors of the stream are returned as they are; a
 /// stream without frames is an error. Frames of different sizes are an error naming the frame.
-pub fn clip_homographies_stream<I>(frames: I, canvas: CanvasChoice, params: &PairParams) -> Result<(Vec<Mat3>, Vec<PairReport>)>
+pub fn clip_homographies_stream<I>(
+    frames: I,
+    canvas: CanvasChoice,
+    params: &PairParams,
+) -> Result<(Vec<Mat3>, Vec<PairReport>)>
 where
     I: Iterator<Item = Result<GreyImage>>,
 {
@@ -71,7 +87,13 @@ where
                     if *size.get_or_insert(s) != s {
                         return Err(GeometryError::BadImage {
                             what: format!("frame {}", index + batch.len()),
-                            message: format!("size {}x{} differs from the first frame's {}x{}", s.0, s.1, size.unwrap().0, size.unwrap().1),
+                            message: format!(
+                                "size {}x{} differs from the first frame's {}x{}",
+                                s.0,
+                                s.1,
+                                size.unwrap().0,
+                                size.unwrap().1
+                            ),
                         });
                     }
                     batch.push(f);
@@ -85,14 +107,24 @@ where
         let feats: Vec<Features> = batch.par_iter().map(|f| frame_features(f, params, &[])).collect();
         for f in feats {
             if let Some((r, kp)) = online.push_features(f) {
-                reports.push(PairReport { frame: index, keypoints: kp, matches: r.matches, inliers: r.inliers, ok: r.ok, failure: r.failure });
+                reports.push(PairReport {
+                    frame: index,
+                    keypoints: kp,
+                    matches: r.matches,
+                    inliers: r.inliers,
+                    ok: r.ok,
+                    failure: r.failure,
+                });
                 pairs.push(r.h);
             }
             index += 1;
         }
     }
     if index == 0 {
-        return Err(GeometryError::NoFrames { path: "input".into(), message: "the input produced no frames".into() });
+        return Err(GeometryError::NoFrames {
+            path: "input".into(),
+            message: "the input produced no frames".into(),
+        });
     }
     Ok((chain_to_canvas(&pairs, canvas), reports))
 }
@@ -144,7 +176,9 @@ mod tests {
         let mixed = vec![Ok(one.clone()), Ok(GreyImage::filled(30, 30, 0.0))];
         let e = clip_homographies_stream(mixed.into_iter(), CanvasChoice::First, &p).unwrap_err().to_string();
         assert!(e.contains("frame 1"), "{e}");
-        let (h, r) = clip_homographies_stream(vec![Ok(one.clone()), Ok(one)].into_iter(), CanvasChoice::First, &p).unwrap();
+        let (h, r) =
+            clip_homographies_stream(vec![Ok(one.clone()), Ok(one)].into_iter(), CanvasChoice::First, &p)
+                .unwrap();
         assert_eq!((h.len(), r.len(), r[0].frame), (2, 1, 1));
     }
 }

@@ -44,7 +44,10 @@ pub fn open(path: &Path) -> Result<FrameReader> {
             .collect();
         files.sort();
         if files.is_empty() {
-            return Err(GeometryError::NoFrames { path: path.into(), message: "no .png/.jpg/.jpeg files in the folder".into() });
+            return Err(GeometryError::NoFrames {
+                path: path.into(),
+                message: "no .png/.jpg/.jpeg files in the folder".into(),
+            });
         }
         Ok(FrameReader::Folder { files, next: 0 })
     } else {
@@ -91,7 +94,12 @@ pub fn parse_video_size(banner: &str) -> Option<(usize, usize)> {
         let after = &line[line.find("Video:")? + 6..];
         for tok in after.split([' ', ',']) {
             let Some((a, b)) = tok.split_once('x') else { continue };
-            if a.is_empty() || b.is_empty() || a.starts_with('0') || !a.bytes().all(|c| c.is_ascii_digit()) || !b.bytes().all(|c| c.is_ascii_digit()) {
+            if a.is_empty()
+                || b.is_empty()
+                || a.starts_with('0')
+                || !a.bytes().all(|c| c.is_ascii_digit())
+                || !b.bytes().all(|c| c.is_ascii_digit())
+            {
                 continue;
             }
             if let (Ok(w), Ok(h)) = (a.parse::<usize>(), b.parse::<usize>()) {
@@ -115,7 +123,10 @@ impl VideoDecoder {
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .output()
-            .map_err(|e| GeometryError::Ffmpeg { path: path.into(), message: format!("cannot run {}: {e}", ffmpeg.display()) })?;
+            .map_err(|e| GeometryError::Ffmpeg {
+                path: path.into(),
+                message: format!("cannot run {}: {e}", ffmpeg.display()),
+            })?;
         let banner = String::from_utf8_lossy(&probe.stderr);
         let (width, height) = parse_video_size(&banner).ok_or_else(|| GeometryError::Ffmpeg {
             path: path.into(),
@@ -132,7 +143,10 @@ impl VideoDecoder {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .map_err(|e| GeometryError::Ffmpeg { path: path.into(), message: format!("cannot run {}: {e}", ffmpeg.display()) })?;
+            .map_err(|e| GeometryError::Ffmpeg {
+                path: path.into(),
+                message: format!("cannot run {}: {e}", ffmpeg.display()),
+            })?;
         let stdout = child.stdout.take();
         Ok(Self { path: path.into(), width, height, child: Some(child), stdout, frames_read: 0 })
     }
@@ -181,7 +195,10 @@ impl VideoDecoder {
             tracing::warn!(path = %self.path.display(), bytes = filled, "ignoring a truncated last frame");
         }
         if self.frames_read == 0 {
-            return Err(GeometryError::NoFrames { path: self.path.clone(), message: "the video decoded to no frames".into() });
+            return Err(GeometryError::NoFrames {
+                path: self.path.clone(),
+                message: "the video decoded to no frames".into(),
+            });
         }
         Ok(None)
     }
@@ -240,7 +257,10 @@ mod tests {
         match find_ffmpeg() {
             // Without ffmpeg the error says how to get one; with it, ffmpeg's complaint.
             None => assert!(matches!(err, GeometryError::FfmpegMissing { .. }), "{err}"),
-            Some(_) => assert!(matches!(err, GeometryError::Ffmpeg { .. }) && err.to_string().contains("broken.mp4"), "{err}"),
+            Some(_) => assert!(
+                matches!(err, GeometryError::Ffmpeg { .. }) && err.to_string().contains("broken.mp4"),
+                "{err}"
+            ),
         }
         std::fs::remove_dir_all(&dir).ok();
     }

@@ -100,7 +100,10 @@ fn smallest_eigenvector<const N: usize>(mut a: [[f64; N]; N]) -> [f64; N] {
         row[i] = 1.0;
     }
     for _sweep in 0..60 {
-        let off: f64 = (0..N).flat_map(|i| (0..N).filter(move |&j| j != i).map(move |j| (i, j))).map(|(i, j)| a[i][j] * a[i][j]).sum();
+        let off: f64 = (0..N)
+            .flat_map(|i| (0..N).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i][j] * a[i][j])
+            .sum();
         let diag: f64 = (0..N).map(|i| a[i][i] * a[i][i]).sum();
         if off <= 1e-30 * diag.max(1e-300) {
             break;
@@ -133,7 +136,9 @@ fn smallest_eigenvector<const N: usize>(mut a: [[f64; N]; N]) -> [f64; N] {
             }
         }
     }
-    let k = (0..N).min_by(|&i, &j| a[i][i].partial_cmp(&a[j][j]).unwrap_or(std::cmp::Ordering::Equal)).unwrap_or(0);
+    let k = (0..N)
+        .min_by(|&i, &j| a[i][i].partial_cmp(&a[j][j]).unwrap_or(std::cmp::Ordering::Equal))
+        .unwrap_or(0);
     let mut e = [0.0; N];
     for (i, x) in e.iter_mut().enumerate() {
         *x = v[i][k];
@@ -145,7 +150,10 @@ fn smallest_eigenvector<const N: usize>(mut a: [[f64; N]; N]) -> [f64; N] {
 /// all correspondences (>= 4); `None` for fewer points, non-finite input or a singular result.
 /// The result is scaled so that `H[2][2] == 1` where possible.
 pub fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Mat3> {
-    if src.len() < 4 || src.len() != dst.len() || src.iter().chain(dst).any(|p| !p[0].is_finite() || !p[1].is_finite()) {
+    if src.len() < 4
+        || src.len() != dst.len()
+        || src.iter().chain(dst).any(|p| !p[0].is_finite() || !p[1].is_finite())
+    {
         return None;
     }
     let (ts, td) = (normalizing_transform(src), normalizing_transform(dst));
@@ -200,7 +208,10 @@ pub fn has_collinear_triple(p: &[[f64; 2]; 4]) -> bool {
 /// OpenCV's `HomographyEstimatorCallback::checkSubset` rejects such samples).
 pub fn orientation_consistent(s: &[[f64; 2]; 4], d: &[[f64; 2]; 4]) -> bool {
     let triples = [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)];
-    let signs: Vec<bool> = triples.iter().map(|&(i, j, k)| (cross(s[i], s[j], s[k]) > 0.0) == (cross(d[i], d[j], d[k]) > 0.0)).collect();
+    let signs: Vec<bool> = triples
+        .iter()
+        .map(|&(i, j, k)| (cross(s[i], s[j], s[k]) > 0.0) == (cross(d[i], d[j], d[k]) > 0.0))
+        .collect();
     signs.iter().all(|&b| b) || signs.iter().all(|&b| !b)
 }
 

@@ -52,7 +52,11 @@ impl GreyImage {
         if width.checked_mul(height).and_then(|n| n.checked_mul(3)) != Some(rgb.len()) {
             return Err(GeometryError::BadImage {
                 what: "GreyImage::from_rgb8".into(),
-                message: format!("{width}x{height} RGB needs {} bytes, got {}", width * height * 3, rgb.len()),
+                message: format!(
+                    "{width}x{height} RGB needs {} bytes, got {}",
+                    width * height * 3,
+                    rgb.len()
+                ),
             });
         }
         let data = rgb
@@ -67,7 +71,11 @@ impl GreyImage {
         match img {
             image::DynamicImage::ImageLuma8(g) => {
                 let (w, h) = g.dimensions();
-                Self { width: w as usize, height: h as usize, data: g.as_raw().iter().map(|&p| p as f32).collect() }
+                Self {
+                    width: w as usize,
+                    height: h as usize,
+                    data: g.as_raw().iter().map(|&p| p as f32).collect(),
+                }
             }
             other => {
                 let rgb = other.to_rgb8();
@@ -84,7 +92,10 @@ impl GreyImage {
             .map_err(|e| GeometryError::Decode { path: path.into(), message: e.to_string() })?;
         let grey = Self::from_dynamic(&img);
         if grey.width == 0 || grey.height == 0 {
-            return Err(GeometryError::BadImage { what: path.display().to_string(), message: "image has no pixels".into() });
+            return Err(GeometryError::BadImage {
+                what: path.display().to_string(),
+                message: "image has no pixels".into(),
+            });
         }
         Ok(grey)
     }
@@ -93,15 +104,19 @@ impl GreyImage {
     /// file in the same folder, renamed into place.
     pub fn save_png(&self, path: &Path) -> Result<()> {
         let px: Vec<u8> = self.data.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect();
-        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, px).ok_or_else(|| GeometryError::BadImage {
-            what: path.display().to_string(),
-            message: "size does not fit a PNG".into(),
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, px).ok_or_else(|| {
+            GeometryError::BadImage {
+                what: path.display().to_string(),
+                message: "size does not fit a PNG".into(),
+            }
         })?;
         let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-        img.save_with_format(&tmp, image::ImageFormat::Png)
-            .map_err(|e| GeometryError::Decode { path: tmp.clone(), message: format!("cannot encode PNG: {e}") })?;
+        img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| GeometryError::Decode {
+            path: tmp.clone(),
+            message: format!("cannot encode PNG: {e}"),
+        })?;
         std::fs::rename(&tmp, path).map_err(|source| GeometryError::Io { path: path.into(), source })
     }
 

@@ -10,6 +10,8 @@
 //! Not in this crate: hand/object detection (masks are given as boxes), and writing `.npy`
 //! files (the CLI does that). Library code never prints and never panics on bad input.
 
+#![warn(missing_docs)]
+
 pub mod blur;
 pub mod chain;
 pub mod clip;

@@ -84,7 +84,11 @@ fn widen(f: &Features) -> Vec<[i16; DESCRIPTOR_LEN]> {
 /// `d1 < ratio * d2` (a query with a single train descriptor is kept, as OpenCV's knnMatch
 /// returns one neighbour and the reference scripts then skip the pair; we keep it only if
 /// `ratio >= 1`).
-fn ratio_matches(query: &[[i16; DESCRIPTOR_LEN]], train: &[[i16; DESCRIPTOR_LEN]], ratio: f32) -> Vec<Option<(usize, f32)>> {
+fn ratio_matches(
+    query: &[[i16; DESCRIPTOR_LEN]],
+    train: &[[i16; DESCRIPTOR_LEN]],
+    ratio: f32,
+) -> Vec<Option<(usize, f32)>> {
     query
         .par_iter()
         .with_min_len(16)

@@ -7,7 +7,9 @@
 //! that are several pixels off; least squares over them biases the model (issue 2 measured
 //! 4.7 px mean corner error on graf1/graf3 for OpenCV). The tightening schedule fixes that.
 
-use crate::homography::{self, apply, has_collinear_triple, normalizing_transform, orientation_consistent, Mat3};
+use crate::homography::{
+    self, apply, has_collinear_triple, normalizing_transform, orientation_consistent, Mat3,
+};
 use serde::{Deserialize, Serialize};
 
 /// RANSAC and refinement settings.
@@ -97,7 +99,9 @@ fn err2(h: &Mat3, s: [f64; 2], d: [f64; 2]) -> f64 {
 /// Solves the dense system `a x = b` (n <= 8) by Gaussian elimination with partial pivoting.
 fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
     for col in 0..N {
-        let piv = (col..N).max_by(|&i, &j| a[i][col].abs().partial_cmp(&a[j][col].abs()).unwrap_or(std::cmp::Ordering::Equal))?;
+        let piv = (col..N).max_by(|&i, &j| {
+            a[i][col].abs().partial_cmp(&a[j][col].abs()).unwrap_or(std::cmp::Ordering::Equal)
+        })?;
         if a[piv][col].abs() < 1e-14 || !a[piv][col].is_finite() {
             return None;
         }
@@ -153,13 +157,23 @@ fn needed_iterations(conf: f64, w: f64, max_iters: usize) -> usize {
         return 1;
     }
     let n = ((1.0 - conf).max(f64::MIN_POSITIVE).ln() / denom).ceil();
-    if n.is_finite() && n >= 0.0 { (n as usize).clamp(1, max_iters) } else { max_iters }
+    if n.is_finite() && n >= 0.0 {
+        (n as usize).clamp(1, max_iters)
+    } else {
+        max_iters
+    }
 }
 
 /// Levenberg-Marquardt on the 8 free entries (`h33 = 1`) minimising the sum of squared forward
 /// reprojection errors of the selected correspondences (in normalised coordinates, which scales
 /// all residuals by the same factor and so has the same minimiser as pixels).
-pub fn refine_lm(h0: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], weights: &[f64], iters: usize) -> Option<Mat3> {
+pub fn refine_lm(
+    h0: &Mat3,
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    weights: &[f64],
+    iters: usize,
+) -> Option<Mat3> {
     if src.len() < 4 || weights.len() != src.len() {
         return None;
     }
@@ -243,7 +257,15 @@ pub fn refine_lm(h0: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], weights: &[f64],
 /// One sampling stage over the correspondences `idx`: the 4-point model with the best MSAC
 /// score (sum of squared errors truncated at `thr^2`, Torr & Zisserman 2000), the iteration
 /// count adapted to the best inlier ratio so far. Returns the model and iterations run.
-fn sample_stage(src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], idx: &[usize], thr: f64, p: &RansacParams, rng: &mut SplitMix64) -> Option<(Mat3, usize)> {
+fn sample_stage(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    w: &[f64],
+    idx: &[usize],
+    thr: f64,
+    p: &RansacParams,
+    rng: &mut SplitMix64,
+) -> Option<(Mat3, usize)> {
     let n = idx.len();
     if n < 4 {
         return None;
@@ -300,7 +322,15 @@ fn sample_stage(src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], idx: &[usize], th
 /// Iteratively reweighted least squares for the Cauchy loss `c^2 log(1 + e^2 / c^2)` of the
 /// scale-normalised errors over `sel`: each round refits by LM with weights
 /// `w_i / (1 + w_i e_i^2 / c^2)`. Smooth, so it does not jump between competing inlier sets.
-fn irls_cauchy(h0: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], sel: &[usize], c: f64, rounds: usize) -> Mat3 {
+fn irls_cauchy(
+    h0: &Mat3,
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    w: &[f64],
+    sel: &[usize],
+    c: f64,
+    rounds: usize,
+) -> Mat3 {
     let mut h = *h0;
     let s: Vec<[f64; 2]> = sel.iter().map(|&i| src[i]).collect();
     let d: Vec<[f64; 2]> = sel.iter().map(|&i| dst[i]).collect();
@@ -337,7 +367,14 @@ fn msac(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], idx: &[usize], 
 }
 
 /// Indices of the correspondences with forward error below `thr` under `h`.
-fn inliers_of(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], idx: &[usize], thr: f64) -> Vec<usize> {
+fn inliers_of(
+    h: &Mat3,
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    w: &[f64],
+    idx: &[usize],
+    thr: f64,
+) -> Vec<usize> {
     let t2 = thr * thr;
     idx.iter().copied().filter(|&i| w[i] * err2(h, src[i], dst[i]) < t2).collect()
 }
@@ -351,7 +388,11 @@ fn refit(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], sel: &[usize])
 }
 
 /// Robustly fits `dst ~ H src` (unweighted). See [`find_homography_weighted`].
-pub fn find_homography(src: &[[f64; 2]], dst: &[[f64; 2]], p: &RansacParams) -> Result<RansacFit, FitFailure> {
+pub fn find_homography(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    p: &RansacParams,
+) -> Result<RansacFit, FitFailure> {
     find_homography_weighted(src, dst, None, p)
 }
 
@@ -366,7 +407,12 @@ pub fn find_homography(src: &[[f64; 2]], dst: &[[f64; 2]], p: &RansacParams) -> 
 /// median of 1, so thresholds stay roughly in pixels); SIFT positions get less precise with
 /// keypoint scale. `None` weighs all equally. A round that would keep fewer than
 /// `min_refine_inliers` correspondences ends the refinement.
-pub fn find_homography_weighted(src: &[[f64; 2]], dst: &[[f64; 2]], sigma: Option<&[f64]>, p: &RansacParams) -> Result<RansacFit, FitFailure> {
+pub fn find_homography_weighted(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    sigma: Option<&[f64]>,
+    p: &RansacParams,
+) -> Result<RansacFit, FitFailure> {
     let n = src.len().min(dst.len());
     if n < 4 {
         return Err(FitFailure::TooFewPoints);
@@ -383,7 +429,8 @@ pub fn find_homography_weighted(src: &[[f64; 2]], dst: &[[f64; 2]], sigma: Optio
     };
     let mut rng = SplitMix64(p.seed ^ (n as u64).wrapping_mul(0x2545_f491_4f6c_dd1d));
     let all: Vec<usize> = (0..n).collect();
-    let (mut h, iterations) = sample_stage(src, dst, &ones, &all, p.threshold, p, &mut rng).ok_or(FitFailure::NoModel)?;
+    let (mut h, iterations) =
+        sample_stage(src, dst, &ones, &all, p.threshold, p, &mut rng).ok_or(FitFailure::NoModel)?;
     let pool = inliers_of(&h, src, dst, &ones, &all, p.threshold);
     let min_keep = p.min_refine_inliers.max(4);
     for &t in &p.refine_thresholds {

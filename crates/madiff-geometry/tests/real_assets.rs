@@ -2,7 +2,9 @@
 //! `cargo test -p madiff-geometry --test real_assets -- --ignored`.
 
 use madiff_geometry::homography::{apply, invert, mean_corner_error, mul, Mat3};
-use madiff_geometry::{clip_homographies_stream, estimate_images, frames, CanvasChoice, GreyImage, PairParams};
+use madiff_geometry::{
+    clip_homographies_stream, estimate_images, frames, CanvasChoice, GreyImage, PairParams,
+};
 use std::path::PathBuf;
 
 /// `<repo>/.assets` (or `$MADIFF_ASSETS`); panics with the fix if a file is missing.
@@ -30,7 +32,7 @@ fn graf_40_degree_viewpoint_within_2px() {
     let g1 = GreyImage::load(&asset("opencv-doc/graf1.png")).unwrap();
     let g3 = GreyImage::load(&asset("opencv-doc/graf3.png")).unwrap();
     let truth = opencv_xml_matrix(&asset("opencv-doc/H1to3p.xml")); // graf1 -> graf3
-    // H maps B = graf1 into A = graf3, i.e. it estimates H1to3p directly.
+                                                                    // H maps B = graf1 into A = graf3, i.e. it estimates H1to3p directly.
     let r = estimate_images(&g3, &g1, &PairParams::default());
     assert!(r.ok, "{r:?}");
     let err = mean_corner_error(&r.h, &truth, 800.0, 640.0);
@@ -86,7 +88,11 @@ fn warp(a: &GreyImage, g: &Mat3) -> GreyImage {
 /// Gaussian noise (sigma 1-4 grey levels), then JPEG at quality 70-95 and back.
 fn degrade(rng: &mut Rng, img: &GreyImage) -> GreyImage {
     let sigma = rng.uniform(1.0, 4.0);
-    let px: Vec<u8> = img.data().iter().map(|&v| (v as f64 + sigma * rng.normal()).round().clamp(0.0, 255.0) as u8).collect();
+    let px: Vec<u8> = img
+        .data()
+        .iter()
+        .map(|&v| (v as f64 + sigma * rng.normal()).round().clamp(0.0, 255.0) as u8)
+        .collect();
     let mut jpeg = Vec::new();
     let q = rng.uniform(70.0, 96.0) as u8;
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, q)
@@ -99,7 +105,11 @@ fn degrade(rng: &mut Rng, img: &GreyImage) -> GreyImage {
 #[ignore = "needs .assets (scripts/setup-assets.sh)"]
 fn synthetic_warps_of_real_photos_median_below_1px() {
     let dir = asset("skimage");
-    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "png" || e == "jpg")).collect();
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png" || e == "jpg"))
+        .collect();
     names.sort();
     let photos: Vec<GreyImage> = names
         .iter()
@@ -127,7 +137,10 @@ fn synthetic_warps_of_real_photos_median_below_1px() {
     let mut sorted = errors.clone();
     sorted.sort_by(|a, b| a.total_cmp(b));
     let median = sorted[sorted.len() / 2];
-    eprintln!("50 warps: median corner error {median:.3} px, 90th percentile {:.3} px, max {:.3} px", sorted[44], sorted[49]);
+    eprintln!(
+        "50 warps: median corner error {median:.3} px, 90th percentile {:.3} px, max {:.3} px",
+        sorted[44], sorted[49]
+    );
     assert!(median <= 1.0, "median corner error {median:.3} px > 1 px: {errors:?}");
 }
 
@@ -138,7 +151,8 @@ fn tree_avi_decodes_and_chains() {
     let n = frames::open(&path).unwrap().count();
     assert_eq!(n, 449, "tree.avi frame count");
     let reader = frames::open(&path).unwrap();
-    let (stack, pairs) = clip_homographies_stream(reader.take(40), CanvasChoice::First, &PairParams::default()).unwrap();
+    let (stack, pairs) =
+        clip_homographies_stream(reader.take(40), CanvasChoice::First, &PairParams::default()).unwrap();
     assert_eq!((stack.len(), pairs.len()), (40, 39));
     let ok = pairs.iter().filter(|p| p.ok).count();
     assert!(ok >= 35, "only {ok} of 39 pairs estimated: {pairs:?}");

@@ -13,7 +13,7 @@ use madiff_model::diffusion::{
 use madiff_model::losses::LossWeights;
 use madiff_model::optim::{AdamW, AdamWConfig};
 use madiff_model::seq2seq::{Seq2Seq, Seq2SeqConfig};
-use madiff_model::{Batch, DenoiserKind, Madiff, Masks, ModelConfig, MotionFusion, ParamStore};
+use madiff_model::{DenoiserKind, Madiff, Masks, ModelConfig, MotionFusion, ParamStore};
 
 const LEN: usize = 10;
 

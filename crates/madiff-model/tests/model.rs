@@ -7,11 +7,11 @@ use candle_core::{Device, Tensor};
 use common::{batch, checkpoint_roundtrip, early_change, max_abs, max_abs_diff, values};
 use madiff_model::checkpoint;
 use madiff_model::diffusion::{
-    sample, training_losses, CdcGrid, LossAwareSampler, NoiseSchedule, NoiseSource, SampleOptions,
-    SamplerKind, SeededNoise,
+    sample, training_losses, CdcGrid, LossAwareSampler, NoiseSchedule, SampleOptions, SamplerKind,
+    SeededNoise,
 };
 use madiff_model::losses::LossWeights;
-use madiff_model::{Batch, Madiff, Masks, ModelConfig, MotionFusion, ParamStore, ScanDirection};
+use madiff_model::{Madiff, Masks, ModelConfig, MotionFusion, ParamStore, ScanDirection};
 
 /// A small inference model and an encoded random batch.
 fn encoded(seed: u64, n_valid: &[usize], len: usize) -> (Madiff, Masks, madiff_model::Encoded) {

@@ -23,6 +23,26 @@ const INT_FCTR: f32 = 512.0;
 /// keypoint angle `angle` (OpenCV convention, degrees), scale `scale` (image pixels).
 /// Unlike OpenCV, the sample grid is centred on the sub-pixel position, not the rounded one.
 pub fn descriptor(img: &GreyImage, x: f32, y: f32, angle: f32, scale: f32) -> [u8; DESCRIPTOR_LEN] {
+    thread_local! {
+        static SCRATCH: std::cell::RefCell<(Samples, Binned)> =
+            std::cell::RefCell::new((Samples::with_capacity(0), Binned::zeroed(0)));
+    }
+    SCRATCH.with(|s| {
+        let (buf, out) = &mut *s.borrow_mut();
+        descriptor_with(img, x, y, angle, scale, buf, out)
+    })
+}
+
+/// [`descriptor`] with caller-provided scratch buffers (reused across keypoints).
+fn descriptor_with(
+    img: &GreyImage,
+    x: f32,
+    y: f32,
+    angle: f32,
+    scale: f32,
+    buf: &mut Samples,
+    out: &mut Binned,
+) -> [u8; DESCRIPTOR_LEN] {
     let mut ori = 360.0 - angle;
     if (ori - 360.0).abs() < f32::EPSILON * 360.0 {
         ori = 0.0;
@@ -35,14 +55,15 @@ pub fn descriptor(img: &GreyImage, x: f32, y: f32, angle: f32, scale: f32) -> [u
     let exp_scale = -1.0 / (D as f32 * D as f32 * 0.5);
     let hist_width = SCL_FCTR * scale;
     let diag = ((w * w + h * h) as f32).sqrt();
-    let radius = ((hist_width * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round()).min(diag) as isize;
+    let radius =
+        ((hist_width * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round()).min(diag) as isize;
     let (sin_o, cos_o) = ori.to_radians().sin_cos();
     let (cos_t, sin_t) = (cos_o / hist_width, sin_o / hist_width);
     // Phase 1: gather the samples inside the rotated window (gradient and bin coordinates).
     // Per row, the columns inside the rotated square are an interval (both bin coordinates are
     // linear in the column offset), so only those are visited.
     let cap = ((2 * radius + 1) * (2 * radius + 1)) as usize;
-    let mut buf = Samples::with_capacity(cap);
+    buf.clear(cap);
     let half = (D / 2) as f32 - 0.5;
     for i in -radius..=radius {
         let r = cy + i;
@@ -90,8 +111,8 @@ pub fn descriptor(img: &GreyImage, x: f32, y: f32, angle: f32, scale: f32) -> [u
     // Phase 2 (vectorised): orientation, magnitude x Gaussian weight, histogram cell index and
     // the three interpolation fractions of every sample.
     let len = buf.dx.len();
-    let mut out = Binned::zeroed(len);
-    gradient_phase(&buf, ori, bins_per_deg, &mut out);
+    out.resize(len);
+    gradient_phase(buf, ori, bins_per_deg, out);
     // Phase 3: trilinear distribution into (D + 2) x (D + 2) x (N + 2) accumulators (the
     // borders absorb the interpolation spill). Two accumulator copies alternate so that
     // neighbouring samples, which hit the same bins, do not wait on each other's stores.
@@ -153,6 +174,14 @@ impl Samples {
         let v = || Vec::with_capacity(n);
         Self { dx: v(), dy: v(), rbin: v(), cbin: v(), warg: v() }
     }
+
+    /// Empties the buffers, keeping (and growing to) capacity `n`.
+    fn clear(&mut self, n: usize) {
+        for v in [&mut self.dx, &mut self.dy, &mut self.rbin, &mut self.cbin, &mut self.warg] {
+            v.clear();
+            v.reserve(n);
+        }
+    }
 }
 
 /// `exp(x)` for x <= 0 (relative error < 2e-6, mostly the f32 rounding of x log2 e): 2^(x log2 e) split into integer and fraction,
@@ -165,7 +194,8 @@ pub fn fast_exp_neg(x: f32) -> f32 {
     // 2^f on [-0.5, 0.5): Taylor coefficients of e^(f ln 2).
     let p = 1.0
         + f * (0.693_147_2
-            + f * (0.240_226_5 + f * (0.055_504_11 + f * (0.009_618_129 + f * (0.001_333_355 + f * 0.000_154_035_3)))));
+            + f * (0.240_226_5
+                + f * (0.055_504_11 + f * (0.009_618_129 + f * (0.001_333_355 + f * 0.000_154_035_3)))));
     f32::from_bits(((n as i32 + 127) as u32) << 23) * p
 }
 
@@ -182,13 +212,23 @@ impl Binned {
     fn zeroed(n: usize) -> Self {
         Self { mag: vec![0.0; n], rb: vec![0.0; n], cb: vec![0.0; n], ob: vec![0.0; n], idx: vec![0; n] }
     }
+
+    /// Sets the length to `n` (every element is overwritten by phase 2).
+    fn resize(&mut self, n: usize) {
+        for v in [&mut self.mag, &mut self.rb, &mut self.cb, &mut self.ob] {
+            v.resize(n, 0.0);
+        }
+        self.idx.resize(n, 0);
+    }
 }
 
 #[inline(always)]
 fn gradient_body(buf: &Samples, ori: f32, bins_per_deg: f32, out: &mut Binned) {
     let n = out.mag.len();
-    let (dx, dy, warg, rbin, cbin) = (&buf.dx[..n], &buf.dy[..n], &buf.warg[..n], &buf.rbin[..n], &buf.cbin[..n]);
-    let (mag, rb, cb, ob, idx) = (&mut out.mag[..n], &mut out.rb[..n], &mut out.cb[..n], &mut out.ob[..n], &mut out.idx[..n]);
+    let (dx, dy, warg, rbin, cbin) =
+        (&buf.dx[..n], &buf.dy[..n], &buf.warg[..n], &buf.rbin[..n], &buf.cbin[..n]);
+    let (mag, rb, cb, ob, idx) =
+        (&mut out.mag[..n], &mut out.rb[..n], &mut out.cb[..n], &mut out.ob[..n], &mut out.idx[..n]);
     for k in 0..n {
         let a = fast_atan2_deg(dy[k], dx[k]);
         let obin = (a - ori) * bins_per_deg;
@@ -201,7 +241,13 @@ fn gradient_body(buf: &Samples, ori: f32, bins_per_deg: f32, out: &mut Binned) {
         rb[k] = rbin[k] - r0 as f32;
         cb[k] = cbin[k] - c0 as f32;
         ob[k] = obin - o0 as f32;
-        let o0w = if o0 < 0 { o0 + N as i32 } else if o0 >= N as i32 { o0 - N as i32 } else { o0 };
+        let o0w = if o0 < 0 {
+            o0 + N as i32
+        } else if o0 >= N as i32 {
+            o0 - N as i32
+        } else {
+            o0
+        };
         idx[k] = (((r0 + 1) * (D as i32 + 2) + c0 + 1) * (N as i32 + 2) + o0w) as u32;
     }
 }
@@ -278,7 +324,11 @@ mod tests {
         let mut out = Binned::zeroed(3);
         gradient_phase(&buf, 359.9, N as f32 / 360.0, &mut out);
         let row = ((D + 2) * (N + 2)) as u32;
-        assert!(out.idx.iter().all(|&i| i + row + N as u32 + 3 < ((D + 2) * (D + 2) * (N + 2)) as u32), "{:?}", out.idx);
+        assert!(
+            out.idx.iter().all(|&i| i + row + N as u32 + 3 < ((D + 2) * (D + 2) * (N + 2)) as u32),
+            "{:?}",
+            out.idx
+        );
     }
 
     #[test]
@@ -297,7 +347,9 @@ mod tests {
         let db0 = descriptor(&ib, c, c, 10.0, 2.5);
         let db = descriptor(&ib, c, c, 100.0, 2.5);
         let db2 = descriptor(&ib, c, c, 280.0, 2.5);
-        let dist = |x: &[u8], y: &[u8]| x.iter().zip(y).map(|(&p, &q)| (p as f32 - q as f32).powi(2)).sum::<f32>().sqrt();
+        let dist = |x: &[u8], y: &[u8]| {
+            x.iter().zip(y).map(|(&p, &q)| (p as f32 - q as f32).powi(2)).sum::<f32>().sqrt()
+        };
         let best = dist(&da, &db).min(dist(&da, &db2));
         assert!(best < 0.3 * dist(&da, &db0), "{best} vs {}", dist(&da, &db0));
     }

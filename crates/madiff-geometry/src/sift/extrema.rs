@@ -147,7 +147,14 @@ fn solve3(h: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
 
 /// Quadratic refinement of a candidate (Lowe eq. 3), then the contrast test (eq. 4 value
 /// `|D(x^)| * n_layers >= contrast_threshold`) and the edge test (`tr^2 / det < (r+1)^2 / r`).
-fn refine(oct: &Octave, octave: usize, layer0: usize, r0: usize, c0: usize, p: &SiftParams) -> Option<Extremum> {
+fn refine(
+    oct: &Octave,
+    octave: usize,
+    layer0: usize,
+    r0: usize,
+    c0: usize,
+    p: &SiftParams,
+) -> Option<Extremum> {
     let n = p.n_octave_layers;
     let (w, h) = (oct.dog[0].width(), oct.dog[0].height());
     let img_scale = 1.0 / 255.0f64;
@@ -230,7 +237,8 @@ mod tests {
     #[test]
     fn neighbourhood_max_min_covers_27_values() {
         let w = 6;
-        let rows_data: Vec<Vec<f32>> = (0..9).map(|k| (0..w).map(|c| ((k * 7 + c * 3) % 11) as f32).collect()).collect();
+        let rows_data: Vec<Vec<f32>> =
+            (0..9).map(|k| (0..w).map(|c| ((k * 7 + c * 3) % 11) as f32).collect()).collect();
         let rows: [&[f32]; 9] = std::array::from_fn(|k| rows_data[k].as_slice());
         let (mut mx, mut mn) = (vec![0.0; w], vec![0.0; w]);
         neighbourhood_max_min(&rows, &mut mx, &mut mn);

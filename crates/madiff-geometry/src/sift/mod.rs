@@ -167,9 +167,8 @@ pub fn detect_masked(img: &GreyImage, params: &SiftParams, masks: &[MaskBox]) ->
     oriented.sort_by(|a, b| key(a).partial_cmp(&key(b)).unwrap_or(std::cmp::Ordering::Equal));
     oriented.dedup_by(|a, b| key(a) == key(b));
     if params.max_features > 0 && oriented.len() > params.max_features {
-        oriented.sort_by(|a, b| {
-            b.ext.response.partial_cmp(&a.ext.response).unwrap_or(std::cmp::Ordering::Equal)
-        });
+        oriented
+            .sort_by(|a, b| b.ext.response.partial_cmp(&a.ext.response).unwrap_or(std::cmp::Ordering::Equal));
         oriented.truncate(params.max_features);
         oriented.sort_by(|a, b| key(a).partial_cmp(&key(b)).unwrap_or(std::cmp::Ordering::Equal));
     }
@@ -220,8 +219,9 @@ mod tests {
             s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (s >> 33) as f32 / (1u64 << 31) as f32
         };
-        let blobs: Vec<(f32, f32, f32, f32)> =
-            (0..60).map(|_| (next() * w as f32, next() * h as f32, 2.0 + next() * 8.0, next() * 200.0 - 100.0)).collect();
+        let blobs: Vec<(f32, f32, f32, f32)> = (0..60)
+            .map(|_| (next() * w as f32, next() * h as f32, 2.0 + next() * 8.0, next() * 200.0 - 100.0))
+            .collect();
         let data = (0..w * h)
             .map(|i| {
                 let (x, y) = ((i % w) as f32, (i / w) as f32);
@@ -271,10 +271,14 @@ mod tests {
             let d: Vec<f32> = (0..160 * 120).map(|i| big.at(i % 160 + dx, i / 160 + dy)).collect();
             GreyImage::new(160, 120, d).unwrap()
         };
-        let (a, b) = (detect(&crop(0, 0), &SiftParams::default()), detect(&crop(8, 4), &SiftParams::default()));
+        let (a, b) =
+            (detect(&crop(0, 0), &SiftParams::default()), detect(&crop(8, 4), &SiftParams::default()));
         let mut hits = 0;
         for k in &b.keypoints {
-            if a.keypoints.iter().any(|q| (q.x - (k.x + 8.0)).abs() < 0.05 && (q.y - (k.y + 4.0)).abs() < 0.05) {
+            if a.keypoints
+                .iter()
+                .any(|q| (q.x - (k.x + 8.0)).abs() < 0.05 && (q.y - (k.y + 4.0)).abs() < 0.05)
+            {
                 hits += 1;
             }
         }

@@ -33,7 +33,11 @@ pub fn fast_atan2_deg(y: f32, x: f32) -> f32 {
     };
     let a = if x < 0.0 { 180.0 - a } else { a };
     let a = if y < 0.0 { 360.0 - a } else { a };
-    if a >= 360.0 { a - 360.0 } else { a }
+    if a >= 360.0 {
+        a - 360.0
+    } else {
+        a
+    }
 }
 
 /// Histogram bin (rounded, wrapped) and magnitude x Gaussian weight of each gradient.
@@ -76,7 +80,8 @@ pub fn orientations(img: &GreyImage, c: usize, r: usize, scale: f32) -> Vec<f32>
     let data = img.data();
     // Gather the window's gradients, then bin them in a vectorisable pass.
     let side = (2 * radius + 1).max(0) as usize;
-    let (mut gx, mut gy, mut warg) = (Vec::with_capacity(side * side), Vec::with_capacity(side * side), Vec::with_capacity(side * side));
+    let (mut gx, mut gy, mut warg) =
+        (Vec::with_capacity(side * side), Vec::with_capacity(side * side), Vec::with_capacity(side * side));
     for i in -radius..=radius {
         let y = r as isize + i;
         if y <= 0 || y >= h - 1 {

@@ -53,7 +53,12 @@ impl ScaleSpace {
     /// With `compact`, the DoG images and the Gaussian layers that orientation and descriptors
     /// never read (0, n+1, n+2) are released after the visit (emptied, indices unchanged), which
     /// keeps the peak memory, and so fresh-page zeroing, low.
-    pub fn build_with(img: &GreyImage, params: &SiftParams, mut visit: impl FnMut(usize, &Octave), compact: bool) -> Self {
+    pub fn build_with(
+        img: &GreyImage,
+        params: &SiftParams,
+        mut visit: impl FnMut(usize, &Octave),
+        compact: bool,
+    ) -> Self {
         let (base_src, first_octave, init) = if params.upsample {
             (upsample2(img), -1, 2.0 * INIT_SIGMA)
         } else {

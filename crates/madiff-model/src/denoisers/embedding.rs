@@ -121,9 +121,9 @@ pub trait DenoiserBlock: Sized {
 }
 
 /// x̂0 = f(x_t, t, m) for a stack of blocks `B`, parameters under `model_denoise.`
-/// (`time_embed`, `position_embeddings`, `LayerNorm`, then `<B::SCOPE>.<i>.*`): h0 = LN(P + x_t
-/// + e) and μ = LN(P + m) ([`FrameEmbedding`]), μ added once to h0 for Early fusion, the blocks
-/// in order, x̂0 = LN(h).
+/// (`time_embed`, `position_embeddings`, `LayerNorm`, then `<B::SCOPE>.<i>.*`):
+/// h0 = LN(P + x_t + e) and μ = LN(P + m) ([`FrameEmbedding`]), μ added once to h0 for Early
+/// fusion, the blocks in order, x̂0 = LN(h).
 #[derive(Debug, Clone)]
 pub struct BlockStack<B> {
     embed: FrameEmbedding,
