@@ -128,7 +128,15 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             other => anyhow::bail!("--compat {other}: expected oct-swap or usst-concat"),
         }
     }
-    let o = EvalRunOptions { samples: a.samples, seed: a.seed, metrics, cvh: true, progress: !a.json, sampler: a.sampler, gap: a.gap };
+    let o = EvalRunOptions {
+        samples: a.samples,
+        seed: a.seed,
+        metrics,
+        cvh: true,
+        progress: !a.json,
+        sampler: a.sampler,
+        gap: a.gap,
+    };
     let out = commands::eval_run(&a.checkpoint, format, &a.data, split, &a.split, &o)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out)?);

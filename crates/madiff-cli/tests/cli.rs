@@ -98,7 +98,8 @@ fn demo_runs_end_to_end_and_madiff_beats_constant_velocity() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     println!("{md}\ndemo took {secs:.0} s");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
     let m = &v["methods"];
     for name in ["madiff", "cvh", "seq2seq", "v1_no_egomotion", "v3_sum_fusion", "v4_bidirectional"] {
         for metric in ["ADE", "FDE", "SIM", "AUC_J", "NSS"] {

@@ -1,6 +1,7 @@
 //! `madiff homography` as a user drives it: pair JSON, clip .npy, errors and flagged failures.
 
-use madiff_geometry::homography::{apply, invert, mean_corner_error, Mat3};
+use madiff_geometry::homography::{invert, mean_corner_error, Mat3};
+use madiff_geometry::synthetic::{self, BlobScene};
 use madiff_geometry::GreyImage;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -17,38 +18,21 @@ fn scratch(name: &str) -> PathBuf {
 
 /// A deterministic textured scene: Gaussian blobs of random size and sign plus a gentle ramp.
 fn scene(w: usize, h: usize) -> GreyImage {
-    let mut s = 0x1234_5678_u64;
-    let mut next = || {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (s >> 33) as f32 / (1u64 << 31) as f32
-    };
-    let blobs: Vec<(f32, f32, f32, f32)> = (0..220)
-        .map(|_| (next() * w as f32, next() * h as f32, 1.5 + next() * 6.0, next() * 160.0 - 80.0))
-        .collect();
-    let data = (0..w * h)
-        .map(|i| {
-            let (x, y) = ((i % w) as f32, (i / w) as f32);
-            let v: f32 = blobs
-                .iter()
-                .map(|&(bx, by, r, a)| a * (-((x - bx).powi(2) + (y - by).powi(2)) / (2.0 * r * r)).exp())
-                .sum();
-            (110.0 + 0.1 * x + v).clamp(0.0, 255.0)
-        })
-        .collect();
-    GreyImage::new(w, h, data).unwrap()
+    BlobScene {
+        blobs: 220,
+        r_min: 1.5,
+        r_span: 6.0,
+        amplitude: 80.0,
+        base: 110.0,
+        ramp: 0.1,
+        seed: 0x1234_5678,
+    }
+    .render(w, h)
 }
 
 /// `B(x) = A(G^-1 x)`.
 fn warp(a: &GreyImage, g: &Mat3) -> GreyImage {
-    let gi = invert(g).unwrap();
-    let (w, h) = (a.width(), a.height());
-    let data = (0..w * h)
-        .map(|i| {
-            let q = apply(&gi, [(i % w) as f64, (i / w) as f64]).unwrap();
-            a.sample_bilinear(q[0] as f32, q[1] as f32)
-        })
-        .collect();
-    GreyImage::new(w, h, data).unwrap()
+    synthetic::warp(a, g).unwrap()
 }
 
 const G: Mat3 = [[0.98, -0.06, 7.0], [0.05, 0.99, -4.0], [2e-5, -1e-5, 1.0]];

@@ -45,7 +45,19 @@ max_len = 12
 fn world(dir: &Path) -> PathBuf {
     let data = dir.join("data");
     run(madiff()
-        .args(["synth", "--clips", "24", "--seed", "5", "--size", "96x54", "--frames", "12", "--no-photos", "--out"])
+        .args([
+            "synth",
+            "--clips",
+            "24",
+            "--seed",
+            "5",
+            "--size",
+            "96x54",
+            "--frames",
+            "12",
+            "--no-photos",
+            "--out",
+        ])
         .arg(&data));
     data
 }
@@ -57,7 +69,14 @@ fn train_eval_predict_report_chain() {
     let cfg = dir.join("tiny.toml");
     std::fs::write(&cfg, CONFIG).unwrap();
     let run_dir = dir.join("run");
-    let summary = run(madiff().arg("train").arg("--config").arg(&cfg).arg("--data").arg(&data).arg("--out").arg(&run_dir));
+    let summary = run(madiff()
+        .arg("train")
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&run_dir));
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
     assert_eq!(s["epochs"].as_array().unwrap().len(), 2);
     for f in ["last.safetensors", "state.safetensors", "metrics.jsonl", "loss.png", "config.toml"] {
@@ -79,17 +98,23 @@ fn train_eval_predict_report_chain() {
     let pred_dir = dir.join("pred");
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(data.join("synth_manifest.json")).unwrap()).unwrap();
-    let id = manifest["clips"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["split"] == "train")
-        .unwrap()["id"]
+    let id = manifest["clips"].as_array().unwrap().iter().find(|c| c["split"] == "train").unwrap()["id"]
         .as_str()
         .unwrap()
         .to_string();
     let p = run(madiff()
-        .args(["predict", "--format", "synth", "--split", "train", "--samples", "4", "--id", &id, "--checkpoint"])
+        .args([
+            "predict",
+            "--format",
+            "synth",
+            "--split",
+            "train",
+            "--samples",
+            "4",
+            "--id",
+            &id,
+            "--checkpoint",
+        ])
         .arg(&run_dir)
         .arg("--clip")
         .arg(&data)
@@ -97,10 +122,22 @@ fn train_eval_predict_report_chain() {
         .arg(&pred_dir));
     let p: serde_json::Value = serde_json::from_str(&p).unwrap();
     assert_eq!(p[0]["samples"].as_array().unwrap().len(), 4);
-    let pngs: Vec<_> = std::fs::read_dir(&pred_dir).unwrap().filter_map(|e| e.ok()).filter(|e| e.path().extension().is_some_and(|x| x == "png")).collect();
+    let pngs: Vec<_> = std::fs::read_dir(&pred_dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "png"))
+        .collect();
     assert_eq!(pngs.len(), 1);
     // Resuming a finished run is a no-op that keeps the metrics.
-    run(madiff().arg("train").arg("--resume").arg("--config").arg(&cfg).arg("--data").arg(&data).arg("--out").arg(&run_dir));
+    run(madiff()
+        .arg("train")
+        .arg("--resume")
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&run_dir));
     assert_eq!(std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap().lines().count(), 2);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -110,7 +147,16 @@ fn bad_config_and_missing_data_name_the_culprit() {
     let dir = scratch("bad");
     let cfg = dir.join("bad.toml");
     std::fs::write(&cfg, "[optim]\nlearning_rate = 1\n").unwrap();
-    let out = madiff().arg("train").arg("--config").arg(&cfg).arg("--data").arg(&dir).arg("--out").arg(dir.join("r")).output().unwrap();
+    let out = madiff()
+        .arg("train")
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--data")
+        .arg(&dir)
+        .arg("--out")
+        .arg(dir.join("r"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.toml") && err.contains("learning_rate"), "{err}");

@@ -4,46 +4,28 @@
 //! `scripts/opencv_yardstick.py` (it needs the setup script's venv).
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use madiff_geometry::homography::{apply, invert, Mat3};
+use madiff_geometry::homography::Mat3;
+use madiff_geometry::synthetic::{self, BlobScene};
 use madiff_geometry::{
     detect, estimate_pair, frame_features, match_features, GreyImage, PairParams, SiftParams,
 };
 use std::hint::black_box;
 
 fn scene(w: usize, h: usize) -> GreyImage {
-    let mut s = 0x9e37_79b9_u64;
-    let mut next = || {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (s >> 33) as f32 / (1u64 << 31) as f32
-    };
-    let n = w * h / 700;
-    let blobs: Vec<(f32, f32, f32, f32)> = (0..n)
-        .map(|_| (next() * w as f32, next() * h as f32, 1.5 + next() * 7.0, next() * 160.0 - 80.0))
-        .collect();
-    let mut data = vec![110.0f32; w * h];
-    for &(bx, by, r, a) in &blobs {
-        let rad = (3.0 * r) as isize;
-        for y in (by as isize - rad).max(0)..(by as isize + rad).min(h as isize) {
-            for x in (bx as isize - rad).max(0)..(bx as isize + rad).min(w as isize) {
-                let d2 = (x as f32 - bx).powi(2) + (y as f32 - by).powi(2);
-                data[y as usize * w + x as usize] += a * (-d2 / (2.0 * r * r)).exp();
-            }
-        }
+    BlobScene {
+        blobs: w * h / 700,
+        r_min: 1.5,
+        r_span: 7.0,
+        amplitude: 80.0,
+        base: 110.0,
+        ramp: 0.0,
+        seed: 0x9e37_79b9,
     }
-    data.iter_mut().for_each(|v| *v = v.clamp(0.0, 255.0));
-    GreyImage::new(w, h, data).unwrap()
+    .render(w, h)
 }
 
 fn warp(a: &GreyImage, g: &Mat3) -> GreyImage {
-    let gi = invert(g).unwrap();
-    let (w, h) = (a.width(), a.height());
-    let data = (0..w * h)
-        .map(|i| {
-            let q = apply(&gi, [(i % w) as f64, (i / w) as f64]).unwrap();
-            a.sample_bilinear(q[0] as f32, q[1] as f32)
-        })
-        .collect();
-    GreyImage::new(w, h, data).unwrap()
+    synthetic::warp(a, g).unwrap()
 }
 
 fn bench(c: &mut Criterion) {

@@ -23,6 +23,7 @@ pub mod matching;
 pub mod pair;
 pub mod ransac;
 pub mod sift;
+pub mod synthetic;
 
 pub use chain::{chain_to_canvas, reanchor, CanvasChoice};
 pub use clip::{clip_homographies, clip_homographies_stream, OnlineEstimator, PairReport};

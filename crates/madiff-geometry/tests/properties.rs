@@ -30,9 +30,11 @@ proptest! {
     #[test]
     fn ransac_recovers_h_despite_outliers(h in homography(), src in points(60), seed in 0u64..1000) {
         let mut dst: Vec<[f64; 2]> = src.iter().map(|&p| apply(&h, p).unwrap()).collect();
-        // A quarter of the correspondences are gross outliers.
+        // A quarter of the correspondences are gross outliers: moved 250-450 px away from
+        // where H maps them (a fixed scatter could land one within the inlier threshold by
+        // chance, and then the exact-recovery check below would test luck, not RANSAC).
         for (i, d) in dst.iter_mut().enumerate().filter(|(i, _)| i % 4 == 0) {
-            *d = [(i * 97 % 640) as f64, (i * 61 % 480) as f64 + 300.0];
+            *d = [d[0] + 200.0 + (i * 97 % 150) as f64, d[1] + 200.0 + (i * 61 % 150) as f64];
         }
         let p = RansacParams { seed, ..RansacParams::default() };
         let fit = find_homography(&src, &dst, &p).unwrap();

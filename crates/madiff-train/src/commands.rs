@@ -17,7 +17,14 @@ use std::path::{Path, PathBuf};
 
 /// `madiff train`: trains the experiment of `config` on `root`'s train split, validating on its
 /// val split, into the run folder `out`.
-pub fn train_run(config: &Path, format: Format, root: &Path, out: &Path, resume: bool, progress: bool) -> Result<TrainSummary> {
+pub fn train_run(
+    config: &Path,
+    format: Format,
+    root: &Path,
+    out: &Path,
+    resume: bool,
+    progress: bool,
+) -> Result<TrainSummary> {
     let cfg = TrainConfig::load(config)?;
     let train_clips = load_split(format, root, Split::Train)?;
     let val_clips = load_split(format, root, Split::Val).unwrap_or_default();
@@ -78,7 +85,14 @@ pub struct EvalRunOptions {
 }
 
 /// `madiff eval`: scores a checkpoint (and CVH) on one split.
-pub fn eval_run(checkpoint: &Path, format: Format, root: &Path, split: Split, split_name: &str, o: &EvalRunOptions) -> Result<EvalOutput> {
+pub fn eval_run(
+    checkpoint: &Path,
+    format: Format,
+    root: &Path,
+    split: Split,
+    split_name: &str,
+    o: &EvalRunOptions,
+) -> Result<EvalOutput> {
     let file = resolve_checkpoint(checkpoint)?;
     let (mut exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
     if let Some(k) = &o.sampler {
@@ -100,7 +114,8 @@ pub fn eval_run(checkpoint: &Path, format: Format, root: &Path, split: Split, sp
     }
     let out = EvalOutput { split: split_name.to_string(), checkpoint: file.display().to_string(), methods };
     if checkpoint.is_dir() {
-        let json = serde_json::to_string_pretty(&out).map_err(|e| TrainError::input(checkpoint, "eval", e.to_string()))?;
+        let json = serde_json::to_string_pretty(&out)
+            .map_err(|e| TrainError::input(checkpoint, "eval", e.to_string()))?;
         crate::atomic::write(&checkpoint.join(format!("eval-{split_name}.json")), json.as_bytes())?;
     }
     Ok(out)
@@ -120,7 +135,8 @@ pub fn report_table(runs: &[PathBuf], split: &str) -> Result<String> {
     for run in runs {
         let path = run.join(format!("eval-{split}.json"));
         let text = std::fs::read_to_string(&path).map_err(|e| TrainError::io(&path, e))?;
-        let out: EvalOutput = serde_json::from_str(&text).map_err(|e| TrainError::input(&path, "json", e.to_string()))?;
+        let out: EvalOutput =
+            serde_json::from_str(&text).map_err(|e| TrainError::input(&path, "json", e.to_string()))?;
         let name = run.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         for (method, rep) in &out.methods {
             rows.push((format!("{name}/{method}"), rep.overall));
@@ -145,7 +161,13 @@ pub struct ClipPrediction {
 }
 
 /// `madiff predict`: predictions of a checkpoint for `clips`, with a PNG per clip in `out`.
-pub fn predict_run(checkpoint: &Path, clips: &[Clip], samples: usize, seed: u64, out: &Path) -> Result<Vec<ClipPrediction>> {
+pub fn predict_run(
+    checkpoint: &Path,
+    clips: &[Clip],
+    samples: usize,
+    seed: u64,
+    out: &Path,
+) -> Result<Vec<ClipPrediction>> {
     let file = resolve_checkpoint(checkpoint)?;
     let (exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
     let preds = predict_clips(&exp, clips, samples, seed, false)?;
@@ -156,7 +178,8 @@ pub fn predict_run(checkpoint: &Path, clips: &[Clip], samples: usize, seed: u64,
         crate::figures::prediction_png(&out.join(format!("{}.png", safe_name(&clip.id))), clip, &cp)?;
         all.push(cp);
     }
-    let json = serde_json::to_string_pretty(&all).map_err(|e| TrainError::input(out, "json", e.to_string()))?;
+    let json =
+        serde_json::to_string_pretty(&all).map_err(|e| TrainError::input(out, "json", e.to_string()))?;
     crate::atomic::write(&out.join("predictions.json"), json.as_bytes())?;
     Ok(all)
 }
@@ -175,5 +198,7 @@ pub fn clip_prediction(clip: &Clip, pred: &Prediction) -> ClipPrediction {
 
 /// A clip id as a file name (anything but `[A-Za-z0-9._-]` becomes `_`).
 pub fn safe_name(id: &str) -> String {
-    id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' }).collect()
+    id.chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' })
+        .collect()
 }

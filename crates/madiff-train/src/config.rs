@@ -250,7 +250,11 @@ impl TrainConfig {
         }
         for key in table.keys() {
             if !TOP_KEYS.contains(&key.as_str()) {
-                return Err(TrainError::config(path, key, format!("unknown key (known: {})", TOP_KEYS.join(", "))));
+                return Err(TrainError::config(
+                    path,
+                    key,
+                    format!("unknown key (known: {})", TOP_KEYS.join(", ")),
+                ));
             }
         }
         let preset = match table.get("preset") {
@@ -262,8 +266,10 @@ impl TrainConfig {
             TrainError::config(path, "preset", format!("unknown preset `{preset}` (official, paper, small)"))
         })?;
         // Overlay the file on the preset, section by section, so partial tables work.
-        let mut merged = serde_json::to_value(&base).map_err(|e| TrainError::config(path, "<preset>", e.to_string()))?;
-        let overlay = serde_json::to_value(&table).map_err(|e| TrainError::config(path, "toml", e.to_string()))?;
+        let mut merged =
+            serde_json::to_value(&base).map_err(|e| TrainError::config(path, "<preset>", e.to_string()))?;
+        let overlay =
+            serde_json::to_value(&table).map_err(|e| TrainError::config(path, "toml", e.to_string()))?;
         merge(&mut merged, &overlay);
         let cfg: Self = serde_path(merged, path)?;
         cfg.validate(path)?;
@@ -295,11 +301,21 @@ impl TrainConfig {
         }
         if let Some(kind) = &self.sampling.kind {
             if kind != "ddpm" && kind != "ddim" {
-                return Err(TrainError::config(path, "sampling.kind", format!("`{kind}`: expected ddpm or ddim")));
+                return Err(TrainError::config(
+                    path,
+                    "sampling.kind",
+                    format!("`{kind}`: expected ddpm or ddim"),
+                ));
             }
         }
-        if self.features.source == FeatureKind::Backbone && (self.model.glip_h != 7 || self.model.glip_w != 12) {
-            return Err(TrainError::config(path, "model.glip_h", "the backbone makes C×7×12 maps: set glip_h = 7, glip_w = 12"));
+        if self.features.source == FeatureKind::Backbone
+            && (self.model.glip_h != 7 || self.model.glip_w != 12)
+        {
+            return Err(TrainError::config(
+                path,
+                "model.glip_h",
+                "the backbone makes C×7×12 maps: set glip_h = 7, glip_w = 12",
+            ));
         }
         let [w, h] = self.features.input_size;
         if self.features.source == FeatureKind::Backbone && (w % 12 != 0 || h % 7 != 0) {

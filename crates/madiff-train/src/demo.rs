@@ -90,6 +90,8 @@ pub struct MethodResult {
     pub seen: MetricSet,
     /// Unseen-scene test metrics.
     pub unseen: MetricSet,
+    /// Seen-scene test metrics per verb.
+    pub per_verb: BTreeMap<String, MetricSet>,
     /// Training throughput (clips per second), when trained.
     pub train_clips_per_second: Option<f64>,
     /// Training time in seconds, when trained.
@@ -154,8 +156,12 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     let homography = if o.true_homographies {
         serde_json::json!({"estimated": false})
     } else {
-        let mut all: Vec<&mut Clip> =
-            train_clips.iter_mut().chain(val_clips.iter_mut()).chain(seen.iter_mut()).chain(unseen.iter_mut()).collect();
+        let mut all: Vec<&mut Clip> = train_clips
+            .iter_mut()
+            .chain(val_clips.iter_mut())
+            .chain(seen.iter_mut())
+            .chain(unseen.iter_mut())
+            .collect();
         crate::egomotion::estimate_in_place(&mut all, o.homography_downscale, o.progress)?
     };
     seconds.insert("homographies".into(), t.elapsed().as_secs_f64());
@@ -171,7 +177,8 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     let configs: Vec<(String, TrainConfig)> = chosen
         .iter()
         .map(|(name, overlay)| {
-            let mut cfg = TrainConfig::from_toml_layers(&[BASE_CONFIG, overlay], Path::new("configs/demo/base.toml"))?;
+            let mut cfg =
+                TrainConfig::from_toml_layers(&[BASE_CONFIG, overlay], Path::new("configs/demo/base.toml"))?;
             cfg.seed = o.seed;
             cfg.run.max_len = o.frames.min(cfg.model.max_positions);
             if let Some(e) = o.epochs {
@@ -184,8 +191,14 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     // overhead exceeds the work), so methods train side by side, one single-threaded rayon
     // pool each: results are the same as a sequential run with one thread.
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
-    let bar = if o.progress { indicatif::ProgressBar::new(configs.len() as u64) } else { indicatif::ProgressBar::hidden() };
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} methods trained {elapsed} {msg}") {
+    let bar = if o.progress {
+        indicatif::ProgressBar::new(configs.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} methods trained {elapsed} {msg}")
+    {
         bar.set_style(style);
     }
     let next = std::sync::atomic::AtomicUsize::new(0);
@@ -217,11 +230,15 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
         let (name, cfg) = &configs[i];
         let (summary, preds_seen, preds_unseen, params) = r?;
         curves.push((name.clone(), summary.epochs.iter().map(|m| (m.epoch as f64, m.loss)).collect()));
+        let seen_report = score(&seen, &preds_seen, &eval_opts)?;
         let row = MethodResult {
-            seen: score(&seen, &preds_seen, &eval_opts)?.overall,
+            seen: seen_report.overall,
+            per_verb: seen_report.per_verb,
             unseen: score_or_default(&unseen, &preds_unseen, &eval_opts)?,
             train_clips_per_second: Some(summary.clips_per_second),
-            train_seconds: Some(train_clips.len() as f64 * cfg.optim.epochs as f64 / summary.clips_per_second.max(1e-9)),
+            train_seconds: Some(
+                train_clips.len() as f64 * cfg.optim.epochs as f64 / summary.clips_per_second.max(1e-9),
+            ),
             params: Some(params),
         };
         if name == "madiff" {
@@ -230,11 +247,12 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
         methods.insert(name.clone(), row);
     }
     seconds.insert("train_and_evaluate".into(), t_train.elapsed().as_secs_f64());
-    let cvh_seen = predict_cvh(&seen)?;
+    let cvh_seen = score(&seen, &predict_cvh(&seen)?, &eval_opts)?;
     methods.insert(
         "cvh".into(),
         MethodResult {
-            seen: score(&seen, &cvh_seen, &eval_opts)?.overall,
+            seen: cvh_seen.overall,
+            per_verb: cvh_seen.per_verb,
             unseen: score_or_default(&unseen, &predict_cvh(&unseen)?, &eval_opts)?,
             train_clips_per_second: None,
             train_seconds: None,
@@ -262,7 +280,8 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     ]);
     seconds.insert("total".into(), t_all.elapsed().as_secs_f64());
     let report = DemoReport { methods, clips, homography, seconds, seed: o.seed };
-    let json = serde_json::to_string_pretty(&report).map_err(|e| TrainError::input(&o.out, "report.json", e.to_string()))?;
+    let json = serde_json::to_string_pretty(&report)
+        .map_err(|e| TrainError::input(&o.out, "report.json", e.to_string()))?;
     crate::atomic::write(&o.out.join("report.json"), json.as_bytes())?;
     crate::atomic::write(&o.out.join("report.md"), markdown(&report, &images).as_bytes())?;
     Ok(report)
@@ -284,7 +303,13 @@ fn train_and_predict(
     let (tp, vp) = (prepare(train_clips, &opts)?, prepare(val_clips, &opts)?);
     let run = o.out.join("runs").join(name);
     let frame_size = (o.size.0, o.size.1);
-    let summary = train(&mut exp, &tp, &vp, &run, &TrainOptions { resume: false, progress: false, stop_after: None, frame_size })?;
+    let summary = train(
+        &mut exp,
+        &tp,
+        &vp,
+        &run,
+        &TrainOptions { resume: false, progress: false, stop_after: None, frame_size },
+    )?;
     // Score the best validated parameters, as a user of `madiff eval RUN` would.
     let best = run.join("best.safetensors");
     let exp = if best.exists() { Experiment::load(&best, &Device::Cpu, false)?.0 } else { exp };
@@ -312,7 +337,11 @@ fn synthesise(root: &Path, cfg: &madiff_synth::SynthConfig, progress: bool, what
         tracing::info!("{what}: reusing {}", root.display());
         return Ok(());
     }
-    let bar = if progress { indicatif::ProgressBar::new(cfg.clips as u64) } else { indicatif::ProgressBar::hidden() };
+    let bar = if progress {
+        indicatif::ProgressBar::new(cfg.clips as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     bar.set_message(what.to_string());
     madiff_synth::write_dataset_with_progress(root, cfg, &|| bar.inc(1))
         .map_err(|e| TrainError::input(root, "synth", e.to_string()))?;
@@ -346,6 +375,22 @@ fn markdown(r: &DemoReport, images: &[String]) -> String {
         }
         s.push('\n');
     }
+    s.push_str("## Per verb (seen scenes, ADE / FDE)\n\n| method |");
+    let verbs: Vec<&String> =
+        r.methods.get("madiff").map(|m| m.per_verb.keys().collect()).unwrap_or_default();
+    for v in &verbs {
+        s.push_str(&format!(" {v} |"));
+    }
+    s.push_str(&format!("\n|---|{}\n", "---|".repeat(verbs.len())));
+    for (name, m) in &order {
+        s.push_str(&format!("| {name} |"));
+        for v in &verbs {
+            let ms = m.per_verb.get(*v).copied().unwrap_or_default();
+            s.push_str(&format!(" {} / {} |", fmt(ms.ade), fmt(ms.fde)));
+        }
+        s.push('\n');
+    }
+    s.push('\n');
     s.push_str(&format!("Clips: {:?}\n\nHomographies: {}\n\nSeconds: {:?}\n\n## Loss curves\n\n![loss curves](loss_curves.png)\n\n## Predictions (MADiff; red past, white samples and their mean, blue truth)\n\n", r.clips, r.homography, r.seconds));
     for img in images {
         s.push_str(&format!("![{img}]({img})\n"));

@@ -14,8 +14,16 @@ use std::path::Path;
 /// estimate against the previous homographies (the truth for synthetic clips), and the
 /// number of failed pairs (which got the identity). Keypoints are detected on frames shrunk
 /// by `downscale` (1 = native); homographies are always in native pixels.
-pub fn estimate_in_place(clips: &mut [&mut Clip], downscale: f64, progress: bool) -> Result<serde_json::Value> {
-    let bar = if progress { indicatif::ProgressBar::new(clips.len() as u64) } else { indicatif::ProgressBar::hidden() };
+pub fn estimate_in_place(
+    clips: &mut [&mut Clip],
+    downscale: f64,
+    progress: bool,
+) -> Result<serde_json::Value> {
+    let bar = if progress {
+        indicatif::ProgressBar::new(clips.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     bar.set_message("homographies");
     let params = PairParams { downscale, ..PairParams::default() };
     let results: Vec<Result<(f64, usize, usize)>> = clips
@@ -24,10 +32,11 @@ pub fn estimate_in_place(clips: &mut [&mut Clip], downscale: f64, progress: bool
             let frames = grey_frames(clip)?;
             let (hs, reports) = clip_homographies(&frames, CanvasChoice::First, &params);
             let failed = reports.iter().filter(|r| !r.ok).count();
-            let err = match clip.homographies.as_ref().and_then(|t| t.get(hs.len().saturating_sub(1)).copied()) {
-                Some(truth) => corner_error(&hs[hs.len() - 1], &truth, clip.frame_size),
-                None => f64::NAN,
-            };
+            let err =
+                match clip.homographies.as_ref().and_then(|t| t.get(hs.len().saturating_sub(1)).copied()) {
+                    Some(truth) => corner_error(&hs[hs.len() - 1], &truth, clip.frame_size),
+                    None => f64::NAN,
+                };
             let n = clip.n_valid();
             let mut hs = hs;
             hs.truncate(n);
@@ -70,14 +79,23 @@ fn grey_frames(clip: &Clip) -> Result<Vec<GreyImage>> {
             .map(|p| GreyImage::load(p).map_err(|e| TrainError::input(p, "frame", e.to_string())))
             .collect(),
         Some(FrameSource::Video { path, frames }) => {
-            let all = madiff_geometry::frames::read_all(path).map_err(|e| TrainError::input(path, "video", e.to_string()))?;
+            let all = madiff_geometry::frames::read_all(path)
+                .map_err(|e| TrainError::input(path, "video", e.to_string()))?;
             frames
                 .iter()
                 .take(n)
-                .map(|&i| all.get(i).cloned().ok_or_else(|| TrainError::input(path, "frames", format!("no frame {i}"))))
+                .map(|&i| {
+                    all.get(i)
+                        .cloned()
+                        .ok_or_else(|| TrainError::input(path, "frames", format!("no frame {i}")))
+                })
                 .collect()
         }
-        None => Err(TrainError::input(Path::new(&clip.id), "frames", "the clip has no images to estimate egomotion from")),
+        None => Err(TrainError::input(
+            Path::new(&clip.id),
+            "frames",
+            "the clip has no images to estimate egomotion from",
+        )),
     }
 }
 

@@ -8,7 +8,13 @@ use madiff_eval::{EvalOptions, EvalReport, Prediction, Protocol};
 use std::path::Path;
 
 /// Predictions of `exp` for every clip: `k` samples each (1 for deterministic methods).
-pub fn predict_clips(exp: &Experiment, clips: &[Clip], k: usize, seed: u64, progress: bool) -> Result<Vec<Prediction>> {
+pub fn predict_clips(
+    exp: &Experiment,
+    clips: &[Clip],
+    k: usize,
+    seed: u64,
+    progress: bool,
+) -> Result<Vec<Prediction>> {
     let prepared = prepare(clips, &exp.prepare_options())?;
     predict_prepared(exp, clips, &prepared, k, seed, progress)
 }
@@ -22,7 +28,11 @@ pub fn predict_prepared(
     seed: u64,
     progress: bool,
 ) -> Result<Vec<Prediction>> {
-    let bar = if progress { indicatif::ProgressBar::new(prepared.len() as u64) } else { indicatif::ProgressBar::hidden() };
+    let bar = if progress {
+        indicatif::ProgressBar::new(prepared.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     let mut out = Vec::with_capacity(prepared.len());
     // Batches of a fixed size with a seed per batch: results do not depend on thread timing.
     for (bi, chunk) in prepared.chunks(64).enumerate() {
@@ -53,7 +63,8 @@ pub fn predict_cvh(clips: &[Clip]) -> Result<Vec<Prediction>> {
 pub fn score(clips: &[Clip], preds: &[Prediction], opts: &EvalOptions) -> Result<EvalReport> {
     let protocol = clips.first().map_or(Protocol::Usst, Protocol::for_clip);
     let clips = hotspot_frames(clips);
-    madiff_eval::evaluate(&clips, preds, protocol, opts).map_err(|e| TrainError::input(Path::new("<predictions>"), "evaluate", e.to_string()))
+    madiff_eval::evaluate(&clips, preds, protocol, opts)
+        .map_err(|e| TrainError::input(Path::new("<predictions>"), "evaluate", e.to_string()))
 }
 
 /// Clips whose waypoints are per-frame local pixels (EgoPAT3D-DT layout) but whose contact
@@ -66,7 +77,9 @@ pub fn hotspot_frames(clips: &[Clip]) -> Vec<Clip> {
         .map(|c| {
             let mut c = c.clone();
             if c.canvas == Canvas::Local && !c.affordance.is_empty() {
-                if let Some(h) = c.homographies.as_ref().and_then(|hs| hs.get(c.n_valid() - 1)).and_then(invert) {
+                if let Some(h) =
+                    c.homographies.as_ref().and_then(|hs| hs.get(c.n_valid() - 1)).and_then(invert)
+                {
                     let (w, hh) = (c.frame_size.0 as f64, c.frame_size.1 as f64);
                     c.affordance = c
                         .affordance

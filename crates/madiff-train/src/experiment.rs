@@ -52,11 +52,9 @@ impl Experiment {
         let store = ParamStore::new(device, cfg.seed, trainable);
         let net = match cfg.method {
             Method::Madiff => Net::Madiff(Madiff::new(&cfg.model, &store)?),
-            Method::Seq2seq => Net::Seq2seq(madiff_model::seq2seq::Seq2Seq::new(
-                &cfg.model,
-                cfg.seq2seq.hidden,
-                &store,
-            )?),
+            Method::Seq2seq => {
+                Net::Seq2seq(madiff_model::seq2seq::Seq2Seq::new(&cfg.model, cfg.seq2seq.hidden, &store)?)
+            }
         };
         let c = cfg.model.glip_channels;
         let features: Box<dyn FeatureSource + Send + Sync> = match cfg.features.source {
@@ -69,7 +67,14 @@ impl Experiment {
             FeatureKind::Npy => Box::new(NpyFeatures { channels: c, device: device.clone() }),
             FeatureKind::None => Box::new(NoFeatures { channels: c, device: device.clone() }),
         };
-        Ok(Self { cfg: cfg.clone(), store, net, features, schedule: NoiseSchedule::sqrt(1000), device: device.clone() })
+        Ok(Self {
+            cfg: cfg.clone(),
+            store,
+            net,
+            features,
+            schedule: NoiseSchedule::sqrt(1000),
+            device: device.clone(),
+        })
     }
 
     /// How clips must be prepared for this experiment.
@@ -77,8 +82,10 @@ impl Experiment {
         PrepareOptions {
             max_len: self.cfg.run.max_len,
             motion_units: self.cfg.run.motion_units,
-            image_size: (self.cfg.features.source == FeatureKind::Backbone).then_some(self.cfg.features.input_size),
-            npy_channels: (self.cfg.features.source == FeatureKind::Npy).then_some(self.cfg.model.glip_channels),
+            image_size: (self.cfg.features.source == FeatureKind::Backbone)
+                .then_some(self.cfg.features.input_size),
+            npy_channels: (self.cfg.features.source == FeatureKind::Npy)
+                .then_some(self.cfg.model.glip_channels),
         }
     }
 
@@ -115,7 +122,8 @@ impl Experiment {
         match &self.net {
             Net::Madiff(m) => {
                 let mut noise = SeededNoise::new(noise_seed);
-                let l = training_losses(m, &batch, &masks, &self.schedule, draw, &self.cfg.losses, &mut noise)?;
+                let l =
+                    training_losses(m, &batch, &masks, &self.schedule, draw, &self.cfg.losses, &mut noise)?;
                 let totals = l.total.to_vec1::<f32>()?.iter().map(|&v| v as f64).collect();
                 Ok(StepLoss { loss: l.loss, totals })
             }
@@ -126,7 +134,13 @@ impl Experiment {
     /// `k` predictions per clip: for every clip, `k` samples of its future waypoints in
     /// normalised [0, 1] coordinates (uncentred). Future egomotion is held at the last observed
     /// homography, as the official test loaders do.
-    pub fn predict(&self, items: &[&Prepared], k: usize, seed: u64, frame_size: (u32, u32)) -> Result<Vec<Vec<Vec<[f32; 2]>>>> {
+    pub fn predict(
+        &self,
+        items: &[&Prepared],
+        k: usize,
+        seed: u64,
+        frame_size: (u32, u32),
+    ) -> Result<Vec<Vec<Vec<[f32; 2]>>>> {
         let (batch, masks) = self.batch(items)?;
         let held = Batch { motion: hold_future_motion(&batch.motion, &masks)?, ..batch };
         let (k, flat) = match &self.net {
@@ -160,7 +174,8 @@ impl Experiment {
     /// Writes the parameters and the experiment config atomically to `path`.
     pub fn save(&self, path: &Path, extra: &BTreeMap<String, String>) -> Result<()> {
         let mut extra = extra.clone();
-        let json = serde_json::to_string(&self.cfg).map_err(|e| TrainError::config(path, "config", e.to_string()))?;
+        let json = serde_json::to_string(&self.cfg)
+            .map_err(|e| TrainError::config(path, "config", e.to_string()))?;
         extra.insert(TRAIN_CONFIG_KEY.to_string(), json);
         madiff_model::checkpoint::save(path, &self.store.tensors(), &self.cfg.model, &extra)?;
         Ok(())
@@ -172,8 +187,8 @@ impl Experiment {
         let json = extra.remove(TRAIN_CONFIG_KEY).ok_or_else(|| {
             TrainError::input(path, TRAIN_CONFIG_KEY, "missing: not a checkpoint written by `madiff train`")
         })?;
-        let cfg: TrainConfig =
-            serde_json::from_str(&json).map_err(|e| TrainError::input(path, TRAIN_CONFIG_KEY, e.to_string()))?;
+        let cfg: TrainConfig = serde_json::from_str(&json)
+            .map_err(|e| TrainError::input(path, TRAIN_CONFIG_KEY, e.to_string()))?;
         let exp = Self::new(&cfg, device, trainable)?;
         let map: HashMap<String, Tensor> = tensors.into_iter().collect();
         exp.store.load(&map, path)?;

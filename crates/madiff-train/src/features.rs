@@ -85,7 +85,12 @@ pub const WHERE_HEADS: usize = 4;
 
 impl Backbone {
     /// Builds the parameters under `scope` (`backbone.*`); frames are `input` = `[w, h]`.
-    pub fn new(scope: &Scope, input: [usize; 2], channels: usize, blocks: usize) -> madiff_model::Result<Self> {
+    pub fn new(
+        scope: &Scope,
+        input: [usize; 2],
+        channels: usize,
+        blocks: usize,
+    ) -> madiff_model::Result<Self> {
         if channels <= 2 * WHERE_HEADS {
             return Err(madiff_model::Error::Config(format!(
                 "the backbone needs more than {} channels ({} hold its soft-argmax coordinates), got {channels}",
@@ -151,7 +156,8 @@ impl FeatureSource for Backbone {
         }
         let patches = Tensor::from_vec(v, (items.len(), 7, 12, per / 84), &self.device)?;
         let _ = len; // one map per clip: the network shares it across slots (L = 1)
-        self.forward(&patches)?.permute((0, 3, 1, 2))?.unsqueeze(1)?.contiguous() // (B, 1, C, 7, 12)
+        self.forward(&patches)?.permute((0, 3, 1, 2))?.unsqueeze(1)?.contiguous()
+        // (B, 1, C, 7, 12)
     }
 }
 

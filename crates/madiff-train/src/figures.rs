@@ -36,6 +36,14 @@ pub fn prediction_png(path: &Path, clip: &Clip, p: &ClipPrediction) -> Result<()
         Err(_) => image::RgbImage::from_pixel(clip.frame_size.0, clip.frame_size.1, image::Rgb([60, 60, 60])),
     };
     let heat = predicted_hotspot(clip, p);
-    madiff_viz::trajectory_overlay(path, &frame, &p.past, &p.samples, &p.mean, p.truth.as_deref(), Some(&heat))
-        .map_err(|e| TrainError::input(path, "png", e.to_string()))
+    madiff_viz::trajectory_overlay(
+        path,
+        &frame,
+        &p.past,
+        &p.samples,
+        &p.mean,
+        p.truth.as_deref(),
+        Some(&heat),
+    )
+    .map_err(|e| TrainError::input(path, "png", e.to_string()))
 }

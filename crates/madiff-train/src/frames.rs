@@ -9,7 +9,11 @@ pub fn clip_frame(clip: &Clip, k: usize) -> Result<image::RgbImage> {
     match &clip.frames {
         Some(FrameSource::Files(files)) => {
             let path = files.get(k).ok_or_else(|| {
-                TrainError::input(Path::new(&clip.id), "frames", format!("frame {k} of {} files", files.len()))
+                TrainError::input(
+                    Path::new(&clip.id),
+                    "frames",
+                    format!("frame {k} of {} files", files.len()),
+                )
             })?;
             let img = image::open(path).map_err(|e| TrainError::input(path, "image", e.to_string()))?;
             Ok(img.to_rgb8())

@@ -56,7 +56,11 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
         return Err(TrainError::input(
             src,
             "n_obs",
-            format!("{} observed of {} points: need at least one past and one future point", clip.n_obs, clip.n_valid()),
+            format!(
+                "{} observed of {} points: need at least one past and one future point",
+                clip.n_obs,
+                clip.n_valid()
+            ),
         ));
     }
     let n = clip.n_valid().min(l);
@@ -73,7 +77,11 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
     for k in 0..n {
         let h = match &clip.homographies {
             Some(hs) => *hs.get(k).ok_or_else(|| {
-                TrainError::input(src, "homographies", format!("{} matrices for {} points", hs.len(), clip.n_valid()))
+                TrainError::input(
+                    src,
+                    "homographies",
+                    format!("{} matrices for {} points", hs.len(), clip.n_valid()),
+                )
             })?,
             None => IDENTITY,
         };
@@ -201,8 +209,12 @@ mod tests {
 
     #[test]
     fn centres_pads_and_normalises() {
-        let opts =
-            PrepareOptions { max_len: 8, motion_units: MotionUnits::Normalised, image_size: None, npy_channels: None };
+        let opts = PrepareOptions {
+            max_len: 8,
+            motion_units: MotionUnits::Normalised,
+            image_size: None,
+            npy_channels: None,
+        };
         let p = prepare_one(0, &clip(5, 3), &opts).unwrap();
         assert_eq!((p.n_valid, p.n_obs), (5, 3));
         assert!((p.traj[2] - (0.1 - 0.5)).abs() < 1e-6 && p.traj[3] == 0.0);
@@ -214,7 +226,12 @@ mod tests {
 
     #[test]
     fn long_clips_are_truncated_and_bad_clips_named() {
-        let opts = PrepareOptions { max_len: 4, motion_units: MotionUnits::Pixels, image_size: None, npy_channels: None };
+        let opts = PrepareOptions {
+            max_len: 4,
+            motion_units: MotionUnits::Pixels,
+            image_size: None,
+            npy_channels: None,
+        };
         let p = prepare_one(0, &clip(10, 6), &opts).unwrap();
         assert_eq!((p.n_valid, p.n_obs), (4, 3));
         let e = prepare_one(0, &clip(3, 3), &opts).unwrap_err().to_string();
@@ -235,7 +252,12 @@ mod tests {
         madiff_data::npy::write(&path, &arr).unwrap();
         let mut c = clip(5, 3);
         c.features = Some(madiff_data::FeatureRef { path: path.clone(), frames: 2..7 });
-        let opts = PrepareOptions { max_len: 6, motion_units: MotionUnits::Pixels, image_size: None, npy_channels: Some(2) };
+        let opts = PrepareOptions {
+            max_len: 6,
+            motion_units: MotionUnits::Pixels,
+            image_size: None,
+            npy_channels: Some(2),
+        };
         let g = prepare_one(0, &c, &opts).unwrap().glip.unwrap();
         assert_eq!(g.len(), 6 * 168);
         assert_eq!((g[0], g[167], g[168], g[4 * 168 + 5]), (2000.0, 2167.0, 3000.0, 6005.0));

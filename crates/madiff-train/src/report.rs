@@ -8,7 +8,8 @@ fn cell(v: Option<f64>) -> String {
 
 /// A markdown table with one row per named metric set.
 pub fn markdown_table(rows: &[(String, MetricSet)]) -> String {
-    let mut s = String::from("| method | ADE | FDE | WDE | SIM | AUC-J | NSS |\n|---|---|---|---|---|---|---|\n");
+    let mut s =
+        String::from("| method | ADE | FDE | WDE | SIM | AUC-J | NSS |\n|---|---|---|---|---|---|---|\n");
     for (name, m) in rows {
         s.push_str(&format!(
             "| {name} | {} | {} | {} | {} | {} | {} |\n",

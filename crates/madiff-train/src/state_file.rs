@@ -38,7 +38,9 @@ pub type StateFile = (Vec<(String, Vec<f32>)>, HashMap<String, String>);
 /// Reads a file written by [`write`].
 pub fn read(path: &Path) -> Result<StateFile> {
     let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
-    let bad = |e: safetensors::SafeTensorError| TrainError::input(path, "safetensors", format!("not a complete safetensors file: {e}"));
+    let bad = |e: safetensors::SafeTensorError| {
+        TrainError::input(path, "safetensors", format!("not a complete safetensors file: {e}"))
+    };
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(bad)?;
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(bad)?;
     let mut out = Vec::with_capacity(st.len());

@@ -101,7 +101,13 @@ fn step_seed(seed: u64, step: usize) -> u64 {
 
 /// Trains `exp` on `train`, validating on `val` (prepared clips and their ground truth), writing
 /// the run folder `out`.
-pub fn train(exp: &mut Experiment, train: &[Prepared], val: &[Prepared], out: &Path, opts: &TrainOptions) -> Result<TrainSummary> {
+pub fn train(
+    exp: &mut Experiment,
+    train: &[Prepared],
+    val: &[Prepared],
+    out: &Path,
+    opts: &TrainOptions,
+) -> Result<TrainSummary> {
     if train.is_empty() {
         return Err(TrainError::input(out, "train", "no training clips"));
     }
@@ -131,10 +137,18 @@ pub fn train(exp: &mut Experiment, train: &[Prepared], val: &[Prepared], out: &P
         let (epoch, st, smp, b) = load_state(&files.state())?;
         let (loaded, meta) = Experiment::load(&files.last(), &Device::Cpu, false)?;
         if meta.get("epoch").map(String::as_str) != Some(epoch.to_string().as_str()) {
-            return Err(TrainError::input(files.last(), "epoch", "does not match state.safetensors (interrupted write?)"));
+            return Err(TrainError::input(
+                files.last(),
+                "epoch",
+                "does not match state.safetensors (interrupted write?)",
+            ));
         }
         if loaded.cfg != cfg {
-            return Err(TrainError::input(files.last(), "config", "the run was started with another configuration"));
+            return Err(TrainError::input(
+                files.last(),
+                "config",
+                "the run was started with another configuration",
+            ));
         }
         let map: HashMap<String, Tensor> = loaded.store.tensors().into_iter().collect();
         exp.store.load(&map, &files.last())?;
@@ -147,13 +161,16 @@ pub fn train(exp: &mut Experiment, train: &[Prepared], val: &[Prepared], out: &P
         tracing::info!(epoch, "resumed from {}", files.last().display());
     }
     let last_epoch = opts.stop_after.unwrap_or(o.epochs).min(o.epochs);
-    let bar = progress_bar(opts.progress, ((last_epoch.saturating_sub(start_epoch)) * steps_per_epoch) as u64);
+    let bar =
+        progress_bar(opts.progress, ((last_epoch.saturating_sub(start_epoch)) * steps_per_epoch) as u64);
     let (mut clips_done, mut secs) = (0usize, 0f64);
     let first_loss = history.first().map(|m| m.loss);
     for epoch in start_epoch..last_epoch {
         let t0 = Instant::now();
         let mut order: Vec<usize> = (0..train.len()).collect();
-        order.shuffle(&mut StdRng::seed_from_u64(cfg.seed ^ (epoch as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)));
+        order.shuffle(&mut StdRng::seed_from_u64(
+            cfg.seed ^ (epoch as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03),
+        ));
         let mut sum = 0.0;
         let mut lr = o.lr;
         for (k, chunk) in order.chunks(bs).enumerate() {
@@ -170,7 +187,11 @@ pub fn train(exp: &mut Experiment, train: &[Prepared], val: &[Prepared], out: &P
                     epoch: epoch + 1,
                     step,
                     msg: format!("loss {v}"),
-                    last_good: if files.last().exists() { files.last().display().to_string() } else { "(none yet)".into() },
+                    last_good: if files.last().exists() {
+                        files.last().display().to_string()
+                    } else {
+                        "(none yet)".into()
+                    },
                 });
             }
             opt.step(&l.loss.backward()?)?;
@@ -194,7 +215,9 @@ pub fn train(exp: &mut Experiment, train: &[Prepared], val: &[Prepared], out: &P
             val_ade: None,
             val_fde: None,
         };
-        let validate = cfg.run.validate_every > 0 && !val.is_empty() && (epoch1 % cfg.run.validate_every == 0 || epoch1 == o.epochs);
+        let validate = cfg.run.validate_every > 0
+            && !val.is_empty()
+            && (epoch1 % cfg.run.validate_every == 0 || epoch1 == o.epochs);
         if validate {
             let (ade, fde) = validate_ade(exp, val, opts.frame_size)?;
             m.val_ade = Some(ade);
@@ -258,7 +281,13 @@ fn validate_ade(exp: &Experiment, val: &[Prepared], frame_size: (u32, u32)) -> R
     Ok((ade / val.len() as f64, fde / val.len() as f64))
 }
 
-fn save_state(path: &Path, epoch: usize, st: &AdamWState, sampler: &LossAwareSampler, best: Option<(f64, usize)>) -> Result<()> {
+fn save_state(
+    path: &Path,
+    epoch: usize,
+    st: &AdamWState,
+    sampler: &LossAwareSampler,
+    best: Option<(f64, usize)>,
+) -> Result<()> {
     let mut tensors: Vec<(String, &[f32])> = Vec::with_capacity(st.moments.len() * 2);
     for (name, m, v) in &st.moments {
         tensors.push((format!("m.{name}"), m));
@@ -272,9 +301,13 @@ type LoadedState = (usize, AdamWState, LossAwareSampler, Option<(f64, usize)>);
 
 fn load_state(path: &Path) -> Result<LoadedState> {
     let (tensors, meta) = crate::state_file::read(path)?;
-    let info = meta.get("train_state").ok_or_else(|| TrainError::input(path, "train_state", "missing metadata"))?;
-    let info: serde_json::Value = serde_json::from_str(info).map_err(|e| TrainError::input(path, "train_state", e.to_string()))?;
-    let epoch = info["epoch"].as_u64().ok_or_else(|| TrainError::input(path, "train_state.epoch", "missing"))? as usize;
+    let info =
+        meta.get("train_state").ok_or_else(|| TrainError::input(path, "train_state", "missing metadata"))?;
+    let info: serde_json::Value =
+        serde_json::from_str(info).map_err(|e| TrainError::input(path, "train_state", e.to_string()))?;
+    let epoch = info["epoch"]
+        .as_u64()
+        .ok_or_else(|| TrainError::input(path, "train_state.epoch", "missing"))? as usize;
     let step = info["step"].as_u64().ok_or_else(|| TrainError::input(path, "train_state.step", "missing"))?;
     let sampler: LossAwareSampler = serde_json::from_value(info["sampler"].clone())
         .map_err(|e| TrainError::input(path, "train_state.sampler", e.to_string()))?;
@@ -307,14 +340,19 @@ pub fn read_metrics(path: &Path) -> Result<Vec<EpochMetrics>> {
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| serde_json::from_str(l).map_err(|e| TrainError::input(path, format!("line {}", i + 1), e.to_string())))
+        .map(|(i, l)| {
+            serde_json::from_str(l)
+                .map_err(|e| TrainError::input(path, format!("line {}", i + 1), e.to_string()))
+        })
         .collect()
 }
 
 fn write_metrics(path: &Path, rows: &[EpochMetrics]) -> Result<()> {
     let mut text = String::new();
     for r in rows {
-        text.push_str(&serde_json::to_string(r).map_err(|e| TrainError::input(path, "metrics", e.to_string()))?);
+        text.push_str(
+            &serde_json::to_string(r).map_err(|e| TrainError::input(path, "metrics", e.to_string()))?,
+        );
         text.push('\n');
     }
     crate::atomic::write(path, text.as_bytes())

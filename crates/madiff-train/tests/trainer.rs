@@ -66,17 +66,32 @@ fn clips(n: usize, seed: u64) -> Vec<Clip> {
         .collect()
 }
 
-fn setup(dir: &Path, resume: bool, stop_after: Option<usize>, cfg: &TrainConfig) -> Result<madiff_train::TrainSummary, TrainError> {
+fn setup(
+    dir: &Path,
+    resume: bool,
+    stop_after: Option<usize>,
+    cfg: &TrainConfig,
+) -> Result<madiff_train::TrainSummary, TrainError> {
     let mut exp = Experiment::new(cfg, &Device::Cpu, true)?;
     let opts = exp.prepare_options();
     let tr = madiff_train::prepare::prepare(&clips(24, 1), &opts)?;
     let va = madiff_train::prepare::prepare(&clips(8, 2), &opts)?;
-    train(&mut exp, &tr, &va, dir, &TrainOptions { resume, progress: false, stop_after, frame_size: (320, 180) })
+    train(
+        &mut exp,
+        &tr,
+        &va,
+        dir,
+        &TrainOptions { resume, progress: false, stop_after, frame_size: (320, 180) },
+    )
 }
 
 fn params(path: &Path) -> Vec<(String, Vec<f32>)> {
     let (exp, _) = Experiment::load(path, &Device::Cpu, false).unwrap();
-    exp.store.tensors().into_iter().map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap())).collect()
+    exp.store
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+        .collect()
 }
 
 #[test]
@@ -144,7 +159,8 @@ fn a_trained_model_beats_constant_velocity_on_decelerating_reaches() {
     let opts = exp.prepare_options();
     let train_clips = clips(64, 5);
     let tr = madiff_train::prepare::prepare(&train_clips, &opts).unwrap();
-    train(&mut exp, &tr, &[], d.path(), &TrainOptions { frame_size: (320, 180), ..Default::default() }).unwrap();
+    train(&mut exp, &tr, &[], d.path(), &TrainOptions { frame_size: (320, 180), ..Default::default() })
+        .unwrap();
     let test = clips(32, 9);
     let ours = score(&test, &predict_clips(&exp, &test, 4, 0, false).unwrap(), &Default::default()).unwrap();
     let cvh = score(&test, &predict_cvh(&test).unwrap(), &Default::default()).unwrap();

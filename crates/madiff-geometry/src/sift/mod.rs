@@ -214,25 +214,16 @@ mod tests {
 
     /// A deterministic textured test image (sum of blobs).
     pub(crate) fn blobs(w: usize, h: usize, seed: u64) -> GreyImage {
-        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        let mut next = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (s >> 33) as f32 / (1u64 << 31) as f32
+        let scene = crate::synthetic::BlobScene {
+            blobs: 60,
+            r_min: 2.0,
+            r_span: 8.0,
+            amplitude: 100.0,
+            base: 128.0,
+            ramp: 0.0,
+            seed,
         };
-        let blobs: Vec<(f32, f32, f32, f32)> = (0..60)
-            .map(|_| (next() * w as f32, next() * h as f32, 2.0 + next() * 8.0, next() * 200.0 - 100.0))
-            .collect();
-        let data = (0..w * h)
-            .map(|i| {
-                let (x, y) = ((i % w) as f32, (i / w) as f32);
-                let v: f32 = blobs
-                    .iter()
-                    .map(|&(bx, by, r, a)| a * (-((x - bx).powi(2) + (y - by).powi(2)) / (2.0 * r * r)).exp())
-                    .sum();
-                (128.0 + v).clamp(0.0, 255.0)
-            })
-            .collect();
-        GreyImage::new(w, h, data).unwrap()
+        scene.render(w, h)
     }
 
     #[test]
