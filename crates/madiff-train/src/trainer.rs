@@ -164,7 +164,6 @@ pub fn train(
     let bar =
         progress_bar(opts.progress, ((last_epoch.saturating_sub(start_epoch)) * steps_per_epoch) as u64);
     let (mut clips_done, mut secs) = (0usize, 0f64);
-    let first_loss = history.first().map(|m| m.loss);
     for epoch in start_epoch..last_epoch {
         let t0 = Instant::now();
         let mut order: Vec<usize> = (0..train.len()).collect();
@@ -181,7 +180,8 @@ pub fn train(
             let draw: TimestepDraw = sampler.sample(items.len());
             let l = exp.loss(&items, &draw, step_seed(cfg.seed, step))?;
             let v = l.loss.to_scalar::<f32>()? as f64;
-            let limit = first_loss.or(history.first().map(|m| m.loss)).map(|f| f * cfg.run.divergence_factor);
+            // The first epoch's mean loss (kept across a resume) sets the divergence limit.
+            let limit = history.first().map(|m| m.loss * cfg.run.divergence_factor);
             if !v.is_finite() || limit.is_some_and(|lim| v > lim) {
                 return Err(TrainError::Diverged {
                     epoch: epoch + 1,
@@ -260,22 +260,21 @@ fn progress_bar(show: bool, len: u64) -> indicatif::ProgressBar {
     bar
 }
 
-/// ADE and FDE (normalised, per clip then averaged; one sample) on prepared validation clips.
+/// ADE and FDE (normalised, per clip then averaged; one sample: the USST/MADiff formulas of
+/// `madiff-eval`) on prepared validation clips.
 fn validate_ade(exp: &Experiment, val: &[Prepared], frame_size: (u32, u32)) -> Result<(f64, f64)> {
     let (mut ade, mut fde) = (0.0, 0.0);
     for chunk in val.chunks(64) {
         let items: Vec<&Prepared> = chunk.iter().collect();
         let preds = exp.predict(&items, 1, exp.cfg.seed ^ 0x0A11, frame_size)?;
         for (p, pr) in items.iter().zip(&preds) {
-            let errs: Vec<f64> = (p.n_obs..p.n_valid)
-                .zip(&pr[0])
-                .map(|(t, q)| {
-                    let (gx, gy) = (p.traj[t * 2] + 0.5, p.traj[t * 2 + 1] + 0.5);
-                    (((q[0] - gx) as f64).powi(2) + ((q[1] - gy) as f64).powi(2)).sqrt()
-                })
+            let gt: Vec<[f64; 2]> = (p.n_obs..p.n_valid)
+                .map(|t| [(p.traj[t * 2] + 0.5) as f64, (p.traj[t * 2 + 1] + 0.5) as f64])
                 .collect();
-            ade += errs.iter().sum::<f64>() / errs.len().max(1) as f64;
-            fde += errs.last().copied().unwrap_or(0.0);
+            let pred: Vec<[f64; 2]> = pr[0].iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
+            let (a, f) = madiff_eval::displacement::usst_errors(&pred, &gt);
+            ade += a;
+            fde += f;
         }
     }
     Ok((ade / val.len() as f64, fde / val.len() as f64))
