@@ -3,7 +3,10 @@
 use crate::error::{Result, TrainError};
 use std::path::Path;
 
-/// Loss (and validation) curves over epochs as a PNG.
+/// Loss (and validation) curves over epochs as a PNG, logarithmic y axis (losses fall over
+/// orders of magnitude).
 pub fn loss_curves(path: &Path, title: &str, series: &[(&str, &[(f64, f64)])]) -> Result<()> {
-    madiff_viz::loss_curves(path, title, series).map_err(|e| TrainError::input(path, "png", e.to_string()))
+    let plot = madiff_viz::LossPlot { x_label: "epoch".into(), log_y: true, ..Default::default() };
+    madiff_viz::loss_curves_with(path, title, series, &plot)
+        .map_err(|e| TrainError::input(path, "png", e.to_string()))
 }
