@@ -128,6 +128,30 @@ fn train_eval_predict_report_chain() {
         .filter(|e| e.path().extension().is_some_and(|x| x == "png"))
         .collect();
     assert_eq!(pngs.len(), 1);
+    // A user's own clip (frames + past waypoints only): the future is predicted after them.
+    let user = dir.join("user");
+    std::fs::create_dir_all(user.join("frames")).unwrap();
+    let frames = data.join("video_clips_hand").join(&id);
+    let mut csv = String::from("frame,x,y\n");
+    for k in 0..8 {
+        std::fs::copy(frames.join(format!("{k:05}.jpg")), user.join("frames").join(format!("{k:05}.jpg")))
+            .unwrap();
+        csv.push_str(&format!("{k},{},{}\n", 40 + k, 45 - k));
+    }
+    std::fs::write(user.join("waypoints.csv"), csv).unwrap();
+    let p = run(madiff()
+        .args(["predict", "--samples", "2", "--checkpoint"])
+        .arg(&run_dir)
+        .arg("--clip")
+        .arg(&user)
+        .arg("--out")
+        .arg(dir.join("user-pred")));
+    let p: serde_json::Value = serde_json::from_str(&p).unwrap();
+    // max_len 12: the last floor(0.6·12) = 7 points are the past, then 5 future slots.
+    assert_eq!(p[0]["past"].as_array().unwrap().len(), 7);
+    assert_eq!(p[0]["samples"][0].as_array().unwrap().len(), 5);
+    assert!(p[0]["truth"].is_null());
+    assert!(dir.join("user-pred/user.png").exists());
     // Resuming a finished run is a no-op that keeps the metrics.
     run(madiff()
         .arg("train")

@@ -170,6 +170,10 @@ pub fn predict_run(
 ) -> Result<Vec<ClipPrediction>> {
     let file = resolve_checkpoint(checkpoint)?;
     let (exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
+    // A user's clip is all past: give it future slots to predict.
+    let clips: Vec<Clip> =
+        clips.iter().map(|c| crate::prepare::with_future_slots(c, exp.cfg.run.max_len)).collect();
+    let clips = &clips[..];
     let preds = predict_clips(&exp, clips, samples, seed, false)?;
     std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
     let mut all = Vec::with_capacity(clips.len());

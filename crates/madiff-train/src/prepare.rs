@@ -107,6 +107,49 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
     Ok(Prepared { index, n_valid: n, n_obs, traj, motion, image, glip })
 }
 
+/// A clip to predict from: a clip that already has future slots is returned as it is; one
+/// whose points are all observed (a user's clip) keeps its last `floor(0.6·max_len)` points as
+/// the past and gets future slots after them, in the official 0.6 ratio (⌈2/3 · past⌉, within
+/// `max_len`). Future slots repeat the last point and homography and carry no ground truth.
+pub fn with_future_slots(clip: &Clip, max_len: usize) -> Clip {
+    if clip.n_obs < clip.n_valid() || clip.n_obs == 0 {
+        return clip.clone();
+    }
+    let n = clip.n_obs;
+    let keep = n.min(((max_len as f64) * 0.6).floor().max(1.0) as usize);
+    let drop = n - keep;
+    let future = (keep * 2).div_ceil(3).max(1).min(max_len.saturating_sub(keep).max(1));
+    let mut c = clip.clone();
+    c.points.drain(..drop);
+    c.point_valid.drain(..drop);
+    c.frame_ids.drain(..drop.min(c.frame_ids.len()));
+    if let Some(hs) = c.homographies.as_mut() {
+        hs.drain(..drop.min(hs.len()));
+    }
+    match c.frames.as_mut() {
+        Some(FrameSource::Files(files)) => {
+            files.drain(..drop.min(files.len()));
+        }
+        Some(FrameSource::Video { frames, .. }) => {
+            frames.drain(..drop.min(frames.len()));
+        }
+        None => {}
+    }
+    c.n_obs = keep;
+    let last = *c.points.last().unwrap_or(&[0.5, 0.5]);
+    let last_id = c.frame_ids.last().copied().unwrap_or(0);
+    for k in 0..future {
+        c.points.push(last);
+        c.point_valid.push(false);
+        c.frame_ids.push(last_id + 1 + k as u32);
+        if let Some(hs) = c.homographies.as_mut() {
+            let h = hs.last().copied().unwrap_or(IDENTITY);
+            hs.push(h);
+        }
+    }
+    c
+}
+
 /// The identity homography.
 pub const IDENTITY: Homography = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
@@ -265,5 +308,30 @@ mod tests {
         let opts3 = PrepareOptions { npy_channels: Some(3), ..opts };
         let e = prepare_one(0, &c, &opts3).unwrap_err().to_string();
         assert!(e.contains("video_clips_hand__1__r_1__c.npy") && e.contains("shape"), "{e}");
+    }
+
+    #[test]
+    fn observed_only_clips_get_future_slots_in_the_official_ratio() {
+        let mut c = clip(30, 30);
+        c.frames = Some(FrameSource::Files((0..30).map(|k| format!("{k}.png").into()).collect()));
+        let p = with_future_slots(&c, 40);
+        // The last 24 observed points are kept (floor(0.6 · 40)), then 16 future slots.
+        assert_eq!((p.n_obs, p.n_valid()), (24, 40));
+        assert_eq!(p.points[0], c.points[6]);
+        assert_eq!(p.points[39], c.points[29]);
+        assert!(p.point_valid[..24].iter().all(|&v| v) && p.point_valid[24..].iter().all(|&v| !v));
+        assert_eq!(p.homographies.as_ref().unwrap().len(), 40);
+        assert_eq!(p.frame_ids[24], 30);
+        match &p.frames {
+            Some(FrameSource::Files(f)) => assert_eq!((f.len(), f[0].to_str()), (24, Some("6.png"))),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(masks_ratio(&with_future_slots(&clip(6, 6), 40)), (6, 10));
+        // A clip with a future is left alone.
+        assert_eq!(with_future_slots(&clip(10, 6), 40), clip(10, 6));
+    }
+
+    fn masks_ratio(c: &Clip) -> (usize, usize) {
+        (c.n_obs, c.n_valid())
     }
 }
