@@ -14,6 +14,13 @@ fn scratch(name: &str) -> PathBuf {
     d
 }
 
+/// `madiff train --config CFG --data DATA --out RUN`.
+fn train(cfg: &Path, data: &Path, run_dir: &Path) -> Command {
+    let mut c = madiff();
+    c.arg("train").arg("--config").arg(cfg).arg("--data").arg(data).arg("--out").arg(run_dir);
+    c
+}
+
 fn run(cmd: &mut Command) -> String {
     let out = cmd.output().unwrap();
     assert!(out.status.success(), "{:?} failed: {}", cmd, String::from_utf8_lossy(&out.stderr));
@@ -69,14 +76,7 @@ fn train_eval_predict_report_chain() {
     let cfg = dir.join("tiny.toml");
     std::fs::write(&cfg, CONFIG).unwrap();
     let run_dir = dir.join("run");
-    let summary = run(madiff()
-        .arg("train")
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(&run_dir));
+    let summary = run(&mut train(&cfg, &data, &run_dir));
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
     assert_eq!(s["epochs"].as_array().unwrap().len(), 2);
     for f in ["last.safetensors", "state.safetensors", "metrics.jsonl", "loss.png", "config.toml"] {
@@ -153,15 +153,7 @@ fn train_eval_predict_report_chain() {
     assert!(p[0]["truth"].is_null());
     assert!(dir.join("user-pred/user.png").exists());
     // Resuming a finished run is a no-op that keeps the metrics.
-    run(madiff()
-        .arg("train")
-        .arg("--resume")
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(&run_dir));
+    run(train(&cfg, &data, &run_dir).arg("--resume"));
     assert_eq!(std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap().lines().count(), 2);
     let _ = std::fs::remove_dir_all(&dir);
 }

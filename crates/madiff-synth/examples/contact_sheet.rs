@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let out = PathBuf::from(args.first().map(String::as_str).unwrap_or("/tmp/synth_sheet.png"));
+    let out = PathBuf::from(args.first().map(String::as_str).unwrap_or("synth_sheet.png"));
     let clips: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(6);
     let seed: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
     let marks = !args.iter().any(|a| a == "--no-marks");
