@@ -225,7 +225,7 @@ fn clip(
     let failed: Vec<usize> = pairs.iter().filter(|p| !p.ok).map(|p| p.frame).collect();
     if let Some(path) = report {
         let text = serde_json::to_string_pretty(&json!({ "input": input, "pairs": pairs }))?;
-        write_atomic(path, text.as_bytes())?;
+        madiff_data::write_atomic(path, text.as_bytes())?;
     }
     let summary = json!({
         "frames": stack.len(),
@@ -239,14 +239,4 @@ fn clip(
         eprintln!("madiff: warning: {} has one frame: the stack is the identity", input.display());
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Writes through a temporary file in the same folder, then renames.
-fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().with_context(|| format!("{}: not a file path", path.display()))?;
-    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("{}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}", path.display()))?;
-    Ok(())
 }

@@ -25,6 +25,6 @@ pub mod usst;
 
 pub use adapters::{load, n_obs_for, Format, LoadOptions, Split};
 pub use clip::{Canvas, Clip, FeatureRef, FrameSource, Hand, Homography};
-pub use error::DataError;
+pub use error::{write_atomic, DataError};
 pub use npy::{ArrayData, NdArray};
 pub use pickle::{PickleError, Value};

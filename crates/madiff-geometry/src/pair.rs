@@ -122,20 +122,9 @@ pub fn estimate_pair(earlier: &Features, later: &Features, params: &PairParams) 
     if m < params.min_matches.max(4) {
         return PairResult::failed(PairFailure::TooFewMatches, m);
     }
-    let src: Vec<[f64; 2]> = matches
-        .iter()
-        .map(|mm| {
-            let k = &later.keypoints[mm.query];
-            [k.x as f64, k.y as f64]
-        })
-        .collect();
-    let dst: Vec<[f64; 2]> = matches
-        .iter()
-        .map(|mm| {
-            let k = &earlier.keypoints[mm.train];
-            [k.x as f64, k.y as f64]
-        })
-        .collect();
+    let at = |f: &Features, i: usize| [f.keypoints[i].x as f64, f.keypoints[i].y as f64];
+    let src: Vec<[f64; 2]> = matches.iter().map(|mm| at(later, mm.query)).collect();
+    let dst: Vec<[f64; 2]> = matches.iter().map(|mm| at(earlier, mm.train)).collect();
     // Localisation uncertainty grows with keypoint scale: sigma = sqrt(size) of the two
     // keypoints (measured on graf1/graf3: mean error per octave 0.9, 1.1, 1.6, 2.2 px).
     let sigma: Vec<f64> = matches
