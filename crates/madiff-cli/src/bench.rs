@@ -1,5 +1,7 @@
 //! `madiff bench`: throughput of the denoiser (inference, or a training step with backward and
-//! AdamW) against a same-run sgemm yardstick on the same threads.
+//! AdamW) against a same-run sgemm yardstick on the same threads, on the CPU or (in a `cuda`
+//! build) a GPU: `--device cpu|cuda|cuda:N`. On a GPU every timed run ends with a device
+//! synchronisation, and the yardstick is cuBLAS's sgemm on the same device.
 
 use anyhow::Context;
 use candle_core::{Device, Tensor};
@@ -34,6 +36,9 @@ pub enum BenchCommand {
         /// Timed repetitions (after one warm-up).
         #[arg(long, default_value_t = 3)]
         iters: usize,
+        /// Where to run: cpu, cuda or cuda:N (CUDA needs a `cuda` build, docs/gpu.md).
+        #[arg(long, default_value = "cpu")]
+        device: String,
     },
     /// The fused selective scan alone (forward, and forward + backward), official widths.
     Scan {
@@ -46,13 +51,17 @@ pub enum BenchCommand {
         /// Timed repetitions (after one warm-up).
         #[arg(long, default_value_t = 5)]
         iters: usize,
+        /// Where to run: cpu, cuda or cuda:N (CUDA needs a `cuda` build, docs/gpu.md).
+        #[arg(long, default_value = "cpu")]
+        device: String,
     },
 }
 
 /// Runs a benchmark and prints its JSON.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        BenchCommand::Denoiser { preset, config, batch, len, train, iters } => {
+        BenchCommand::Denoiser { preset, config, batch, len, train, iters, device } => {
+            let dev = madiff_model::parse_device(&device)?;
             let cfg = match &config {
                 Some(path) => {
                     let text = std::fs::read_to_string(path)
@@ -70,25 +79,25 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
                 "--batch must be positive and --len in 1..={}",
                 cfg.max_positions
             );
-            let out = denoiser(&cfg, &preset, batch, len, train, iters.max(1))?;
+            let out = denoiser(&cfg, &preset, batch, len, train, iters.max(1), &dev)?;
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
-        BenchCommand::Scan { batch, len, iters } => {
-            println!("{}", serde_json::to_string_pretty(&scan(batch, len, iters.max(1))?)?);
+        BenchCommand::Scan { batch, len, iters, device } => {
+            let dev = madiff_model::parse_device(&device)?;
+            println!("{}", serde_json::to_string_pretty(&scan(batch, len, iters.max(1), &dev)?)?);
             Ok(ExitCode::SUCCESS)
         }
     }
 }
 
-fn scan(batch: usize, len: usize, iters: usize) -> anyhow::Result<serde_json::Value> {
+fn scan(batch: usize, len: usize, iters: usize, dev: &Device) -> anyhow::Result<serde_json::Value> {
     let (d, n) = (ModelConfig::official().d_inner(), 16);
-    let dev = Device::Cpu;
     let mut r = SeededNoise::new(1);
-    let x = candle_core::Var::from_tensor(&r.draw(&[batch, len, d], &dev)?)?;
-    let dbc = candle_core::Var::from_tensor(&(r.draw(&[batch, len, d + 2 * n], &dev)? * 0.5)?)?;
-    let p = candle_core::Var::from_tensor(&(r.draw(&[d, n + 2], &dev)? * 0.5)?)?;
-    let fwd = time(iters, || {
+    let x = candle_core::Var::from_tensor(&r.draw(&[batch, len, d], dev)?)?;
+    let dbc = candle_core::Var::from_tensor(&(r.draw(&[batch, len, d + 2 * n], dev)? * 0.5)?)?;
+    let p = candle_core::Var::from_tensor(&(r.draw(&[d, n + 2], dev)? * 0.5)?)?;
+    let fwd = time(dev, iters, || {
         madiff_model::ops::selective_scan(
             &x.as_detached_tensor(),
             &dbc.as_detached_tensor(),
@@ -97,13 +106,14 @@ fn scan(batch: usize, len: usize, iters: usize) -> anyhow::Result<serde_json::Va
         )?;
         Ok(())
     })?;
-    let fwd_bwd = time(iters, || {
+    let fwd_bwd = time(dev, iters, || {
         let y = madiff_model::ops::selective_scan(&x, &dbc, &p, false)?;
         y.sum_all()?.backward()?;
         Ok(())
     })?;
     let updates = (batch * len * d * n) as f64;
     Ok(json!({
+        "device": device_name(dev),
         "batch": batch, "len": len, "d_inner": d, "d_state": n,
         "forward_ms": fwd * 1e3, "forward_backward_ms": fwd_bwd * 1e3,
         "ns_per_state_update_forward": fwd * 1e9 / updates,
@@ -130,24 +140,35 @@ pub fn denoiser_flops(cfg: &ModelConfig, len: usize, executed: bool) -> f64 {
 }
 
 /// Best time of `iters` runs after one warm-up (the minimum is the least noisy estimate on a
-/// shared machine, and the same statistic is used for the yardstick).
-fn time<F: FnMut() -> anyhow::Result<()>>(iters: usize, mut f: F) -> anyhow::Result<f64> {
+/// shared machine, and the same statistic is used for the yardstick). Each run ends with a
+/// synchronisation of `dev`, so GPU work is timed to its completion.
+fn time<F: FnMut() -> anyhow::Result<()>>(dev: &Device, iters: usize, mut f: F) -> anyhow::Result<f64> {
     f()?;
+    dev.synchronize()?;
     let mut best = f64::INFINITY;
     for _ in 0..iters {
         let t0 = Instant::now();
         f()?;
+        dev.synchronize()?;
         best = best.min(t0.elapsed().as_secs_f64());
     }
     Ok(best)
 }
 
+/// `cpu` or `cuda:N` for the JSON.
+fn device_name(dev: &Device) -> String {
+    match dev.location() {
+        candle_core::DeviceLocation::Cpu => "cpu".to_string(),
+        candle_core::DeviceLocation::Cuda { gpu_id } => format!("cuda:{gpu_id}"),
+        other => format!("{other:?}"),
+    }
+}
+
 /// sgemm yardstick: the in_proj-shaped product (B·L, d_model) × (d_model, 2·d_inner), GFLOP/s.
-fn sgemm_gflops(cfg: &ModelConfig, rows: usize, iters: usize) -> anyhow::Result<f64> {
-    let dev = Device::Cpu;
-    let a = Tensor::randn(0f32, 1.0, (rows, cfg.d_model()), &dev)?;
-    let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), cfg.d_model()), &dev)?;
-    let secs = time(iters.max(10), || {
+fn sgemm_gflops(cfg: &ModelConfig, rows: usize, iters: usize, dev: &Device) -> anyhow::Result<f64> {
+    let a = Tensor::randn(0f32, 1.0, (rows, cfg.d_model()), &Device::Cpu)?.to_device(dev)?;
+    let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), cfg.d_model()), &Device::Cpu)?.to_device(dev)?;
+    let secs = time(dev, iters.max(10), || {
         a.matmul(&b.t()?)?;
         Ok(())
     })?;
@@ -168,38 +189,39 @@ fn denoiser(
     len: usize,
     train: bool,
     iters: usize,
+    dev: &Device,
 ) -> anyhow::Result<serde_json::Value> {
-    let dev = Device::Cpu;
-    let store = ParamStore::new(&dev, 1, train);
+    let store = ParamStore::new(dev, 1, train);
     let model = madiff_model::denoiser::HoiMamba::new(cfg, &store.root().pp("model_denoise"))?;
     let mut noise = SeededNoise::new(2);
     let shape = [batch, len, cfg.hidden];
-    let x = noise.draw(&shape, &dev)?;
-    let m = noise.draw(&shape, &dev)?;
-    let probe = noise.draw(&shape, &dev)?;
+    let x = noise.draw(&shape, dev)?;
+    let m = noise.draw(&shape, dev)?;
+    let probe = noise.draw(&shape, dev)?;
     let t: Vec<f32> = (0..batch).map(|i| ((i * 337) % 1000) as f32).collect();
     let passes = if train { 3.0 } else { 1.0 };
     let flops = denoiser_flops(cfg, len, true) * passes;
     let nominal = denoiser_flops(cfg, len, false) * passes;
     let secs = if train {
         let mut opt = AdamW::official(store.vars(), AdamWConfig::default());
-        time(iters, || {
+        time(dev, iters, || {
             let out = model.forward(&x, &t, &m)?;
             let grads = out.mul(&probe)?.sum_all()?.backward()?;
             opt.step(&grads)?;
             Ok(())
         })?
     } else {
-        time(iters, || {
+        time(dev, iters, || {
             model.forward(&x, &t, &m)?;
             Ok(())
         })?
     };
     let gflops = flops * batch as f64 / secs / 1e9;
     let effective = nominal * batch as f64 / secs / 1e9;
-    let sgemm = sgemm_gflops(cfg, batch * len, iters)?;
+    let sgemm = sgemm_gflops(cfg, batch * len, iters, dev)?;
     Ok(json!({
         "preset": preset,
+        "device": device_name(dev),
         "mode": if train { "train_step" } else { "denoiser_call" },
         "batch": batch,
         "len": len,

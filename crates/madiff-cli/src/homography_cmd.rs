@@ -4,12 +4,16 @@
 //!   B's pixel coordinates into A (official-code.md §3.4: B = frame k, A = frame k−1).
 //! * `clip INPUT --canvas first|last --out motion.npy` writes the (F, 3, 3) float64 stack of
 //!   frame → canvas homographies (the layout of the official motion files), atomically.
+//! * `--mask-boxes FILE.json` ignores keypoints inside boxes (hands, moving objects; peers.md
+//!   §1.6): `{"a": [[x0,y0,x1,y1],…], "b": […]}` for `pair`, `{"<frame index>": [[…]], …}` or
+//!   a list per frame for `clip` (layouts in `madiff_geometry::masks`).
 
 use anyhow::{bail, Context};
 use clap::{Subcommand, ValueEnum};
 use madiff_data::npy::{self, NdArray};
 use madiff_geometry::{
-    clip_homographies_stream, estimate_pair, frame_features, frames, CanvasChoice, GreyImage, PairParams,
+    clip_homographies_stream_masked, estimate_pair, frame_features, frames, load_clip_masks, load_pair_masks,
+    CanvasChoice, FrameMasks, GreyImage, PairMasks, PairParams,
 };
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -80,6 +84,9 @@ pub enum HomographyCommand {
         /// Runs for --timing.
         #[arg(long, default_value_t = 1)]
         repeat: usize,
+        /// JSON boxes whose keypoints are ignored: {"a": [[x0,y0,x1,y1],…], "b": […]}.
+        #[arg(long, value_name = "FILE.json")]
+        mask_boxes: Option<PathBuf>,
         #[command(flatten)]
         opts: EstimateOpts,
     },
@@ -96,6 +103,10 @@ pub enum HomographyCommand {
         /// Also write the per-pair report (keypoints, matches, inliers, failures) as JSON.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// JSON boxes whose keypoints are ignored, per frame: {"<frame index>": [[x0,y0,x1,y1],…], …}
+        /// or a list with one list of boxes per frame.
+        #[arg(long, value_name = "FILE.json")]
+        mask_boxes: Option<PathBuf>,
         #[command(flatten)]
         opts: EstimateOpts,
     },
@@ -104,11 +115,13 @@ pub enum HomographyCommand {
 /// Runs a `homography` subcommand.
 pub fn run(cmd: HomographyCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        HomographyCommand::Pair { a, b, json, timing, repeat, opts } => {
-            pair(&a, &b, json, timing, repeat.max(1), &opts)
+        HomographyCommand::Pair { a, b, json, timing, repeat, mask_boxes, opts } => {
+            let masks = mask_boxes.as_deref().map(load_pair_masks).transpose()?.unwrap_or_default();
+            pair(&a, &b, json, timing, repeat.max(1), &masks, &opts)
         }
-        HomographyCommand::Clip { input, canvas, out, report, opts } => {
-            clip(&input, canvas, &out, report.as_deref(), &opts)
+        HomographyCommand::Clip { input, canvas, out, report, mask_boxes, opts } => {
+            let masks = mask_boxes.as_deref().map(load_clip_masks).transpose()?.unwrap_or_default();
+            clip(&input, canvas, &out, report.as_deref(), &masks, &opts)
         }
     }
 }
@@ -135,6 +148,7 @@ fn pair(
     as_json: bool,
     timing: bool,
     repeat: usize,
+    masks: &PairMasks,
     opts: &EstimateOpts,
 ) -> anyhow::Result<ExitCode> {
     let params = opts.params()?;
@@ -148,7 +162,7 @@ fn pair(
         let c0 = process_cpu_ms();
         let t0 = Instant::now();
         let (fa, fb) =
-            rayon::join(|| frame_features(&ia, &params, &[]), || frame_features(&ib, &params, &[]));
+            rayon::join(|| frame_features(&ia, &params, &masks.a), || frame_features(&ib, &params, &masks.b));
         let t1 = Instant::now();
         let r = estimate_pair(&fa, &fb, &params);
         let t2 = Instant::now();
@@ -160,7 +174,7 @@ fn pair(
         if timing {
             // Online use: only the new frame's keypoints (the previous frame's are kept).
             let t3 = Instant::now();
-            let fb2 = frame_features(&ib, &params, &[]);
+            let fb2 = frame_features(&ib, &params, &masks.b);
             let _ = estimate_pair(&fa, &fb2, &params);
             online_ms.push(t3.elapsed().as_secs_f64() * 1e3);
         }
@@ -207,6 +221,7 @@ fn clip(
     canvas: Canvas,
     out: &Path,
     report: Option<&Path>,
+    masks: &FrameMasks,
     opts: &EstimateOpts,
 ) -> anyhow::Result<ExitCode> {
     let params = opts.params()?;
@@ -216,8 +231,8 @@ fn clip(
         Canvas::Last => CanvasChoice::Last,
     };
     let t0 = Instant::now();
-    let (stack, pairs) =
-        clip_homographies_stream(reader, canvas, &params).with_context(|| format!("{}", input.display()))?;
+    let (stack, pairs) = clip_homographies_stream_masked(reader, canvas, &params, masks)
+        .with_context(|| format!("{}", input.display()))?;
     let secs = t0.elapsed().as_secs_f64();
     let data: Vec<f64> = stack.iter().flat_map(|m| m.iter().flatten().copied()).collect();
     let arr = NdArray::from_f64(vec![stack.len(), 3, 3], data).map_err(anyhow::Error::msg)?;
@@ -237,6 +252,13 @@ fn clip(
     println!("{}", serde_json::to_string(&summary)?);
     if stack.len() == 1 {
         eprintln!("madiff: warning: {} has one frame: the stack is the identity", input.display());
+    }
+    if let Some((&last, _)) = masks.iter().next_back().filter(|(&k, _)| k >= stack.len()) {
+        eprintln!(
+            "madiff: warning: --mask-boxes names frame {last}, but {} has {} frames",
+            input.display(),
+            stack.len()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

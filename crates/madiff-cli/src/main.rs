@@ -4,13 +4,12 @@
 mod bench;
 mod data_cmd;
 mod demo;
+mod golden_cmd;
 mod homography_cmd;
 mod synth_cmd;
 mod train_cmd;
 
 use clap::{Parser, Subcommand};
-use madiff_model::Kernels;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -32,13 +31,7 @@ enum Command {
         what: homography_cmd::HomographyCommand,
     },
     /// Recompute every tensor of a golden file and compare within tolerance (exit 1 if any fails).
-    Golden {
-        /// A safetensors file in the layout of shared/golden/README.md.
-        file: PathBuf,
-        /// Use the plain tensor-op oracle instead of the fused kernels.
-        #[arg(long)]
-        reference: bool,
-    },
+    Golden(golden_cmd::GoldenArgs),
     /// The embedded default: synthesise clips, estimate homographies, train MADiff, its
     /// ablations and the baselines, evaluate them and write report.md / report.json.
     Demo(demo::DemoArgs),
@@ -80,7 +73,7 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.cmd {
-        Command::Golden { file, reference } => golden(&file, reference),
+        Command::Golden(args) => golden_cmd::run(args),
         Command::Bench { what } => bench::run(what),
         Command::Homography { what } => homography_cmd::run(what),
         Command::Data { what } => data_cmd::run(what),
@@ -98,11 +91,4 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
-}
-
-fn golden(file: &std::path::Path, reference: bool) -> anyhow::Result<ExitCode> {
-    let kernels = if reference { Kernels::Reference } else { Kernels::Fused };
-    let report = madiff_model::golden::run(file, kernels)?;
-    println!("{}", serde_json::to_string_pretty(&report)?);
-    Ok(if report.ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -64,6 +64,9 @@ pub struct EvalArgs {
     /// Override the run's sampling gap (333: t = 999, 666, 333, 0).
     #[arg(long)]
     gap: Option<usize>,
+    /// Override the run's sampling temperature (scale of the sampler's noise; 1 = official).
+    #[arg(long)]
+    temperature: Option<f64>,
 }
 
 /// `madiff predict`.
@@ -136,6 +139,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         progress: !a.json,
         sampler: a.sampler,
         gap: a.gap,
+        temperature: a.temperature,
     };
     let out = commands::eval_run(&a.checkpoint, format, &a.data, split, &a.split, &o)?;
     if a.json {

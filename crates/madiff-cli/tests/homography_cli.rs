@@ -187,3 +187,88 @@ fn clip_of_tree_avi_via_ffmpeg() {
     assert_eq!(&v[448 * 9..], &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
     std::fs::remove_dir_all(&d).ok();
 }
+
+#[test]
+fn mask_boxes_drop_keypoints_and_bad_files_are_clear_errors() {
+    let d = scratch("masks");
+    let a = scene(320, 240);
+    let b = warp(&a, &G);
+    let (pa, pb) = (d.join("a.png"), d.join("b.png"));
+    a.save_png(&pa).unwrap();
+    b.save_png(&pb).unwrap();
+    let plain = pair_json(&pa, &pb, &[]);
+    // The left half of A masked: fewer keypoints in A, B untouched, still a good estimate.
+    let half = d.join("half.json");
+    std::fs::write(&half, r#"{"a": [[0, 0, 160, 240]]}"#).unwrap();
+    let v = pair_json(&pa, &pb, &["--mask-boxes", half.to_str().unwrap()]);
+    let (k0, k1) = (v["keypoints"][0].as_u64().unwrap(), plain["keypoints"][0].as_u64().unwrap());
+    assert!(k0 < k1 * 7 / 10, "{v} vs {plain}");
+    assert_eq!(v["keypoints"][1], plain["keypoints"][1]);
+    assert_eq!(v["ok"], true, "{v}");
+    let err = mean_corner_error(&mat(&v["H"]), &invert(&G).unwrap(), 320.0, 240.0);
+    assert!(err < 1.0, "masked corner error {err} px: {v}");
+    // All of B masked: no keypoints, a flagged identity.
+    let all = d.join("all.json");
+    std::fs::write(&all, r#"{"b": [[-1, -1, 400, 300]]}"#).unwrap();
+    let v = pair_json(&pa, &pb, &["--mask-boxes", all.to_str().unwrap()]);
+    assert_eq!(
+        (v["keypoints"][1].as_u64(), &v["failure"]),
+        (Some(0), &serde_json::json!("too_few_keypoints"))
+    );
+    // Bad files: the message names the file and what is wrong; nothing is written.
+    let npy = d.join("never.npy");
+    for (name, text, want) in [
+        ("broken.json", "{\"a\": [[0, 0, 1", "not valid JSON"),
+        ("field.json", r#"{"a": [[0, 0, 1]]}"#, "\"a\"[0]"),
+        ("key.json", r#"{"left": []}"#, "unknown key"),
+    ] {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        let out = madiff()
+            .args(["homography", "pair"])
+            .arg(&pa)
+            .arg(&pb)
+            .arg("--mask-boxes")
+            .arg(&p)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.code() == Some(2) && e.contains(name) && e.contains(want), "{name}: {e}");
+        let out = madiff()
+            .args(["homography", "clip"])
+            .arg(&d)
+            .arg("--out")
+            .arg(&npy)
+            .arg("--mask-boxes")
+            .arg(&p)
+            .output()
+            .unwrap();
+        assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains(name));
+        assert!(!npy.exists());
+    }
+    // A clip: frame 2 fully masked (object form), or frame 1 (list form).
+    let frames = d.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    for k in 0..3 {
+        let g = [[1.0, 0.0, 2.0 * k as f64], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        warp(&a, &g).save_png(&frames.join(format!("f{k}.png"))).unwrap();
+    }
+    for (text, failed) in [(r#"{"2": [[0, 0, 320, 240]]}"#, 2), (r#"[[], [[0, 0, 320, 240]], []]"#, 1)] {
+        let m = d.join("clip_masks.json");
+        std::fs::write(&m, text).unwrap();
+        let out = madiff()
+            .args(["homography", "clip"])
+            .arg(&frames)
+            .arg("--out")
+            .arg(&npy)
+            .arg("--mask-boxes")
+            .arg(&m)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let want: Vec<usize> = if failed == 2 { vec![2] } else { vec![1, 2] };
+        assert_eq!(summary["failed_pairs"], serde_json::json!(want), "{text}: {summary}");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

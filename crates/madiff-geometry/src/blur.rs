@@ -31,48 +31,58 @@ fn reflect101(i: isize, n: usize) -> usize {
     j as usize
 }
 
-/// `out[x] = k[0] s[x + r] + sum_i k[i] (s[x + r - i] + s[x + r + i])` over a padded row
-/// (symmetric kernel stored from the centre outwards).
+/// Output columns `x..x + B` of `out = k[0] taps[r] + sum_i k[i] (taps[r - i] + taps[r + i])`
+/// (symmetric kernel stored from the centre outwards), accumulated in registers over all taps
+/// and stored once. `FMA` selects fused multiply-adds (only in the FMA build).
 #[inline(always)]
-fn hconv_body(pad: &[f32], half: &[f32], out: &mut [f32]) {
+fn conv_block<const B: usize, const FMA: bool>(taps: &[&[f32]], half: &[f32], x: usize, out: &mut [f32]) {
     let r = half.len() - 1;
+    debug_assert!(taps.len() == 2 * r + 1 && x + B <= out.len());
+    // SAFETY (all `get_unchecked` below): `conv_body` checked that there are 2r + 1 taps, each
+    // at least `out.len()` long, and `x + B <= out.len()`.
+    let tap = |j: usize| unsafe { taps.get_unchecked(j).get_unchecked(x..x + B) };
+    let mut acc = [0.0f32; B];
+    let c = tap(r);
+    for l in 0..B {
+        acc[l] = half[0] * c[l];
+    }
+    #[allow(clippy::needless_range_loop)] // i indexes the taps on both sides and the kernel
+    for i in 1..r + 1 {
+        let (a, b) = (tap(r - i), tap(r + i));
+        let k = half[i];
+        for l in 0..B {
+            acc[l] = if FMA { (a[l] + b[l]).mul_add(k, acc[l]) } else { acc[l] + k * (a[l] + b[l]) };
+        }
+    }
+    out[x..x + B].copy_from_slice(&acc);
+}
+
+/// One output row of a 1-D convolution: `taps[j][x]` is the source sample at offset `j − r`
+/// of output `x` (shifted slices of a padded row for the horizontal pass, whole rows for the
+/// vertical pass). Blocks of 64 columns, then 8, then single columns.
+#[inline(always)]
+fn conv_body<const FMA: bool>(taps: &[&[f32]], half: &[f32], out: &mut [f32]) {
     let w = out.len();
-    let c = &pad[r..r + w];
-    for (o, &v) in out.iter_mut().zip(c) {
-        *o = half[0] * v;
+    assert!(!half.is_empty() && taps.len() == 2 * half.len() - 1 && taps.iter().all(|t| t.len() >= w));
+    let mut x = 0;
+    while x + 64 <= w {
+        conv_block::<64, FMA>(taps, half, x, out);
+        x += 64;
     }
-    for (i, &kw) in half.iter().enumerate().skip(1) {
-        let (a, b) = (&pad[r - i..r - i + w], &pad[r + i..r + i + w]);
-        for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-            *o += kw * (x + y);
-        }
+    while x + 8 <= w {
+        conv_block::<8, FMA>(taps, half, x, out);
+        x += 8;
     }
-}
-
-/// `out = k[0] rows[0] + sum_i k[i] (rows[-i] + rows[+i])` for one output row.
-#[inline(always)]
-fn vconv_body(rows: &[&[f32]], half: &[f32], out: &mut [f32]) {
-    let r = half.len() - 1;
-    for (o, &v) in out.iter_mut().zip(rows[r]) {
-        *o = half[0] * v;
-    }
-    for (i, &kw) in half.iter().enumerate().skip(1) {
-        for ((o, &x), &y) in out.iter_mut().zip(rows[r - i]).zip(rows[r + i]) {
-            *o += kw * (x + y);
-        }
+    while x < w {
+        conv_block::<1, FMA>(taps, half, x, out);
+        x += 1;
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn hconv_avx2(pad: &[f32], half: &[f32], out: &mut [f32]) {
-    hconv_body(pad, half, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn vconv_avx2(rows: &[&[f32]], half: &[f32], out: &mut [f32]) {
-    vconv_body(rows, half, out)
+unsafe fn conv_avx2(taps: &[&[f32]], half: &[f32], out: &mut [f32]) {
+    conv_body::<true>(taps, half, out)
 }
 
 fn has_avx2() -> bool {
@@ -86,24 +96,43 @@ fn has_avx2() -> bool {
     }
 }
 
-fn hconv(pad: &[f32], half: &[f32], out: &mut [f32], avx2: bool) {
+/// [`conv_body`] with the AVX2 + FMA build where `avx2` says the CPU has it.
+fn conv(taps: &[&[f32]], half: &[f32], out: &mut [f32], avx2: bool) {
     #[cfg(target_arch = "x86_64")]
     if avx2 {
         // SAFETY: `avx2` is only true when the CPU supports AVX2 and FMA.
-        return unsafe { hconv_avx2(pad, half, out) };
+        return unsafe { conv_avx2(taps, half, out) };
     }
     let _ = avx2;
-    hconv_body(pad, half, out)
+    conv_body::<false>(taps, half, out)
 }
 
-fn vconv(rows: &[&[f32]], half: &[f32], out: &mut [f32], avx2: bool) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2 {
-        // SAFETY: `avx2` is only true when the CPU supports AVX2 and FMA.
-        return unsafe { vconv_avx2(rows, half, out) };
+/// The horizontal pass of one row (reflect-101 borders). The interior columns `r..w - r` read
+/// the row itself; only the `r` columns at each end go through a small reflected copy of the
+/// row's ends (`pad`, at least `w + 2r` long, is scratch). Rows too short for that are padded
+/// whole.
+fn hconv_row(row: &[f32], half: &[f32], pad: &mut [f32], out: &mut [f32], avx2: bool) {
+    let (w, r) = (row.len(), half.len() - 1);
+    let reflect = |i: isize| row[reflect101(i, w)];
+    if w < 4 * r + 8 {
+        for (t, p) in pad[..w + 2 * r].iter_mut().enumerate() {
+            *p = reflect(t as isize - r as isize);
+        }
+        let taps: Vec<&[f32]> = (0..2 * r + 1).map(|j| &pad[j..j + w]).collect();
+        return conv(&taps, half, out, avx2);
     }
-    let _ = avx2;
-    vconv_body(rows, half, out)
+    let n = w - 2 * r;
+    let taps: Vec<&[f32]> = (0..2 * r + 1).map(|j| &row[j..j + n]).collect();
+    conv(&taps, half, &mut out[r..w - r], avx2);
+    // Left end: outputs 0..r read source columns -r..2r; right end: outputs w-r..w read
+    // w-2r..w+r.
+    for (start, o0) in [(-(r as isize), 0usize), ((w - 2 * r) as isize, w - r)] {
+        for (t, p) in pad[..3 * r].iter_mut().enumerate() {
+            *p = reflect(start + t as isize);
+        }
+        let taps: Vec<&[f32]> = (0..2 * r + 1).map(|j| &pad[j..j + r]).collect();
+        conv(&taps, half, &mut out[o0..o0 + r], avx2);
+    }
 }
 
 /// Blurs `src` with a Gaussian of `sigma` (reflect-101 borders). Bands of output rows are
@@ -117,69 +146,91 @@ pub fn gaussian_blur(src: &GreyImage, sigma: f64) -> GreyImage {
     let half: Vec<f32> = k[r..].to_vec();
     let avx2 = has_avx2();
     let band = (h / (2 * rayon::current_num_threads().max(1))).clamp(32, 256).max(1);
-    let mut data = vec![0.0f32; w * h];
     if w == 0 || h == 0 {
-        return GreyImage::from_parts(w, h, data);
+        return GreyImage::from_parts(w, h, Vec::new());
     }
-    data.par_chunks_mut(w * band).enumerate().for_each_init(
-        || (vec![0.0f32; w + 2 * r], Vec::<f32>::new()),
-        |(pad, tmp), (bi, out)| {
+    thread_local! {
+        /// Per-thread padded row and horizontal-pass band, reused across calls.
+        static BAND: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    }
+    // Every element is written below (the bands tile the image).
+    let mut data = crate::buffers::take(w * h);
+    data.par_chunks_mut(w * band).enumerate().for_each(|(bi, out)| {
+        BAND.with(|scratch| {
+            let (pad, tmp) = &mut *scratch.borrow_mut();
+            if pad.len() < w + 2 * r {
+                pad.resize(w + 2 * r, 0.0);
+            }
+            let pad = &mut pad[..w + 2 * r];
             let y0 = bi * band;
             let rows_out = out.len() / w;
             let n_in = rows_out + 2 * r;
-            tmp.resize(n_in * w, 0.0);
+            if tmp.len() < n_in * w {
+                tmp.resize(n_in * w, 0.0);
+            }
             for t in 0..n_in {
                 let row = src.row(reflect101(y0 as isize + t as isize - r as isize, h));
-                pad[r..r + w].copy_from_slice(row);
-                for i in 0..r {
-                    pad[i] = row[reflect101(i as isize - r as isize, w)];
-                    pad[r + w + i] = row[reflect101((w + i) as isize, w)];
-                }
-                hconv(pad, &half, &mut tmp[t * w..(t + 1) * w], avx2);
+                hconv_row(row, &half, pad, &mut tmp[t * w..(t + 1) * w], avx2);
             }
+            let mut rows: Vec<&[f32]> = Vec::with_capacity(2 * r + 1);
             for (y, orow) in out.chunks_mut(w).enumerate() {
-                let rows: Vec<&[f32]> =
-                    (0..2 * r + 1).map(|ki| &tmp[(y + ki) * w..(y + ki + 1) * w]).collect();
-                vconv(&rows, &half, orow, avx2);
+                rows.clear();
+                rows.extend((0..2 * r + 1).map(|ki| &tmp[(y + ki) * w..(y + ki + 1) * w]));
+                conv(&rows, &half, orow, avx2);
             }
-        },
-    );
+        })
+    });
     GreyImage::from_parts(w, h, data)
 }
 
 /// Keeps every second pixel in both directions (the next octave's base, as in Lowe / OpenCV).
 pub fn downsample2(src: &GreyImage) -> GreyImage {
     let (w, h) = (src.width().div_ceil(2).max(1), src.height().div_ceil(2).max(1));
-    let mut data = Vec::with_capacity(w * h);
-    for y in 0..h {
+    let mut data = crate::buffers::take(w * h);
+    for (y, out) in data.chunks_exact_mut(w).enumerate() {
         let row = src.row((2 * y).min(src.height() - 1));
-        data.extend((0..w).map(|x| row[(2 * x).min(src.width() - 1)]));
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = row[(2 * x).min(src.width() - 1)];
+        }
     }
     GreyImage::from_parts(w, h, data)
 }
 
 /// Doubles the size with bilinear interpolation (OpenCV's `resize(..., INTER_LINEAR)` with
-/// pixel-centre alignment: source coordinate `(x + 0.5) / 2 - 0.5`).
+/// pixel-centre alignment: source coordinate `(x + 0.5) / 2 - 0.5`, edges replicated). The
+/// weights are fixed: output `2i` is `0.25 s[i-1] + 0.75 s[i]`, output `2i+1` is
+/// `0.75 s[i] + 0.25 s[i+1]`, in both directions; rows are interpolated horizontally once,
+/// then pairs of them vertically.
 pub fn upsample2(src: &GreyImage) -> GreyImage {
     let (sw, sh) = (src.width(), src.height());
     let (w, h) = (sw * 2, sh * 2);
-    let mut data = vec![0.0f32; w * h];
-    let coord = |i: usize, n: usize| -> (usize, usize, f32) {
-        let s = ((i as f32 + 0.5) * 0.5 - 0.5).max(0.0);
-        let i0 = (s.floor() as usize).min(n - 1);
-        let i1 = (i0 + 1).min(n - 1);
-        (i0, i1, s - i0 as f32)
-    };
-    let xs: Vec<_> = (0..w).map(|x| coord(x, sw)).collect();
-    data.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
-        let (y0, y1, ay) = coord(y, sh);
-        let (r0, r1) = (src.row(y0), src.row(y1));
-        for (o, &(x0, x1, ax)) in out.iter_mut().zip(&xs) {
-            let top = r0[x0] + (r0[x1] - r0[x0]) * ax;
-            let bot = r1[x0] + (r1[x1] - r1[x0]) * ax;
-            *o = top + (bot - top) * ay;
+    if w == 0 || h == 0 {
+        return GreyImage::from_parts(w, h, Vec::new());
+    }
+    // Horizontal pass: every source row doubled.
+    let mut wide = crate::buffers::take(w * sh); // every element is written below
+    wide.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+        let row = src.row(y);
+        for (i, pair) in out.chunks_exact_mut(2).enumerate() {
+            let (l, c, r) = (row[i.saturating_sub(1)], row[i], row[(i + 1).min(sw - 1)]);
+            pair[0] = 0.25 * l + 0.75 * c;
+            pair[1] = 0.75 * c + 0.25 * r;
         }
     });
+    // Vertical pass.
+    let mut data = crate::buffers::take(w * h); // every element is written below
+    data.par_chunks_mut(2 * w).enumerate().for_each(|(j, out)| {
+        let wr = |k: usize| &wide[k * w..(k + 1) * w];
+        let (up, c, dn) = (wr(j.saturating_sub(1)), wr(j), wr((j + 1).min(sh - 1)));
+        let (even, odd) = out.split_at_mut(w);
+        for ((o, &u), &m) in even.iter_mut().zip(up).zip(c) {
+            *o = 0.25 * u + 0.75 * m;
+        }
+        for ((o, &m), &d) in odd.iter_mut().zip(c).zip(dn) {
+            *o = 0.75 * m + 0.25 * d;
+        }
+    });
+    crate::buffers::give(wide);
     GreyImage::from_parts(w, h, data)
 }
 
@@ -218,22 +269,59 @@ mod tests {
     #[test]
     fn banded_blur_matches_a_direct_convolution() {
         // Non-separable reference: out(x, y) = sum k_i k_j src(reflect(x + j), reflect(y + i)).
-        let (w, h) = (23usize, 300usize); // several bands, borders on both axes
-        let data: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 256) as f32).collect();
-        let img = GreyImage::new(w, h, data).unwrap();
-        let sigma = 1.9;
-        let k = gaussian_kernel(sigma);
-        let r = (k.len() / 2) as isize;
-        let b = gaussian_blur(&img, sigma);
-        for &(x, y) in &[(0usize, 0usize), (5, 31), (5, 32), (22, 150), (11, 299), (0, 64)] {
-            let mut want = 0.0f64;
-            for i in -r..=r {
-                for j in -r..=r {
-                    let (sx, sy) = (reflect101(x as isize + j, w), reflect101(y as isize + i, h));
-                    want += (k[(i + r) as usize] * k[(j + r) as usize]) as f64 * img.at(sx, sy) as f64;
+        // Several bands and borders on both axes; widths exercising 32-, 8- and 1-column blocks.
+        for (w, h) in [(23usize, 300usize), (77, 40)] {
+            let data: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 256) as f32).collect();
+            let img = GreyImage::new(w, h, data).unwrap();
+            let sigma = 1.9;
+            let k = gaussian_kernel(sigma);
+            let r = (k.len() / 2) as isize;
+            let b = gaussian_blur(&img, sigma);
+            for &(x, y) in &[
+                (0usize, 0usize),
+                (5, 31),
+                (5, 32),
+                (22, 15),
+                (11, 39),
+                (0, 64),
+                (40, 20),
+                (76, 39),
+                (63, 1),
+            ] {
+                if x >= w || y >= h {
+                    continue;
                 }
+                let mut want = 0.0f64;
+                for i in -r..=r {
+                    for j in -r..=r {
+                        let (sx, sy) = (reflect101(x as isize + j, w), reflect101(y as isize + i, h));
+                        want += (k[(i + r) as usize] * k[(j + r) as usize]) as f64 * img.at(sx, sy) as f64;
+                    }
+                }
+                assert!((b.at(x, y) as f64 - want).abs() < 1e-2, "({x}, {y}): {} vs {want}", b.at(x, y));
             }
-            assert!((b.at(x, y) as f64 - want).abs() < 1e-2, "({x}, {y}): {} vs {want}", b.at(x, y));
+        }
+    }
+
+    #[test]
+    fn upsampling_is_pixel_centre_bilinear() {
+        let (sw, sh) = (7usize, 5usize);
+        let data: Vec<f32> = (0..sw * sh).map(|i| ((i * 37) % 101) as f32).collect();
+        let img = GreyImage::new(sw, sh, data).unwrap();
+        let u = upsample2(&img);
+        let coord = |i: usize, n: usize| {
+            let s = ((i as f32 + 0.5) * 0.5 - 0.5).max(0.0);
+            let i0 = (s.floor() as usize).min(n - 1);
+            (i0, (i0 + 1).min(n - 1), s - i0 as f32)
+        };
+        for y in 0..2 * sh {
+            for x in 0..2 * sw {
+                let ((x0, x1, ax), (y0, y1, ay)) = (coord(x, sw), coord(y, sh));
+                let top = img.at(x0, y0) + (img.at(x1, y0) - img.at(x0, y0)) * ax;
+                let bot = img.at(x0, y1) + (img.at(x1, y1) - img.at(x0, y1)) * ax;
+                let want = top + (bot - top) * ay;
+                assert!((u.at(x, y) - want).abs() < 1e-3, "({x}, {y}): {} vs {want}", u.at(x, y));
+            }
         }
     }
 

@@ -6,6 +6,7 @@ use crate::chain::{chain_to_canvas, CanvasChoice};
 use crate::error::{GeometryError, Result};
 use crate::homography::Mat3;
 use crate::image::GreyImage;
+use crate::masks::FrameMasks;
 use crate::pair::{estimate_pair, frame_features, PairFailure, PairParams, PairResult};
 use crate::sift::Features;
 use rayon::prelude::*;
@@ -71,6 +72,20 @@ pub fn clip_homographies_stream<I>(
 where
     I: Iterator<Item = Result<GreyImage>>,
 {
+    clip_homographies_stream_masked(frames, canvas, params, &FrameMasks::new())
+}
+
+/// As [`clip_homographies_stream`], dropping each frame's keypoints inside its boxes in
+/// `masks` (frame index → boxes in native pixels; frames without an entry are not masked).
+pub fn clip_homographies_stream_masked<I>(
+    frames: I,
+    canvas: CanvasChoice,
+    params: &PairParams,
+    masks: &FrameMasks,
+) -> Result<(Vec<Mat3>, Vec<PairReport>)>
+where
+    I: Iterator<Item = Result<GreyImage>>,
+{
     let mut frames = frames.peekable();
     let mut online = OnlineEstimator::new(params.clone());
     let mut pairs = Vec::new();
@@ -104,7 +119,12 @@ where
         if batch.is_empty() {
             break;
         }
-        let feats: Vec<Features> = batch.par_iter().map(|f| frame_features(f, params, &[])).collect();
+        let first = index;
+        let feats: Vec<Features> = batch
+            .par_iter()
+            .enumerate()
+            .map(|(j, f)| frame_features(f, params, masks.get(&(first + j)).map_or(&[], Vec::as_slice)))
+            .collect();
         for f in feats {
             if let Some((r, kp)) = online.push_features(f) {
                 reports.push(PairReport {
@@ -180,5 +200,29 @@ mod tests {
             clip_homographies_stream(vec![Ok(one.clone()), Ok(one)].into_iter(), CanvasChoice::First, &p)
                 .unwrap();
         assert_eq!((h.len(), r.len(), r[0].frame), (2, 1, 1));
+    }
+
+    #[test]
+    fn masks_apply_to_their_frames_only() {
+        let p = PairParams::default();
+        let scene = crate::synthetic::BlobScene {
+            blobs: 120,
+            r_min: 1.5,
+            r_span: 6.0,
+            amplitude: 80.0,
+            base: 110.0,
+            ramp: 0.0,
+            seed: 11,
+        };
+        let img = scene.render(160, 120);
+        let frames = || vec![Ok(img.clone()), Ok(img.clone()), Ok(img.clone())].into_iter();
+        let (_, plain) = clip_homographies_stream(frames(), CanvasChoice::First, &p).unwrap();
+        let mut masks = FrameMasks::new();
+        masks.insert(2, vec![crate::sift::MaskBox { x0: 0.0, y0: 0.0, x1: 160.0, y1: 120.0 }]);
+        let (h, masked) = clip_homographies_stream_masked(frames(), CanvasChoice::First, &p, &masks).unwrap();
+        assert_eq!(masked[0], plain[0]);
+        assert!(plain[1].ok && plain[1].keypoints > 20);
+        assert_eq!((masked[1].keypoints, masked[1].ok), (0, false));
+        assert_eq!(h[2], h[1]); // the failed pair contributes the identity
     }
 }

@@ -56,6 +56,14 @@ pub enum GeometryError {
         /// What went wrong (ffmpeg's own message where there is one).
         message: String,
     },
+    /// A mask-box file is unreadable JSON or does not have the expected layout.
+    #[error("{path}: bad mask boxes: {message}")]
+    BadMasks {
+        /// The file.
+        path: PathBuf,
+        /// The field and what is wrong with it.
+        message: String,
+    },
     /// An invalid parameter value.
     #[error("invalid parameter {name}: {message}")]
     BadParam {

@@ -35,6 +35,11 @@ impl GreyImage {
         Self { width, height, data }
     }
 
+    /// Gives up the pixel buffer (row-major).
+    pub(crate) fn into_data(self) -> Vec<f32> {
+        self.data
+    }
+
     /// An image filled with one value.
     pub fn filled(width: usize, height: usize, value: f32) -> Self {
         Self { width, height, data: vec![value; width * height] }

@@ -13,24 +13,30 @@
 #![warn(missing_docs)]
 
 pub mod blur;
+pub mod buffers;
 pub mod chain;
 pub mod clip;
 pub mod error;
 pub mod frames;
 pub mod homography;
 pub mod image;
+pub mod masks;
 pub mod matching;
 pub mod pair;
 pub mod ransac;
 pub mod sift;
 pub mod synthetic;
 
+pub use buffers::release_buffers;
 pub use chain::{chain_to_canvas, reanchor, CanvasChoice};
-pub use clip::{clip_homographies, clip_homographies_stream, OnlineEstimator, PairReport};
+pub use clip::{
+    clip_homographies, clip_homographies_stream, clip_homographies_stream_masked, OnlineEstimator, PairReport,
+};
 pub use error::{GeometryError, Result};
 pub use frames::FrameReader;
 pub use homography::{Mat3, IDENTITY};
 pub use image::GreyImage;
+pub use masks::{load_clip_masks, load_pair_masks, FrameMasks, PairMasks};
 pub use matching::{match_features, Match};
 pub use pair::{estimate_images, estimate_pair, frame_features, PairFailure, PairParams, PairResult};
 pub use ransac::{find_homography, find_homography_weighted, RansacParams};

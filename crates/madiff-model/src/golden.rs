@@ -122,9 +122,15 @@ impl Golden<'_> {
     }
 }
 
-/// Loads `path`, recomputes every reference tensor with `kernels` and compares.
+/// Loads `path`, recomputes every reference tensor with `kernels` on the CPU and compares.
 pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
-    let dev = Device::Cpu;
+    run_on(path, kernels, &Device::Cpu)
+}
+
+/// Like [`run`], on `dev` (a CUDA device in a `cuda` build): the reference tensors and the
+/// parameters are loaded there, the comparison reads the results back.
+pub fn run_on(path: &Path, kernels: Kernels, dev: &Device) -> Result<GoldenReport> {
+    let dev = dev.clone();
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.into(), source })?;
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| Error::format(path, "header", e.to_string()))?;
@@ -202,7 +208,7 @@ pub fn run(path: &Path, kernels: Kernels) -> Result<GoldenReport> {
     for k in 0..steps.len() {
         given.push_back(gold.get(&format!("sample.z.{k}"))?.clone());
     }
-    let opts = SampleOptions { gap, kind: SamplerKind::SkippedDdpm, cdc: None };
+    let opts = SampleOptions { gap, kind: SamplerKind::SkippedDdpm, cdc: None, temperature: 1.0 };
     let run = sample(&model, &enc, &masks, &sched, &opts, &mut GivenNoise(given))?;
     let steps_t: Vec<f32> = run.steps.iter().map(|&s| s as f32).collect();
     got.insert("sample.steps".into(), (Tensor::from_vec(steps_t.clone(), steps_t.len(), &dev)?, false));

@@ -18,6 +18,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod denoiser;
 pub mod denoisers;
+pub mod device;
 pub mod diffusion;
 pub mod encoders;
 pub mod error;
@@ -34,6 +35,7 @@ pub mod seq2seq;
 
 pub use config::{DenoiserKind, ModelConfig, MotionFusion, ScanDirection};
 pub use denoisers::Denoiser;
+pub use device::parse_device;
 pub use error::{Error, Result};
 pub use madiff::{Batch, Encoded, Madiff, Masks};
 pub use params::{Kernels, ParamStore};

@@ -2,6 +2,8 @@
 //!
 //! candle's CPU AdamW chains a dozen tensor ops per parameter; this one reads the gradient and
 //! writes the parameter and both moments in a single loop (decoupled decay as PyTorch).
+//! With the `cuda` feature, a parameter on a CUDA device is updated by the same formula in
+//! `kernels/adamw.cu`, its moments kept on the device (see [`AdamW::try_state`]).
 
 use crate::error::{Error, Result};
 use candle_core::backprop::GradStore;
@@ -37,6 +39,49 @@ struct Slot {
     weight_decay: f64,
     m: Vec<f32>,
     v: Vec<f32>,
+    /// The moments on the parameter's CUDA device, once it took a step there (`m`, `v` are
+    /// then empty: the device copy is the authoritative one).
+    #[cfg(feature = "cuda")]
+    gpu: Option<GpuMoments>,
+}
+
+/// First and second moments of one parameter in device memory.
+#[cfg(feature = "cuda")]
+struct GpuMoments {
+    m: candle_core::cuda_backend::cudarc::driver::CudaSlice<f32>,
+    v: candle_core::cuda_backend::cudarc::driver::CudaSlice<f32>,
+    dev: candle_core::CudaDevice,
+}
+
+/// The in-place update of a parameter on a CUDA device (`kernels/adamw.cu`).
+#[cfg(feature = "cuda")]
+struct GpuUpdate<'a> {
+    m: Mutex<&'a mut candle_core::cuda_backend::cudarc::driver::CudaSlice<f32>>,
+    v: Mutex<&'a mut candle_core::cuda_backend::cudarc::driver::CudaSlice<f32>>,
+    hyper: crate::ops::cuda_adamw::Hyper,
+}
+
+#[cfg(feature = "cuda")]
+impl InplaceOp2 for GpuUpdate<'_> {
+    fn name(&self) -> &'static str {
+        "madiff-adamw-cuda"
+    }
+
+    fn cpu_fwd(&self, _: &mut CpuStorage, _: &Layout, _: &CpuStorage, _: &Layout) -> candle_core::Result<()> {
+        bail!("adamw: the device moments belong to a CUDA parameter, got a CPU tensor")
+    }
+
+    fn cuda_fwd(
+        &self,
+        dst: &mut candle_core::CudaStorage,
+        dl: &Layout,
+        src: &candle_core::CudaStorage,
+        sl: &Layout,
+    ) -> candle_core::Result<()> {
+        let mut m = self.m.lock().unwrap_or_else(|e| e.into_inner());
+        let mut v = self.v.lock().unwrap_or_else(|e| e.into_inner());
+        crate::ops::cuda_adamw::step(dst, dl, src, sl, &mut m, &mut v, self.hyper)
+    }
 }
 
 /// The optimizer: parameters, their decay and their first and second moments.
@@ -117,7 +162,15 @@ impl AdamW {
             .into_iter()
             .map(|(name, var, weight_decay)| {
                 let n = var.elem_count();
-                Slot { name, var, weight_decay, m: vec![0.0; n], v: vec![0.0; n] }
+                Slot {
+                    name,
+                    var,
+                    weight_decay,
+                    m: vec![0.0; n],
+                    v: vec![0.0; n],
+                    #[cfg(feature = "cuda")]
+                    gpu: None,
+                }
             })
             .collect();
         Self { cfg, slots, step: 0 }
@@ -158,6 +211,33 @@ impl AdamW {
                 continue;
             };
             let g = g.contiguous()?;
+            #[cfg(feature = "cuda")]
+            if let candle_core::Device::Cuda(dev) = s.var.device() {
+                let hyper = crate::ops::cuda_adamw::Hyper {
+                    lr: self.cfg.lr as f32,
+                    decay: s.weight_decay as f32,
+                    b1: b1 as f32,
+                    b2: b2 as f32,
+                    c1: (1.0 - b1) as f32,
+                    c2: (1.0 - b2) as f32,
+                    bc1: (1.0 - b1.powi(t)) as f32,
+                    bc2: (1.0 - b2.powi(t)) as f32,
+                    eps: self.cfg.eps as f32,
+                };
+                let gpu = match &mut s.gpu {
+                    Some(gpu) => gpu,
+                    none => {
+                        // First step on the device: upload the (zero or restored) moments once.
+                        let (m, v) = (dev.clone_htod(&s.m)?, dev.clone_htod(&s.v)?);
+                        s.m = Vec::new();
+                        s.v = Vec::new();
+                        none.insert(GpuMoments { m, v, dev: dev.clone() })
+                    }
+                };
+                let op = GpuUpdate { m: Mutex::new(&mut gpu.m), v: Mutex::new(&mut gpu.v), hyper };
+                s.var.as_tensor().inplace_op2(&g, &op)?;
+                continue;
+            }
             let op = Update {
                 m: Mutex::new(&mut s.m),
                 v: Mutex::new(&mut s.v),
@@ -177,11 +257,33 @@ impl AdamW {
     }
 
     /// The moments and step count.
+    ///
+    /// With the `cuda` feature, moments kept on a GPU are copied back to the host; should that
+    /// copy fail, those parameters get empty moments (which [`AdamW::load_state`] rejects by
+    /// size). Use [`AdamW::try_state`] to get the error instead.
     pub fn state(&self) -> AdamWState {
+        #[cfg(feature = "cuda")]
+        if let Ok(st) = self.try_state() {
+            return st;
+        }
         AdamWState {
             step: self.step,
             moments: self.slots.iter().map(|s| (s.name.clone(), s.m.clone(), s.v.clone())).collect(),
         }
+    }
+
+    /// The moments and step count, copying moments kept on a GPU back to the host.
+    pub fn try_state(&self) -> Result<AdamWState> {
+        let mut moments = Vec::with_capacity(self.slots.len());
+        for s in &self.slots {
+            #[cfg(feature = "cuda")]
+            if let Some(gpu) = &s.gpu {
+                moments.push((s.name.clone(), gpu.dev.clone_dtoh(&gpu.m)?, gpu.dev.clone_dtoh(&gpu.v)?));
+                continue;
+            }
+            moments.push((s.name.clone(), s.m.clone(), s.v.clone()));
+        }
+        Ok(AdamWState { step: self.step, moments })
     }
 
     /// Restores moments saved by [`AdamW::state`]; names and sizes must match.
@@ -194,7 +296,8 @@ impl AdamW {
             )));
         }
         for (s, (name, m, v)) in self.slots.iter_mut().zip(st.moments) {
-            if s.name != name || m.len() != s.m.len() || v.len() != s.v.len() {
+            let n = s.var.elem_count();
+            if s.name != name || m.len() != n || v.len() != n {
                 return Err(Error::Config(format!(
                     "optimizer state for {name} does not fit parameter {}",
                     s.name
@@ -202,6 +305,10 @@ impl AdamW {
             }
             s.m = m;
             s.v = v;
+            #[cfg(feature = "cuda")]
+            {
+                s.gpu = None; // re-uploaded from m, v at the next step
+            }
         }
         self.step = st.step;
         Ok(())

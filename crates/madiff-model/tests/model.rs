@@ -102,7 +102,7 @@ fn sampling_is_deterministic_anchored_and_cdc_lands_on_pixels() {
         assert_eq!(max_abs(&((s - &enc.latent).unwrap() * &obs).unwrap()), 0.0);
     }
     for kind in [SamplerKind::Ddim { eta: 0.0 }, SamplerKind::Ddim { eta: 1.0 }] {
-        let r = run(SampleOptions { gap: 250, kind, cdc: None }, 3);
+        let r = run(SampleOptions { gap: 250, kind, cdc: None, temperature: 1.0 }, 3);
         assert!(values(&r.waypoints).iter().all(|x| x.is_finite()));
     }
     let grid = CdcGrid::egopat3d();
@@ -113,6 +113,25 @@ fn sampling_is_deterministic_anchored_and_cdc_lands_on_pixels() {
     }
     let cdc = run(SampleOptions { cdc: Some(grid), ..SampleOptions::official() }, 1);
     assert_ne!(values(&cdc.waypoints), values(&a.waypoints));
+}
+
+#[test]
+fn temperature_scales_the_sampler_noise() {
+    let (model, masks, enc) = encoded(5, &[12, 7], 12);
+    let sched = NoiseSchedule::sqrt(1000);
+    let ddim = |temperature, seed| {
+        let opts = SampleOptions { gap: 333, kind: SamplerKind::Ddim { eta: 0.0 }, cdc: None, temperature };
+        values(&sample(&model, &enc, &masks, &sched, &opts, &mut SeededNoise::new(seed)).unwrap().waypoints)
+    };
+    // Temperature 0 removes every draw: deterministic DDIM no longer depends on the seed.
+    assert_eq!(ddim(0.0, 1), ddim(0.0, 2));
+    assert_ne!(ddim(1.0, 1), ddim(1.0, 2));
+    // Lower temperatures pull the samples together.
+    let spread = |temperature: f64| {
+        let (a, b) = (ddim(temperature, 5), ddim(temperature, 6));
+        a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f32>()
+    };
+    assert!(spread(0.25) < spread(1.0), "{} vs {}", spread(0.25), spread(1.0));
 }
 
 #[test]

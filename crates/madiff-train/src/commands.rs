@@ -82,6 +82,8 @@ pub struct EvalRunOptions {
     pub sampler: Option<String>,
     /// Override the run's sampling gap.
     pub gap: Option<usize>,
+    /// Override the run's sampling temperature.
+    pub temperature: Option<f64>,
 }
 
 /// `madiff eval`: scores a checkpoint (and CVH) on one split.
@@ -100,6 +102,9 @@ pub fn eval_run(
     }
     if o.gap.is_some() {
         exp.cfg.sampling.gap = o.gap;
+    }
+    if let Some(t) = o.temperature {
+        exp.cfg.sampling.temperature = t;
     }
     exp.cfg.validate(&file)?;
     let clips = load_split(format, root, split)?;

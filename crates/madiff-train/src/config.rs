@@ -128,11 +128,13 @@ pub struct SamplingConfig {
     pub cdc: Option<bool>,
     /// Samples per clip at evaluation.
     pub samples: usize,
+    /// Scale of the sampler's Gaussian draws (1: the learned distribution, as official).
+    pub temperature: f64,
 }
 
 impl Default for SamplingConfig {
     fn default() -> Self {
-        Self { gap: None, kind: None, eta: 0.0, cdc: None, samples: 10 }
+        Self { gap: None, kind: None, eta: 0.0, cdc: None, samples: 10, temperature: 1.0 }
     }
 }
 
@@ -285,13 +287,18 @@ impl TrainConfig {
     /// Checks value ranges, naming the field.
     pub fn validate(&self, path: &Path) -> Result<()> {
         self.model.validate().map_err(|m| TrainError::config(path, "model", m))?;
-        let checks: [(&str, bool, &str); 7] = [
+        let checks: [(&str, bool, &str); 8] = [
             ("optim.lr", self.optim.lr > 0.0 && self.optim.lr.is_finite(), "must be positive"),
             ("optim.batch_size", self.optim.batch_size > 0, "must be at least 1"),
             ("optim.epochs", self.optim.epochs > 0, "must be at least 1"),
             ("run.max_len", self.run.max_len >= 2, "must be at least 2"),
             ("run.max_len", self.run.max_len <= self.model.max_positions, "exceeds model.max_positions"),
             ("sampling.samples", self.sampling.samples > 0, "must be at least 1"),
+            (
+                "sampling.temperature",
+                self.sampling.temperature >= 0.0 && self.sampling.temperature.is_finite(),
+                "must be finite and not negative",
+            ),
             ("features.blocks", self.features.blocks <= 8, "at most 8 residual blocks"),
         ];
         for (field, ok, msg) in checks {
@@ -344,7 +351,12 @@ impl TrainConfig {
             scale: 1.0,
             offset: 0.5,
         });
-        SampleOptions { gap: self.sampling.gap.unwrap_or(base.gap), kind, cdc }
+        SampleOptions {
+            gap: self.sampling.gap.unwrap_or(base.gap),
+            kind,
+            cdc,
+            temperature: self.sampling.temperature,
+        }
     }
 }
 
@@ -445,6 +457,10 @@ mod tests {
         assert!(e.contains("optim.lr"), "{e}");
         let e = TrainConfig::from_toml("preset = \"huge\"\n", Path::new("a.toml")).unwrap_err().to_string();
         assert!(e.contains("preset"), "{e}");
+        let e = TrainConfig::from_toml("[sampling]\ntemperature = -0.5\n", Path::new("a.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sampling.temperature"), "{e}");
     }
 
     #[test]
@@ -454,6 +470,7 @@ mod tests {
         let o = cfg.sample_options((960, 540));
         assert_eq!(o.gap, 333);
         assert!(o.cdc.is_none());
+        assert_eq!(o.temperature, 1.0);
         let p = TrainConfig::from_preset("paper").unwrap().sample_options((320, 180));
         assert_eq!(p.cdc.unwrap().width, 320.0);
     }

@@ -32,7 +32,7 @@ pub struct Extremum {
 /// Finds and refines the extrema of one octave, rows in parallel, in a deterministic order.
 pub fn find_extrema(oct: &Octave, octave: usize, params: &SiftParams) -> Vec<Extremum> {
     let n = params.n_octave_layers;
-    let (w, h) = (oct.dog[0].width(), oct.dog[0].height());
+    let (w, h) = (oct.gauss[0].width(), oct.gauss[0].height());
     if w < 2 * IMG_BORDER + 3 || h < 2 * IMG_BORDER + 3 {
         return Vec::new();
     }
@@ -44,23 +44,40 @@ pub fn find_extrema(oct: &Octave, octave: usize, params: &SiftParams) -> Vec<Ext
             .into_par_iter()
             .with_min_len(8)
             .map_init(
-                || (vec![0.0f32; w], vec![0.0f32; w]),
-                |(mx, mn), r| {
+                || (vec![0u8; w.next_multiple_of(8)], vec![0.0f32; 3 * w], None::<usize>),
+                |(flags, dog_rows, last), r| {
                     let mut v = Vec::new();
-                    let cur_img = oct.dog[layer].data();
-                    let rows: [&[f32]; 3] = std::array::from_fn(|k| &cur_img[(r + k - 1) * w..(r + k) * w]);
+                    // The layer's DoG rows r-1..=r+1 (the DoG images are never stored:
+                    // D = G[layer + 1] - G[layer], computed where needed), in a ring of three
+                    // rows (row y in slot y % 3): consecutive rows of a job compute one new row.
+                    let (lo, hi) = (oct.gauss[layer].data(), oct.gauss[layer + 1].data());
+                    let first_new = if *last == Some(r - 1) { r + 1 } else { r - 1 };
+                    for y in first_new..=r + 1 {
+                        let out = &mut dog_rows[(y % 3) * w..(y % 3 + 1) * w];
+                        let (a, b) = (&lo[y * w..(y + 1) * w], &hi[y * w..(y + 1) * w]);
+                        for ((o, &x0), &x1) in out.iter_mut().zip(a).zip(b) {
+                            *o = x1 - x0;
+                        }
+                    }
+                    *last = Some(r);
+                    let rows: [&[f32]; 3] =
+                        std::array::from_fn(|k| &dog_rows[((r + k - 1) % 3) * w..((r + k - 1) % 3 + 1) * w]);
                     // Vectorised pre-test against the 8 neighbours in the layer, then the full
-                    // 26-neighbour test on the survivors.
-                    neighbourhood_max_min(&rows, mx, mn);
-                    let (prev, cur, next) = (oct.dog[layer - 1].data(), cur_img, oct.dog[layer + 1].data());
+                    // 26-neighbour test on the survivors, found 8 columns at a time.
+                    layer_candidates(&rows, threshold, &mut flags[..w]);
+                    flags[..IMG_BORDER].fill(0);
+                    flags[w - IMG_BORDER..].fill(0);
                     let row = rows[1];
-                    for c in IMG_BORDER..w - IMG_BORDER {
-                        let val = row[c];
-                        // The 3x3 max/min include the pixel itself: an extremum equals it.
-                        let cand = (val > threshold && val >= mx[c]) || (val < -threshold && val <= mn[c]);
-                        if cand && is_extremum(prev, cur, next, r * w + c, w, val) {
-                            if let Some(e) = refine(oct, octave, layer, r, c, params) {
-                                v.push(e);
+                    for (wi, word) in flags.chunks_exact(8).enumerate() {
+                        let mut bits = u64::from_le_bytes(word.try_into().expect("8 bytes"));
+                        while bits != 0 {
+                            let c = wi * 8 + (bits.trailing_zeros() / 8) as usize;
+                            bits &= !(0xffu64 << ((c - wi * 8) * 8));
+                            let val = row[c];
+                            if is_extremum(&oct.gauss, layer, r * w + c, w, val) {
+                                if let Some(e) = refine(oct, octave, layer, r, c, params) {
+                                    v.push(e);
+                                }
                             }
                         }
                     }
@@ -73,55 +90,70 @@ pub fn find_extrema(oct: &Octave, octave: usize, params: &SiftParams) -> Vec<Ext
     out
 }
 
-/// True if `val` (at `i` in `cur`) is >= all 26 neighbours (positive) or <= all (negative).
+/// The DoG value `G[layer + 1] - G[layer]` at flat index `i`.
+#[inline(always)]
+fn dog(gauss: &[crate::image::GreyImage], layer: usize, i: usize) -> f32 {
+    gauss[layer + 1].data()[i] - gauss[layer].data()[i]
+}
+
+/// True if `val` (the DoG of `layer` at flat index `i`) is >= all 26 neighbours (positive) or
+/// <= all (negative) in the DoG layers `layer - 1..=layer + 1`.
 #[inline]
-fn is_extremum(prev: &[f32], cur: &[f32], next: &[f32], i: usize, w: usize, val: f32) -> bool {
+fn is_extremum(gauss: &[crate::image::GreyImage], layer: usize, i: usize, w: usize, val: f32) -> bool {
     let offs = [i - w - 1, i - w, i - w + 1, i - 1, i, i + 1, i + w - 1, i + w, i + w + 1];
+    let (prev, cur, next) =
+        (|j| dog(gauss, layer - 1, j), |j| dog(gauss, layer, j), |j| dog(gauss, layer + 1, j));
     if val > 0.0 {
-        offs.iter().all(|&j| val >= prev[j] && val >= next[j] && (j == i || val >= cur[j]))
+        offs.iter().all(|&j| val >= prev(j) && val >= next(j) && (j == i || val >= cur(j)))
     } else {
-        offs.iter().all(|&j| val <= prev[j] && val <= next[j] && (j == i || val <= cur[j]))
+        offs.iter().all(|&j| val <= prev(j) && val <= next(j) && (j == i || val <= cur(j)))
     }
 }
 
-/// Per column c: max and min over the given rows, columns c−1..=c+1 (three rows of a layer give
-/// its 3x3 neighbourhood); columns 0 and w−1 are left untouched.
+/// Per column c of the middle row: 1 if its value exceeds `threshold` in magnitude and is the
+/// maximum (positive) or minimum (negative) of its 3x3 neighbourhood in the layer (which
+/// includes the pixel itself, so an extremum equals it), else 0; columns 0 and w−1 get 0.
 #[inline(always)]
-fn max_min_body<const R: usize>(rows: &[&[f32]; R], mx: &mut [f32], mn: &mut [f32]) {
-    let w = mx.len();
+fn candidates_body(rows: &[&[f32]; 3], threshold: f32, flags: &mut [u8]) {
+    let w = flags.len();
     if w < 3 {
+        flags.fill(0);
         return;
     }
-    let (mx, mn) = (&mut mx[1..w - 1], &mut mn[1..w - 1]);
-    mx.copy_from_slice(&rows[0][1..w - 1]);
-    mn.copy_from_slice(&rows[0][1..w - 1]);
-    for row in rows.iter() {
-        let (l, c, r) = (&row[..w - 2], &row[1..w - 1], &row[2..]);
-        for k in 0..w - 2 {
-            let hi = l[k].max(c[k]).max(r[k]);
-            let lo = l[k].min(c[k]).min(r[k]);
-            mx[k] = mx[k].max(hi);
-            mn[k] = mn[k].min(lo);
-        }
+    flags[0] = 0;
+    flags[w - 1] = 0;
+    let (t, m, b) = (&rows[0][..w], &rows[1][..w], &rows[2][..w]);
+    let out = &mut flags[1..w - 1];
+    // Plain compare-and-select (DoG values are finite), which maps to single max/min
+    // instructions, unlike NaN-aware `f32::max`.
+    let mx = |a: f32, b: f32| if a > b { a } else { b };
+    let mn = |a: f32, b: f32| if a < b { a } else { b };
+    for k in 0..w - 2 {
+        let hi = mx(mx(mx(t[k], t[k + 1]), t[k + 2]), mx(mx(m[k], m[k + 1]), m[k + 2]));
+        let hi = mx(hi, mx(mx(b[k], b[k + 1]), b[k + 2]));
+        let lo = mn(mn(mn(t[k], t[k + 1]), t[k + 2]), mn(mn(m[k], m[k + 1]), m[k + 2]));
+        let lo = mn(lo, mn(mn(b[k], b[k + 1]), b[k + 2]));
+        let v = m[k + 1];
+        out[k] = (((v > threshold) & (v >= hi)) | ((v < -threshold) & (v <= lo))) as u8;
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn max_min_avx2<const R: usize>(rows: &[&[f32]; R], mx: &mut [f32], mn: &mut [f32]) {
-    max_min_body(rows, mx, mn)
+unsafe fn candidates_avx2(rows: &[&[f32]; 3], threshold: f32, flags: &mut [u8]) {
+    candidates_body(rows, threshold, flags)
 }
 
-/// [`max_min_body`] with an AVX2 build chosen at run time.
-fn neighbourhood_max_min<const R: usize>(rows: &[&[f32]; R], mx: &mut [f32], mn: &mut [f32]) {
+/// [`candidates_body`] with an AVX2 build chosen at run time.
+fn layer_candidates(rows: &[&[f32]; 3], threshold: f32, flags: &mut [u8]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { max_min_avx2(rows, mx, mn) };
+            return unsafe { candidates_avx2(rows, threshold, flags) };
         }
     }
-    max_min_body(rows, mx, mn)
+    candidates_body(rows, threshold, flags)
 }
 
 /// Solves the 3x3 system `h x = b` by Cramer's rule; `None` if singular.
@@ -156,7 +188,7 @@ fn refine(
     p: &SiftParams,
 ) -> Option<Extremum> {
     let n = p.n_octave_layers;
-    let (w, h) = (oct.dog[0].width(), oct.dog[0].height());
+    let (w, h) = (oct.gauss[0].width(), oct.gauss[0].height());
     let img_scale = 1.0 / 255.0f64;
     let deriv = img_scale * 0.5;
     let second = img_scale;
@@ -169,8 +201,11 @@ fn refine(
     for _ in 0..MAX_INTERP_STEPS {
         let (l, rr, cc) = (layer as usize, r as usize, c as usize);
         let at = |dl: isize, dr: isize, dc: isize| -> f64 {
-            let img = &oct.dog[(l as isize + dl) as usize];
-            img.data()[(rr as isize + dr) as usize * w + (cc as isize + dc) as usize] as f64
+            dog(
+                &oct.gauss,
+                (l as isize + dl) as usize,
+                (rr as isize + dr) as usize * w + (cc as isize + dc) as usize,
+            ) as f64
         };
         let v2 = at(0, 0, 0) * 2.0;
         grad = [
@@ -207,7 +242,7 @@ fn refine(
     }
     let (l, rr, cc) = (layer as usize, r as usize, c as usize);
     let t = grad[0] * xc + grad[1] * xr + grad[2] * xi;
-    let contr = oct.dog[l].data()[rr * w + cc] as f64 * img_scale + t * 0.5;
+    let contr = dog(&oct.gauss, l, rr * w + cc) as f64 * img_scale + t * 0.5;
     if contr.abs() * (n as f64) < p.contrast_threshold {
         return None;
     }
@@ -235,18 +270,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn neighbourhood_max_min_covers_27_values() {
-        let w = 6;
+    fn candidates_are_the_3x3_extrema_above_threshold() {
+        let w = 37;
         let rows_data: Vec<Vec<f32>> =
-            (0..9).map(|k| (0..w).map(|c| ((k * 7 + c * 3) % 11) as f32).collect()).collect();
-        let rows: [&[f32]; 9] = std::array::from_fn(|k| rows_data[k].as_slice());
-        let (mut mx, mut mn) = (vec![0.0; w], vec![0.0; w]);
-        neighbourhood_max_min(&rows, &mut mx, &mut mn);
-        for c in 1..w - 1 {
-            let vals: Vec<f32> = rows.iter().flat_map(|r| r[c - 1..=c + 1].iter().copied()).collect();
-            assert_eq!(mx[c], vals.iter().cloned().fold(f32::MIN, f32::max));
-            assert_eq!(mn[c], vals.iter().cloned().fold(f32::MAX, f32::min));
+            (0..3).map(|k| (0..w).map(|c| (((k * 7 + c * 13) % 11) as f32 - 5.0) * 0.7).collect()).collect();
+        let rows: [&[f32]; 3] = std::array::from_fn(|k| rows_data[k].as_slice());
+        let mut flags = vec![9u8; w];
+        layer_candidates(&rows, 1.0, &mut flags);
+        let mut n = 0;
+        for c in 0..w {
+            let want = c > 0 && c < w - 1 && {
+                let vals: Vec<f32> = rows.iter().flat_map(|r| r[c - 1..=c + 1].iter().copied()).collect();
+                let v = rows[1][c];
+                (v > 1.0 && vals.iter().all(|&x| v >= x)) || (v < -1.0 && vals.iter().all(|&x| v <= x))
+            };
+            assert_eq!(flags[c], want as u8, "column {c}");
+            n += want as usize;
         }
+        assert!(n > 0);
     }
 
     #[test]

@@ -173,38 +173,49 @@ pub fn detect_masked(img: &GreyImage, params: &SiftParams, masks: &[MaskBox]) ->
         oriented.sort_by(|a, b| key(a).partial_cmp(&key(b)).unwrap_or(std::cmp::Ordering::Equal));
     }
     let t3 = std::time::Instant::now();
-    let described: Vec<(Keypoint, [u8; DESCRIPTOR_LEN])> = oriented
+    // Descriptors are computed in pyramid order (octave, layer, row) so that consecutive
+    // windows share cached image rows, then stored in keypoint order.
+    let mut order: Vec<usize> = (0..oriented.len()).collect();
+    order.sort_by_key(|&i| {
+        let e = &oriented[i].ext;
+        (e.octave, e.layer, e.r, e.c)
+    });
+    let described: Vec<(usize, [u8; DESCRIPTOR_LEN])> = order
         .par_iter()
+        .map(|&i| {
+            let (e, angle) = (&oriented[i].ext, oriented[i].angle);
+            let img = &ss.octaves[e.octave].gauss[e.layer];
+            (i, descriptor::descriptor(img, e.x, e.y, angle, e.scale))
+        })
+        .collect();
+    let keypoints: Vec<Keypoint> = oriented
+        .iter()
         .map(|k| {
             let e = &k.ext;
-            let img = &ss.octaves[e.octave].gauss[e.layer];
-            let d = descriptor::descriptor(img, e.x, e.y, k.angle, e.scale);
-            let kp = Keypoint {
+            Keypoint {
                 x: to_input(e.octave, e.x),
                 y: to_input(e.octave, e.y),
                 size: e.scale * 2.0 * (1u32 << e.octave) as f32 / base_scale,
                 angle: k.angle,
                 response: e.response,
                 octave: e.octave as i32 + ss.first_octave,
-            };
-            (kp, d)
+            }
         })
         .collect();
     let t4 = std::time::Instant::now();
     tracing::debug!(
-        keypoints = described.len(),
+        keypoints = oriented.len(),
         pyramid_and_extrema_ms = (t1 - t0).as_secs_f64() * 1e3,
         mask_ms = (t2 - t1).as_secs_f64() * 1e3,
         orientation_ms = (t3 - t2).as_secs_f64() * 1e3,
         descriptor_ms = (t4 - t3).as_secs_f64() * 1e3,
         "sift"
     );
-    out.keypoints.reserve(described.len());
-    out.descriptors.reserve(described.len() * DESCRIPTOR_LEN);
-    for (kp, d) in described {
-        out.keypoints.push(kp);
-        out.descriptors.extend_from_slice(&d);
+    out.descriptors = vec![0u8; keypoints.len() * DESCRIPTOR_LEN];
+    for (i, d) in described {
+        out.descriptors[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN].copy_from_slice(&d);
     }
+    out.keypoints = keypoints;
     out
 }
 

@@ -40,69 +40,130 @@ pub fn fast_atan2_deg(y: f32, x: f32) -> f32 {
     }
 }
 
-/// Histogram bin (rounded, wrapped) and magnitude x Gaussian weight of each gradient.
+/// Per-sample scratch of one window (reused across keypoints).
+#[derive(Default)]
+struct Scratch {
+    /// 0, 1, 2, … (column offsets within a row).
+    ramp: Vec<f32>,
+    /// Histogram bin of each sample.
+    bins: Vec<u32>,
+    /// Magnitude x Gaussian weight of each sample.
+    mags: Vec<f32>,
+}
+
+/// One window row: the bins (rounded, wrapped) and weighted magnitudes of its gradients, from
+/// the neighbours `left/right/up/down`; `j0` is the first sample's column offset, `i2` the
+/// squared row offset.
 #[inline(always)]
-fn bin_body(gx: &[f32], gy: &[f32], warg: &[f32], bins: &mut [u32], mags: &mut [f32]) {
-    let n = bins.len();
-    let (gx, gy, warg, mags) = (&gx[..n], &gy[..n], &warg[..n], &mut mags[..n]);
+fn row_body(
+    (left, right, up, down): (&[f32], &[f32], &[f32], &[f32]),
+    ramp: &[f32],
+    j0: f32,
+    i2: f32,
+    expf: f32,
+    bins: &mut [u32],
+    mags: &mut [f32],
+) {
+    let n = ramp.len();
+    let (left, right, up, down) = (&left[..n], &right[..n], &up[..n], &down[..n]);
+    let (bins, mags) = (&mut bins[..n], &mut mags[..n]);
     for k in 0..n {
-        let ori = fast_atan2_deg(gy[k], gx[k]);
-        let b = (ori * (BINS as f32 / 360.0) + 0.5) as u32; // ori >= 0: round
+        let gx = right[k] - left[k];
+        let gy = up[k] - down[k];
+        let j = ramp[k] + j0;
+        let ori = fast_atan2_deg(gy, gx);
+        // SAFETY: ori is in [0, 360), so the value is in [0.5, 36.5).
+        let b: u32 = unsafe { (ori * (BINS as f32 / 360.0) + 0.5).to_int_unchecked() };
         bins[k] = if b >= BINS as u32 { b - BINS as u32 } else { b };
-        mags[k] = (gx[k] * gx[k] + gy[k] * gy[k]).sqrt() * super::descriptor::fast_exp_neg(warg[k]);
+        mags[k] = (gx * gx + gy * gy).sqrt() * super::descriptor::fast_exp_neg((i2 + j * j) * expf);
     }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn bin_avx2(gx: &[f32], gy: &[f32], warg: &[f32], bins: &mut [u32], mags: &mut [f32]) {
-    bin_body(gx, gy, warg, bins, mags)
-}
-
-fn bin_gradients(gx: &[f32], gy: &[f32], warg: &[f32], bins: &mut [u32], mags: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-            return unsafe { bin_avx2(gx, gy, warg, bins, mags) };
-        }
-    }
-    bin_body(gx, gy, warg, bins, mags)
 }
 
 /// Orientations (OpenCV convention: `360 - histogram angle`, degrees) of a keypoint at integer
 /// `(c, r)` of the Gaussian image `img`, with scale `scale` in that image's pixels.
 pub fn orientations(img: &GreyImage, c: usize, r: usize, scale: f32) -> Vec<f32> {
+    thread_local! {
+        static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+    }
+    SCRATCH.with(|s| {
+        let s = &mut *s.borrow_mut();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                return unsafe { orientations_avx2(img, c, r, scale, s) };
+            }
+        }
+        orientations_body(img, c, r, scale, s)
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn orientations_avx2(img: &GreyImage, c: usize, r: usize, scale: f32, s: &mut Scratch) -> Vec<f32> {
+    orientations_body(img, c, r, scale, s)
+}
+
+#[inline(always)]
+fn orientations_body(img: &GreyImage, c: usize, r: usize, scale: f32, s: &mut Scratch) -> Vec<f32> {
     let radius = (RADIUS_FCTR * scale).round() as isize;
     let sigma = SIG_FCTR * scale;
     let expf = -1.0 / (2.0 * sigma * sigma);
     let (w, h) = (img.width() as isize, img.height() as isize);
     let data = img.data();
-    // Gather the window's gradients, then bin them in a vectorisable pass.
     let side = (2 * radius + 1).max(0) as usize;
-    let (mut gx, mut gy, mut warg) =
-        (Vec::with_capacity(side * side), Vec::with_capacity(side * side), Vec::with_capacity(side * side));
-    for i in -radius..=radius {
-        let y = r as isize + i;
-        if y <= 0 || y >= h - 1 {
-            continue;
-        }
-        let x0 = (c as isize - radius).max(1);
-        let x1 = (c as isize + radius).min(w - 2);
-        for x in x0..=x1 {
-            let j = x - c as isize;
-            let k = (y * w + x) as usize;
-            gx.push(data[k + 1] - data[k - 1]);
-            gy.push(data[k - w as usize] - data[k + w as usize]);
-            warg.push(((i * i + j * j) as f32) * expf);
+    if s.ramp.len() < side + 8 {
+        let start = s.ramp.len();
+        s.ramp.extend((start..side + 8).map(|i| i as f32));
+    }
+    if s.bins.len() < side * side + 8 {
+        s.bins.resize(side * side + 8, 0);
+        s.mags.resize(side * side + 8, 0.0);
+    }
+    // Gradients of the window, one vectorised loop per row.
+    let mut len = 0usize;
+    let x0 = (c as isize - radius).max(1);
+    let x1 = (c as isize + radius).min(w - 2);
+    if x1 >= x0 {
+        let n = (x1 - x0 + 1) as usize;
+        let wu = w as usize;
+        for i in -radius..=radius {
+            let y = r as isize + i;
+            if y <= 0 || y >= h - 1 {
+                continue;
+            }
+            let k0 = (y * w + x0) as usize;
+            // Whole 8-sample blocks where the image allows; the extra samples past `len + n`
+            // are overwritten by the next row (or ignored).
+            let n_pad = if k0 + wu + n.next_multiple_of(8) <= data.len() { n.next_multiple_of(8) } else { n };
+            let nb = (
+                &data[k0 - 1..k0 - 1 + n_pad],
+                &data[k0 + 1..k0 + 1 + n_pad],
+                &data[k0 - wu..k0 - wu + n_pad],
+                &data[k0 + wu..k0 + wu + n_pad],
+            );
+            let end = len + n_pad;
+            row_body(
+                nb,
+                &s.ramp[..n_pad],
+                (x0 - c as isize) as f32,
+                (i * i) as f32,
+                expf,
+                &mut s.bins[len..end],
+                &mut s.mags[len..end],
+            );
+            let end = len + n;
+            len = end;
         }
     }
-    let mut bins = vec![0u32; gx.len()];
-    let mut mags = vec![0.0f32; gx.len()];
-    bin_gradients(&gx, &gy, &warg, &mut bins, &mut mags);
+    // Four alternating accumulators: neighbouring samples often share a bin.
+    let mut acc = [[0.0f32; BINS]; 4];
+    for (k, (&b, &m)) in s.bins[..len].iter().zip(&s.mags[..len]).enumerate() {
+        acc[k & 3][b as usize] += m;
+    }
     let mut raw = [0.0f32; BINS];
-    for (&b, &m) in bins.iter().zip(&mags) {
-        raw[b as usize] += m;
+    for (i, v) in raw.iter_mut().enumerate() {
+        *v = (acc[0][i] + acc[1][i]) + (acc[2][i] + acc[3][i]);
     }
     // Smoothing [1 4 6 4 1] / 16, circular.
     let mut hist = [0.0f32; BINS];

@@ -4,7 +4,6 @@
 use super::SiftParams;
 use crate::blur::{downsample2, gaussian_blur, upsample2};
 use crate::image::GreyImage;
-use rayon::prelude::*;
 
 /// Blur assumed already present in the input image (Lowe's 0.5, OpenCV `SIFT_INIT_SIGMA`).
 const INIT_SIGMA: f64 = 0.5;
@@ -12,12 +11,13 @@ const INIT_SIGMA: f64 = 0.5;
 /// Keypoints closer than this to an octave's border are not searched (OpenCV `SIFT_IMG_BORDER`).
 pub const IMG_BORDER: usize = 5;
 
-/// One octave: `n_octave_layers + 3` Gaussian images and `n_octave_layers + 2` DoG images.
+/// One octave: `n_octave_layers + 3` Gaussian images. Its `n_octave_layers + 2` DoG images
+/// `gauss[i + 1] - gauss[i]` are not stored: the extrema search computes them where it needs
+/// them (the same f32 subtraction, so the same values), which saves writing and reading five
+/// full-size images per octave.
 pub struct Octave {
     /// Gaussian-blurred images of increasing scale, all the same size.
     pub gauss: Vec<GreyImage>,
-    /// `gauss[i + 1] - gauss[i]`.
-    pub dog: Vec<GreyImage>,
 }
 
 /// The whole pyramid; octave 0 is the (optionally 2x upsampled) base image.
@@ -50,9 +50,9 @@ impl ScaleSpace {
     }
 
     /// Builds the pyramid, calling `visit(octave_index, &octave)` as each octave is complete.
-    /// With `compact`, the DoG images and the Gaussian layers that orientation and descriptors
-    /// never read (0, n+1, n+2) are released after the visit (emptied, indices unchanged), which
-    /// keeps the peak memory, and so fresh-page zeroing, low.
+    /// With `compact`, the Gaussian layers that orientation and descriptors never read
+    /// (0, n+1, n+2) are released after the visit (emptied, indices unchanged), which keeps the
+    /// peak memory, and so fresh-page zeroing, low.
     pub fn build_with(
         img: &GreyImage,
         params: &SiftParams,
@@ -62,11 +62,14 @@ impl ScaleSpace {
         let (base_src, first_octave, init) = if params.upsample {
             (upsample2(img), -1, 2.0 * INIT_SIGMA)
         } else {
-            (img.clone(), 0, INIT_SIGMA)
+            // A pool buffer (not a clone), so that it may go back to the pool afterwards.
+            let mut data = crate::buffers::take(img.data().len());
+            data.copy_from_slice(img.data());
+            (GreyImage::from_parts(img.width(), img.height(), data), 0, INIT_SIGMA)
         };
         let sig_diff = (params.sigma * params.sigma - init * init).max(0.01).sqrt();
         let base = gaussian_blur(&base_src, sig_diff);
-        drop(base_src);
+        crate::buffers::give(base_src.into_data());
         let (base_w, base_h) = (base.width(), base.height());
         let mut base = Some(base);
         let min_dim = base_w.min(base_h).max(1) as f64;
@@ -95,21 +98,13 @@ impl ScaleSpace {
                 let next = gaussian_blur(gauss.last().expect("non-empty"), *s);
                 gauss.push(next);
             }
-            let dog = (0..n_gauss - 1)
-                .into_par_iter()
-                .map(|i| {
-                    let (a, b) = (&gauss[i], &gauss[i + 1]);
-                    let d = b.data().iter().zip(a.data()).map(|(y, x)| y - x).collect();
-                    GreyImage::from_parts(a.width(), a.height(), d)
-                })
-                .collect();
-            let mut oct = Octave { gauss, dog };
+            let mut oct = Octave { gauss };
             visit(o, &oct);
             if compact {
                 let n = params.n_octave_layers;
-                oct.dog.clear();
                 for i in [0, n + 1, n + 2] {
-                    oct.gauss[i] = GreyImage::from_parts(0, 0, Vec::new());
+                    let img = std::mem::replace(&mut oct.gauss[i], GreyImage::from_parts(0, 0, Vec::new()));
+                    crate::buffers::give(img.into_data());
                 }
             }
             octaves.push(oct);
@@ -118,6 +113,17 @@ impl ScaleSpace {
             }
         }
         Self { octaves, first_octave }
+    }
+}
+
+impl Drop for ScaleSpace {
+    /// Hands the images back to the buffer pool ([`crate::buffers`]).
+    fn drop(&mut self) {
+        for oct in self.octaves.drain(..) {
+            for img in oct.gauss {
+                crate::buffers::give(img.into_data());
+            }
+        }
     }
 }
 
@@ -143,7 +149,6 @@ mod tests {
         let p = SiftParams { upsample: false, ..SiftParams::default() };
         let ss = ScaleSpace::build(&img, &p);
         assert_eq!(ss.octaves[0].gauss.len(), 6);
-        assert_eq!(ss.octaves[0].dog.len(), 5);
         assert_eq!(ss.octaves[1].gauss[0].width(), 32);
         let tiny = ScaleSpace::build(&GreyImage::filled(3, 2, 0.0), &p);
         assert_eq!(tiny.octaves.len(), 1);

@@ -57,12 +57,16 @@ pub struct SampleOptions {
     pub kind: SamplerKind,
     /// CDC between steps (paper preset), or none (official release).
     pub cdc: Option<CdcGrid>,
+    /// Scale of every Gaussian draw (start state and step noise): 1 samples the learned
+    /// distribution (official); below 1 concentrates the samples around its mode, trading
+    /// diversity for accuracy under mean-over-samples metrics.
+    pub temperature: f64,
 }
 
 impl SampleOptions {
     /// The official EgoPAT3D-DT sampler: gap 333, skipped DDPM, no CDC.
     pub fn official() -> Self {
-        Self { gap: 333, kind: SamplerKind::SkippedDdpm, cdc: None }
+        Self { gap: 333, kind: SamplerKind::SkippedDdpm, cdc: None, temperature: 1.0 }
     }
 }
 
@@ -141,7 +145,8 @@ pub fn sample(
     let fut = &masks.future;
     let obs3 = masks.obs.unsqueeze(2)?.broadcast_as(f.shape())?;
     let fut3 = fut.unsqueeze(2)?.broadcast_as(f.shape())?;
-    let start = fut3.where_cond_f32(&noise.draw(f.dims(), dev)?, f)?;
+    let tau = opts.temperature;
+    let start = fut3.where_cond_f32(&noise.draw(f.dims(), dev)?.affine(tau, 0.0)?, f)?;
     let steps = schedule.skipped_timesteps(opts.gap);
     let mut x = start.clone();
     let mut states = Vec::with_capacity(steps.len());
@@ -152,7 +157,7 @@ pub fn sample(
             let px = grid.round(&model.decode(&x0)?)?;
             x0 = fut3.where_cond_f32(&model.reencode(&px, &enc.glip)?, &x0)?;
         }
-        let z = noise.draw(f.dims(), dev)?;
+        let z = noise.draw(f.dims(), dev)?.affine(tau, 0.0)?;
         x = match opts.kind {
             SamplerKind::SkippedDdpm => {
                 let mean = (x0.broadcast_mul(&per_batch(schedule.coef1[t], b, dev)?)?

@@ -33,6 +33,11 @@ struct Conv {
 }
 
 impl Conv {
+    #[cfg(feature = "cuda")]
+    fn cuda_dims(&self) -> super::cuda::conv::ConvDims {
+        super::cuda::conv::ConvDims { b: self.b, l: self.l, d: self.d, k: self.k, reverse: self.reverse }
+    }
+
     /// Source position of tap `j` for output position `l`, if inside the sequence.
     #[inline(always)]
     fn src(&self, l: usize, j: usize) -> Option<usize> {
@@ -84,6 +89,19 @@ impl CustomOp3 for Conv {
         Ok((CpuStorage::F32(y), Shape::from((self.b, self.l, self.d))))
     }
 
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        super::cuda::conv::forward(self.cuda_dims(), s1, l1, s2, l2, s3, l3)
+    }
+
     fn bwd(
         &self,
         xz: &Tensor,
@@ -92,6 +110,11 @@ impl CustomOp3 for Conv {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        #[cfg(feature = "cuda")]
+        if xz.device().is_cuda() {
+            let (gxz, gw, gb) = super::cuda::conv::backward(self.cuda_dims(), xz, weight, bias, grad)?;
+            return Ok((Some(gxz), Some(gw), Some(gb)));
+        }
         let (bn, ln, dn, kn) = (self.b, self.l, self.d, self.k);
         let mut gxz = vec![0f32; bn * ln * 2 * dn];
         let mut gpart = vec![0f32; bn * dn * (kn + 1)];

@@ -40,6 +40,17 @@ impl CustomOp2 for Gate {
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        super::cuda::gate::forward(self.d, s1, l1, s2, l2)
+    }
+
     fn bwd(
         &self,
         y: &Tensor,
@@ -48,6 +59,11 @@ impl CustomOp2 for Gate {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.d;
+        #[cfg(feature = "cuda")]
+        if y.device().is_cuda() {
+            let (gy, gxz) = super::cuda::gate::backward(d, y, xz, grad)?;
+            return Ok((Some(gy), Some(gxz)));
+        }
         let (gy, gxz) = with_data(y, "gate y", |yv| {
             with_data(xz, "gate xz", |xv| {
                 with_data(grad, "gate grad", |g| {

@@ -19,6 +19,19 @@ pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
             bias.map(|b| b.dims().to_vec())
         );
     }
+    #[cfg(feature = "cuda")]
+    if x.device().is_cuda() {
+        // On a GPU: one cuBLAS product over all rows and a broadcast add, differentiated by
+        // candle's autograd.
+        let mut dims = x.dims().to_vec();
+        let y = x.reshape((x.elem_count() / d_in.max(1), d_in))?.matmul(&weight.t()?)?;
+        let y = match bias {
+            Some(b) => y.broadcast_add(b)?,
+            None => y,
+        };
+        *dims.last_mut().expect("rank ≥ 1") = out;
+        return y.reshape(dims);
+    }
     let op = Gemm { rows: x.elem_count() / d_in.max(1), d_in, out };
     let (x, w) = (x.contiguous()?, weight.contiguous()?);
     match bias {

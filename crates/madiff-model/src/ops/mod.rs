@@ -6,6 +6,15 @@
 //! LayerNorm, and the linear layer as a single graph node. [`reference`] keeps plain tensor-op versions as the test oracle.
 
 mod conv;
+#[cfg(feature = "cuda")]
+mod cuda;
+#[cfg(feature = "cuda")]
+pub(crate) use cuda::adamw as cuda_adamw;
+// The CUDA kernels' arithmetic against the CPU ops, emulated on the host (needs g++ only, so it
+// is built with or without the `cuda` feature).
+#[cfg(test)]
+#[path = "cuda/emulated_tests.rs"]
+mod cuda_emulated_tests;
 mod gate;
 mod kernel;
 mod linear;

@@ -59,6 +59,17 @@ impl CustomOp2 for Rms {
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        super::cuda::norm::rms_forward(self.d, self.eps, s1, l1, s2, l2)
+    }
+
     fn bwd(
         &self,
         x: &Tensor,
@@ -67,6 +78,11 @@ impl CustomOp2 for Rms {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.d;
+        #[cfg(feature = "cuda")]
+        if x.device().is_cuda() {
+            let (gx, gw) = super::cuda::norm::rms_backward(d, self.eps, x, w, grad)?;
+            return Ok((Some(gx), Some(gw)));
+        }
         let (gx, gw) = with_data(x, "rms_norm x", |xv| {
             with_data(w, "rms_norm weight", |wv| {
                 with_data(grad, "rms_norm grad", |g| {
@@ -141,6 +157,19 @@ impl CustomOp3 for Ln {
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        super::cuda::norm::ln_forward(self.d, self.eps, s1, l1, s2, l2, s3, l3)
+    }
+
     fn bwd(
         &self,
         x: &Tensor,
@@ -150,6 +179,11 @@ impl CustomOp3 for Ln {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let d = self.d;
+        #[cfg(feature = "cuda")]
+        if x.device().is_cuda() {
+            let (gx, gw, gb) = super::cuda::norm::ln_backward(d, self.eps, x, w, grad)?;
+            return Ok((Some(gx), Some(gw), Some(gb)));
+        }
         let (gx, gwb) = with_data(x, "layer_norm x", |xv| {
             with_data(w, "layer_norm weight", |wv| {
                 with_data(grad, "layer_norm grad", |g| {

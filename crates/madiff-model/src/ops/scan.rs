@@ -65,6 +65,14 @@ struct Scan {
     reverse: bool,
 }
 
+impl Scan {
+    #[cfg(feature = "cuda")]
+    fn cuda_dims(&self) -> super::cuda::scan::ScanDims {
+        let dm = self.dims;
+        super::cuda::scan::ScanDims { b: dm.b, l: dm.l, d: dm.d, n: dm.n, reverse: self.reverse }
+    }
+}
+
 /// A = −exp(A_log), transposed to (N, D) so the kernels vectorise across channels.
 fn decay_t(params: &[f32], dm: Dims) -> Vec<f32> {
     let mut a = vec![0f32; dm.n * dm.d];
@@ -351,6 +359,19 @@ impl CustomOp3 for Scan {
         Ok((CpuStorage::F32(y), Shape::from((dm.b, dm.l, dm.d))))
     }
 
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        super::cuda::scan::forward(self.cuda_dims(), s1, l1, s2, l2, s3, l3)
+    }
+
     fn bwd(
         &self,
         xc: &Tensor,
@@ -359,6 +380,11 @@ impl CustomOp3 for Scan {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        #[cfg(feature = "cuda")]
+        if xc.device().is_cuda() {
+            let (gx, gdbc, gp) = super::cuda::scan::backward(self.cuda_dims(), xc, dtbc, params, grad)?;
+            return Ok((Some(gx), Some(gdbc), Some(gp)));
+        }
         let dm = self.dims;
         let (n, w) = (dm.n, dm.w());
         let mut gx = vec![0f32; dm.b * dm.l * dm.d];

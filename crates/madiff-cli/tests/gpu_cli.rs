@@ -1,0 +1,62 @@
+//! `--device` on `madiff golden` and `madiff bench` (docs/gpu.md). The CUDA paths themselves need
+//! a GPU and run in scripts/gpu-check.sh; here the device choice and its errors are checked.
+
+use std::process::Command;
+
+fn madiff() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_madiff"))
+}
+
+fn golden_file() -> std::path::PathBuf {
+    madiff_model::golden::shared_dir().join("golden/madiff_small.safetensors")
+}
+
+fn bench(device: &str) -> std::process::Output {
+    madiff()
+        .args(["bench", "denoiser", "--preset", "small", "--batch", "2", "--len", "8", "--iters", "1"])
+        .args(["--device", device])
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn explicit_cpu_device_runs_and_is_reported() {
+    let out = bench("cpu");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["device"], "cpu");
+    let out = madiff().arg("golden").arg(golden_file()).args(["--device", "cpu"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["ok"], true);
+}
+
+#[test]
+fn an_unknown_device_is_a_clear_error() {
+    for out in [
+        bench("tpu"),
+        madiff().arg("golden").arg(golden_file()).args(["--device", "tpu"]).output().unwrap(),
+        madiff().args(["bench", "scan", "--device", "cuda:x"]).output().unwrap(),
+    ] {
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("unknown device `tpu`") || err.contains("`x` is not a CUDA device ordinal"),
+            "{err}"
+        );
+        assert!(out.stdout.is_empty());
+    }
+}
+
+#[cfg(not(feature = "cuda"))]
+#[test]
+fn a_cpu_build_refuses_cuda_pointing_to_the_gpu_build() {
+    for out in [
+        bench("cuda"),
+        madiff().arg("golden").arg(golden_file()).args(["--device", "cuda:0"]).output().unwrap(),
+    ] {
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("built without CUDA support") && err.contains("build-cuda.sh"), "{err}");
+    }
+}
