@@ -58,7 +58,7 @@ struct GpuMoments {
 struct GpuUpdate<'a> {
     m: Mutex<&'a mut candle_core::cuda_backend::cudarc::driver::CudaSlice<f32>>,
     v: Mutex<&'a mut candle_core::cuda_backend::cudarc::driver::CudaSlice<f32>>,
-    hyper: crate::ops::cuda_adamw::Hyper,
+    hyper: Hyper,
 }
 
 #[cfg(feature = "cuda")]
@@ -100,19 +100,44 @@ pub struct AdamWState {
     pub moments: Vec<(String, Vec<f32>, Vec<f32>)>,
 }
 
+/// The scalars of one parameter's update at step t, shared by the CPU and CUDA kernels.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Hyper {
+    pub lr: f32,
+    pub decay: f32,
+    pub b1: f32,
+    pub b2: f32,
+    /// 1 − β1 and 1 − β2, formed in f64 as PyTorch does (1 − f32(0.999) is off by 1e-5).
+    pub c1: f32,
+    pub c2: f32,
+    /// Bias corrections 1 − β1^t and 1 − β2^t.
+    pub bc1: f32,
+    pub bc2: f32,
+    pub eps: f32,
+}
+
+impl Hyper {
+    /// The scalars for step `t` of `cfg` with weight decay `decay`.
+    fn new(cfg: &AdamWConfig, decay: f64, t: i32) -> Self {
+        let (b1, b2) = (cfg.beta1, cfg.beta2);
+        Self {
+            lr: cfg.lr as f32,
+            decay: decay as f32,
+            b1: b1 as f32,
+            b2: b2 as f32,
+            c1: (1.0 - b1) as f32,
+            c2: (1.0 - b2) as f32,
+            bc1: (1.0 - b1.powi(t)) as f32,
+            bc2: (1.0 - b2.powi(t)) as f32,
+            eps: cfg.eps as f32,
+        }
+    }
+}
+
 struct Update<'a> {
     m: Mutex<&'a mut [f32]>,
     v: Mutex<&'a mut [f32]>,
-    lr: f32,
-    decay: f32,
-    b1: f32,
-    b2: f32,
-    /// 1 − β1 and 1 − β2, formed in f64 as PyTorch does (1 − f32(0.999) is off by 1e-5).
-    c1: f32,
-    c2: f32,
-    bc1: f32,
-    bc2: f32,
-    eps: f32,
+    h: Hyper,
 }
 
 impl InplaceOp2 for Update<'_> {
@@ -142,13 +167,14 @@ impl InplaceOp2 for Update<'_> {
             .zip(m.par_chunks_mut(CH))
             .zip(v.par_chunks_mut(CH))
             .for_each(|(((p, g), m), v)| {
+                let h = &self.h;
                 for i in 0..p.len() {
-                    p[i] -= self.lr * self.decay * p[i];
-                    m[i] = self.b1 * m[i] + self.c1 * g[i];
-                    v[i] = self.b2 * v[i] + self.c2 * g[i] * g[i];
-                    let mh = m[i] / self.bc1;
-                    let vh = v[i] / self.bc2;
-                    p[i] -= self.lr * mh / (vh.sqrt() + self.eps);
+                    p[i] -= h.lr * h.decay * p[i];
+                    m[i] = h.b1 * m[i] + h.c1 * g[i];
+                    v[i] = h.b2 * v[i] + h.c2 * g[i] * g[i];
+                    let mh = m[i] / h.bc1;
+                    let vh = v[i] / h.bc2;
+                    p[i] -= h.lr * mh / (vh.sqrt() + h.eps);
                 }
             });
         Ok(())
@@ -203,7 +229,6 @@ impl AdamW {
     pub fn step(&mut self, grads: &GradStore) -> Result<Vec<String>> {
         self.step += 1;
         let t = self.step as i32;
-        let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
         let mut missing = Vec::new();
         for s in &mut self.slots {
             let Some(g) = grads.get(s.var.as_tensor()) else {
@@ -211,19 +236,9 @@ impl AdamW {
                 continue;
             };
             let g = g.contiguous()?;
+            let hyper = Hyper::new(&self.cfg, s.weight_decay, t);
             #[cfg(feature = "cuda")]
             if let candle_core::Device::Cuda(dev) = s.var.device() {
-                let hyper = crate::ops::cuda_adamw::Hyper {
-                    lr: self.cfg.lr as f32,
-                    decay: s.weight_decay as f32,
-                    b1: b1 as f32,
-                    b2: b2 as f32,
-                    c1: (1.0 - b1) as f32,
-                    c2: (1.0 - b2) as f32,
-                    bc1: (1.0 - b1.powi(t)) as f32,
-                    bc2: (1.0 - b2.powi(t)) as f32,
-                    eps: self.cfg.eps as f32,
-                };
                 let gpu = match &mut s.gpu {
                     Some(gpu) => gpu,
                     none => {
@@ -238,19 +253,7 @@ impl AdamW {
                 s.var.as_tensor().inplace_op2(&g, &op)?;
                 continue;
             }
-            let op = Update {
-                m: Mutex::new(&mut s.m),
-                v: Mutex::new(&mut s.v),
-                lr: self.cfg.lr as f32,
-                decay: s.weight_decay as f32,
-                b1: b1 as f32,
-                b2: b2 as f32,
-                c1: (1.0 - b1) as f32,
-                c2: (1.0 - b2) as f32,
-                bc1: (1.0 - b1.powi(t)) as f32,
-                bc2: (1.0 - b2.powi(t)) as f32,
-                eps: self.cfg.eps as f32,
-            };
+            let op = Update { m: Mutex::new(&mut s.m), v: Mutex::new(&mut s.v), h: hyper };
             s.var.as_tensor().inplace_op2(&g, &op)?;
         }
         Ok(missing)

@@ -142,7 +142,7 @@ type SampleOut<'a> =
 #[inline(always)]
 fn row_samples(
     f: &Frame,
-    (left, right, up, down): (&[f32], &[f32], &[f32], &[f32]),
+    (left, right, up, down): super::Neighbours<'_>,
     ramp: &[f32],
     dj0: f32,
     di: f32,
@@ -303,15 +303,7 @@ fn descriptor_body<const FMA: bool>(
         let n = (j1 - j0 + 1) as usize;
         let k0 = (r * w + cx + j0) as usize;
         let wu = w as usize;
-        // Computed in whole 8-sample blocks where the image allows: the extra samples past the
-        // row's end land beyond `len + n` and are overwritten by the next row (or ignored).
-        let n_pad = if k0 + wu + n.next_multiple_of(8) <= data.len() { n.next_multiple_of(8) } else { n };
-        let nb = (
-            &data[k0 - 1..k0 - 1 + n_pad],
-            &data[k0 + 1..k0 + 1 + n_pad],
-            &data[k0 - wu..k0 - wu + n_pad],
-            &data[k0 + wu..k0 + wu + n_pad],
-        );
+        let (n_pad, nb) = super::neighbour_rows(data, k0, wu, n);
         let end = len + n_pad;
         row_samples(
             &frame,

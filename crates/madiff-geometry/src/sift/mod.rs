@@ -219,6 +219,23 @@ pub fn detect_masked(img: &GreyImage, params: &SiftParams, masks: &[MaskBox]) ->
     out
 }
 
+/// The left, right, upper and lower neighbours of a run of samples of an image.
+pub(crate) type Neighbours<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32]);
+
+/// The neighbours of the `n` samples starting at index `k0` of a `w`-wide image (for central
+/// differences), and their count rounded up to whole 8-sample blocks where the data allow. The
+/// extra samples past `n` are computed but overwritten by the next row, or ignored.
+pub(crate) fn neighbour_rows(data: &[f32], k0: usize, w: usize, n: usize) -> (usize, Neighbours<'_>) {
+    let n_pad = if k0 + w + n.next_multiple_of(8) <= data.len() { n.next_multiple_of(8) } else { n };
+    let nb = (
+        &data[k0 - 1..k0 - 1 + n_pad],
+        &data[k0 + 1..k0 + 1 + n_pad],
+        &data[k0 - w..k0 - w + n_pad],
+        &data[k0 + w..k0 + w + n_pad],
+    );
+    (n_pad, nb)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

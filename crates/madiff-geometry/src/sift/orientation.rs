@@ -56,7 +56,7 @@ struct Scratch {
 /// squared row offset.
 #[inline(always)]
 fn row_body(
-    (left, right, up, down): (&[f32], &[f32], &[f32], &[f32]),
+    (left, right, up, down): super::Neighbours<'_>,
     ramp: &[f32],
     j0: f32,
     i2: f32,
@@ -133,15 +133,7 @@ fn orientations_body(img: &GreyImage, c: usize, r: usize, scale: f32, s: &mut Sc
                 continue;
             }
             let k0 = (y * w + x0) as usize;
-            // Whole 8-sample blocks where the image allows; the extra samples past `len + n`
-            // are overwritten by the next row (or ignored).
-            let n_pad = if k0 + wu + n.next_multiple_of(8) <= data.len() { n.next_multiple_of(8) } else { n };
-            let nb = (
-                &data[k0 - 1..k0 - 1 + n_pad],
-                &data[k0 + 1..k0 + 1 + n_pad],
-                &data[k0 - wu..k0 - wu + n_pad],
-                &data[k0 + wu..k0 + wu + n_pad],
-            );
+            let (n_pad, nb) = super::neighbour_rows(data, k0, wu, n);
             let end = len + n_pad;
             row_body(
                 nb,

@@ -1,22 +1,9 @@
 //! CUDA AdamW step (`kernels/adamw.cu`): parameter and both moments updated in one pass.
 
 use super::{elementwise, modules::ADAMW, uint, view};
+use crate::optim::Hyper;
 use candle_core::cuda_backend::cudarc::driver::CudaSlice;
 use candle_core::{bail, CudaStorage, Layout, Result};
-
-/// The scalars of one update (see `optim.rs`: c1 = 1 − β1 etc. formed in f64).
-#[derive(Clone, Copy)]
-pub(crate) struct Hyper {
-    pub lr: f32,
-    pub decay: f32,
-    pub b1: f32,
-    pub b2: f32,
-    pub c1: f32,
-    pub c2: f32,
-    pub bc1: f32,
-    pub bc2: f32,
-    pub eps: f32,
-}
 
 /// Updates the parameter `p` in place from gradient `g`, with the device moments `m`, `v`.
 pub(crate) fn step(
