@@ -38,6 +38,35 @@ impl SharedMut {
     }
 }
 
+/// An f32 buffer of `n` values that the caller fills completely through [`Unfilled::ptr`]
+/// before [`Unfilled::assume_written`]: skips the zero-fill of `vec![0.0; n]` for outputs that
+/// every element of is written anyway.
+pub(crate) struct Unfilled {
+    buf: Vec<f32>,
+    n: usize,
+}
+
+impl Unfilled {
+    /// Room for `n` values, none written yet.
+    pub(crate) fn new(n: usize) -> Self {
+        Self { buf: Vec::with_capacity(n), n }
+    }
+
+    /// The start of the buffer, for disjoint writes.
+    pub(crate) fn ptr(&mut self) -> SharedMut {
+        SharedMut(self.buf.as_mut_ptr())
+    }
+
+    /// The filled vector.
+    ///
+    /// # Safety
+    /// Every one of the `n` values must have been written.
+    pub(crate) unsafe fn assume_written(mut self) -> Vec<f32> {
+        self.buf.set_len(self.n);
+        self.buf
+    }
+}
+
 /// exp(x) for f32 with a relative error below 3e-7 on [-87, 88]; branch-free and free of
 /// checked arithmetic, so loops over it vectorise.
 #[inline(always)]

@@ -5,7 +5,7 @@
 //! Here the forward is one gemm call on the original layout, and the backward three matrix
 //! products, so a (B·L × 4096) activation gradient is touched once instead of four times.
 
-use super::kernel::slice;
+use super::kernel::{slice, Unfilled};
 use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, D};
 
 /// x (…, in) · weight (out, in)ᵀ + bias (out), with the weight as PyTorch stores it.
@@ -50,22 +50,27 @@ struct Gemm {
 impl Gemm {
     fn forward(&self, x: &[f32], l: &Layout, w: &[f32], b: Option<&[f32]>) -> Result<(CpuStorage, Shape)> {
         let (m, n, k) = (self.rows, self.out, self.d_in);
-        let mut y = vec![0f32; m * n];
-        if let Some(b) = b {
-            for r in y.chunks_exact_mut(n) {
-                r.copy_from_slice(b);
-            }
-        }
+        // Without a bias (and k > 0) the product overwrites every output value, so the output
+        // starts unfilled; with one, it starts as the bias rows and the product is added.
+        let (mut y, read_dst) = match b {
+            None if k > 0 => (Err(Unfilled::new(m * n)), false),
+            None => (Ok(vec![0f32; m * n]), false),
+            Some(b) => (Ok(b.iter().copied().cycle().take(m * n).collect()), true),
+        };
+        let dst = match &mut y {
+            Ok(v) => v.as_mut_ptr(),
+            Err(u) => u.ptr().0,
+        };
         // SAFETY: the slices hold m·k, n·k and m·n contiguous f32 values, as the strides say.
         unsafe {
             gemm::gemm(
                 m,
                 n,
                 k,
-                y.as_mut_ptr(),
+                dst,
                 1,
                 n as isize,
-                b.is_some(),
+                read_dst,
                 x.as_ptr(),
                 1,
                 k as isize,
@@ -80,17 +85,26 @@ impl Gemm {
                 gemm::Parallelism::Rayon(rayon::current_num_threads()),
             );
         }
+        // SAFETY: with k > 0 the product wrote all m·n values.
+        let y = y.unwrap_or_else(|u| unsafe { u.assume_written() });
         let mut dims = l.shape().dims().to_vec();
         *dims.last_mut().expect("rank ≥ 1") = n;
         Ok((CpuStorage::F32(y), Shape::from(dims)))
     }
 
-    fn backward(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+    /// (∂x, ∂W) and, with `bias`, ∂b (the column sums of the output gradient).
+    fn backward(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        grad: &Tensor,
+        bias: bool,
+    ) -> Result<(Tensor, Tensor, Option<Tensor>)> {
         let g = grad.reshape((self.rows, self.out))?;
         let x2 = x.reshape((self.rows, self.d_in))?;
         let gx = g.matmul(w)?.reshape(x.shape())?;
         let gw = g.t()?.matmul(&x2)?;
-        let gb = g.sum(0)?;
+        let gb = if bias { Some(g.sum(0)?) } else { None };
         Ok((gx, gw, gb))
     }
 }
@@ -115,7 +129,7 @@ impl CustomOp2 for Gemm {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (gx, gw, _) = self.backward(x, w, grad)?;
+        let (gx, gw, _) = self.backward(x, w, grad, false)?;
         Ok((Some(gx), Some(gw)))
     }
 }
@@ -148,7 +162,7 @@ impl CustomOp3 for Gemm {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (gx, gw, gb) = self.backward(x, w, grad)?;
-        Ok((Some(gx), Some(gw), Some(gb)))
+        let (gx, gw, gb) = self.backward(x, w, grad, true)?;
+        Ok((Some(gx), Some(gw), gb))
     }
 }

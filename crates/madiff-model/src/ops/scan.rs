@@ -3,9 +3,10 @@
 //! Per batch item b, channel d and state n (Eq. mamba_ori / mdss1 of the paper):
 //! Δ_l = softplus(dt_l + dt_bias), h_l = exp(Δ_l·A)⊙h_{l−1} + Δ_l·B_l·x_l,
 //! y_l = C_l·h_l + D·x_l, with A = −exp(A_log). The state lives in a per-task buffer; the
-//! backward pass recomputes it chunk by chunk, so no B×L×D×N tensor is ever allocated.
+//! backward pass recomputes it one (batch item, channel chunk) task at a time, keeping that
+//! task's states and decays (L × N × 64 values, in cache), so no B×L×D×N tensor is allocated.
 
-use super::kernel::{exp, reduce_partials, sigmoid, slice, softplus_into, with_data, SharedMut};
+use super::kernel::{exp, reduce_partials, sigmoid, slice, softplus_into, with_data, SharedMut, Unfilled};
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -120,9 +121,8 @@ impl Task {
 
 /// Forward of one task. The state is laid out (N, chunk) so that every update runs across
 /// channels: h[n][d] ← exp(Δ_d·A[n][d])·h[n][d] + Δ_d·x_d·B[n], y_d += C[n]·h[n][d].
-/// With `hist`, the state after every step is recorded (backward's recomputation).
 #[inline(always)]
-fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, mut hist: Option<&mut [f32]>) {
+fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut) {
     let (n, w, cw) = (dm.n, dm.w(), task.width());
     let (d0, d1) = (task.d0, task.d1);
     let mut h = vec![0f32; n * cw];
@@ -145,13 +145,8 @@ fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, mut
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
             state_row(&mut h[k * cw..(k + 1) * cw], &mut acc, &delta, &dx, ak, bl[k], cl[k]);
         }
-        if !y.0.is_null() {
-            for (i, v) in acc.iter().enumerate() {
-                unsafe { y.write(row * dm.d + d0 + i, *v) };
-            }
-        }
-        if let Some(hist) = hist.as_deref_mut() {
-            hist[step * h.len()..(step + 1) * h.len()].copy_from_slice(&h);
+        for (i, v) in acc.iter().enumerate() {
+            unsafe { y.write(row * dm.d + d0 + i, *v) };
         }
     }
 }
@@ -166,41 +161,86 @@ fn state_row(h: &mut [f32], acc: &mut [f32], delta: &[f32], dx: &[f32], a: &[f32
     }
 }
 
-/// One adjoint row across channels (see [`backward_task`]). The per-channel terms of ∂L/∂C[k]
-/// and ∂L/∂B[k] go to `tc` and `tb`, summed by the caller.
+/// The forward recurrence of one task again, for the backward pass, keeping what the adjoint
+/// needs per step: Δ and Δ·x (L, chunk), and the state h and the decay exp(Δ·A) (L, N, chunk).
+struct History {
+    delta: Vec<f32>,
+    dx: Vec<f32>,
+    h: Vec<f32>,
+    decay: Vec<f32>,
+}
+
+#[inline(always)]
+fn recompute_task(inp: &Inputs, dm: Dims, rev: bool, task: Task) -> History {
+    let (n, w, cw) = (dm.n, dm.w(), task.width());
+    let (d0, d1, sw) = (task.d0, task.d1, n * cw);
+    let mut hs = History {
+        delta: vec![0f32; dm.l * cw],
+        dx: vec![0f32; dm.l * cw],
+        h: vec![0f32; dm.l * sw],
+        decay: vec![0f32; dm.l * sw],
+    };
+    let mut h = vec![0f32; sw];
+    for step in 0..dm.l {
+        let l = dm.pos(step, rev);
+        let row = task.b * dm.l + l;
+        let xr = &inp.x[row * dm.d + d0..row * dm.d + d1];
+        let dr = &inp.dbc[row * w..(row + 1) * w];
+        let delta = &mut hs.delta[step * cw..(step + 1) * cw];
+        softplus_into(&dr[d0..d1], &inp.bias[d0..d1], delta);
+        let dx = &mut hs.dx[step * cw..(step + 1) * cw];
+        for ((o, &dl), &x) in dx.iter_mut().zip(delta.iter()).zip(xr) {
+            *o = dl * x;
+        }
+        let (hrow, arow) = (&mut hs.h[step * sw..(step + 1) * sw], &mut hs.decay[step * sw..(step + 1) * sw]);
+        for k in 0..n {
+            let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
+            let r = k * cw..(k + 1) * cw;
+            let bk = dr[dm.d + k];
+            let it = h[r.clone()].iter_mut().zip(&mut hrow[r.clone()]).zip(&mut arow[r]);
+            for ((((h, ho), ao), &dl), (&dx, &a)) in it.zip(delta.iter()).zip(dx.iter().zip(ak)) {
+                let ab = exp(dl * a);
+                *h = ab * *h + dx * bk;
+                *ho = *h;
+                *ao = ab;
+            }
+        }
+    }
+    hs
+}
+
+/// One adjoint row across channels (see [`backward_task`]), with ĥ the adjoint state of row k:
+/// ĥ += gy·C_k; ∂C_k += gy·h; q = ĥ·h_prev·exp(ΔA) = ∂L/∂(ΔA); ∂Δ += q·A; ∂A_log ∝ q·Δ;
+/// ∂B_k += ĥ·Δx; Σ_k ĥ·B_k (for ∂x and ∂Δ); ĥ ← ĥ·exp(ΔA). The per-channel terms of ∂C_k and
+/// ∂B_k go to `tc` and `tb`, summed by the caller.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn adjoint_row(
     gh: &mut [f32],
-    ga_log: &mut [f32],
+    gqd: &mut [f32],
     gdelta: &mut [f32],
-    gxs: &mut [f32],
+    ghb: &mut [f32],
     (tc, tb): (&mut [f32], &mut [f32]),
-    (gy, hc, hp): (&[f32], &[f32], &[f32]),
-    (delta, x, a): (&[f32], &[f32], &[f32]),
+    (gy, hc, hp, ab): (&[f32], &[f32], &[f32], &[f32]),
+    (delta, dx, a): (&[f32], &[f32], &[f32]),
     (bk, ck): (f32, f32),
 ) {
-    let out = gh
-        .iter_mut()
-        .zip(ga_log.iter_mut())
-        .zip(gdelta.iter_mut())
-        .zip(gxs.iter_mut())
-        .zip(tc.iter_mut())
-        .zip(tb.iter_mut());
-    let inp = gy.iter().zip(hc).zip(hp).zip(delta).zip(x).zip(a);
-    for ((((((gh, gal), gdl), gx), tc), tb), (((((&gy, &hc), &hp), &dl), &x), &a)) in out.zip(inp) {
-        *gh += gy * ck;
-        *tc = gy * hc;
-        let ab = exp(dl * a);
-        let ga = *gh * hp * ab; // ∂L/∂(ΔA)
-        *gdl += ga * a + *gh * bk * x;
-        *gal += ga * dl * a; // ∂A/∂A_log = A
-        *tb = *gh * dl * x;
-        *gx += *gh * bk;
-        *gh *= ab;
+    let m = gh.len();
+    let (gqd, gdelta, ghb, tc, tb) =
+        (&mut gqd[..m], &mut gdelta[..m], &mut ghb[..m], &mut tc[..m], &mut tb[..m]);
+    let (gy, hc, hp, ab, delta, dx, a) =
+        (&gy[..m], &hc[..m], &hp[..m], &ab[..m], &delta[..m], &dx[..m], &a[..m]);
+    for i in 0..m {
+        let g = gh[i] + gy[i] * ck;
+        tc[i] = gy[i] * hc[i];
+        let q = g * hp[i] * ab[i];
+        gdelta[i] += q * a[i];
+        gqd[i] += q * delta[i];
+        tb[i] = g * dx[i];
+        ghb[i] += g * bk;
+        gh[i] = g * ab[i];
     }
 }
-
 /// Sum with sixteen independent lanes (vectorises without reassociation flags).
 #[inline(always)]
 fn sum16(v: &[f32]) -> f32 {
@@ -233,15 +273,14 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
     let (n, w, cw) = (dm.n, dm.w(), task.width());
     let (d0, d1) = (task.d0, task.d1);
     let sw = n * cw;
-    let mut hist = vec![0f32; dm.l * sw];
-    forward_task(inp, dm, rev, task, SharedMut(std::ptr::null_mut()), Some(&mut hist));
+    let hs = recompute_task(inp, dm, rev, task);
     let zeros = vec![0f32; sw];
     let mut gh = vec![0f32; sw];
     let mut gbc = vec![0f32; dm.l * 2 * n];
-    let mut ga_log = vec![0f32; sw]; // (N, chunk)
+    // Σ_l q·Δ per (N, chunk); times A at the end gives ∂A_log (∂A/∂A_log = A).
+    let mut gqd = vec![0f32; sw];
     let (mut gd, mut gbias) = (vec![0f32; cw], vec![0f32; cw]);
-    let mut delta = vec![0f32; cw];
-    let (mut gdelta, mut gxs) = (vec![0f32; cw], vec![0f32; cw]);
+    let (mut gdelta, mut ghb) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut tc, mut tb) = (vec![0f32; cw], vec![0f32; cw]);
     for step in (0..dm.l).rev() {
         let l = dm.pos(step, rev);
@@ -250,23 +289,24 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
         let dr = &inp.dbc[row * w..(row + 1) * w];
         let gyr = &gy[row * dm.d + d0..row * dm.d + d1];
         let (bl, cl) = (&dr[dm.d..dm.d + n], &dr[dm.d + n..w]);
-        let hcur = &hist[step * sw..(step + 1) * sw];
-        let hprev = if step > 0 { &hist[(step - 1) * sw..step * sw] } else { &zeros[..] };
-        softplus_into(&dr[d0..d1], &inp.bias[d0..d1], &mut delta);
+        let hcur = &hs.h[step * sw..(step + 1) * sw];
+        let hprev = if step > 0 { &hs.h[(step - 1) * sw..step * sw] } else { &zeros[..] };
+        let decay = &hs.decay[step * sw..(step + 1) * sw];
+        let (delta, dx) = (&hs.delta[step * cw..(step + 1) * cw], &hs.dx[step * cw..(step + 1) * cw]);
         gdelta.fill(0.0);
-        gxs.fill(0.0);
+        ghb.fill(0.0);
         let (gbl, gcl) = gbc[l * 2 * n..(l + 1) * 2 * n].split_at_mut(n);
         for k in 0..n {
             let r = k * cw..(k + 1) * cw;
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
             adjoint_row(
                 &mut gh[r.clone()],
-                &mut ga_log[r.clone()],
+                &mut gqd[r.clone()],
                 &mut gdelta,
-                &mut gxs,
+                &mut ghb,
                 (&mut tc, &mut tb),
-                (gyr, &hcur[r.clone()], &hprev[r]),
-                (&delta, xr, ak),
+                (gyr, &hcur[r.clone()], &hprev[r.clone()], &decay[r]),
+                (delta, dx, ak),
                 (bl[k], cl[k]),
             );
             gcl[k] += sum16(&tc);
@@ -274,11 +314,12 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
         }
         for i in 0..cw {
             let d = d0 + i;
-            let gdt = gdelta[i] * sigmoid(dr[d] + inp.bias[d]);
+            // ∂Δ also collects Σ_k ĥ_k·B_k·x from the input term Δ·B·x.
+            let gdt = (gdelta[i] + ghb[i] * xr[i]) * sigmoid(dr[d] + inp.bias[d]);
             gd[i] += gyr[i] * xr[i];
             gbias[i] += gdt;
             unsafe {
-                g.gx.write(row * dm.d + d, gyr[i] * inp.params[d * (n + 2) + n] + gxs[i] * delta[i]);
+                g.gx.write(row * dm.d + d, gyr[i] * inp.params[d * (n + 2) + n] + ghb[i] * delta[i]);
                 g.gdbc.write(row * w + d, gdt);
             }
         }
@@ -291,7 +332,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
         for i in 0..cw {
             let base = task.b * dm.d * (n + 2) + (d0 + i) * (n + 2);
             for k in 0..n {
-                g.gp_part.write(base + k, ga_log[k * cw + i]);
+                g.gp_part.write(base + k, gqd[k * cw + i] * inp.a_t[k * dm.d + d0 + i]);
             }
             g.gp_part.write(base + n, gd[i]);
             g.gp_part.write(base + n + 1, gbias[i]);
@@ -322,7 +363,7 @@ macro_rules! multiversion {
 
 #[inline(always)]
 fn fwd_generic(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut) {
-    forward_task(inp, dm, rev, task, y, None)
+    forward_task(inp, dm, rev, task, y)
 }
 multiversion!(fwd_dispatch, fwd_generic, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut));
 multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads));
@@ -351,11 +392,13 @@ impl CustomOp3 for Scan {
             a_t: &a,
             bias: &bias,
         };
-        let mut y = vec![0f32; dm.b * dm.l * dm.d];
-        let yp = SharedMut(y.as_mut_ptr());
+        let mut y = Unfilled::new(dm.b * dm.l * dm.d);
+        let yp = y.ptr();
         (0..dm.b * dm.chunks())
             .into_par_iter()
             .for_each(|t| fwd_dispatch(&inp, dm, self.reverse, Task::new(dm, t), yp));
+        // SAFETY: the tasks cover every (batch item, channel chunk) and write each position.
+        let y = unsafe { y.assume_written() };
         Ok((CpuStorage::F32(y), Shape::from((dm.b, dm.l, dm.d))))
     }
 
@@ -387,17 +430,14 @@ impl CustomOp3 for Scan {
         }
         let dm = self.dims;
         let (n, w) = (dm.n, dm.w());
-        let mut gx = vec![0f32; dm.b * dm.l * dm.d];
-        let mut gdbc = vec![0f32; dm.b * dm.l * w];
+        // Every value of these buffers is written below: by the tasks, and the B/C columns of
+        // `gdbc` by the reduction after them.
+        let mut gx = Unfilled::new(dm.b * dm.l * dm.d);
+        let mut gdbc = Unfilled::new(dm.b * dm.l * w);
         let tasks = dm.b * dm.chunks();
-        let mut gbc_part = vec![0f32; tasks * dm.l * 2 * n];
-        let mut gp_part = vec![0f32; dm.b * dm.d * (n + 2)];
-        let g = Grads {
-            gx: SharedMut(gx.as_mut_ptr()),
-            gdbc: SharedMut(gdbc.as_mut_ptr()),
-            gbc_part: SharedMut(gbc_part.as_mut_ptr()),
-            gp_part: SharedMut(gp_part.as_mut_ptr()),
-        };
+        let mut gbc_part = Unfilled::new(tasks * dm.l * 2 * n);
+        let mut gp_part = Unfilled::new(dm.b * dm.d * (n + 2));
+        let g = Grads { gx: gx.ptr(), gdbc: gdbc.ptr(), gbc_part: gbc_part.ptr(), gp_part: gp_part.ptr() };
         with_data(xc, "scan x", |x| {
             with_data(dtbc, "scan dtbc", |dbc| {
                 with_data(params, "scan params", |pr| {
@@ -412,15 +452,23 @@ impl CustomOp3 for Scan {
                 })
             })
         })?;
+        // SAFETY: see above; the tasks wrote gx, the Δ columns of gdbc and both partial buffers.
+        let (gx, gbc_part, gp_part) =
+            unsafe { (gx.assume_written(), gbc_part.assume_written(), gp_part.assume_written()) };
+        let gdbc_ptr = gdbc.ptr();
         // B and C gradients: sum the channel chunks of each (b, l) in a fixed order.
         let per_b = dm.chunks() * dm.l * 2 * n;
         for b in 0..dm.b {
             let s = reduce_partials(&gbc_part[b * per_b..(b + 1) * per_b], dm.l * 2 * n);
             for l in 0..dm.l {
                 let row = b * dm.l + l;
-                gdbc[row * w + dm.d..(row + 1) * w].copy_from_slice(&s[l * 2 * n..(l + 1) * 2 * n]);
+                for (j, v) in s[l * 2 * n..(l + 1) * 2 * n].iter().enumerate() {
+                    unsafe { gdbc_ptr.write(row * w + dm.d + j, *v) };
+                }
             }
         }
+        // SAFETY: the Δ columns came from the tasks, the B/C columns from the loop above.
+        let gdbc = unsafe { gdbc.assume_written() };
         let gp = reduce_partials(&gp_part, dm.d * (n + 2));
         let dev = xc.device();
         Ok((
