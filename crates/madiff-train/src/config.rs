@@ -99,6 +99,9 @@ pub struct OptimConfig {
     pub batch_size: usize,
     /// Passes over the training clips.
     pub epochs: usize,
+    /// Decay of the parameters' exponential moving average (`crate::ema`); 0 = off (official).
+    /// With it, validation and `best.safetensors` use the averaged weights.
+    pub ema_decay: f64,
 }
 
 impl Default for OptimConfig {
@@ -110,6 +113,7 @@ impl Default for OptimConfig {
             weight_decay: 0.01,
             batch_size: 64,
             epochs: 800,
+            ema_decay: 0.0,
         }
     }
 }

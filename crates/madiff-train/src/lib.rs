@@ -15,6 +15,7 @@ pub mod config;
 pub mod dataset;
 pub mod demo;
 pub mod egomotion;
+pub mod ema;
 pub mod error;
 pub mod evaluate;
 pub mod experiment;

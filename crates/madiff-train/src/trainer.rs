@@ -3,10 +3,12 @@
 //! validation with the best checkpoint kept, atomic checkpoints and exact resumption.
 //!
 //! Run folder: `last.safetensors` (parameters + config), `state.safetensors` (optimiser
-//! moments, sampler history, epoch), `best.safetensors`, `metrics.jsonl`, `loss.png`.
+//! moments, sampler history, epoch, and the parameters' moving average when `optim.ema_decay`
+//! is set), `best.safetensors` (the averaged weights with EMA), `metrics.jsonl`, `loss.png`.
 //! Everything random is a function of (seed, epoch, step), and the sampler's history is saved,
 //! so a resumed run computes exactly what the uninterrupted run computes.
 
+use crate::ema::Ema;
 use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
 use crate::lr::learning_rate;
@@ -133,8 +135,9 @@ pub fn train(
     let mut history: Vec<EpochMetrics> = Vec::new();
     let mut best: Option<(f64, usize)> = None;
     let mut start_epoch = 0;
+    let mut ema = if o.ema_decay > 0.0 { Some(Ema::new(o.ema_decay, &exp.store)?) } else { None };
     if opts.resume {
-        let (epoch, st, smp, b) = load_state(&files.state())?;
+        let (epoch, st, smp, b, saved_ema) = load_state(&files.state())?;
         let (loaded, meta) = Experiment::load(&files.last(), &Device::Cpu, false)?;
         if meta.get("epoch").map(String::as_str) != Some(epoch.to_string().as_str()) {
             return Err(TrainError::input(
@@ -153,6 +156,25 @@ pub fn train(
         let map: HashMap<String, Tensor> = loaded.store.tensors().into_iter().collect();
         exp.store.load(&map, &files.last())?;
         opt.load_state(st)?;
+        if let Some(e) = ema.as_mut() {
+            let (updates, shadow) = saved_ema.ok_or_else(|| {
+                TrainError::input(
+                    files.state(),
+                    "ema",
+                    "the config sets optim.ema_decay, the state has no average",
+                )
+            })?;
+            let expected: Vec<(String, Vec<usize>)> = exp.store.expected();
+            if shadow.len() != expected.len()
+                || shadow
+                    .iter()
+                    .zip(&expected)
+                    .any(|((n, v), (en, es))| n != en || v.len() != es.iter().product::<usize>())
+            {
+                return Err(TrainError::input(files.state(), "ema", "does not list the model's parameters"));
+            }
+            *e = Ema::from_parts(o.ema_decay, updates, shadow);
+        }
         sampler = smp;
         best = b;
         start_epoch = epoch;
@@ -195,6 +217,9 @@ pub fn train(
                 });
             }
             opt.step(&l.loss.backward()?)?;
+            if let Some(e) = ema.as_mut() {
+                e.update(&exp.store)?;
+            }
             if !l.totals.is_empty() {
                 sampler.update(&draw.t, &l.totals);
             }
@@ -219,12 +244,19 @@ pub fn train(
             && !val.is_empty()
             && (epoch1 % cfg.run.validate_every == 0 || epoch1 == o.epochs);
         if validate {
-            let (ade, fde) = validate_ade(exp, val, opts.frame_size)?;
-            m.val_ade = Some(ade);
-            m.val_fde = Some(fde);
-            if best.is_none_or(|(b, _)| ade < b) {
-                best = Some((ade, epoch1));
-                exp.save(&files.best(), &meta(epoch1))?;
+            let mut check = || -> Result<()> {
+                let (ade, fde) = validate_ade(exp, val, opts.frame_size)?;
+                m.val_ade = Some(ade);
+                m.val_fde = Some(fde);
+                if best.is_none_or(|(b, _)| ade < b) {
+                    best = Some((ade, epoch1));
+                    exp.save(&files.best(), &meta(epoch1))?;
+                }
+                Ok(())
+            };
+            match &ema {
+                Some(e) => e.with_averaged(&exp.store.clone(), check)?,
+                None => check()?,
             }
         }
         tracing::info!(epoch = epoch1, loss = m.loss, val_ade = ?m.val_ade, "epoch done");
@@ -232,7 +264,7 @@ pub fn train(
         write_metrics(&files.metrics(), &history)?;
         plot_losses(&files.loss_png(), &history)?;
         if epoch1 % cfg.run.checkpoint_every.max(1) == 0 || epoch1 == last_epoch {
-            save_state(&files.state(), epoch1, &opt.state(), &sampler, best)?;
+            save_state(&files.state(), epoch1, &opt.state(), &sampler, best, ema.as_ref())?;
             exp.save(&files.last(), &meta(epoch1))?;
         }
     }
@@ -286,17 +318,28 @@ fn save_state(
     st: &AdamWState,
     sampler: &LossAwareSampler,
     best: Option<(f64, usize)>,
+    ema: Option<&Ema>,
 ) -> Result<()> {
-    let mut tensors: Vec<(String, &[f32])> = Vec::with_capacity(st.moments.len() * 2);
+    let mut tensors: Vec<(String, &[f32])> = Vec::with_capacity(st.moments.len() * 3);
     for (name, m, v) in &st.moments {
         tensors.push((format!("m.{name}"), m));
         tensors.push((format!("v.{name}"), v));
     }
-    let info = serde_json::json!({"epoch": epoch, "step": st.step, "sampler": sampler, "best": best});
+    let ema_updates = ema.map(|e| {
+        let (updates, shadow) = e.parts();
+        for (name, s) in shadow {
+            tensors.push((format!("ema.{name}"), s));
+        }
+        updates
+    });
+    let info = serde_json::json!({"epoch": epoch, "step": st.step, "sampler": sampler, "best": best,
+        "ema_updates": ema_updates});
     crate::state_file::write(path, &tensors, &[("train_state", info.to_string())])
 }
 
-type LoadedState = (usize, AdamWState, LossAwareSampler, Option<(f64, usize)>);
+/// A saved moving average: (updates, (name, values) sorted by name).
+type SavedEma = (u64, Vec<(String, Vec<f32>)>);
+type LoadedState = (usize, AdamWState, LossAwareSampler, Option<(f64, usize)>, Option<SavedEma>);
 
 fn load_state(path: &Path) -> Result<LoadedState> {
     let (tensors, meta) = crate::state_file::read(path)?;
@@ -312,8 +355,11 @@ fn load_state(path: &Path) -> Result<LoadedState> {
         .map_err(|e| TrainError::input(path, "train_state.sampler", e.to_string()))?;
     let best: Option<(f64, usize)> = serde_json::from_value(info["best"].clone()).unwrap_or(None);
     let mut by_name: BTreeMap<String, (Option<Vec<f32>>, Option<Vec<f32>>)> = BTreeMap::new();
+    let mut shadow: BTreeMap<String, Vec<f32>> = BTreeMap::new();
     for (name, values) in tensors {
-        if let Some(n) = name.strip_prefix("m.") {
+        if let Some(n) = name.strip_prefix("ema.") {
+            shadow.insert(n.to_string(), values);
+        } else if let Some(n) = name.strip_prefix("m.") {
             by_name.entry(n.to_string()).or_default().0 = Some(values);
         } else if let Some(n) = name.strip_prefix("v.") {
             by_name.entry(n.to_string()).or_default().1 = Some(values);
@@ -326,7 +372,8 @@ fn load_state(path: &Path) -> Result<LoadedState> {
             _ => Err(TrainError::input(path, &n, "first or second moment missing")),
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok((epoch, AdamWState { step, moments }, sampler, best))
+    let ema = info["ema_updates"].as_u64().map(|u| (u, shadow.into_iter().collect()));
+    Ok((epoch, AdamWState { step, moments }, sampler, best, ema))
 }
 
 /// Reads `metrics.jsonl` (missing file: empty).

@@ -119,6 +119,37 @@ fn resumed_training_is_bit_identical_to_uninterrupted_training() {
 }
 
 #[test]
+fn with_ema_the_best_checkpoint_is_the_average_and_resumption_stays_exact() {
+    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    cfg.optim.ema_decay = 0.9;
+    cfg.run.validate_every = 4;
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    setup(a.path(), false, None, &cfg).unwrap();
+    setup(b.path(), false, Some(3), &cfg).unwrap();
+    setup(b.path(), true, None, &cfg).unwrap();
+    for f in ["last.safetensors", "best.safetensors"] {
+        assert_eq!(params(&a.path().join(f)), params(&b.path().join(f)), "{f}");
+    }
+    // Validated only at the last epoch: best holds the average, last the raw weights, and the
+    // state the same average.
+    let best = params(&a.path().join("best.safetensors"));
+    assert_ne!(params(&a.path().join("last.safetensors")), best);
+    let (tensors, _) = madiff_train::state_file::read(&a.path().join("state.safetensors")).unwrap();
+    let mut shadow: Vec<(String, Vec<f32>)> =
+        tensors.into_iter().filter_map(|(n, v)| n.strip_prefix("ema.").map(|n| (n.to_string(), v))).collect();
+    shadow.sort_by(|x, y| x.0.cmp(&y.0));
+    assert_eq!(shadow, best);
+    // A state without the average cannot resume a run that asks for one.
+    let c = tempfile::tempdir().unwrap();
+    let mut plain = cfg.clone();
+    plain.optim.ema_decay = 0.0;
+    setup(c.path(), false, Some(1), &plain).unwrap();
+    let e = setup(c.path(), true, None, &cfg).unwrap_err().to_string();
+    assert!(e.contains("configuration") || e.contains("ema"), "{e}");
+}
+
+#[test]
 fn resume_refuses_another_configuration() {
     let cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
     let d = tempfile::tempdir().unwrap();
