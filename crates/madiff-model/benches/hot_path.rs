@@ -8,6 +8,9 @@ use madiff_model::mamba::MambaBlock;
 use madiff_model::ops::{self, reference};
 use madiff_model::{ModelConfig, ParamStore};
 
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn scan_inputs(b: usize, l: usize, d: usize, n: usize) -> [Tensor; 3] {
     let dev = Device::Cpu;
     let mut r = SeededNoise::new(1);
