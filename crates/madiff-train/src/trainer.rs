@@ -255,7 +255,7 @@ pub fn train(
                 Ok(())
             };
             match &ema {
-                Some(e) => e.with_averaged(&exp.store.clone(), check)?,
+                Some(e) => e.with_averaged(&exp.store, check)?,
                 None => check()?,
             }
         }

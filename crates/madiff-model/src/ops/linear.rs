@@ -50,17 +50,19 @@ struct Gemm {
 impl Gemm {
     fn forward(&self, x: &[f32], l: &Layout, w: &[f32], b: Option<&[f32]>) -> Result<(CpuStorage, Shape)> {
         let (m, n, k) = (self.rows, self.out, self.d_in);
-        // Without a bias (and k > 0) the product overwrites every output value, so the output
-        // starts unfilled; with one, it starts as the bias rows and the product is added.
-        let (mut y, read_dst) = match b {
-            None if k > 0 => (Err(Unfilled::new(m * n)), false),
-            None => (Ok(vec![0f32; m * n]), false),
-            Some(b) => (Ok(b.iter().copied().cycle().take(m * n).collect()), true),
-        };
-        let dst = match &mut y {
-            Ok(v) => v.as_mut_ptr(),
-            Err(u) => u.ptr().0,
-        };
+        let mut y = Unfilled::new(m * n);
+        let dst = y.ptr().0;
+        // With a bias the output starts as the bias rows and the product is added to them;
+        // without one the product overwrites every value (an empty product writes nothing).
+        let read_dst = b.is_some() || k == 0;
+        // SAFETY: `dst` has room for m·n values; each row copy and the fill stay inside it.
+        unsafe {
+            match b {
+                Some(b) => (0..m).for_each(|r| std::ptr::copy_nonoverlapping(b.as_ptr(), dst.add(r * n), n)),
+                None if k == 0 => std::ptr::write_bytes(dst, 0, m * n),
+                None => {}
+            }
+        }
         // SAFETY: the slices hold m·k, n·k and m·n contiguous f32 values, as the strides say.
         unsafe {
             gemm::gemm(
@@ -85,8 +87,8 @@ impl Gemm {
                 gemm::Parallelism::Rayon(rayon::current_num_threads()),
             );
         }
-        // SAFETY: with k > 0 the product wrote all m·n values.
-        let y = y.unwrap_or_else(|u| unsafe { u.assume_written() });
+        // SAFETY: the bias rows or the fill wrote every value, or the product did (k > 0).
+        let y = unsafe { y.assume_written() };
         let mut dims = l.shape().dims().to_vec();
         *dims.last_mut().expect("rank ≥ 1") = n;
         Ok((CpuStorage::F32(y), Shape::from(dims)))

@@ -161,8 +161,8 @@ fn state_row(h: &mut [f32], acc: &mut [f32], delta: &[f32], dx: &[f32], a: &[f32
     }
 }
 
-/// The forward recurrence of one task again, for the backward pass, keeping what the adjoint
-/// needs per step: Δ and Δ·x (L, chunk), and the state h and the decay exp(Δ·A) (L, N, chunk).
+/// What the adjoint of one task needs per step: Δ and Δ·x (L, chunk), and the state h and the
+/// decay exp(Δ·A) (L, N, chunk).
 struct History {
     delta: Vec<f32>,
     dx: Vec<f32>,
@@ -170,6 +170,8 @@ struct History {
     decay: Vec<f32>,
 }
 
+/// The forward recurrence of one task again, for the backward pass: the states without the
+/// output y, keeping the [`History`].
 #[inline(always)]
 fn recompute_task(inp: &Inputs, dm: Dims, rev: bool, task: Task) -> History {
     let (n, w, cw) = (dm.n, dm.w(), task.width());
@@ -241,6 +243,7 @@ fn adjoint_row(
         gh[i] = g * ab[i];
     }
 }
+
 /// Sum with sixteen independent lanes (vectorises without reassociation flags).
 #[inline(always)]
 fn sum16(v: &[f32]) -> f32 {
@@ -361,11 +364,7 @@ macro_rules! multiversion {
     };
 }
 
-#[inline(always)]
-fn fwd_generic(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut) {
-    forward_task(inp, dm, rev, task, y)
-}
-multiversion!(fwd_dispatch, fwd_generic, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut));
+multiversion!(fwd_dispatch, forward_task, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut));
 multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads));
 
 impl CustomOp3 for Scan {
