@@ -174,6 +174,16 @@ impl Default for RunConfig {
     }
 }
 
+/// Training-time augmentation (`augment.rs`): off by default, as official.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AugmentConfig {
+    /// Mirror half of the clips left ↔ right (frame, waypoints and homographies together).
+    pub flip: bool,
+    /// Shift each clip by up to this much of the frame size in x and y (uniform; 0 = off).
+    pub shift: f64,
+}
+
 /// Seq2Seq baseline sizes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -211,10 +221,15 @@ pub struct TrainConfig {
     pub run: RunConfig,
     /// Seq2Seq sizes (method = seq2seq).
     pub seq2seq: Seq2seqConfig,
+    /// Training-time augmentation.
+    #[serde(default)]
+    pub augment: AugmentConfig,
 }
 
-const TOP_KEYS: &[&str] =
-    &["method", "preset", "seed", "model", "losses", "features", "optim", "sampling", "run", "seq2seq"];
+const TOP_KEYS: &[&str] = &[
+    "method", "preset", "seed", "model", "losses", "features", "optim", "sampling", "run", "seq2seq",
+    "augment",
+];
 
 impl TrainConfig {
     /// The configuration a preset implies, with no overrides.
@@ -237,6 +252,7 @@ impl TrainConfig {
             sampling: SamplingConfig::default(),
             run: RunConfig::default(),
             seq2seq: Seq2seqConfig::default(),
+            augment: AugmentConfig::default(),
         })
     }
 
@@ -328,6 +344,21 @@ impl TrainConfig {
                 "the backbone makes C×7×12 maps: set glip_h = 7, glip_w = 12",
             ));
         }
+        let shift = self.augment.shift;
+        if !(shift.is_finite() && (0.0..0.5).contains(&shift)) {
+            return Err(TrainError::config(
+                path,
+                "augment.shift",
+                format!("{shift}: expected 0 ≤ shift < 0.5"),
+            ));
+        }
+        if (self.augment.flip || shift > 0.0) && self.features.source == FeatureKind::Npy {
+            return Err(TrainError::config(
+                path,
+                "augment",
+                "precomputed .npy features cannot be mirrored or shifted with the clip: use source = backbone or none",
+            ));
+        }
         let [w, h] = self.features.input_size;
         if self.features.source == FeatureKind::Backbone && (w % 12 != 0 || h % 7 != 0) {
             return Err(TrainError::config(
@@ -406,6 +437,7 @@ fn serde_path(v: serde_json::Value, path: &Path) -> Result<TrainConfig> {
                 "sampling" => serde_json::from_value::<SamplingConfig>(value.clone()).map(|_| ()),
                 "run" => serde_json::from_value::<RunConfig>(value.clone()).map(|_| ()),
                 "seq2seq" => serde_json::from_value::<Seq2seqConfig>(value.clone()).map(|_| ()),
+                "augment" => serde_json::from_value::<AugmentConfig>(value.clone()).map(|_| ()),
                 "method" => serde_json::from_value::<Method>(value.clone()).map(|_| ()),
                 _ => Ok(()),
             };
@@ -418,6 +450,25 @@ fn serde_path(v: serde_json::Value, path: &Path) -> Result<TrainConfig> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn augmentation_is_checked_and_named() {
+        let cfg =
+            TrainConfig::from_toml("[augment]\nflip = true\nshift = 0.1\n", Path::new("a.toml")).unwrap();
+        assert!(cfg.augment.flip && cfg.augment.shift == 0.1);
+        assert_eq!(
+            TrainConfig::from_toml("", Path::new("a.toml")).unwrap().augment,
+            AugmentConfig::default()
+        );
+        for (text, field) in [
+            ("[augment]\nshift = 0.6\n", "augment.shift"),
+            ("[augment]\nmirror = true\n", "augment"),
+            ("[augment]\nflip = true\n[features]\nsource = \"npy\"\n", "augment"),
+        ] {
+            let e = TrainConfig::from_toml(text, Path::new("a.toml")).unwrap_err().to_string();
+            assert!(e.contains(field) && e.contains("a.toml"), "{text}: {e}");
+        }
+    }
 
     #[test]
     fn partial_tables_override_the_preset() {

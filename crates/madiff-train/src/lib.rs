@@ -10,6 +10,7 @@
 
 pub mod assets;
 pub mod atomic;
+pub mod augment;
 pub mod commands;
 pub mod config;
 pub mod dataset;

@@ -28,6 +28,8 @@ pub struct Prepared {
     pub image: Option<Vec<f32>>,
     /// (L, C, 7, 12) precomputed feature maps, when read from `.npy`.
     pub glip: Option<Vec<f32>>,
+    /// Frame size in pixels (the units of pixel homographies).
+    pub frame_size: (u32, u32),
 }
 
 /// What [`prepare`] needs to know.
@@ -104,7 +106,7 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
         Some(c) => Some(load_features(clip, n, l, c)?),
         None => None,
     };
-    Ok(Prepared { index, n_valid: n, n_obs, traj, motion, image, glip })
+    Ok(Prepared { index, n_valid: n, n_obs, traj, motion, image, glip, frame_size: clip.frame_size })
 }
 
 /// A clip to predict from: a clip that already has future slots is returned as it is; one

@@ -8,6 +8,7 @@
 //! Everything random is a function of (seed, epoch, step), and the sampler's history is saved,
 //! so a resumed run computes exactly what the uninterrupted run computes.
 
+use crate::augment;
 use crate::ema::Ema;
 use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
@@ -186,6 +187,8 @@ pub fn train(
     let bar =
         progress_bar(opts.progress, ((last_epoch.saturating_sub(start_epoch)) * steps_per_epoch) as u64);
     let (mut clips_done, mut secs) = (0usize, 0f64);
+    let augmenting = cfg.augment.flip || cfg.augment.shift > 0.0;
+    let image_size = exp.prepare_options().image_size;
     for epoch in start_epoch..last_epoch {
         let t0 = Instant::now();
         let mut order: Vec<usize> = (0..train.len()).collect();
@@ -198,7 +201,18 @@ pub fn train(
             let step = epoch * steps_per_epoch + k;
             lr = learning_rate(o, step, total_steps);
             opt.set_lr(lr);
-            let items: Vec<&Prepared> = chunk.iter().map(|&i| &train[i]).collect();
+            let moved: Vec<Prepared>;
+            let items: Vec<&Prepared> = if augmenting {
+                let ds = augment::draws(&cfg.augment, step_seed(cfg.seed, step), chunk.len(), image_size);
+                moved = chunk
+                    .iter()
+                    .zip(&ds)
+                    .map(|(&i, d)| augment::apply(&train[i], d, cfg.run.motion_units, image_size))
+                    .collect();
+                moved.iter().collect()
+            } else {
+                chunk.iter().map(|&i| &train[i]).collect()
+            };
             let draw: TimestepDraw = sampler.sample(items.len());
             let l = exp.loss(&items, &draw, step_seed(cfg.seed, step))?;
             let v = l.loss.to_scalar::<f32>()? as f64;

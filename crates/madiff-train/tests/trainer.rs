@@ -150,6 +150,24 @@ fn with_ema_the_best_checkpoint_is_the_average_and_resumption_stays_exact() {
 }
 
 #[test]
+fn with_augmentation_resumption_stays_exact_and_the_weights_differ() {
+    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    cfg.optim.epochs = 3;
+    let plain = tempfile::tempdir().unwrap();
+    setup(plain.path(), false, None, &cfg).unwrap();
+    cfg.augment.flip = true;
+    cfg.augment.shift = 0.05;
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    setup(a.path(), false, None, &cfg).unwrap();
+    setup(b.path(), false, Some(1), &cfg).unwrap();
+    setup(b.path(), true, None, &cfg).unwrap();
+    let last = |d: &Path| params(&d.join("last.safetensors"));
+    assert_eq!(last(a.path()), last(b.path()));
+    assert_ne!(last(a.path()), last(plain.path()));
+}
+
+#[test]
 fn resume_refuses_another_configuration() {
     let cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
     let d = tempfile::tempdir().unwrap();

@@ -1,0 +1,237 @@
+//! Training-time augmentation of prepared clips: a mirror image and a shift of the whole clip,
+//! applied to its frame, waypoints and homographies together so that they stay consistent.
+//!
+//! Both are a map `A` of normalised `[0,1]` image coordinates, `u ↦ (s·u + t_x, v + t_y)` with
+//! `s = −1, t_x = 1 + d_x` for a mirrored clip and `s = 1, t_x = d_x` otherwise. Every frame and
+//! the canvas move by the same `A`, so a frame → canvas homography `H` becomes `A·H·A⁻¹`,
+//! waypoints `A·p`, and the backbone's frame is resampled through `A` (shifts are whole pixels
+//! of that frame; uncovered pixels are mid-grey, 0). Draws depend on the run seed and the step
+//! only, so a resumed run augments exactly as an uninterrupted one.
+
+use crate::config::{AugmentConfig, MotionUnits};
+use crate::prepare::Prepared;
+use madiff_data::Homography;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// One clip's draw: mirror or not, and the shift in normalised units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Draw {
+    /// Mirror left ↔ right.
+    pub flip: bool,
+    /// Shift `[d_x, d_y]` of the whole clip, normalised units.
+    pub shift: [f64; 2],
+}
+
+impl Draw {
+    /// The map `A` in normalised coordinates, or in pixels of a `(w, h)` frame.
+    fn matrix(&self, scale: (f64, f64)) -> Homography {
+        let (w, h) = scale;
+        let (s, tx) = if self.flip { (-1.0, 1.0 + self.shift[0]) } else { (1.0, self.shift[0]) };
+        [[s, 0.0, tx * w], [0.0, 1.0, self.shift[1] * h], [0.0, 0.0, 1.0]]
+    }
+}
+
+/// Draws per clip of one training step, from `seed` (the step's seed) and the config.
+/// `image` (the backbone frame's `[w, h]`, when there is one) makes shifts whole pixels of it.
+pub fn draws(cfg: &AugmentConfig, seed: u64, n: usize, image: Option<[usize; 2]>) -> Vec<Draw> {
+    let mut rng = StdRng::seed_from_u64(seed ^ 0xA06_3E27);
+    (0..n)
+        .map(|_| {
+            let flip = cfg.flip && rng.random_bool(0.5);
+            let mut shift = [0.0; 2];
+            if cfg.shift > 0.0 {
+                for (k, d) in shift.iter_mut().enumerate() {
+                    *d = match image {
+                        // Whole pixels of the frame, within the bound.
+                        Some(size) => {
+                            let px = size[k] as f64;
+                            let most = (cfg.shift * px).floor() as i64;
+                            rng.random_range(-most..=most) as f64 / px
+                        }
+                        None => rng.random_range(-cfg.shift..=cfg.shift),
+                    };
+                }
+            }
+            Draw { flip, shift }
+        })
+        .collect()
+}
+
+/// `p` moved by the draw: waypoints of its valid slots, their homographies (in `units`) and
+/// the backbone frame (`image_size` = its `[w, h]`). Padding stays zero.
+pub fn apply(p: &Prepared, d: &Draw, units: MotionUnits, image_size: Option<[usize; 2]>) -> Prepared {
+    let mut q = p.clone();
+    let s = if d.flip { -1.0f32 } else { 1.0 };
+    // Centred coordinates c = u − 0.5: c ↦ (s·c_x + d_x, c_y + d_y).
+    for k in 0..p.n_valid {
+        q.traj[k * 2] = s * p.traj[k * 2] + d.shift[0] as f32;
+        q.traj[k * 2 + 1] = p.traj[k * 2 + 1] + d.shift[1] as f32;
+    }
+    let scale = match units {
+        MotionUnits::Normalised => (1.0, 1.0),
+        MotionUnits::Pixels => (p.frame_size.0 as f64, p.frame_size.1 as f64),
+    };
+    let a = d.matrix(scale);
+    let a_inv = inverse_affine(&a);
+    for k in 0..p.n_valid {
+        let h: Homography =
+            std::array::from_fn(|i| std::array::from_fn(|j| p.motion[k * 9 + i * 3 + j] as f64));
+        let moved = mul(&mul(&a, &h), &a_inv);
+        for (j, v) in moved.iter().flatten().enumerate() {
+            q.motion[k * 9 + j] = *v as f32;
+        }
+    }
+    if let (Some(img), Some([w, h])) = (&p.image, image_size) {
+        q.image = Some(resample(img, [w, h], d));
+    }
+    q
+}
+
+/// The (3, h, w) frame seen through the draw: output pixel `(i, j)` takes input pixel
+/// `A⁻¹(i, j)` (whole-pixel shifts), mid-grey where that falls outside.
+fn resample(img: &[f32], [w, h]: [usize; 2], d: &Draw) -> Vec<f32> {
+    let (kx, ky) = ((d.shift[0] * w as f64).round() as i64, (d.shift[1] * h as f64).round() as i64);
+    let mut out = vec![0f32; img.len()];
+    for c in 0..3 {
+        for y in 0..h as i64 {
+            let sy = y - ky;
+            if sy < 0 || sy >= h as i64 {
+                continue;
+            }
+            for x in 0..w as i64 {
+                // Pixel centres: x + ½ = s·(sx + ½) + t_x·w.
+                let sx = if d.flip { w as i64 - 1 + kx - x } else { x - kx };
+                if sx >= 0 && sx < w as i64 {
+                    out[(c * h + y as usize) * w + x as usize] = img[(c * h + sy as usize) * w + sx as usize];
+                }
+            }
+        }
+    }
+    out
+}
+
+fn mul(a: &Homography, b: &Homography) -> Homography {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+/// Inverse of `[[s, 0, tx], [0, 1, ty], [0, 0, 1]]` with `s = ±1`.
+fn inverse_affine(a: &Homography) -> Homography {
+    let s = a[0][0];
+    [[s, 0.0, -s * a[0][2]], [0.0, 1.0, -a[1][2]], [0.0, 0.0, 1.0]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn apply_h(h: &Homography, p: [f64; 2]) -> [f64; 2] {
+        let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
+        [(h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w, (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w]
+    }
+
+    fn prepared(units_scale: (f64, f64)) -> (Prepared, Homography) {
+        let (w, h) = units_scale;
+        // A frame → canvas homography with rotation, translation and a little perspective.
+        let hm: Homography = [[0.98, -0.05, 0.03 * w], [0.04, 1.01, -0.02 * h], [0.02 / w, -0.01 / h, 1.0]];
+        let l = 6;
+        let mut traj = vec![0f32; l * 2];
+        let mut motion = vec![0f32; l * 9];
+        for k in 0..4 {
+            traj[k * 2] = 0.1 * k as f32 - 0.2;
+            traj[k * 2 + 1] = 0.05 * k as f32;
+            for (j, v) in hm.iter().flatten().enumerate() {
+                motion[k * 9 + j] = *v as f32;
+            }
+        }
+        let (iw, ih) = (24, 14);
+        let image = (0..3 * iw * ih).map(|i| i as f32).collect();
+        let p = Prepared {
+            index: 0,
+            n_valid: 4,
+            n_obs: 2,
+            traj,
+            motion,
+            image: Some(image),
+            glip: None,
+            frame_size: (320, 180),
+        };
+        (p, hm)
+    }
+
+    #[test]
+    fn homographies_stay_consistent_with_the_moved_frames_in_both_units() {
+        for (units, scale) in [(MotionUnits::Normalised, (1.0, 1.0)), (MotionUnits::Pixels, (320.0, 180.0))] {
+            let (p, hm) = prepared(scale);
+            for d in [
+                Draw { flip: true, shift: [0.0, 0.0] },
+                Draw { flip: false, shift: [0.125, -1.0 / 14.0] },
+                Draw { flip: true, shift: [-1.0 / 24.0, 2.0 / 14.0] },
+            ] {
+                let q = apply(&p, &d, units, Some([24, 14]));
+                let a = d.matrix(scale);
+                let moved: Homography =
+                    std::array::from_fn(|i| std::array::from_fn(|j| q.motion[i * 3 + j] as f64));
+                // A frame point x lands on the canvas at H·x; moved, A·x lands at A·H·x.
+                for x in [[0.3 * scale.0, 0.6 * scale.1], [0.9 * scale.0, 0.1 * scale.1]] {
+                    let want = apply_h(&a, apply_h(&hm, x));
+                    let got = apply_h(&moved, apply_h(&a, x));
+                    for k in 0..2 {
+                        assert!(
+                            (want[k] - got[k]).abs() < 1e-4 * scale.0,
+                            "{units:?} {d:?}: {want:?} vs {got:?}"
+                        );
+                    }
+                }
+                // Padding slots stay zero.
+                assert!(q.motion[4 * 9..].iter().all(|&v| v == 0.0));
+                assert!(q.traj[4 * 2..].iter().all(|&v| v == 0.0));
+            }
+        }
+    }
+
+    #[test]
+    fn waypoints_and_the_frame_move_together() {
+        let (p, _) = prepared((1.0, 1.0));
+        let d = Draw { flip: true, shift: [2.0 / 24.0, 1.0 / 14.0] };
+        let q = apply(&p, &d, MotionUnits::Normalised, Some([24, 14]));
+        // Waypoint: centred c ↦ (−c_x + d_x, c_y + d_y).
+        assert!((q.traj[2] - (-p.traj[2] + 2.0 / 24.0)).abs() < 1e-6);
+        assert!((q.traj[3] - (p.traj[3] + 1.0 / 14.0)).abs() < 1e-6);
+        // The input pixel (x = 5, y = 3) of channel 1 has its centre at u = 5.5 / 24; moved,
+        // u' = 1 + d_x − u = (24 + 2 − 5.5) / 24, i.e. pixel 20, and row 3 + 1.
+        let (img, out) = (p.image.as_ref().unwrap(), q.image.as_ref().unwrap());
+        assert_eq!(out[(14 + 4) * 24 + 20], img[(14 + 3) * 24 + 5]);
+        // Uncovered pixels (the first row after a downward shift) are mid-grey.
+        assert!(out[..24].iter().all(|&v| v == 0.0));
+        // Mirroring twice with no shift gives the clip back.
+        let m = Draw { flip: true, shift: [0.0, 0.0] };
+        let back = apply(
+            &apply(&p, &m, MotionUnits::Normalised, Some([24, 14])),
+            &m,
+            MotionUnits::Normalised,
+            Some([24, 14]),
+        );
+        assert_eq!(back.image, p.image);
+        assert_eq!(back.traj, p.traj);
+        for (a, b) in back.motion.iter().zip(&p.motion) {
+            assert!((a - b).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn draws_are_seeded_quantised_and_off_by_default() {
+        let cfg = AugmentConfig { flip: true, shift: 0.1 };
+        let a = draws(&cfg, 7, 64, Some([96, 56]));
+        assert_eq!(a, draws(&cfg, 7, 64, Some([96, 56])));
+        assert_ne!(a, draws(&cfg, 8, 64, Some([96, 56])));
+        assert!(a.iter().any(|d| d.flip) && a.iter().any(|d| !d.flip));
+        for d in &a {
+            assert!(d.shift[0].abs() <= 0.1 + 1e-9 && d.shift[1].abs() <= 0.1 + 1e-9);
+            assert!(((d.shift[0] * 96.0) - (d.shift[0] * 96.0).round()).abs() < 1e-9);
+            assert!(((d.shift[1] * 56.0) - (d.shift[1] * 56.0).round()).abs() < 1e-9);
+        }
+        let off = draws(&AugmentConfig::default(), 7, 8, None);
+        assert!(off.iter().all(|d| !d.flip && d.shift == [0.0, 0.0]));
+    }
+}
