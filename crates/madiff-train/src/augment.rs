@@ -8,8 +8,8 @@
 //! of that frame; uncovered pixels are mid-grey, 0). Draws depend on the run seed and the step
 //! only, so a resumed run augments exactly as an uninterrupted one.
 
-use crate::config::{AugmentConfig, MotionUnits};
-use crate::prepare::Prepared;
+use crate::config::{AugmentConfig, MotionUnits, Origin};
+use crate::prepare::{PrepareOptions, Prepared};
 use madiff_data::Homography;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -58,17 +58,23 @@ pub fn draws(cfg: &AugmentConfig, seed: u64, n: usize, image: Option<[usize; 2]>
         .collect()
 }
 
-/// `p` moved by the draw: waypoints of its valid slots, their homographies (in `units`) and
-/// the backbone frame (`image_size` = its `[w, h]`). Padding stays zero.
-pub fn apply(p: &Prepared, d: &Draw, units: MotionUnits, image_size: Option<[usize; 2]>) -> Prepared {
+/// `p` (prepared with `opts`) moved by the draw: waypoints of its valid slots, their
+/// homographies and the backbone frame. Padding stays zero.
+pub fn apply(p: &Prepared, d: &Draw, opts: &PrepareOptions) -> Prepared {
     let mut q = p.clone();
-    let s = if d.flip { -1.0f32 } else { 1.0 };
-    // Centred coordinates c = u − 0.5: c ↦ (s·c_x + d_x, c_y + d_y).
+    let a_norm = d.matrix((1.0, 1.0));
+    let map = |u: [f32; 2]| [a_norm[0][0] as f32 * u[0] + a_norm[0][2] as f32, u[1] + a_norm[1][2] as f32];
+    // The last observed waypoint moves with the clip; the canvas centre is a convention.
+    q.origin = match opts.origin {
+        Origin::CanvasCentre => p.origin,
+        Origin::LastObserved => map(p.origin),
+    };
     for k in 0..p.n_valid {
-        q.traj[k * 2] = s * p.traj[k * 2] + d.shift[0] as f32;
-        q.traj[k * 2 + 1] = p.traj[k * 2 + 1] + d.shift[1] as f32;
+        let u = map([p.traj[k * 2] + p.origin[0], p.traj[k * 2 + 1] + p.origin[1]]);
+        q.traj[k * 2] = u[0] - q.origin[0];
+        q.traj[k * 2 + 1] = u[1] - q.origin[1];
     }
-    let scale = match units {
+    let scale = match opts.motion_units {
         MotionUnits::Normalised => (1.0, 1.0),
         MotionUnits::Pixels => (p.frame_size.0 as f64, p.frame_size.1 as f64),
     };
@@ -82,7 +88,7 @@ pub fn apply(p: &Prepared, d: &Draw, units: MotionUnits, image_size: Option<[usi
             q.motion[k * 9 + j] = *v as f32;
         }
     }
-    if let (Some(img), Some([w, h])) = (&p.image, image_size) {
+    if let (Some(img), Some([w, h])) = (&p.image, opts.image_size) {
         q.image = Some(resample(img, [w, h], d));
     }
     q
@@ -155,8 +161,19 @@ mod tests {
             image: Some(image),
             glip: None,
             frame_size: (320, 180),
+            origin: [0.5, 0.5],
         };
         (p, hm)
+    }
+
+    fn opts(units: MotionUnits, origin: Origin) -> PrepareOptions {
+        PrepareOptions {
+            max_len: 6,
+            motion_units: units,
+            image_size: Some([24, 14]),
+            npy_channels: None,
+            origin,
+        }
     }
 
     #[test]
@@ -168,7 +185,7 @@ mod tests {
                 Draw { flip: false, shift: [0.125, -1.0 / 14.0] },
                 Draw { flip: true, shift: [-1.0 / 24.0, 2.0 / 14.0] },
             ] {
-                let q = apply(&p, &d, units, Some([24, 14]));
+                let q = apply(&p, &d, &opts(units, Origin::CanvasCentre));
                 let a = d.matrix(scale);
                 let moved: Homography =
                     std::array::from_fn(|i| std::array::from_fn(|j| q.motion[i * 3 + j] as f64));
@@ -194,7 +211,8 @@ mod tests {
     fn waypoints_and_the_frame_move_together() {
         let (p, _) = prepared((1.0, 1.0));
         let d = Draw { flip: true, shift: [2.0 / 24.0, 1.0 / 14.0] };
-        let q = apply(&p, &d, MotionUnits::Normalised, Some([24, 14]));
+        let o = opts(MotionUnits::Normalised, Origin::CanvasCentre);
+        let q = apply(&p, &d, &o);
         // Waypoint: centred c ↦ (−c_x + d_x, c_y + d_y).
         assert!((q.traj[2] - (-p.traj[2] + 2.0 / 24.0)).abs() < 1e-6);
         assert!((q.traj[3] - (p.traj[3] + 1.0 / 14.0)).abs() < 1e-6);
@@ -206,17 +224,38 @@ mod tests {
         assert!(out[..24].iter().all(|&v| v == 0.0));
         // Mirroring twice with no shift gives the clip back.
         let m = Draw { flip: true, shift: [0.0, 0.0] };
-        let back = apply(
-            &apply(&p, &m, MotionUnits::Normalised, Some([24, 14])),
-            &m,
-            MotionUnits::Normalised,
-            Some([24, 14]),
-        );
+        let back = apply(&apply(&p, &m, &o), &m, &o);
         assert_eq!(back.image, p.image);
-        assert_eq!(back.traj, p.traj);
-        for (a, b) in back.motion.iter().zip(&p.motion) {
+        for (a, b) in back.traj.iter().zip(&p.traj).chain(back.motion.iter().zip(&p.motion)) {
             assert!((a - b).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn an_origin_at_the_last_observed_point_moves_with_the_clip() {
+        let (p, _) = prepared((1.0, 1.0));
+        let d = Draw { flip: true, shift: [2.0 / 24.0, 1.0 / 14.0] };
+        let centred = apply(&p, &d, &opts(MotionUnits::Normalised, Origin::CanvasCentre));
+        // The same clip measured from its last observed point (slot 1).
+        let o = [p.traj[2] + 0.5, p.traj[3] + 0.5];
+        let mut rel = p.clone();
+        rel.origin = o;
+        for k in 0..p.n_valid {
+            rel.traj[k * 2] = p.traj[k * 2] + 0.5 - o[0];
+            rel.traj[k * 2 + 1] = p.traj[k * 2 + 1] + 0.5 - o[1];
+        }
+        let moved = apply(&rel, &d, &opts(MotionUnits::Normalised, Origin::LastObserved));
+        // Absolute waypoints agree; displacements are only mirrored (the shift cancels).
+        for k in 0..p.n_valid {
+            for j in 0..2 {
+                let a = centred.traj[k * 2 + j] + centred.origin[j];
+                let b = moved.traj[k * 2 + j] + moved.origin[j];
+                assert!((a - b).abs() < 1e-6, "slot {k}: {a} vs {b}");
+            }
+            assert!((moved.traj[k * 2] + rel.traj[k * 2]).abs() < 1e-6);
+            assert!((moved.traj[k * 2 + 1] - rel.traj[k * 2 + 1]).abs() < 1e-6);
+        }
+        assert_eq!(moved.motion, centred.motion);
     }
 
     #[test]

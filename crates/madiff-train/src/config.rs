@@ -53,6 +53,17 @@ pub enum MotionUnits {
     Normalised,
 }
 
+/// The point the model's waypoint coordinates are measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Origin {
+    /// The canvas centre: `x − 0.5, y − 0.5` (the official EgoPAT3D-DT centring).
+    CanvasCentre,
+    /// Each clip's last observed waypoint: the model sees and predicts displacements from where
+    /// the hand is now (translation-invariant; predictions are shifted back before scoring).
+    LastObserved,
+}
+
 /// Learning-rate schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -159,6 +170,8 @@ pub struct RunConfig {
     /// Hold future homographies at the last observed one in training too, as evaluation does
     /// (false = the official loaders: real future egomotion in training, held only at test).
     pub hold_future_motion_in_training: bool,
+    /// Where waypoint coordinates are measured from (homographies are left as they are).
+    pub origin: Origin,
 }
 
 impl Default for RunConfig {
@@ -170,6 +183,7 @@ impl Default for RunConfig {
             motion_units: MotionUnits::Normalised,
             divergence_factor: 1e3,
             hold_future_motion_in_training: false,
+            origin: Origin::CanvasCentre,
         }
     }
 }
@@ -344,6 +358,13 @@ impl TrainConfig {
                 "the backbone makes C×7×12 maps: set glip_h = 7, glip_w = 12",
             ));
         }
+        if self.run.origin == Origin::LastObserved && self.sample_options((1, 1)).cdc.is_some() {
+            return Err(TrainError::config(
+                path,
+                "run.origin",
+                "CDC rounds canvas-centred waypoints to the pixel grid: use origin = \"canvas_centre\" or sampling.cdc = false",
+            ));
+        }
         let shift = self.augment.shift;
         if !(shift.is_finite() && (0.0..0.5).contains(&shift)) {
             return Err(TrainError::config(
@@ -450,6 +471,20 @@ fn serde_path(v: serde_json::Value, path: &Path) -> Result<TrainConfig> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_last_observed_origin_is_refused_with_cdc() {
+        let cfg = TrainConfig::from_toml("[run]\norigin = \"last_observed\"\n", Path::new("o.toml")).unwrap();
+        assert_eq!(cfg.run.origin, Origin::LastObserved);
+        assert_eq!(TrainConfig::from_toml("", Path::new("o.toml")).unwrap().run.origin, Origin::CanvasCentre);
+        let e = TrainConfig::from_toml(
+            "preset = \"paper\"\n[run]\norigin = \"last_observed\"\n[features]\nsource = \"none\"\n[model]\nuse_visual = false\n",
+            Path::new("o.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("run.origin") && e.contains("o.toml"), "{e}");
+    }
 
     #[test]
     fn augmentation_is_checked_and_named() {

@@ -82,6 +82,7 @@ impl Experiment {
         PrepareOptions {
             max_len: self.cfg.run.max_len,
             motion_units: self.cfg.run.motion_units,
+            origin: self.cfg.run.origin,
             image_size: (self.cfg.features.source == FeatureKind::Backbone)
                 .then_some(self.cfg.features.input_size),
             npy_channels: (self.cfg.features.source == FeatureKind::Npy)
@@ -162,7 +163,7 @@ impl Experiment {
                         (p.n_obs..p.n_valid)
                             .map(|t| {
                                 let o = ((s * b + i) * l + t) * 2;
-                                [flat[o] + 0.5, flat[o + 1] + 0.5]
+                                [flat[o] + p.origin[0], flat[o + 1] + p.origin[1]]
                             })
                             .collect()
                     })

@@ -1,11 +1,12 @@
 //! Clips → the padded, centred arrays a batch is cut from, computed once per run.
 //!
-//! Coordinates: the model sees `x − 0.5, y − 0.5` of the normalised `[0,1]` waypoints (the
-//! official EgoPAT3D-DT centring, used for every dataset here) and predictions are shifted back
-//! by `+0.5` before evaluation. Padding slots hold zeros (waypoints and homographies), as the
+//! Coordinates: the model sees `x − o_x, y − o_y` of the normalised `[0,1]` waypoints, with the
+//! origin `o` the canvas centre (0.5, 0.5: the official EgoPAT3D-DT centring, the default) or the
+//! clip's last observed waypoint (`run.origin`), and predictions are shifted back by `+o`
+//! before evaluation. Padding slots hold zeros (waypoints and homographies), as the
 //! official loaders pad.
 
-use crate::config::MotionUnits;
+use crate::config::{MotionUnits, Origin};
 use crate::error::{Result, TrainError};
 use madiff_data::{Clip, FrameSource, Homography};
 use rayon::prelude::*;
@@ -20,7 +21,7 @@ pub struct Prepared {
     pub n_valid: usize,
     /// Observed slots.
     pub n_obs: usize,
-    /// (L, 2) centred waypoints, zero padded.
+    /// (L, 2) waypoints relative to `origin`, zero padded.
     pub traj: Vec<f32>,
     /// (L, 3, 3) homographies frame → canvas, zero padded.
     pub motion: Vec<f32>,
@@ -30,6 +31,8 @@ pub struct Prepared {
     pub glip: Option<Vec<f32>>,
     /// Frame size in pixels (the units of pixel homographies).
     pub frame_size: (u32, u32),
+    /// The point `traj` is measured from (normalised `[0,1]` canvas coordinates).
+    pub origin: [f32; 2],
 }
 
 /// What [`prepare`] needs to know.
@@ -39,6 +42,8 @@ pub struct PrepareOptions {
     pub max_len: usize,
     /// Units of the homographies.
     pub motion_units: MotionUnits,
+    /// Where waypoint coordinates are measured from.
+    pub origin: Origin,
     /// Load and resize the last observed frame to `[w, h]` for the backbone.
     pub image_size: Option<[usize; 2]>,
     /// Load `(L, C, 7, 12)` features with this many channels from each clip's `features`.
@@ -68,12 +73,16 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
     let n = clip.n_valid().min(l);
     let n_obs = clip.n_obs.min(n - 1);
     let mut traj = vec![0f32; l * 2];
+    let origin = match opts.origin {
+        Origin::CanvasCentre => [0.5, 0.5],
+        Origin::LastObserved => clip.points[n_obs - 1],
+    };
     for (k, p) in clip.points[..n].iter().enumerate() {
         if !(p[0].is_finite() && p[1].is_finite()) {
             return Err(TrainError::input(src, format!("points[{k}]"), "non-finite waypoint"));
         }
-        traj[k * 2] = p[0] - 0.5;
-        traj[k * 2 + 1] = p[1] - 0.5;
+        traj[k * 2] = p[0] - origin[0];
+        traj[k * 2 + 1] = p[1] - origin[1];
     }
     let mut motion = vec![0f32; l * 9];
     for k in 0..n {
@@ -106,7 +115,7 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
         Some(c) => Some(load_features(clip, n, l, c)?),
         None => None,
     };
-    Ok(Prepared { index, n_valid: n, n_obs, traj, motion, image, glip, frame_size: clip.frame_size })
+    Ok(Prepared { index, n_valid: n, n_obs, traj, motion, image, glip, frame_size: clip.frame_size, origin })
 }
 
 /// A clip to predict from: a clip that already has future slots is returned as it is; one
@@ -259,6 +268,7 @@ mod tests {
             motion_units: MotionUnits::Normalised,
             image_size: None,
             npy_channels: None,
+            origin: Origin::CanvasCentre,
         };
         let p = prepare_one(0, &clip(5, 3), &opts).unwrap();
         assert_eq!((p.n_valid, p.n_obs), (5, 3));
@@ -270,12 +280,34 @@ mod tests {
     }
 
     #[test]
+    fn a_last_observed_origin_measures_displacements_from_the_hand() {
+        let opts = PrepareOptions {
+            max_len: 8,
+            motion_units: MotionUnits::Normalised,
+            image_size: None,
+            npy_channels: None,
+            origin: Origin::LastObserved,
+        };
+        let c = clip(5, 3);
+        let p = prepare_one(0, &c, &opts).unwrap();
+        assert_eq!(p.origin, c.points[2]);
+        for k in 0..5 {
+            for j in 0..2 {
+                assert!((p.traj[k * 2 + j] - (c.points[k][j] - c.points[2][j])).abs() < 1e-6);
+            }
+        }
+        assert_eq!(&p.traj[4..6], &[0.0, 0.0]);
+        assert_eq!(&p.traj[10..], &[0.0; 6]);
+    }
+
+    #[test]
     fn long_clips_are_truncated_and_bad_clips_named() {
         let opts = PrepareOptions {
             max_len: 4,
             motion_units: MotionUnits::Pixels,
             image_size: None,
             npy_channels: None,
+            origin: Origin::CanvasCentre,
         };
         let p = prepare_one(0, &clip(10, 6), &opts).unwrap();
         assert_eq!((p.n_valid, p.n_obs), (4, 3));
@@ -302,6 +334,7 @@ mod tests {
             motion_units: MotionUnits::Pixels,
             image_size: None,
             npy_channels: Some(2),
+            origin: Origin::CanvasCentre,
         };
         let g = prepare_one(0, &c, &opts).unwrap().glip.unwrap();
         assert_eq!(g.len(), 6 * 168);

@@ -188,7 +188,7 @@ pub fn train(
         progress_bar(opts.progress, ((last_epoch.saturating_sub(start_epoch)) * steps_per_epoch) as u64);
     let (mut clips_done, mut secs) = (0usize, 0f64);
     let augmenting = cfg.augment.flip || cfg.augment.shift > 0.0;
-    let image_size = exp.prepare_options().image_size;
+    let prep = exp.prepare_options();
     for epoch in start_epoch..last_epoch {
         let t0 = Instant::now();
         let mut order: Vec<usize> = (0..train.len()).collect();
@@ -203,12 +203,9 @@ pub fn train(
             opt.set_lr(lr);
             let moved: Vec<Prepared>;
             let items: Vec<&Prepared> = if augmenting {
-                let ds = augment::draws(&cfg.augment, step_seed(cfg.seed, step), chunk.len(), image_size);
-                moved = chunk
-                    .iter()
-                    .zip(&ds)
-                    .map(|(&i, d)| augment::apply(&train[i], d, cfg.run.motion_units, image_size))
-                    .collect();
+                let ds =
+                    augment::draws(&cfg.augment, step_seed(cfg.seed, step), chunk.len(), prep.image_size);
+                moved = chunk.iter().zip(&ds).map(|(&i, d)| augment::apply(&train[i], d, &prep)).collect();
                 moved.iter().collect()
             } else {
                 chunk.iter().map(|&i| &train[i]).collect()
@@ -315,7 +312,7 @@ fn validate_ade(exp: &Experiment, val: &[Prepared], frame_size: (u32, u32)) -> R
         let preds = exp.predict(&items, 1, exp.cfg.seed ^ 0x0A11, frame_size)?;
         for (p, pr) in items.iter().zip(&preds) {
             let gt: Vec<[f64; 2]> = (p.n_obs..p.n_valid)
-                .map(|t| [(p.traj[t * 2] + 0.5) as f64, (p.traj[t * 2 + 1] + 0.5) as f64])
+                .map(|t| [(p.traj[t * 2] + p.origin[0]) as f64, (p.traj[t * 2 + 1] + p.origin[1]) as f64])
                 .collect();
             let pred: Vec<[f64; 2]> = pr[0].iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
             let (a, f) = madiff_eval::displacement::usst_errors(&pred, &gt);
