@@ -171,6 +171,7 @@ mod tests {
             max_len: 6,
             motion_units: units,
             image_size: Some([24, 14]),
+            glimpse: None,
             npy_channels: None,
             origin,
         }

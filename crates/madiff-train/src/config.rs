@@ -86,11 +86,14 @@ pub struct FeatureConfig {
     pub blocks: usize,
     /// Directory of the `.npy` feature files (source = npy); defaults to `<data>/glip_feats`.
     pub npy_dir: Option<String>,
+    /// Backbone input: 0 = the whole last observed frame; in (0, 1] a window of this fraction of
+    /// the frame centred on the hand's last observed position (a hand-centred glimpse).
+    pub glimpse: f64,
 }
 
 impl Default for FeatureConfig {
     fn default() -> Self {
-        Self { source: FeatureKind::Backbone, input_size: [96, 56], blocks: 2, npy_dir: None }
+        Self { source: FeatureKind::Backbone, input_size: [96, 56], blocks: 2, npy_dir: None, glimpse: 0.0 }
     }
 }
 
@@ -321,7 +324,7 @@ impl TrainConfig {
     /// Checks value ranges, naming the field.
     pub fn validate(&self, path: &Path) -> Result<()> {
         self.model.validate().map_err(|m| TrainError::config(path, "model", m))?;
-        let checks: [(&str, bool, &str); 8] = [
+        let checks: [(&str, bool, &str); 9] = [
             ("optim.lr", self.optim.lr > 0.0 && self.optim.lr.is_finite(), "must be positive"),
             ("optim.batch_size", self.optim.batch_size > 0, "must be at least 1"),
             ("optim.epochs", self.optim.epochs > 0, "must be at least 1"),
@@ -334,6 +337,11 @@ impl TrainConfig {
                 "must be finite and not negative",
             ),
             ("features.blocks", self.features.blocks <= 8, "at most 8 residual blocks"),
+            (
+                "features.glimpse",
+                self.features.glimpse.is_finite() && (0.0..=1.0).contains(&self.features.glimpse),
+                "expected 0 (the whole frame) or a fraction of the frame in (0, 1]",
+            ),
         ];
         for (field, ok, msg) in checks {
             if !ok {
@@ -378,6 +386,13 @@ impl TrainConfig {
                 path,
                 "augment",
                 "precomputed .npy features cannot be mirrored or shifted with the clip: use source = backbone or none",
+            ));
+        }
+        if (self.augment.flip || shift > 0.0) && self.features.glimpse > 0.0 {
+            return Err(TrainError::config(
+                path,
+                "augment",
+                "a hand-centred glimpse (features.glimpse) is not mirrored or shifted with the clip: set features.glimpse = 0 or turn augmentation off",
             ));
         }
         let [w, h] = self.features.input_size;
@@ -499,6 +514,8 @@ mod tests {
             ("[augment]\nshift = 0.6\n", "augment.shift"),
             ("[augment]\nmirror = true\n", "augment"),
             ("[augment]\nflip = true\n[features]\nsource = \"npy\"\n", "augment"),
+            ("[augment]\nshift = 0.1\n[features]\nglimpse = 0.5\n", "augment"),
+            ("[features]\nglimpse = 1.5\n", "features.glimpse"),
         ] {
             let e = TrainConfig::from_toml(text, Path::new("a.toml")).unwrap_err().to_string();
             assert!(e.contains(field) && e.contains("a.toml"), "{text}: {e}");

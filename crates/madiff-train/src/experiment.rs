@@ -85,6 +85,7 @@ impl Experiment {
             origin: self.cfg.run.origin,
             image_size: (self.cfg.features.source == FeatureKind::Backbone)
                 .then_some(self.cfg.features.input_size),
+            glimpse: (self.cfg.features.glimpse > 0.0).then_some(self.cfg.features.glimpse),
             npy_channels: (self.cfg.features.source == FeatureKind::Npy)
                 .then_some(self.cfg.model.glip_channels),
         }

@@ -46,6 +46,9 @@ pub struct PrepareOptions {
     pub origin: Origin,
     /// Load and resize the last observed frame to `[w, h]` for the backbone.
     pub image_size: Option<[usize; 2]>,
+    /// With `image_size`: instead of the whole frame, a window of this fraction of the frame's
+    /// width and height centred on the hand's last observed position (`features.glimpse`).
+    pub glimpse: Option<f64>,
     /// Load `(L, C, 7, 12)` features with this many channels from each clip's `features`.
     pub npy_channels: Option<usize>,
 }
@@ -107,9 +110,13 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
             motion[k * 9 + j] = *v as f32;
         }
     }
-    let image = match opts.image_size {
-        Some(size) => Some(load_frame(clip, n_obs - 1, size)?),
-        None => None,
+    let image = match (opts.image_size, opts.glimpse) {
+        (Some(size), None) => Some(load_frame(clip, n_obs - 1, size)?),
+        (Some(size), Some(g)) => {
+            let centre = local_point(clip, n_obs - 1)?;
+            Some(load_glimpse(clip, n_obs - 1, centre, g, size)?)
+        }
+        (None, _) => None,
     };
     let glip = match opts.npy_channels {
         Some(c) => Some(load_features(clip, n, l, c)?),
@@ -184,6 +191,71 @@ pub fn load_frame(clip: &Clip, k: usize, [w, h]: [usize; 2]) -> Result<Vec<f32>>
     for (x, y, px) in small.enumerate_pixels() {
         for c in 0..3 {
             out[(c * h + y as usize) * w + x as usize] = px.0[c] as f32 / 255.0 - 0.5;
+        }
+    }
+    Ok(out)
+}
+
+/// Waypoint `k` in pixels of its own frame: the canvas point mapped back through the inverse of
+/// that frame's frame → canvas homography (the identity without homographies).
+fn local_point(clip: &Clip, k: usize) -> Result<[f64; 2]> {
+    let (w, h) = clip.frame_size;
+    let p = [clip.points[k][0] as f64 * w as f64, clip.points[k][1] as f64 * h as f64];
+    let hk = match &clip.homographies {
+        Some(hs) => hs.get(k).copied().unwrap_or(IDENTITY),
+        None => IDENTITY,
+    };
+    madiff_data::linalg::inverse(&hk)
+        .and_then(|inv| madiff_data::linalg::apply_homography(&inv, p))
+        .filter(|q| q[0].is_finite() && q[1].is_finite())
+        .ok_or_else(|| TrainError::input(Path::new(&clip.id), format!("homographies[{k}]"), "not invertible"))
+}
+
+/// Loads frame `k` of a clip and samples the window of `fraction` × its size centred on `centre`
+/// (pixels) at `[w, h]`, as (3, h, w) values in [−0.5, 0.5]: bilinear, 2×2 samples per output
+/// pixel, mid-grey (0) outside the frame.
+pub fn load_glimpse(
+    clip: &Clip,
+    k: usize,
+    centre: [f64; 2],
+    fraction: f64,
+    [w, h]: [usize; 2],
+) -> Result<Vec<f32>> {
+    let img = crate::frames::clip_frame(clip, k)?;
+    let (fw, fh) = (img.width() as f64, img.height() as f64);
+    // The frame may be stored at another size than the clip's coordinates: scale the centre.
+    let (cw, ch) = (clip.frame_size.0.max(1) as f64, clip.frame_size.1.max(1) as f64);
+    let c = [centre[0] * fw / cw, centre[1] * fh / ch];
+    let (gw, gh) = (fraction * fw, fraction * fh);
+    let (sx, sy) = (gw / w as f64, gh / h as f64);
+    let (x0, y0) = (c[0] - gw / 2.0, c[1] - gh / 2.0);
+    let at = |x: i64, y: i64, ch: usize| -> f32 {
+        if x < 0 || y < 0 || x >= img.width() as i64 || y >= img.height() as i64 {
+            0.0
+        } else {
+            img.get_pixel(x as u32, y as u32).0[ch] as f32 / 255.0 - 0.5
+        }
+    };
+    let mut out = vec![0f32; 3 * h * w];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0f32; 3];
+            for (oy, ox) in [(0.25, 0.25), (0.25, 0.75), (0.75, 0.25), (0.75, 0.75)] {
+                // Pixel centres at integer + 0.5.
+                let u = x0 + (x as f64 + ox) * sx - 0.5;
+                let v = y0 + (y as f64 + oy) * sy - 0.5;
+                let (ui, vi) = (u.floor(), v.floor());
+                let (fu, fv) = ((u - ui) as f32, (v - vi) as f32);
+                let (ui, vi) = (ui as i64, vi as i64);
+                for (c, a) in acc.iter_mut().enumerate() {
+                    let top = at(ui, vi, c) * (1.0 - fu) + at(ui + 1, vi, c) * fu;
+                    let bottom = at(ui, vi + 1, c) * (1.0 - fu) + at(ui + 1, vi + 1, c) * fu;
+                    *a += 0.25 * (top * (1.0 - fv) + bottom * fv);
+                }
+            }
+            for (c, a) in acc.iter().enumerate() {
+                out[(c * h + y) * w + x] = *a;
+            }
         }
     }
     Ok(out)
@@ -267,6 +339,7 @@ mod tests {
             max_len: 8,
             motion_units: MotionUnits::Normalised,
             image_size: None,
+            glimpse: None,
             npy_channels: None,
             origin: Origin::CanvasCentre,
         };
@@ -285,6 +358,7 @@ mod tests {
             max_len: 8,
             motion_units: MotionUnits::Normalised,
             image_size: None,
+            glimpse: None,
             npy_channels: None,
             origin: Origin::LastObserved,
         };
@@ -306,6 +380,7 @@ mod tests {
             max_len: 4,
             motion_units: MotionUnits::Pixels,
             image_size: None,
+            glimpse: None,
             npy_channels: None,
             origin: Origin::CanvasCentre,
         };
@@ -317,6 +392,49 @@ mod tests {
         c.points[1][0] = f32::NAN;
         let e = prepare_one(0, &c, &opts).unwrap_err().to_string();
         assert!(e.contains("points[1]"), "{e}");
+    }
+
+    #[test]
+    fn a_glimpse_is_centred_on_the_hand_in_its_own_frame() {
+        // Frames 320×180, black with a white 6×6 square at the hand's position in frame 2's own
+        // pixels: canvas point (0.3, 0.3) moved back through the (32, −18) px translation.
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = clip(5, 3);
+        c.points[2] = [0.3, 0.3];
+        let local = [0.3f32 * 320.0 - 32.0, 0.3f32 * 180.0 + 18.0];
+        let mut files = Vec::new();
+        for k in 0..5 {
+            let mut img = image::RgbImage::new(320, 180);
+            for y in 0..6 {
+                for x in 0..6 {
+                    img.put_pixel(local[0] as u32 - 3 + x, local[1] as u32 - 3 + y, image::Rgb([255; 3]));
+                }
+            }
+            let f = dir.path().join(format!("{k:05}.png"));
+            img.save(&f).unwrap();
+            files.push(f);
+        }
+        c.frames = Some(FrameSource::Files(files));
+        let opts = PrepareOptions {
+            max_len: 8,
+            motion_units: MotionUnits::Normalised,
+            image_size: Some([24, 14]),
+            glimpse: Some(0.25),
+            npy_channels: None,
+            origin: Origin::LastObserved,
+        };
+        let g = prepare_one(0, &c, &opts).unwrap().image.unwrap();
+        assert_eq!(g.len(), 3 * 14 * 24);
+        // The 80×45 px window maps 6 px to about 1.8 output pixels around (12, 7).
+        let at = |x: usize, y: usize| g[y * 24 + x];
+        assert!(at(11, 6) > 0.0 && at(12, 7) > 0.0, "centre not bright: {} {}", at(11, 6), at(12, 7));
+        assert_eq!(at(0, 0), -0.5);
+        assert_eq!(at(23, 13), -0.5);
+        let bright = (0..14 * 24).filter(|&i| g[i] > -0.4).count();
+        assert!((2..=16).contains(&bright), "{bright} bright pixels");
+        // The whole-frame path sees the square off-centre.
+        let whole = prepare_one(0, &c, &PrepareOptions { glimpse: None, ..opts }).unwrap().image.unwrap();
+        assert_ne!(whole, g);
     }
 
     #[test]
@@ -333,6 +451,7 @@ mod tests {
             max_len: 6,
             motion_units: MotionUnits::Pixels,
             image_size: None,
+            glimpse: None,
             npy_channels: Some(2),
             origin: Origin::CanvasCentre,
         };
