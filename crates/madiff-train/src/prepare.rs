@@ -333,16 +333,14 @@ mod tests {
         }
     }
 
+    /// Options with no frame and no feature files.
+    fn options(max_len: usize, motion_units: MotionUnits, origin: Origin) -> PrepareOptions {
+        PrepareOptions { max_len, motion_units, origin, image_size: None, glimpse: None, npy_channels: None }
+    }
+
     #[test]
     fn centres_pads_and_normalises() {
-        let opts = PrepareOptions {
-            max_len: 8,
-            motion_units: MotionUnits::Normalised,
-            image_size: None,
-            glimpse: None,
-            npy_channels: None,
-            origin: Origin::CanvasCentre,
-        };
+        let opts = options(8, MotionUnits::Normalised, Origin::CanvasCentre);
         let p = prepare_one(0, &clip(5, 3), &opts).unwrap();
         assert_eq!((p.n_valid, p.n_obs), (5, 3));
         assert!((p.traj[2] - (0.1 - 0.5)).abs() < 1e-6 && p.traj[3] == 0.0);
@@ -354,14 +352,7 @@ mod tests {
 
     #[test]
     fn a_last_observed_origin_measures_displacements_from_the_hand() {
-        let opts = PrepareOptions {
-            max_len: 8,
-            motion_units: MotionUnits::Normalised,
-            image_size: None,
-            glimpse: None,
-            npy_channels: None,
-            origin: Origin::LastObserved,
-        };
+        let opts = options(8, MotionUnits::Normalised, Origin::LastObserved);
         let c = clip(5, 3);
         let p = prepare_one(0, &c, &opts).unwrap();
         assert_eq!(p.origin, c.points[2]);
@@ -376,14 +367,7 @@ mod tests {
 
     #[test]
     fn long_clips_are_truncated_and_bad_clips_named() {
-        let opts = PrepareOptions {
-            max_len: 4,
-            motion_units: MotionUnits::Pixels,
-            image_size: None,
-            glimpse: None,
-            npy_channels: None,
-            origin: Origin::CanvasCentre,
-        };
+        let opts = options(4, MotionUnits::Pixels, Origin::CanvasCentre);
         let p = prepare_one(0, &clip(10, 6), &opts).unwrap();
         assert_eq!((p.n_valid, p.n_obs), (4, 3));
         let e = prepare_one(0, &clip(3, 3), &opts).unwrap_err().to_string();
@@ -416,12 +400,9 @@ mod tests {
         }
         c.frames = Some(FrameSource::Files(files));
         let opts = PrepareOptions {
-            max_len: 8,
-            motion_units: MotionUnits::Normalised,
             image_size: Some([24, 14]),
             glimpse: Some(0.25),
-            npy_channels: None,
-            origin: Origin::LastObserved,
+            ..options(8, MotionUnits::Normalised, Origin::LastObserved)
         };
         let g = prepare_one(0, &c, &opts).unwrap().image.unwrap();
         assert_eq!(g.len(), 3 * 14 * 24);
@@ -447,14 +428,8 @@ mod tests {
         madiff_data::npy::write(&path, &arr).unwrap();
         let mut c = clip(5, 3);
         c.features = Some(madiff_data::FeatureRef { path: path.clone(), frames: 2..7 });
-        let opts = PrepareOptions {
-            max_len: 6,
-            motion_units: MotionUnits::Pixels,
-            image_size: None,
-            glimpse: None,
-            npy_channels: Some(2),
-            origin: Origin::CanvasCentre,
-        };
+        let opts =
+            PrepareOptions { npy_channels: Some(2), ..options(6, MotionUnits::Pixels, Origin::CanvasCentre) };
         let g = prepare_one(0, &c, &opts).unwrap().glip.unwrap();
         assert_eq!(g.len(), 6 * 168);
         assert_eq!((g[0], g[167], g[168], g[4 * 168 + 5]), (2000.0, 2167.0, 3000.0, 6005.0));
