@@ -94,14 +94,24 @@ fn params(path: &Path) -> Vec<(String, Vec<f32>)> {
         .collect()
 }
 
+/// One uninterrupted run, and one stopped after `stop` epochs then resumed: (whole, resumed,
+/// the resumed run's summary).
+fn whole_and_resumed(
+    cfg: &TrainConfig,
+    stop: usize,
+) -> (tempfile::TempDir, tempfile::TempDir, madiff_train::TrainSummary) {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    setup(a.path(), false, None, cfg).unwrap();
+    setup(b.path(), false, Some(stop), cfg).unwrap();
+    let resumed = setup(b.path(), true, None, cfg).unwrap();
+    (a, b, resumed)
+}
+
 #[test]
 fn resumed_training_is_bit_identical_to_uninterrupted_training() {
     let cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
-    let a = tempfile::tempdir().unwrap();
-    let b = tempfile::tempdir().unwrap();
-    setup(a.path(), false, None, &cfg).unwrap();
-    setup(b.path(), false, Some(2), &cfg).unwrap();
-    let resumed = setup(b.path(), true, None, &cfg).unwrap();
+    let (a, b, resumed) = whole_and_resumed(&cfg, 2);
     assert_eq!(resumed.epochs.len(), 4);
     assert_eq!(params(&a.path().join("last.safetensors")), params(&b.path().join("last.safetensors")));
     let strip = |p: &Path| {
@@ -123,11 +133,7 @@ fn with_ema_the_best_checkpoint_is_the_average_and_resumption_stays_exact() {
     let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
     cfg.optim.ema_decay = 0.9;
     cfg.run.validate_every = 4;
-    let a = tempfile::tempdir().unwrap();
-    let b = tempfile::tempdir().unwrap();
-    setup(a.path(), false, None, &cfg).unwrap();
-    setup(b.path(), false, Some(3), &cfg).unwrap();
-    setup(b.path(), true, None, &cfg).unwrap();
+    let (a, b, _) = whole_and_resumed(&cfg, 3);
     for f in ["last.safetensors", "best.safetensors"] {
         assert_eq!(params(&a.path().join(f)), params(&b.path().join(f)), "{f}");
     }
@@ -157,11 +163,7 @@ fn with_augmentation_resumption_stays_exact_and_the_weights_differ() {
     setup(plain.path(), false, None, &cfg).unwrap();
     cfg.augment.flip = true;
     cfg.augment.shift = 0.05;
-    let a = tempfile::tempdir().unwrap();
-    let b = tempfile::tempdir().unwrap();
-    setup(a.path(), false, None, &cfg).unwrap();
-    setup(b.path(), false, Some(1), &cfg).unwrap();
-    setup(b.path(), true, None, &cfg).unwrap();
+    let (a, b, _) = whole_and_resumed(&cfg, 1);
     let last = |d: &Path| params(&d.join("last.safetensors"));
     assert_eq!(last(a.path()), last(b.path()));
     assert_ne!(last(a.path()), last(plain.path()));
