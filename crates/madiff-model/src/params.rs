@@ -100,8 +100,13 @@ impl ParamStore {
     /// with its exact shape; tensors under other names are ignored. Errors name `path` and the
     /// tensor at fault.
     pub fn load(&self, tensors: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
+        self.load_prefix(tensors, "", path)
+    }
+
+    /// [`Self::load`] for the parameters whose names start with `prefix` only.
+    pub fn load_prefix(&self, tensors: &HashMap<String, Tensor>, prefix: &str, path: &Path) -> Result<()> {
         let inner = self.lock();
-        for (name, var) in inner.vars.iter() {
+        for (name, var) in inner.vars.iter().filter(|(n, _)| n.starts_with(prefix)) {
             let t = tensors
                 .get(name)
                 .ok_or_else(|| Error::format(path, name, "tensor missing from the checkpoint"))?;

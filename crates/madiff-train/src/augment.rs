@@ -91,6 +91,11 @@ pub fn apply(p: &Prepared, d: &Draw, opts: &PrepareOptions) -> Prepared {
     if let (Some(img), Some([w, h])) = (&p.image, opts.image_size) {
         q.image = Some(resample(img, [w, h], d));
     }
+    // The goal label lives in centred frame coordinates: the same map about the centre.
+    q.goal = p.goal.map(|g| {
+        let u = map([g[0] + 0.5, g[1] + 0.5]);
+        [u[0] - 0.5, u[1] - 0.5]
+    });
     q
 }
 
@@ -159,6 +164,8 @@ mod tests {
             traj,
             motion,
             image: Some(image),
+            goal: Some([0.1, -0.2]),
+            canvas: madiff_data::Canvas::Local,
             glip: None,
             frame_size: (320, 180),
             origin: [0.5, 0.5],

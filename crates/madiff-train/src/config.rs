@@ -14,6 +14,7 @@
 //! ```
 
 use crate::error::{Result, TrainError};
+use crate::goal::{GoalConfig, GOAL_CHANNELS};
 use madiff_model::diffusion::{CdcGrid, SampleOptions, SamplerKind};
 use madiff_model::losses::LossWeights;
 use madiff_model::{ModelConfig, Preset};
@@ -89,11 +90,20 @@ pub struct FeatureConfig {
     /// Backbone input: 0 = the whole last observed frame; in (0, 1] a window of this fraction of
     /// the frame centred on the hand's last observed position (a hand-centred glimpse).
     pub glimpse: f64,
+    /// The goal detector next to the backbone (`[features.goal]`, off by default).
+    pub goal: GoalConfig,
 }
 
 impl Default for FeatureConfig {
     fn default() -> Self {
-        Self { source: FeatureKind::Backbone, input_size: [96, 56], blocks: 2, npy_dir: None, glimpse: 0.0 }
+        Self {
+            source: FeatureKind::Backbone,
+            input_size: [96, 56],
+            blocks: 2,
+            npy_dir: None,
+            glimpse: 0.0,
+            goal: GoalConfig::default(),
+        }
     }
 }
 
@@ -395,6 +405,25 @@ impl TrainConfig {
                 "a hand-centred glimpse (features.glimpse) is not mirrored or shifted with the clip: set features.glimpse = 0 or turn augmentation off",
             ));
         }
+        let goal = &self.features.goal;
+        if goal.enabled {
+            goal.validate().map_err(|(field, msg)| TrainError::config(path, field, msg))?;
+            let [w, h] = self.features.input_size;
+            let why = if self.features.source != FeatureKind::Backbone {
+                Some("the goal detector looks at the backbone's frame: set features.source = \"backbone\"")
+            } else if self.features.glimpse > 0.0 {
+                Some("the goal detector needs the whole frame: set features.glimpse = 0")
+            } else if w % 2 != 0 || h % 2 != 0 {
+                Some("the goal detector needs an even features.input_size")
+            } else if self.model.glip_channels <= 2 * crate::features::WHERE_HEADS + GOAL_CHANNELS {
+                Some("model.glip_channels must exceed 13 (8 soft-argmax and 5 goal channels)")
+            } else {
+                None
+            };
+            if let Some(msg) = why {
+                return Err(TrainError::config(path, "features.goal.enabled", msg));
+            }
+        }
         let [w, h] = self.features.input_size;
         if self.features.source == FeatureKind::Backbone && (w % 12 != 0 || h % 7 != 0) {
             return Err(TrainError::config(
@@ -516,6 +545,10 @@ mod tests {
             ("[augment]\nflip = true\n[features]\nsource = \"npy\"\n", "augment"),
             ("[augment]\nshift = 0.1\n[features]\nglimpse = 0.5\n", "augment"),
             ("[features]\nglimpse = 1.5\n", "features.glimpse"),
+            ("[features]\nsource = \"none\"\n[features.goal]\nenabled = true\n", "features.goal.enabled"),
+            ("[features]\nglimpse = 0.5\n[features.goal]\nenabled = true\n", "features.goal.enabled"),
+            ("[features.goal]\nenabled = true\nwidth = 0\n", "features.goal.width"),
+            ("[features.goal]\nenabled = true\nwhat = 1\n", "what"),
         ] {
             let e = TrainConfig::from_toml(text, Path::new("a.toml")).unwrap_err().to_string();
             assert!(e.contains(field) && e.contains("a.toml"), "{text}: {e}");

@@ -29,7 +29,10 @@ pub const METHODS: &[(&str, &str)] = &[
     ("v4_bidirectional", "[model]\nscan = \"bidirectional\"\n"),
     ("mlp_denoiser", "[model]\ndenoiser = \"mlp\"\n"),
     ("transformer_denoiser", "[model]\ndenoiser = \"transformer\"\n"),
-    ("trajectory_only", "[model]\nuse_visual = false\n[features]\nsource = \"none\"\n"),
+    (
+        "trajectory_only",
+        "[model]\nuse_visual = false\n[features]\nsource = \"none\"\n[features.goal]\nenabled = false\n",
+    ),
     ("seq2seq", "method = \"seq2seq\"\n"),
 ];
 
@@ -174,7 +177,7 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     let mut madiff_preds: Option<(Vec<Prediction>, Vec<Prediction>)> = None;
     let t_train = Instant::now();
     let chosen: Vec<(&str, &str)> = METHODS.iter().copied().filter(|(n, _)| wanted(n)).collect();
-    let configs: Vec<(String, TrainConfig)> = chosen
+    let mut configs: Vec<(String, TrainConfig)> = chosen
         .iter()
         .map(|(name, overlay)| {
             let mut cfg =
@@ -187,6 +190,29 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
             Ok((name.to_string(), cfg))
         })
         .collect::<Result<_>>()?;
+    // The goal detector is trained once, with the first method's settings and seed, and every
+    // method that looks at the frame loads it: all of them see the same located goals.
+    let needs_goal = |c: &TrainConfig| c.features.goal.enabled && c.features.goal.weights.is_none();
+    if let Some((_, first)) = configs.iter().find(|(_, c)| needs_goal(c)) {
+        let t = Instant::now();
+        let dir = o.out.join("goal");
+        std::fs::create_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
+        let exp = Experiment::new(first, &Device::Cpu, true)?;
+        let opts = exp.prepare_options();
+        let (tp, vp) = (prepare(&train_clips, &opts)?, prepare(&val_clips, &opts)?);
+        if let Some(r) = crate::goal::fit(&exp, &tp, &vp, &dir, o.progress)? {
+            tracing::info!(
+                val_error = r.val_error,
+                mean_goal = r.val_mean_goal_error,
+                "goal detector trained"
+            );
+        }
+        let weights = dir.join("goal.safetensors").display().to_string();
+        for (_, c) in configs.iter_mut().filter(|(_, c)| needs_goal(c)) {
+            c.features.goal.weights = Some(weights.clone());
+        }
+        seconds.insert("goal_detector".into(), t.elapsed().as_secs_f64());
+    }
     // The demo's models are small enough that one core runs each at full speed (threading
     // overhead exceeds the work), so methods train side by side, one single-threaded rayon
     // pool each: results are the same as a sequential run with one thread.

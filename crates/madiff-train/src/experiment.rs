@@ -63,6 +63,8 @@ impl Experiment {
                 cfg.features.input_size,
                 c,
                 cfg.features.blocks,
+                &cfg.features.goal,
+                cfg.run.motion_units,
             )?),
             FeatureKind::Npy => Box::new(NpyFeatures { channels: c, device: device.clone() }),
             FeatureKind::None => Box::new(NoFeatures { channels: c, device: device.clone() }),

@@ -1,9 +1,12 @@
 //! Where the visual feature maps come from: a trait with three sources — a residual CNN
 //! trained from scratch with the model, precomputed `.npy` maps (official GLIP layout), and none.
 
+use crate::config::MotionUnits;
+use crate::goal::{GoalConfig, GoalDetector, GOAL_CHANNELS};
 use crate::prepare::Prepared;
 use candle_core::{Device, Tensor};
 use madiff_model::linear::Linear;
+use madiff_model::ops::im2col3;
 use madiff_model::params::Scope;
 
 /// A source of `(B, L, C, 7, 12)` visual feature maps for a batch.
@@ -13,6 +16,10 @@ pub trait FeatureSource {
     /// The maps for `items`, padded length `len`: (B, len, C, 7, 12), or (B, 1, C, 7, 12) when
     /// one map serves every slot of a clip. Trainable sources keep the autograd graph.
     fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor>;
+    /// The goal detector inside this source, when it has one (trained before the model).
+    fn goal_detector(&self) -> Option<&GoalDetector> {
+        None
+    }
 }
 
 /// Precomputed maps read at preparation time (`Prepared::glip`).
@@ -69,12 +76,21 @@ impl FeatureSource for NoFeatures {
 /// soft-argmax (x, y) of 4 learned attention maps over the cells (spatial soft-argmax, so the
 /// target's position survives GLIPEncoder's pooling) → C×7×12.
 ///
+/// With `[features.goal]`, the last 5 channels instead hold the frozen goal detector's answer
+/// (see [`crate::goal`]): the located goal in the trajectory's coordinates (x, y), in the
+/// frame's centred coordinates (x, y), and its confidence.
+///
 /// The map is computed once per clip and held for every slot (only observed frames are seen,
 /// so no future image leaks into the prediction).
 pub struct Backbone {
     stem: Linear,
     blocks: Vec<(Linear, Linear)>,
     attention: Linear,
+    goal: Option<GoalDetector>,
+    /// The frozen detector's answer per frame, by a hash of the frame's values: each frame is
+    /// located once per process, one frame at a time (so the answer never depends on the batch).
+    located: std::sync::Mutex<std::collections::HashMap<u64, [f32; 3]>>,
+    units: MotionUnits,
     input: [usize; 2],
     device: Device,
 }
@@ -84,14 +100,19 @@ pub struct Backbone {
 pub const WHERE_HEADS: usize = 4;
 
 impl Backbone {
-    /// Builds the parameters under `scope` (`backbone.*`); frames are `input` = `[w, h]`.
+    /// Builds the parameters under `scope` (`backbone.*`); frames are `input` = `[w, h]`;
+    /// `units` are those of the prepared homographies (to carry the goal into the trajectory's
+    /// coordinates).
     pub fn new(
         scope: &Scope,
         input: [usize; 2],
         channels: usize,
         blocks: usize,
+        goal: &GoalConfig,
+        units: MotionUnits,
     ) -> madiff_model::Result<Self> {
-        if channels <= 2 * WHERE_HEADS {
+        let extra = if goal.enabled { GOAL_CHANNELS } else { 0 };
+        if channels <= 2 * WHERE_HEADS + extra {
             return Err(madiff_model::Error::Config(format!(
                 "the backbone needs more than {} channels ({} hold its soft-argmax coordinates), got {channels}",
                 2 * WHERE_HEADS,
@@ -99,7 +120,7 @@ impl Backbone {
             )));
         }
         let (pw, ph) = (input[0] / 12, input[1] / 7);
-        let channels = channels - 2 * WHERE_HEADS;
+        let channels = channels - 2 * WHERE_HEADS - extra;
         let stem = Linear::new(&scope.pp("stem"), 3 * pw * ph + 2, channels, true)?;
         let blocks = (0..blocks)
             .map(|i| {
@@ -111,7 +132,17 @@ impl Backbone {
             })
             .collect::<madiff_model::Result<Vec<_>>>()?;
         let attention = Linear::new(&scope.pp("attention"), channels, WHERE_HEADS, true)?;
-        Ok(Self { stem, blocks, attention, input, device: scope.store().device().clone() })
+        let goal = if goal.enabled { Some(GoalDetector::new(&scope.pp("goal"), input, goal)?) } else { None };
+        Ok(Self {
+            stem,
+            blocks,
+            attention,
+            goal,
+            located: Default::default(),
+            units,
+            input,
+            device: scope.store().device().clone(),
+        })
     }
 
     /// (B, 7, 12, 3·p_h·p_w) patches (see [`patchify`]) → (B, 7, 12, C) maps (channels last).
@@ -133,6 +164,19 @@ impl Backbone {
         Tensor::cat(&[&x, &where_], 3)
     }
 
+    /// The detector's `[x, y, confidence]` for one clip's frame, from the cache when seen.
+    fn locate(&self, det: &GoalDetector, p: &Prepared) -> candle_core::Result<[f32; 3]> {
+        let key = p.image.as_deref().map_or(0, hash_values);
+        if let Some(f) = self.located.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+            return Ok(*f);
+        }
+        let found = det.locate_items(&[p]).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let row = found.to_vec2::<f32>()?;
+        let f = [row[0][0], row[0][1], row[0][2]];
+        self.located.lock().unwrap_or_else(|e| e.into_inner()).insert(key, f);
+        Ok(f)
+    }
+
     /// Input size `[w, h]`.
     pub fn input_size(&self) -> [usize; 2] {
         self.input
@@ -142,6 +186,10 @@ impl Backbone {
 impl FeatureSource for Backbone {
     fn name(&self) -> &'static str {
         "backbone"
+    }
+
+    fn goal_detector(&self) -> Option<&GoalDetector> {
+        self.goal.as_ref()
     }
 
     fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
@@ -156,9 +204,48 @@ impl FeatureSource for Backbone {
         }
         let patches = Tensor::from_vec(v, (items.len(), 7, 12, per / 84), &self.device)?;
         let _ = len; // one map per clip: the network shares it across slots (L = 1)
-        self.forward(&patches)?.permute((0, 3, 1, 2))?.unsqueeze(1)?.contiguous()
+        let mut map = self.forward(&patches)?;
+        if let Some(det) = &self.goal {
+            let mut v = Vec::with_capacity(items.len() * GOAL_CHANNELS);
+            for p in items {
+                let f = self.locate(det, p)?;
+                v.extend(goal_channels(p, &f, self.units));
+            }
+            let g = Tensor::from_vec(v, (items.len(), 1, 1, GOAL_CHANNELS), &self.device)?;
+            map = Tensor::cat(&[&map, &g.broadcast_as((items.len(), 7, 12, GOAL_CHANNELS))?], 3)?;
+        }
+        map.permute((0, 3, 1, 2))?.unsqueeze(1)?.contiguous()
         // (B, 1, C, 7, 12)
     }
+}
+
+/// The goal channels of one clip from the detector's `[x, y, confidence]` (centred coordinates
+/// of the last observed frame): the goal in the trajectory's coordinates — the frame point as
+/// it is for waypoints in their own frames, else carried to the canvas by that frame's
+/// homography — minus the clip's origin, then the frame point and the confidence.
+pub fn goal_channels(p: &Prepared, f: &[f32], units: MotionUnits) -> [f32; GOAL_CHANNELS] {
+    let u = [f[0] as f64 + 0.5, f[1] as f64 + 0.5];
+    let q = if p.canvas == madiff_data::Canvas::Local {
+        u
+    } else {
+        let (sw, sh) = match units {
+            MotionUnits::Normalised => (1.0, 1.0),
+            MotionUnits::Pixels => (p.frame_size.0 as f64, p.frame_size.1 as f64),
+        };
+        let k = p.n_obs - 1;
+        let hm: [[f64; 3]; 3] =
+            std::array::from_fn(|i| std::array::from_fn(|j| p.motion[k * 9 + i * 3 + j] as f64));
+        madiff_data::linalg::apply_homography(&hm, [u[0] * sw, u[1] * sh])
+            .map_or(u, |c| [c[0] / sw, c[1] / sh])
+    };
+    [(q[0] - p.origin[0] as f64) as f32, (q[1] - p.origin[1] as f64) as f32, f[0], f[1], f[2]]
+}
+
+/// A 64-bit FNV-1a style hash of the values' bits (a cache key, not a checksum).
+fn hash_values(v: &[f32]) -> u64 {
+    v.iter().fold(0xcbf2_9ce4_8422_2325u64 ^ v.len() as u64, |h, x| {
+        (h ^ x.to_bits() as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// Appends the 7×12 patches of a (3, h, w) image, each flattened as (3, p_h, p_w): the exact
@@ -187,19 +274,6 @@ fn coord_channels(b: usize, device: &Device) -> candle_core::Result<Tensor> {
         }
     }
     Tensor::from_vec(v, (1, 7, 12, 2), device)?.broadcast_as((b, 7, 12, 2))?.contiguous()
-}
-
-/// 3×3 neighbourhoods with zero padding: (B, H, W, C) → (B, H, W, 9C).
-fn im2col3(x: &Tensor) -> candle_core::Result<Tensor> {
-    let (_, h, w, _) = x.dims4()?;
-    let p = x.pad_with_zeros(1, 1, 1)?.pad_with_zeros(2, 1, 1)?;
-    let mut cols = Vec::with_capacity(9);
-    for dy in 0..3 {
-        for dx in 0..3 {
-            cols.push(p.narrow(1, dy, h)?.narrow(2, dx, w)?);
-        }
-    }
-    Tensor::cat(&cols, 3)
 }
 
 #[cfg(test)]
@@ -242,15 +316,70 @@ mod tests {
     fn backbone_gives_every_parameter_a_gradient() {
         let dev = Device::Cpu;
         let store = ParamStore::new(&dev, 3, true);
-        let bb = Backbone::new(&store.root().pp("backbone"), [24, 14], 12, 2).unwrap();
+        let bb = Backbone::new(
+            &store.root().pp("backbone"),
+            [24, 14],
+            12,
+            2,
+            &GoalConfig::default(),
+            MotionUnits::Normalised,
+        )
+        .unwrap();
         let img = Tensor::randn(0f32, 0.3, (2, 7, 12, 12), &dev).unwrap();
         let out = bb.forward(&img).unwrap();
         assert_eq!(out.dims(), &[2, 7, 12, 12]);
-        assert!(Backbone::new(&store.root().pp("b2"), [24, 14], 8, 1).is_err());
+        assert!(Backbone::new(
+            &store.root().pp("b2"),
+            [24, 14],
+            8,
+            1,
+            &GoalConfig::default(),
+            MotionUnits::Normalised
+        )
+        .is_err());
         let g = out.sqr().unwrap().sum_all().unwrap().backward().unwrap();
         for (name, var) in store.vars() {
             let gr = g.get(var.as_tensor()).unwrap_or_else(|| panic!("{name} has no gradient"));
             assert!(gr.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0, "{name}");
         }
+    }
+
+    #[test]
+    fn goal_channels_carry_the_located_goal_into_the_trajectory_coordinates() {
+        // Frame 1 (the last observed) → canvas is a translation by (32, −18) px of a 320×180
+        // frame; the detector answers the frame point (0.1, −0.2) (centred) with confidence 0.8.
+        let h = [[1.0f32, 0.0, 32.0], [0.0, 1.0, -18.0], [0.0, 0.0, 1.0]];
+        let mut motion = vec![0f32; 18];
+        for (j, v) in h.iter().flatten().enumerate() {
+            motion[9 + j] = *v;
+        }
+        let mut p = Prepared {
+            index: 0,
+            n_valid: 3,
+            n_obs: 2,
+            traj: vec![0.0; 6],
+            motion,
+            image: None,
+            glip: None,
+            frame_size: (320, 180),
+            origin: [0.4, 0.5],
+            goal: None,
+            canvas: madiff_data::Canvas::Local,
+        };
+        let f = [0.1f32, -0.2, 0.8];
+        // Waypoints in their own frames: the frame point itself, minus the origin.
+        let g = goal_channels(&p, &f, MotionUnits::Pixels);
+        assert!((g[0] - 0.2).abs() < 1e-6 && (g[1] + 0.2).abs() < 1e-6, "{g:?}");
+        assert_eq!(&g[2..], &f);
+        // Canvas waypoints: through the frame's homography first, in either unit.
+        p.canvas = madiff_data::Canvas::First;
+        let g = goal_channels(&p, &f, MotionUnits::Pixels);
+        assert!((g[0] - (0.2 + 0.1)).abs() < 1e-6 && (g[1] - (-0.2 - 0.1)).abs() < 1e-6, "{g:?}");
+        let norm = crate::prepare::normalise(&h.map(|r| r.map(|v| v as f64)), (320, 180));
+        for (j, v) in norm.iter().flatten().enumerate() {
+            p.motion[9 + j] = *v as f32;
+        }
+        let gn = goal_channels(&p, &f, MotionUnits::Normalised);
+        assert!((gn[0] - g[0]).abs() < 1e-6 && (gn[1] - g[1]).abs() < 1e-6, "{gn:?} vs {g:?}");
     }
 }

@@ -23,6 +23,7 @@ pub mod experiment;
 pub mod features;
 pub mod figures;
 pub mod frames;
+pub mod goal;
 pub mod lr;
 pub mod plots;
 pub mod prepare;

@@ -8,7 +8,7 @@
 
 use crate::config::{MotionUnits, Origin};
 use crate::error::{Result, TrainError};
-use madiff_data::{Clip, FrameSource, Homography};
+use madiff_data::{Canvas, Clip, FrameSource, Homography};
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -33,6 +33,12 @@ pub struct Prepared {
     pub frame_size: (u32, u32),
     /// The point `traj` is measured from (normalised `[0,1]` canvas coordinates).
     pub origin: [f32; 2],
+    /// The last future waypoint in the backbone frame's coordinates (`[−0.5, 0.5]`, the
+    /// frame's centre at 0): the goal detector's training label, when the whole last observed
+    /// frame is loaded and the clip's last point is annotated.
+    pub goal: Option<[f32; 2]>,
+    /// Which frame the waypoints are expressed in.
+    pub canvas: Canvas,
 }
 
 /// What [`prepare`] needs to know.
@@ -110,8 +116,12 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
             motion[k * 9 + j] = *v as f32;
         }
     }
+    let mut goal = None;
     let image = match (opts.image_size, opts.glimpse) {
-        (Some(size), None) => Some(load_frame(clip, n_obs - 1, size)?),
+        (Some(size), None) => {
+            goal = frame_goal(clip, n_obs - 1, n - 1)?;
+            Some(load_frame(clip, n_obs - 1, size)?)
+        }
         (Some(size), Some(g)) => {
             let centre = local_point(clip, n_obs - 1)?;
             Some(load_glimpse(clip, n_obs - 1, centre, g, size)?)
@@ -122,7 +132,19 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
         Some(c) => Some(load_features(clip, n, l, c)?),
         None => None,
     };
-    Ok(Prepared { index, n_valid: n, n_obs, traj, motion, image, glip, frame_size: clip.frame_size, origin })
+    Ok(Prepared {
+        index,
+        n_valid: n,
+        n_obs,
+        traj,
+        motion,
+        image,
+        glip,
+        frame_size: clip.frame_size,
+        origin,
+        goal,
+        canvas: clip.canvas,
+    })
 }
 
 /// A clip to predict from: a clip that already has future slots is returned as it is; one
@@ -196,19 +218,45 @@ pub fn load_frame(clip: &Clip, k: usize, [w, h]: [usize; 2]) -> Result<Vec<f32>>
     Ok(out)
 }
 
-/// Waypoint `k` in pixels of its own frame: the canvas point mapped back through the inverse of
-/// that frame's frame → canvas homography (the identity without homographies).
+/// Waypoint `k` in pixels of its own frame (see [`point_in_frame`]).
 fn local_point(clip: &Clip, k: usize) -> Result<[f64; 2]> {
+    point_in_frame(clip, k, k)
+}
+
+/// Waypoint `goal` (when annotated) in frame `k`'s coordinates, centred and normalised to
+/// `[−0.5, 0.5]` (outside when the point lies outside that frame).
+fn frame_goal(clip: &Clip, k: usize, goal: usize) -> Result<Option<[f32; 2]>> {
+    if !clip.point_valid.get(goal).copied().unwrap_or(false) {
+        return Ok(None);
+    }
     let (w, h) = clip.frame_size;
-    let p = [clip.points[k][0] as f64 * w as f64, clip.points[k][1] as f64 * h as f64];
-    let hk = match &clip.homographies {
-        Some(hs) => hs.get(k).copied().unwrap_or(IDENTITY),
+    let q = point_in_frame(clip, k, goal)?;
+    Ok(Some([(q[0] / w as f64 - 0.5) as f32, (q[1] / h as f64 - 0.5) as f32]))
+}
+
+/// Waypoint `point` in pixels of frame `k`. Waypoints in their own frames
+/// ([`Canvas::Local`]) go to the canvas through their frame's frame → canvas homography first;
+/// canvas points come back into frame `k` through the inverse of frame `k`'s (the identity
+/// without homographies).
+fn point_in_frame(clip: &Clip, k: usize, point: usize) -> Result<[f64; 2]> {
+    let (w, h) = clip.frame_size;
+    let p = [clip.points[point][0] as f64 * w as f64, clip.points[point][1] as f64 * h as f64];
+    let at = |i: usize| match &clip.homographies {
+        Some(hs) => hs.get(i).copied().unwrap_or(IDENTITY),
         None => IDENTITY,
     };
-    madiff_data::linalg::inverse(&hk)
+    let bad = || TrainError::input(Path::new(&clip.id), format!("homographies[{k}]"), "not invertible");
+    if clip.canvas == Canvas::Local && point == k {
+        return Ok(p);
+    }
+    let p = match clip.canvas {
+        Canvas::Local => madiff_data::linalg::apply_homography(&at(point), p).ok_or_else(bad)?,
+        Canvas::First | Canvas::Last => p,
+    };
+    madiff_data::linalg::inverse(&at(k))
         .and_then(|inv| madiff_data::linalg::apply_homography(&inv, p))
         .filter(|q| q[0].is_finite() && q[1].is_finite())
-        .ok_or_else(|| TrainError::input(Path::new(&clip.id), format!("homographies[{k}]"), "not invertible"))
+        .ok_or_else(bad)
 }
 
 /// Loads frame `k` of a clip and samples the window of `fraction` × its size centred on `centre`
@@ -381,41 +429,72 @@ mod tests {
     #[test]
     fn a_glimpse_is_centred_on_the_hand_in_its_own_frame() {
         // Frames 320×180, black with a white 6×6 square at the hand's position in frame 2's own
-        // pixels: canvas point (0.3, 0.3) moved back through the (32, −18) px translation.
-        let dir = tempfile::tempdir().unwrap();
-        let mut c = clip(5, 3);
-        c.points[2] = [0.3, 0.3];
-        let local = [0.3f32 * 320.0 - 32.0, 0.3f32 * 180.0 + 18.0];
-        let mut files = Vec::new();
-        for k in 0..5 {
-            let mut img = image::RgbImage::new(320, 180);
-            for y in 0..6 {
-                for x in 0..6 {
-                    img.put_pixel(local[0] as u32 - 3 + x, local[1] as u32 - 3 + y, image::Rgb([255; 3]));
+        // pixels. Waypoints in their own frames (Local) are there already; a canvas point (First)
+        // moves back through the (32, −18) px frame → canvas translation.
+        for (canvas, local) in [
+            (Canvas::Local, [0.3f32 * 320.0, 0.3f32 * 180.0]),
+            (Canvas::First, [0.3f32 * 320.0 - 32.0, 0.3f32 * 180.0 + 18.0]),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            let mut c = clip(5, 3);
+            c.canvas = canvas;
+            c.points[2] = [0.3, 0.3];
+            let mut files = Vec::new();
+            for k in 0..5 {
+                let mut img = image::RgbImage::new(320, 180);
+                for y in 0..6 {
+                    for x in 0..6 {
+                        img.put_pixel(local[0] as u32 - 3 + x, local[1] as u32 - 3 + y, image::Rgb([255; 3]));
+                    }
                 }
+                let f = dir.path().join(format!("{k:05}.png"));
+                img.save(&f).unwrap();
+                files.push(f);
             }
-            let f = dir.path().join(format!("{k:05}.png"));
-            img.save(&f).unwrap();
-            files.push(f);
+            c.frames = Some(FrameSource::Files(files));
+            let opts = PrepareOptions {
+                image_size: Some([24, 14]),
+                glimpse: Some(0.25),
+                ..options(8, MotionUnits::Normalised, Origin::LastObserved)
+            };
+            let g = prepare_one(0, &c, &opts).unwrap().image.unwrap();
+            assert_eq!(g.len(), 3 * 14 * 24);
+            // The 80×45 px window maps 6 px to about 1.8 output pixels around (12, 7).
+            let at = |x: usize, y: usize| g[y * 24 + x];
+            assert!(
+                at(11, 6) > 0.0 && at(12, 7) > 0.0,
+                "{canvas:?}: centre not bright: {} {}",
+                at(11, 6),
+                at(12, 7)
+            );
+            assert_eq!(at(0, 0), -0.5);
+            assert_eq!(at(23, 13), -0.5);
+            let bright = (0..14 * 24).filter(|&i| g[i] > -0.4).count();
+            assert!((2..=16).contains(&bright), "{canvas:?}: {bright} bright pixels");
+            // The whole-frame path sees the square off-centre.
+            let whole = prepare_one(0, &c, &PrepareOptions { glimpse: None, ..opts }).unwrap().image.unwrap();
+            assert_ne!(whole, g);
         }
-        c.frames = Some(FrameSource::Files(files));
-        let opts = PrepareOptions {
-            image_size: Some([24, 14]),
-            glimpse: Some(0.25),
-            ..options(8, MotionUnits::Normalised, Origin::LastObserved)
-        };
-        let g = prepare_one(0, &c, &opts).unwrap().image.unwrap();
-        assert_eq!(g.len(), 3 * 14 * 24);
-        // The 80×45 px window maps 6 px to about 1.8 output pixels around (12, 7).
-        let at = |x: usize, y: usize| g[y * 24 + x];
-        assert!(at(11, 6) > 0.0 && at(12, 7) > 0.0, "centre not bright: {} {}", at(11, 6), at(12, 7));
-        assert_eq!(at(0, 0), -0.5);
-        assert_eq!(at(23, 13), -0.5);
-        let bright = (0..14 * 24).filter(|&i| g[i] > -0.4).count();
-        assert!((2..=16).contains(&bright), "{bright} bright pixels");
-        // The whole-frame path sees the square off-centre.
-        let whole = prepare_one(0, &c, &PrepareOptions { glimpse: None, ..opts }).unwrap().image.unwrap();
-        assert_ne!(whole, g);
+    }
+
+    #[test]
+    fn the_goal_label_is_the_last_point_in_the_last_observed_frame() {
+        // Frame k → canvas is a translation of (8k, −4k) px; the last point (k = 4) is in its own
+        // frame, so in frame 2 (the last observed) it sits (16, −8) px further.
+        let mut c = clip(5, 3);
+        c.homographies = Some(
+            (0..5)
+                .map(|k| [[1.0, 0.0, 8.0 * k as f64], [0.0, 1.0, -4.0 * k as f64], [0.0, 0.0, 1.0]])
+                .collect(),
+        );
+        c.points[4] = [0.5, 0.5];
+        let g = frame_goal(&c, 2, 4).unwrap().unwrap();
+        assert!((g[0] - 16.0 / 320.0).abs() < 1e-6 && (g[1] + 8.0 / 180.0).abs() < 1e-6, "{g:?}");
+        c.canvas = Canvas::First;
+        let g = frame_goal(&c, 2, 4).unwrap().unwrap();
+        assert!((g[0] + 16.0 / 320.0).abs() < 1e-6 && (g[1] - 8.0 / 180.0).abs() < 1e-6, "{g:?}");
+        c.point_valid[4] = false;
+        assert_eq!(frame_goal(&c, 2, 4).unwrap(), None);
     }
 
     #[test]

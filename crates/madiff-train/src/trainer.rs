@@ -121,10 +121,16 @@ pub fn train(
     let bs = o.batch_size.min(train.len());
     let steps_per_epoch = train.len().div_ceil(bs);
     let total_steps = steps_per_epoch * o.epochs;
+    // The goal detector trains first, on its own; the model's optimiser leaves it frozen. A
+    // resumed run takes it from the checkpoint.
+    if !opts.resume {
+        crate::goal::fit(exp, train, val, out, opts.progress)?;
+    }
     let mut opt = AdamW::new(
         exp.store
             .vars()
             .into_iter()
+            .filter(|(n, _)| !n.starts_with(crate::goal::GOAL_SCOPE))
             .map(|(n, v)| {
                 let wd = if n.starts_with("model_denoise.") { 0.0 } else { o.weight_decay };
                 (n, v, wd)

@@ -72,10 +72,22 @@ fn setup(
     stop_after: Option<usize>,
     cfg: &TrainConfig,
 ) -> Result<madiff_train::TrainSummary, TrainError> {
+    setup_on(dir, resume, stop_after, cfg, &clips(24, 1), &clips(8, 2))
+}
+
+/// [`setup`] on given training and validation clips.
+fn setup_on(
+    dir: &Path,
+    resume: bool,
+    stop_after: Option<usize>,
+    cfg: &TrainConfig,
+    train_clips: &[Clip],
+    val_clips: &[Clip],
+) -> Result<madiff_train::TrainSummary, TrainError> {
     let mut exp = Experiment::new(cfg, &Device::Cpu, true)?;
     let opts = exp.prepare_options();
-    let tr = madiff_train::prepare::prepare(&clips(24, 1), &opts)?;
-    let va = madiff_train::prepare::prepare(&clips(8, 2), &opts)?;
+    let tr = madiff_train::prepare::prepare(train_clips, &opts)?;
+    let va = madiff_train::prepare::prepare(val_clips, &opts)?;
     train(
         &mut exp,
         &tr,
@@ -218,4 +230,70 @@ fn a_trained_model_beats_constant_velocity_on_decelerating_reaches() {
     let (a, c) = (ours.overall.ade.unwrap(), cvh.overall.ade.unwrap());
     assert!(a < c, "MADiff ADE {a} vs CVH {c}");
     assert!(ours.per_verb.contains_key("reach") && ours.overall.sim.is_some());
+}
+
+/// `clips` with frames on disk under `dir`: one 48×28 picture per clip, grey with a white
+/// square where the reach ends.
+fn with_frames(mut clips: Vec<Clip>, dir: &Path) -> Vec<Clip> {
+    for c in clips.iter_mut() {
+        let t = *c.points.last().unwrap();
+        let mut img = image::RgbImage::from_pixel(48, 28, image::Rgb([90, 90, 90]));
+        let (x, y) = ((t[0] * 48.0) as u32, (t[1] * 28.0) as u32);
+        for dy in 0..3 {
+            for dx in 0..3 {
+                img.put_pixel((x + dx).min(47), (y + dy).min(27), image::Rgb([250, 250, 250]));
+            }
+        }
+        let f = dir.join(format!("{}.png", c.id.replace('/', "_")));
+        img.save(&f).unwrap();
+        c.frames = Some(madiff_data::FrameSource::Files(vec![f; c.points.len()]));
+    }
+    clips
+}
+
+#[test]
+fn the_goal_detector_trains_first_stays_frozen_and_resumption_stays_exact() {
+    let mut cfg = TrainConfig::from_toml(
+        &format!(
+            "{}\n{}",
+            TINY.replace("source = \"none\"", "source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1")
+                .replace("glip_channels = 4", "glip_channels = 16"),
+            "[features.goal]\nenabled = true\nwidth = 4\ndepth = 1\nepochs = 3\nbatch_size = 8\n"
+        ),
+        Path::new("tiny.toml"),
+    )
+    .unwrap();
+    cfg.optim.epochs = 3;
+    let frames = tempfile::tempdir().unwrap();
+    let (tr, va) = (with_frames(clips(24, 1), frames.path()), with_frames(clips(8, 2), frames.path()));
+    let run = |dir: &Path, resume: bool, stop_after: Option<usize>, cfg: &TrainConfig| {
+        setup_on(dir, resume, stop_after, cfg, &tr, &va).unwrap();
+    };
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    run(a.path(), false, None, &cfg);
+    run(b.path(), false, Some(1), &cfg);
+    run(b.path(), true, None, &cfg);
+    let last = |d: &Path| params(&d.join("last.safetensors"));
+    assert_eq!(last(a.path()), last(b.path()));
+    // The detector in the checkpoint is the one the detector stage wrote: frozen since.
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.path().join("goal.json")).unwrap()).unwrap();
+    assert_eq!(report["losses"].as_array().unwrap().len(), 3);
+    let (_, stage, _) = madiff_model::checkpoint::load(&a.path().join("goal.safetensors")).unwrap();
+    let stage: Vec<(String, Vec<f32>)> =
+        stage.into_iter().map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap())).collect();
+    let in_run: Vec<_> =
+        last(a.path()).into_iter().filter(|(n, _)| n.starts_with("backbone.goal.")).collect();
+    assert!(!stage.is_empty());
+    assert_eq!(stage, in_run);
+    // Another run can load those weights instead of training: the same detector, no epochs.
+    let c = tempfile::tempdir().unwrap();
+    cfg.features.goal.weights = Some(a.path().join("goal.safetensors").display().to_string());
+    run(c.path(), false, Some(1), &cfg);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(c.path().join("goal.json")).unwrap()).unwrap();
+    assert!(report["losses"].as_array().unwrap().is_empty());
+    let loaded: Vec<_> =
+        last(c.path()).into_iter().filter(|(n, _)| n.starts_with("backbone.goal.")).collect();
+    assert_eq!(loaded, in_run);
 }

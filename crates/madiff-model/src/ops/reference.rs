@@ -73,3 +73,16 @@ pub fn silu_gate(y: &Tensor, xz: &Tensor) -> Result<Tensor> {
     let d = y.dim(2)?;
     y.mul(&silu(&xz.narrow(2, d, d)?)?)
 }
+
+/// 3×3 neighbourhoods with zero padding from pad, narrow and cat: (B, H, W, C) → (B, H, W, 9C).
+pub fn im2col3(x: &Tensor) -> Result<Tensor> {
+    let (_, h, w, _) = x.dims4()?;
+    let p = x.pad_with_zeros(1, 1, 1)?.pad_with_zeros(2, 1, 1)?;
+    let mut cols = Vec::with_capacity(9);
+    for dy in 0..3 {
+        for dx in 0..3 {
+            cols.push(p.narrow(1, dy, h)?.narrow(2, dx, w)?);
+        }
+    }
+    Tensor::cat(&cols, 3)
+}
