@@ -158,11 +158,22 @@ pub struct SamplingConfig {
     pub samples: usize,
     /// Scale of the sampler's Gaussian draws (1: the learned distribution, as official).
     pub temperature: f64,
+    /// Train the denoiser only at the timesteps this sampler visits (gap 333: t = 999, 666,
+    /// 333, 0) instead of all 1000 (official); the loss-aware sampler then weighs those.
+    pub train_on_grid: bool,
 }
 
 impl Default for SamplingConfig {
     fn default() -> Self {
-        Self { gap: None, kind: None, eta: 0.0, cdc: None, samples: 10, temperature: 1.0 }
+        Self {
+            gap: None,
+            kind: None,
+            eta: 0.0,
+            cdc: None,
+            samples: 10,
+            temperature: 1.0,
+            train_on_grid: false,
+        }
     }
 }
 

@@ -227,6 +227,9 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     {
         bar.set_style(style);
     }
+    // Longest first, so that neither worker is left with a long run while the other idles.
+    let mut order: Vec<usize> = (0..configs.len()).collect();
+    order.sort_by(|&a, &b| relative_cost(&configs[b].1).total_cmp(&relative_cost(&configs[a].1)));
     let next = std::sync::atomic::AtomicUsize::new(0);
     let results: std::sync::Mutex<Vec<(usize, Result<Trained>)>> = std::sync::Mutex::new(Vec::new());
     std::thread::scope(|scope| {
@@ -234,8 +237,9 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
             scope.spawn(|| {
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build();
                 loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                    let Some((name, cfg)) = configs.get(i) else { break };
+                    let k = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    let Some(&i) = order.get(k) else { break };
+                    let (name, cfg) = &configs[i];
                     tracing::info!(method = %name, "training");
                     let run = || train_and_predict(cfg, name, o, &train_clips, &val_clips, &seen, &unseen);
                     let r = match &pool {
@@ -314,6 +318,25 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
 }
 
 type Trained = (TrainSummary, Vec<Prediction>, Vec<Prediction>, usize);
+
+/// A rough training cost, only to schedule the methods (measured on the demo: the
+/// bidirectional scan takes 1.4× full MADiff, Seq2Seq 0.6×, the other variants 0.7-0.9×).
+fn relative_cost(cfg: &TrainConfig) -> f64 {
+    use madiff_model::config::{DenoiserKind, MotionFusion, ScanDirection};
+    let m = &cfg.model;
+    match cfg.method {
+        Method::Seq2seq => 0.6,
+        Method::Madiff if m.scan == ScanDirection::Bidirectional => 1.4,
+        Method::Madiff
+            if m.denoiser == DenoiserKind::Mamba
+                && m.use_visual
+                && m.motion_fusion == MotionFusion::Concat =>
+        {
+            1.0
+        }
+        Method::Madiff => 0.8,
+    }
+}
 
 fn train_and_predict(
     cfg: &TrainConfig,

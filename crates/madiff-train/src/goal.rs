@@ -18,6 +18,7 @@ use madiff_model::linear::Linear;
 use madiff_model::ops::im2col3;
 use madiff_model::optim::{AdamW, AdamWConfig};
 use madiff_model::params::Scope;
+use madiff_model::ParamStore;
 use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -45,6 +46,11 @@ pub struct GoalConfig {
     pub batch_size: usize,
     /// σ of the Gaussian target, in cells of the half-resolution map.
     pub sigma: f64,
+    /// Initialisations tried: each trains for `probe_epochs`, the one nearest the validation
+    /// clips' goals then trains on (1: the run's own initialisation only).
+    pub candidates: usize,
+    /// Epochs each candidate trains before the choice (the first epochs of the full schedule).
+    pub probe_epochs: usize,
 }
 
 impl Default for GoalConfig {
@@ -58,6 +64,8 @@ impl Default for GoalConfig {
             lr: 3e-3,
             batch_size: 16,
             sigma: 1.0,
+            candidates: 1,
+            probe_epochs: 3,
         }
     }
 }
@@ -79,6 +87,18 @@ impl GoalConfig {
         }
         if !(self.sigma.is_finite() && self.sigma > 0.0) {
             return Err(("features.goal.sigma", format!("{}: must be a positive number", self.sigma)));
+        }
+        if self.candidates == 0 || self.candidates > 16 {
+            return Err(("features.goal.candidates", format!("{}: must be in 1..=16", self.candidates)));
+        }
+        if self.candidates > 1 && (self.probe_epochs == 0 || self.probe_epochs > self.epochs) {
+            return Err((
+                "features.goal.probe_epochs",
+                format!(
+                    "{}: must be in 1..=epochs ({}) with several candidates",
+                    self.probe_epochs, self.epochs
+                ),
+            ));
         }
         Ok(())
     }
@@ -237,60 +257,159 @@ pub fn train_detector(
     items: &[&Prepared],
     cfg: &GoalConfig,
     seed: u64,
-    mut on_epoch: impl FnMut(usize, f64),
+    on_epoch: impl FnMut(usize, f64),
 ) -> Result<Vec<f64>> {
-    let labelled: Vec<&Prepared> = items.iter().copied().filter(|p| p.goal.is_some()).collect();
-    if labelled.is_empty() {
-        return Err(TrainError::config(
-            "<training clips>",
-            "features.goal",
-            "no training clip has an annotated last point to train the goal detector on",
-        ));
+    let mut run = DetectorRun::new(vars, cfg);
+    run.train(det, items, cfg, seed, cfg.epochs, on_epoch)
+}
+
+/// A detector's optimiser part-way through its schedule: [`DetectorRun::train`] continues it.
+pub struct DetectorRun {
+    opt: AdamW,
+    epoch: usize,
+}
+
+impl DetectorRun {
+    /// AdamW over the detector's parameters `vars`, at epoch 0.
+    pub fn new(vars: Vec<(String, Var)>, cfg: &GoalConfig) -> Self {
+        let opt = AdamW::new(
+            vars.into_iter().map(|(n, v)| (n, v, 0.01)).collect(),
+            AdamWConfig { lr: cfg.lr, ..AdamWConfig::default() },
+        );
+        Self { opt, epoch: 0 }
     }
-    let examples: Vec<(usize, bool)> = (0..labelled.len()).flat_map(|i| [(i, false), (i, true)]).collect();
-    let steps_per_epoch = examples.len().div_ceil(cfg.batch_size);
-    let total = (steps_per_epoch * cfg.epochs).max(1);
-    let mut opt = AdamW::new(
-        vars.into_iter().map(|(n, v)| (n, v, 0.01)).collect(),
-        AdamWConfig { lr: cfg.lr, ..AdamWConfig::default() },
-    );
-    let mut losses = Vec::with_capacity(cfg.epochs);
-    let mut step = 0usize;
-    for epoch in 0..cfg.epochs {
-        let mut order = examples.clone();
-        order.shuffle(&mut StdRng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15 ^ epoch as u64));
-        let (mut sum, mut n) = (0.0, 0usize);
-        for chunk in order.chunks(cfg.batch_size) {
-            let lr = cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / total as f64).cos());
-            opt.set_lr(lr);
-            step += 1;
-            let batch: Vec<&Prepared> = chunk.iter().map(|&(i, _)| labelled[i]).collect();
-            let mirror: Vec<bool> = chunk.iter().map(|&(_, m)| m).collect();
-            let goals: Vec<Option<[f32; 2]>> = chunk
-                .iter()
-                .map(|&(i, m)| labelled[i].goal.map(|g| if m { [-g[0], g[1]] } else { g }))
-                .collect();
-            let x = det.stack(&batch, &mirror)?;
-            let Some(loss) = det.loss(&det.logits(&x)?, &goals, cfg.sigma)? else { continue };
-            let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-            if !value.is_finite() {
-                return Err(TrainError::Diverged {
-                    epoch: epoch + 1,
-                    step,
-                    msg: format!("goal detector loss {value}"),
-                    last_good: "none written yet (the detector trains before the model)".into(),
-                });
-            }
-            let grads = loss.backward()?;
-            opt.step(&grads)?;
-            sum += value;
-            n += 1;
+
+    /// Trains on up to epoch `until` of the `cfg.epochs` schedule; returns those epochs' mean
+    /// losses. Training in pieces gives the same weights as training at once.
+    pub fn train(
+        &mut self,
+        det: &GoalDetector,
+        items: &[&Prepared],
+        cfg: &GoalConfig,
+        seed: u64,
+        until: usize,
+        mut on_epoch: impl FnMut(usize, f64),
+    ) -> Result<Vec<f64>> {
+        let labelled: Vec<&Prepared> = items.iter().copied().filter(|p| p.goal.is_some()).collect();
+        if labelled.is_empty() {
+            return Err(TrainError::config(
+                "<training clips>",
+                "features.goal",
+                "no training clip has an annotated last point to train the goal detector on",
+            ));
         }
-        let mean = sum / n.max(1) as f64;
-        on_epoch(epoch + 1, mean);
-        losses.push(mean);
+        let examples: Vec<(usize, bool)> =
+            (0..labelled.len()).flat_map(|i| [(i, false), (i, true)]).collect();
+        let steps_per_epoch = examples.len().div_ceil(cfg.batch_size);
+        let total = (steps_per_epoch * cfg.epochs).max(1);
+        let opt = &mut self.opt;
+        let until = until.min(cfg.epochs);
+        let mut losses = Vec::with_capacity(until.saturating_sub(self.epoch));
+        let mut step = self.epoch * steps_per_epoch;
+        for epoch in self.epoch..until {
+            let mut order = examples.clone();
+            order.shuffle(&mut StdRng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15 ^ epoch as u64));
+            let (mut sum, mut n) = (0.0, 0usize);
+            for chunk in order.chunks(cfg.batch_size) {
+                let lr = cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / total as f64).cos());
+                opt.set_lr(lr);
+                step += 1;
+                let batch: Vec<&Prepared> = chunk.iter().map(|&(i, _)| labelled[i]).collect();
+                let mirror: Vec<bool> = chunk.iter().map(|&(_, m)| m).collect();
+                let goals: Vec<Option<[f32; 2]>> = chunk
+                    .iter()
+                    .map(|&(i, m)| labelled[i].goal.map(|g| if m { [-g[0], g[1]] } else { g }))
+                    .collect();
+                let x = det.stack(&batch, &mirror)?;
+                let Some(loss) = det.loss(&det.logits(&x)?, &goals, cfg.sigma)? else { continue };
+                let value = loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+                if !value.is_finite() {
+                    return Err(TrainError::Diverged {
+                        epoch: epoch + 1,
+                        step,
+                        msg: format!("goal detector loss {value}"),
+                        last_good: "none written yet (the detector trains before the model)".into(),
+                    });
+                }
+                let grads = loss.backward()?;
+                opt.step(&grads)?;
+                sum += value;
+                n += 1;
+            }
+            let mean = sum / n.max(1) as f64;
+            on_epoch(epoch + 1, mean);
+            losses.push(mean);
+            self.epoch = epoch + 1;
+        }
+        Ok(losses)
     }
-    Ok(losses)
+}
+
+/// Trains the detector whose parameters are `vars`. With `cfg.candidates` > 1, every
+/// candidate initialisation (the first one the run's own) trains for `cfg.probe_epochs`; the
+/// one nearest the validation clips' goals (the training clips' without validation goals)
+/// trains on, and its weights end in `vars`. Returns its losses, each candidate's probe error
+/// and the chosen candidate.
+#[allow(clippy::too_many_arguments)]
+fn train_chosen(
+    det: &GoalDetector,
+    vars: &[(String, Var)],
+    train: &[&Prepared],
+    val: &[&Prepared],
+    cfg: &GoalConfig,
+    seed: u64,
+    device: &Device,
+    mut on_epoch: impl FnMut(usize, f64),
+) -> Result<(Vec<f64>, Vec<f64>, usize)> {
+    if cfg.candidates <= 1 {
+        return Ok((train_detector(det, vars.to_vec(), train, cfg, seed, on_epoch)?, Vec::new(), 0));
+    }
+    let inside = |p: &&Prepared| p.goal.is_some_and(|g| g[0].abs() < 0.5 && g[1].abs() < 0.5);
+    let judge = if val.iter().any(inside) { val } else { train };
+    let mut probes = Vec::with_capacity(cfg.candidates);
+    let mut own = std::collections::HashMap::new();
+    for (name, var) in vars {
+        own.insert(name.clone(), var.as_tensor().copy()?);
+    }
+    let mut best: Option<(f64, usize, ParamStore, GoalDetector, DetectorRun, Vec<f64>)> = None;
+    for k in 0..cfg.candidates {
+        let store = ParamStore::new(device, candidate_seed(seed, k), true);
+        let cand = GoalDetector::new(&store.root().pp(GOAL_SCOPE), det.input, cfg)?;
+        if k == 0 {
+            // Candidate 0 starts where the run's own detector does.
+            for (name, var) in store.vars() {
+                if let Some(t) = own.get(&name) {
+                    var.set(t)?;
+                }
+            }
+        }
+        let mut run = DetectorRun::new(store.vars(), cfg);
+        let losses = run.train(&cand, train, cfg, seed, cfg.probe_epochs, &mut on_epoch)?;
+        let (err, _) = goal_error(&cand, judge)?;
+        tracing::info!(candidate = k, error = err, "goal detector candidate probed");
+        probes.push(err);
+        if best.as_ref().is_none_or(|b| err < b.0) {
+            best = Some((err, k, store, cand, run, losses));
+        }
+    }
+    let Some((_, chosen, store, cand, mut run, mut losses)) = best else {
+        return Err(TrainError::config("<goal detector>", "features.goal.candidates", "no candidate"));
+    };
+    losses.extend(run.train(&cand, train, cfg, seed, cfg.epochs, &mut on_epoch)?);
+    let trained: std::collections::HashMap<String, Tensor> = store.tensors().into_iter().collect();
+    for (name, var) in vars {
+        let t = trained.get(name).ok_or_else(|| {
+            TrainError::config("<goal detector>", "features.goal", format!("candidate lacks {name}"))
+        })?;
+        var.set(t)?;
+    }
+    Ok((losses, probes, chosen))
+}
+
+/// The initialisation seed of candidate `k` in a run seeded with `seed` (candidate 0 then
+/// takes the run's own initialisation instead).
+fn candidate_seed(seed: u64, k: usize) -> u64 {
+    (seed ^ 0x6F61_6C5F_6465_7465).wrapping_add(k as u64 * 0x9E37_79B9_7F4A_7C15)
 }
 
 /// Mean distance (centred frame units) between located and true goals of the clips that have
@@ -323,8 +442,14 @@ pub fn goal_error(det: &GoalDetector, items: &[&Prepared]) -> Result<(f64, f64)>
 pub struct GoalReport {
     /// Where the weights came from: `trained` or the `features.goal.weights` file.
     pub source: String,
-    /// Mean loss of each training epoch (empty when loaded).
+    /// Mean loss of each training epoch of the chosen candidate (empty when loaded).
     pub losses: Vec<f64>,
+    /// With several candidates: each one's validation error after its probe epochs.
+    #[serde(default)]
+    pub candidate_errors: Vec<f64>,
+    /// The candidate that trained on (0: the run's own initialisation).
+    #[serde(default)]
+    pub chosen_candidate: usize,
     /// Mean distance of located to true goals on the training clips (centred frame units).
     pub train_error: f64,
     /// The same on the validation clips.
@@ -355,6 +480,7 @@ pub fn fit(
     let vars: Vec<(String, Var)> =
         store.vars().into_iter().filter(|(n, _)| n.starts_with(GOAL_SCOPE)).collect();
     let train_refs: Vec<&Prepared> = train.iter().collect();
+    let (mut candidate_errors, mut chosen_candidate) = (Vec::new(), 0);
     let (source, losses) = match &cfg.weights {
         Some(path) => {
             let path = std::path::Path::new(path);
@@ -376,12 +502,17 @@ pub fn fit(
             } else {
                 indicatif::ProgressBar::hidden()
             };
-            let losses = train_detector(det, vars.clone(), &train_refs, cfg, seed, |epoch, loss| {
+            let val_refs: Vec<&Prepared> = val.iter().collect();
+            let on_epoch = |epoch: usize, loss: f64| {
                 tracing::info!(epoch, loss, "goal detector epoch done");
                 bar.set_message(format!("goal detector loss {loss:.3}"));
                 bar.inc(1);
-            })?;
+            };
+            let (losses, probes, chosen) =
+                train_chosen(det, &vars, &train_refs, &val_refs, cfg, seed, store.device(), on_epoch)?;
             bar.finish_and_clear();
+            candidate_errors = probes;
+            chosen_candidate = chosen;
             ("trained".to_string(), losses)
         }
     };
@@ -390,6 +521,8 @@ pub fn fit(
     let report = GoalReport {
         source,
         losses,
+        candidate_errors,
+        chosen_candidate,
         train_error,
         val_error,
         val_mean_goal_error,
@@ -412,7 +545,6 @@ pub fn fit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use madiff_model::ParamStore;
     use rand::Rng;
 
     const SIZE: [usize; 2] = [24, 14];
@@ -537,6 +669,66 @@ mod tests {
         assert_eq!(run(), run());
     }
 
+    fn values(store: &ParamStore) -> Vec<(String, Vec<f32>)> {
+        store
+            .tensors()
+            .into_iter()
+            .map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+            .collect()
+    }
+
+    #[test]
+    fn training_in_pieces_equals_training_at_once() {
+        let cfg = GoalConfig { width: 4, depth: 1, epochs: 4, ..GoalConfig::default() };
+        let train = items(12, 3);
+        let tr: Vec<&Prepared> = train.iter().collect();
+        let (a, det_a) = detector(&cfg);
+        let whole = train_detector(&det_a, a.vars(), &tr, &cfg, 9, |_, _| {}).unwrap();
+        let (b, det_b) = detector(&cfg);
+        let mut run = DetectorRun::new(b.vars(), &cfg);
+        let mut pieces = run.train(&det_b, &tr, &cfg, 9, 1, |_, _| {}).unwrap();
+        pieces.extend(run.train(&det_b, &tr, &cfg, 9, 4, |_, _| {}).unwrap());
+        assert_eq!(whole, pieces);
+        assert_eq!(values(&a), values(&b));
+    }
+
+    #[test]
+    fn the_best_probed_candidate_trains_on_and_ends_in_the_model() {
+        let cfg = GoalConfig {
+            width: 4,
+            depth: 1,
+            epochs: 3,
+            lr: 1e-2,
+            batch_size: 8,
+            candidates: 3,
+            probe_epochs: 1,
+            ..GoalConfig::default()
+        };
+        let (train, val) = (items(24, 1), items(12, 2));
+        let (tr, va): (Vec<&Prepared>, Vec<&Prepared>) = (train.iter().collect(), val.iter().collect());
+        let (store, det) = detector(&cfg);
+        let mut epochs = 0;
+        let (losses, probes, chosen) =
+            train_chosen(&det, &store.vars(), &tr, &va, &cfg, 4, &Device::Cpu, |_, _| epochs += 1).unwrap();
+        assert_eq!((losses.len(), probes.len(), epochs), (3, 3, 5));
+        assert!(probes.iter().all(|&p| probes[chosen] <= p), "{probes:?} chose {chosen}");
+        // The model's detector is the chosen candidate trained for the whole schedule.
+        let (again, cand) = if chosen == 0 {
+            detector(&cfg)
+        } else {
+            let again = ParamStore::new(&Device::Cpu, candidate_seed(4, chosen), true);
+            let cand = GoalDetector::new(&again.root().pp(GOAL_SCOPE), SIZE, &cfg).unwrap();
+            (again, cand)
+        };
+        train_detector(&cand, again.vars(), &tr, &cfg, 4, |_, _| {}).unwrap();
+        assert_eq!(values(&store), values(&again));
+        // One candidate: the run's own initialisation, no probes.
+        let one = GoalConfig { candidates: 1, ..cfg };
+        let (_, probes, chosen) =
+            train_chosen(&det, &store.vars(), &tr, &va, &one, 4, &Device::Cpu, |_, _| {}).unwrap();
+        assert!(probes.is_empty() && chosen == 0);
+    }
+
     #[test]
     fn bad_settings_name_their_key() {
         for (cfg, key) in [
@@ -545,6 +737,15 @@ mod tests {
             (GoalConfig { batch_size: 0, ..GoalConfig::default() }, "features.goal.batch_size"),
             (GoalConfig { lr: f64::NAN, ..GoalConfig::default() }, "features.goal.lr"),
             (GoalConfig { sigma: 0.0, ..GoalConfig::default() }, "features.goal.sigma"),
+            (GoalConfig { candidates: 0, ..GoalConfig::default() }, "features.goal.candidates"),
+            (
+                GoalConfig { candidates: 2, probe_epochs: 31, ..GoalConfig::default() },
+                "features.goal.probe_epochs",
+            ),
+            (
+                GoalConfig { candidates: 2, probe_epochs: 0, ..GoalConfig::default() },
+                "features.goal.probe_epochs",
+            ),
         ] {
             assert_eq!(cfg.validate().unwrap_err().0, key);
         }

@@ -138,7 +138,12 @@ pub fn train(
             .collect(),
         AdamWConfig { lr: o.lr, ..Default::default() },
     );
-    let mut sampler = LossAwareSampler::new(exp.schedule.betas.len(), cfg.seed ^ 0x7157);
+    let mut sampler = if cfg.sampling.train_on_grid {
+        let grid = exp.schedule.skipped_timesteps(cfg.sample_options((1, 1)).gap);
+        LossAwareSampler::on_support(grid, cfg.seed ^ 0x7157)
+    } else {
+        LossAwareSampler::new(exp.schedule.betas.len(), cfg.seed ^ 0x7157)
+    };
     let mut history: Vec<EpochMetrics> = Vec::new();
     let mut best: Option<(f64, usize)> = None;
     let mut start_epoch = 0;

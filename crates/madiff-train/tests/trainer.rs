@@ -182,6 +182,23 @@ fn with_augmentation_resumption_stays_exact_and_the_weights_differ() {
 }
 
 #[test]
+fn training_on_the_sampling_grid_resumes_exactly_and_changes_the_weights() {
+    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    cfg.optim.epochs = 3;
+    let plain = tempfile::tempdir().unwrap();
+    setup(plain.path(), false, None, &cfg).unwrap();
+    cfg.sampling.train_on_grid = true;
+    let (a, b, _) = whole_and_resumed(&cfg, 1);
+    let last = |d: &Path| params(&d.join("last.safetensors"));
+    assert_eq!(last(a.path()), last(b.path()));
+    assert_ne!(last(a.path()), last(plain.path()));
+    // The saved sampler remembers losses only at the grid's timesteps.
+    let state = std::fs::read(a.path().join("state.safetensors")).unwrap();
+    let text = String::from_utf8_lossy(&state);
+    assert!(text.contains("\"support\":[") && !text.contains("\"support\":[]"), "no grid in the state");
+}
+
+#[test]
 fn resume_refuses_another_configuration() {
     let cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
     let d = tempfile::tempdir().unwrap();

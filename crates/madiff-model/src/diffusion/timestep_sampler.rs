@@ -22,6 +22,10 @@ pub struct TimestepDraw {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LossAwareSampler {
     history: Vec<VecDeque<f64>>,
+    /// The timesteps drawn from (`history[k]` belongs to `support[k]`); empty = all of
+    /// `0..history.len()`.
+    #[serde(default)]
+    support: Vec<usize>,
     rng_state: u64,
     #[serde(skip, default = "fresh_rng")]
     rng: Option<StdRng>,
@@ -35,7 +39,38 @@ fn fresh_rng() -> Option<StdRng> {
 impl LossAwareSampler {
     /// A sampler over `steps` timesteps seeded with `seed`.
     pub fn new(steps: usize, seed: u64) -> Self {
-        Self { history: vec![VecDeque::with_capacity(HISTORY); steps], rng_state: seed, rng: None, draws: 0 }
+        Self::over(Vec::new(), steps, seed)
+    }
+
+    /// A sampler over the given timesteps only (for instance the sampler's skipped grid
+    /// 999, 666, 333, 0), seeded with `seed`; importance weights are w = 1/(|support|·p_t).
+    pub fn on_support(support: Vec<usize>, seed: u64) -> Self {
+        let n = support.len().max(1);
+        Self::over(support, n, seed)
+    }
+
+    fn over(support: Vec<usize>, steps: usize, seed: u64) -> Self {
+        Self {
+            history: vec![VecDeque::with_capacity(HISTORY); steps],
+            support,
+            rng_state: seed,
+            rng: None,
+            draws: 0,
+        }
+    }
+
+    /// The timestep of history slot `k`.
+    fn timestep(&self, k: usize) -> usize {
+        self.support.get(k).copied().unwrap_or(k)
+    }
+
+    /// The history slot of timestep `t`, if drawn from.
+    fn slot(&self, t: usize) -> Option<usize> {
+        if self.support.is_empty() {
+            (t < self.history.len()).then_some(t)
+        } else {
+            self.support.iter().position(|&s| s == t)
+        }
     }
 
     /// True once every timestep has [`HISTORY`] recorded losses.
@@ -80,20 +115,21 @@ impl LossAwareSampler {
             acc += pi;
             cdf.push(acc);
         }
-        let mut t = Vec::with_capacity(batch);
+        let mut slots = Vec::with_capacity(batch);
         for _ in 0..batch {
             let u: f64 = self.rng().random::<f64>() * acc;
             self.draws += 1;
-            t.push(cdf.partition_point(|&c| c <= u).min(n - 1));
+            slots.push(cdf.partition_point(|&c| c <= u).min(n - 1));
         }
-        let weights = t.iter().map(|&ti| (1.0 / (n as f64 * p[ti])) as f32).collect();
-        TimestepDraw { t, weights }
+        let weights = slots.iter().map(|&k| (1.0 / (n as f64 * p[k])) as f32).collect();
+        TimestepDraw { t: slots.iter().map(|&k| self.timestep(k)).collect(), weights }
     }
 
     /// Records each sample's total loss at its timestep (a FIFO of [`HISTORY`] per timestep).
     pub fn update(&mut self, t: &[usize], losses: &[f64]) {
         for (&ti, &l) in t.iter().zip(losses) {
-            let h = &mut self.history[ti];
+            let Some(k) = self.slot(ti) else { continue };
+            let h = &mut self.history[k];
             if h.len() == HISTORY {
                 h.pop_front();
             }
@@ -122,6 +158,25 @@ mod tests {
         for (&t, &w) in d.t.iter().zip(&d.weights) {
             assert!((w as f64 - 1.0 / (4.0 * p[t])).abs() < 1e-5);
         }
+    }
+
+    #[test]
+    fn a_support_draws_only_its_timesteps_and_learns_their_losses() {
+        let grid = vec![999, 666, 333, 0];
+        let mut s = LossAwareSampler::on_support(grid.clone(), 3);
+        let d = s.sample(64);
+        assert!(d.t.iter().all(|t| grid.contains(t)));
+        assert!(d.t.iter().any(|&t| t == 999) && d.t.iter().any(|&t| t == 0));
+        assert!(d.weights.iter().all(|&w| (w - 1.0).abs() < 1e-6));
+        for _ in 0..HISTORY {
+            s.update(&[999, 666, 333, 0, 500], &[3.0, 1.0, 1.0, 1.0, 9.0]);
+        }
+        assert!(s.warmed_up());
+        let p = s.probabilities();
+        assert!((p[0] - (0.999 * 0.5 + 0.001 / 4.0)).abs() < 1e-12);
+        let d = s.sample(2000);
+        let top = d.t.iter().filter(|&&t| t == 999).count();
+        assert!((800..1200).contains(&top), "{top}");
     }
 
     #[test]
