@@ -192,10 +192,11 @@ fn training_on_the_sampling_grid_resumes_exactly_and_changes_the_weights() {
     let last = |d: &Path| params(&d.join("last.safetensors"));
     assert_eq!(last(a.path()), last(b.path()));
     assert_ne!(last(a.path()), last(plain.path()));
-    // The saved sampler remembers losses only at the grid's timesteps.
-    let state = std::fs::read(a.path().join("state.safetensors")).unwrap();
-    let text = String::from_utf8_lossy(&state);
-    assert!(text.contains("\"support\":[") && !text.contains("\"support\":[]"), "no grid in the state");
+    // The saved sampler draws from the grid's timesteps only.
+    let (_, meta) = madiff_train::state_file::read(&a.path().join("state.safetensors")).unwrap();
+    let info: serde_json::Value = serde_json::from_str(&meta["train_state"]).unwrap();
+    let support = info["sampler"]["support"].as_array().expect("the sampler's support is saved");
+    assert!(!support.is_empty() && support.len() < 1000 && support.iter().any(|t| t == 999), "{support:?}");
 }
 
 #[test]
