@@ -167,31 +167,32 @@ fn with_ema_the_best_checkpoint_is_the_average_and_resumption_stays_exact() {
     assert!(e.contains("configuration") || e.contains("ema"), "{e}");
 }
 
-#[test]
-fn with_augmentation_resumption_stays_exact_and_the_weights_differ() {
+/// Three epochs with `change` applied, whole and resumed after one, and three without it:
+/// asserts the pair is bit-identical and differs from the unchanged run; returns the whole run.
+fn resumes_exactly_and_differs(change: impl Fn(&mut TrainConfig)) -> tempfile::TempDir {
     let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
     cfg.optim.epochs = 3;
     let plain = tempfile::tempdir().unwrap();
     setup(plain.path(), false, None, &cfg).unwrap();
-    cfg.augment.flip = true;
-    cfg.augment.shift = 0.05;
+    change(&mut cfg);
     let (a, b, _) = whole_and_resumed(&cfg, 1);
     let last = |d: &Path| params(&d.join("last.safetensors"));
     assert_eq!(last(a.path()), last(b.path()));
     assert_ne!(last(a.path()), last(plain.path()));
+    a
+}
+
+#[test]
+fn with_augmentation_resumption_stays_exact_and_the_weights_differ() {
+    resumes_exactly_and_differs(|cfg| {
+        cfg.augment.flip = true;
+        cfg.augment.shift = 0.05;
+    });
 }
 
 #[test]
 fn training_on_the_sampling_grid_resumes_exactly_and_changes_the_weights() {
-    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
-    cfg.optim.epochs = 3;
-    let plain = tempfile::tempdir().unwrap();
-    setup(plain.path(), false, None, &cfg).unwrap();
-    cfg.sampling.train_on_grid = true;
-    let (a, b, _) = whole_and_resumed(&cfg, 1);
-    let last = |d: &Path| params(&d.join("last.safetensors"));
-    assert_eq!(last(a.path()), last(b.path()));
-    assert_ne!(last(a.path()), last(plain.path()));
+    let a = resumes_exactly_and_differs(|cfg| cfg.sampling.train_on_grid = true);
     // The saved sampler draws from the grid's timesteps only.
     let (_, meta) = madiff_train::state_file::read(&a.path().join("state.safetensors")).unwrap();
     let info: serde_json::Value = serde_json::from_str(&meta["train_state"]).unwrap();
