@@ -446,10 +446,20 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// The preset's sampler options.
+    fn preset_sampling(&self) -> SampleOptions {
+        Preset::named(&self.preset).map(|p| p.sampling).unwrap_or_else(SampleOptions::official)
+    }
+
+    /// The sampler's stride through the timesteps: `[sampling] gap`, else the preset's.
+    pub fn sampling_gap(&self) -> usize {
+        self.sampling.gap.unwrap_or_else(|| self.preset_sampling().gap)
+    }
+
     /// The sampler options this run evaluates with: the preset's, overridden by `[sampling]`.
     /// CDC rounds to the pixel grid of frames of `frame_size`.
     pub fn sample_options(&self, frame_size: (u32, u32)) -> SampleOptions {
-        let base = Preset::named(&self.preset).map(|p| p.sampling).unwrap_or_else(SampleOptions::official);
+        let base = self.preset_sampling();
         let kind = match self.sampling.kind.as_deref() {
             Some("ddim") => SamplerKind::Ddim { eta: self.sampling.eta },
             Some(_) => SamplerKind::SkippedDdpm,
@@ -462,12 +472,7 @@ impl TrainConfig {
             scale: 1.0,
             offset: 0.5,
         });
-        SampleOptions {
-            gap: self.sampling.gap.unwrap_or(base.gap),
-            kind,
-            cdc,
-            temperature: self.sampling.temperature,
-        }
+        SampleOptions { gap: self.sampling_gap(), kind, cdc, temperature: self.sampling.temperature }
     }
 }
 

@@ -364,8 +364,7 @@ fn train_chosen(
     if cfg.candidates <= 1 {
         return Ok((train_detector(det, vars.to_vec(), train, cfg, seed, on_epoch)?, Vec::new(), 0));
     }
-    let inside = |p: &&Prepared| p.goal.is_some_and(|g| g[0].abs() < 0.5 && g[1].abs() < 0.5);
-    let judge = if val.iter().any(inside) { val } else { train };
+    let judge = if val.iter().any(|p| goal_in_frame(p)) { val } else { train };
     let mut probes = Vec::with_capacity(cfg.candidates);
     let mut own = std::collections::HashMap::new();
     for (name, var) in vars {
@@ -412,14 +411,15 @@ fn candidate_seed(seed: u64, k: usize) -> u64 {
     (seed ^ 0x6F61_6C5F_6465_7465).wrapping_add(k as u64 * 0x9E37_79B9_7F4A_7C15)
 }
 
+/// True when the clip's goal lies inside its last observed frame (centred coordinates).
+fn goal_in_frame(p: &Prepared) -> bool {
+    p.goal.is_some_and(|g| g[0].abs() < 0.5 && g[1].abs() < 0.5)
+}
+
 /// Mean distance (centred frame units) between located and true goals of the clips that have
 /// one inside the frame, and the same for always answering the mean true goal.
 pub fn goal_error(det: &GoalDetector, items: &[&Prepared]) -> Result<(f64, f64)> {
-    let labelled: Vec<&Prepared> = items
-        .iter()
-        .copied()
-        .filter(|p| p.goal.is_some_and(|g| g[0].abs() < 0.5 && g[1].abs() < 0.5))
-        .collect();
+    let labelled: Vec<&Prepared> = items.iter().copied().filter(|p| goal_in_frame(p)).collect();
     if labelled.is_empty() {
         return Ok((f64::NAN, f64::NAN));
     }
@@ -660,11 +660,7 @@ mod tests {
             let train = items(12, 3);
             train_detector(&det, store.vars(), &train.iter().collect::<Vec<_>>(), &cfg, 9, |_, _| {})
                 .unwrap();
-            store
-                .tensors()
-                .into_iter()
-                .map(|(_, t)| t.flatten_all().unwrap().to_vec1::<f32>().unwrap())
-                .collect::<Vec<_>>()
+            values(&store)
         };
         assert_eq!(run(), run());
     }

@@ -139,7 +139,7 @@ pub fn train(
         AdamWConfig { lr: o.lr, ..Default::default() },
     );
     let mut sampler = if cfg.sampling.train_on_grid {
-        let grid = exp.schedule.skipped_timesteps(cfg.sample_options((1, 1)).gap);
+        let grid = exp.schedule.skipped_timesteps(cfg.sampling_gap());
         LossAwareSampler::on_support(grid, cfg.seed ^ 0x7157)
     } else {
         LossAwareSampler::new(exp.schedule.betas.len(), cfg.seed ^ 0x7157)
