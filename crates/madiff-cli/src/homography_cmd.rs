@@ -84,7 +84,7 @@ pub enum HomographyCommand {
         /// Runs for --timing.
         #[arg(long, default_value_t = 1)]
         repeat: usize,
-        /// JSON boxes whose keypoints are ignored: {"a": [[x0,y0,x1,y1],…], "b": […]}.
+        /// JSON boxes whose keypoints are ignored: `{"a": [[x0,y0,x1,y1],…], "b": […]}`.
         #[arg(long, value_name = "FILE.json")]
         mask_boxes: Option<PathBuf>,
         #[command(flatten)]
@@ -103,7 +103,7 @@ pub enum HomographyCommand {
         /// Also write the per-pair report (keypoints, matches, inliers, failures) as JSON.
         #[arg(long)]
         report: Option<PathBuf>,
-        /// JSON boxes whose keypoints are ignored, per frame: {"<frame index>": [[x0,y0,x1,y1],…], …}
+        /// JSON boxes whose keypoints are ignored, per frame: `{"<frame index>": [[x0,y0,x1,y1],…], …}`
         /// or a list with one list of boxes per frame.
         #[arg(long, value_name = "FILE.json")]
         mask_boxes: Option<PathBuf>,

@@ -101,7 +101,7 @@ pub struct PredictArgs {
 /// `madiff report`.
 #[derive(Args)]
 pub struct ReportArgs {
-    /// Run folders with an eval-<split>.json each.
+    /// Run folders with an `eval-<split>.json` each.
     runs: Vec<PathBuf>,
     /// Which evaluation to tabulate.
     #[arg(long, default_value = "test")]

@@ -31,7 +31,12 @@ pub enum Hand {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum FrameSource {
     /// A video file; `frames` index its decoded frames (0-based).
-    Video { path: PathBuf, frames: Vec<usize> },
+    Video {
+        /// The video file.
+        path: PathBuf,
+        /// Decoded frame indices, in clip order.
+        frames: Vec<usize>,
+    },
     /// One image file per clip frame, in clip order.
     Files(Vec<PathBuf>),
 }

@@ -9,6 +9,8 @@
 //! future homographies at test time (the model's `hold_future_motion`). Formats are documented
 //! in `docs/formats.md`.
 
+#![warn(missing_docs)]
+
 pub mod adapters;
 pub mod clip;
 pub mod csv;

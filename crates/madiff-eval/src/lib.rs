@@ -14,6 +14,8 @@
 //! Entry points: [`evaluate()`] (dataset level, [`EvalReport`]), [`cvh()`] (the baseline), and the
 //! low-level metric functions in [`displacement`], [`heatmap`], [`saliency`], [`interaction`].
 
+#![warn(missing_docs)]
+
 pub mod aggregate;
 pub mod cvh;
 pub mod displacement;

@@ -14,6 +14,8 @@
 //! sampling loops, training objective) and [`losses`] are separate from the network; [`checkpoint`] reads official `.pth.tar` files and
 //! writes our safetensors; [`golden`] checks parity against reference tensors.
 
+#![warn(missing_docs)]
+
 pub mod checkpoint;
 pub mod config;
 pub mod denoiser;

@@ -33,7 +33,7 @@ impl LossWeights {
     }
 }
 
-/// Σ_{l,c} valid[l]·(target − pred)² / (L·H): the latent MSE, normalised by the padded size.
+/// Σ_{l,c} valid\[l\]·(target − pred)² / (L·H): the latent MSE, normalised by the padded size.
 pub fn latent_mse(target: &Tensor, pred: &Tensor, valid: &Tensor) -> Result<Tensor> {
     let (_, l, h) = pred.dims3()?;
     let sq = (target - pred)?.sqr()?.sum(D::Minus1)?; // (B, L)
@@ -46,7 +46,7 @@ pub fn prior_term(x_tilde: &Tensor, alpha_bar_last: f64) -> Result<Tensor> {
     x_tilde.sqr()?.sum(D::Minus1)?.sum(1)? * (alpha_bar_last / (l * h) as f64)
 }
 
-/// Σ_l mask[l]·‖pred_l − gt_l‖²: a sum over frames and both coordinates, as the release.
+/// Σ_l mask\[l\]·‖pred_l − gt_l‖²: a sum over frames and both coordinates, as the release.
 pub fn trajectory_sq_error(pred: &Tensor, gt: &Tensor, mask: &Tensor) -> Result<Tensor> {
     ((pred - gt)?.sqr()?.sum(D::Minus1)? * mask)?.sum(1)
 }
@@ -58,7 +58,7 @@ fn displacements(x: &Tensor) -> Result<Tensor> {
     d.pad_with_zeros(1, 0, 1)
 }
 
-/// Σ_l mask[l]·(1 − cos(ΔP̂_l, ΔG_l)) with PyTorch's eps 1e-8 per-norm clamp; the term at
+/// Σ_l mask\[l\]·(1 − cos(ΔP̂_l, ΔG_l)) with PyTorch's eps 1e-8 per-norm clamp; the term at
 /// l = L−1 is 0. As in the release, ΔG at the last valid frame of a padded clip uses the zero
 /// padding (ΔG = −G_{n−1}).
 pub fn angle_loss(pred: &Tensor, gt: &Tensor, mask: &Tensor) -> Result<Tensor> {
@@ -75,7 +75,7 @@ pub fn angle_loss(pred: &Tensor, gt: &Tensor, mask: &Tensor) -> Result<Tensor> {
     ((1.0 - cos)? * mask)?.broadcast_mul(&last)?.sum(1)
 }
 
-/// Σ_l mask[l]·|‖ΔP̂_l‖ − ‖ΔG_l‖| (the paper's length loss; l = L−1 contributes 0). The predicted
+/// Σ_l mask\[l\]·|‖ΔP̂_l‖ − ‖ΔG_l‖| (the paper's length loss; l = L−1 contributes 0). The predicted
 /// norm is sqrt(‖·‖² + 1e-12) so that its gradient stays finite at a zero step.
 pub fn length_loss(pred: &Tensor, gt: &Tensor, mask: &Tensor) -> Result<Tensor> {
     let l = pred.dim(1)?;

@@ -49,7 +49,7 @@ pub enum FeatureKind {
 pub enum MotionUnits {
     /// Pixel homographies, as the official loaders feed them.
     Pixels,
-    /// Homographies between normalised [0,1] coordinates (S·H·S⁻¹, S = diag(1/w, 1/h, 1)):
+    /// Homographies between normalised \[0,1\] coordinates (S·H·S⁻¹, S = diag(1/w, 1/h, 1)):
     /// frame-size independent and well scaled.
     Normalised,
 }

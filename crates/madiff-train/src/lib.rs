@@ -8,6 +8,8 @@
 //! What it is not for: network code (`madiff-model`), dataset formats (`madiff-data`) or metric
 //! definitions (`madiff-eval`).
 
+#![warn(missing_docs)]
+
 pub mod assets;
 pub mod atomic;
 pub mod augment;

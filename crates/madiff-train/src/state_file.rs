@@ -32,10 +32,10 @@ pub fn write(path: &Path, tensors: &[(String, &[f32])], meta: &[(&str, String)])
     crate::atomic::write(path, &bytes)
 }
 
-/// Named vectors and metadata read back from [`write`]'s format.
+/// Named vectors and metadata read back from [`write()`]'s format.
 pub type StateFile = (Vec<(String, Vec<f32>)>, HashMap<String, String>);
 
-/// Reads a file written by [`write`].
+/// Reads a file written by [`write()`].
 pub fn read(path: &Path) -> Result<StateFile> {
     let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
     let bad = |e: safetensors::SafeTensorError| {

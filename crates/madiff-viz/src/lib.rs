@@ -9,6 +9,8 @@
 //!
 //! What it is not: no metric computation (`madiff-eval`), no video decoding (`madiff-geometry`).
 
+#![warn(missing_docs)]
+
 mod canvas;
 pub mod colormap;
 pub mod error;

@@ -18,7 +18,7 @@ pub struct TimestepDraw {
     pub weights: Vec<f32>,
 }
 
-/// Samples timesteps ∝ sqrt(E[loss²]) over each timestep's last [`HISTORY`] losses.
+/// Samples timesteps ∝ sqrt(E\[loss²\]) over each timestep's last [`HISTORY`] losses.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LossAwareSampler {
     history: Vec<VecDeque<f64>>,

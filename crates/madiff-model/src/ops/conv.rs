@@ -4,7 +4,7 @@ use super::kernel::{reduce_partials, silu, silu_grad, slice, with_data, SharedMu
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-/// xc[b,l,d] = SiLU(bias[d] + Σ_k w[d,k]·x[b, l − (K−1) + k, d]), with x the first D channels of
+/// `xc[b,l,d] = SiLU(bias[d] + Σ_k w[d,k]·x[b, l − (K−1) + k, d])`, with x the first D channels of
 /// `xz` (B, L, 2D) — the in_proj output, whose second half (the gate z) is not read.
 ///
 /// `weight` is the official (D, 1, K) Conv1d weight, `bias` is (D). With `reverse` the
