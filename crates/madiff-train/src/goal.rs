@@ -366,10 +366,7 @@ fn train_chosen(
     }
     let judge = if val.iter().any(|p| goal_in_frame(p)) { val } else { train };
     let mut probes = Vec::with_capacity(cfg.candidates);
-    let mut own = std::collections::HashMap::new();
-    for (name, var) in vars {
-        own.insert(name.clone(), var.as_tensor().copy()?);
-    }
+    let own: std::collections::HashMap<&str, &Var> = vars.iter().map(|(n, v)| (n.as_str(), v)).collect();
     let mut best: Option<(f64, usize, ParamStore, GoalDetector, DetectorRun, Vec<f64>)> = None;
     for k in 0..cfg.candidates {
         let store = ParamStore::new(device, candidate_seed(seed, k), true);
@@ -377,8 +374,8 @@ fn train_chosen(
         if k == 0 {
             // Candidate 0 starts where the run's own detector does.
             for (name, var) in store.vars() {
-                if let Some(t) = own.get(&name) {
-                    var.set(t)?;
+                if let Some(v) = own.get(name.as_str()) {
+                    var.set(v.as_tensor())?;
                 }
             }
         }

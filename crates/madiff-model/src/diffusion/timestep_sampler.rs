@@ -44,6 +44,7 @@ impl LossAwareSampler {
 
     /// A sampler over the given timesteps only (for instance the sampler's skipped grid
     /// 999, 666, 333, 0), seeded with `seed`; importance weights are w = 1/(|support|·p_t).
+    /// An empty support means timestep 0 alone.
     pub fn on_support(support: Vec<usize>, seed: u64) -> Self {
         let n = support.len().max(1);
         Self::over(support, n, seed)
