@@ -1,7 +1,7 @@
-//! `madiff demo`: the embedded default, end to end (see `madiff_train::demo`).
+//! `madiff demo`: the embedded default, end to end (see `madiff_demo`).
 
 use clap::Args;
-use madiff_train::demo::{run as run_demo, DemoOptions};
+use madiff_demo::{run as run_demo, DemoOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -41,6 +41,13 @@ pub struct DemoArgs {
     /// Frame size WxH.
     #[arg(long, default_value = "320x180")]
     size: String,
+    /// A folder of photos used as extra table textures: a richer world than the embedded
+    /// default (e.g. `.assets/skimage` from scripts/setup-assets.sh), with other scores.
+    #[arg(long)]
+    photos: Option<PathBuf>,
+    /// Where the models train and sample: cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 /// Runs the demo and prints the report's method table as JSON.
@@ -57,9 +64,11 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
         frames: a.frames,
         homography_downscale: a.homography_downscale,
         size: madiff_synth::parse_size(&a.size)?,
+        photos: a.photos,
+        device: madiff_model::parse_device(&a.device)?,
         ..DemoOptions::default()
     };
-    let report = run_demo(&o)?;
+    let (report, _) = run_demo(&o)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     eprintln!("report written to {}", a.out.join("report.md").display());
     Ok(ExitCode::SUCCESS)

@@ -31,26 +31,16 @@ pub struct SynthArgs {
     /// Split weights train,val,test,test_unseen.
     #[arg(long, default_value = "0.7,0.1,0.1,0.1")]
     pub split_mix: String,
-    /// Folder of real photos for table textures [default: .assets/skimage when present].
+    /// A folder of photos used as extra table textures (e.g. `.assets/skimage` from
+    /// scripts/setup-assets.sh); without it, procedural textures only.
     #[arg(long)]
     pub photos: Option<PathBuf>,
-    /// Procedural textures only, even when photos are present.
-    #[arg(long)]
-    pub no_photos: bool,
-}
-
-/// Where photos are looked for when `--photos` is not given: `./.assets/skimage`, then the
-/// repository's `.assets/skimage` (as installed by `scripts/setup-assets.sh`).
-fn default_photo_dir() -> Option<PathBuf> {
-    let here = PathBuf::from(".assets/skimage");
-    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.assets/skimage");
-    [here, repo].into_iter().find(|p| p.is_dir())
 }
 
 /// Run `madiff synth`.
 pub fn run(args: SynthArgs) -> anyhow::Result<ExitCode> {
     let (width, height) = parse_size(&args.size)?;
-    let photo_dir = if args.no_photos { None } else { args.photos.clone().or_else(default_photo_dir) };
+    let photo_dir = args.photos.clone();
     if let Some(p) = &args.photos {
         anyhow::ensure!(p.is_dir(), "--photos {}: not a folder", p.display());
     }

@@ -87,17 +87,23 @@ fn bench_rejects_an_unknown_config_key_naming_it() {
     assert!(err.contains("model.json"), "{err}");
 }
 
-/// End to end: the README's main command trains, samples and beats constant velocity.
+/// The committed `report.json` of the embedded default, from which the README's tables are
+/// generated (`scripts/demo-tables.py`).
+fn committed_demo_report() -> serde_json::Value {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo/report.json");
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+}
+
+/// End to end: the README's main command trains, samples, beats constant velocity and
+/// reproduces the committed report (MADiff's ADE within 5 %).
 #[test]
 #[ignore = "heavy: the README's main command, about 10-15 minutes on 2 cores"]
-fn demo_runs_end_to_end_and_madiff_beats_constant_velocity() {
+fn demo_runs_end_to_end_and_reproduces_the_committed_report() {
     let dir = scratch("demo");
-    let t = std::time::Instant::now();
     let out = madiff().args(["demo", "--out"]).arg(&dir).output().unwrap();
-    let secs = t.elapsed().as_secs_f64();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
-    println!("{md}\ndemo took {secs:.0} s");
+    println!("{md}");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
     let m = &v["methods"];
@@ -110,12 +116,42 @@ fn demo_runs_end_to_end_and_madiff_beats_constant_velocity() {
         let (ours, cvh) = (m["madiff"][metric].as_f64().unwrap(), m["cvh"][metric].as_f64().unwrap());
         assert!(ours < cvh, "{metric}: madiff {ours} vs cvh {cvh}");
     }
-    for f in ["loss_curves.png", "prediction_0.png", "runs/madiff/best.safetensors"] {
+    let committed = committed_demo_report()["methods"]["madiff"]["ADE"].as_f64().unwrap();
+    let ade = m["madiff"]["ADE"].as_f64().unwrap();
+    assert!(
+        (ade - committed).abs() <= 0.05 * committed,
+        "MADiff ADE {ade} is more than 5 % from the committed docs/demo/report.json ({committed})"
+    );
+    for f in ["loss_curves.png", "prediction_0.png", "runs/madiff/best.safetensors", "timings.json"] {
         assert!(dir.join(f).exists(), "{f} missing");
     }
     assert!(v["clips"]["test_seen"].as_u64().unwrap() + v["clips"]["test_unseen"].as_u64().unwrap() >= 300);
-    assert!(secs < 15.0 * 60.0, "the demo took {secs:.0} s, over 15 minutes");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The same seed gives the same `report.json`, byte for byte, from two different working
+/// folders (a reduced demo: few clips, two epochs, two methods).
+#[test]
+fn a_reduced_demo_gives_the_same_report_from_two_folders() {
+    let root = scratch("demo-twice");
+    let mut reports = Vec::new();
+    for name in ["first", "second"] {
+        let cwd = root.join(name);
+        std::fs::create_dir_all(&cwd).unwrap();
+        let out = madiff()
+            .current_dir(&cwd)
+            .args(["demo", "--out", "demo", "--train-clips", "14", "--test-clips", "8", "--epochs", "2"])
+            .args(["--methods", "madiff,seq2seq", "--samples", "2", "--frames", "12", "--size", "160x90"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        reports.push(std::fs::read(cwd.join("demo/report.json")).unwrap());
+        assert!(cwd.join("demo/timings.json").exists());
+    }
+    assert_eq!(reports[0], reports[1], "report.json differs between two runs of the same seed");
+    let v: serde_json::Value = serde_json::from_slice(&reports[0]).unwrap();
+    assert!(v["methods"]["madiff"]["ADE"].as_f64().is_some_and(f64::is_finite), "{v}");
+    let _ = std::fs::remove_dir_all(&root);
 }
 
 /// The official-size training step (forward + backward + AdamW) stays far below 8 GiB.

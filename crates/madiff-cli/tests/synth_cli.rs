@@ -28,7 +28,7 @@ fn synth(out: &Path, extra: &[&str]) -> std::process::Output {
 fn synth_writes_a_dataset_twice_identically() {
     let (a, b) = (scratch("a"), scratch("b"));
     for d in [&a, &b] {
-        let out = synth(d, &["--no-photos"]);
+        let out = synth(d, &[]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains("3 clips") && err.contains("clips/s"), "{err}");

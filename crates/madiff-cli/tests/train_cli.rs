@@ -52,19 +52,7 @@ max_len = 12
 fn world(dir: &Path) -> PathBuf {
     let data = dir.join("data");
     run(madiff()
-        .args([
-            "synth",
-            "--clips",
-            "24",
-            "--seed",
-            "5",
-            "--size",
-            "96x54",
-            "--frames",
-            "12",
-            "--no-photos",
-            "--out",
-        ])
+        .args(["synth", "--clips", "24", "--seed", "5", "--size", "96x54", "--frames", "12", "--out"])
         .arg(&data));
     data
 }

@@ -163,6 +163,15 @@ impl VideoDecoder {
 
     /// Reads the next frame; `Ok(None)` at the end of the stream.
     pub fn next_frame(&mut self) -> Result<Option<GreyImage>> {
+        match self.next_rgb()? {
+            Some(rgb) => GreyImage::from_rgb8(self.width, self.height, &rgb).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// Reads the next frame as packed RGB bytes (`width · height · 3`, row-major); `Ok(None)`
+    /// at the end of the stream.
+    pub fn next_rgb(&mut self) -> Result<Option<Vec<u8>>> {
         let Some(out) = self.stdout.as_mut() else { return Ok(None) };
         let mut buf = vec![0u8; self.width * self.height * 3];
         let mut filled = 0;
@@ -176,7 +185,7 @@ impl VideoDecoder {
         }
         if filled == buf.len() {
             self.frames_read += 1;
-            return GreyImage::from_rgb8(self.width, self.height, &buf).map(Some);
+            return Ok(Some(buf));
         }
         // End of stream: check how ffmpeg ended.
         self.stdout = None;
@@ -202,6 +211,24 @@ impl VideoDecoder {
         }
         Ok(None)
     }
+}
+
+/// Frame `index` (0-based, decode order) of the video at `path`, in colour: `(width, height,
+/// packed RGB bytes)`. Decodes the frames before it; an index past the end is an error naming
+/// the video and the number of frames it has.
+pub fn rgb_frame(path: &Path, index: usize) -> Result<(usize, usize, Vec<u8>)> {
+    let mut video = VideoDecoder::open(path)?;
+    let mut k = 0;
+    while let Some(rgb) = video.next_rgb()? {
+        if k == index {
+            return Ok((video.width, video.height, rgb));
+        }
+        k += 1;
+    }
+    Err(GeometryError::NoFrames {
+        path: path.into(),
+        message: format!("no frame {index}: the video has {k} frames"),
+    })
 }
 
 impl Drop for VideoDecoder {

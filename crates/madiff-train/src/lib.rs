@@ -10,14 +10,11 @@
 
 #![warn(missing_docs)]
 
-pub mod assets;
 pub mod atomic;
 pub mod augment;
 pub mod commands;
 pub mod config;
 pub mod dataset;
-pub mod demo;
-pub mod egomotion;
 pub mod ema;
 pub mod error;
 pub mod evaluate;
@@ -32,7 +29,6 @@ pub mod prepare;
 pub mod report;
 pub mod state_file;
 pub mod trainer;
-pub mod video;
 
 pub use config::TrainConfig;
 pub use error::{Result, TrainError};

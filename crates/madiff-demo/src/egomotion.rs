@@ -2,10 +2,10 @@
 //! to the first frame, as the clips' canvas convention expects) and measuring it against the
 //! homographies the clips carried before.
 
-use crate::error::{Result, TrainError};
-use crate::evaluate::apply;
 use madiff_data::{Clip, FrameSource};
 use madiff_geometry::{clip_homographies, CanvasChoice, GreyImage, PairParams};
+use madiff_train::evaluate::apply;
+use madiff_train::{Result, TrainError};
 use rayon::prelude::*;
 use std::path::Path;
 

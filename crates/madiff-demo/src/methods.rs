@@ -1,0 +1,130 @@
+//! The methods the demo compares, their experiment files, and training them side by side.
+
+use crate::options::DemoOptions;
+use crate::world::Worlds;
+use madiff_eval::Prediction;
+use madiff_train::config::{Method, TrainConfig};
+use madiff_train::evaluate::predict_prepared;
+use madiff_train::prepare::prepare;
+use madiff_train::trainer::{train, TrainOptions, TrainSummary};
+use madiff_train::{Experiment, Result};
+use std::path::Path;
+
+/// The demo's base experiment (`configs/demo/base.toml`).
+pub const BASE_CONFIG: &str = include_str!("../../../configs/demo/base.toml");
+
+/// The methods the demo trains: name and the TOML overlay on [`BASE_CONFIG`]. Listed from the
+/// longest run to the shortest (the bidirectional scan costs about 1.4× full MADiff, Seq2Seq
+/// 0.6×): runs start in this order, so no worker is left with a long run while the other idles.
+pub const METHODS: &[(&str, &str)] = &[
+    ("v4_bidirectional", "[model]\nscan = \"bidirectional\"\n"),
+    ("madiff", ""),
+    ("v1_no_egomotion", "[model]\nmotion_fusion = \"none\"\n"),
+    ("v2_early_fusion", "[model]\nmotion_fusion = \"early\"\n"),
+    ("v3_sum_fusion", "[model]\nmotion_fusion = \"sum\"\n"),
+    ("mlp_denoiser", "[model]\ndenoiser = \"mlp\"\n"),
+    ("transformer_denoiser", "[model]\ndenoiser = \"transformer\"\n"),
+    (
+        "trajectory_only",
+        "[model]\nuse_visual = false\n[features]\nsource = \"none\"\n[features.goal]\nenabled = false\n",
+    ),
+    ("seq2seq", "method = \"seq2seq\"\n"),
+];
+
+/// The experiment configurations of the methods `o` asks for, in [`METHODS`] order.
+pub fn configs(o: &DemoOptions) -> Result<Vec<(String, TrainConfig)>> {
+    let wanted = |name: &str| o.methods.is_empty() || o.methods.iter().any(|m| m == name);
+    METHODS
+        .iter()
+        .filter(|(n, _)| wanted(n))
+        .map(|(name, overlay)| {
+            let mut cfg =
+                TrainConfig::from_toml_layers(&[BASE_CONFIG, overlay], Path::new("configs/demo/base.toml"))?;
+            cfg.seed = o.seed;
+            cfg.run.max_len = o.frames.min(cfg.model.max_positions);
+            if let Some(e) = o.epochs {
+                cfg.optim.epochs = e;
+            }
+            Ok((name.to_string(), cfg))
+        })
+        .collect()
+}
+
+/// What one method's run gives the report.
+pub struct Trained {
+    /// The training run's summary (loss curve, throughput).
+    pub summary: TrainSummary,
+    /// Predictions on the seen test scenes.
+    pub seen: Vec<Prediction>,
+    /// Predictions on the unseen test scenes.
+    pub unseen: Vec<Prediction>,
+    /// Learned parameters.
+    pub params: usize,
+}
+
+/// Trains every configuration and predicts the test clips with its best validated weights.
+///
+/// The demo's models are small enough that one core runs each at full speed (threading
+/// overhead exceeds the work), so up to `workers` methods train at once, each in a
+/// single-threaded pool of its own: every result is the one a sequential, single-threaded run
+/// gives. Results come back in `configs` order.
+pub fn train_all(
+    configs: &[(String, TrainConfig)],
+    o: &DemoOptions,
+    worlds: &Worlds,
+    workers: usize,
+    on_done: &(dyn Fn(&str) + Sync),
+) -> Result<Vec<Trained>> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(workers.clamp(1, configs.len().max(1)))
+        .build()
+        .map_err(|e| madiff_train::TrainError::input(&o.out, "threads", e.to_string()))?;
+    let slots: Vec<std::sync::Mutex<Option<Result<Trained>>>> =
+        configs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    pool.scope_fifo(|s| {
+        for ((name, cfg), slot) in configs.iter().zip(&slots) {
+            s.spawn_fifo(move |_| {
+                tracing::info!(method = %name, "training");
+                let run = || train_and_predict(cfg, name, o, worlds);
+                let r = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+                    Ok(single) => single.install(run),
+                    Err(_) => run(),
+                };
+                on_done(name);
+                *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .zip(configs)
+        .map(|(m, (name, _))| {
+            m.into_inner().unwrap_or_else(|e| e.into_inner()).unwrap_or_else(|| {
+                Err(madiff_train::TrainError::input(&o.out, name, "the method's run did not finish"))
+            })
+        })
+        .collect()
+}
+
+fn train_and_predict(cfg: &TrainConfig, name: &str, o: &DemoOptions, w: &Worlds) -> Result<Trained> {
+    let mut exp = Experiment::new(cfg, &o.device, true)?;
+    let opts = exp.prepare_options();
+    let (tp, vp) = (prepare(&w.train, &opts)?, prepare(&w.val, &opts)?);
+    let run = o.out.join("runs").join(name);
+    let summary = train(
+        &mut exp,
+        &tp,
+        &vp,
+        &run,
+        &TrainOptions { resume: false, progress: false, stop_after: None, frame_size: o.size },
+    )?;
+    // Score the best validated parameters, as a user of `madiff eval RUN` would.
+    let best = run.join("best.safetensors");
+    let exp = if best.exists() { Experiment::load(&best, &o.device, false)?.0 } else { exp };
+    let k = if cfg.method == Method::Seq2seq { 1 } else { o.samples };
+    let sp = prepare(&w.seen, &opts)?;
+    let up = prepare(&w.unseen, &opts)?;
+    let seen = predict_prepared(&exp, &w.seen, &sp, k, o.seed ^ 0x7e57, false)?;
+    let unseen = predict_prepared(&exp, &w.unseen, &up, k, o.seed ^ 0x7e58, false)?;
+    Ok(Trained { summary, seen, unseen, params: exp.store.num_params() })
+}

@@ -1,0 +1,157 @@
+//! The demo end to end: worlds → egomotion → goal detector → every method → scores → report.
+
+use crate::methods::{configs, train_all};
+use crate::options::DemoOptions;
+use crate::report::{markdown, DemoReport, MethodResult, Timings};
+use madiff_data::Clip;
+use madiff_eval::{EvalOptions, MetricSet, Prediction};
+use madiff_train::config::TrainConfig;
+use madiff_train::evaluate::{predict_cvh, score};
+use madiff_train::prepare::prepare;
+use madiff_train::{Experiment, Result, TrainError};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// Runs the demo end to end and writes `report.json`, `timings.json`, `report.md`, the loss
+/// curves and prediction images into `o.out`.
+pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
+    let t_all = Instant::now();
+    let mut timings = Timings::default();
+    std::fs::create_dir_all(&o.out).map_err(|e| TrainError::io(&o.out, e))?;
+
+    // 1. Two synthetic worlds: one to learn on, one (another seed) to test on.
+    let t = Instant::now();
+    let mut worlds = crate::world::make(o)?;
+    timings.seconds.insert("synthesise".into(), t.elapsed().as_secs_f64());
+
+    // 2. Egomotion from the frames (SIFT + RANSAC), replacing the true homographies.
+    let t = Instant::now();
+    let homography = if o.true_homographies {
+        serde_json::json!({"estimated": false})
+    } else {
+        crate::egomotion::estimate_in_place(&mut worlds.all_mut(), o.homography_downscale, o.progress)?
+    };
+    timings.seconds.insert("homographies".into(), t.elapsed().as_secs_f64());
+
+    // 3. The goal detector, trained once with the first method's settings and seed; every
+    // method that looks at the frame loads it, so all of them see the same located goals.
+    let mut configs = configs(o)?;
+    let needs_goal = |c: &TrainConfig| c.features.goal.enabled && c.features.goal.weights.is_none();
+    let mut goal_detector = None;
+    if let Some((_, first)) = configs.iter().find(|(_, c)| needs_goal(c)) {
+        let t = Instant::now();
+        let dir = o.out.join("goal");
+        std::fs::create_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
+        let exp = Experiment::new(first, &o.device, true)?;
+        let opts = exp.prepare_options();
+        let (tp, vp) = (prepare(&worlds.train, &opts)?, prepare(&worlds.val, &opts)?);
+        if let Some(r) = madiff_train::goal::fit(&exp, &tp, &vp, &dir, o.progress)? {
+            tracing::info!(
+                val_error = r.val_error,
+                mean_goal = r.val_mean_goal_error,
+                "goal detector trained"
+            );
+            goal_detector = Some(serde_json::json!({
+                "val_error": r.val_error,
+                "val_mean_goal_error": r.val_mean_goal_error,
+                "train_error": r.train_error,
+                "chosen_candidate": r.chosen_candidate,
+            }));
+        }
+        let weights = dir.join("goal.safetensors").display().to_string();
+        for (_, c) in configs.iter_mut().filter(|(_, c)| needs_goal(c)) {
+            c.features.goal.weights = Some(weights.clone());
+        }
+        timings.seconds.insert("goal_detector".into(), t.elapsed().as_secs_f64());
+    }
+
+    // 4. Train every method, 5. score it on both test splits.
+    let t_train = Instant::now();
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
+    timings.workers = workers;
+    let bar = if o.progress {
+        indicatif::ProgressBar::new(configs.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} methods trained {elapsed} {msg}")
+    {
+        bar.set_style(style);
+    }
+    let trained = train_all(&configs, o, &worlds, workers, &|name| {
+        bar.set_message(name.to_string());
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let eval_opts = EvalOptions::default();
+    let mut methods = BTreeMap::new();
+    let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    let mut madiff_seen: Option<Vec<Prediction>> = None;
+    for ((name, _), run) in configs.iter().zip(trained) {
+        curves.push((name.clone(), run.summary.epochs.iter().map(|m| (m.epoch as f64, m.loss)).collect()));
+        let seen = score(&worlds.seen, &run.seen, &eval_opts)?;
+        methods.insert(
+            name.clone(),
+            MethodResult {
+                seen: seen.overall,
+                per_verb: seen.per_verb,
+                unseen: score_or_default(&worlds.unseen, &run.unseen, &eval_opts)?,
+                params: Some(run.params),
+            },
+        );
+        timings.train_clips_per_second.insert(name.clone(), run.summary.clips_per_second);
+        if name == "madiff" {
+            madiff_seen = Some(run.seen);
+        }
+    }
+    timings.seconds.insert("train_and_evaluate".into(), t_train.elapsed().as_secs_f64());
+    let cvh_seen = score(&worlds.seen, &predict_cvh(&worlds.seen)?, &eval_opts)?;
+    methods.insert(
+        "cvh".into(),
+        MethodResult {
+            seen: cvh_seen.overall,
+            per_verb: cvh_seen.per_verb,
+            unseen: score_or_default(&worlds.unseen, &predict_cvh(&worlds.unseen)?, &eval_opts)?,
+            params: None,
+        },
+    );
+
+    // 6. Figures and the report.
+    let series: Vec<(&str, &[(f64, f64)])> = curves.iter().map(|(n, c)| (n.as_str(), c.as_slice())).collect();
+    madiff_train::plots::loss_curves(&o.out.join("loss_curves.png"), "training loss per epoch", &series)?;
+    let mut images = Vec::new();
+    if let Some(ps) = &madiff_seen {
+        for (k, (clip, pred)) in worlds.seen.iter().zip(ps).take(4).enumerate() {
+            let cp = madiff_train::commands::clip_prediction(clip, pred);
+            let name = format!("prediction_{k}.png");
+            madiff_train::figures::prediction_png(&o.out.join(&name), clip, &cp)?;
+            images.push(name);
+        }
+    }
+    let clips = BTreeMap::from([
+        ("train".to_string(), worlds.train.len()),
+        ("val".to_string(), worlds.val.len()),
+        ("test_seen".to_string(), worlds.seen.len()),
+        ("test_unseen".to_string(), worlds.unseen.len()),
+    ]);
+    timings.seconds.insert("total".into(), t_all.elapsed().as_secs_f64());
+    let report = DemoReport { methods, clips, homography, goal_detector, seed: o.seed };
+    write_json(&o.out.join("report.json"), &report)?;
+    write_json(&o.out.join("timings.json"), &timings)?;
+    madiff_train::atomic::write(&o.out.join("report.md"), markdown(&report, &timings, &images).as_bytes())?;
+    Ok((report, timings))
+}
+
+/// Writes `v` as pretty JSON with a final newline, atomically.
+fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(v).map_err(|e| TrainError::input(path, "json", e.to_string()))?;
+    madiff_train::atomic::write(path, format!("{text}\n").as_bytes())
+}
+
+fn score_or_default(clips: &[Clip], preds: &[Prediction], opts: &EvalOptions) -> Result<MetricSet> {
+    if clips.is_empty() {
+        return Ok(MetricSet::default());
+    }
+    Ok(score(clips, preds, opts)?.overall)
+}

@@ -1,0 +1,146 @@
+#!/usr/bin/env python3
+"""Writes the README's demo section from the committed demo outputs.
+
+    python3 scripts/demo-tables.py            # rewrite README.md between the demo-table markers
+    python3 scripts/demo-tables.py --check    # exit 1 if README.md is not what the files give
+
+Inputs: docs/demo/report.json and docs/demo/timings.json, as `madiff demo --out DIR` writes
+them (copy DIR/report.json, DIR/timings.json and DIR/report.md into docs/demo/ to update).
+Only the standard library is used.
+"""
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+BEGIN, END = "<!-- demo-table:begin -->", "<!-- demo-table:end -->"
+NAMES = {
+    "madiff": "**madiff** (full MDSS)",
+    "seq2seq": "seq2seq (GRU encoder-decoder)",
+    "v1_no_egomotion": "v1 no egomotion",
+    "v2_early_fusion": "v2 egomotion fused early",
+    "v3_sum_fusion": "v3 summation instead of concatenation",
+    "v4_bidirectional": "v4 bidirectional scan",
+    "mlp_denoiser": "MLP denoiser",
+    "transformer_denoiser": "Transformer denoiser",
+    "trajectory_only": "trajectory only (no visual input)",
+    "cvh": "cvh (constant velocity)",
+}
+# (column title, where, key, lower is better)
+COLUMNS = [
+    ("ADE", "seen", "ADE", True),
+    ("FDE", "seen", "FDE", True),
+    ("SIM", "seen", "SIM", False),
+    ("AUC-J", "seen", "AUC_J", False),
+    ("NSS", "seen", "NSS", False),
+    ("unseen ADE", "unseen", "ADE", True),
+    ("unseen SIM", "unseen", "SIM", False),
+]
+
+
+def value(m, where, key):
+    v = (m if where == "seen" else m.get("unseen", {})).get(key)
+    return v if isinstance(v, (int, float)) else None
+
+
+def section(report, timings):
+    methods = report["methods"]
+    order = sorted(methods, key=lambda n: value(methods[n], "seen", "ADE") or float("inf"))
+    best = {}
+    for title, where, key, low in COLUMNS:
+        vals = [value(methods[n], where, key) for n in order]
+        vals = [v for v in vals if v is not None]
+        best[title] = (min if low else max)(vals) if vals else None
+    digits = {"NSS": 2, "SIM": 3, "AUC-J": 3, "unseen SIM": 3}
+    lines = ["| method | " + " | ".join(c[0] for c in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
+    for n in order:
+        cells = []
+        for title, where, key, _ in COLUMNS:
+            v = value(methods[n], where, key)
+            if v is None:
+                cells.append("–")
+                continue
+            text = f"{v:.{digits.get(title, 4)}f}"
+            cells.append(f"**{text}**" if v == best[title] else text)
+        lines.append(f"| {NAMES.get(n, n)} | " + " | ".join(cells) + " |")
+    table = "\n".join(lines)
+
+    clips = report["clips"]
+    seen, unseen = clips.get("test_seen", 0), clips.get("test_unseen", 0)
+    total_min = timings["seconds"].get("total", 0.0) / 60.0
+    out = [
+        f"`cargo run -p madiff-cli -- demo`, seed {report['seed']}, on this 2-core machine: "
+        f"{total_min:.1f} min into an empty folder ([docs/demo/timings.json](docs/demo/timings.json)).",
+        "",
+        f"A training world of {clips.get('train', 0) + clips.get('val', 0)} clips and a held-out world of "
+        f"another seed, scored with the USST/MADiff protocol (per-clip ADE/FDE in normalised [0,1] "
+        f"coordinates, mean over 10 samples) and hotspots from the interaction points (32×32 maps). "
+        f"Seen scene families ({seen} clips) first, then the unseen families ({unseen} clips). "
+        f"Every method but trajectory-only and CVH sees the backbone map with the goal detector's "
+        f"5 channels. Best value of each column in bold.",
+        "",
+        table,
+        "",
+    ]
+    m, c = methods.get("madiff"), methods.get("cvh")
+    if m and c:
+        def below(key):
+            a, b = value(m, "seen", key), value(c, "seen", key)
+            return 100.0 * (1.0 - a / b) if a is not None and b else float("nan")
+        rank = order.index("madiff") + 1
+        out.append(
+            f"MADiff is {below('ADE'):.0f} % below CVH in ADE and {below('FDE'):.0f} % in FDE on the seen "
+            f"scenes, and ranks {rank} of {len(order)} by ADE there; on the unseen families its ADE is "
+            f"{value(m, 'unseen', 'ADE'):.4f} against CVH's {value(c, 'unseen', 'ADE'):.4f}."
+        )
+        out.append("")
+    g = report.get("goal_detector")
+    if g:
+        out.append(
+            f"The goal detector, trained from scratch on the training clips' last observed frames before "
+            f"the models, locates where the hand ends within {g['val_error']:.3f} frame units on the "
+            f"validation clips, against {g['val_mean_goal_error']:.3f} for always answering the mean goal."
+        )
+        out.append("")
+    h = report.get("homography", {})
+    if h.get("estimated"):
+        out.append(
+            f"Homographies estimated from the frames for all {h['clips']} clips ({h['pairs']:,} pairs, "
+            f"{h['failed_pairs']} failed): median corner error {h['median_corner_error_px']:.2f} px, "
+            f"p90 {h['p90_corner_error_px']:.1f} px, against the truth at the last frame."
+        )
+        out.append("")
+    cps = timings.get("train_clips_per_second", {})
+    if "madiff" in cps:
+        others = ", ".join(f"{n} {cps[n]:.0f}" for n in sorted(cps) if n != "madiff")
+        out.append(
+            f"Training throughput, clips/s, each method on one core while another trains beside it: "
+            f"madiff {cps['madiff']:.0f}; {others}."
+        )
+        out.append("")
+    if (ROOT / "docs" / "demo-seeds.md").exists():
+        out.append("Other seeds: [docs/demo-seeds.md](docs/demo-seeds.md).")
+    return "\n".join(out).rstrip()
+
+
+def main():
+    demo = ROOT / "docs" / "demo"
+    report = json.loads((demo / "report.json").read_text())
+    timings = json.loads((demo / "timings.json").read_text())
+    readme_path = ROOT / "README.md"
+    readme = readme_path.read_text()
+    if BEGIN not in readme or END not in readme:
+        sys.exit(f"{readme_path}: missing the {BEGIN} / {END} markers")
+    head, rest = readme.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    new = f"{head}{BEGIN}\n{section(report, timings)}\n{END}{tail}"
+    if "--check" in sys.argv[1:]:
+        if new != readme:
+            sys.exit("README.md's demo section differs from docs/demo/report.json: run python3 scripts/demo-tables.py")
+        print("README demo section matches docs/demo/report.json")
+        return
+    readme_path.write_text(new)
+
+
+if __name__ == "__main__":
+    main()
