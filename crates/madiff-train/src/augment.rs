@@ -32,10 +32,11 @@ impl Draw {
     }
 }
 
-/// Draws per clip of one training step, from `seed` (the step's seed) and the config.
+/// Draws per clip of one training step, from `seed` (the step's seed of the `augment` stream)
+/// and the config.
 /// `image` (the backbone frame's `[w, h]`, when there is one) makes shifts whole pixels of it.
 pub fn draws(cfg: &AugmentConfig, seed: u64, n: usize, image: Option<[usize; 2]>) -> Vec<Draw> {
-    let mut rng = StdRng::seed_from_u64(seed ^ 0xA06_3E27);
+    let mut rng = StdRng::seed_from_u64(seed);
     (0..n)
         .map(|_| {
             let flip = cfg.flip && rng.random_bool(0.5);
@@ -95,6 +96,11 @@ pub fn apply(p: &Prepared, d: &Draw, opts: &PrepareOptions) -> Prepared {
     q.goal = p.goal.map(|g| {
         let u = map([g[0] + 0.5, g[1] + 0.5]);
         [u[0] - 0.5, u[1] - 0.5]
+    });
+    // So does the goal detector's answer; its confidence stays.
+    q.located_goal = p.located_goal.map(|f| {
+        let u = map([f[0] + 0.5, f[1] + 0.5]);
+        [u[0] - 0.5, u[1] - 0.5, f[2]]
     });
     q
 }
@@ -165,6 +171,7 @@ mod tests {
             motion,
             image: Some(image),
             goal: Some([0.1, -0.2]),
+            located_goal: Some([0.1, -0.2, 0.7]),
             canvas: madiff_data::Canvas::Local,
             glip: None,
             frame_size: (320, 180),
@@ -221,7 +228,11 @@ mod tests {
         let d = Draw { flip: true, shift: [2.0 / 24.0, 1.0 / 14.0] };
         let o = opts(MotionUnits::Normalised, Origin::CanvasCentre);
         let q = apply(&p, &d, &o);
-        // Waypoint: centred c ↦ (−c_x + d_x, c_y + d_y).
+        // Waypoint: centred c ↦ (−c_x + d_x, c_y + d_y); the goal label and the detector's
+        // answer move the same way.
+        let (g, f) = (q.goal.unwrap(), q.located_goal.unwrap());
+        assert!((g[0] - (-0.1 + 2.0 / 24.0)).abs() < 1e-6 && (g[1] - (-0.2 + 1.0 / 14.0)).abs() < 1e-6);
+        assert!((f[0] - g[0]).abs() < 1e-6 && (f[1] - g[1]).abs() < 1e-6 && f[2] == 0.7);
         assert!((q.traj[2] - (-p.traj[2] + 2.0 / 24.0)).abs() < 1e-6);
         assert!((q.traj[3] - (p.traj[3] + 1.0 / 14.0)).abs() < 1e-6);
         // The input pixel (x = 5, y = 3) of channel 1 has its centre at u = 5.5 / 24; moved,

@@ -1,22 +1,22 @@
 //! The experiment-level operations behind `madiff train | eval | predict | report`, as library
 //! functions (the CLI only parses arguments and prints).
 
-use crate::config::TrainConfig;
+use crate::config::{SamplerName, TrainConfig};
 use crate::dataset::load_split;
 use crate::error::{Result, TrainError};
-use crate::evaluate::{predict_clips, predict_cvh, score};
+use crate::evaluate::{clip_prediction, predict_clips, predict_cvh, score, ClipPrediction};
 use crate::experiment::Experiment;
 use crate::prepare::prepare;
 use crate::trainer::{train, TrainOptions, TrainSummary};
 use candle_core::Device;
 use madiff_data::{Clip, Format, Split};
-use madiff_eval::{EvalOptions, EvalReport, Prediction};
+use madiff_eval::{EvalOptions, EvalReport};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// `madiff train`: trains the experiment of `config` on `root`'s train split, validating on its
-/// val split, into the run folder `out`.
+/// val split, into the run folder `out`, on `device`.
 pub fn train_run(
     config: &Path,
     format: Format,
@@ -24,17 +24,18 @@ pub fn train_run(
     out: &Path,
     resume: bool,
     progress: bool,
+    device: &Device,
 ) -> Result<TrainSummary> {
     let cfg = TrainConfig::load(config)?;
     let train_clips = load_split(format, root, Split::Train)?;
     let val_clips = load_split(format, root, Split::Val).unwrap_or_default();
-    let mut exp = Experiment::new(&cfg, &Device::Cpu, true)?;
+    let mut exp = Experiment::new(&cfg, device, true)?;
     let opts = exp.prepare_options();
     let train_p = prepare(&train_clips, &opts)?;
     let val_p = prepare(&val_clips, &opts)?;
     std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
     let text = std::fs::read(config).map_err(|e| TrainError::io(config, e))?;
-    crate::atomic::write(&out.join("config.toml"), &text)?;
+    madiff_data::write_atomic(&out.join("config.toml"), &text)?;
     let frame_size = train_clips.first().map_or((960, 540), |c| c.frame_size);
     train(&mut exp, &train_p, &val_p, out, &TrainOptions { resume, progress, stop_after: None, frame_size })
 }
@@ -78,15 +79,15 @@ pub struct EvalRunOptions {
     pub cvh: bool,
     /// Progress bar.
     pub progress: bool,
-    /// Override the run's sampler: `ddpm` or `ddim`.
-    pub sampler: Option<String>,
+    /// Override the run's sampler.
+    pub sampler: Option<SamplerName>,
     /// Override the run's sampling gap.
     pub gap: Option<usize>,
     /// Override the run's sampling temperature.
     pub temperature: Option<f64>,
 }
 
-/// `madiff eval`: scores a checkpoint (and CVH) on one split.
+/// `madiff eval`: scores a checkpoint (and CVH) on one split, on `device`.
 pub fn eval_run(
     checkpoint: &Path,
     format: Format,
@@ -94,11 +95,12 @@ pub fn eval_run(
     split: Split,
     split_name: &str,
     o: &EvalRunOptions,
+    device: &Device,
 ) -> Result<EvalOutput> {
     let file = resolve_checkpoint(checkpoint)?;
-    let (mut exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
-    if let Some(k) = &o.sampler {
-        exp.cfg.sampling.kind = Some(k.clone());
+    let (mut exp, _) = Experiment::load(&file, device, false)?;
+    if o.sampler.is_some() {
+        exp.cfg.sampling.kind = o.sampler;
     }
     if o.gap.is_some() {
         exp.cfg.sampling.gap = o.gap;
@@ -113,25 +115,17 @@ pub fn eval_run(
     }
     let mut methods = BTreeMap::new();
     let preds = predict_clips(&exp, &clips, o.samples, o.seed, o.progress)?;
-    methods.insert(method_name(&exp.cfg), score(&clips, &preds, &o.metrics)?);
+    methods.insert(exp.cfg.method.as_str().to_string(), score(&clips, &preds, &o.metrics)?);
     if o.cvh {
         methods.insert("cvh".to_string(), score(&clips, &predict_cvh(&clips)?, &o.metrics)?);
     }
     let out = EvalOutput { split: split_name.to_string(), checkpoint: file.display().to_string(), methods };
     if checkpoint.is_dir() {
         let json = serde_json::to_string_pretty(&out)
-            .map_err(|e| TrainError::input(checkpoint, "eval", e.to_string()))?;
-        crate::atomic::write(&checkpoint.join(format!("eval-{split_name}.json")), json.as_bytes())?;
+            .map_err(|e| TrainError::input_from(checkpoint, "eval", "cannot be written", e))?;
+        madiff_data::write_atomic(&checkpoint.join(format!("eval-{split_name}.json")), json.as_bytes())?;
     }
     Ok(out)
-}
-
-/// The report name of a run's method.
-pub fn method_name(cfg: &TrainConfig) -> String {
-    match cfg.method {
-        crate::config::Method::Madiff => "madiff".to_string(),
-        crate::config::Method::Seq2seq => "seq2seq".to_string(),
-    }
 }
 
 /// `madiff report`: one markdown table over several runs' `eval-<split>.json`.
@@ -140,8 +134,8 @@ pub fn report_table(runs: &[PathBuf], split: &str) -> Result<String> {
     for run in runs {
         let path = run.join(format!("eval-{split}.json"));
         let text = std::fs::read_to_string(&path).map_err(|e| TrainError::io(&path, e))?;
-        let out: EvalOutput =
-            serde_json::from_str(&text).map_err(|e| TrainError::input(&path, "json", e.to_string()))?;
+        let out: EvalOutput = serde_json::from_str(&text)
+            .map_err(|e| TrainError::input_from(&path, "json", "not an evaluation", e))?;
         let name = run.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         for (method, rep) in &out.methods {
             rows.push((format!("{name}/{method}"), rep.overall));
@@ -150,31 +144,18 @@ pub fn report_table(runs: &[PathBuf], split: &str) -> Result<String> {
     Ok(crate::report::markdown_table(&rows))
 }
 
-/// Predictions of one clip, as `madiff predict` writes them.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct ClipPrediction {
-    /// The clip's id.
-    pub id: String,
-    /// Observed waypoints (normalised).
-    pub past: Vec<[f32; 2]>,
-    /// Every sample's future waypoints (normalised).
-    pub samples: Vec<Vec<[f32; 2]>>,
-    /// Their waypoint-wise mean.
-    pub mean: Vec<[f32; 2]>,
-    /// The true future, when known.
-    pub truth: Option<Vec<[f32; 2]>>,
-}
-
-/// `madiff predict`: predictions of a checkpoint for `clips`, with a PNG per clip in `out`.
+/// `madiff predict`: predictions of a checkpoint for `clips` on `device`, with a PNG per clip in
+/// `out`.
 pub fn predict_run(
     checkpoint: &Path,
     clips: &[Clip],
     samples: usize,
     seed: u64,
     out: &Path,
+    device: &Device,
 ) -> Result<Vec<ClipPrediction>> {
     let file = resolve_checkpoint(checkpoint)?;
-    let (exp, _) = Experiment::load(&file, &Device::Cpu, false)?;
+    let (exp, _) = Experiment::load(&file, device, false)?;
     // A user's clip is all past: give it future slots to predict.
     let clips: Vec<Clip> =
         clips.iter().map(|c| crate::prepare::with_future_slots(c, exp.cfg.run.max_len)).collect();
@@ -187,22 +168,10 @@ pub fn predict_run(
         crate::figures::prediction_png(&out.join(format!("{}.png", safe_name(&clip.id))), clip, &cp)?;
         all.push(cp);
     }
-    let json =
-        serde_json::to_string_pretty(&all).map_err(|e| TrainError::input(out, "json", e.to_string()))?;
-    crate::atomic::write(&out.join("predictions.json"), json.as_bytes())?;
+    let json = serde_json::to_string_pretty(&all)
+        .map_err(|e| TrainError::input_from(out, "json", "cannot be written", e))?;
+    madiff_data::write_atomic(&out.join("predictions.json"), json.as_bytes())?;
     Ok(all)
-}
-
-/// Packs a clip's prediction for output.
-pub fn clip_prediction(clip: &Clip, pred: &Prediction) -> ClipPrediction {
-    let known = clip.future_valid().iter().any(|&v| v);
-    ClipPrediction {
-        id: clip.id.clone(),
-        past: clip.past().to_vec(),
-        samples: pred.samples.clone(),
-        mean: pred.mean(),
-        truth: known.then(|| clip.future().to_vec()),
-    }
 }
 
 /// A clip id as a file name (anything but `[A-Za-z0-9._-]` becomes `_`).

@@ -200,7 +200,8 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
         let exp = Experiment::new(first, &Device::Cpu, true)?;
         let opts = exp.prepare_options();
         let (tp, vp) = (prepare(&train_clips, &opts)?, prepare(&val_clips, &opts)?);
-        if let Some(r) = crate::goal::fit(&exp, &tp, &vp, &dir, o.progress)? {
+        if let Some(det) = exp.goal() {
+            let r = crate::goal::fit(det, exp.seeds(), &tp, &vp, &dir, o.progress)?;
             tracing::info!(
                 val_error = r.val_error,
                 mean_goal = r.val_mean_goal_error,
@@ -296,7 +297,7 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     let mut images = Vec::new();
     if let Some((ps, _)) = &madiff_preds {
         for (k, (clip, pred)) in seen.iter().zip(ps).take(4).enumerate() {
-            let cp = crate::commands::clip_prediction(clip, pred);
+            let cp = crate::evaluate::clip_prediction(clip, pred);
             let name = format!("prediction_{k}.png");
             crate::figures::prediction_png(&o.out.join(&name), clip, &cp)?;
             images.push(name);
@@ -312,8 +313,8 @@ pub fn run(o: &DemoOptions) -> Result<DemoReport> {
     let report = DemoReport { methods, clips, homography, seconds, seed: o.seed };
     let json = serde_json::to_string_pretty(&report)
         .map_err(|e| TrainError::input(&o.out, "report.json", e.to_string()))?;
-    crate::atomic::write(&o.out.join("report.json"), json.as_bytes())?;
-    crate::atomic::write(&o.out.join("report.md"), markdown(&report, &images).as_bytes())?;
+    madiff_data::write_atomic(&o.out.join("report.json"), json.as_bytes())?;
+    madiff_data::write_atomic(&o.out.join("report.md"), markdown(&report, &images).as_bytes())?;
     Ok(report)
 }
 
@@ -394,7 +395,7 @@ fn synthesise(root: &Path, cfg: &madiff_synth::SynthConfig, progress: bool, what
     bar.set_message(what.to_string());
     madiff_synth::write_dataset_with_progress(root, cfg, &|| bar.inc(1))
         .map_err(|e| TrainError::input(root, "synth", e.to_string()))?;
-    crate::atomic::write(&marker, format!("{cfg:?}").as_bytes())?;
+    madiff_data::write_atomic(&marker, format!("{cfg:?}").as_bytes())?;
     bar.finish_and_clear();
     Ok(())
 }

@@ -1,11 +1,41 @@
-//! Scoring a trained experiment (and the baselines) on a split with `madiff-eval`'s metrics.
+//! Predicting with a trained experiment (and the baselines) and scoring the predictions on a
+//! split with `madiff-eval`'s metrics.
 
 use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
 use crate::prepare::{prepare, Prepared};
+use crate::seeds::Seeds;
 use madiff_data::{Canvas, Clip, Homography};
 use madiff_eval::{EvalOptions, EvalReport, Prediction, Protocol};
+use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// Predictions of one clip, as `madiff predict` writes them.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ClipPrediction {
+    /// The clip's id.
+    pub id: String,
+    /// Observed waypoints (normalised).
+    pub past: Vec<[f32; 2]>,
+    /// Every sample's future waypoints (normalised).
+    pub samples: Vec<Vec<[f32; 2]>>,
+    /// Their waypoint-wise mean.
+    pub mean: Vec<[f32; 2]>,
+    /// The true future, when known.
+    pub truth: Option<Vec<[f32; 2]>>,
+}
+
+/// Packs a clip's prediction for output.
+pub fn clip_prediction(clip: &Clip, pred: &Prediction) -> ClipPrediction {
+    let known = clip.future_valid().iter().any(|&v| v);
+    ClipPrediction {
+        id: clip.id.clone(),
+        past: clip.past().to_vec(),
+        samples: pred.samples.clone(),
+        mean: pred.mean(),
+        truth: known.then(|| clip.future().to_vec()),
+    }
+}
 
 /// Predictions of `exp` for every clip: `k` samples each (1 for deterministic methods).
 pub fn predict_clips(
@@ -19,7 +49,8 @@ pub fn predict_clips(
     predict_prepared(exp, clips, &prepared, k, seed, progress)
 }
 
-/// [`predict_clips`] on clips already prepared for `exp`.
+/// [`predict_clips`] on clips already prepared for `exp` (annotated by its goal detector here,
+/// when it has one). Batch `i` samples with seed `i` of the `sample` stream of `seed`.
 pub fn predict_prepared(
     exp: &Experiment,
     clips: &[Clip],
@@ -28,17 +59,15 @@ pub fn predict_prepared(
     seed: u64,
     progress: bool,
 ) -> Result<Vec<Prediction>> {
-    let bar = if progress {
-        indicatif::ProgressBar::new(prepared.len() as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let prepared = crate::goal::annotated(exp.goal(), prepared)?;
+    let bar = crate::progress::bar(prepared.len() as u64, progress, "{bar:30} {pos}/{len} clips {per_sec}");
+    let seeds = Seeds::new(seed);
     let mut out = Vec::with_capacity(prepared.len());
     // Batches of a fixed size with a seed per batch: results do not depend on thread timing.
     for (bi, chunk) in prepared.chunks(64).enumerate() {
         let items: Vec<&Prepared> = chunk.iter().collect();
         let size = clips.get(chunk[0].index).map_or((960, 540), |c| c.frame_size);
-        let preds = exp.predict(&items, k, seed.wrapping_add(bi as u64 * 7919), size)?;
+        let preds = exp.predict(&items, k, seeds.indexed("sample", bi as u64), size)?;
         out.extend(preds.into_iter().map(|samples| Prediction { samples }));
         bar.inc(chunk.len() as u64);
     }

@@ -1,10 +1,14 @@
 //! One trainable experiment: the network chosen by the config, its feature source, the noise
-//! schedule and the parameter store they share; batching, the loss, sampling and checkpoints.
+//! schedule and the parameter store they share, and the goal detector (with its own store)
+//! when the config has one; batching, the loss, sampling and checkpoints.
 
 use crate::config::{FeatureKind, Method, TrainConfig};
 use crate::error::{Result, TrainError};
-use crate::features::{Backbone, FeatureSource, NoFeatures, NpyFeatures};
+use crate::features::backbone::Backbone;
+use crate::features::{FeatureSource, NoFeatures, NpyFeatures};
+use crate::goal::GoalDetector;
 use crate::prepare::{PrepareOptions, Prepared};
+use crate::seeds::Seeds;
 use candle_core::{Device, Tensor};
 use madiff_model::diffusion::{sample_many, training_losses, NoiseSchedule, SeededNoise, TimestepDraw};
 use madiff_model::madiff::hold_future_motion;
@@ -14,6 +18,20 @@ use std::path::Path;
 
 /// Metadata key of the experiment configuration inside a checkpoint.
 pub const TRAIN_CONFIG_KEY: &str = "madiff_train_config";
+
+/// Name prefix of the goal detector's tensors inside a checkpoint (the detector's own
+/// parameter names follow it).
+const GOAL_TENSORS: &str = "goal_detector.";
+
+/// A checkpoint read back by [`Experiment::read_checkpoint`].
+pub struct Checkpoint {
+    /// The experiment configuration it was written with.
+    pub cfg: TrainConfig,
+    /// Its tensors by name.
+    pub tensors: HashMap<String, Tensor>,
+    /// The other metadata entries (such as `epoch`).
+    pub meta: BTreeMap<String, String>,
+}
 
 /// The network of an experiment.
 pub enum Net {
@@ -31,11 +49,11 @@ pub struct StepLoss {
     pub totals: Vec<f64>,
 }
 
-/// Network + features + schedule over one parameter store.
+/// Network + features + schedule over one parameter store, and the goal detector.
 pub struct Experiment {
     /// The configuration.
     pub cfg: TrainConfig,
-    /// Every parameter (network and backbone), by name.
+    /// Every parameter of the network and the backbone, by name (not the goal detector's).
     pub store: ParamStore,
     /// The network.
     pub net: Net,
@@ -43,13 +61,16 @@ pub struct Experiment {
     pub features: Box<dyn FeatureSource + Send + Sync>,
     /// The sqrt noise schedule (1000 steps).
     pub schedule: NoiseSchedule,
+    goal: Option<GoalDetector>,
     device: Device,
 }
 
 impl Experiment {
-    /// Builds a freshly initialised experiment (seeded by `cfg.seed`).
+    /// Builds a freshly initialised experiment on `device` (the `init` and `goal.init` streams
+    /// of `cfg.seed`).
     pub fn new(cfg: &TrainConfig, device: &Device, trainable: bool) -> Result<Self> {
-        let store = ParamStore::new(device, cfg.seed, trainable);
+        let seeds = Seeds::new(cfg.seed);
+        let store = ParamStore::new(device, seeds.stream("init"), trainable);
         let net = match cfg.method {
             Method::Madiff => Net::Madiff(Madiff::new(&cfg.model, &store)?),
             Method::Seq2seq => {
@@ -63,11 +84,17 @@ impl Experiment {
                 cfg.features.input_size,
                 c,
                 cfg.features.blocks,
-                &cfg.features.goal,
+                cfg.features.goal.enabled,
                 cfg.run.motion_units,
             )?),
             FeatureKind::Npy => Box::new(NpyFeatures { channels: c, device: device.clone() }),
             FeatureKind::None => Box::new(NoFeatures { channels: c, device: device.clone() }),
+        };
+        let goal = if cfg.features.goal.enabled {
+            let g = &cfg.features.goal;
+            Some(GoalDetector::new(device, seeds.stream("goal.init"), cfg.features.input_size, g)?)
+        } else {
+            None
         };
         Ok(Self {
             cfg: cfg.clone(),
@@ -75,8 +102,24 @@ impl Experiment {
             net,
             features,
             schedule: NoiseSchedule::sqrt(1000),
+            goal,
             device: device.clone(),
         })
+    }
+
+    /// The device the parameters and batches live on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The run's seed streams.
+    pub fn seeds(&self) -> Seeds {
+        Seeds::new(self.cfg.seed)
+    }
+
+    /// The goal detector, when the config has one.
+    pub fn goal(&self) -> Option<&GoalDetector> {
+        self.goal.as_ref()
     }
 
     /// How clips must be prepared for this experiment.
@@ -175,27 +218,53 @@ impl Experiment {
             .collect())
     }
 
-    /// Writes the parameters and the experiment config atomically to `path`.
+    /// Writes the parameters (the goal detector's too) and the experiment config atomically to
+    /// `path`.
     pub fn save(&self, path: &Path, extra: &BTreeMap<String, String>) -> Result<()> {
         let mut extra = extra.clone();
         let json = serde_json::to_string(&self.cfg)
-            .map_err(|e| TrainError::config(path, "config", e.to_string()))?;
+            .map_err(|e| TrainError::input_from(path, TRAIN_CONFIG_KEY, "cannot be written", e))?;
         extra.insert(TRAIN_CONFIG_KEY.to_string(), json);
-        madiff_model::checkpoint::save(path, &self.store.tensors(), &self.cfg.model, &extra)?;
+        let mut tensors = self.store.tensors();
+        if let Some(det) = &self.goal {
+            tensors.extend(det.store().tensors().into_iter().map(|(n, t)| (format!("{GOAL_TENSORS}{n}"), t)));
+        }
+        madiff_model::checkpoint::save(path, &tensors, &self.cfg.model, &extra)?;
         Ok(())
     }
 
-    /// Loads an experiment saved by [`Experiment::save`], with its metadata.
-    pub fn load(path: &Path, device: &Device, trainable: bool) -> Result<(Self, BTreeMap<String, String>)> {
-        let (_, tensors, mut extra) = madiff_model::checkpoint::load(path)?;
-        let json = extra.remove(TRAIN_CONFIG_KEY).ok_or_else(|| {
+    /// Reads a checkpoint written by [`Experiment::save`] without building the experiment.
+    pub fn read_checkpoint(path: &Path) -> Result<Checkpoint> {
+        let (_, tensors, mut meta) = madiff_model::checkpoint::load(path)?;
+        let json = meta.remove(TRAIN_CONFIG_KEY).ok_or_else(|| {
             TrainError::input(path, TRAIN_CONFIG_KEY, "missing: not a checkpoint written by `madiff train`")
         })?;
-        let cfg: TrainConfig = serde_json::from_str(&json)
-            .map_err(|e| TrainError::input(path, TRAIN_CONFIG_KEY, e.to_string()))?;
-        let exp = Self::new(&cfg, device, trainable)?;
-        let map: HashMap<String, Tensor> = tensors.into_iter().collect();
-        exp.store.load(&map, path)?;
-        Ok((exp, extra))
+        let cfg: TrainConfig = serde_json::from_str(&json).map_err(|e| {
+            TrainError::input_from(path, TRAIN_CONFIG_KEY, "invalid experiment configuration", e)
+        })?;
+        Ok(Checkpoint { cfg, tensors: tensors.into_iter().collect(), meta })
+    }
+
+    /// Copies a checkpoint's weights into this experiment's parameters (and its goal
+    /// detector's); every parameter must be there with its shape. Errors name `path`.
+    pub fn load_weights(&self, ck: &Checkpoint, path: &Path) -> Result<()> {
+        self.store.load(&ck.tensors, path)?;
+        if let Some(det) = &self.goal {
+            let own: HashMap<String, Tensor> = ck
+                .tensors
+                .iter()
+                .filter_map(|(n, t)| n.strip_prefix(GOAL_TENSORS).map(|n| (n.to_string(), t.clone())))
+                .collect();
+            det.load(&own, path)?;
+        }
+        Ok(())
+    }
+
+    /// Loads an experiment saved by [`Experiment::save`] onto `device`, with its metadata.
+    pub fn load(path: &Path, device: &Device, trainable: bool) -> Result<(Self, BTreeMap<String, String>)> {
+        let ck = Self::read_checkpoint(path)?;
+        let exp = Self::new(&ck.cfg, device, trainable)?;
+        exp.load_weights(&ck, path)?;
+        Ok((exp, ck.meta))
     }
 }

@@ -1,8 +1,8 @@
 //! Prediction figures: the clip's last observed frame with past, sampled, mean and true
 //! waypoints and the predicted interaction hotspot.
 
-use crate::commands::ClipPrediction;
 use crate::error::{Result, TrainError};
+use crate::evaluate::ClipPrediction;
 use madiff_data::Clip;
 use madiff_eval::heatmap::{compute_heatmap, PRED_SIGMA};
 use madiff_eval::interaction::{affordance_centre, interaction_point};

@@ -37,6 +37,10 @@ pub struct Prepared {
     /// frame's centre at 0): the goal detector's training label, when the whole last observed
     /// frame is loaded and the clip's last point is annotated.
     pub goal: Option<[f32; 2]>,
+    /// The goal detector's answer for the last observed frame, `[x, y, confidence]` in the
+    /// frame's centred coordinates: an annotation set once per clip by `goal::annotate`
+    /// (`None` until then, and in runs without a detector).
+    pub located_goal: Option<[f32; 3]>,
     /// Which frame the waypoints are expressed in.
     pub canvas: Canvas,
 }
@@ -143,6 +147,7 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
         frame_size: clip.frame_size,
         origin,
         goal,
+        located_goal: None,
         canvas: clip.canvas,
     })
 }

@@ -4,7 +4,7 @@
 use candle_core::Device;
 use madiff_data::{Canvas, Clip};
 use madiff_train::evaluate::{predict_clips, predict_cvh, score};
-use madiff_train::trainer::{read_metrics, train, TrainOptions};
+use madiff_train::trainer::{read_metrics, train, TrainOptions, TrainState};
 use madiff_train::{Experiment, TrainConfig, TrainError};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use std::path::Path;
@@ -153,18 +153,33 @@ fn with_ema_the_best_checkpoint_is_the_average_and_resumption_stays_exact() {
     // state the same average.
     let best = params(&a.path().join("best.safetensors"));
     assert_ne!(params(&a.path().join("last.safetensors")), best);
-    let (tensors, _) = madiff_train::state_file::read(&a.path().join("state.safetensors")).unwrap();
-    let mut shadow: Vec<(String, Vec<f32>)> =
-        tensors.into_iter().filter_map(|(n, v)| n.strip_prefix("ema.").map(|n| (n.to_string(), v))).collect();
-    shadow.sort_by(|x, y| x.0.cmp(&y.0));
-    assert_eq!(shadow, best);
-    // A state without the average cannot resume a run that asks for one.
+    let state = TrainState::load(&a.path().join("state.safetensors")).unwrap();
+    assert_eq!(state.ema.expect("the state holds the average").shadow, best);
+    // A run without the average cannot be resumed with one: the configurations differ.
     let c = tempfile::tempdir().unwrap();
     let mut plain = cfg.clone();
     plain.optim.ema_decay = 0.0;
     setup(c.path(), false, Some(1), &plain).unwrap();
-    let e = setup(c.path(), true, None, &cfg).unwrap_err().to_string();
-    assert!(e.contains("configuration") || e.contains("ema"), "{e}");
+    match setup(c.path(), true, None, &cfg).unwrap_err() {
+        TrainError::Input { field, msg, .. } => {
+            assert_eq!(field, "config", "{msg}");
+            assert!(msg.contains("another configuration"), "{msg}");
+        }
+        other => panic!("expected the configuration check, got {other}"),
+    }
+    // The same configuration with a state that lost its average: the average check.
+    let d = tempfile::tempdir().unwrap();
+    setup(d.path(), false, Some(1), &cfg).unwrap();
+    let path = d.path().join("state.safetensors");
+    let state = TrainState::load(&path).unwrap();
+    TrainState { ema: None, ..state }.save(&path).unwrap();
+    match setup(d.path(), true, None, &cfg).unwrap_err() {
+        TrainError::Input { field, msg, .. } => {
+            assert_eq!(field, "ema", "{msg}");
+            assert!(msg.contains("no average"), "{msg}");
+        }
+        other => panic!("expected the average check, got {other}"),
+    }
 }
 
 /// Three epochs with `change` applied, whole and resumed after one, and three without it:
@@ -194,9 +209,9 @@ fn with_augmentation_resumption_stays_exact_and_the_weights_differ() {
 fn training_on_the_sampling_grid_resumes_exactly_and_changes_the_weights() {
     let a = resumes_exactly_and_differs(|cfg| cfg.sampling.train_on_grid = true);
     // The saved sampler draws from the grid's timesteps only.
-    let (_, meta) = madiff_train::state_file::read(&a.path().join("state.safetensors")).unwrap();
-    let info: serde_json::Value = serde_json::from_str(&meta["train_state"]).unwrap();
-    let support = info["sampler"]["support"].as_array().expect("the sampler's support is saved");
+    let state = TrainState::load(&a.path().join("state.safetensors")).unwrap();
+    let sampler = serde_json::to_value(&state.sampler).unwrap();
+    let support = sampler["support"].as_array().expect("the sampler's support is saved");
     assert!(!support.is_empty() && support.len() < 1000 && support.iter().any(|t| t == 999), "{support:?}");
 }
 
@@ -227,6 +242,25 @@ fn divergence_stops_with_the_last_good_checkpoint_intact() {
     }
     let (_, meta) = Experiment::load(&d.path().join("last.safetensors"), &Device::Cpu, false).unwrap();
     assert_eq!(meta.get("epoch").map(String::as_str), Some("1"));
+}
+
+#[test]
+fn an_exploding_learning_rate_stops_the_run_before_non_finite_weights_are_saved() {
+    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    cfg.optim.lr = 1e30;
+    cfg.optim.epochs = 1;
+    let d = tempfile::tempdir().unwrap();
+    match setup(d.path(), false, None, &cfg).unwrap_err() {
+        TrainError::Diverged { epoch, last_good, .. } => {
+            assert_eq!(epoch, 1);
+            assert_eq!(last_good, "(none yet)");
+        }
+        other => panic!("expected divergence, got {other}"),
+    }
+    // Nothing was saved as `last`; had anything been, it would load (loading refuses NaN and ∞).
+    let last = d.path().join("last.safetensors");
+    assert!(!last.exists() || Experiment::load(&last, &Device::Cpu, false).is_ok());
+    assert!(!d.path().join("state.safetensors").exists());
 }
 
 #[test]
@@ -294,15 +328,16 @@ fn the_goal_detector_trains_first_stays_frozen_and_resumption_stays_exact() {
     run(b.path(), true, None, &cfg);
     let last = |d: &Path| params(&d.join("last.safetensors"));
     assert_eq!(last(a.path()), last(b.path()));
+    assert_eq!(detector(&a.path().join("last.safetensors")), detector(&b.path().join("last.safetensors")));
     // The detector in the checkpoint is the one the detector stage wrote: frozen since.
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(a.path().join("goal.json")).unwrap()).unwrap();
     assert_eq!(report["losses"].as_array().unwrap().len(), 3);
-    let (_, stage, _) = madiff_model::checkpoint::load(&a.path().join("goal.safetensors")).unwrap();
+    let (stage, _) =
+        madiff_train::state_file::read_tensors(&a.path().join("goal.safetensors"), &Device::Cpu).unwrap();
     let stage: Vec<(String, Vec<f32>)> =
         stage.into_iter().map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap())).collect();
-    let in_run: Vec<_> =
-        last(a.path()).into_iter().filter(|(n, _)| n.starts_with("backbone.goal.")).collect();
+    let in_run = detector(&a.path().join("last.safetensors"));
     assert!(!stage.is_empty());
     assert_eq!(stage, in_run);
     // Another run can load those weights instead of training: the same detector, no epochs.
@@ -312,7 +347,17 @@ fn the_goal_detector_trains_first_stays_frozen_and_resumption_stays_exact() {
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(c.path().join("goal.json")).unwrap()).unwrap();
     assert!(report["losses"].as_array().unwrap().is_empty());
-    let loaded: Vec<_> =
-        last(c.path()).into_iter().filter(|(n, _)| n.starts_with("backbone.goal.")).collect();
-    assert_eq!(loaded, in_run);
+    assert_eq!(detector(&c.path().join("last.safetensors")), in_run);
+}
+
+/// The goal detector's parameters in a checkpoint.
+fn detector(path: &Path) -> Vec<(String, Vec<f32>)> {
+    let (exp, _) = Experiment::load(path, &Device::Cpu, false).unwrap();
+    exp.goal()
+        .expect("the experiment has a goal detector")
+        .store()
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+        .collect()
 }

@@ -2,11 +2,19 @@
 //! per-group decay, the loss-aware timestep sampler, per-epoch metrics and loss curve,
 //! validation with the best checkpoint kept, atomic checkpoints and exact resumption.
 //!
-//! Run folder: `last.safetensors` (parameters + config), `state.safetensors` (optimiser
-//! moments, sampler history, epoch, and the parameters' moving average when `optim.ema_decay`
-//! is set), `best.safetensors` (the averaged weights with EMA), `metrics.jsonl`, `loss.png`.
-//! Everything random is a function of (seed, epoch, step), and the sampler's history is saved,
-//! so a resumed run computes exactly what the uninterrupted run computes.
+//! Stages of [`train`], in order: the goal detector (when the config has one: fitted by
+//! [`crate::goal::fit`], or taken from the checkpoint on resume) annotates the clips, then the
+//! model trains with the detector frozen.
+//!
+//! Run folder: `last.safetensors` (parameters + config), `state.safetensors` ([`TrainState`]),
+//! `best.safetensors` (the averaged weights with EMA), `metrics.jsonl`, `loss.png`, and with a
+//! goal detector `goal.json` and `goal.safetensors`. Everything random comes from the run's
+//! named seed streams ([`crate::seeds`]) indexed by epoch or step, and the sampler's history is
+//! saved, so a resumed run computes exactly what the uninterrupted run computes.
+
+pub mod state;
+
+pub use state::{EmaState, TrainState};
 
 use crate::augment;
 use crate::ema::Ema;
@@ -14,12 +22,13 @@ use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
 use crate::lr::learning_rate;
 use crate::prepare::Prepared;
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use madiff_model::diffusion::{LossAwareSampler, TimestepDraw};
-use madiff_model::optim::{AdamW, AdamWConfig, AdamWState};
+use madiff_model::optim::{AdamW, AdamWConfig};
+use madiff_model::ParamStore;
 use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -97,11 +106,6 @@ impl RunFiles {
     }
 }
 
-/// Noise seed of global step `step`.
-fn step_seed(seed: u64, step: usize) -> u64 {
-    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (step as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9) ^ 0x5EED
-}
-
 /// Trains `exp` on `train`, validating on `val` (prepared clips and their ground truth), writing
 /// the run folder `out`.
 pub fn train(
@@ -117,20 +121,21 @@ pub fn train(
     std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
     let files = RunFiles { dir: out.to_path_buf() };
     let cfg = exp.cfg.clone();
+    let seeds = exp.seeds();
     let o = &cfg.optim;
     let bs = o.batch_size.min(train.len());
     let steps_per_epoch = train.len().div_ceil(bs);
     let total_steps = steps_per_epoch * o.epochs;
-    // The goal detector trains first, on its own; the model's optimiser leaves it frozen. A
-    // resumed run takes it from the checkpoint.
-    if !opts.resume {
-        crate::goal::fit(exp, train, val, out, opts.progress)?;
+    // Stage 1: the goal detector trains first, on its own. A resumed run takes it from the
+    // checkpoint below.
+    if let (Some(det), false) = (exp.goal(), opts.resume) {
+        crate::goal::fit(det, seeds, train, val, out, opts.progress)?;
     }
+    // The model's optimiser: the detector's parameters live in their own store, frozen here.
     let mut opt = AdamW::new(
         exp.store
             .vars()
             .into_iter()
-            .filter(|(n, _)| !n.starts_with(crate::goal::GOAL_SCOPE))
             .map(|(n, v)| {
                 let wd = if n.starts_with("model_denoise.") { 0.0 } else { o.weight_decay };
                 (n, v, wd)
@@ -140,36 +145,35 @@ pub fn train(
     );
     let mut sampler = if cfg.sampling.train_on_grid {
         let grid = exp.schedule.skipped_timesteps(cfg.sampling_gap());
-        LossAwareSampler::on_support(grid, cfg.seed ^ 0x7157)
+        LossAwareSampler::on_support(grid, seeds.stream("timesteps"))
     } else {
-        LossAwareSampler::new(exp.schedule.betas.len(), cfg.seed ^ 0x7157)
+        LossAwareSampler::new(exp.schedule.betas.len(), seeds.stream("timesteps"))
     };
     let mut history: Vec<EpochMetrics> = Vec::new();
     let mut best: Option<(f64, usize)> = None;
     let mut start_epoch = 0;
     let mut ema = if o.ema_decay > 0.0 { Some(Ema::new(o.ema_decay, &exp.store)?) } else { None };
     if opts.resume {
-        let (epoch, st, smp, b, saved_ema) = load_state(&files.state())?;
-        let (loaded, meta) = Experiment::load(&files.last(), &Device::Cpu, false)?;
-        if meta.get("epoch").map(String::as_str) != Some(epoch.to_string().as_str()) {
+        let state = TrainState::load(&files.state())?;
+        let ck = Experiment::read_checkpoint(&files.last())?;
+        if ck.meta.get("epoch").map(String::as_str) != Some(state.epoch.to_string().as_str()) {
             return Err(TrainError::input(
                 files.last(),
                 "epoch",
                 "does not match state.safetensors (interrupted write?)",
             ));
         }
-        if loaded.cfg != cfg {
+        if ck.cfg != cfg {
             return Err(TrainError::input(
                 files.last(),
                 "config",
                 "the run was started with another configuration",
             ));
         }
-        let map: HashMap<String, Tensor> = loaded.store.tensors().into_iter().collect();
-        exp.store.load(&map, &files.last())?;
-        opt.load_state(st)?;
+        exp.load_weights(&ck, &files.last())?;
+        opt.load_state(state.optimizer)?;
         if let Some(e) = ema.as_mut() {
-            let (updates, shadow) = saved_ema.ok_or_else(|| {
+            let saved = state.ema.ok_or_else(|| {
                 TrainError::input(
                     files.state(),
                     "ema",
@@ -177,35 +181,48 @@ pub fn train(
                 )
             })?;
             let expected: Vec<(String, Vec<usize>)> = exp.store.expected();
-            if shadow.len() != expected.len()
-                || shadow
+            if saved.shadow.len() != expected.len()
+                || saved
+                    .shadow
                     .iter()
                     .zip(&expected)
                     .any(|((n, v), (en, es))| n != en || v.len() != es.iter().product::<usize>())
             {
                 return Err(TrainError::input(files.state(), "ema", "does not list the model's parameters"));
             }
-            *e = Ema::from_parts(o.ema_decay, updates, shadow);
+            *e = Ema::from_parts(o.ema_decay, saved.updates, saved.shadow);
         }
-        sampler = smp;
-        best = b;
-        start_epoch = epoch;
-        history = read_metrics(&files.metrics())?.into_iter().filter(|m| m.epoch <= epoch).collect();
+        sampler = state.sampler;
+        best = state.best;
+        start_epoch = state.epoch;
+        history = read_metrics(&files.metrics())?.into_iter().filter(|m| m.epoch <= state.epoch).collect();
         write_metrics(&files.metrics(), &history)?;
-        tracing::info!(epoch, "resumed from {}", files.last().display());
+        tracing::info!(epoch = state.epoch, "resumed from {}", files.last().display());
     }
+    // Stage 2: the detector's answer, once per clip.
+    let train = crate::goal::annotated(exp.goal(), train)?;
+    let val = crate::goal::annotated(exp.goal(), val)?;
+    let (train, val) = (&train[..], &val[..]);
+    // Stage 3: the model.
     let last_epoch = opts.stop_after.unwrap_or(o.epochs).min(o.epochs);
-    let bar =
-        progress_bar(opts.progress, ((last_epoch.saturating_sub(start_epoch)) * steps_per_epoch) as u64);
+    let bar = crate::progress::bar(
+        (last_epoch.saturating_sub(start_epoch) * steps_per_epoch) as u64,
+        opts.progress,
+        "{bar:30} {pos}/{len} steps {per_sec} {msg}",
+    );
     let (mut clips_done, mut secs) = (0usize, 0f64);
-    let augmenting = cfg.augment.flip || cfg.augment.shift > 0.0;
     let prep = exp.prepare_options();
+    let last_good = || {
+        if files.last().exists() {
+            files.last().display().to_string()
+        } else {
+            "(none yet)".into()
+        }
+    };
     for epoch in start_epoch..last_epoch {
         let t0 = Instant::now();
         let mut order: Vec<usize> = (0..train.len()).collect();
-        order.shuffle(&mut StdRng::seed_from_u64(
-            cfg.seed ^ (epoch as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03),
-        ));
+        order.shuffle(&mut StdRng::seed_from_u64(seeds.indexed("shuffle", epoch as u64)));
         let mut sum = 0.0;
         let mut lr = o.lr;
         for (k, chunk) in order.chunks(bs).enumerate() {
@@ -213,16 +230,16 @@ pub fn train(
             lr = learning_rate(o, step, total_steps);
             opt.set_lr(lr);
             let moved: Vec<Prepared>;
-            let items: Vec<&Prepared> = if augmenting {
-                let ds =
-                    augment::draws(&cfg.augment, step_seed(cfg.seed, step), chunk.len(), prep.image_size);
+            let items: Vec<&Prepared> = if cfg.augment.enabled() {
+                let seed = seeds.indexed("augment", step as u64);
+                let ds = augment::draws(&cfg.augment, seed, chunk.len(), prep.image_size);
                 moved = chunk.iter().zip(&ds).map(|(&i, d)| augment::apply(&train[i], d, &prep)).collect();
                 moved.iter().collect()
             } else {
                 chunk.iter().map(|&i| &train[i]).collect()
             };
             let draw: TimestepDraw = sampler.sample(items.len());
-            let l = exp.loss(&items, &draw, step_seed(cfg.seed, step))?;
+            let l = exp.loss(&items, &draw, seeds.indexed("noise", step as u64))?;
             let v = l.loss.to_scalar::<f32>()? as f64;
             // The first epoch's mean loss (kept across a resume) sets the divergence limit.
             let limit = history.first().map(|m| m.loss * cfg.run.divergence_factor);
@@ -231,14 +248,18 @@ pub fn train(
                     epoch: epoch + 1,
                     step,
                     msg: format!("loss {v}"),
-                    last_good: if files.last().exists() {
-                        files.last().display().to_string()
-                    } else {
-                        "(none yet)".into()
-                    },
+                    last_good: last_good(),
                 });
             }
             opt.step(&l.loss.backward()?)?;
+            if !parameters_finite(&exp.store)? {
+                return Err(TrainError::Diverged {
+                    epoch: epoch + 1,
+                    step,
+                    msg: format!("non-finite parameters after the optimiser step (learning rate {lr:e})"),
+                    last_good: last_good(),
+                });
+            }
             if let Some(e) = ema.as_mut() {
                 e.update(&exp.store)?;
             }
@@ -286,7 +307,17 @@ pub fn train(
         write_metrics(&files.metrics(), &history)?;
         plot_losses(&files.loss_png(), &history)?;
         if epoch1 % cfg.run.checkpoint_every.max(1) == 0 || epoch1 == last_epoch {
-            save_state(&files.state(), epoch1, &opt.state(), &sampler, best, ema.as_ref())?;
+            let state = TrainState {
+                epoch: epoch1,
+                optimizer: opt.state(),
+                sampler: sampler.clone(),
+                best,
+                ema: ema.as_ref().map(|e| {
+                    let (updates, shadow) = e.parts();
+                    EmaState { updates, shadow: shadow.to_vec() }
+                }),
+            };
+            state.save(&files.state())?;
             exp.save(&files.last(), &meta(epoch1))?;
         }
     }
@@ -299,28 +330,33 @@ pub fn train(
     })
 }
 
+/// The checkpoint metadata of the parameters after `epoch`.
 fn meta(epoch: usize) -> BTreeMap<String, String> {
     BTreeMap::from([("epoch".to_string(), epoch.to_string())])
 }
 
-fn progress_bar(show: bool, len: u64) -> indicatif::ProgressBar {
-    if !show {
-        return indicatif::ProgressBar::hidden();
+/// Whether every parameter is finite: `x − x` is 0 for a finite `x` and NaN otherwise, so the
+/// sum over every parameter is 0 exactly when all are finite (one scalar leaves the device).
+fn parameters_finite(store: &ParamStore) -> Result<bool> {
+    let mut total: Option<Tensor> = None;
+    for (_, t) in store.tensors() {
+        let z = t.sub(&t)?.sum_all()?;
+        total = Some(match total {
+            None => z,
+            Some(acc) => (acc + z)?,
+        });
     }
-    let bar = indicatif::ProgressBar::new(len);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {per_sec} {msg}") {
-        bar.set_style(style);
-    }
-    bar
+    Ok(total.map_or(Ok(0.0), |t| t.to_scalar::<f32>())? == 0.0)
 }
 
 /// ADE and FDE (normalised, per clip then averaged; one sample: the USST/MADiff formulas of
 /// `madiff-eval`) on prepared validation clips.
 fn validate_ade(exp: &Experiment, val: &[Prepared], frame_size: (u32, u32)) -> Result<(f64, f64)> {
     let (mut ade, mut fde) = (0.0, 0.0);
+    let seed = exp.seeds().stream("validate");
     for chunk in val.chunks(64) {
         let items: Vec<&Prepared> = chunk.iter().collect();
-        let preds = exp.predict(&items, 1, exp.cfg.seed ^ 0x0A11, frame_size)?;
+        let preds = exp.predict(&items, 1, seed, frame_size)?;
         for (p, pr) in items.iter().zip(&preds) {
             let gt: Vec<[f64; 2]> = (p.n_obs..p.n_valid)
                 .map(|t| [(p.traj[t * 2] + p.origin[0]) as f64, (p.traj[t * 2 + 1] + p.origin[1]) as f64])
@@ -332,70 +368,6 @@ fn validate_ade(exp: &Experiment, val: &[Prepared], frame_size: (u32, u32)) -> R
         }
     }
     Ok((ade / val.len() as f64, fde / val.len() as f64))
-}
-
-fn save_state(
-    path: &Path,
-    epoch: usize,
-    st: &AdamWState,
-    sampler: &LossAwareSampler,
-    best: Option<(f64, usize)>,
-    ema: Option<&Ema>,
-) -> Result<()> {
-    let mut tensors: Vec<(String, &[f32])> = Vec::with_capacity(st.moments.len() * 3);
-    for (name, m, v) in &st.moments {
-        tensors.push((format!("m.{name}"), m));
-        tensors.push((format!("v.{name}"), v));
-    }
-    let ema_updates = ema.map(|e| {
-        let (updates, shadow) = e.parts();
-        for (name, s) in shadow {
-            tensors.push((format!("ema.{name}"), s));
-        }
-        updates
-    });
-    let info = serde_json::json!({"epoch": epoch, "step": st.step, "sampler": sampler, "best": best,
-        "ema_updates": ema_updates});
-    crate::state_file::write(path, &tensors, &[("train_state", info.to_string())])
-}
-
-/// A saved moving average: (updates, (name, values) sorted by name).
-type SavedEma = (u64, Vec<(String, Vec<f32>)>);
-type LoadedState = (usize, AdamWState, LossAwareSampler, Option<(f64, usize)>, Option<SavedEma>);
-
-fn load_state(path: &Path) -> Result<LoadedState> {
-    let (tensors, meta) = crate::state_file::read(path)?;
-    let info =
-        meta.get("train_state").ok_or_else(|| TrainError::input(path, "train_state", "missing metadata"))?;
-    let info: serde_json::Value =
-        serde_json::from_str(info).map_err(|e| TrainError::input(path, "train_state", e.to_string()))?;
-    let epoch = info["epoch"]
-        .as_u64()
-        .ok_or_else(|| TrainError::input(path, "train_state.epoch", "missing"))? as usize;
-    let step = info["step"].as_u64().ok_or_else(|| TrainError::input(path, "train_state.step", "missing"))?;
-    let sampler: LossAwareSampler = serde_json::from_value(info["sampler"].clone())
-        .map_err(|e| TrainError::input(path, "train_state.sampler", e.to_string()))?;
-    let best: Option<(f64, usize)> = serde_json::from_value(info["best"].clone()).unwrap_or(None);
-    let mut by_name: BTreeMap<String, (Option<Vec<f32>>, Option<Vec<f32>>)> = BTreeMap::new();
-    let mut shadow: BTreeMap<String, Vec<f32>> = BTreeMap::new();
-    for (name, values) in tensors {
-        if let Some(n) = name.strip_prefix("ema.") {
-            shadow.insert(n.to_string(), values);
-        } else if let Some(n) = name.strip_prefix("m.") {
-            by_name.entry(n.to_string()).or_default().0 = Some(values);
-        } else if let Some(n) = name.strip_prefix("v.") {
-            by_name.entry(n.to_string()).or_default().1 = Some(values);
-        }
-    }
-    let moments = by_name
-        .into_iter()
-        .map(|(n, (m, v))| match (m, v) {
-            (Some(m), Some(v)) => Ok((n, m, v)),
-            _ => Err(TrainError::input(path, &n, "first or second moment missing")),
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let ema = info["ema_updates"].as_u64().map(|u| (u, shadow.into_iter().collect()));
-    Ok((epoch, AdamWState { step, moments }, sampler, best, ema))
 }
 
 /// Reads `metrics.jsonl` (missing file: empty).
@@ -410,7 +382,7 @@ pub fn read_metrics(path: &Path) -> Result<Vec<EpochMetrics>> {
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
             serde_json::from_str(l)
-                .map_err(|e| TrainError::input(path, format!("line {}", i + 1), e.to_string()))
+                .map_err(|e| TrainError::input_from(path, format!("line {}", i + 1), "not a metrics row", e))
         })
         .collect()
 }
@@ -419,11 +391,12 @@ fn write_metrics(path: &Path, rows: &[EpochMetrics]) -> Result<()> {
     let mut text = String::new();
     for r in rows {
         text.push_str(
-            &serde_json::to_string(r).map_err(|e| TrainError::input(path, "metrics", e.to_string()))?,
+            &serde_json::to_string(r)
+                .map_err(|e| TrainError::input_from(path, "metrics", "cannot be written", e))?,
         );
         text.push('\n');
     }
-    crate::atomic::write(path, text.as_bytes())
+    Ok(madiff_data::write_atomic(path, text.as_bytes())?)
 }
 
 fn plot_losses(path: &Path, rows: &[EpochMetrics]) -> Result<()> {

@@ -1,70 +1,13 @@
-//! Where the visual feature maps come from: a trait with three sources — a residual CNN
-//! trained from scratch with the model, precomputed `.npy` maps (official GLIP layout), and none.
+//! The residual CNN backbone on the last observed frame, and the goal channels it appends from
+//! the clips' goal-detector annotations.
 
-use crate::config::MotionUnits;
-use crate::goal::{GoalConfig, GoalDetector, GOAL_CHANNELS};
+use super::FeatureSource;
+use crate::config::{MotionUnits, GOAL_CHANNELS, WHERE_HEADS};
 use crate::prepare::Prepared;
 use candle_core::{Device, Tensor};
 use madiff_model::linear::Linear;
 use madiff_model::ops::im2col3;
 use madiff_model::params::Scope;
-
-/// A source of `(B, L, C, 7, 12)` visual feature maps for a batch.
-pub trait FeatureSource {
-    /// A short name for logs and reports.
-    fn name(&self) -> &'static str;
-    /// The maps for `items`, padded length `len`: (B, len, C, 7, 12), or (B, 1, C, 7, 12) when
-    /// one map serves every slot of a clip. Trainable sources keep the autograd graph.
-    fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor>;
-    /// The goal detector inside this source, when it has one (trained before the model).
-    fn goal_detector(&self) -> Option<&GoalDetector> {
-        None
-    }
-}
-
-/// Precomputed maps read at preparation time (`Prepared::glip`).
-pub struct NpyFeatures {
-    /// Channels C.
-    pub channels: usize,
-    /// Device of the batch.
-    pub device: Device,
-}
-
-impl FeatureSource for NpyFeatures {
-    fn name(&self) -> &'static str {
-        "npy"
-    }
-
-    fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
-        let per = len * self.channels * 84;
-        let mut v = Vec::with_capacity(items.len() * per);
-        for p in items {
-            match &p.glip {
-                Some(g) if g.len() == per => v.extend_from_slice(g),
-                _ => candle_core::bail!("clip {} has no ({len}, {}, 7, 12) features", p.index, self.channels),
-            }
-        }
-        Tensor::from_vec(v, (items.len(), len, self.channels, 7, 12), &self.device)
-    }
-}
-
-/// No visual input: zero maps (the trajectory-only ablation).
-pub struct NoFeatures {
-    /// Channels C.
-    pub channels: usize,
-    /// Device of the batch.
-    pub device: Device,
-}
-
-impl FeatureSource for NoFeatures {
-    fn name(&self) -> &'static str {
-        "none"
-    }
-
-    fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
-        Tensor::zeros((items.len(), len, self.channels, 7, 12), candle_core::DType::F32, &self.device)
-    }
-}
 
 /// A compact residual CNN on the downscaled last observed frame, trained with the model (the
 /// paper's ResNet-18 ablation, scaled to a 2-core budget):
@@ -76,9 +19,9 @@ impl FeatureSource for NoFeatures {
 /// soft-argmax (x, y) of 4 learned attention maps over the cells (spatial soft-argmax, so the
 /// target's position survives GLIPEncoder's pooling) → C×7×12.
 ///
-/// With `[features.goal]`, the last 5 channels instead hold the frozen goal detector's answer
-/// (see [`crate::goal`]): the located goal in the trajectory's coordinates (x, y), in the
-/// frame's centred coordinates (x, y), and its confidence.
+/// With `[features.goal]`, the last 5 channels instead hold each clip's goal-detector annotation
+/// (`Prepared::located_goal`, see [`crate::goal`]): the located goal in the trajectory's
+/// coordinates (x, y), in the frame's centred coordinates (x, y), and its confidence.
 ///
 /// The map is computed once per clip and held for every slot (only observed frames are seen,
 /// so no future image leaks into the prediction).
@@ -86,32 +29,27 @@ pub struct Backbone {
     stem: Linear,
     blocks: Vec<(Linear, Linear)>,
     attention: Linear,
-    goal: Option<GoalDetector>,
-    /// The frozen detector's answer per frame, by a hash of the frame's values: each frame is
-    /// located once per process, one frame at a time (so the answer never depends on the batch).
-    located: std::sync::Mutex<std::collections::HashMap<u64, [f32; 3]>>,
+    /// Append the clips' goal-detector annotations as [`GOAL_CHANNELS`] channels.
+    goal_channels: bool,
     units: MotionUnits,
     input: [usize; 2],
     device: Device,
 }
 
-/// Spatial soft-argmax heads of the backbone: each contributes the expected (x, y) of its
-/// attention over the 84 cells as two channels.
-pub const WHERE_HEADS: usize = 4;
-
 impl Backbone {
     /// Builds the parameters under `scope` (`backbone.*`); frames are `input` = `[w, h]`;
-    /// `units` are those of the prepared homographies (to carry the goal into the trajectory's
-    /// coordinates).
+    /// with `goal_channels`, the last [`GOAL_CHANNELS`] of the `channels` hold the clips'
+    /// goal-detector annotations; `units` are those of the prepared homographies (to carry the
+    /// goal into the trajectory's coordinates).
     pub fn new(
         scope: &Scope,
         input: [usize; 2],
         channels: usize,
         blocks: usize,
-        goal: &GoalConfig,
+        goal_channels: bool,
         units: MotionUnits,
     ) -> madiff_model::Result<Self> {
-        let extra = if goal.enabled { GOAL_CHANNELS } else { 0 };
+        let extra = if goal_channels { GOAL_CHANNELS } else { 0 };
         if channels <= 2 * WHERE_HEADS + extra {
             return Err(madiff_model::Error::Config(format!(
                 "the backbone needs more than {} channels ({} hold its soft-argmax coordinates), got {channels}",
@@ -132,13 +70,11 @@ impl Backbone {
             })
             .collect::<madiff_model::Result<Vec<_>>>()?;
         let attention = Linear::new(&scope.pp("attention"), channels, WHERE_HEADS, true)?;
-        let goal = if goal.enabled { Some(GoalDetector::new(&scope.pp("goal"), input, goal)?) } else { None };
         Ok(Self {
             stem,
             blocks,
             attention,
-            goal,
-            located: Default::default(),
+            goal_channels,
             units,
             input,
             device: scope.store().device().clone(),
@@ -164,19 +100,6 @@ impl Backbone {
         Tensor::cat(&[&x, &where_], 3)
     }
 
-    /// The detector's `[x, y, confidence]` for one clip's frame, from the cache when seen.
-    fn locate(&self, det: &GoalDetector, p: &Prepared) -> candle_core::Result<[f32; 3]> {
-        let key = p.image.as_deref().map_or(0, hash_values);
-        if let Some(f) = self.located.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
-            return Ok(*f);
-        }
-        let found = det.locate_items(&[p]).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-        let row = found.to_vec2::<f32>()?;
-        let f = [row[0][0], row[0][1], row[0][2]];
-        self.located.lock().unwrap_or_else(|e| e.into_inner()).insert(key, f);
-        Ok(f)
-    }
-
     /// Input size `[w, h]`.
     pub fn input_size(&self) -> [usize; 2] {
         self.input
@@ -186,10 +109,6 @@ impl Backbone {
 impl FeatureSource for Backbone {
     fn name(&self) -> &'static str {
         "backbone"
-    }
-
-    fn goal_detector(&self) -> Option<&GoalDetector> {
-        self.goal.as_ref()
     }
 
     fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
@@ -205,10 +124,15 @@ impl FeatureSource for Backbone {
         let patches = Tensor::from_vec(v, (items.len(), 7, 12, per / 84), &self.device)?;
         let _ = len; // one map per clip: the network shares it across slots (L = 1)
         let mut map = self.forward(&patches)?;
-        if let Some(det) = &self.goal {
+        if self.goal_channels {
             let mut v = Vec::with_capacity(items.len() * GOAL_CHANNELS);
             for p in items {
-                let f = self.locate(det, p)?;
+                let Some(f) = p.located_goal else {
+                    candle_core::bail!(
+                        "clip {} has no goal-detector annotation (run the goal stage: goal::annotate)",
+                        p.index
+                    )
+                };
                 v.extend(goal_channels(p, &f, self.units));
             }
             let g = Tensor::from_vec(v, (items.len(), 1, 1, GOAL_CHANNELS), &self.device)?;
@@ -239,13 +163,6 @@ pub fn goal_channels(p: &Prepared, f: &[f32], units: MotionUnits) -> [f32; GOAL_
             .map_or(u, |c| [c[0] / sw, c[1] / sh])
     };
     [(q[0] - p.origin[0] as f64) as f32, (q[1] - p.origin[1] as f64) as f32, f[0], f[1], f[2]]
-}
-
-/// A 64-bit FNV-1a style hash of the values' bits (a cache key, not a checksum).
-fn hash_values(v: &[f32]) -> u64 {
-    v.iter().fold(0xcbf2_9ce4_8422_2325u64 ^ v.len() as u64, |h, x| {
-        (h ^ x.to_bits() as u64).wrapping_mul(0x0000_0100_0000_01b3)
-    })
 }
 
 /// Appends the 7×12 patches of a (3, h, w) image, each flattened as (3, p_h, p_w): the exact
@@ -316,31 +233,52 @@ mod tests {
     fn backbone_gives_every_parameter_a_gradient() {
         let dev = Device::Cpu;
         let store = ParamStore::new(&dev, 3, true);
-        let bb = Backbone::new(
-            &store.root().pp("backbone"),
-            [24, 14],
-            12,
-            2,
-            &GoalConfig::default(),
-            MotionUnits::Normalised,
-        )
-        .unwrap();
+        let bb = Backbone::new(&store.root().pp("backbone"), [24, 14], 12, 2, false, MotionUnits::Normalised)
+            .unwrap();
         let img = Tensor::randn(0f32, 0.3, (2, 7, 12, 12), &dev).unwrap();
         let out = bb.forward(&img).unwrap();
         assert_eq!(out.dims(), &[2, 7, 12, 12]);
-        assert!(Backbone::new(
-            &store.root().pp("b2"),
-            [24, 14],
-            8,
-            1,
-            &GoalConfig::default(),
-            MotionUnits::Normalised
-        )
-        .is_err());
+        assert!(
+            Backbone::new(&store.root().pp("b2"), [24, 14], 8, 1, false, MotionUnits::Normalised).is_err()
+        );
         let g = out.sqr().unwrap().sum_all().unwrap().backward().unwrap();
         for (name, var) in store.vars() {
             let gr = g.get(var.as_tensor()).unwrap_or_else(|| panic!("{name} has no gradient"));
             assert!(gr.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0, "{name}");
+        }
+    }
+
+    #[test]
+    fn goal_channels_come_from_the_clips_annotations() {
+        let dev = Device::Cpu;
+        let store = ParamStore::new(&dev, 3, false);
+        let bb = Backbone::new(&store.root().pp("backbone"), [24, 14], 16, 1, true, MotionUnits::Normalised)
+            .unwrap();
+        let mut p = Prepared {
+            index: 4,
+            n_valid: 2,
+            n_obs: 1,
+            traj: vec![0.0; 4],
+            motion: vec![0.0; 18],
+            image: Some(vec![0.1; 3 * 14 * 24]),
+            glip: None,
+            frame_size: (240, 140),
+            origin: [0.5, 0.5],
+            goal: None,
+            located_goal: None,
+            canvas: madiff_data::Canvas::Local,
+        };
+        let e = bb.batch_features(&[&p], 2).unwrap_err().to_string();
+        assert!(e.contains("clip 4") && e.contains("annotation"), "{e}");
+        p.located_goal = Some([0.1, -0.2, 0.9]);
+        let map = bb.batch_features(&[&p], 2).unwrap();
+        assert_eq!(map.dims(), &[1, 1, 16, 7, 12]);
+        let v = map.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // Channel 11 + k, cell (3, 5): the k-th goal channel, the same in every cell.
+        let at = |c: usize| v[(c * 7 + 3) * 12 + 5];
+        let want = goal_channels(&p, &[0.1, -0.2, 0.9], MotionUnits::Normalised);
+        for (k, w) in want.iter().enumerate() {
+            assert!((at(11 + k) - w).abs() < 1e-6, "channel {k}: {} vs {w}", at(11 + k));
         }
     }
 
@@ -364,6 +302,7 @@ mod tests {
             frame_size: (320, 180),
             origin: [0.4, 0.5],
             goal: None,
+            located_goal: None,
             canvas: madiff_data::Canvas::Local,
         };
         let f = [0.1f32, -0.2, 0.8];

@@ -1,0 +1,170 @@
+//! `[features]` and `[features.goal]`: where the visual maps come from, and the goal detector.
+
+use super::error::{check, FieldError};
+use serde::{Deserialize, Serialize};
+
+/// Where the visual features come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureKind {
+    /// A compact residual CNN trained from scratch with the model (the paper's ResNet ablation).
+    Backbone,
+    /// Precomputed `(F, C, 7, 12)` maps from `.npy` files in the official naming (GLIP).
+    Npy,
+    /// No visual input (trajectory-only ablation): zero maps.
+    None,
+}
+
+/// Spatial soft-argmax heads of the backbone: each contributes the expected (x, y) of its
+/// attention over the 84 cells as two channels of the map.
+pub const WHERE_HEADS: usize = 4;
+
+/// Channels the goal detector's answer takes in the backbone map: the located goal in the
+/// trajectory's coordinates (x, y), in the frame's centred coordinates (x, y), and its
+/// confidence.
+pub const GOAL_CHANNELS: usize = 5;
+
+/// Visual feature settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FeatureConfig {
+    /// Feature source.
+    pub source: FeatureKind,
+    /// Backbone input size `[width, height]` (frames are resized to it).
+    pub input_size: [usize; 2],
+    /// Residual blocks of the backbone.
+    pub blocks: usize,
+    /// Directory of the `.npy` feature files (source = npy); defaults to `<data>/glip_feats`.
+    pub npy_dir: Option<String>,
+    /// Backbone input: 0 = the whole last observed frame; in (0, 1] a window of this fraction of
+    /// the frame centred on the hand's last observed position (a hand-centred glimpse).
+    pub glimpse: f64,
+    /// The goal detector next to the backbone (`[features.goal]`, off by default).
+    pub goal: GoalConfig,
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        Self {
+            source: FeatureKind::Backbone,
+            input_size: [96, 56],
+            blocks: 2,
+            npy_dir: None,
+            glimpse: 0.0,
+            goal: GoalConfig::default(),
+        }
+    }
+}
+
+impl FeatureConfig {
+    /// Checks the section's values (and `[features.goal]` when the detector is on); keys are
+    /// relative to `[features]`.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check(self.blocks <= 8, "blocks", "at most 8 residual blocks")?;
+        check(
+            self.glimpse.is_finite() && (0.0..=1.0).contains(&self.glimpse),
+            "glimpse",
+            "expected 0 (the whole frame) or a fraction of the frame in (0, 1]",
+        )?;
+        let [w, h] = self.input_size;
+        check(w > 0 && h > 0, "input_size", format!("[{w}, {h}]: both sides must be positive"))?;
+        if self.goal.enabled {
+            self.goal.validate().map_err(|e| e.within("goal"))?;
+        }
+        Ok(())
+    }
+}
+
+/// How the goal detector is built and trained (`[features.goal]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GoalConfig {
+    /// Train and use the detector.
+    pub enabled: bool,
+    /// Take the detector's weights from this `goal.safetensors` (written by an earlier run with
+    /// the same detector settings) instead of training it.
+    pub weights: Option<String>,
+    /// Channels of its convolutions.
+    pub width: usize,
+    /// 3×3 convolutions after the stride-2 stem.
+    pub depth: usize,
+    /// Training epochs over the training clips (each clip also seen mirrored).
+    pub epochs: usize,
+    /// AdamW learning rate (cosine decay to 0).
+    pub lr: f64,
+    /// Clips per step.
+    pub batch_size: usize,
+    /// σ of the Gaussian target, in cells of the half-resolution map.
+    pub sigma: f64,
+    /// Initialisations tried: each trains for `probe_epochs`, the one nearest the validation
+    /// clips' goals then trains on (1: the run's own initialisation only).
+    pub candidates: usize,
+    /// Epochs each candidate trains before the choice (the first epochs of the full schedule).
+    pub probe_epochs: usize,
+}
+
+impl Default for GoalConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            weights: None,
+            width: 16,
+            depth: 3,
+            epochs: 30,
+            lr: 3e-3,
+            batch_size: 16,
+            sigma: 1.0,
+            candidates: 1,
+            probe_epochs: 3,
+        }
+    }
+}
+
+impl GoalConfig {
+    /// Checks the numbers; keys are relative to `[features.goal]`.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check(self.width > 0 && self.width <= 256, "width", format!("{}: must be in 1..=256", self.width))?;
+        check(self.depth <= 8, "depth", format!("{}: must be in 0..=8", self.depth))?;
+        check(self.batch_size > 0, "batch_size", "must be at least 1")?;
+        check(self.lr.is_finite() && self.lr > 0.0, "lr", format!("{}: must be a positive number", self.lr))?;
+        check(
+            self.sigma.is_finite() && self.sigma > 0.0,
+            "sigma",
+            format!("{}: must be a positive number", self.sigma),
+        )?;
+        check(
+            self.candidates > 0 && self.candidates <= 16,
+            "candidates",
+            format!("{}: must be in 1..=16", self.candidates),
+        )?;
+        check(
+            self.candidates <= 1 || (self.probe_epochs > 0 && self.probe_epochs <= self.epochs),
+            "probe_epochs",
+            format!("{}: must be in 1..=epochs ({}) with several candidates", self.probe_epochs, self.epochs),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_goal_settings_name_their_key() {
+        for (cfg, key) in [
+            (GoalConfig { width: 0, ..GoalConfig::default() }, "width"),
+            (GoalConfig { depth: 9, ..GoalConfig::default() }, "depth"),
+            (GoalConfig { batch_size: 0, ..GoalConfig::default() }, "batch_size"),
+            (GoalConfig { lr: f64::NAN, ..GoalConfig::default() }, "lr"),
+            (GoalConfig { sigma: 0.0, ..GoalConfig::default() }, "sigma"),
+            (GoalConfig { candidates: 0, ..GoalConfig::default() }, "candidates"),
+            (GoalConfig { candidates: 2, probe_epochs: 31, ..GoalConfig::default() }, "probe_epochs"),
+            (GoalConfig { candidates: 2, probe_epochs: 0, ..GoalConfig::default() }, "probe_epochs"),
+        ] {
+            assert_eq!(cfg.validate().unwrap_err().field, key);
+            let features = FeatureConfig { goal: GoalConfig { enabled: true, ..cfg }, ..Default::default() };
+            assert_eq!(features.validate().unwrap_err().field, format!("goal.{key}"));
+        }
+        assert!(GoalConfig::default().validate().is_ok());
+    }
+}

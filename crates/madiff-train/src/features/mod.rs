@@ -1,0 +1,61 @@
+//! Where the visual feature maps come from: a trait with three sources — a residual CNN
+//! trained from scratch with the model ([`backbone`]), precomputed `.npy` maps (official GLIP
+//! layout), and none.
+
+pub mod backbone;
+
+use crate::prepare::Prepared;
+use candle_core::{Device, Tensor};
+
+/// A source of `(B, L, C, 7, 12)` visual feature maps for a batch.
+pub trait FeatureSource {
+    /// A short name for logs and reports.
+    fn name(&self) -> &'static str;
+    /// The maps for `items`, padded length `len`: (B, len, C, 7, 12), or (B, 1, C, 7, 12) when
+    /// one map serves every slot of a clip. Trainable sources keep the autograd graph.
+    fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor>;
+}
+
+/// Precomputed maps read at preparation time (`Prepared::glip`).
+pub struct NpyFeatures {
+    /// Channels C.
+    pub channels: usize,
+    /// Device of the batch.
+    pub device: Device,
+}
+
+impl FeatureSource for NpyFeatures {
+    fn name(&self) -> &'static str {
+        "npy"
+    }
+
+    fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
+        let per = len * self.channels * 84;
+        let mut v = Vec::with_capacity(items.len() * per);
+        for p in items {
+            match &p.glip {
+                Some(g) if g.len() == per => v.extend_from_slice(g),
+                _ => candle_core::bail!("clip {} has no ({len}, {}, 7, 12) features", p.index, self.channels),
+            }
+        }
+        Tensor::from_vec(v, (items.len(), len, self.channels, 7, 12), &self.device)
+    }
+}
+
+/// No visual input: zero maps (the trajectory-only ablation).
+pub struct NoFeatures {
+    /// Channels C.
+    pub channels: usize,
+    /// Device of the batch.
+    pub device: Device,
+}
+
+impl FeatureSource for NoFeatures {
+    fn name(&self) -> &'static str {
+        "none"
+    }
+
+    fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
+        Tensor::zeros((items.len(), len, self.channels, 7, 12), candle_core::DType::F32, &self.device)
+    }
+}
