@@ -111,7 +111,8 @@ pub struct ReportArgs {
 /// Runs `madiff train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let format = parse_format(&a.format, &a.data)?;
-    let s = commands::train_run(&a.config, format, &a.data, &a.out, a.resume, true)?;
+    let s =
+        commands::train_run(&a.config, format, &a.data, &a.out, a.resume, true, &candle_core::Device::Cpu)?;
     println!("{}", serde_json::to_string_pretty(&s)?);
     Ok(ExitCode::SUCCESS)
 }
@@ -137,11 +138,12 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         metrics,
         cvh: true,
         progress: !a.json,
-        sampler: a.sampler,
+        sampler: a.sampler.as_deref().map(str::parse).transpose()?,
         gap: a.gap,
         temperature: a.temperature,
     };
-    let out = commands::eval_run(&a.checkpoint, format, &a.data, split, &a.split, &o)?;
+    let out =
+        commands::eval_run(&a.checkpoint, format, &a.data, split, &a.split, &o, &candle_core::Device::Cpu)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
@@ -160,8 +162,9 @@ pub fn predict(a: PredictArgs) -> anyhow::Result<ExitCode> {
         clips.retain(|c| &c.id == id);
         anyhow::ensure!(!clips.is_empty(), "{}: no clip with id {id} in split {}", a.clip.display(), a.split);
     }
-    let preds = commands::predict_run(&a.checkpoint, &clips, a.samples, a.seed, &a.out)
-        .with_context(|| format!("predicting {}", a.clip.display()))?;
+    let preds =
+        commands::predict_run(&a.checkpoint, &clips, a.samples, a.seed, &a.out, &candle_core::Device::Cpu)
+            .with_context(|| format!("predicting {}", a.clip.display()))?;
     println!("{}", serde_json::to_string_pretty(&preds)?);
     Ok(ExitCode::SUCCESS)
 }
