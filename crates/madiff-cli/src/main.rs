@@ -87,7 +87,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("madiff: error: {e}");
+            eprintln!("madiff: error: {e:#}");
             ExitCode::from(2)
         }
     }

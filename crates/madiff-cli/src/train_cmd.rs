@@ -25,6 +25,9 @@ pub struct TrainArgs {
     /// Continue the run in --out exactly where it stopped.
     #[arg(long)]
     resume: bool,
+    /// Where the model runs: cpu, cuda or cuda:N (a build with the `cuda` feature).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 /// `madiff eval`.
@@ -67,6 +70,9 @@ pub struct EvalArgs {
     /// Override the run's sampling temperature (scale of the sampler's noise; 1 = official).
     #[arg(long)]
     temperature: Option<f64>,
+    /// Where the model runs: cpu, cuda or cuda:N (a build with the `cuda` feature).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 /// `madiff predict`.
@@ -96,6 +102,9 @@ pub struct PredictArgs {
     /// Output folder (predictions.json and one PNG per clip).
     #[arg(long)]
     out: PathBuf,
+    /// Where the model runs: cpu, cuda or cuda:N (a build with the `cuda` feature).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 /// `madiff report`.
@@ -111,7 +120,15 @@ pub struct ReportArgs {
 /// Runs `madiff train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let format = parse_format(&a.format, &a.data)?;
-    let s = commands::train_run(&a.config, format, &a.data, &a.out, a.resume, true)?;
+    let s = commands::train_run(
+        &a.config,
+        format,
+        &a.data,
+        &a.out,
+        a.resume,
+        true,
+        &madiff_model::parse_device(&a.device)?,
+    )?;
     println!("{}", serde_json::to_string_pretty(&s)?);
     Ok(ExitCode::SUCCESS)
 }
@@ -137,11 +154,19 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         metrics,
         cvh: true,
         progress: !a.json,
-        sampler: a.sampler,
+        sampler: a.sampler.as_deref().map(str::parse).transpose()?,
         gap: a.gap,
         temperature: a.temperature,
     };
-    let out = commands::eval_run(&a.checkpoint, format, &a.data, split, &a.split, &o)?;
+    let out = commands::eval_run(
+        &a.checkpoint,
+        format,
+        &a.data,
+        split,
+        &a.split,
+        &o,
+        &madiff_model::parse_device(&a.device)?,
+    )?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
@@ -160,8 +185,15 @@ pub fn predict(a: PredictArgs) -> anyhow::Result<ExitCode> {
         clips.retain(|c| &c.id == id);
         anyhow::ensure!(!clips.is_empty(), "{}: no clip with id {id} in split {}", a.clip.display(), a.split);
     }
-    let preds = commands::predict_run(&a.checkpoint, &clips, a.samples, a.seed, &a.out)
-        .with_context(|| format!("predicting {}", a.clip.display()))?;
+    let preds = commands::predict_run(
+        &a.checkpoint,
+        &clips,
+        a.samples,
+        a.seed,
+        &a.out,
+        &madiff_model::parse_device(&a.device)?,
+    )
+    .with_context(|| format!("predicting {}", a.clip.display()))?;
     println!("{}", serde_json::to_string_pretty(&preds)?);
     Ok(ExitCode::SUCCESS)
 }

@@ -19,11 +19,11 @@ pub fn estimate_in_place(
     downscale: f64,
     progress: bool,
 ) -> Result<serde_json::Value> {
-    let bar = if progress {
-        indicatif::ProgressBar::new(clips.len() as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let bar = madiff_train::progress::bar(
+        clips.len() as u64,
+        progress,
+        "{bar:30} {pos}/{len} clips {msg} {elapsed}",
+    );
     bar.set_message("homographies");
     let params = PairParams { downscale, ..PairParams::default() };
     let results: Vec<Result<(f64, usize, usize)>> = clips

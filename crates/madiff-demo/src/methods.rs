@@ -124,7 +124,8 @@ fn train_and_predict(cfg: &TrainConfig, name: &str, o: &DemoOptions, w: &Worlds)
     let k = if cfg.method == Method::Seq2seq { 1 } else { o.samples };
     let sp = prepare(&w.seen, &opts)?;
     let up = prepare(&w.unseen, &opts)?;
-    let seen = predict_prepared(&exp, &w.seen, &sp, k, o.seed ^ 0x7e57, false)?;
-    let unseen = predict_prepared(&exp, &w.unseen, &up, k, o.seed ^ 0x7e58, false)?;
+    let seeds = exp.seeds();
+    let seen = predict_prepared(&exp, &w.seen, &sp, k, seeds.stream("demo.test_seen"), false)?;
+    let unseen = predict_prepared(&exp, &w.unseen, &up, k, seeds.stream("demo.test_unseen"), false)?;
     Ok(Trained { summary, seen, unseen, params: exp.store.num_params() })
 }

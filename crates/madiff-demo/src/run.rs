@@ -45,7 +45,8 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
         let exp = Experiment::new(first, &o.device, true)?;
         let opts = exp.prepare_options();
         let (tp, vp) = (prepare(&worlds.train, &opts)?, prepare(&worlds.val, &opts)?);
-        if let Some(r) = madiff_train::goal::fit(&exp, &tp, &vp, &dir, o.progress)? {
+        if let Some(det) = exp.goal() {
+            let r = madiff_train::goal::fit(det, exp.seeds(), &tp, &vp, &dir, o.progress)?;
             tracing::info!(
                 val_error = r.val_error,
                 mean_goal = r.val_mean_goal_error,
@@ -69,16 +70,11 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let t_train = Instant::now();
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
     timings.workers = workers;
-    let bar = if o.progress {
-        indicatif::ProgressBar::new(configs.len() as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    if let Ok(style) =
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} methods trained {elapsed} {msg}")
-    {
-        bar.set_style(style);
-    }
+    let bar = madiff_train::progress::bar(
+        configs.len() as u64,
+        o.progress,
+        "{bar:30} {pos}/{len} methods trained {elapsed} {msg}",
+    );
     let trained = train_all(&configs, o, &worlds, workers, &|name| {
         bar.set_message(name.to_string());
         bar.inc(1);
@@ -123,7 +119,7 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let mut images = Vec::new();
     if let Some(ps) = &madiff_seen {
         for (k, (clip, pred)) in worlds.seen.iter().zip(ps).take(4).enumerate() {
-            let cp = madiff_train::commands::clip_prediction(clip, pred);
+            let cp = madiff_train::evaluate::clip_prediction(clip, pred);
             let name = format!("prediction_{k}.png");
             madiff_train::figures::prediction_png(&o.out.join(&name), clip, &cp)?;
             images.push(name);
@@ -139,14 +135,14 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let report = DemoReport { methods, clips, homography, goal_detector, seed: o.seed };
     write_json(&o.out.join("report.json"), &report)?;
     write_json(&o.out.join("timings.json"), &timings)?;
-    madiff_train::atomic::write(&o.out.join("report.md"), markdown(&report, &timings, &images).as_bytes())?;
+    madiff_data::write_atomic(&o.out.join("report.md"), markdown(&report, &timings, &images).as_bytes())?;
     Ok((report, timings))
 }
 
 /// Writes `v` as pretty JSON with a final newline, atomically.
 fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> Result<()> {
     let text = serde_json::to_string_pretty(v).map_err(|e| TrainError::input(path, "json", e.to_string()))?;
-    madiff_train::atomic::write(path, format!("{text}\n").as_bytes())
+    Ok(madiff_data::write_atomic(path, format!("{text}\n").as_bytes())?)
 }
 
 fn score_or_default(clips: &[Clip], preds: &[Prediction], opts: &EvalOptions) -> Result<MetricSet> {

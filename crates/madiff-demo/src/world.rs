@@ -87,15 +87,12 @@ fn synthesise(root: &Path, cfg: &madiff_synth::SynthConfig, progress: bool, what
         tracing::info!("{what}: reusing {}", root.display());
         return Ok(());
     }
-    let bar = if progress {
-        indicatif::ProgressBar::new(cfg.clips as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let bar =
+        madiff_train::progress::bar(cfg.clips as u64, progress, "{bar:30} {pos}/{len} clips {msg} {elapsed}");
     bar.set_message(what.to_string());
     madiff_synth::write_dataset_with_progress(root, cfg, &|| bar.inc(1))
         .map_err(|e| TrainError::input(root, "synth", e.to_string()))?;
-    madiff_train::atomic::write(&marker, format!("{cfg:?}").as_bytes())?;
+    madiff_data::write_atomic(&marker, format!("{cfg:?}").as_bytes())?;
     bar.finish_and_clear();
     Ok(())
 }
