@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Build the GPU (CUDA) release binary `target/release/madiff` without a system CUDA toolkit.
 #
-# candle 0.11's CUDA backend needs, at build time (see docs/gpu.md for the evidence):
+# candle 0.11's CUDA backend needs, at build time (see docs/gpu.md):
 #   * nvcc + cicc + the CUDA headers: candle-kernels compiles its .cu files with nvcc (through
 #     `cudaforge`), to PTX and to a static lib (sm_$CUDA_COMPUTE_CAP) that links `-lcudart`;
 #     our own kernels (crates/madiff-model/kernels/*.cu) are compiled to PTX by madiff-model's
@@ -91,20 +91,8 @@ prepare_link_libs() {
     fi
 }
 
-# The golden file gpu-check.sh compares against, copied into the repository (git-ignored) so
-# that it can travel to a GPU machine with the binary (`carry: .assets/golden`).
-stage_golden() {
-    local src="${MADIFF_SHARED:-$REPO/../shared}/golden/madiff_small.safetensors"
-    local dst="$REPO/.assets/golden/madiff_small.safetensors"
-    if [ -f "$src" ] && ! cmp -s "$src" "$dst" 2>/dev/null; then
-        mkdir -p "$(dirname "$dst")"
-        cp "$src" "$dst.tmp" && mv "$dst.tmp" "$dst"
-    fi
-}
-
 main() {
     install_toolchain
-    stage_golden
     local root
     root="$(cuda_root)"
     [ -x "$root/bin/nvcc" ] || die "nvcc not found at $root/bin/nvcc"
@@ -116,7 +104,7 @@ main() {
     export PATH="$root/bin:$root/nvvm/bin:$PATH"
     export CUDA_COMPUTE_CAP="${CUDA_COMPUTE_CAP:-90}"
     export LIBRARY_PATH="$root/lib:$root/lib/stubs${LIBRARY_PATH:+:$LIBRARY_PATH}"
-    # cudaforge spreads nvcc jobs over rayon threads; keep the 2-core machine usable.
+    # cudaforge spreads nvcc jobs over rayon threads, one per core by default.
     export CUDAFORGE_THREADS="${CUDAFORGE_THREADS:-$(nproc)}"
 
     if [ "${1:-}" = "--env" ]; then
@@ -133,8 +121,8 @@ main() {
     make_dist "$REPO/target/release/madiff"
 }
 
-# The carryable copy: stripped (debug info and symbols) and xz-compressed, so that it travels to
-# a GPU machine within the device tool's 64 MiB (the binary itself is ~150 MB with debug info,
+# A portable copy: stripped (debug info and symbols) and xz-compressed, small enough to copy to
+# a GPU machine (the binary itself is ~150 MB with debug info,
 # ~63 MB stripped, mostly candle's sm_90 cubins and PTX). gpu-check.sh unpacks it.
 make_dist() {
     local bin="$1" dist="$CUDA_ASSETS/dist"
@@ -143,7 +131,7 @@ make_dist() {
     xz -T0 -6 -c "$dist/madiff.tmp" >"$dist/madiff.xz.tmp" || die "xz failed"
     mv "$dist/madiff.xz.tmp" "$dist/madiff.xz"
     rm -f "$dist/madiff.tmp"
-    log "$(stat -c %s "$bin") bytes: $bin; $(stat -c %s "$dist/madiff.xz") bytes: $dist/madiff.xz (carry this)"
+    log "$(stat -c %s "$bin") bytes: $bin; $(stat -c %s "$dist/madiff.xz") bytes: $dist/madiff.xz (copy this to a GPU machine)"
 }
 
 main "$@"

@@ -19,7 +19,7 @@ DDP-style ``module.`` prefixes, and ``model_denoise_state_dict`` also holds the 
 ``module.position_ids`` of shape (1, 1000).
 
 Usage: python3 scripts/make_pth_fixture.py [GOLDEN.safetensors] [OUT.pth.tar]
-The defaults are the golden file in ``shared/`` beside the repository and
+The defaults are the repository's ``golden/madiff_small.safetensors`` and
 ``crates/madiff-model/tests/fixtures/madiff_small.pth.tar``. Two small broken variants are
 written beside OUT for the loader's error tests: ``<stem>_missing_module.pth.tar`` (only
 ``epoch``, ``pre_encoder_state_dict`` and ``optimizer``) and ``<stem>_short_storage.pth.tar``
@@ -38,7 +38,7 @@ import types
 import zipfile
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DEFAULT_GOLDEN = os.path.join(REPO, "..", "shared", "golden", "madiff_small.safetensors")
+DEFAULT_GOLDEN = os.path.join(REPO, "golden", "madiff_small.safetensors")
 DEFAULT_OUT = os.path.join(REPO, "crates", "madiff-model", "tests", "fixtures", "madiff_small.pth.tar")
 
 # Checkpoint modules in the order of the official checkpoint dict, and whether each one's

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 /// Arguments of `madiff golden`.
 #[derive(Args)]
 pub struct GoldenArgs {
-    /// A safetensors file in the layout of shared/golden/README.md.
+    /// A safetensors file in the layout described by the repository's golden/README.md.
     file: PathBuf,
     /// Use the plain tensor-op oracle instead of the fused kernels.
     #[arg(long)]

@@ -8,7 +8,7 @@ fn madiff() -> Command {
 }
 
 fn golden_file() -> PathBuf {
-    madiff_model::golden::shared_dir().join("golden/madiff_small.safetensors")
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../golden/madiff_small.safetensors"))
 }
 
 fn scratch(name: &str) -> PathBuf {
@@ -18,7 +18,7 @@ fn scratch(name: &str) -> PathBuf {
 }
 
 #[test]
-fn golden_on_the_shared_file_prints_ok_true() {
+fn golden_on_the_repository_file_prints_ok_true() {
     let out = madiff().arg("golden").arg(golden_file()).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

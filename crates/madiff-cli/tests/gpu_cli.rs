@@ -8,7 +8,7 @@ fn madiff() -> Command {
 }
 
 fn golden_file() -> std::path::PathBuf {
-    madiff_model::golden::shared_dir().join("golden/madiff_small.safetensors")
+    std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../golden/madiff_small.safetensors"))
 }
 
 fn bench(device: &str) -> std::process::Output {

@@ -1,4 +1,4 @@
-//! Golden parity: every case of `shared/golden/metrics_small.json` (OCT / Diff-IP2D semantics,
+//! Golden parity: every case of the repository's `golden/metrics_small.json` (OCT / Diff-IP2D semantics,
 //! AUC-Judd jitter off) within 1e-6 for displacement and 1e-5 for heatmaps and hotspot scores.
 
 use madiff_eval::displacement::ek_errors;
@@ -8,19 +8,11 @@ use madiff_eval::Heatmap;
 use serde_json::Value;
 use std::path::PathBuf;
 
-/// `$MADIFF_SHARED`, else `../shared` beside the repository root.
-fn shared_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("MADIFF_SHARED") {
-        return PathBuf::from(d);
-    }
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared")
-}
-
+/// `golden/metrics_small.json` at the repository root.
 fn golden() -> Value {
-    let path = shared_dir().join("golden/metrics_small.json");
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!("golden file {} is missing ({e}); set MADIFF_SHARED to the shared folder", path.display())
-    });
+    let path = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../golden/metrics_small.json"));
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("golden file {} is unreadable: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: not JSON: {e}", path.display()))
 }
 

@@ -1,5 +1,5 @@
-//! Recomputes every tensor of a golden file (`../shared/golden/README.md` layout) with this
-//! crate and compares it within the README's tolerances.
+//! Recomputes every tensor of a golden file (the layout of the repository's `golden/README.md`)
+//! with this crate and compares it within that README's tolerances.
 
 use crate::config::ModelConfig;
 use crate::diffusion::{sample, GivenNoise, NoiseSchedule, SampleOptions, SamplerKind};
@@ -10,14 +10,6 @@ use candle_core::{DType, Device, Tensor, Var};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
-
-/// The project's shared folder: `$MADIFF_SHARED`, else `shared/` beside the repository
-/// checkout (where CI and developers have it).
-pub fn shared_dir() -> std::path::PathBuf {
-    std::env::var_os("MADIFF_SHARED")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"))
-}
 
 /// Output tolerance: max |Δ| ≤ OUT_TOL·(1 + |ref|) element-wise.
 pub const OUT_TOL: f64 = 1e-4;

@@ -1,11 +1,11 @@
-//! Parity with the official PyTorch modules: every tensor of the shared golden file.
+//! Parity with the official PyTorch modules: every tensor of the repository's golden file.
 
 use madiff_model::{golden, Kernels};
 use std::path::PathBuf;
 
-/// `shared/golden/madiff_small.safetensors` (see [`madiff_model::golden::shared_dir`]).
+/// `golden/madiff_small.safetensors` at the repository root.
 fn golden_file() -> PathBuf {
-    madiff_model::golden::shared_dir().join("golden/madiff_small.safetensors")
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../golden/madiff_small.safetensors"))
 }
 
 fn assert_parity(kernels: Kernels) {

@@ -146,9 +146,8 @@ fn official_checkpoint_loads_and_reproduces_the_golden_output() {
     checkpoint::check_against(&store.expected(), &tensors, path).unwrap();
     store.load(&tensors.into_iter().collect(), path).unwrap();
     // Same output as the safetensors golden weights.
-    let shared = madiff_model::golden::shared_dir();
-    let gold =
-        candle_core::safetensors::load(shared.join("golden/madiff_small.safetensors"), &Device::Cpu).unwrap();
+    let golden = concat!(env!("CARGO_MANIFEST_DIR"), "/../../golden/madiff_small.safetensors");
+    let gold = candle_core::safetensors::load(golden, &Device::Cpu).unwrap();
     let t: Vec<f32> = gold["denoise.t"].to_vec1().unwrap();
     let out = model.denoiser.forward(&gold["denoise.x_t"], &t, &gold["denoise.motion"]).unwrap();
     let d = max_abs_diff(&out, &gold["denoise.output"]);
