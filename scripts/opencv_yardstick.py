@@ -42,7 +42,7 @@ def corner_error(h_est, h_true, w, h):
 
 
 class OpenCV:
-    """The reference pipeline (official-code.md section 3.4)."""
+    """The reference pipeline: OpenCV SIFT, BFMatcher 2-NN with ratio 0.7, RANSAC at 4 px."""
 
     def __init__(self, threads):
         cv2.setNumThreads(threads)

@@ -1,11 +1,11 @@
 //! `madiff homography`: camera egomotion from images or video (madiff-geometry).
 //!
 //! * `pair A B --json` prints `{"H": [[…],[…],[…]], "inliers": n, "matches": m, …}`, `H` mapping
-//!   B's pixel coordinates into A (official-code.md §3.4: B = frame k, A = frame k−1).
+//!   B's pixel coordinates into A (as the official motion files do: B = frame k, A = frame k−1).
 //! * `clip INPUT --canvas first|last --out motion.npy` writes the (F, 3, 3) float64 stack of
 //!   frame → canvas homographies (the layout of the official motion files), atomically.
-//! * `--mask-boxes FILE.json` ignores keypoints inside boxes (hands, moving objects; peers.md
-//!   §1.6): `{"a": [[x0,y0,x1,y1],…], "b": […]}` for `pair`, `{"<frame index>": [[…]], …}` or
+//! * `--mask-boxes FILE.json` ignores keypoints inside boxes (hands, moving objects, as OCT's
+//!   pipeline masks them): `{"a": [[x0,y0,x1,y1],…], "b": […]}` for `pair`, `{"<frame index>": [[…]], …}` or
 //!   a list per frame for `clip` (layouts in `madiff_geometry::masks`).
 
 use anyhow::{bail, Context};

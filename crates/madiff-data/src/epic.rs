@@ -1,4 +1,4 @@
-//! EPIC-KITCHENS annotation files (peers.md §1.1, §1.2): the EK100 train / validation / test
+//! EPIC-KITCHENS annotation files: the EK100 train / validation / test
 //! csvs, the EK55 action-label csv (explicit `uid` column), RULSTM split csvs (no header),
 //! `EPIC_100_video_info.csv` / `EPIC_video_info.csv`, and OCT's `video_info.json` (the list of
 //! labelled uids).

@@ -1,6 +1,6 @@
 //! Per-clip `.npy` side files: EgoPAT3D-DT odometry (T, 4, 4) f64, the MADiff-code motion
-//! features (homography stacks (F, 3, 3) f64, official-code.md §3.4) and GLIP visual features
-//! (F, 256, 7, 12) f32 (§2.1), opened as a lazy handle.
+//! features (homography stacks (F, 3, 3) f64) and GLIP visual features
+//! (F, 256, 7, 12) f32, opened as a lazy handle.
 
 use crate::clip::{FeatureRef, Homography};
 use crate::error::DataError;

@@ -1,4 +1,4 @@
-//! OCT (hoi-forecast) label files, peers.md §1.1: the training labels `labels/label_<uid>.pkl`
+//! OCT (hoi-forecast) label files: the training labels `labels/label_<uid>.pkl`
 //! and the MTurk evaluation labels `ek100_eval_labels.pkl` / `ek55_eval_labels.pkl`.
 //!
 //! Only the fields the adapters use are interpreted; the scipy `fit_curve` splines, raw box

@@ -1,4 +1,4 @@
-//! USST's trajectory pickles (peers.md §1.4, §1.5; official-code.md §8.1, §8.2): EgoPAT3D-DT
+//! USST's trajectory pickles, as the USST and MADiff loaders read them: EgoPAT3D-DT
 //! `trajectory_repair/<scene>/<record>/<clip>.pkl` and H2O-PT `traj/<sample>.pkl`.
 
 use crate::error::DataError;
@@ -70,8 +70,8 @@ pub struct Intrinsics {
     pub height: u32,
 }
 
-/// EgoPAT3D-DT's Kinect colour intrinsics at 3840×2160, `(fx, fy, ox, oy, w, h)` (peers.md §1.4:
-/// the constants of USST `src/EgoPAT3DLoader.py`).
+/// EgoPAT3D-DT's Kinect colour intrinsics at 3840×2160, `(fx, fy, ox, oy, w, h)` (the
+/// constants of USST `src/EgoPAT3DLoader.py`).
 const EGOPAT_4K: (f64, f64, f64, f64, f64, f64) =
     (1808.20276, 1807.94556, 1942.28662, 1123.82178, 3840.0, 2160.0);
 

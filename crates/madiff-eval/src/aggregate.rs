@@ -1,4 +1,5 @@
-//! Reducing a per-sample metric over K stochastic samples (peers.md §2.1 `evaluate_traj_stochastic`).
+//! Reducing a per-sample metric over K stochastic samples (OCT's
+//! `evaluate_traj_stochastic`).
 
 use serde::{Deserialize, Serialize};
 
@@ -45,7 +46,7 @@ impl SampleStats {
 }
 
 /// Mean of the values that are finite; `None` when there are none (the hotspot dataset mean
-/// skips None/NaN, peers.md §2.5).
+/// skips None/NaN in OCT's `affordance_eval.py`).
 pub fn finite_mean(values: impl IntoIterator<Item = f64>) -> Option<f64> {
     let (sum, n) =
         values.into_iter().filter(|v| v.is_finite()).fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));

@@ -1,6 +1,6 @@
-//! The constant-velocity-hand (CVH) baseline (peers.md §3.1).
+//! The constant-velocity-hand (CVH) baseline.
 //!
-//! Definition used here (no reference code exists; peers.md proposes it): in the evaluation's
+//! Definition used here (no reference code exists): in the evaluation's
 //! coordinates, i.e. the clip's normalised canvas coordinates, at the clip's frame rate, with
 //! `p_last` and `p_{last−1}` the last two *valid* observed waypoints,
 //! `v = p_last − p_{last−1}` and `p̂_{last+k} = p_last + k·v` for `k = 1…T_f`, where `k` counts

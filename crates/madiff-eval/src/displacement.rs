@@ -1,4 +1,4 @@
-//! Per-trajectory displacement errors of the two evaluation families (`spec/peers.md` §2.1–2.4).
+//! Per-trajectory displacement errors of the two evaluation families.
 //!
 //! All coordinates are normalised `[0, 1]` canvas coordinates; errors are Euclidean distances in
 //! those units (x and y scaled by different pixel counts, as the peers do).
@@ -10,7 +10,7 @@ pub fn point_error(pred: [f64; 2], gt: [f64; 2]) -> f64 {
     (dx * dx + dy * dy).sqrt()
 }
 
-/// EK-family point validity, decided on the ground truth (peers.md §2.1): `0 ≤ x < 1` and
+/// EK-family point validity, decided on the ground truth (OCT's `traj_eval.py`): `0 ≤ x < 1` and
 /// `0 ≤ y < 1`.
 pub fn ek_point_valid(gt: [f64; 2]) -> bool {
     (0.0..1.0).contains(&gt[0]) && (0.0..1.0).contains(&gt[1])
@@ -24,12 +24,12 @@ pub struct EkErrors {
     /// `m_T·e_T`: the last future point's error, 0 when that point is invalid.
     pub fde: f64,
     /// Diff-IP2D's weighted displacement error `Σ_t (t/T_f)·m_t·e_t`, summed, not averaged
-    /// (peers.md §2.2; weights 0.25, 0.5, 0.75, 1.0 for `T_f = 4`).
+    /// (weights 0.25, 0.5, 0.75, 1.0 for `T_f = 4`).
     pub wde: f64,
 }
 
 /// EK-family ADE, FDE and WDE of one predicted future trajectory against its ground truth
-/// (peers.md §2.1, §2.2; `hoi-forecast/evaluation/traj_eval.py`, Diff-IP2D `compute_wde`).
+/// (`hoi-forecast/evaluation/traj_eval.py`, Diff-IP2D `compute_wde`).
 ///
 /// `extra_valid[t]` is ANDed with the ground-truth rule (pass `None` for the peers' rule alone).
 /// `pred` and `gt` must have the same, non-zero length (checked by the caller).
@@ -50,8 +50,8 @@ pub fn ek_errors(pred: &[[f64; 2]], gt: &[[f64; 2]], extra_valid: Option<&[bool]
 }
 
 /// The USST / MADiff-code errors of one clip (one sample): ADE = mean over the clip's future
-/// frames, FDE = error at the last frame (peers.md §2.3 after USST commit beebdb9, §2.4;
-/// `official-code.md` §9). `pred` and `gt` must have the same, non-zero length.
+/// frames, FDE = error at the last frame (USST's `compute_displacement_errors` after its commit
+/// beebdb9, and the MADiff evaluation). `pred` and `gt` must have the same, non-zero length.
 pub fn usst_errors(pred: &[[f64; 2]], gt: &[[f64; 2]]) -> (f64, f64) {
     debug_assert_eq!(pred.len(), gt.len());
     let errors: Vec<f64> = pred.iter().zip(gt).map(|(p, g)| point_error(*p, *g)).collect();

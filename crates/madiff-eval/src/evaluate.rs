@@ -42,15 +42,15 @@ impl Prediction {
     }
 }
 
-/// Which family's displacement formulas apply (peers.md §0).
+/// Which family's displacement formulas apply.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Protocol {
     /// EK55 / EK100 / EGTEA: GT-based point validity, ADE over all future slots, FDE and WDE;
-    /// dataset value = valid-hand mean (peers.md §2.1, §2.2).
+    /// dataset value = valid-hand mean (OCT, Diff-IP2D).
     Ek,
     /// EgoPAT3D-DT / H2O-PT / MADiff-code: per-clip ADE (mean over future frames) and FDE (last
-    /// frame), mean over clips (peers.md §2.3, §2.4).
+    /// frame), mean over clips (USST, MADiff code).
     Usst,
 }
 

@@ -1,5 +1,5 @@
-//! 32×32 hotspot heatmaps exactly as OCT / Diff-IP2D build them (peers.md §2.5,
-//! `hoi-forecast/evaluation/affordance_eval.py::compute_heatmap`).
+//! 32×32 hotspot heatmaps exactly as OCT / Diff-IP2D build them
+//! (`hoi-forecast/evaluation/affordance_eval.py::compute_heatmap`).
 //!
 //! Steps: count points into a zero `float32` array indexed `[col, row]` with `col = int(x·32)`,
 //! `row = int(y·32)` (truncation toward zero; an index in `[-32, -1]` wraps to the opposite

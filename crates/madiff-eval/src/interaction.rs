@@ -32,7 +32,7 @@ pub fn interaction_point(trajectory: &[[f64; 2]], centre: [f64; 2]) -> Option<[f
 /// The squared distance OCT assigns to a hand without a valid trajectory.
 pub const OCT_INVALID_HAND_DISTANCE: f64 = 9.0;
 
-/// OCT's hand choice for one sample (peers.md §2.5): among the hands, the one whose predicted
+/// OCT's hand choice for one sample: among the hands, the one whose predicted
 /// future trajectory passes closest (minimum squared distance over its waypoints) to the
 /// predicted contact point; a hand whose flag is `false` scores
 /// [`OCT_INVALID_HAND_DISTANCE`]. Returns the index into `hands` (first on ties), `None` if

@@ -1,7 +1,7 @@
 //! Trajectory and hotspot metrics exactly as the peers compute them, and the CVH baseline.
 //!
-//! What it is for: scoring predicted hand trajectories on the two benchmark families of
-//! `spec/peers.md` §2 — the EK family (EK55/EK100/EGTEA: ADE, FDE, Diff-IP2D's WDE, with
+//! What it is for: scoring predicted hand trajectories on the two benchmark families —
+//! the EK family (EK55/EK100/EGTEA: ADE, FDE, Diff-IP2D's WDE, with
 //! ground-truth point validity) and the USST/MADiff family (EgoPAT3D-DT/H2O-PT: per-clip ADE and
 //! FDE in normalised coordinates) — and the interaction-hotspot metrics SIM, AUC-Judd and NSS on
 //! OCT's 32×32 heatmaps, with the paper's interaction point of each sample. K stochastic samples

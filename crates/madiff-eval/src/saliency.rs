@@ -1,5 +1,5 @@
 //! Saliency scores of a predicted hotspot map against a ground-truth map: SIM, AUC-Judd, NSS
-//! (peers.md §2.5, `affordance_eval.py::compute_score`), computed on `f32` maps as the peers'
+//! (OCT's `affordance_eval.py::compute_score`), computed on `f32` maps as the peers'
 //! numpy code does.
 
 use crate::heatmap::{Heatmap, GRID};
@@ -20,7 +20,7 @@ fn flat(map: &Heatmap) -> Vec<f32> {
     map.iter().flatten().copied().collect()
 }
 
-/// SIM = Σ min(p/Σp, g/Σg), each sum + 1e-12 (peers.md §2.5). `sim` does not substitute a
+/// SIM = Σ min(p/Σp, g/Σg), each sum + 1e-12. `sim` does not substitute a
 /// uniform map for an all-zero ground truth; [`hotspot_scores`] does, as `compute_score`.
 pub fn sim(pred: &[f32], gt: &[f32]) -> f64 {
     let sp: f64 = pred.iter().map(|&v| v as f64).sum::<f64>() + 1e-12;

@@ -1,5 +1,5 @@
 //! Composition of pair homographies into frame → canvas stacks, and re-anchoring of a stack at
-//! a window start (official-code.md §3.4; peers.md §1.6).
+//! a window start.
 //!
 //! Matrices are multiplied as the reference code does (plain products, no rescaling), so the
 //! stored values match what the official loaders read.
@@ -45,7 +45,7 @@ pub fn chain_to_canvas(pairs: &[Mat3], canvas: CanvasChoice) -> Vec<Mat3> {
 
 /// Re-anchors a per-video stack (each matrix maps its frame into a common canvas) at window
 /// start `start`: element `j` of the result is `inverse(H_start) · H_{start+j}`, mapping frame
-/// `start + j` into frame `start` (the MADiff H2O loader, official-code.md §3.4). Covers
+/// `start + j` into frame `start` (as the MADiff H2O loader does). Covers
 /// frames `start..stack.len()`; slice the result for a window.
 pub fn reanchor(stack: &[Mat3], start: usize) -> Result<Vec<Mat3>> {
     let base = stack.get(start).ok_or_else(|| GeometryError::BadParam {

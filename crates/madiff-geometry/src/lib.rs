@@ -2,8 +2,8 @@
 //! homographies (normalised DLT, RANSAC, Levenberg-Marquardt on tightening inlier sets),
 //! chaining into frame → canvas stacks, and frame/video input — in pure Rust.
 //!
-//! The pipeline mirrors the one behind the official motion files (official-code.md §3.4;
-//! peers.md §1.6): per consecutive pair, OpenCV-default SIFT on both frames, brute-force 2-NN
+//! The pipeline mirrors the one behind the official motion files and
+//! OCT's homographies: per consecutive pair, OpenCV-default SIFT on both frames, brute-force 2-NN
 //! with Lowe's ratio 0.7 (frame k queries frame k−1), a RANSAC homography at 4 px mapping frame k
 //! into frame k−1 (identity plus a flag on failure), chained to the first or last frame.
 //!

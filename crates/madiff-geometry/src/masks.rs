@@ -1,5 +1,5 @@
 //! Mask-box files: boxes (hands, moving objects) whose keypoints are ignored, as the OCT
-//! pipeline masks them (peers.md §1.6). JSON, boxes as `[x0, y0, x1, y1]` in native pixels
+//! pipeline masks them. JSON, boxes as `[x0, y0, x1, y1]` in native pixels
 //! (`x0 <= x1`, `y0 <= y1`; keypoints with `x0 <= x < x1` and `y0 <= y < y1` are dropped):
 //!
 //! * a pair: `{"a": [[x0, y0, x1, y1], …], "b": […]}` (either key may be left out);

@@ -1,5 +1,5 @@
 //! Brute-force 2-nearest-neighbour matching of SIFT descriptors with Lowe's ratio test
-//! (official-code.md §3.4: BFMatcher L2, k = 2, ratio 0.7), optionally mutual.
+//! (as the reference pipelines: BFMatcher L2, k = 2, ratio 0.7), optionally mutual.
 //!
 //! Distances are exact integer squared L2 over the byte descriptors. The inner loop is written
 //! so that LLVM vectorises it (i16 differences, i32 multiply-add); on x86-64 a copy compiled for

@@ -1,5 +1,5 @@
 //! One frame pair: features (optionally on a downscaled frame), matching, robust homography.
-//! Follows official-code.md §3.4: frame k's descriptors are the queries, frame k−1's the train
+//! Follows the reference pipelines: frame k's descriptors are the queries, frame k−1's the train
 //! set, more than 4 ratio-test matches are required, and `H` maps frame-k pixels into frame k−1.
 
 use crate::homography::{self, Mat3, IDENTITY};

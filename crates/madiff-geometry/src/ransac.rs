@@ -3,9 +3,9 @@
 //! Levenberg-Marquardt refinement of the reprojection error, first on the RANSAC inliers and
 //! then on tighter inlier sets re-selected under the refined model.
 //!
-//! The 4 px RANSAC threshold of the reference pipelines (official-code.md §3.4) admits matches
-//! that are several pixels off; least squares over them biases the model (issue 2 measured
-//! 4.7 px mean corner error on graf1/graf3 for OpenCV). The tightening schedule fixes that.
+//! The 4 px RANSAC threshold of the reference pipelines admits matches that are several
+//! pixels off; least squares over them biases the model (OpenCV's estimate is 4.7 px off in
+//! mean corner error on graf1/graf3). The tightening schedule fixes that.
 
 use crate::homography::{
     self, apply, has_collinear_triple, normalizing_transform, orientation_consistent, Mat3,

@@ -1,4 +1,4 @@
-//! Accuracy on real images (issue 2 targets). Needs `scripts/setup-assets.sh`; run with
+//! Accuracy on real images against OpenCV and known homographies. Needs `scripts/setup-assets.sh`; run with
 //! `cargo test -p madiff-geometry --test real_assets -- --ignored`.
 
 use madiff_geometry::homography::{apply, invert, mean_corner_error, mul, Mat3};

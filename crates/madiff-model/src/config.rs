@@ -44,7 +44,7 @@ pub enum DenoiserKind {
     /// mean-pool temporal mixing ([`ModelConfig::mlp_temporal_mix`]).
     Mlp,
     /// Pre-norm Transformer in the Diff-IP2D style: self-attention over frames, cross-attention
-    /// to the encoded homographies, feed-forward (peers.md §3.2).
+    /// to the encoded homographies, feed-forward.
     Transformer,
 }
 

@@ -1,4 +1,4 @@
-//! HOIMamba, the motion-aware Mamba denoiser (official-code.md §4.2; paper Eq. mdss_par).
+//! HOIMamba, the motion-aware Mamba denoiser (paper Eq. mdss_par).
 
 use crate::config::ModelConfig;
 use crate::denoisers::embedding::{BlockMotion, BlockStack, DenoiserBlock};

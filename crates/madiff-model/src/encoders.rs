@@ -1,4 +1,4 @@
-//! The per-frame encoders and the decoder around the denoiser (official-code.md §2.3, §3).
+//! The per-frame encoders and the decoder around the denoiser, as in the official code.
 
 use crate::config::ModelConfig;
 use crate::error::Result;

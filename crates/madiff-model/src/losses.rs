@@ -1,5 +1,5 @@
 //! MADiff's loss terms, each per sample (shape (B,)), as the official code computes them
-//! (official-code.md §6) plus the paper's length loss, which the release lacks.
+//! plus the paper's length loss, which the release lacks.
 
 use candle_core::{Result, Tensor, D};
 

@@ -155,7 +155,7 @@ impl Madiff {
         Ok(())
     }
 
-    /// Encodes a batch (official-code.md §1.2). LocEncoder sees traj·mask_valid.
+    /// Encodes a batch, every op per frame as in the official code. LocEncoder sees traj·mask_valid.
     pub fn encode(&self, b: &Batch, masks: &Masks) -> Result<Encoded> {
         self.check_batch(b)?;
         let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
@@ -190,7 +190,7 @@ impl Madiff {
 }
 
 /// The test-time hold of future egomotion: motion[n_obs..n] ← motion[n_obs − 1] per clip
-/// (official-code.md §8.4). Padding stays as it is.
+/// (the official test loop). Padding stays as it is.
 pub fn hold_future_motion(motion: &Tensor, masks: &Masks) -> Result<Tensor> {
     let (b, l, _, _) = motion.dims4()?;
     let mut v = motion.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;

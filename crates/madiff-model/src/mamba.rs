@@ -1,4 +1,4 @@
-//! The Mamba mixer and its pre-norm residual block (official-code.md §4.3; paper Eq. mdss1-3).
+//! The Mamba mixer and its pre-norm residual block (paper Eq. mdss1-3).
 
 use crate::config::{ModelConfig, ScanDirection};
 use crate::error::Result;

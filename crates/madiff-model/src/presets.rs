@@ -1,5 +1,5 @@
 //! The two ways to run MADiff where the paper and the release differ, as one bundle each:
-//! network sizes, sampler and loss weights (official-code.md §12).
+//! network sizes, sampler and loss weights.
 
 use crate::config::ModelConfig;
 use crate::diffusion::{CdcGrid, SampleOptions};

@@ -1,5 +1,5 @@
-//! The Seq2Seq baseline (Sutskever et al. 2014, as listed by the paper's baselines and
-//! peers.md §3.1): a GRU encoder over the observed waypoints (plus the visual features of each
+//! The Seq2Seq baseline (Sutskever et al. 2014, as listed by the paper's
+//! baselines): a GRU encoder over the observed waypoints (plus the visual features of each
 //! observed frame, pooled over cells) and a GRU decoder rolling the future waypoints out one by
 //! one, each step fed its own previous prediction.
 //!

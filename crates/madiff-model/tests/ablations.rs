@@ -1,4 +1,4 @@
-//! The learned baselines and ablations (issue 4 item 4): every MADiff variant (denoiser kind ×
+//! The learned baselines and ablations: every MADiff variant (denoiser kind ×
 //! egomotion fusion × visual input) and the Seq2Seq baseline builds, runs, trains every
 //! parameter and is deterministic; the default configuration keeps the official names.
 
@@ -141,7 +141,7 @@ fn default_config_keeps_the_official_names_and_shapes() {
         tensors.iter().map(|(n, t)| (n.clone(), t.dims().to_vec())).collect();
     official.sort();
     assert_eq!(store.expected(), official);
-    // The official preset's parameter count (official-code.md §4.5: 42.51 M).
+    // The official preset's parameter count (42.51 M).
     let full = ParamStore::new(&Device::Cpu, 0, false);
     Madiff::new(&ModelConfig::official(), &full).unwrap();
     assert_eq!(full.num_params(), 42_507_220);

@@ -1,5 +1,5 @@
 //! EgoPAT3D-DT naming: splits by scene and record number, record folder names, clip names and
-//! the paths of every file a clip writes (`spec/peers.md` §1.4, `spec/official-code.md` §8.1).
+//! the paths of every file a clip writes, as the USST and MADiff EgoPAT3D-DT loaders expect them.
 
 use madiff_data::adapters::{egopat_split_records, EGOPAT_SEEN_SCENES, EGOPAT_UNSEEN_SCENES};
 use rand::seq::SliceRandom;

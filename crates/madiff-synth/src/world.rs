@@ -43,7 +43,7 @@ pub struct World {
     textures: BTreeMap<u32, PlaneTexture>,
 }
 
-/// scikit-image sample photos that look like surfaces (`shared/assets.md`); others (faces,
+/// scikit-image sample photos that look like surfaces; others (faces,
 /// cells, text) are ignored.
 pub const TEXTURE_PHOTOS: [&str; 6] = ["brick", "gravel", "grass", "coffee", "moon", "rocket"];
 

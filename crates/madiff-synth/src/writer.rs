@@ -1,5 +1,5 @@
-//! Writing a dataset to disk in the EgoPAT3D-DT layout (`spec/peers.md` §1.4,
-//! `spec/official-code.md` §8.1) — pickled trajectories, odometry and motion-feature `.npy`
+//! Writing a dataset to disk in the EgoPAT3D-DT layout the USST and MADiff
+//! loaders read — pickled trajectories, odometry and motion-feature `.npy`
 //! files, JPEG frames — and `synth_manifest.json` last.
 
 use crate::error::SynthError;

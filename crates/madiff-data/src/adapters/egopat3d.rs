@@ -1,4 +1,4 @@
-//! EgoPAT3D-DT (peers.md §1.4, official-code.md §8.1): `trajectory_repair/<scene>/<record>/
+//! EgoPAT3D-DT, as the USST and MADiff loaders read it: `trajectory_repair/<scene>/<record>/
 //! <clip>.pkl` per clip, the hard-coded seen/unseen splits, truncation to the first 40 frames,
 //! n_obs = floor(0.6 n), targets `traj2d / (960, 540)` in each frame's own pixels (canvas
 //! Local; not centred — the model subtracts 0.5).

@@ -140,7 +140,7 @@ pub fn load(format: Format, root: &Path, split: Split, opts: &LoadOptions) -> Re
     }
 }
 
-/// `floor(0.6 · n)`, the observation split of the USST family (official-code.md §8.4), in exact
+/// `floor(0.6 · n)`, the observation split of the USST family and of the MADiff code, in exact
 /// integer arithmetic.
 pub fn n_obs_for(n: usize) -> usize {
     n * 3 / 5

@@ -1,5 +1,5 @@
 //! SIFT keypoints and 128-d descriptors (Lowe, IJCV 2004), following OpenCV's `SIFT` defaults so
-//! that results are comparable with the reference pipelines (official-code.md §3.4).
+//! that results are comparable with the reference pipelines.
 
 mod descriptor;
 mod extrema;
@@ -44,7 +44,7 @@ impl Default for SiftParams {
 }
 
 /// An axis-aligned box `[x0, x1) x [y0, y1)` in image pixels; keypoints inside are dropped
-/// (the OCT pipeline masks hand and moving-object boxes, peers.md §1.6).
+/// (the OCT pipeline masks hand and moving-object boxes).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MaskBox {
     /// Left edge.

@@ -1,7 +1,7 @@
 //! What every denoiser does to its inputs before its blocks and after them: the sinusoidal
 //! timestep embedding and its MLP, the learned position table shared by the latent and motion
-//! streams, and the one LayerNorm used on both streams and on the output (official-code.md §4.2,
-//! steps 1-4 and 6); and [`BlockStack`], that frame around a stack of residual blocks of one
+//! streams, and the one LayerNorm used on both streams and on the output (steps 1-4 and 6
+//! of the official forward pass); and [`BlockStack`], that frame around a stack of residual blocks of one
 //! kind ([`DenoiserBlock`]), with the egomotion fused as [`MotionFusion`] says.
 
 use super::layers::LayerNorm;
@@ -12,7 +12,7 @@ use crate::params::{Init, Scope};
 use candle_core::{Device, Tensor};
 
 /// Sinusoidal timestep embedding, cosines first then sines (DiffuSeq's `timestep_embedding`,
-/// official-code.md §5.4).
+/// which the official code uses).
 ///
 /// Computed as PyTorch does in f32: freq_k = exp(−ln(10⁴)·k/half), arg = t·freq_k.
 pub fn timestep_embedding(t: &[f32], dim: usize, device: &Device) -> candle_core::Result<Tensor> {
@@ -79,19 +79,19 @@ impl FrameEmbedding {
         self.positions.narrow(0, 0, l)?.unsqueeze(0)
     }
 
-    /// The latent stream h0 = LN(P + x_t + e) (§4.2 step 3).
+    /// The latent stream h0 = LN(P + x_t + e) (step 3 of the official forward pass).
     pub fn latents(&self, x_t: &Tensor, t: &[f32]) -> candle_core::Result<Tensor> {
         let emb = self.time(t, x_t.device())?;
         let pos = self.positions(x_t.dim(1)?)?;
         self.norm.forward(&pos.broadcast_add(x_t)?.broadcast_add(&emb.unsqueeze(1)?)?)
     }
 
-    /// The motion stream μ = LN(P + m) (§4.2 step 4: same table, same LayerNorm).
+    /// The motion stream μ = LN(P + m) (step 4: same table, same LayerNorm).
     pub fn motion(&self, m: &Tensor) -> candle_core::Result<Tensor> {
         self.norm.forward(&self.positions(m.dim(1)?)?.broadcast_add(m)?)
     }
 
-    /// The output x̂0 = LN(h) (§4.2 step 6: the shared LayerNorm a third time).
+    /// The output x̂0 = LN(h) (step 6: the shared LayerNorm a third time).
     pub fn output(&self, h: &Tensor) -> candle_core::Result<Tensor> {
         self.norm.forward(h)
     }

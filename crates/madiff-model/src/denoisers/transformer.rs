@@ -1,4 +1,4 @@
-//! The Transformer denoiser in the Diff-IP2D style (peers.md §3.2: a motion-aware Transformer
+//! The Transformer denoiser in the Diff-IP2D style (a motion-aware Transformer
 //! with cross-attention to the encoded homographies; the paper's "0 (trans)" baseline).
 //!
 //! Pre-norm blocks over all frames (no causal mask, as Diff-IP2D's DiT-style denoiser):

@@ -1,5 +1,5 @@
 //! Sampling loops: the official skipped-step ancestral DDPM with past anchoring, DDIM, and the
-//! paper's CDC operation between steps (official-code.md §5.8; paper "Inference with CDC").
+//! paper's CDC operation between steps (paper, "Inference with CDC").
 
 use super::schedule::{NoiseSchedule, WhereF32};
 use crate::error::Result;

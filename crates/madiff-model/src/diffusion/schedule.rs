@@ -1,4 +1,4 @@
-//! The Diffusion-LM "sqrt" schedule in f64 with its posterior coefficients (official-code.md §5.2).
+//! The Diffusion-LM "sqrt" schedule in f64 with its posterior coefficients.
 
 use candle_core::{Result, Tensor};
 

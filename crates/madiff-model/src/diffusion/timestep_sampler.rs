@@ -1,4 +1,5 @@
-//! The loss-aware second-moment timestep sampler with importance weights (official-code.md §5.6).
+//! The loss-aware second-moment timestep sampler with importance weights, as in
+//! the official code.
 
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde::{Deserialize, Serialize};

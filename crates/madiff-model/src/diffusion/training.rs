@@ -1,5 +1,5 @@
 //! The training objective: jitter, partial noising, x0 prediction and every loss term, weighted
-//! per sample by the timestep sampler's importance weights (official-code.md §1.3, §5.7, §6).
+//! per sample by the timestep sampler's importance weights, in the official code's order.
 
 use super::sampling::NoiseSource;
 use super::schedule::{NoiseSchedule, WhereF32};
