@@ -51,8 +51,7 @@ pub struct FeatureRef {
     pub frames: Range<usize>,
 }
 
-/// A 3×3 homography, row-major, mapping homogeneous pixel coordinates.
-pub type Homography = [[f64; 3]; 3];
+pub use crate::homography::Homography;
 
 /// One hand's trajectory clip, as a dataset protocol defines it.
 ///

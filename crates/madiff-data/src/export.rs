@@ -1,9 +1,10 @@
-//! `clips.jsonl`: one JSON object per clip and hand (issue 3 item 4) with `id`, `hand`,
+//! `clips.jsonl`: one JSON object per clip and hand with `id`, `hand`,
 //! `n_valid`, `n_obs`, `past`, `future` (normalised [0, 1] of the protocol's target frame, not
 //! centred), `valid` (per future point), `canvas`, `affordance` and `verb` (when known).
 
+use crate::atomic::write_atomic;
 use crate::clip::{Canvas, Clip, Hand};
-use crate::error::{write_atomic, DataError};
+use crate::error::DataError;
 use serde::Serialize;
 use std::path::Path;
 

@@ -8,10 +8,15 @@
 //! [`FrameSource`]), no model code, no centring of coordinates (the model centres), no hold of
 //! future homographies at test time (the model's `hold_future_motion`). Formats are documented
 //! in `docs/formats.md`.
+//!
+//! Below every other crate of the workspace, it also owns the one [`Homography`] type and its
+//! maths ([`homography`]: apply, invert, compose, normalise) and the one atomic file writer
+//! ([`atomic`]: [`AtomicFile`], [`write_atomic`]).
 
 #![warn(missing_docs)]
 
 pub mod adapters;
+pub mod atomic;
 pub mod clip;
 pub mod csv;
 pub mod epic;
@@ -19,6 +24,7 @@ pub mod error;
 pub mod export;
 pub mod features;
 mod fields;
+pub mod homography;
 pub mod linalg;
 pub mod npy;
 pub mod oct;
@@ -26,7 +32,8 @@ pub mod pickle;
 pub mod usst;
 
 pub use adapters::{load, n_obs_for, Format, LoadOptions, Split};
+pub use atomic::{write_atomic, AtomicFile};
 pub use clip::{Canvas, Clip, FeatureRef, FrameSource, Hand, Homography};
-pub use error::{write_atomic, DataError};
+pub use error::DataError;
 pub use npy::{ArrayData, NdArray};
 pub use pickle::{PickleError, Value};

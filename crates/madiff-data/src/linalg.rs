@@ -1,18 +1,17 @@
-//! The few small-matrix operations the adapters need (row-major `[[f64; N]; N]`).
+//! Small general matrices (row-major `[[f64; N]; N]`): the 4×4 camera poses of the adapters.
+//! Homographies have their own module, [`crate::homography`]; the two homography helpers here
+//! forward to it.
 
-/// `a · b` for 3×3 matrices.
-pub fn mul3(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    let mut out = [[0.0; 3]; 3];
-    for (i, row) in out.iter_mut().enumerate() {
-        for (j, x) in row.iter_mut().enumerate() {
-            *x = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    out
+use crate::homography::{self, Homography};
+
+/// `a · b` for 3×3 matrices: [`homography::compose`].
+pub fn mul3(a: &Homography, b: &Homography) -> Homography {
+    homography::compose(a, b)
 }
 
-/// Inverse of an N×N matrix by Gauss–Jordan elimination with partial pivoting; `None` when
-/// singular (pivot below 1e-12 relative to the largest entry).
+/// Inverse of a general N×N matrix (a 4×4 camera pose) by Gauss–Jordan elimination with partial
+/// pivoting; `None` when singular (pivot below 1e-12 relative to the largest entry). Invert
+/// homographies with [`homography::invert`].
 pub fn inverse<const N: usize>(m: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
     let scale = m.iter().flatten().fold(0.0f64, |s, x| s.max(x.abs()));
     if !(scale.is_finite() && scale > 0.0) {
@@ -59,13 +58,9 @@ pub fn transform_point(m: &[[f64; 4]; 4], p: [f64; 3]) -> [f64; 3] {
     out
 }
 
-/// Map a pixel through a 3×3 homography (divide by the third coordinate).
-pub fn apply_homography(h: &[[f64; 3]; 3], p: [f64; 2]) -> Option<[f64; 2]> {
-    let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
-    if w.abs() < 1e-12 {
-        return None;
-    }
-    Some([(h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w, (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w])
+/// Map a pixel through a homography: [`homography::apply`].
+pub fn apply_homography(h: &Homography, p: [f64; 2]) -> Option<[f64; 2]> {
+    homography::apply(h, p)
 }
 
 #[cfg(test)]
@@ -73,7 +68,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn inverse_of_a_pose_and_a_homography() {
+    fn inverse_of_a_pose_and_a_matrix() {
         let t = [[0.0, -1.0, 0.0, 1.0], [1.0, 0.0, 0.0, 2.0], [0.0, 0.0, 1.0, 3.0], [0.0, 0.0, 0.0, 1.0]];
         let ti = inverse(&t).unwrap();
         let p = transform_point(&ti, transform_point(&t, [0.3, -0.2, 0.7]));

@@ -4,7 +4,8 @@
 //! literal `{'descr': '<f4', 'fortran_order': False, 'shape': (40, 2), }` padded with spaces and
 //! a final `\n`, then the raw data).
 
-use crate::error::{read_bytes, write_atomic, DataError};
+use crate::atomic::write_atomic;
+use crate::error::{read_bytes, DataError};
 use std::path::Path;
 
 /// The element data of an array, in C (row-major) order.

@@ -11,7 +11,8 @@
 //! other class (scipy splines in OCT labels, …) become [`Value::Unknown`] holding the class path,
 //! so a file that contains them still loads.
 
-use crate::error::{read_bytes, write_atomic, DataError};
+use crate::atomic::write_atomic;
+use crate::error::{read_bytes, DataError};
 use crate::npy::{decode_raw, raw_le, ArrayData, NdArray};
 use std::cell::RefCell;
 use std::collections::HashMap;

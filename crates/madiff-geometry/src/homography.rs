@@ -1,71 +1,11 @@
-//! 3x3 homographies: products, inverse, point mapping, and the normalised DLT
-//! (Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., Alg. 4.2).
+//! 3x3 homographies: the normalised DLT (Hartley & Zisserman, *Multiple View Geometry*, 2nd ed.,
+//! Alg. 4.2), degeneracy tests of minimal samples and the mean corner error. The type and its
+//! basic maths (product, inverse, point mapping, normalisation) are `madiff_data::homography`'s,
+//! re-exported here under this crate's names (`Mat3`, `mul`).
 
-/// A 3x3 matrix, row-major; as a homography it maps `[x, y, 1]^T` (then divides by the third
-/// coordinate).
-pub type Mat3 = [[f64; 3]; 3];
-
-/// The identity.
-pub const IDENTITY: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-
-/// `a * b`.
-pub fn mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut m = [[0.0; 3]; 3];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    m
-}
-
-/// Determinant.
-pub fn det(m: &Mat3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-}
-
-/// Inverse by the adjugate; `None` if singular (relative to the matrix's scale) or not finite.
-pub fn invert(m: &Mat3) -> Option<Mat3> {
-    let d = det(m);
-    let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
-    if !d.is_finite() || scale == 0.0 || d.abs() <= 1e-12 * scale.powi(3) {
-        return None;
-    }
-    let c = |i: usize, j: usize| {
-        let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);
-        let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
-        m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0]
-    };
-    let mut inv = [[0.0; 3]; 3];
-    for (i, row) in inv.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = c(j, i) / d; // adjugate = transposed cofactors (cyclic form carries the sign)
-        }
-    }
-    Some(inv)
-}
-
-/// Scales `m` so that `m[2][2] == 1` (OpenCV's convention for `findHomography` results);
-/// unchanged if `m[2][2]` is (near) zero.
-pub fn normalize(m: &Mat3) -> Mat3 {
-    let s = m[2][2];
-    if s.abs() < 1e-15 {
-        return *m;
-    }
-    let mut o = *m;
-    o.iter_mut().flatten().for_each(|v| *v /= s);
-    o
-}
-
-/// Maps a point; `None` if it goes to infinity.
-pub fn apply(h: &Mat3, p: [f64; 2]) -> Option<[f64; 2]> {
-    let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
-    if w.abs() < 1e-12 || !w.is_finite() {
-        return None;
-    }
-    Some([(h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w, (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w])
-}
+pub use madiff_data::homography::{
+    apply, compose as mul, det, invert, normalize, Homography as Mat3, IDENTITY,
+};
 
 /// Mean distance between the images of the four corners of a `w x h` image under `a` and
 /// `b` (the "mean corner error" of the accuracy targets); infinite if a corner maps to infinity.

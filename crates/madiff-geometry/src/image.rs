@@ -115,14 +115,13 @@ impl GreyImage {
                 message: "size does not fit a PNG".into(),
             }
         })?;
-        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-        img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| GeometryError::Decode {
-            path: tmp.clone(),
+        let io = |source| GeometryError::Io { path: path.into(), source };
+        let file = madiff_data::AtomicFile::new(path).map_err(io)?;
+        img.save_with_format(file.path(), image::ImageFormat::Png).map_err(|e| GeometryError::Decode {
+            path: path.into(),
             message: format!("cannot encode PNG: {e}"),
         })?;
-        std::fs::rename(&tmp, path).map_err(|source| GeometryError::Io { path: path.into(), source })
+        file.commit(false).map_err(io)
     }
 
     /// Width in pixels.

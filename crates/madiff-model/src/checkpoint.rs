@@ -4,12 +4,11 @@
 //! Tensor names are the official state-dict names prefixed with the module they belong to and
 //! without the DDP `module.` prefix, e.g. `model_denoise.mamba_encoder.layers.0.mixer.A_log` or
 //! `glip_encoder.conv1x1.weight`: exactly the names of the golden file
-//! `shared/golden/madiff_small.safetensors`.
+//! `golden/madiff_small.safetensors` at the repository root.
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 
 use candle_core::pickle::PthTensors;
 use candle_core::{DType, Device, Tensor};
@@ -256,15 +255,6 @@ impl View for &F32Bytes {
     }
 }
 
-static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
-/// A fresh temporary path in the directory of `path` (so that a rename is atomic).
-fn temp_path_beside(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-    path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()))
-}
-
 /// Saves `tensors` and `config` in this crate's checkpoint format, atomically.
 ///
 /// The file is a safetensors file with every tensor converted to f32, and metadata holding
@@ -307,22 +297,14 @@ pub fn save(
         data.push((name.as_str(), F32Bytes { shape: tensor.dims().to_vec(), bytes }));
     }
 
-    let tmp = temp_path_beside(path);
-    let result = (|| -> Result<()> {
-        let views = data.iter().map(|(n, b)| (*n, b));
-        safetensors::serialize_to_file(views, Some(metadata), &tmp).map_err(|e| match e {
-            safetensors::SafeTensorError::IoError(source) => Error::Io { path: path.to_path_buf(), source },
-            other => Error::format(path, "safetensors", other.to_string()),
-        })?;
-        let io = |source| Error::Io { path: path.to_path_buf(), source };
-        std::fs::OpenOptions::new().write(true).open(&tmp).and_then(|f| f.sync_all()).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)?;
-        Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-        return result;
-    }
+    let io = |source| Error::Io { path: path.to_path_buf(), source };
+    let file = madiff_data::AtomicFile::new(path).map_err(io)?;
+    let views = data.iter().map(|(n, b)| (*n, b));
+    safetensors::serialize_to_file(views, Some(metadata), file.path()).map_err(|e| match e {
+        safetensors::SafeTensorError::IoError(source) => Error::Io { path: path.to_path_buf(), source },
+        other => Error::format(path, "safetensors", other.to_string()),
+    })?;
+    file.commit(true).map_err(io)?;
     // Make the rename itself durable (best effort: not every file system supports it).
     #[cfg(unix)]
     if let Some(dir) = path.parent() {
@@ -423,9 +405,10 @@ pub fn check_against(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::PathBuf;
+    use std::sync::atomic::{AtomicU64, Ordering};
 
-    const GOLDEN: &str =
-        concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/golden/madiff_small.safetensors");
+    const GOLDEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../golden/madiff_small.safetensors");
     const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small.pth.tar");
     const FIXTURE_MISSING: &str =
         concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/madiff_small_missing_module.pth.tar");

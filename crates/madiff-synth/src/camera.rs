@@ -2,10 +2,11 @@
 //! its frames.
 //!
 //! World frame: the workspace plane is `z = 0`, `x` right, `y` away from the wearer, `z` up.
-//! Camera frame (OpenCV / EgoPAT3D-DT `traj3d`, `spec/peers.md` §1.4): `X` right, `Y` down,
+//! Camera frame (OpenCV / EgoPAT3D-DT `traj3d`): `X` right, `Y` down,
 //! `Z` forward.
 
 use crate::linalg::{self, Mat3, Vec3};
+use madiff_data::homography;
 
 /// Pinhole intrinsics in pixels; [`Intrinsics::egopat_scaled`] gives the synthetic frames the
 /// field of view of EgoPAT3D-DT's camera.
@@ -67,8 +68,7 @@ impl CameraPose {
     }
 
     /// Rigid transform (4×4, row-major) taking points of camera `self` into camera `prev`:
-    /// the EgoPAT3D-DT odometry convention (element t maps camera t into camera t−1,
-    /// `spec/peers.md` §1.4).
+    /// the EgoPAT3D-DT odometry convention (element t maps camera t into camera t−1).
     pub fn odometry_into(&self, prev: &CameraPose) -> [[f64; 4]; 4] {
         let r = linalg::matmul(&prev.world_to_cam, &linalg::transpose(&self.world_to_cam));
         let t = linalg::matvec(&prev.world_to_cam, linalg::sub(self.centre, prev.centre));
@@ -93,7 +93,7 @@ pub fn project(pose: &CameraPose, k: &Intrinsics, p: Vec3) -> Option<[f64; 2]> {
 /// The plane point `(x, y)` seen at pixel `px`, or `None` when that ray misses the plane
 /// (points at or above the horizon).
 pub fn backproject_to_plane(pose: &CameraPose, k: &Intrinsics, px: [f64; 2]) -> Option<[f64; 2]> {
-    let inv = linalg::inverse(&pose.plane_to_image(k))?;
+    let inv = homography::invert(&pose.plane_to_image(k))?;
     let q = linalg::matvec(&inv, [px[0], px[1], 1.0]);
     if q[2] <= 1e-12 {
         return None;
@@ -104,16 +104,16 @@ pub fn backproject_to_plane(pose: &CameraPose, k: &Intrinsics, px: [f64; 2]) -> 
 /// Homography mapping pixels of frame `k` into frame 0 (the canvas), exactly, for points on the
 /// plane: `H_{k→0} = H_0 · H_k⁻¹` with `H_i` the plane-to-image map of frame `i` — the same
 /// matrix as `K (R − t nᵀ/d) K⁻¹` for the relative pose. Normalised to `H[2][2] = 1`; the
-/// direction matches the official motion features (`spec/official-code.md` §3.4).
+/// direction matches the official motion features (frame → canvas).
 pub fn frame_to_canvas(canvas: &CameraPose, frame: &CameraPose, k: &Intrinsics) -> Option<Mat3> {
-    let inv = linalg::inverse(&frame.plane_to_image(k))?;
-    Some(linalg::normalize_homography(&linalg::matmul(&canvas.plane_to_image(k), &inv)))
+    let inv = homography::invert(&frame.plane_to_image(k))?;
+    Some(homography::normalize(&linalg::matmul(&canvas.plane_to_image(k), &inv)))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::linalg::apply_homography;
+    use madiff_data::homography::apply as apply_homography;
 
     fn pose_a() -> CameraPose {
         CameraPose::from_head([0.02, -0.05, 0.55], 0.05, 0.95, 0.03)

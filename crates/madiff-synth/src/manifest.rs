@@ -86,25 +86,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
 
 /// [`write_atomic`] with the flush to disk optional: frames skip it (thousands of `fsync`s
 /// dominate writing time, and the manifest, written last and flushed, marks a complete set).
+/// The writer is `madiff_data::atomic::write_atomic_io`.
 pub fn write_via_rename(path: &Path, bytes: &[u8], durable: bool) -> Result<(), SynthError> {
-    use std::io::Write;
-    let io = |source| SynthError::Io { path: path.to_path_buf(), source };
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = dir.join(format!(".{name}.tmp{}-{n}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        if durable {
-            f.sync_all()?;
-        }
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(e));
-    }
-    Ok(())
+    madiff_data::atomic::write_atomic_io(path, bytes, durable)
+        .map_err(|source| SynthError::Io { path: path.to_path_buf(), source })
 }

@@ -8,6 +8,7 @@ use crate::linalg;
 use crate::objects::Object;
 use crate::texture::PlaneTexture;
 use image::RgbImage;
+use madiff_data::homography;
 
 /// Per-recording lighting of the table: a broad light pool on a dim ambient, and a colour cast.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,8 +84,8 @@ fn image_box(
 pub fn render(scene: &FrameScene, pose: &CameraPose, k: &Intrinsics, w: u32, h: u32) -> RgbImage {
     let (w, h) = (w as usize, h as usize);
     let mut px = vec![[0f32; 3]; w * h];
-    let to_plane = linalg::inverse(&pose.plane_to_image(k));
-    let det = to_plane.map(|m| linalg::det(&m).abs()).unwrap_or(0.0);
+    let to_plane = homography::invert(&pose.plane_to_image(k));
+    let det = to_plane.map(|m| homography::det(&m).abs()).unwrap_or(0.0);
     let back_wall = [70.0f32, 66.0, 62.0];
     let boxes: Vec<[f64; 4]> = scene
         .objects

@@ -1,14 +1,14 @@
 //! The true homographies against what the geometry crate estimates from the rendered frames
-//! (SIFT + ratio test + RANSAC, chained to the first frame): a median mean-corner error ≤ 1 px
-//! (issue 3), and wherever the two differ, the true homography explains the pixels at least as
+//! (SIFT + ratio test + RANSAC, chained to the first frame): a median mean-corner error ≤ 1 px,
+//! and wherever the two differ, the true homography explains the pixels at least as
 //! well as the estimate (so a disagreement is the estimator's, not the ground truth's).
 //! Numbers are printed with `--nocapture`.
 
 use image::RgbImage;
+use madiff_data::homography::apply as apply_homography;
 use madiff_geometry::{
     clip_homographies, homography::mean_corner_error, CanvasChoice, GreyImage, PairParams,
 };
-use madiff_synth::linalg::apply_homography;
 use madiff_synth::{generate, SynthConfig};
 
 /// Median absolute grey difference between `later` and `first` warped through `h` (later →

@@ -9,30 +9,21 @@ use std::path::Path;
 /// Writes `img` as a PNG at `path` atomically (temporary sibling + rename).
 pub fn write_png_atomic(path: &Path, img: &RgbImage) -> Result<()> {
     let io = |source| VizError::Io { path: path.to_path_buf(), source };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| VizError::BadInput {
-        path: path.to_path_buf(),
-        field: "path".into(),
-        reason: "has no file name".into(),
-    })?;
-    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
-    let result = (|| {
-        let file = std::fs::File::create(&tmp).map_err(io)?;
-        let mut w = std::io::BufWriter::new(file);
-        img.write_to(&mut w, image::ImageFormat::Png)
-            .map_err(|e| VizError::Encode { path: path.to_path_buf(), message: e.to_string() })?;
-        w.flush().map_err(io)?;
-        w.get_ref().sync_all().map_err(io)?;
-        drop(w);
-        std::fs::rename(&tmp, path).map_err(io)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
+    if path.file_name().is_none() {
+        return Err(VizError::BadInput {
+            path: path.to_path_buf(),
+            field: "path".into(),
+            reason: "has no file name".into(),
+        });
     }
-    result
+    let file = madiff_data::AtomicFile::new(path).map_err(io)?;
+    let mut w = std::io::BufWriter::new(file.create().map_err(io)?);
+    img.write_to(&mut w, image::ImageFormat::Png)
+        .map_err(|e| VizError::Encode { path: path.to_path_buf(), message: e.to_string() })?;
+    w.flush().map_err(io)?;
+    w.get_ref().sync_all().map_err(io)?;
+    drop(w);
+    file.commit(false).map_err(io)
 }
 
 #[cfg(test)]

@@ -1,4 +1,4 @@
-//! The OCT protocol shared by EK100, EK55 and EGTEA Gaze+ (peers.md §1.1–§1.3, §1.6).
+//! The OCT protocol shared by EK100, EK55 and EGTEA Gaze+.
 //!
 //! Per action with start frame s at `fps`: t0 = (s−1)/fps − 1.0 (actions with t0 < 0 are
 //! dropped); 10 observed frames at t_k = max(0, t0 − (10−k)/4), k = 1…10, frame number
@@ -12,7 +12,7 @@
 //! `((N−1)/t_ant)//4` from index 0; index 0 is the last observed frame), test (OCT's "eval") from
 //! `<ds>_eval_labels.pkl` ((5, 2) normalised; `norm_contacts` as affordance). A missing hand gets
 //! OCT's placeholder (0.75, 1.5) right / (0.25, 1.5) left and validity false; a present point is
-//! valid when inside [0, 1)² (the metric's point mask, peers.md §2.1).
+//! valid when inside [0, 1)² (the point mask of OCT's `traj_eval.py`).
 //!
 //! Past points other than the last observed one need the hand boxes of OCT's feature LMDB, which
 //! this crate does not read; `data/<ds>/hand_boxes.json` (the LMDB's `HAND_{RIGHT,LEFT}_BBOX`
@@ -29,7 +29,7 @@ use crate::epic::{
 };
 use crate::error::{read_bytes, DataError};
 use crate::features::read_homographies;
-use crate::linalg::{apply_homography, inverse, mul3};
+use crate::homography::{apply, compose, invert};
 use crate::oct::{read_eval_labels, read_label, EvalLabel, OctLabel, OCT_FRAME};
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -432,9 +432,9 @@ impl SampleCtx<'_> {
                 format!("{} matrices, expected {EK_PAST}", m.len()),
             ));
         }
-        let last = inverse(&m[EK_PAST - 1])
+        let last = invert(&m[EK_PAST - 1])
             .ok_or_else(|| DataError::field(&path, format!("[{}]", EK_PAST - 1), "singular"))?;
-        Ok(Some(m.iter().map(|mk| mul3(&last, mk)).collect()))
+        Ok(Some(m.iter().map(|mk| compose(&last, mk)).collect()))
     }
 
     fn frames(&self, ids: &[u32]) -> Result<Option<FrameSource>, DataError> {
@@ -491,7 +491,7 @@ impl SampleCtx<'_> {
                     if let Some(b) = b {
                         let (w, h) = (OCT_FRAME.0 as f64, OCT_FRAME.1 as f64);
                         let centre = [(b[0] + b[2]) / 2.0 * w, (b[1] + b[3]) / 2.0 * h];
-                        if let Some(c) = apply_homography(&ph[k], centre) {
+                        if let Some(c) = apply(&ph[k], centre) {
                             points[k] = [(c[0] / w) as f32, (c[1] / h) as f32];
                             valid[k] = inside(points[k]);
                         }

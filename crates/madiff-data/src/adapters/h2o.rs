@@ -1,4 +1,4 @@
-//! H2O-PT (peers.md §1.5, official-code.md §8.2): `splits/<split>.txt` sample names,
+//! H2O-PT, as the USST and MADiff loaders read it: `splits/<split>.txt` sample names,
 //! `traj/<sample>.pkl` hand segments; each point is projected into its own frame with that
 //! frame's pose (world → camera by inverse(cam2world), u = X·fx/(Z + 1e−6) + cx, v likewise),
 //! clipped to [0, W−1] × [0, H−1], floored and divided by (W, H) (canvas Local; not centred —
@@ -8,14 +8,15 @@
 //!
 //! Side files, when present (root-relative video path with `/` → `__`):
 //! `motion_feats/video__<sample>.npy` (T, 3, 3) per video, re-anchored to the window start as
-//! inverse(H_ps)·H_{ps+j} (official-code.md §3.4); `glip_feats/video__<sample>.npy` rows
+//! inverse(H_ps)·H_{ps+j} (as the MADiff H2O loader does); `glip_feats/video__<sample>.npy` rows
 //! [ps, pe]; frames from `video/<sample>.mp4`.
 
 use super::{n_obs_for, Split};
 use crate::clip::{Canvas, Clip, FrameSource, Hand, Homography};
 use crate::error::{read_bytes, DataError};
 use crate::features::{glip_handle, read_homographies};
-use crate::linalg::{inverse, mul3, transform_point};
+use crate::homography::{compose, invert};
+use crate::linalg::{inverse, transform_point};
 use crate::usst::{read_h2o_trajectory, H2oSegment, Intrinsics};
 use std::path::Path;
 
@@ -139,14 +140,14 @@ impl Ctx<'_> {
                         format!("{} homographies, window needs frames {start}..{}", m.len(), start + len),
                     ));
                 }
-                let base = inverse(&m[start]).ok_or_else(|| {
+                let base = invert(&m[start]).ok_or_else(|| {
                     DataError::field(
                         self.motion_path,
                         format!("[{start}]"),
                         "singular homography at the window start",
                     )
                 })?;
-                Some(m[start..start + len].iter().map(|hj| mul3(&base, hj)).collect())
+                Some(m[start..start + len].iter().map(|hj| compose(&base, hj)).collect())
             }
             None => None,
         };
@@ -183,7 +184,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn windows_as_peers_md_states() {
+    fn windows_as_the_usst_loader_cuts_them() {
         assert_eq!(h2o_windows(80), vec![(0, 64), (15, 64)]);
         assert_eq!(h2o_windows(70), vec![(0, 64)]);
         assert_eq!(h2o_windows(40), vec![(0, 40)]);
