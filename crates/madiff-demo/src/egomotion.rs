@@ -2,9 +2,9 @@
 //! to the first frame, as the clips' canvas convention expects) and measuring it against the
 //! homographies the clips carried before.
 
+use madiff_data::homography::apply;
 use madiff_data::{Clip, FrameSource};
 use madiff_geometry::{clip_homographies, CanvasChoice, GreyImage, PairParams};
-use madiff_train::evaluate::apply;
 use madiff_train::{Result, TrainError};
 use rayon::prelude::*;
 use std::path::Path;
@@ -106,7 +106,7 @@ pub fn corner_error(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3], (w, h): (u32, u32)) ->
     corners
         .iter()
         .map(|&c| {
-            let (p, q) = (apply(a, c), apply(b, c));
+            let (Some(p), Some(q)) = (apply(a, c), apply(b, c)) else { return f64::INFINITY };
             ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt()
         })
         .sum::<f64>()

@@ -5,7 +5,7 @@ use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
 use crate::prepare::{prepare, Prepared};
 use crate::seeds::Seeds;
-use madiff_data::{Canvas, Clip, Homography};
+use madiff_data::{Canvas, Clip};
 use madiff_eval::{EvalOptions, EvalReport, Prediction, Protocol};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -106,16 +106,23 @@ pub fn hotspot_frames(clips: &[Clip]) -> Vec<Clip> {
         .map(|c| {
             let mut c = c.clone();
             if c.canvas == Canvas::Local && !c.affordance.is_empty() {
-                if let Some(h) =
-                    c.homographies.as_ref().and_then(|hs| hs.get(c.n_valid() - 1)).and_then(invert)
+                if let Some(h) = c
+                    .homographies
+                    .as_ref()
+                    .and_then(|hs| hs.get(c.n_valid() - 1))
+                    .and_then(madiff_data::homography::invert)
                 {
                     let (w, hh) = (c.frame_size.0 as f64, c.frame_size.1 as f64);
                     c.affordance = c
                         .affordance
                         .iter()
                         .map(|p| {
-                            let q = apply(&h, [p[0] as f64 * w, p[1] as f64 * hh]);
-                            [(q[0] / w) as f32, (q[1] / hh) as f32]
+                            match madiff_data::homography::apply(&h, [p[0] as f64 * w, p[1] as f64 * hh]) {
+                                Some(q) => [(q[0] / w) as f32, (q[1] / hh) as f32],
+                                // A contact point mapped to infinity lies in no frame: NaN is
+                                // scored as a point outside every map.
+                                None => [f32::NAN, f32::NAN],
+                            }
                         })
                         .collect();
                 }
@@ -123,44 +130,4 @@ pub fn hotspot_frames(clips: &[Clip]) -> Vec<Clip> {
             c
         })
         .collect()
-}
-
-/// Maps a pixel through a homography.
-pub fn apply(h: &Homography, p: [f64; 2]) -> [f64; 2] {
-    let z = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
-    [(h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / z, (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / z]
-}
-
-/// The inverse of a 3×3 matrix, `None` when singular.
-pub fn invert(m: &Homography) -> Option<Homography> {
-    let c = |i: usize, j: usize| {
-        let (a, b) = ((i + 1) % 3, (i + 2) % 3);
-        let (x, y) = ((j + 1) % 3, (j + 2) % 3);
-        m[a][x] * m[b][y] - m[a][y] * m[b][x]
-    };
-    let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
-    if det.abs() < 1e-12 || !det.is_finite() {
-        return None;
-    }
-    let mut out = [[0.0; 3]; 3];
-    for (i, row) in out.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = c(j, i) / det;
-        }
-    }
-    Some(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn inverse_round_trips() {
-        let h = [[1.1, 0.05, 12.0], [-0.02, 0.95, -7.0], [1e-4, -2e-4, 1.0]];
-        let hi = invert(&h).unwrap();
-        let p = apply(&hi, apply(&h, [40.0, 25.0]));
-        assert!((p[0] - 40.0).abs() < 1e-9 && (p[1] - 25.0).abs() < 1e-9);
-        assert!(invert(&[[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]]).is_none());
-    }
 }

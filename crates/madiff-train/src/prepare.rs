@@ -255,11 +255,11 @@ fn point_in_frame(clip: &Clip, k: usize, point: usize) -> Result<[f64; 2]> {
         return Ok(p);
     }
     let p = match clip.canvas {
-        Canvas::Local => madiff_data::linalg::apply_homography(&at(point), p).ok_or_else(bad)?,
+        Canvas::Local => madiff_data::homography::apply(&at(point), p).ok_or_else(bad)?,
         Canvas::First | Canvas::Last => p,
     };
-    madiff_data::linalg::inverse(&at(k))
-        .and_then(|inv| madiff_data::linalg::apply_homography(&inv, p))
+    madiff_data::homography::invert(&at(k))
+        .and_then(|inv| madiff_data::homography::apply(&inv, p))
         .filter(|q| q[0].is_finite() && q[1].is_finite())
         .ok_or_else(bad)
 }
