@@ -21,6 +21,21 @@ pub struct Batch {
     pub n_valid: Vec<usize>,
 }
 
+impl Batch {
+    /// Errors naming the first field (`traj`, `glip`, `motion`) holding a non-finite value.
+    /// Copies every tensor to the host, so it is not part of [`Madiff::encode`]; data loaders
+    /// check their values where they are read.
+    pub fn check_finite(&self) -> Result<()> {
+        for (name, t) in [("traj", &self.traj), ("glip", &self.glip), ("motion", &self.motion)] {
+            let v = t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+            if let Some(i) = v.iter().position(|v| !v.is_finite()) {
+                return Err(Error::input(name, format!("non-finite value at flat index {i}")));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The observation masks of a batch (float 0/1, shape (B, L)).
 #[derive(Debug, Clone)]
 pub struct Masks {
@@ -124,38 +139,36 @@ impl Madiff {
         })
     }
 
-    /// Checks a batch's shapes and values, naming the first bad field (`glip` only when the
-    /// model uses visual features).
+    /// Checks a batch's shapes and its `n_valid` against them, naming the first bad field
+    /// (`glip` only when the model uses visual features). Reads dimensions only, so the tensors
+    /// may stay on the device; [`Batch::check_finite`] checks the values.
     pub fn check_batch(&self, b: &Batch) -> Result<()> {
-        let (bs, l, two) = b
-            .traj
-            .dims3()
-            .map_err(|_| Error::input("traj", format!("shape {:?}, expected (B, L, 2)", b.traj.dims())))?;
+        let (bs, l, _) = match b.traj.dims() {
+            &[bs, l, 2] => (bs, l, 2),
+            d => return Err(Error::input("traj", format!("shape {d:?}, expected (B, L, 2)"))),
+        };
         let c = &self.cfg;
-        let mut checks: Vec<(&str, &Tensor, Vec<usize>)> =
-            vec![("traj", &b.traj, vec![bs, l, 2]), ("motion", &b.motion, vec![bs, l, 3, 3])];
+        let mut checks: Vec<(&str, &Tensor, Vec<usize>)> = vec![("motion", &b.motion, vec![bs, l, 3, 3])];
         if c.use_visual {
             // One map per slot, or one map per clip shared by every slot (L = 1).
             let gl = if b.glip.dims().get(1) == Some(&1) { 1 } else { l };
-            checks.insert(1, ("glip", &b.glip, vec![bs, gl, c.glip_channels, c.glip_h, c.glip_w]));
+            checks.insert(0, ("glip", &b.glip, vec![bs, gl, c.glip_channels, c.glip_h, c.glip_w]));
         }
-        let _ = two;
         for (name, t, want) in checks {
             if t.dims() != want.as_slice() {
                 return Err(Error::input(name, format!("shape {:?}, expected {:?}", t.dims(), want)));
-            }
-            let bad = t.flatten_all()?.to_vec1::<f32>()?.iter().position(|v| !v.is_finite());
-            if let Some(i) = bad {
-                return Err(Error::input(name, format!("non-finite value at flat index {i}")));
             }
         }
         if b.n_valid.len() != bs {
             return Err(Error::input("n_valid", format!("{} entries for a batch of {bs}", b.n_valid.len())));
         }
+        if let Some((i, n)) = b.n_valid.iter().enumerate().find(|(_, &n)| n > l) {
+            return Err(Error::input("n_valid", format!("clip {i}: n = {n}, padded length {l}")));
+        }
         Ok(())
     }
 
-    /// Encodes a batch (official-code.md §1.2). LocEncoder sees traj·mask_valid.
+    /// Encodes a batch as the official model does. LocEncoder sees traj·mask_valid.
     pub fn encode(&self, b: &Batch, masks: &Masks) -> Result<Encoded> {
         self.check_batch(b)?;
         let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
@@ -189,8 +202,8 @@ impl Madiff {
     }
 }
 
-/// The test-time hold of future egomotion: motion[n_obs..n] ← motion[n_obs − 1] per clip
-/// (official-code.md §8.4). Padding stays as it is.
+/// The test-time hold of future egomotion of the official test loaders:
+/// motion[n_obs..n] ← motion[n_obs − 1] per clip. Padding stays as it is.
 pub fn hold_future_motion(motion: &Tensor, masks: &Masks) -> Result<Tensor> {
     let (b, l, _, _) = motion.dims4()?;
     let mut v = motion.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;

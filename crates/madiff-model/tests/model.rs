@@ -180,8 +180,15 @@ fn bad_inputs_name_the_field() {
     let mut v = b.traj.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     v[3] = f32::NAN;
     b.traj = Tensor::from_vec(v, (1, 8, 2), &Device::Cpu).unwrap();
-    let err = model.encode(&b, &masks).unwrap_err().to_string();
+    let err = b.check_finite().unwrap_err().to_string();
     assert!(err.contains("traj") && err.contains("non-finite"), "{err}");
+    let mut short = b.clone();
+    short.traj = short.traj.narrow(2, 0, 1).unwrap();
+    let err = model.encode(&short, &masks).unwrap_err().to_string();
+    assert!(err.contains("traj") && err.contains("expected (B, L, 2)"), "{err}");
+    short.n_valid = vec![9];
+    short.traj = b.traj.clone();
+    assert!(model.encode(&short, &masks).unwrap_err().to_string().contains("n_valid"));
     let b = batch(&ModelConfig { glip_channels: 3, ..cfg.clone() }, &[8], 8, 4);
     let err = model.encode(&b, &masks).unwrap_err().to_string();
     assert!(err.contains("glip"), "{err}");
