@@ -8,7 +8,7 @@ use candle_core::{Device, Tensor};
 use clap::Subcommand;
 use madiff_model::diffusion::{NoiseSource, SeededNoise};
 use madiff_model::optim::{AdamW, AdamWConfig};
-use madiff_model::{ModelConfig, ParamStore};
+use madiff_model::{ModelConfig, ParamStore, Preset, PresetName};
 use serde_json::json;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -20,7 +20,7 @@ pub enum BenchCommand {
     Denoiser {
         /// `official`, `paper` or `small`.
         #[arg(long, default_value = "official")]
-        preset: String,
+        preset: PresetName,
         /// A JSON model configuration (any sizes), instead of the preset.
         #[arg(long)]
         config: Option<std::path::PathBuf>,
@@ -71,15 +71,14 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
                     cfg.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
                     cfg
                 }
-                None => ModelConfig::preset(&preset)
-                    .with_context(|| format!("unknown preset `{preset}` (official, paper, small)"))?,
+                None => Preset::get(preset).model,
             };
             anyhow::ensure!(
                 batch > 0 && len > 0 && len <= cfg.max_positions,
                 "--batch must be positive and --len in 1..={}",
                 cfg.max_positions
             );
-            let out = denoiser(&cfg, &preset, batch, len, train, iters.max(1), &dev)?;
+            let out = denoiser(&cfg, preset, batch, len, train, iters.max(1), &dev)?;
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
@@ -184,7 +183,7 @@ fn peak_rss_mib() -> Option<f64> {
 
 fn denoiser(
     cfg: &ModelConfig,
-    preset: &str,
+    preset: PresetName,
     batch: usize,
     len: usize,
     train: bool,

@@ -1,7 +1,15 @@
 //! Model configuration: widths, depths, the MDSS variant and the ablation switches (denoiser
-//! kind, egomotion fusion, visual input), with the `official` and `paper` presets.
+//! kind, egomotion fusion, visual input), with the `official`, `paper` and `small` sizes.
 
+use serde::de::{DeserializeOwned, IntoDeserializer};
 use serde::{Deserialize, Serialize};
+
+/// Parses a unit variant of a serde enum from its serialised name, so names are spelled once (in
+/// the serde attributes); the error lists the known names.
+pub(crate) fn from_name<T: DeserializeOwned>(name: &str) -> Result<T, String> {
+    let de: serde::de::value::StrDeserializer<'_, serde::de::value::Error> = name.into_deserializer();
+    T::deserialize(de).map_err(|e| e.to_string())
+}
 
 /// Direction of the selective scan inside every Mamba mixer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -44,7 +52,7 @@ pub enum DenoiserKind {
     /// mean-pool temporal mixing ([`ModelConfig::mlp_temporal_mix`]).
     Mlp,
     /// Pre-norm Transformer in the Diff-IP2D style: self-attention over frames, cross-attention
-    /// to the encoded homographies, feed-forward (peers.md §3.2).
+    /// to the encoded homographies, feed-forward.
     Transformer,
 }
 
@@ -164,16 +172,6 @@ impl ModelConfig {
     /// The paper's stated configuration (expand 1, d_conv 2, d_state 16, 6 blocks).
     pub fn paper() -> Self {
         Self { expand: 1, d_conv: 2, ..Self::official() }
-    }
-
-    /// A named network preset: `official`, `paper`, or `small` (tests and the demo).
-    pub fn preset(name: &str) -> Option<Self> {
-        match name {
-            "official" => Some(Self::official()),
-            "paper" => Some(Self::paper()),
-            "small" => Some(Self::small()),
-            _ => None,
-        }
     }
 
     /// A small configuration for tests and the embedded demo (same structure, tiny widths).

@@ -41,4 +41,4 @@ pub use device::parse_device;
 pub use error::{Error, Result};
 pub use madiff::{Batch, Encoded, Madiff, Masks};
 pub use params::{Kernels, ParamStore};
-pub use presets::Preset;
+pub use presets::{Preset, PresetName};

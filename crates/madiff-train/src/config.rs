@@ -17,7 +17,7 @@ use crate::error::{Result, TrainError};
 use crate::goal::{GoalConfig, GOAL_CHANNELS};
 use madiff_model::diffusion::{CdcGrid, SampleOptions, SamplerKind};
 use madiff_model::losses::LossWeights;
-use madiff_model::{ModelConfig, Preset};
+use madiff_model::{ModelConfig, Preset, PresetName};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -272,13 +272,7 @@ const TOP_KEYS: &[&str] = &[
 impl TrainConfig {
     /// The configuration a preset implies, with no overrides.
     pub fn from_preset(name: &str) -> Option<Self> {
-        let (model, losses) = match name {
-            "small" => (ModelConfig::small(), LossWeights::official()),
-            other => {
-                let p = Preset::named(other)?;
-                (p.model, p.losses)
-            }
-        };
+        let Preset { model, losses, .. } = Preset::get(name.parse::<PresetName>().ok()?);
         Some(Self {
             method: Method::Madiff,
             preset: name.to_string(),
@@ -448,7 +442,9 @@ impl TrainConfig {
 
     /// The preset's sampler options.
     fn preset_sampling(&self) -> SampleOptions {
-        Preset::named(&self.preset).map(|p| p.sampling).unwrap_or_else(SampleOptions::official)
+        self.preset
+            .parse::<PresetName>()
+            .map_or_else(|_| SampleOptions::official(), |p| Preset::get(p).sampling)
     }
 
     /// The sampler's stride through the timesteps: `[sampling] gap`, else the preset's.
