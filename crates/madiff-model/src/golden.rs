@@ -2,7 +2,7 @@
 //! crate and compares it within the README's tolerances.
 
 use crate::config::ModelConfig;
-use crate::diffusion::{sample, GivenNoise, NoiseSchedule, SampleOptions, SamplerKind};
+use crate::diffusion::{sample, GivenNoise, NoiseSchedule, SampleOptions};
 use crate::error::{Error, Result};
 use crate::madiff::{Batch, Madiff, Masks};
 use crate::params::{Kernels, ParamStore};
@@ -208,7 +208,7 @@ pub fn run_on(path: &Path, kernels: Kernels, dev: &Device) -> Result<GoldenRepor
     for k in 0..steps.len() {
         given.push_back(gold.get(&format!("sample.z.{k}"))?.clone());
     }
-    let opts = SampleOptions { gap, kind: SamplerKind::SkippedDdpm, cdc: None, temperature: 1.0 };
+    let opts = SampleOptions { gap, ..SampleOptions::official() };
     let run = sample(&model, &enc, &masks, &sched, &opts, &mut GivenNoise(given))?;
     let steps_t: Vec<f32> = run.steps.iter().map(|&s| s as f32).collect();
     got.insert("sample.steps".into(), (Tensor::from_vec(steps_t.clone(), steps_t.len(), &dev)?, false));

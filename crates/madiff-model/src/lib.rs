@@ -10,8 +10,8 @@
 //! Layout: [`config`] (sizes and presets) → [`ops`] (fused kernels with backward) →
 //! [`linear`], [`encoders`], [`mamba`], [`denoiser`] (modules), [`denoisers`] (the ablation
 //! denoisers MLP and Transformer behind one [`Denoiser`]) → [`madiff`] (the whole network);
-//! [`seq2seq`] is the recurrent encoder-decoder baseline; [`diffusion`] (schedule, sampler,
-//! sampling loops, training objective) and [`losses`] are separate from the network; [`checkpoint`] reads official `.pth.tar` files and
+//! [`seq2seq`] is the recurrent encoder-decoder baseline; [`diffusion`] (schedule, timestep sampler,
+//! schedulers, sampling pipeline, training objective) and [`losses`] are separate from the network; [`checkpoint`] reads official `.pth.tar` files and
 //! writes our safetensors; [`golden`] checks parity against reference tensors.
 
 #![warn(missing_docs)]

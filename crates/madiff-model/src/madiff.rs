@@ -2,6 +2,7 @@
 
 use crate::config::ModelConfig;
 use crate::denoisers::Denoiser;
+use crate::diffusion::{LatentDenoiser, LatentDiffusionModel};
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -199,6 +200,29 @@ impl Madiff {
     /// discrete → continuous half of the CDC operation.
     pub fn reencode(&self, traj: &Tensor, glip: &Tensor) -> Result<Tensor> {
         Ok(self.pre_encoder.forward(glip, &self.loc_encoder.forward(traj)?)?)
+    }
+}
+
+impl LatentDenoiser for Madiff {
+    /// The denoiser `cfg.denoiser` selects, under the encoded egomotion m.
+    fn denoise(&self, x_t: &Tensor, t: &[usize], cond: &Encoded) -> Result<Tensor> {
+        let t: Vec<f32> = t.iter().map(|&v| v as f32).collect();
+        self.denoiser.forward(x_t, &t, &cond.motion)
+    }
+
+    fn decode(&self, x: &Tensor) -> Result<Tensor> {
+        Madiff::decode(self, x)
+    }
+
+    /// PreEncoder(g, LocEncoder(traj)) with the encoded visual features g.
+    fn reencode(&self, traj: &Tensor, cond: &Encoded) -> Result<Tensor> {
+        Madiff::reencode(self, traj, &cond.glip)
+    }
+}
+
+impl LatentDiffusionModel for Madiff {
+    fn encode(&self, batch: &Batch, masks: &Masks) -> Result<Encoded> {
+        Madiff::encode(self, batch, masks)
     }
 }
 

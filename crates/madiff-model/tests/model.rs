@@ -101,8 +101,8 @@ fn sampling_is_deterministic_anchored_and_cdc_lands_on_pixels() {
     for s in &a.states {
         assert_eq!(max_abs(&((s - &enc.latent).unwrap() * &obs).unwrap()), 0.0);
     }
-    for kind in [SamplerKind::Ddim { eta: 0.0 }, SamplerKind::Ddim { eta: 1.0 }] {
-        let r = run(SampleOptions { gap: 250, kind, cdc: None, temperature: 1.0 }, 3);
+    for eta in [0.0, 1.0] {
+        let r = run(SampleOptions { gap: 250, kind: SamplerKind::Ddim, eta, ..SampleOptions::official() }, 3);
         assert!(values(&r.waypoints).iter().all(|x| x.is_finite()));
     }
     let grid = CdcGrid::egopat3d();
@@ -120,7 +120,7 @@ fn temperature_scales_the_sampler_noise() {
     let (model, masks, enc) = encoded(5, &[12, 7], 12);
     let sched = NoiseSchedule::sqrt(1000);
     let ddim = |temperature, seed| {
-        let opts = SampleOptions { gap: 333, kind: SamplerKind::Ddim { eta: 0.0 }, cdc: None, temperature };
+        let opts = SampleOptions { kind: SamplerKind::Ddim, temperature, ..SampleOptions::official() };
         values(&sample(&model, &enc, &masks, &sched, &opts, &mut SeededNoise::new(seed)).unwrap().waypoints)
     };
     // Temperature 0 removes every draw: deterministic DDIM no longer depends on the seed.

@@ -364,13 +364,7 @@ impl TrainConfig {
             }
         }
         if let Some(kind) = &self.sampling.kind {
-            if kind != "ddpm" && kind != "ddim" {
-                return Err(TrainError::config(
-                    path,
-                    "sampling.kind",
-                    format!("`{kind}`: expected ddpm or ddim"),
-                ));
-            }
+            kind.parse::<SamplerKind>().map_err(|e| TrainError::config(path, "sampling.kind", e))?;
         }
         if self.features.source == FeatureKind::Backbone
             && (self.model.glip_h != 7 || self.model.glip_w != 12)
@@ -456,11 +450,8 @@ impl TrainConfig {
     /// CDC rounds to the pixel grid of frames of `frame_size`.
     pub fn sample_options(&self, frame_size: (u32, u32)) -> SampleOptions {
         let base = self.preset_sampling();
-        let kind = match self.sampling.kind.as_deref() {
-            Some("ddim") => SamplerKind::Ddim { eta: self.sampling.eta },
-            Some(_) => SamplerKind::SkippedDdpm,
-            None => base.kind,
-        };
+        let kind =
+            self.sampling.kind.as_deref().and_then(|k| k.parse::<SamplerKind>().ok()).unwrap_or(base.kind);
         let cdc_on = self.sampling.cdc.unwrap_or(base.cdc.is_some());
         let cdc = cdc_on.then_some(CdcGrid {
             width: frame_size.0 as f32,
@@ -468,7 +459,8 @@ impl TrainConfig {
             scale: 1.0,
             offset: 0.5,
         });
-        SampleOptions { gap: self.sampling_gap(), kind, cdc, temperature: self.sampling.temperature }
+        let (eta, temperature) = (self.sampling.eta, self.sampling.temperature);
+        SampleOptions { gap: self.sampling_gap(), kind, eta, cdc, temperature }
     }
 }
 

@@ -1,24 +1,45 @@
-//! Sampling loops: the official skipped-step ancestral DDPM with past anchoring, DDIM, and the
-//! paper's CDC operation between steps (official-code.md §5.8; paper "Inference with CDC").
+//! The settings of a sampling run (reverse update, gap, η, CDC grid, temperature), the sources
+//! of its Gaussian draws and its result; the loop itself is the
+//! [`SamplingPipeline`](super::pipeline::SamplingPipeline).
 
-use super::schedule::{NoiseSchedule, WhereF32};
+use super::schedule::NoiseSchedule;
+use super::scheduler::{Ddim, Scheduler, SkippedDdpm};
 use crate::error::Result;
-use crate::madiff::{Encoded, Madiff, Masks};
 use crate::params::standard_normal;
 use candle_core::{Device, Tensor};
 use rand::{rngs::StdRng, SeedableRng};
+use serde::{Deserialize, Serialize};
 
-/// Which reverse update is applied at each listed timestep.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Which reverse update is applied at each listed timestep (`ddpm` or `ddim` by name).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum SamplerKind {
-    /// The official loop: at each listed t an ordinary DDPM step t → t−1 with that t's posterior
-    /// coefficients, the result fed to the next listed t unchanged.
-    SkippedDdpm,
-    /// DDIM between consecutive listed timesteps; `eta` = 0 is deterministic.
-    Ddim {
-        /// Stochasticity η of DDIM (0: deterministic, 1: DDPM-like variance).
-        eta: f64,
-    },
+    /// The official loop, [`SkippedDdpm`]: at each listed t an ordinary DDPM step t → t−1 with
+    /// that t's posterior coefficients, the result fed to the next listed t unchanged.
+    #[default]
+    Ddpm,
+    /// [`Ddim`] between consecutive listed timesteps, with the run's η.
+    Ddim,
+}
+
+impl SamplerKind {
+    /// The scheduler of this kind over `schedule`, visiting T−1, T−1−gap, …; `eta` is DDIM's
+    /// stochasticity (unused by DDPM).
+    pub fn scheduler(self, schedule: &NoiseSchedule, gap: usize, eta: f64) -> Box<dyn Scheduler> {
+        match self {
+            Self::Ddpm => Box::new(SkippedDdpm::new(schedule, gap)),
+            Self::Ddim => Box::new(Ddim::new(schedule, gap, eta)),
+        }
+    }
+}
+
+impl std::str::FromStr for SamplerKind {
+    type Err = String;
+
+    /// Parses the serialised name (`ddpm` or `ddim`).
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        crate::config::from_name(s)
+    }
 }
 
 /// The pixel grid of the canvas for CDC rounding: normalised = pixel / size · scale − offset.
@@ -55,6 +76,8 @@ pub struct SampleOptions {
     pub gap: usize,
     /// Reverse update.
     pub kind: SamplerKind,
+    /// DDIM stochasticity η (0: deterministic); unused by DDPM.
+    pub eta: f64,
     /// CDC between steps (paper preset), or none (official release).
     pub cdc: Option<CdcGrid>,
     /// Scale of every Gaussian draw (start state and step noise): 1 samples the learned
@@ -66,7 +89,12 @@ pub struct SampleOptions {
 impl SampleOptions {
     /// The official EgoPAT3D-DT sampler: gap 333, skipped DDPM, no CDC.
     pub fn official() -> Self {
-        Self { gap: 333, kind: SamplerKind::SkippedDdpm, cdc: None, temperature: 1.0 }
+        Self { gap: 333, kind: SamplerKind::Ddpm, eta: 0.0, cdc: None, temperature: 1.0 }
+    }
+
+    /// The scheduler these options select over `schedule`.
+    pub fn scheduler(&self, schedule: &NoiseSchedule) -> Box<dyn Scheduler> {
+        self.kind.scheduler(schedule, self.gap, self.eta)
     }
 }
 
@@ -120,97 +148,4 @@ pub struct Trajectory {
     pub states: Vec<Tensor>,
     /// Decoded waypoints of the final state (B, L, 2), centred coordinates.
     pub waypoints: Tensor,
-}
-
-fn per_batch(v: f64, b: usize, device: &Device) -> candle_core::Result<Tensor> {
-    Tensor::from_vec(vec![v as f32; b], (b, 1, 1), device)
-}
-
-/// Samples future latents for an encoded batch and decodes them.
-///
-/// Start state: f with the future slots (n_obs ≤ l < n) replaced by noise; padding keeps f.
-/// After every step the past slots are reset to f (anchoring). `enc.motion` should carry the
-/// test-time egomotion (future frames holding the last observed homography).
-pub fn sample(
-    model: &Madiff,
-    enc: &Encoded,
-    masks: &Masks,
-    schedule: &NoiseSchedule,
-    opts: &SampleOptions,
-    noise: &mut dyn NoiseSource,
-) -> Result<Trajectory> {
-    let f = &enc.latent;
-    let (b, _, _) = f.dims3()?;
-    let dev = f.device();
-    let fut = &masks.future;
-    let obs3 = masks.obs.unsqueeze(2)?.broadcast_as(f.shape())?;
-    let fut3 = fut.unsqueeze(2)?.broadcast_as(f.shape())?;
-    let tau = opts.temperature;
-    let start = fut3.where_cond_f32(&noise.draw(f.dims(), dev)?.affine(tau, 0.0)?, f)?;
-    let steps = schedule.skipped_timesteps(opts.gap);
-    let mut x = start.clone();
-    let mut states = Vec::with_capacity(steps.len());
-    for (k, &t) in steps.iter().enumerate() {
-        let mut x0 = model.denoiser.forward(&x, &vec![t as f32; b], &enc.motion)?;
-        if let Some(grid) = &opts.cdc {
-            // CDC: continuous latents → discrete pixels → continuous latents.
-            let px = grid.round(&model.decode(&x0)?)?;
-            x0 = fut3.where_cond_f32(&model.reencode(&px, &enc.glip)?, &x0)?;
-        }
-        let z = noise.draw(f.dims(), dev)?.affine(tau, 0.0)?;
-        x = match opts.kind {
-            SamplerKind::SkippedDdpm => {
-                let mean = (x0.broadcast_mul(&per_batch(schedule.coef1[t], b, dev)?)?
-                    + x.broadcast_mul(&per_batch(schedule.coef2[t], b, dev)?)?)?;
-                if t == 0 {
-                    mean
-                } else {
-                    (mean + z.affine((0.5 * schedule.model_log_variance[t]).exp(), 0.0)?)?
-                }
-            }
-            SamplerKind::Ddim { eta } => {
-                let a_t = schedule.alphas_cumprod[t];
-                let a_prev = steps.get(k + 1).map_or(1.0, |&p| schedule.alphas_cumprod[p]);
-                let eps = ((&x - x0.affine(a_t.sqrt(), 0.0)?)? / (1.0 - a_t).sqrt())?;
-                let sigma =
-                    eta * ((1.0 - a_prev) / (1.0 - a_t)).sqrt() * (1.0 - a_t / a_prev).max(0.0).sqrt();
-                let dir = (1.0 - a_prev - sigma * sigma).max(0.0).sqrt();
-                let mut next = (x0.affine(a_prev.sqrt(), 0.0)? + eps.affine(dir, 0.0)?)?;
-                if sigma > 0.0 {
-                    next = (next + z.affine(sigma, 0.0)?)?;
-                }
-                next
-            }
-        };
-        x = obs3.where_cond_f32(&start, &x)?;
-        states.push(x.clone());
-    }
-    let waypoints = model.decode(&x)?;
-    Ok(Trajectory { steps, states, waypoints })
-}
-
-/// Draws `k` samples per clip in one batched run: the batch is tiled k times (sample-major),
-/// each copy with its own noise. Returns waypoints of shape (k, B, L, 2).
-pub fn sample_many(
-    model: &Madiff,
-    enc: &Encoded,
-    masks: &Masks,
-    schedule: &NoiseSchedule,
-    opts: &SampleOptions,
-    noise: &mut dyn NoiseSource,
-    k: usize,
-) -> Result<Tensor> {
-    let (b, l, _) = enc.latent.dims3()?;
-    let tile = |t: &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&vec![t; k.max(1)], 0) };
-    let enc_k = Encoded {
-        motion: tile(&enc.motion)?,
-        glip: tile(&enc.glip)?,
-        loc: tile(&enc.loc)?,
-        latent: tile(&enc.latent)?,
-    };
-    let n_obs: Vec<usize> = (0..k.max(1)).flat_map(|_| masks.n_obs.iter().copied()).collect();
-    let n_valid: Vec<usize> = (0..k.max(1)).flat_map(|_| masks.n_valid.iter().copied()).collect();
-    let masks_k = Masks::with_observed(&n_valid, &n_obs, l, enc.latent.device())?;
-    let run = sample(model, &enc_k, &masks_k, schedule, opts, noise)?;
-    Ok(run.waypoints.reshape((k.max(1), b, l, 2))?)
 }

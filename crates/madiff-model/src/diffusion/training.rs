@@ -1,12 +1,14 @@
-//! The training objective: jitter, partial noising, x0 prediction and every loss term, weighted
-//! per sample by the timestep sampler's importance weights (official-code.md §1.3, §5.7, §6).
+//! The training objective of the official code: embedding jitter, partial noising of the future
+//! and padding slots, x0 prediction and every loss term, weighted per sample by the timestep
+//! sampler's importance weights. It runs any [`LatentDiffusionModel`].
 
+use super::latent::LatentDiffusionModel;
 use super::sampling::NoiseSource;
 use super::schedule::{NoiseSchedule, WhereF32};
 use super::timestep_sampler::TimestepDraw;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::losses::{self, LossWeights};
-use crate::madiff::{Batch, Madiff, Masks};
+use crate::madiff::{Batch, Masks};
 use candle_core::Tensor;
 
 /// Every per-sample term (each (B,)) and the weighted batch loss (a scalar).
@@ -30,10 +32,10 @@ pub struct TrainingLosses {
     pub loss: Tensor,
 }
 
-/// Computes the training losses of one batch at the drawn timesteps. `noise` supplies the jitter
-/// ε0 and the forward-process noise ε, in that order.
+/// Computes the training losses of one batch at the drawn timesteps (one per clip, each inside
+/// the schedule). `noise` supplies the jitter ε0 and the forward-process noise ε, in that order.
 pub fn training_losses(
-    model: &Madiff,
+    model: &dyn LatentDiffusionModel,
     batch: &Batch,
     masks: &Masks,
     schedule: &NoiseSchedule,
@@ -41,6 +43,19 @@ pub fn training_losses(
     weights: &LossWeights,
     noise: &mut dyn NoiseSource,
 ) -> Result<TrainingLosses> {
+    let bs = batch.n_valid.len();
+    if draw.t.len() != bs || draw.weights.len() != bs {
+        return Err(Error::input(
+            "draw",
+            format!("{} timesteps and {} weights for a batch of {bs}", draw.t.len(), draw.weights.len()),
+        ));
+    }
+    if let Some(t) = draw.t.iter().find(|&&t| t >= schedule.len()) {
+        return Err(Error::input(
+            "draw",
+            format!("timestep {t} outside a schedule of {} steps", schedule.len()),
+        ));
+    }
     let enc = model.encode(batch, masks)?;
     let f = &enc.latent;
     let dev = f.device();
@@ -48,11 +63,10 @@ pub fn training_losses(
     let x_tilde = (f + noise.draw(f.dims(), dev)?.affine(schedule.jitter_std(), 0.0)?)?;
     let noised = (1.0 - &masks.obs)?;
     let x_t = schedule.q_sample(&x_tilde, &draw.t, &noise.draw(f.dims(), dev)?, &noised)?;
-    let t: Vec<f32> = draw.t.iter().map(|&v| v as f32).collect();
-    let x0_hat = model.denoiser.forward(&x_t, &t, &enc.motion)?;
+    let x0_hat = model.denoise(&x_t, &draw.t, &enc)?;
     // At t = 0 the target is the un-jittered f.
     let at_zero: Vec<f32> = draw.t.iter().map(|&v| if v == 0 { 1.0 } else { 0.0 }).collect();
-    let at_zero = Tensor::from_vec(at_zero, (t.len(), 1), dev)?.broadcast_as(masks.obs.shape())?;
+    let at_zero = Tensor::from_vec(at_zero, (draw.t.len(), 1), dev)?.broadcast_as(masks.obs.shape())?;
     let target = at_zero.unsqueeze(2)?.broadcast_as(f.shape())?.where_cond_f32(f, &x_tilde)?;
     let mse = losses::latent_mse(&target, &x0_hat, &masks.valid)?;
     let prior = losses::prior_term(&x_tilde, *schedule.alphas_cumprod.last().unwrap_or(&0.0))?;

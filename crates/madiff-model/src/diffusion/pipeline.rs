@@ -1,0 +1,134 @@
+//! The sampling pipeline: a [`LatentDenoiser`] and a [`Scheduler`] composed with the past
+//! anchoring of the official sampler, the paper's CDC operation between steps ("Inference with
+//! CDC") and the noise temperature.
+
+use super::latent::LatentDenoiser;
+use super::sampling::{CdcGrid, NoiseSource, SampleOptions, Trajectory};
+use super::schedule::{NoiseSchedule, WhereF32};
+use super::scheduler::Scheduler;
+use crate::error::{Error, Result};
+use crate::madiff::{Encoded, Masks};
+use candle_core::Tensor;
+
+/// A denoiser and a scheduler with what happens around each step.
+///
+/// Start state: the clean latent f with its future slots (n_obs ≤ l < n) replaced by a tempered
+/// Gaussian draw; padding keeps f. At each of the scheduler's timesteps t the denoiser predicts
+/// x̂0 = f(x_t, t, c); with CDC the future slots of x̂0 are decoded, rounded to the pixel grid
+/// and encoded again; the scheduler steps with a fresh tempered draw; the past slots are reset
+/// to the start state (anchoring, as the official sampler does). The final state is decoded.
+pub struct SamplingPipeline<'a> {
+    /// The network predicting x̂0.
+    pub denoiser: &'a dyn LatentDenoiser,
+    /// The reverse update and the timesteps it visits.
+    pub scheduler: Box<dyn Scheduler + 'a>,
+    /// CDC between steps (paper preset), or none (official release).
+    pub cdc: Option<CdcGrid>,
+    /// Scale of every Gaussian draw (start state and step noise): 1 samples the learned
+    /// distribution (official); below 1 concentrates the samples around its mode.
+    pub temperature: f64,
+}
+
+impl<'a> SamplingPipeline<'a> {
+    /// `denoiser` stepped by `scheduler`, without CDC, at temperature 1.
+    pub fn new(denoiser: &'a dyn LatentDenoiser, scheduler: Box<dyn Scheduler + 'a>) -> Self {
+        Self { denoiser, scheduler, cdc: None, temperature: 1.0 }
+    }
+
+    /// The pipeline `opts` describe over `schedule`.
+    pub fn from_options(
+        denoiser: &'a dyn LatentDenoiser,
+        schedule: &NoiseSchedule,
+        opts: &SampleOptions,
+    ) -> Self {
+        Self { denoiser, scheduler: opts.scheduler(schedule), cdc: opts.cdc, temperature: opts.temperature }
+    }
+
+    /// Samples future latents for an encoded batch and decodes them. `noise` gives one draw for
+    /// the start state, then one per timestep (also where the update leaves it unused, so the
+    /// draws of different updates stay aligned). `cond` should carry the test-time egomotion
+    /// (future frames holding the last observed homography).
+    pub fn run(&self, cond: &Encoded, masks: &Masks, noise: &mut dyn NoiseSource) -> Result<Trajectory> {
+        let f = &cond.latent;
+        let (b, l, _) = f.dims3()?;
+        if masks.obs.dims() != [b, l] || masks.future.dims() != [b, l] {
+            return Err(Error::input(
+                "masks",
+                format!("shape {:?}, expected {:?} for latents {:?}", masks.obs.dims(), [b, l], f.dims()),
+            ));
+        }
+        let dev = f.device();
+        let obs3 = masks.obs.unsqueeze(2)?.broadcast_as(f.shape())?;
+        let fut3 = masks.future.unsqueeze(2)?.broadcast_as(f.shape())?;
+        let tau = self.temperature;
+        let start = fut3.where_cond_f32(&noise.draw(f.dims(), dev)?.affine(tau, 0.0)?, f)?;
+        let steps = self.scheduler.timesteps().to_vec();
+        let mut x = start.clone();
+        let mut states = Vec::with_capacity(steps.len());
+        for &t in &steps {
+            let mut x0 = self.denoiser.denoise(&x, &vec![t; b], cond)?;
+            if let Some(grid) = &self.cdc {
+                // CDC: continuous latents → discrete pixels → continuous latents.
+                let px = grid.round(&self.denoiser.decode(&x0)?)?;
+                x0 = fut3.where_cond_f32(&self.denoiser.reencode(&px, cond)?, &x0)?;
+            }
+            let z = noise.draw(f.dims(), dev)?.affine(tau, 0.0)?;
+            x = self.scheduler.step(&x0, t, &x, &z)?;
+            x = obs3.where_cond_f32(&start, &x)?;
+            states.push(x.clone());
+        }
+        let waypoints = self.denoiser.decode(&x)?;
+        Ok(Trajectory { steps, states, waypoints })
+    }
+
+    /// Draws `k` samples per clip (at least one) in one batched run: the batch is tiled k times
+    /// (sample-major), each copy with its own noise. Returns waypoints of shape (k, B, L, 2).
+    pub fn run_many(
+        &self,
+        cond: &Encoded,
+        masks: &Masks,
+        noise: &mut dyn NoiseSource,
+        k: usize,
+    ) -> Result<Tensor> {
+        let k = k.max(1);
+        let (b, l, _) = cond.latent.dims3()?;
+        let tile = |t: &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&vec![t; k], 0) };
+        let cond_k = Encoded {
+            motion: tile(&cond.motion)?,
+            glip: tile(&cond.glip)?,
+            loc: tile(&cond.loc)?,
+            latent: tile(&cond.latent)?,
+        };
+        let n_obs: Vec<usize> = (0..k).flat_map(|_| masks.n_obs.iter().copied()).collect();
+        let n_valid: Vec<usize> = (0..k).flat_map(|_| masks.n_valid.iter().copied()).collect();
+        let masks_k = Masks::with_observed(&n_valid, &n_obs, l, cond.latent.device())?;
+        let run = self.run(&cond_k, &masks_k, noise)?;
+        Ok(run.waypoints.reshape((k, b, l, 2))?)
+    }
+}
+
+/// Samples an encoded batch with the pipeline `opts` describe ([`SamplingPipeline::run`]).
+pub fn sample(
+    model: &dyn LatentDenoiser,
+    cond: &Encoded,
+    masks: &Masks,
+    schedule: &NoiseSchedule,
+    opts: &SampleOptions,
+    noise: &mut dyn NoiseSource,
+) -> Result<Trajectory> {
+    SamplingPipeline::from_options(model, schedule, opts).run(cond, masks, noise)
+}
+
+/// `k` samples per clip with the pipeline `opts` describe ([`SamplingPipeline::run_many`]):
+/// waypoints of shape (k, B, L, 2).
+pub fn sample_many(
+    model: &dyn LatentDenoiser,
+    cond: &Encoded,
+    masks: &Masks,
+    schedule: &NoiseSchedule,
+    opts: &SampleOptions,
+    noise: &mut dyn NoiseSource,
+    k: usize,
+) -> Result<Tensor> {
+    SamplingPipeline::from_options(model, schedule, opts).run_many(cond, masks, noise, k)
+}

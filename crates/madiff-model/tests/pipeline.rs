@@ -1,0 +1,315 @@
+//! The sampling pipeline and the training objective against plain loops written out here with
+//! the same tensor operations: bit-identical results for every scheduler, with and without CDC
+//! and temperature, for every denoiser kind; and the pipeline over a denoiser that is not MADiff.
+
+#[allow(dead_code)] // the helpers other test files use
+mod common;
+
+use candle_core::{Device, Tensor};
+use common::{batch, values};
+use madiff_model::diffusion::schedule::WhereF32;
+use madiff_model::diffusion::{
+    sample, sample_many, training_losses, CdcGrid, Ddim, LatentDenoiser, LossAwareSampler, NoiseSchedule,
+    NoiseSource, SampleOptions, SamplerKind, SamplingPipeline, Scheduler, SeededNoise, SkippedDdpm,
+    TimestepDraw,
+};
+use madiff_model::losses::{self, LossWeights};
+use madiff_model::{Batch, DenoiserKind, Encoded, Madiff, Masks, ModelConfig, ParamStore};
+
+/// A small model of each denoiser kind.
+fn configs() -> Vec<ModelConfig> {
+    let tiny = |denoiser| ModelConfig {
+        hidden: 16,
+        glip_channels: 4,
+        glip_h: 2,
+        glip_w: 3,
+        loc_mid: 8,
+        post_h1: 8,
+        post_h2: 4,
+        max_positions: 32,
+        attn_heads: Some(4),
+        ff_mult: 2,
+        denoiser,
+        ..ModelConfig::small()
+    };
+    vec![ModelConfig::small(), tiny(DenoiserKind::Mlp), tiny(DenoiserKind::Transformer)]
+}
+
+fn bits(t: &Tensor) -> Vec<u32> {
+    values(t).iter().map(|v| v.to_bits()).collect()
+}
+
+fn per_batch(v: f64, b: usize) -> Tensor {
+    Tensor::from_vec(vec![v as f32; b], (b, 1, 1), &Device::Cpu).unwrap()
+}
+
+/// The reverse process written out: start state, then per listed timestep denoise, CDC, the
+/// DDPM posterior step or the DDIM step, and anchoring. Returns every state and the waypoints.
+fn reference(
+    model: &Madiff,
+    enc: &Encoded,
+    masks: &Masks,
+    sched: &NoiseSchedule,
+    opts: &SampleOptions,
+    seed: u64,
+) -> (Vec<Tensor>, Tensor) {
+    let mut noise = SeededNoise::new(seed);
+    let dev = Device::Cpu;
+    let f = &enc.latent;
+    let b = f.dim(0).unwrap();
+    let obs3 = masks.obs.unsqueeze(2).unwrap().broadcast_as(f.shape()).unwrap();
+    let fut3 = masks.future.unsqueeze(2).unwrap().broadcast_as(f.shape()).unwrap();
+    let tau = opts.temperature;
+    let start =
+        fut3.where_cond_f32(&noise.draw(f.dims(), &dev).unwrap().affine(tau, 0.0).unwrap(), f).unwrap();
+    let steps: Vec<usize> = (0..sched.len()).rev().step_by(opts.gap).collect();
+    let mut x = start.clone();
+    let mut states = Vec::new();
+    for (k, &t) in steps.iter().enumerate() {
+        let mut x0 = model.denoiser.forward(&x, &vec![t as f32; b], &enc.motion).unwrap();
+        if let Some(grid) = &opts.cdc {
+            let px = grid.round(&model.decode(&x0).unwrap()).unwrap();
+            x0 = fut3.where_cond_f32(&model.reencode(&px, &enc.glip).unwrap(), &x0).unwrap();
+        }
+        let z = noise.draw(f.dims(), &dev).unwrap().affine(tau, 0.0).unwrap();
+        x = match opts.kind {
+            SamplerKind::Ddpm => {
+                let mean = (x0.broadcast_mul(&per_batch(sched.coef1[t], b)).unwrap()
+                    + x.broadcast_mul(&per_batch(sched.coef2[t], b)).unwrap())
+                .unwrap();
+                match t {
+                    0 => mean,
+                    _ => (mean + z.affine((0.5 * sched.model_log_variance[t]).exp(), 0.0).unwrap()).unwrap(),
+                }
+            }
+            SamplerKind::Ddim => {
+                let a_t = sched.alphas_cumprod[t];
+                let a_prev = steps.get(k + 1).map_or(1.0, |&p| sched.alphas_cumprod[p]);
+                let eps = ((&x - x0.affine(a_t.sqrt(), 0.0).unwrap()).unwrap() / (1.0 - a_t).sqrt()).unwrap();
+                let sigma =
+                    opts.eta * ((1.0 - a_prev) / (1.0 - a_t)).sqrt() * (1.0 - a_t / a_prev).max(0.0).sqrt();
+                let dir = (1.0 - a_prev - sigma * sigma).max(0.0).sqrt();
+                let mut next =
+                    (x0.affine(a_prev.sqrt(), 0.0).unwrap() + eps.affine(dir, 0.0).unwrap()).unwrap();
+                if sigma > 0.0 {
+                    next = (next + z.affine(sigma, 0.0).unwrap()).unwrap();
+                }
+                next
+            }
+        };
+        x = obs3.where_cond_f32(&start, &x).unwrap();
+        states.push(x.clone());
+    }
+    let waypoints = model.decode(&x).unwrap();
+    (states, waypoints)
+}
+
+fn option_grid() -> Vec<SampleOptions> {
+    let o = SampleOptions::official();
+    let (ddim, grid) = (SamplerKind::Ddim, Some(CdcGrid::egopat3d()));
+    vec![
+        o,
+        SampleOptions { gap: 250, ..o },
+        SampleOptions { kind: ddim, ..o },
+        SampleOptions { gap: 250, kind: ddim, eta: 1.0, ..o },
+        SampleOptions { gap: 100, kind: ddim, eta: 0.5, temperature: 0.5, ..o },
+        SampleOptions { cdc: grid, ..o },
+        SampleOptions { kind: ddim, eta: 0.3, cdc: grid, temperature: 0.7, ..o },
+    ]
+}
+
+fn encoded(cfg: &ModelConfig) -> (Madiff, Batch, Masks, Encoded) {
+    let model = Madiff::new(cfg, &ParamStore::new(&Device::Cpu, 5, false)).unwrap();
+    let b = batch(cfg, &[12, 7], 12, 105);
+    let masks = Masks::new(&b.n_valid, 12, &Device::Cpu).unwrap();
+    let enc = model.encode(&b, &masks).unwrap();
+    (model, b, masks, enc)
+}
+
+#[test]
+fn the_pipeline_reproduces_the_reference_loop_bit_for_bit() {
+    let sched = NoiseSchedule::sqrt(1000);
+    for cfg in configs() {
+        let (model, _, masks, enc) = encoded(&cfg);
+        for opts in option_grid() {
+            let (states, waypoints) = reference(&model, &enc, &masks, &sched, &opts, 11);
+            let run = sample(&model, &enc, &masks, &sched, &opts, &mut SeededNoise::new(11)).unwrap();
+            let what = format!("{:?} {opts:?}", cfg.denoiser);
+            assert_eq!(run.steps, (0..1000).rev().step_by(opts.gap).collect::<Vec<_>>(), "{what}");
+            assert_eq!(run.states.len(), states.len(), "{what}");
+            for (got, want) in run.states.iter().zip(&states) {
+                assert_eq!(bits(got), bits(want), "{what}");
+            }
+            assert_eq!(bits(&run.waypoints), bits(&waypoints), "{what}");
+        }
+    }
+}
+
+#[test]
+fn schedulers_built_by_hand_equal_the_options_and_many_samples_equal_a_tiled_run() {
+    let sched = NoiseSchedule::sqrt(1000);
+    let (model, _, masks, enc) = encoded(&ModelConfig::small());
+    let by_hand: [(Box<dyn Scheduler>, SampleOptions); 2] = [
+        (Box::new(SkippedDdpm::new(&sched, 333)), SampleOptions::official()),
+        (
+            Box::new(Ddim::new(&sched, 250, 0.5)),
+            SampleOptions { gap: 250, kind: SamplerKind::Ddim, eta: 0.5, ..SampleOptions::official() },
+        ),
+    ];
+    for (scheduler, opts) in by_hand {
+        let pipe = SamplingPipeline { temperature: 0.8, ..SamplingPipeline::new(&model, scheduler) };
+        let got = pipe.run(&enc, &masks, &mut SeededNoise::new(3)).unwrap();
+        let opts = SampleOptions { temperature: 0.8, ..opts };
+        let (_, want) = reference(&model, &enc, &masks, &sched, &opts, 3);
+        assert_eq!(bits(&got.waypoints), bits(&want), "{opts:?}");
+    }
+    // k samples: one run over the batch tiled k times, sample-major.
+    let k = 3;
+    let w =
+        sample_many(&model, &enc, &masks, &sched, &SampleOptions::official(), &mut SeededNoise::new(4), k)
+            .unwrap();
+    let tile = |t: &Tensor| Tensor::cat(&vec![t; k], 0).unwrap();
+    let enc_k = Encoded {
+        motion: tile(&enc.motion),
+        glip: tile(&enc.glip),
+        loc: tile(&enc.loc),
+        latent: tile(&enc.latent),
+    };
+    let masks_k = Masks::new(&[12, 7, 12, 7, 12, 7], 12, &Device::Cpu).unwrap();
+    let (_, want) = reference(&model, &enc_k, &masks_k, &sched, &SampleOptions::official(), 4);
+    assert_eq!(w.dims(), &[k, 2, 12, 2]);
+    assert_eq!(bits(&w), bits(&want));
+}
+
+/// The training objective written out on the concrete network.
+fn reference_loss(model: &Madiff, b: &Batch, masks: &Masks, draw: &TimestepDraw, seed: u64) -> Vec<Tensor> {
+    let sched = NoiseSchedule::sqrt(1000);
+    let mut noise = SeededNoise::new(seed);
+    let dev = Device::Cpu;
+    let enc = model.encode(b, masks).unwrap();
+    let f = &enc.latent;
+    let x_tilde = (f + noise.draw(f.dims(), &dev).unwrap().affine(sched.jitter_std(), 0.0).unwrap()).unwrap();
+    let noised = (1.0 - &masks.obs).unwrap();
+    let x_t = sched.q_sample(&x_tilde, &draw.t, &noise.draw(f.dims(), &dev).unwrap(), &noised).unwrap();
+    let t: Vec<f32> = draw.t.iter().map(|&v| v as f32).collect();
+    let x0_hat = model.denoiser.forward(&x_t, &t, &enc.motion).unwrap();
+    let at_zero: Vec<f32> = draw.t.iter().map(|&v| if v == 0 { 1.0 } else { 0.0 }).collect();
+    let at_zero =
+        Tensor::from_vec(at_zero, (t.len(), 1), &dev).unwrap().broadcast_as(masks.obs.shape()).unwrap();
+    let target =
+        at_zero.unsqueeze(2).unwrap().broadcast_as(f.shape()).unwrap().where_cond_f32(f, &x_tilde).unwrap();
+    let mse = losses::latent_mse(&target, &x0_hat, &masks.valid).unwrap();
+    let prior = losses::prior_term(&x_tilde, *sched.alphas_cumprod.last().unwrap()).unwrap();
+    let gt = b.traj.broadcast_mul(&masks.valid.unsqueeze(2).unwrap()).unwrap();
+    let pred = model.decode(&x0_hat).unwrap();
+    let vanilla = model.decode(f).unwrap();
+    let decoded = losses::trajectory_sq_error(&pred, &gt, &masks.valid).unwrap();
+    let reg = losses::trajectory_sq_error(&vanilla, &gt, &masks.valid).unwrap();
+    let angle = losses::angle_loss(&pred, &gt, &masks.future).unwrap();
+    let length = losses::length_loss(&pred, &gt, &masks.future).unwrap();
+    let w = LossWeights::paper();
+    let total = (mse.affine(w.latent, 0.0).unwrap()
+        + prior.affine(w.prior, 0.0).unwrap()
+        + decoded.affine(w.decoded, 0.0).unwrap()
+        + reg.affine(w.reg, 0.0).unwrap()
+        + angle.affine(w.angle, 0.0).unwrap()
+        + length.affine(w.length, 0.0).unwrap())
+    .unwrap();
+    let iw = Tensor::from_vec(draw.weights.clone(), draw.weights.len(), &dev).unwrap();
+    let loss = (&total * iw).unwrap().mean_all().unwrap();
+    vec![loss.reshape(1).unwrap(), mse, prior, decoded, reg, angle, length, total]
+}
+
+#[test]
+fn the_training_objective_reproduces_the_reference_bit_for_bit() {
+    let sched = NoiseSchedule::sqrt(1000);
+    for cfg in configs() {
+        let store = ParamStore::new(&Device::Cpu, 3, true);
+        let model = Madiff::new(&cfg, &store).unwrap();
+        let b = batch(&cfg, &[12, 7], 12, 105);
+        let masks = Masks::new(&b.n_valid, 12, &Device::Cpu).unwrap();
+        let drawn = LossAwareSampler::new(1000, 5).sample(2);
+        // One drawn timestep and t = 0 (where the target is the un-jittered latent).
+        let draw = TimestepDraw { t: vec![drawn.t[0], 0], weights: drawn.weights };
+        let l = training_losses(
+            &model,
+            &b,
+            &masks,
+            &sched,
+            &draw,
+            &LossWeights::paper(),
+            &mut SeededNoise::new(9),
+        )
+        .unwrap();
+        let got = [
+            &l.loss.reshape(1).unwrap(),
+            &l.mse,
+            &l.prior,
+            &l.decoded,
+            &l.reg,
+            &l.angle,
+            &l.length,
+            &l.total,
+        ];
+        let want = reference_loss(&model, &b, &masks, &draw, 9);
+        for (g, w) in got.iter().zip(&want) {
+            assert_eq!(bits(g), bits(w), "{:?}", cfg.denoiser);
+        }
+        // Same gradients too.
+        let (ga, gb) = (l.loss.backward().unwrap(), want[0].sum_all().unwrap().backward().unwrap());
+        for (name, var) in store.vars() {
+            let (a, b) = (ga.get(var.as_tensor()).unwrap(), gb.get(var.as_tensor()).unwrap());
+            assert_eq!(bits(a), bits(b), "{:?} {name}", cfg.denoiser);
+        }
+        // A draw for another batch size, or beyond the schedule, is an error.
+        let bad = TimestepDraw { t: vec![1000, 0], weights: vec![1.0, 1.0] };
+        let mut n = SeededNoise::new(9);
+        let e = training_losses(&model, &b, &masks, &sched, &bad, &LossWeights::paper(), &mut n).unwrap_err();
+        assert!(e.to_string().contains("timestep 1000"), "{e}");
+        let short = TimestepDraw { t: vec![3], weights: vec![1.0] };
+        assert!(training_losses(&model, &b, &masks, &sched, &short, &LossWeights::paper(), &mut n).is_err());
+    }
+}
+
+/// A denoiser that is not MADiff, on latents of width 2: x̂0 = x_t / 2, identity decode and
+/// re-encode.
+struct Halve;
+
+impl LatentDenoiser for Halve {
+    fn denoise(&self, x_t: &Tensor, _t: &[usize], _cond: &Encoded) -> madiff_model::Result<Tensor> {
+        Ok(x_t.affine(0.5, 0.0)?)
+    }
+    fn decode(&self, x: &Tensor) -> madiff_model::Result<Tensor> {
+        Ok(x.clone())
+    }
+    fn reencode(&self, traj: &Tensor, _cond: &Encoded) -> madiff_model::Result<Tensor> {
+        Ok(traj.clone())
+    }
+}
+
+#[test]
+fn the_pipeline_runs_any_latent_denoiser_and_anchors_the_past() {
+    let sched = NoiseSchedule::sqrt(1000);
+    let dev = Device::Cpu;
+    let latent = SeededNoise::new(1).draw(&[2, 6, 2], &dev).unwrap();
+    let z = latent.zeros_like().unwrap();
+    let cond = Encoded { motion: z.clone(), glip: z.clone(), loc: z, latent: latent.clone() };
+    let masks = Masks::new(&[6, 4], 6, &dev).unwrap(); // n_obs 3 and 2
+    for kind in [SamplerKind::Ddpm, SamplerKind::Ddim] {
+        let opts = SampleOptions { kind, ..SampleOptions::official() };
+        let run = sample(&Halve, &cond, &masks, &sched, &opts, &mut SeededNoise::new(2)).unwrap();
+        assert_eq!(run.steps, vec![999, 666, 333, 0]);
+        let (got, want) = (values(&run.waypoints), values(&latent));
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            let (clip, slot) = (i / 12, (i / 2) % 6);
+            if slot < [3, 2][clip] {
+                assert_eq!(g, w, "{kind:?}: past slot {slot} of clip {clip} moved");
+            }
+        }
+        assert_ne!(got, want, "{kind:?}: the future was not sampled");
+    }
+    // Masks of another batch are an error naming them.
+    let other = Masks::new(&[6], 6, &dev).unwrap();
+    let e = sample(&Halve, &cond, &other, &sched, &SampleOptions::official(), &mut SeededNoise::new(2));
+    assert!(e.unwrap_err().to_string().contains("masks"));
+}
