@@ -154,7 +154,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         metrics,
         cvh: true,
         progress: !a.json,
-        sampler: a.sampler.as_deref().map(str::parse).transpose()?,
+        sampler: a.sampler.as_deref().map(str::parse).transpose().map_err(anyhow::Error::msg)?,
         gap: a.gap,
         temperature: a.temperature,
     };

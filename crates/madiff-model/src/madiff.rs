@@ -2,6 +2,7 @@
 
 use crate::config::ModelConfig;
 use crate::denoisers::Denoiser;
+use crate::diffusion::{LatentDenoiser, LatentDiffusionModel};
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -19,6 +20,21 @@ pub struct Batch {
     pub motion: Tensor,
     /// Valid frames per clip (n ≤ L).
     pub n_valid: Vec<usize>,
+}
+
+impl Batch {
+    /// Errors naming the first field (`traj`, `glip`, `motion`) holding a non-finite value.
+    /// Copies every tensor to the host, so it is not part of [`Madiff::encode`]; data loaders
+    /// check their values where they are read.
+    pub fn check_finite(&self) -> Result<()> {
+        for (name, t) in [("traj", &self.traj), ("glip", &self.glip), ("motion", &self.motion)] {
+            let v = t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+            if let Some(i) = v.iter().position(|v| !v.is_finite()) {
+                return Err(Error::input(name, format!("non-finite value at flat index {i}")));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The observation masks of a batch (float 0/1, shape (B, L)).
@@ -124,38 +140,36 @@ impl Madiff {
         })
     }
 
-    /// Checks a batch's shapes and values, naming the first bad field (`glip` only when the
-    /// model uses visual features).
+    /// Checks a batch's shapes and its `n_valid` against them, naming the first bad field
+    /// (`glip` only when the model uses visual features). Reads dimensions only, so the tensors
+    /// may stay on the device; [`Batch::check_finite`] checks the values.
     pub fn check_batch(&self, b: &Batch) -> Result<()> {
-        let (bs, l, two) = b
-            .traj
-            .dims3()
-            .map_err(|_| Error::input("traj", format!("shape {:?}, expected (B, L, 2)", b.traj.dims())))?;
+        let (bs, l, _) = match b.traj.dims() {
+            &[bs, l, 2] => (bs, l, 2),
+            d => return Err(Error::input("traj", format!("shape {d:?}, expected (B, L, 2)"))),
+        };
         let c = &self.cfg;
-        let mut checks: Vec<(&str, &Tensor, Vec<usize>)> =
-            vec![("traj", &b.traj, vec![bs, l, 2]), ("motion", &b.motion, vec![bs, l, 3, 3])];
+        let mut checks: Vec<(&str, &Tensor, Vec<usize>)> = vec![("motion", &b.motion, vec![bs, l, 3, 3])];
         if c.use_visual {
             // One map per slot, or one map per clip shared by every slot (L = 1).
             let gl = if b.glip.dims().get(1) == Some(&1) { 1 } else { l };
-            checks.insert(1, ("glip", &b.glip, vec![bs, gl, c.glip_channels, c.glip_h, c.glip_w]));
+            checks.insert(0, ("glip", &b.glip, vec![bs, gl, c.glip_channels, c.glip_h, c.glip_w]));
         }
-        let _ = two;
         for (name, t, want) in checks {
             if t.dims() != want.as_slice() {
                 return Err(Error::input(name, format!("shape {:?}, expected {:?}", t.dims(), want)));
-            }
-            let bad = t.flatten_all()?.to_vec1::<f32>()?.iter().position(|v| !v.is_finite());
-            if let Some(i) = bad {
-                return Err(Error::input(name, format!("non-finite value at flat index {i}")));
             }
         }
         if b.n_valid.len() != bs {
             return Err(Error::input("n_valid", format!("{} entries for a batch of {bs}", b.n_valid.len())));
         }
+        if let Some((i, n)) = b.n_valid.iter().enumerate().find(|(_, &n)| n > l) {
+            return Err(Error::input("n_valid", format!("clip {i}: n = {n}, padded length {l}")));
+        }
         Ok(())
     }
 
-    /// Encodes a batch, every op per frame as in the official code. LocEncoder sees traj·mask_valid.
+    /// Encodes a batch as the official model does. LocEncoder sees traj·mask_valid.
     pub fn encode(&self, b: &Batch, masks: &Masks) -> Result<Encoded> {
         self.check_batch(b)?;
         let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
@@ -189,8 +203,31 @@ impl Madiff {
     }
 }
 
-/// The test-time hold of future egomotion: motion[n_obs..n] ← motion[n_obs − 1] per clip
-/// (the official test loop). Padding stays as it is.
+impl LatentDenoiser for Madiff {
+    /// The denoiser `cfg.denoiser` selects, under the encoded egomotion m.
+    fn denoise(&self, x_t: &Tensor, t: &[usize], cond: &Encoded) -> Result<Tensor> {
+        let t: Vec<f32> = t.iter().map(|&v| v as f32).collect();
+        self.denoiser.forward(x_t, &t, &cond.motion)
+    }
+
+    fn decode(&self, x: &Tensor) -> Result<Tensor> {
+        Madiff::decode(self, x)
+    }
+
+    /// PreEncoder(g, LocEncoder(traj)) with the encoded visual features g.
+    fn reencode(&self, traj: &Tensor, cond: &Encoded) -> Result<Tensor> {
+        Madiff::reencode(self, traj, &cond.glip)
+    }
+}
+
+impl LatentDiffusionModel for Madiff {
+    fn encode(&self, batch: &Batch, masks: &Masks) -> Result<Encoded> {
+        Madiff::encode(self, batch, masks)
+    }
+}
+
+/// The test-time hold of future egomotion of the official test loaders:
+/// motion[n_obs..n] ← motion[n_obs − 1] per clip. Padding stays as it is.
 pub fn hold_future_motion(motion: &Tensor, masks: &Masks) -> Result<Tensor> {
     let (b, l, _, _) = motion.dims4()?;
     let mut v = motion.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;

@@ -1,7 +1,7 @@
 //! The experiment-level operations behind `madiff train | eval | predict | report`, as library
 //! functions (the CLI only parses arguments and prints).
 
-use crate::config::{SamplerName, TrainConfig};
+use crate::config::{SamplerKind, TrainConfig};
 use crate::dataset::load_split;
 use crate::error::{Result, TrainError};
 use crate::evaluate::{clip_prediction, predict_clips, predict_cvh, score, ClipPrediction};
@@ -80,7 +80,7 @@ pub struct EvalRunOptions {
     /// Progress bar.
     pub progress: bool,
     /// Override the run's sampler.
-    pub sampler: Option<SamplerName>,
+    pub sampler: Option<SamplerKind>,
     /// Override the run's sampling gap.
     pub gap: Option<usize>,
     /// Override the run's sampling temperature.

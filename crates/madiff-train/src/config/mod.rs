@@ -27,12 +27,13 @@ mod sampling;
 pub use augment::AugmentConfig;
 pub use error::{ConfigError, FieldError};
 pub use features::{FeatureConfig, FeatureKind, GoalConfig, GOAL_CHANNELS, WHERE_HEADS};
+pub use madiff_model::diffusion::SamplerKind;
 pub use optim::{LrSchedule, OptimConfig};
 pub use run::{MotionUnits, Origin, RunConfig};
-pub use sampling::{SamplerName, SamplingConfig};
+pub use sampling::SamplingConfig;
 
 use error::check;
-use madiff_model::diffusion::{CdcGrid, SampleOptions, SamplerKind};
+use madiff_model::diffusion::{CdcGrid, SampleOptions};
 use madiff_model::losses::LossWeights;
 use madiff_model::ModelConfig;
 use serde::{Deserialize, Serialize};
@@ -58,44 +59,9 @@ impl Method {
     }
 }
 
-/// The bundle of model sizes, sampler and loss weights a run starts from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Preset {
-    /// What the released code and checkpoints do (`madiff_model::Preset::official`).
-    Official,
-    /// What the paper states (`madiff_model::Preset::paper`): CDC rounding, the length loss.
-    Paper,
-    /// The official structure at a width that trains on a laptop, with the official sampler
-    /// and loss weights.
-    Small,
-}
-
-impl Preset {
-    /// The preset's name in TOML.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Official => "official",
-            Self::Paper => "paper",
-            Self::Small => "small",
-        }
-    }
-
-    /// Network sizes, sampler and loss weights.
-    fn bundle(self) -> (ModelConfig, SampleOptions, LossWeights) {
-        match self {
-            Self::Official => {
-                let p = madiff_model::Preset::official();
-                (p.model, p.sampling, p.losses)
-            }
-            Self::Paper => {
-                let p = madiff_model::Preset::paper();
-                (p.model, p.sampling, p.losses)
-            }
-            Self::Small => (ModelConfig::small(), SampleOptions::official(), LossWeights::official()),
-        }
-    }
-}
+/// The bundle of model sizes, sampler and loss weights a run starts from (`official`, `paper`
+/// or `small`): madiff-model's presets by name.
+pub use madiff_model::PresetName as Preset;
 
 /// Seq2Seq baseline sizes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -156,7 +122,7 @@ const TOP_KEYS: &[&str] = &[
 impl TrainConfig {
     /// The configuration a preset implies, with no overrides.
     pub fn from_preset(preset: Preset) -> Self {
-        let (model, _, losses) = preset.bundle();
+        let madiff_model::Preset { model, losses, .. } = madiff_model::Preset::get(preset);
         Self {
             method: Method::Madiff,
             preset,
@@ -286,18 +252,14 @@ impl TrainConfig {
 
     /// The sampler's stride through the timesteps: `[sampling] gap`, else the preset's.
     pub fn sampling_gap(&self) -> usize {
-        self.sampling.gap.unwrap_or_else(|| self.preset.bundle().1.gap)
+        self.sampling.gap.unwrap_or_else(|| madiff_model::Preset::get(self.preset).sampling.gap)
     }
 
     /// The sampler options this run evaluates with: the preset's, overridden by `[sampling]`.
     /// CDC rounds to the pixel grid of frames of `frame_size`.
     pub fn sample_options(&self, frame_size: (u32, u32)) -> SampleOptions {
-        let (_, base, _) = self.preset.bundle();
-        let kind = match self.sampling.kind {
-            Some(SamplerName::Ddim) => SamplerKind::Ddim { eta: self.sampling.eta },
-            Some(SamplerName::Ddpm) => SamplerKind::SkippedDdpm,
-            None => base.kind,
-        };
+        let base = madiff_model::Preset::get(self.preset).sampling;
+        let kind = self.sampling.kind.unwrap_or(base.kind);
         let cdc_on = self.sampling.cdc.unwrap_or(base.cdc.is_some());
         let cdc = cdc_on.then_some(CdcGrid {
             width: frame_size.0 as f32,
@@ -305,7 +267,13 @@ impl TrainConfig {
             scale: 1.0,
             offset: 0.5,
         });
-        SampleOptions { gap: self.sampling_gap(), kind, cdc, temperature: self.sampling.temperature }
+        SampleOptions {
+            gap: self.sampling_gap(),
+            kind,
+            eta: self.sampling.eta,
+            cdc,
+            temperature: self.sampling.temperature,
+        }
     }
 }
 
@@ -477,13 +445,14 @@ mod tests {
         }
         let cfg =
             TrainConfig::from_toml("[sampling]\nkind = \"ddim\"\neta = 0.5\n", Path::new("s.toml")).unwrap();
-        assert_eq!(cfg.sampling.kind, Some(SamplerName::Ddim));
-        assert_eq!(cfg.sample_options((1, 1)).kind, SamplerKind::Ddim { eta: 0.5 });
+        assert_eq!(cfg.sampling.kind, Some(SamplerKind::Ddim));
+        let o = cfg.sample_options((1, 1));
+        assert_eq!((o.kind, o.eta), (SamplerKind::Ddim, 0.5));
         assert_eq!(
             TrainConfig::from_toml("preset = \"paper\"\n", Path::new("s.toml")).unwrap().preset,
             Preset::Paper
         );
-        assert!("ddpm".parse::<SamplerName>().is_ok() && "x".parse::<SamplerName>().is_err());
+        assert!("ddpm".parse::<SamplerKind>().is_ok() && "x".parse::<SamplerKind>().is_err());
         // A TOML syntax error keeps the parser's error as its source.
         let e = TrainConfig::from_toml("[optim\n", Path::new("s.toml")).unwrap_err();
         assert_eq!(e.field, "toml");

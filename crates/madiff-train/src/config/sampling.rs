@@ -1,30 +1,8 @@
 //! `[sampling]`: the sampler of validation, evaluation and prediction.
 
 use super::error::{check, FieldError};
+use madiff_model::diffusion::SamplerKind;
 use serde::{Deserialize, Serialize};
-
-/// The reverse update a run samples with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SamplerName {
-    /// The official skipped-step ancestral DDPM.
-    Ddpm,
-    /// DDIM between the visited timesteps (`sampling.eta` sets its stochasticity).
-    Ddim,
-}
-
-impl std::str::FromStr for SamplerName {
-    type Err = FieldError;
-
-    /// `ddpm` or `ddim`.
-    fn from_str(s: &str) -> Result<Self, FieldError> {
-        match s {
-            "ddpm" => Ok(Self::Ddpm),
-            "ddim" => Ok(Self::Ddim),
-            other => Err(FieldError::new("sampler", format!("`{other}`: expected ddpm or ddim"))),
-        }
-    }
-}
 
 /// Sampling settings for validation, evaluation and prediction.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,7 +11,7 @@ pub struct SamplingConfig {
     /// Stride through the 1000 timesteps (333: t = 999, 666, 333, 0); `None` = the preset's.
     pub gap: Option<usize>,
     /// `ddpm` (official skipped-step ancestral) or `ddim`; `None` = the preset's.
-    pub kind: Option<SamplerName>,
+    pub kind: Option<SamplerKind>,
     /// DDIM η.
     pub eta: f64,
     /// CDC rounding between steps; `None` = the preset's.
