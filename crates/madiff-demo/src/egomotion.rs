@@ -9,16 +9,54 @@ use madiff_train::{Result, TrainError};
 use rayon::prelude::*;
 use std::path::Path;
 
-/// Replaces each clip's homographies (frame → first frame) with estimates from its frames and
-/// returns a summary: median and 90th-percentile corner error (px) of the last frame's
-/// estimate against the previous homographies (the truth for synthetic clips), and the
-/// number of failed pairs (which got the identity). Keypoints are detected on frames shrunk
-/// by `downscale` (1 = native); homographies are always in native pixels.
-pub fn estimate_in_place(
-    clips: &mut [&mut Clip],
-    downscale: f64,
-    progress: bool,
-) -> Result<serde_json::Value> {
+/// What estimating a set of clips measured: each clip's corner error against the homographies
+/// it carried before, failed and total pairs. Sets merge, so that clips estimated apart (and
+/// at the same time) are summarised together.
+#[derive(Debug, Clone, Default)]
+pub struct Estimates {
+    /// Per clip: mean corner distance (px) of the last frame's estimate from its previous
+    /// homography (the truth for synthetic clips), when that was known.
+    pub corner_errors: Vec<f64>,
+    /// Pairs whose estimation failed (they got the identity).
+    pub failed_pairs: usize,
+    /// Pairs estimated.
+    pub pairs: usize,
+    /// Clips estimated.
+    pub clips: usize,
+}
+
+impl Estimates {
+    /// Both sets together.
+    pub fn merge(mut self, other: Estimates) -> Estimates {
+        self.corner_errors.extend(other.corner_errors);
+        self.failed_pairs += other.failed_pairs;
+        self.pairs += other.pairs;
+        self.clips += other.clips;
+        self
+    }
+
+    /// The report's summary: median and 90th-percentile corner error (px), pairs, failed pairs.
+    pub fn summary(&self, downscale: f64) -> serde_json::Value {
+        let mut errs: Vec<f64> = self.corner_errors.iter().copied().filter(|e| e.is_finite()).collect();
+        errs.sort_by(f64::total_cmp);
+        let pct = |q: f64| errs.get(((errs.len() as f64 - 1.0) * q).round() as usize).copied();
+        serde_json::json!({
+            "estimated": true,
+            "downscale": downscale,
+            "clips": self.clips,
+            "pairs": self.pairs,
+            "failed_pairs": self.failed_pairs,
+            "median_corner_error_px": pct(0.5),
+            "p90_corner_error_px": pct(0.9),
+        })
+    }
+}
+
+/// Replaces each clip's homographies (frame → first frame) with estimates from its frames
+/// (SIFT + RANSAC pairs chained to the first frame; failed pairs get the identity) and returns
+/// what that measured. Keypoints are detected on frames shrunk by `downscale` (1 = native);
+/// homographies are always in native pixels. Clips run in parallel on the current rayon pool.
+pub fn estimate_in_place(clips: &mut [&mut Clip], downscale: f64, progress: bool) -> Result<Estimates> {
     let bar = madiff_train::progress::bar(
         clips.len() as u64,
         progress,
@@ -46,27 +84,14 @@ pub fn estimate_in_place(
         })
         .collect();
     bar.finish_and_clear();
-    let mut errs = Vec::new();
-    let (mut failed, mut pairs) = (0, 0);
+    let mut out = Estimates { clips: clips.len(), ..Estimates::default() };
     for r in results {
         let (e, f, p) = r?;
-        if e.is_finite() {
-            errs.push(e);
-        }
-        failed += f;
-        pairs += p;
+        out.corner_errors.push(e);
+        out.failed_pairs += f;
+        out.pairs += p;
     }
-    errs.sort_by(f64::total_cmp);
-    let pct = |q: f64| errs.get(((errs.len() as f64 - 1.0) * q).round() as usize).copied();
-    Ok(serde_json::json!({
-        "estimated": true,
-        "downscale": downscale,
-        "clips": clips.len(),
-        "pairs": pairs,
-        "failed_pairs": failed,
-        "median_corner_error_px": pct(0.5),
-        "p90_corner_error_px": pct(0.9),
-    }))
+    Ok(out)
 }
 
 /// The clip's frames, grey (one per waypoint).

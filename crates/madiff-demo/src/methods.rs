@@ -75,15 +75,16 @@ pub fn train_all(
     workers: usize,
     on_done: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<Trained>> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(workers.clamp(1, configs.len().max(1)))
-        .build()
-        .map_err(|e| madiff_train::TrainError::input(&o.out, "threads", e.to_string()))?;
+    // Each worker takes the next method in list order (FIFO) and trains it to the end on a
+    // single-threaded pool of its own.
+    let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<Result<Trained>>>> =
         configs.iter().map(|_| std::sync::Mutex::new(None)).collect();
-    pool.scope_fifo(|s| {
-        for ((name, cfg), slot) in configs.iter().zip(&slots) {
-            s.spawn_fifo(move |_| {
+    std::thread::scope(|s| {
+        for _ in 0..workers.clamp(1, configs.len().max(1)) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                let (Some((name, cfg)), Some(slot)) = (configs.get(i), slots.get(i)) else { break };
                 tracing::info!(method = %name, "training");
                 let run = || train_and_predict(cfg, name, o, worlds);
                 let r = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {

@@ -1,5 +1,6 @@
 //! The demo end to end: worlds → egomotion → goal detector → every method → scores → report.
 
+use crate::egomotion::{estimate_in_place, Estimates};
 use crate::methods::{configs, train_all};
 use crate::options::DemoOptions;
 use crate::report::{markdown, DemoReport, MethodResult, Timings};
@@ -24,47 +25,55 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let mut worlds = crate::world::make(o)?;
     timings.seconds.insert("synthesise".into(), t.elapsed().as_secs_f64());
 
-    // 2. Egomotion from the frames (SIFT + RANSAC), replacing the true homographies.
+    // 2. Egomotion of the training world from its frames (SIFT + RANSAC), replacing the true
+    // homographies: the goal detector's labels are placed in the last observed frame with it.
     let t = Instant::now();
-    let homography = if o.true_homographies {
-        serde_json::json!({"estimated": false})
-    } else {
-        crate::egomotion::estimate_in_place(&mut worlds.all_mut(), o.homography_downscale, o.progress)?
-    };
-    timings.seconds.insert("homographies".into(), t.elapsed().as_secs_f64());
-
-    // 3. The goal detector, trained once with the first method's settings and seed; every
-    // method that looks at the frame loads it, so all of them see the same located goals.
     let mut configs = configs(o)?;
-    let needs_goal = |c: &TrainConfig| c.features.goal.enabled && c.features.goal.weights.is_none();
-    let mut goal_detector = None;
-    if let Some((_, first)) = configs.iter().find(|(_, c)| needs_goal(c)) {
-        let t = Instant::now();
-        let dir = o.out.join("goal");
-        std::fs::create_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
-        let exp = Experiment::new(first, &o.device, true)?;
-        let opts = exp.prepare_options();
-        let (tp, vp) = (prepare(&worlds.train, &opts)?, prepare(&worlds.val, &opts)?);
-        if let Some(det) = exp.goal() {
-            let r = madiff_train::goal::fit(det, exp.seeds(), &tp, &vp, &dir, o.progress)?;
-            tracing::info!(
-                val_error = r.val_error,
-                mean_goal = r.val_mean_goal_error,
-                "goal detector trained"
-            );
-            goal_detector = Some(serde_json::json!({
-                "val_error": r.val_error,
-                "val_mean_goal_error": r.val_mean_goal_error,
-                "train_error": r.train_error,
-                "chosen_candidate": r.chosen_candidate,
-            }));
+    let crate::world::Worlds { train, val, seen, unseen } = &mut worlds;
+    let estimate = |clips: Vec<&mut Clip>, progress: bool| -> Result<Option<Estimates>> {
+        let mut clips = clips;
+        match o.true_homographies {
+            true => Ok(None),
+            false => estimate_in_place(&mut clips, o.homography_downscale, progress).map(Some),
         }
-        let weights = dir.join("goal.safetensors").display().to_string();
-        for (_, c) in configs.iter_mut().filter(|(_, c)| needs_goal(c)) {
-            c.features.goal.weights = Some(weights.clone());
+    };
+    let estimated_train = estimate(train.iter_mut().chain(val.iter_mut()).collect(), o.progress)?;
+    timings.seconds.insert("homographies_train".into(), t.elapsed().as_secs_f64());
+
+    // 3. The goal detector, while the held-out world's egomotion runs beside it on one thread of
+    // its own (the detector's small convolutions keep about one of two cores busy).
+    let t = Instant::now();
+    let (goal, test_estimates) = std::thread::scope(|s| {
+        let test = s.spawn(|| {
+            let t = Instant::now();
+            let clips: Vec<&mut Clip> = seen.iter_mut().chain(unseen.iter_mut()).collect();
+            let r = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+                Ok(one) => one.install(|| estimate(clips, false)),
+                Err(_) => estimate(clips, false),
+            };
+            (r, t.elapsed().as_secs_f64())
+        });
+        let goal = goal_stage(o, &configs, train, val);
+        (goal, test.join())
+    });
+    let (estimated_test, test_seconds) = test_estimates
+        .map_err(|_| TrainError::input(&o.out, "homographies", "the held-out world's estimation stopped"))?;
+    timings.seconds.insert("homographies_test".into(), test_seconds);
+    let estimated_test = estimated_test?;
+    let goal_detector = match goal? {
+        Some((summary, weights)) => {
+            for (_, c) in configs.iter_mut().filter(|(_, c)| needs_goal(c)) {
+                c.features.goal.weights = Some(weights.clone());
+            }
+            timings.seconds.insert("goal_detector".into(), t.elapsed().as_secs_f64());
+            Some(summary)
         }
-        timings.seconds.insert("goal_detector".into(), t.elapsed().as_secs_f64());
-    }
+        None => None,
+    };
+    let homography = match (estimated_train, estimated_test) {
+        (Some(a), Some(b)) => a.merge(b).summary(o.homography_downscale),
+        _ => serde_json::json!({"estimated": false}),
+    };
 
     // 4. Train every method, 5. score it on both test splits.
     let t_train = Instant::now();
@@ -137,6 +146,38 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     write_json(&o.out.join("timings.json"), &timings)?;
     madiff_data::write_atomic(&o.out.join("report.md"), markdown(&report, &timings, &images).as_bytes())?;
     Ok((report, timings))
+}
+
+/// Whether a method needs the demo's goal detector trained for it.
+fn needs_goal(c: &TrainConfig) -> bool {
+    c.features.goal.enabled && c.features.goal.weights.is_none()
+}
+
+/// Trains the goal detector once, with the first method's settings and seed, when a method
+/// needs one: every method that looks at the frame then loads it, so all of them see the same
+/// located goals. Returns its validation summary and the weights file.
+fn goal_stage(
+    o: &DemoOptions,
+    configs: &[(String, TrainConfig)],
+    train: &[Clip],
+    val: &[Clip],
+) -> Result<Option<(serde_json::Value, String)>> {
+    let Some((_, first)) = configs.iter().find(|(_, c)| needs_goal(c)) else { return Ok(None) };
+    let dir = o.out.join("goal");
+    std::fs::create_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
+    let exp = Experiment::new(first, &o.device, true)?;
+    let Some(det) = exp.goal() else { return Ok(None) };
+    let opts = exp.prepare_options();
+    let (tp, vp) = (prepare(train, &opts)?, prepare(val, &opts)?);
+    let r = madiff_train::goal::fit(det, exp.seeds(), &tp, &vp, &dir, o.progress)?;
+    tracing::info!(val_error = r.val_error, mean_goal = r.val_mean_goal_error, "goal detector trained");
+    let summary = serde_json::json!({
+        "val_error": r.val_error,
+        "val_mean_goal_error": r.val_mean_goal_error,
+        "train_error": r.train_error,
+        "chosen_candidate": r.chosen_candidate,
+    });
+    Ok(Some((summary, dir.join("goal.safetensors").display().to_string())))
 }
 
 /// Writes `v` as pretty JSON with a final newline, atomically.

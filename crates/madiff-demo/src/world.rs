@@ -18,18 +18,6 @@ pub struct Worlds {
     pub unseen: Vec<Clip>,
 }
 
-impl Worlds {
-    /// Every clip, mutably (for the egomotion stage).
-    pub fn all_mut(&mut self) -> Vec<&mut Clip> {
-        self.train
-            .iter_mut()
-            .chain(self.val.iter_mut())
-            .chain(self.seen.iter_mut())
-            .chain(self.unseen.iter_mut())
-            .collect()
-    }
-}
-
 /// The synthesiser's settings for one of the demo's worlds.
 pub fn world_config(
     o: &DemoOptions,

@@ -5,7 +5,7 @@
 mod common;
 
 use candle_core::{DType, Device, Tensor};
-use common::{batch, checkpoint_roundtrip, early_change, max_abs_diff, values};
+use common::{batch, checkpoint_roundtrip, early_change, max_abs_diff, tiny, values};
 use madiff_model::checkpoint;
 use madiff_model::diffusion::{
     sample, training_losses, LossAwareSampler, NoiseSchedule, NoiseSource, SampleOptions, SeededNoise,
@@ -16,23 +16,6 @@ use madiff_model::seq2seq::{Seq2Seq, Seq2SeqConfig};
 use madiff_model::{DenoiserKind, Madiff, Masks, ModelConfig, MotionFusion, ParamStore};
 
 const LEN: usize = 10;
-
-/// A tiny configuration: 2 blocks of width 16, 4 attention heads.
-fn tiny() -> ModelConfig {
-    ModelConfig {
-        hidden: 16,
-        glip_channels: 4,
-        glip_h: 2,
-        glip_w: 3,
-        loc_mid: 8,
-        post_h1: 8,
-        post_h2: 4,
-        max_positions: 32,
-        attn_heads: Some(4),
-        ff_mult: 2,
-        ..ModelConfig::small()
-    }
-}
 
 /// Every variant the ablation table needs (beyond those of `tests/model.rs`).
 fn variants() -> Vec<(String, ModelConfig)> {

@@ -6,7 +6,7 @@
 mod common;
 
 use candle_core::{Device, Tensor};
-use common::{batch, values};
+use common::{batch, tiny, values};
 use madiff_model::diffusion::schedule::WhereF32;
 use madiff_model::diffusion::{
     sample, sample_many, training_losses, CdcGrid, Ddim, LatentDenoiser, LossAwareSampler, NoiseSchedule,
@@ -18,21 +18,8 @@ use madiff_model::{Batch, DenoiserKind, Encoded, Madiff, Masks, ModelConfig, Par
 
 /// A small model of each denoiser kind.
 fn configs() -> Vec<ModelConfig> {
-    let tiny = |denoiser| ModelConfig {
-        hidden: 16,
-        glip_channels: 4,
-        glip_h: 2,
-        glip_w: 3,
-        loc_mid: 8,
-        post_h1: 8,
-        post_h2: 4,
-        max_positions: 32,
-        attn_heads: Some(4),
-        ff_mult: 2,
-        denoiser,
-        ..ModelConfig::small()
-    };
-    vec![ModelConfig::small(), tiny(DenoiserKind::Mlp), tiny(DenoiserKind::Transformer)]
+    let of_kind = |denoiser| ModelConfig { denoiser, ..tiny() };
+    vec![ModelConfig::small(), of_kind(DenoiserKind::Mlp), of_kind(DenoiserKind::Transformer)]
 }
 
 fn bits(t: &Tensor) -> Vec<u32> {

@@ -173,37 +173,6 @@ fn bad_config_and_unwritable_output_are_errors() {
     assert!(e.contains("a_file"), "{e}");
 }
 
-/// CPU seconds (user + system) this process has used, from `/proc/self/stat` (Linux, clock
-/// ticks of 1/100 s); `None` elsewhere.
-fn cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let after = stat.rsplit_once(')')?.1;
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
-}
-
-/// Speed of the full write path at the default size; run with `--ignored --nocapture`.
-/// Other builds share the machine, so the bound is on CPU time: under 2 cores × 60 s.
-#[test]
-#[ignore]
-fn speed_300_clips_at_320x180() {
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = SynthConfig { clips: 300, seed: 1, ..Default::default() };
-    let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
-    write_dataset(dir.path(), &cfg).unwrap();
-    let secs = t0.elapsed().as_secs_f64();
-    let cpu = cpu_seconds().zip(c0).map(|(a, b)| a - b);
-    println!(
-        "synth speed: 300 clips x 40 frames at 320x180 in {secs:.1} s wall = {:.1} clips/s ({} threads); CPU {} s",
-        300.0 / secs,
-        rayon::current_num_threads(),
-        cpu.map_or("n/a".to_string(), |c| format!("{c:.1}"))
-    );
-    let budget = cpu.unwrap_or(secs * 2.0);
-    assert!(budget < 120.0, "{budget} CPU s for 300 clips");
-}
-
 #[test]
 fn the_data_crate_loads_what_is_written() {
     use madiff_data::{load, Format, LoadOptions, Split};

@@ -1,11 +1,30 @@
-//! Helpers shared by the whole-network test files (`model.rs`, `ablations.rs`): a seeded random
-//! batch, tensor comparisons, the causality probe and the checkpoint round trip.
+//! Helpers shared by the whole-network test files (`model.rs`, `ablations.rs`, `pipeline.rs`):
+//! a tiny configuration, a seeded random batch, tensor comparisons, the causality probe and the checkpoint round trip.
+// Each test file uses a subset of these.
+#![allow(dead_code)]
 
 use candle_core::{DType, Device, Tensor};
 use madiff_model::checkpoint;
 use madiff_model::diffusion::{NoiseSource, SeededNoise};
 use madiff_model::{Batch, Madiff, Masks, ModelConfig, ParamStore};
 use std::path::Path;
+
+/// A tiny configuration: 2 blocks of width 16, 4 attention heads.
+pub fn tiny() -> ModelConfig {
+    ModelConfig {
+        hidden: 16,
+        glip_channels: 4,
+        glip_h: 2,
+        glip_w: 3,
+        loc_mid: 8,
+        post_h1: 8,
+        post_h2: 4,
+        max_positions: 32,
+        attn_heads: Some(4),
+        ff_mult: 2,
+        ..ModelConfig::small()
+    }
+}
 
 /// A random batch for `cfg` drawn from `seed`: one clip per entry of `n_valid`, `len` slots,
 /// small waypoints and homographies near the identity.

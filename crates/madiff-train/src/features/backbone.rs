@@ -6,7 +6,7 @@ use crate::config::{MotionUnits, GOAL_CHANNELS, WHERE_HEADS};
 use crate::prepare::Prepared;
 use candle_core::{Device, Tensor};
 use madiff_model::linear::Linear;
-use madiff_model::ops::im2col3;
+use madiff_model::ops::{im2col3, relu};
 use madiff_model::params::Scope;
 
 /// A compact residual CNN on the downscaled last observed frame, trained with the model (the
@@ -85,10 +85,10 @@ impl Backbone {
     pub fn forward(&self, patches: &Tensor) -> candle_core::Result<Tensor> {
         let b = patches.dim(0)?;
         let coords = coord_channels(b, &self.device)?;
-        let mut x = self.stem.forward(&Tensor::cat(&[patches, &coords], 3)?)?.relu()?;
+        let mut x = relu(&self.stem.forward(&Tensor::cat(&[patches, &coords], 3)?)?)?;
         for (c1, c2) in &self.blocks {
-            let y = c1.forward(&im2col3(&x)?)?.relu()?;
-            x = (c2.forward(&im2col3(&y)?)? + x)?.relu()?;
+            let y = relu(&c1.forward(&im2col3(&x)?)?)?;
+            x = relu(&(c2.forward(&im2col3(&y)?)? + x)?)?;
         }
         // Where: spatial soft-argmax of WHERE_HEADS attention maps, broadcast to every cell,
         // so that GLIPEncoder's pooling over cells can carry an object's position.

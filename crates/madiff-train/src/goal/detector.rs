@@ -6,7 +6,7 @@ use crate::error::{Result, TrainError};
 use crate::prepare::Prepared;
 use candle_core::{Device, Tensor};
 use madiff_model::linear::Linear;
-use madiff_model::ops::im2col3;
+use madiff_model::ops::{im2col3, relu};
 use madiff_model::ParamStore;
 use std::collections::HashMap;
 use std::path::Path;
@@ -107,9 +107,9 @@ impl GoalDetector {
     /// Scores (B, h/2 · w/2) of a stack from [`Self::stack`].
     pub fn logits(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let b = x.dim(0)?;
-        let mut y = self.stem.forward(x)?.relu()?;
+        let mut y = relu(&self.stem.forward(x)?)?;
         for conv in &self.convs {
-            y = conv.forward(&im2col3(&y)?)?.relu()?;
+            y = relu(&conv.forward(&im2col3(&y)?)?)?;
         }
         let (gh, gw) = self.grid();
         self.head.forward(&y)?.reshape((b, gh * gw))
