@@ -118,6 +118,9 @@ def section(report, timings):
             f"madiff {cps['madiff']:.0f}; {others}."
         )
         out.append("")
+    if (ROOT / "docs" / "demo" / "prediction_0.png").exists():
+        out.append("![MADiff on a held-out clip: past (red), samples and their mean (white), truth (blue), hotspot](docs/demo/prediction_0.png)")
+        out.append("")
     if (ROOT / "docs" / "demo-seeds.md").exists():
         out.append("Other seeds: [docs/demo-seeds.md](docs/demo-seeds.md).")
     return "\n".join(out).rstrip()

@@ -137,3 +137,29 @@ pub fn corner_error(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3], (w, h): (u32, u32)) ->
         .sum::<f64>()
         / 4.0
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merged_sets_summarise_as_one() {
+        let a = Estimates { corner_errors: vec![1.0, f64::NAN, 3.0], failed_pairs: 1, pairs: 10, clips: 3 };
+        let b = Estimates { corner_errors: vec![2.0, 10.0], failed_pairs: 0, pairs: 8, clips: 2 };
+        let s = a.merge(b).summary(2.0);
+        assert_eq!((s["clips"].as_u64(), s["pairs"].as_u64(), s["failed_pairs"].as_u64()), (Some(5), Some(18), Some(1)));
+        // Finite errors only: 1, 2, 3, 10 → median at rank round(1.5) = 2 (3.0), p90 at rank 3.
+        assert_eq!(s["median_corner_error_px"].as_f64(), Some(3.0));
+        assert_eq!(s["p90_corner_error_px"].as_f64(), Some(10.0));
+    }
+
+    #[test]
+    fn corner_error_is_zero_for_equal_maps_and_infinite_at_the_horizon() {
+        let h = [[1.0, 0.1, 5.0], [0.0, 1.2, -3.0], [1e-4, 0.0, 1.0]];
+        assert!(corner_error(&h, &h, (320, 180)).abs() < 1e-12);
+        let shifted = [[1.0, 0.1, 7.0], [0.0, 1.2, -3.0], [1e-4, 0.0, 1.0]];
+        assert!(corner_error(&h, &shifted, (320, 180)) > 0.0);
+        let horizon = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0 / 320.0, 0.0, 1.0]];
+        assert_eq!(corner_error(&horizon, &h, (320, 180)), f64::INFINITY);
+    }
+}
