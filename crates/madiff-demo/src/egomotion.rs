@@ -147,7 +147,10 @@ mod tests {
         let a = Estimates { corner_errors: vec![1.0, f64::NAN, 3.0], failed_pairs: 1, pairs: 10, clips: 3 };
         let b = Estimates { corner_errors: vec![2.0, 10.0], failed_pairs: 0, pairs: 8, clips: 2 };
         let s = a.merge(b).summary(2.0);
-        assert_eq!((s["clips"].as_u64(), s["pairs"].as_u64(), s["failed_pairs"].as_u64()), (Some(5), Some(18), Some(1)));
+        assert_eq!(
+            (s["clips"].as_u64(), s["pairs"].as_u64(), s["failed_pairs"].as_u64()),
+            (Some(5), Some(18), Some(1))
+        );
         // Finite errors only: 1, 2, 3, 10 → median at rank round(1.5) = 2 (3.0), p90 at rank 3.
         assert_eq!(s["median_corner_error_px"].as_f64(), Some(3.0));
         assert_eq!(s["p90_corner_error_px"].as_f64(), Some(10.0));

@@ -55,7 +55,7 @@ mod tests {
     #[test]
     fn equals_candles_relu_forward_and_backward() {
         let dev = Device::Cpu;
-        let n = 3 * CHUNK + 17;
+        let n = 17 * (3 * CHUNK / 17 + 3);
         let vals: Vec<f32> = (0..n).map(|i| ((i * 37 % 23) as f32 - 11.0) / 7.0).collect();
         let x = Var::from_tensor(&Tensor::from_vec(vals, (n / 17, 17), &dev).unwrap()).unwrap();
         let w =
