@@ -30,12 +30,11 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let t = Instant::now();
     let mut configs = configs(o)?;
     let crate::world::Worlds { train, val, seen, unseen } = &mut worlds;
-    let estimate = |clips: Vec<&mut Clip>, progress: bool| -> Result<Option<Estimates>> {
-        let mut clips = clips;
-        match o.true_homographies {
-            true => Ok(None),
-            false => estimate_in_place(&mut clips, o.homography_downscale, progress).map(Some),
+    let estimate = |mut clips: Vec<&mut Clip>, progress: bool| -> Result<Option<Estimates>> {
+        if o.true_homographies {
+            return Ok(None);
         }
+        estimate_in_place(&mut clips, o.homography_downscale, progress).map(Some)
     };
     let estimated_train = estimate(train.iter_mut().chain(val.iter_mut()).collect(), o.progress)?;
     timings.seconds.insert("homographies_train".into(), t.elapsed().as_secs_f64());
