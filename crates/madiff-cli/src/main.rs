@@ -5,6 +5,7 @@ mod bench;
 mod data_cmd;
 mod demo;
 mod golden_cmd;
+mod hands_cmd;
 mod homography_cmd;
 mod synth_cmd;
 mod train_cmd;
@@ -35,6 +36,9 @@ enum Command {
     /// The embedded default: synthesise clips, estimate homographies, train MADiff, its
     /// ablations and the baselines, evaluate them and write report.md / report.json.
     Demo(demo::DemoArgs),
+    /// Track hands in a video, a folder of frames or an image (MediaPipe's models on ONNX
+    /// Runtime): boxes, centres, 21 landmarks and handedness per frame.
+    Hands(hands_cmd::HandsArgs),
     /// Train an experiment (TOML config) on a dataset into a run folder.
     Train(train_cmd::TrainArgs),
     /// Evaluate a run (and CVH) on a split with the benchmarks' metrics.
@@ -79,6 +83,7 @@ fn main() -> ExitCode {
         Command::Data { what } => data_cmd::run(what),
         Command::Synth(args) => synth_cmd::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Hands(args) => hands_cmd::run(args),
         Command::Train(args) => train_cmd::train(args),
         Command::Eval(args) => train_cmd::eval(args),
         Command::Predict(args) => train_cmd::predict(args),

@@ -16,6 +16,7 @@
 #![warn(missing_docs)]
 
 pub mod adapters;
+pub mod assets;
 pub mod atomic;
 pub mod clip;
 pub mod csv;

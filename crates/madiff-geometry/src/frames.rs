@@ -33,9 +33,12 @@ pub struct VideoDecoder {
     frames_read: usize,
 }
 
-/// Opens a folder of frames or a video file.
+/// Opens a folder of frames, a single image file, or a video file.
 pub fn open(path: &Path) -> Result<FrameReader> {
     let meta = std::fs::metadata(path).map_err(|source| GeometryError::Io { path: path.into(), source })?;
+    if meta.is_file() && is_image_file(path) {
+        return Ok(FrameReader::Folder { files: vec![path.to_path_buf()], next: 0 });
+    }
     if meta.is_dir() {
         let mut files: Vec<PathBuf> = std::fs::read_dir(path)
             .map_err(|source| GeometryError::Io { path: path.into(), source })?
@@ -64,24 +67,8 @@ fn is_image_file(p: &Path) -> bool {
 
 /// Finds the ffmpeg executable (see the module doc); `None` if there is none.
 pub fn find_ffmpeg() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("MADIFF_FFMPEG") {
-        let p = PathBuf::from(p);
-        if p.is_file() {
-            return Some(p);
-        }
-    }
-    let mut dir = std::env::current_dir().ok();
-    while let Some(d) = dir {
-        let cand = d.join(".assets/ffmpeg/ffmpeg");
-        if cand.is_file() {
-            return Some(cand);
-        }
-        dir = d.parent().map(Path::to_path_buf);
-    }
-    // The repository this crate was built in (tests and development builds).
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.assets/ffmpeg/ffmpeg");
-    if repo.is_file() {
-        return Some(repo);
+    if let Some(p) = madiff_data::assets::find("MADIFF_FFMPEG", "ffmpeg/ffmpeg") {
+        return Some(p);
     }
     let path = std::env::var_os("PATH")?;
     std::env::split_paths(&path).map(|d| d.join("ffmpeg")).find(|p| p.is_file())
@@ -237,6 +224,27 @@ impl Drop for VideoDecoder {
         if let Some(mut c) = self.child.take() {
             let _ = c.kill();
             let _ = c.wait();
+        }
+    }
+}
+
+impl FrameReader {
+    /// The next frame in colour; `None` after the last one.
+    pub fn next_rgb(&mut self) -> Option<Result<image::RgbImage>> {
+        match self {
+            FrameReader::Folder { files, next } => {
+                let p = files.get(*next)?;
+                *next += 1;
+                Some(image::open(p).map(|im| im.to_rgb8()).map_err(|e| GeometryError::BadImage {
+                    what: p.display().to_string(),
+                    message: e.to_string(),
+                }))
+            }
+            FrameReader::Video(v) => {
+                let (w, h) = (v.width as u32, v.height as u32);
+                let rgb = v.next_rgb().transpose()?;
+                Some(rgb.map(|b| image::RgbImage::from_raw(w, h, b).expect("a decoded frame holds w·h·3 bytes")))
+            }
         }
     }
 }

@@ -15,6 +15,7 @@ mod canvas;
 pub mod colormap;
 pub mod error;
 mod font;
+pub mod hands;
 pub mod hotspot;
 pub mod loss;
 pub mod overlay;
@@ -22,6 +23,7 @@ pub mod png;
 pub mod sheet;
 
 pub use error::{Result, VizError};
+pub use hands::{draw_hands, HandDrawing};
 pub use hotspot::{hotspot_map, hotspot_size};
 pub use loss::{loss_curves, loss_curves_with, LossPlot};
 pub use overlay::{overlay_size, trajectory_overlay};
