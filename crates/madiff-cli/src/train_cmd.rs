@@ -82,8 +82,24 @@ pub struct PredictArgs {
     #[arg(long)]
     checkpoint: PathBuf,
     /// A clip: a folder in the user layout (frames + waypoints.csv), or a dataset root with --id.
+    #[arg(long, required_unless_present = "video", conflicts_with = "video")]
+    clip: Option<PathBuf>,
+    /// A video of your own: hands tracked, egomotion estimated, a forecast at every keyframe;
+    /// writes predictions.json and an overlay video (overlay.mp4, or overlay.gif with --gif).
     #[arg(long)]
-    clip: PathBuf,
+    video: Option<PathBuf>,
+    /// With --video: a keyframe every N frames.
+    #[arg(long, default_value_t = 4)]
+    every: usize,
+    /// With --video: frames between two observed waypoints.
+    #[arg(long, default_value_t = 1)]
+    stride: usize,
+    /// With --video: the overlay as an animated GIF instead of MP4.
+    #[arg(long)]
+    gif: bool,
+    /// With --video: folder of the hand models (default: $MADIFF_HAND_MODELS, then .assets/hands/).
+    #[arg(long)]
+    models: Option<PathBuf>,
     /// Clip id inside a dataset root (with --format and --split).
     #[arg(long)]
     id: Option<String>,
@@ -178,23 +194,55 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
 
 /// Runs `madiff predict`.
 pub fn predict(a: PredictArgs) -> anyhow::Result<ExitCode> {
-    let format = parse_format(&a.format, &a.clip)?;
-    let split = parse_split(&a.split, &a.clip)?;
-    let mut clips = madiff_train::dataset::load_split(format, &a.clip, split)?;
+    let device = madiff_model::parse_device(&a.device)?;
+    if let Some(video) = &a.video {
+        return predict_video(&a, video, &device);
+    }
+    let clip = a.clip.as_ref().context("give --clip or --video")?;
+    let format = parse_format(&a.format, clip)?;
+    let split = parse_split(&a.split, clip)?;
+    let mut clips = madiff_train::dataset::load_split(format, clip, split)?;
     if let Some(id) = &a.id {
         clips.retain(|c| &c.id == id);
-        anyhow::ensure!(!clips.is_empty(), "{}: no clip with id {id} in split {}", a.clip.display(), a.split);
+        anyhow::ensure!(!clips.is_empty(), "{}: no clip with id {id} in split {}", clip.display(), a.split);
     }
-    let preds = commands::predict_run(
-        &a.checkpoint,
-        &clips,
-        a.samples,
-        a.seed,
-        &a.out,
-        &madiff_model::parse_device(&a.device)?,
-    )
-    .with_context(|| format!("predicting {}", a.clip.display()))?;
+    let preds = commands::predict_run(&a.checkpoint, &clips, a.samples, a.seed, &a.out, &device)
+        .with_context(|| format!("predicting {}", clip.display()))?;
     println!("{}", serde_json::to_string_pretty(&preds)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `madiff predict --video`: the own-video pipeline; prints a summary.
+fn predict_video(a: &PredictArgs, video: &std::path::Path, device: &candle_core::Device) -> anyhow::Result<ExitCode> {
+    let provider = if device.is_cpu() { madiff_vision::Provider::Cpu } else { madiff_vision::Provider::parse(&a.device)? };
+    let opts = madiff_train::video::VideoOptions {
+        forecast: madiff_train::video::forecast::ForecastOptions {
+            every: a.every,
+            stride: a.stride,
+            samples: a.samples,
+            seed: a.seed,
+            min_coverage: 0.5,
+        },
+        overlay: if a.gif { "overlay.gif".into() } else { "overlay.mp4".into() },
+        pair: madiff_geometry::PairParams::default(),
+        models: a.models.clone(),
+        provider,
+        progress: true,
+    };
+    let p = madiff_train::video::predict_video(&a.checkpoint, video, &opts, &a.out, device)
+        .with_context(|| format!("predicting {}", video.display()))?;
+    let summary = serde_json::json!({
+        "frames": p.frames,
+        "tracked_frames": p.tracked_frames,
+        "estimated_homographies": p.estimated_homographies,
+        "keyframes": p.keyframes.len(),
+        "skipped_keyframes": p.skipped.len(),
+        "window": p.window,
+        "median_latency_ms": p.median_latency,
+        "predictions": a.out.join("predictions.json"),
+        "overlay": a.out.join(&opts.overlay),
+    });
+    println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(ExitCode::SUCCESS)
 }
 

@@ -179,3 +179,130 @@ fn bad_config_and_missing_data_name_the_culprit() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A tiny trained run for the video tests (returns the run folder).
+fn tiny_run(dir: &Path, config: &str) -> PathBuf {
+    let data = world(dir);
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, config).unwrap();
+    let run_dir = dir.join("run");
+    run(&mut train(&cfg, &data, &run_dir));
+    run_dir
+}
+
+fn asset(rel: &str) -> PathBuf {
+    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../.assets")).join(rel);
+    assert!(p.exists(), "{} missing: run scripts/setup-assets.sh", p.display());
+    p
+}
+
+/// `madiff predict --video VIDEO --checkpoint RUN --out OUT`.
+fn predict_video(run_dir: &Path, video: &Path, out: &Path) -> Command {
+    let mut c = madiff();
+    c.args(["predict", "--samples", "4", "--checkpoint"]).arg(run_dir).arg("--video").arg(video).arg("--out").arg(out);
+    c
+}
+
+#[test]
+fn predict_video_refuses_npy_checkpoints_and_missing_videos() {
+    let dir = scratch("video-refusals");
+    let npy = CONFIG.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", "source = \"none\"");
+    let run_dir = tiny_run(&dir, &npy);
+    let out = madiff()
+        .args(["predict", "--checkpoint"])
+        .arg(&run_dir)
+        .args(["--video", "/no/such/clip.mp4", "--out"])
+        .arg(dir.join("pred"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("/no/such/clip.mp4") && e.contains("no such file"), "{e}");
+    // A run trained on precomputed maps cannot take a video: the message names what can. The
+    // checkpoint embeds its configuration as JSON; swap the source for "npy" in place.
+    let ck = run_dir.join("last.safetensors");
+    let bytes = std::fs::read(&ck).unwrap();
+    let needle = br#"\"source\":\"none\""#;
+    let at = bytes.windows(needle.len()).position(|w| w == needle).expect("the checkpoint embeds its config");
+    let mut patched = bytes.clone();
+    patched[at..at + needle.len()].copy_from_slice(br#"\"source\":\"npy\" "#);
+    let npy_ck = dir.join("npy.safetensors");
+    std::fs::write(&npy_ck, patched).unwrap();
+    let frame = dir.join("clip.png");
+    image::RgbImage::new(32, 24).save(&frame).unwrap();
+    let out = madiff().args(["predict", "--checkpoint"]).arg(&npy_ck).arg("--video").arg(&frame).arg("--out").arg(dir.join("pred")).output().unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("features.source") && e.contains("backbone, none"), "{e}");
+    assert!(!dir.join("pred/predictions.json").exists());
+}
+
+/// The own-video pipeline on real footage: tree.avi, where a real hand enters in the last ≈ 90
+/// frames, with a checkpoint trained here on the synthetic world. Checks the structure, not
+/// the accuracy.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn predict_video_on_tree_avi_forecasts_the_entering_hand() {
+    let dir = scratch("video-tree");
+    let run_dir = tiny_run(&dir, CONFIG);
+    let out_dir = dir.join("pred");
+    let summary = run(&mut predict_video(&run_dir, &asset("opencv-doc/tree.avi"), &out_dir));
+    let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(s["frames"], 449);
+    assert!(s["tracked_frames"].as_u64().unwrap() >= 30, "{s}");
+    let p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("predictions.json")).unwrap()).unwrap();
+    let keys = p["keyframes"].as_array().unwrap();
+    assert!(!keys.is_empty());
+    let window = p["window"].as_u64().unwrap() as usize;
+    for k in keys {
+        let frame = k["frame"].as_u64().unwrap();
+        assert!(frame >= 350 && frame % 4 == (window as u64 - 1) % 4, "keyframe {frame}");
+        for h in k["hands"].as_array().unwrap() {
+            assert_eq!(h["past"].as_array().unwrap().len(), window);
+            let samples = h["samples"].as_array().unwrap();
+            assert_eq!(samples.len(), 4);
+            let all = samples.iter().flat_map(|s| s.as_array().unwrap()).chain(h["mean"].as_array().unwrap());
+            for q in all {
+                assert!(q[0].as_f64().unwrap().is_finite() && q[1].as_f64().unwrap().is_finite());
+            }
+            assert_eq!(h["hotspot"].as_array().unwrap().len(), 32);
+        }
+        assert!(k["latency"]["total_ms"].as_f64().unwrap() > 0.0);
+    }
+    // One overlay frame per video frame.
+    let ffmpeg = asset("ffmpeg/ffmpeg");
+    let probe = Command::new(ffmpeg).arg("-i").arg(out_dir.join("overlay.mp4")).args(["-f", "null", "-"]).output().unwrap();
+    let log = String::from_utf8_lossy(&probe.stderr);
+    let frames = log.rsplit("frame=").next().unwrap().split_whitespace().next().unwrap().to_string();
+    assert_eq!(frames, "449", "{log}");
+    assert!(!out_dir.join(format!(".frames-{}", std::process::id())).exists());
+}
+
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn predict_video_without_a_hand_or_too_short_writes_nothing() {
+    let dir = scratch("video-empty");
+    let run_dir = tiny_run(&dir, CONFIG);
+    let ffmpeg = asset("ffmpeg/ffmpeg");
+    // The first 60 frames of tree.avi (no hand yet), and its first 3 (shorter than a window).
+    for (name, frames) in [("nohand.mp4", "60"), ("short.mp4", "3")] {
+        let st = Command::new(&ffmpeg)
+            .args(["-v", "error", "-y", "-i"])
+            .arg(asset("opencv-doc/tree.avi"))
+            .args(["-frames:v", frames, "-pix_fmt", "yuv420p"])
+            .arg(dir.join(name))
+            .status()
+            .unwrap();
+        assert!(st.success());
+    }
+    let out = predict_video(&run_dir, &dir.join("nohand.mp4"), &dir.join("p1")).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no hand was tracked"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = predict_video(&run_dir, &dir.join("short.mp4"), &dir.join("p2")).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("a forecast needs"), "{}", String::from_utf8_lossy(&out.stderr));
+    for d in ["p1", "p2"] {
+        let left: Vec<_> = std::fs::read_dir(dir.join(d)).map(|r| r.flatten().collect()).unwrap_or_default();
+        assert!(left.is_empty(), "{d}: {left:?}");
+    }
+}

@@ -33,6 +33,16 @@ pub fn find_installed(relative: &str) -> Option<PathBuf> {
     repo.is_file().then_some(repo)
 }
 
+/// The ffmpeg executable: `$MADIFF_FFMPEG`, then `.assets/ffmpeg/ffmpeg` (see the module doc),
+/// then `ffmpeg` on PATH.
+pub fn ffmpeg() -> Option<PathBuf> {
+    if let Some(p) = find("MADIFF_FFMPEG", "ffmpeg/ffmpeg") {
+        return Some(p);
+    }
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path).map(|d| d.join("ffmpeg")).find(|p| p.is_file())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

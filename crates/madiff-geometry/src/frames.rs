@@ -28,6 +28,7 @@ pub struct VideoDecoder {
     path: PathBuf,
     width: usize,
     height: usize,
+    fps: Option<f64>,
     child: Option<Child>,
     stdout: Option<ChildStdout>,
     frames_read: usize,
@@ -67,11 +68,19 @@ fn is_image_file(p: &Path) -> bool {
 
 /// Finds the ffmpeg executable (see the module doc); `None` if there is none.
 pub fn find_ffmpeg() -> Option<PathBuf> {
-    if let Some(p) = madiff_data::assets::find("MADIFF_FFMPEG", "ffmpeg/ffmpeg") {
-        return Some(p);
+    madiff_data::assets::ffmpeg()
+}
+
+/// Parses the first video stream's frame rate from ffmpeg's stream banner (`…, 15 fps, …`).
+pub fn parse_video_fps(banner: &str) -> Option<f64> {
+    let line = banner.lines().find(|l| l.contains("Video:"))?;
+    let mut tokens = line.split([',', ' ']).filter(|t| !t.is_empty()).peekable();
+    while let Some(t) = tokens.next() {
+        if tokens.peek() == Some(&"fps") {
+            return t.parse().ok().filter(|v: &f64| v.is_finite() && *v > 0.0);
+        }
     }
-    let path = std::env::var_os("PATH")?;
-    std::env::split_paths(&path).map(|d| d.join("ffmpeg")).find(|p| p.is_file())
+    None
 }
 
 /// Parses the first video stream's `WxH` from ffmpeg's stream banner, e.g.
@@ -135,7 +144,8 @@ impl VideoDecoder {
                 message: format!("cannot run {}: {e}", ffmpeg.display()),
             })?;
         let stdout = child.stdout.take();
-        Ok(Self { path: path.into(), width, height, child: Some(child), stdout, frames_read: 0 })
+        let fps = parse_video_fps(&banner);
+        Ok(Self { path: path.into(), width, height, fps, child: Some(child), stdout, frames_read: 0 })
     }
 
     /// Frame width.
@@ -146,6 +156,11 @@ impl VideoDecoder {
     /// Frame height.
     pub fn height(&self) -> usize {
         self.height
+    }
+
+    /// Frames per second, as ffmpeg reports the stream (`None` when it reports none).
+    pub fn fps(&self) -> Option<f64> {
+        self.fps
     }
 
     /// Reads the next frame; `Ok(None)` at the end of the stream.
@@ -229,6 +244,14 @@ impl Drop for VideoDecoder {
 }
 
 impl FrameReader {
+    /// Frames per second of a video (`None` for images, or when ffmpeg reports none).
+    pub fn fps(&self) -> Option<f64> {
+        match self {
+            FrameReader::Folder { .. } => None,
+            FrameReader::Video(v) => v.fps(),
+        }
+    }
+
     /// The next frame in colour; `None` after the last one.
     pub fn next_rgb(&mut self) -> Option<Result<image::RgbImage>> {
         match self {
@@ -280,6 +303,9 @@ mod tests {
         let b = "  Stream #0:0(und): Video: h264 (High) (avc1 / 0x31637661), yuv420p(tv, bt709), 1920x1080 [SAR 1:1 DAR 16:9], 30 fps";
         assert_eq!(parse_video_size(b), Some((1920, 1080)));
         assert_eq!(parse_video_size("Stream #0:0: Audio: mp3, 44100 Hz"), None);
+        assert_eq!(parse_video_fps(b), Some(30.0));
+        assert_eq!(parse_video_fps("Stream #0:0: Video: h264, 640x480, 29.97 fps, 30 tbr"), Some(29.97));
+        assert_eq!(parse_video_fps("Stream #0:0: Video: png, 640x480"), None);
     }
 
     #[test]

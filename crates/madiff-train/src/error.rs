@@ -55,6 +55,12 @@ pub enum TrainError {
     /// The data crate failed.
     #[error(transparent)]
     Data(#[from] madiff_data::DataError),
+    /// Frame input or egomotion failed.
+    #[error(transparent)]
+    Geometry(#[from] madiff_geometry::GeometryError),
+    /// A perception model (the hand tracker) failed.
+    #[error(transparent)]
+    Vision(#[from] madiff_vision::VisionError),
 }
 
 impl TrainError {

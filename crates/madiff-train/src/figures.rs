@@ -12,10 +12,15 @@ use std::path::Path;
 /// the affordance centre, or its last waypoint when the clip has no affordance) on a 32×32 map
 /// blurred with σ = 3, as the hotspot metrics build it.
 pub fn predicted_hotspot(clip: &Clip, p: &ClipPrediction) -> madiff_eval::Heatmap {
-    let contacts: Vec<[f64; 2]> = clip.affordance.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
+    sample_hotspot(&p.samples, &clip.affordance)
+}
+
+/// The hotspot of predicted samples (normalised coordinates): each sample's interaction point
+/// near the contacts' centre, or its last waypoint where no contacts are known.
+pub fn sample_hotspot(samples: &[Vec<[f32; 2]>], affordance: &[[f32; 2]]) -> madiff_eval::Heatmap {
+    let contacts: Vec<[f64; 2]> = affordance.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
     let centre = affordance_centre(&contacts);
-    let points: Vec<[f64; 2]> = p
-        .samples
+    let points: Vec<[f64; 2]> = samples
         .iter()
         .filter_map(|s| {
             let traj: Vec<[f64; 2]> = s.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();

@@ -47,6 +47,7 @@ pub mod report;
 pub mod seeds;
 pub mod state_file;
 pub mod trainer;
+pub mod video;
 
 pub use config::TrainConfig;
 pub use error::{Result, TrainError};

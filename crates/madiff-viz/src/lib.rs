@@ -21,11 +21,13 @@ pub mod loss;
 pub mod overlay;
 pub mod png;
 pub mod sheet;
+pub mod video;
 
 pub use error::{Result, VizError};
 pub use hands::{draw_hands, HandDrawing};
 pub use hotspot::{hotspot_map, hotspot_size};
 pub use loss::{loss_curves, loss_curves_with, LossPlot};
-pub use overlay::{overlay_size, trajectory_overlay};
+pub use overlay::{overlay_size, render_overlay, trajectory_overlay, OverlayLayers};
+pub use video::VideoWriter;
 pub use png::write_png_atomic;
 pub use sheet::{sheet_size, track_over_frames};

@@ -49,6 +49,24 @@ pub fn blend_heatmap(img: &mut RgbImage, heatmap: &[[f32; 32]; 32]) {
     }
 }
 
+/// What an overlay shows: normalised `[x, y]` waypoints of the frame, the heatmap indexed
+/// `[row][col]` like `madiff_eval::Heatmap`, and an optional caption (bottom left).
+#[derive(Clone, Copy)]
+pub struct OverlayLayers<'a> {
+    /// Observed waypoints (red).
+    pub past: &'a [[f32; 2]],
+    /// Every sample's future (faint white).
+    pub samples: &'a [Vec<[f32; 2]>],
+    /// The samples' mean (bold white).
+    pub mean: &'a [[f32; 2]],
+    /// The true future (blue), when known.
+    pub truth: Option<&'a [[f32; 2]]>,
+    /// The hotspot heatmap blended underneath.
+    pub heatmap: Option<&'a [[f32; 32]; 32]>,
+    /// Text in the bottom-left corner (frame number, latency).
+    pub caption: Option<&'a str>,
+}
+
 /// Writes the overlay PNG of one prediction (size [`overlay_size`] of the frame).
 ///
 /// Waypoints are normalised `[x, y]` coordinates of `frame`. Future polylines start at the last
@@ -62,6 +80,14 @@ pub fn trajectory_overlay(
     truth: Option<&[[f32; 2]]>,
     heatmap: Option<&[[f32; 32]; 32]>,
 ) -> Result<()> {
+    let layers = OverlayLayers { past, samples, mean, truth, heatmap, caption: None };
+    write_png_atomic(path, &render_overlay(path, frame, &layers)?)
+}
+
+/// The overlay image of [`trajectory_overlay`] (size [`overlay_size`] of the frame), in memory;
+/// `path` names the figure in errors.
+pub fn render_overlay(path: &Path, frame: &RgbImage, layers: &OverlayLayers<'_>) -> Result<RgbImage> {
+    let OverlayLayers { past, samples, mean, truth, heatmap, caption } = *layers;
     let (fw, fh) = frame.dimensions();
     if fw == 0 || fh == 0 {
         return Err(VizError::BadInput {
@@ -140,7 +166,13 @@ pub fn trajectory_overlay(
             root.draw(&Text::new(name.to_string(), (34, y - 4), (FAMILY, 16).into_font().color(&WHITE)))
                 .map_err(de)?;
         }
+        if let Some(text) = caption {
+            let y = h as i32 - 28;
+            let w = 14 + 9 * text.chars().count() as i32;
+            root.draw(&Rectangle::new([(6, y), (w, y + 22)], BLACK.mix(0.55).filled())).map_err(de)?;
+            root.draw(&Text::new(text.to_string(), (12, y + 3), (FAMILY, 16).into_font().color(&WHITE))).map_err(de)?;
+        }
         Ok(())
     })?;
-    write_png_atomic(path, &img)
+    Ok(img)
 }
