@@ -151,12 +151,40 @@ def read_video(path, size=None):
     return [np.frombuffer(raw, np.uint8, w * h * 3, i * w * h * 3).reshape(h, w, 3).copy() for i in range(n)]
 
 
+def markdown(r):
+    """The report as the tables of docs/hands.md."""
+    f = lambda v, d=3: "–" if v is None else (f"{v:.{d}f}" if isinstance(v, float) else str(v))
+    out = [f"Against MediaPipe's own Python solution (mediapipe {r['mediapipe']}, its bundled TFLite models), "
+           "same frames, same run (`scripts/hands_yardstick.py`):", "",
+           "| footage | frames | frames with a hand (either) | hands madiff / MediaPipe | frame agreement | agreement where either has a hand | box IoU (median) | landmark distance, median | of the diagonal | handedness agreement |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, a in r["accuracy"].items():
+        out.append(f"| {name} | {a['frames']} | {a['frames_with_a_hand_in_either']} | {a['madiff_hands']} / {a['mediapipe_hands']} | "
+                   f"{f(a['frame_agreement'])} | {f(a['agreement_on_frames_with_a_hand'])} | {f(a['box_iou_median'])} | "
+                   f"{f(a['landmark_distance_median_px'], 1)} px | {100 * a['landmark_distance_median_of_diagonal']:.2f} % | {f(a['handedness_agreement'], 2)} |")
+    if r.get("synthetic"):
+        out += ["", "On the synthetic world's rendered hands (truth: the hand position the world placed):", "",
+                "| frames | tool | frames | detection rate | box-centre error, median |", "|---|---|---|---|---|"]
+        for size, tools in r["synthetic"].items():
+            for tool, v in tools.items():
+                out.append(f"| {size} | {tool} | {v['frames']} | {f(v['detection_rate'])} | {f(v['centre_error_median_px'], 1)} px |")
+    if r.get("speed"):
+        out += ["", "Speed on 2 cores, tree.avi resized (both tools see the same frames):", "",
+                "| frames | madiff end to end (decoding included) | madiff tracker alone | MediaPipe process() alone | ratio end to end | ratio tracker alone |",
+                "|---|---|---|---|---|---|"]
+        for size, v in r["speed"].items():
+            out.append(f"| {size} | {v['madiff_fps_end_to_end']:.1f} fps | {v['madiff_fps_tracker_only']:.1f} fps | "
+                       f"{v['mediapipe_fps_process_only']:.1f} fps | {v['ratio_end_to_end_over_mediapipe']:.2f}× | {v['ratio_tracker_only_over_mediapipe']:.2f}× |")
+    return "\n".join(out) + "\n"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--madiff", default=os.path.join(REPO, "target", "debug", "madiff"))
     ap.add_argument("--out", default=None)
     ap.add_argument("--no-speed", action="store_true", help="accuracy only")
     ap.add_argument("--synth-clips", type=int, default=8, help="synthetic clips per frame size")
+    ap.add_argument("--markdown", default=None, help="also write the tables of docs/hands.md here")
     args = ap.parse_args()
     report = {"mediapipe": mp.__version__, "accuracy": {}, "speed": {}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -230,6 +258,9 @@ def main():
                 }
     text = json.dumps(report, indent=2)
     print(text)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(markdown(report))
     if args.out:
         with open(args.out + ".tmp", "w") as f:
             f.write(text + "\n")

@@ -83,7 +83,9 @@ pub fn run(args: HandsArgs) -> Result<ExitCode> {
     let bar = indicatif::ProgressBar::new_spinner();
     if args.quiet {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    } else if let Ok(style) = indicatif::ProgressStyle::with_template("hands {spinner} {pos} frames {per_sec} {elapsed}") {
+    } else if let Ok(style) =
+        indicatif::ProgressStyle::with_template("hands {spinner} {pos} frames {per_sec} {elapsed}")
+    {
         bar.set_style(style);
     }
     let started = Instant::now();
@@ -96,7 +98,14 @@ pub fn run(args: HandsArgs) -> Result<ExitCode> {
         match size {
             None => size = Some(dims),
             Some(s) if s != dims => {
-                bail!("{}: frame {index} is {}×{}, frame 0 is {}×{}", args.input.display(), dims.0, dims.1, s.0, s.1)
+                bail!(
+                    "{}: frame {index} is {}×{}, frame 0 is {}×{}",
+                    args.input.display(),
+                    dims.0,
+                    dims.1,
+                    s.0,
+                    s.1
+                )
             }
             _ => {}
         }
@@ -118,19 +127,22 @@ pub fn run(args: HandsArgs) -> Result<ExitCode> {
     let (w, h) = size.context("no frames")?;
     let file = HandsFile { source: args.input.display().to_string(), frame_size: [w, h], frames };
     let json = serde_json::to_vec_pretty(&file)?;
-    madiff_data::write_atomic(&args.out, &json).with_context(|| format!("cannot write {}", args.out.display()))?;
+    madiff_data::write_atomic(&args.out, &json)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
     if let Some(csv) = &args.csv {
         let text = file.waypoints_csv(args.track).with_context(|| match args.track {
             Some(t) => format!("no frame has track {t}; {} not written", csv.display()),
             None => format!("no frame has a hand; {} not written", csv.display()),
         })?;
-        madiff_data::write_atomic(csv, text.as_bytes()).with_context(|| format!("cannot write {}", csv.display()))?;
+        madiff_data::write_atomic(csv, text.as_bytes())
+            .with_context(|| format!("cannot write {}", csv.display()))?;
     }
     if let (Some(dir), Some(partial)) = (&args.png, &png_partial) {
         if dir.exists() {
             std::fs::remove_dir_all(dir).with_context(|| format!("cannot replace {}", dir.display()))?;
         }
-        std::fs::rename(partial, dir).with_context(|| format!("cannot move {} to {}", partial.display(), dir.display()))?;
+        std::fs::rename(partial, dir)
+            .with_context(|| format!("cannot move {} to {}", partial.display(), dir.display()))?;
     }
     let n = file.frames.len();
     let with_hand = file.frames.iter().filter(|f| !f.hands.is_empty()).count();
@@ -157,7 +169,8 @@ fn partial_dir(dir: &Path) -> PathBuf {
 }
 
 fn draw(path: &Path, mut frame: image::RgbImage, hands: &[HandRecord], index: usize) -> Result<()> {
-    let points: Vec<Vec<(f32, f32)>> = hands.iter().map(|h| h.landmarks.iter().map(|p| (p[0], p[1])).collect()).collect();
+    let points: Vec<Vec<(f32, f32)>> =
+        hands.iter().map(|h| h.landmarks.iter().map(|p| (p[0], p[1])).collect()).collect();
     let drawings: Vec<madiff_viz::HandDrawing<'_>> = hands
         .iter()
         .zip(&points)

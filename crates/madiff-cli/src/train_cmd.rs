@@ -213,8 +213,16 @@ pub fn predict(a: PredictArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// `madiff predict --video`: the own-video pipeline; prints a summary.
-fn predict_video(a: &PredictArgs, video: &std::path::Path, device: &candle_core::Device) -> anyhow::Result<ExitCode> {
-    let provider = if device.is_cpu() { madiff_vision::Provider::Cpu } else { madiff_vision::Provider::parse(&a.device)? };
+fn predict_video(
+    a: &PredictArgs,
+    video: &std::path::Path,
+    device: &candle_core::Device,
+) -> anyhow::Result<ExitCode> {
+    let provider = if device.is_cpu() {
+        madiff_vision::Provider::Cpu
+    } else {
+        madiff_vision::Provider::parse(&a.device)?
+    };
     let opts = madiff_train::video::VideoOptions {
         forecast: madiff_train::video::forecast::ForecastOptions {
             every: a.every,

@@ -29,6 +29,16 @@ fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// `madiff hands INPUT --out OUT` with `flags` before the input and `extra` after.
+fn hands(flags: &[&str], input: &Path, out: &Path, extra: &[(&str, &Path)]) -> std::process::Output {
+    let mut c = madiff();
+    c.arg("hands").args(flags).arg(input).arg("--out").arg(out);
+    for (flag, value) in extra {
+        c.arg(flag).arg(value);
+    }
+    c.output().unwrap()
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
@@ -38,15 +48,7 @@ fn missing_models_name_the_setup_script_and_write_nothing() {
     let d = scratch("nomodels");
     let frame = d.join("f.png");
     image::RgbImage::new(32, 24).save(&frame).unwrap();
-    let out = madiff()
-        .args(["hands"])
-        .arg(&frame)
-        .arg("--out")
-        .arg(d.join("hands.json"))
-        .arg("--models")
-        .arg(d.join("no-such-dir"))
-        .output()
-        .unwrap();
+    let out = hands(&[], &frame, &d.join("hands.json"), &[("--models", &d.join("no-such-dir"))]);
     assert!(!out.status.success());
     let e = stderr(&out);
     assert!(e.contains("palm_detection_full.onnx") && e.contains("setup-assets.sh"), "{e}");
@@ -59,7 +61,9 @@ fn a_missing_input_and_bad_options_are_named() {
     let out = madiff().args(["hands", "/no/such/video.mp4", "--out"]).arg(d.join("h.json")).output().unwrap();
     assert!(!out.status.success());
     assert!(stderr(&out).contains("/no/such/video.mp4"), "{}", stderr(&out));
-    for (flag, value, name) in [("--max-hands", "0", "--max-hands"), ("--min-presence", "1.5", "--min-presence")] {
+    for (flag, value, name) in
+        [("--max-hands", "0", "--max-hands"), ("--min-presence", "1.5", "--min-presence")]
+    {
         let out = madiff().args(["hands", "x.mp4", "--out", "h.json", flag, value]).output().unwrap();
         assert!(!out.status.success());
         assert!(stderr(&out).contains(name), "{}", stderr(&out));
@@ -74,15 +78,12 @@ fn a_missing_input_and_bad_options_are_named() {
 #[ignore = "needs scripts/setup-assets.sh"]
 fn the_hand_photo_matches_mediapipe_within_2_percent_of_the_diagonal() {
     let d = scratch("photo");
-    let out = madiff()
-        .args(["hands", "--static-images", "--quiet"])
-        .arg(asset("opencv-doc/handSrc.jpg"))
-        .arg("--out")
-        .arg(d.join("hands.json"))
-        .arg("--png")
-        .arg(d.join("png"))
-        .output()
-        .unwrap();
+    let out = hands(
+        &["--static-images", "--quiet"],
+        &asset("opencv-doc/handSrc.jpg"),
+        &d.join("hands.json"),
+        &[("--png", &d.join("png"))],
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     let ours = json(&d.join("hands.json"));
     let theirs = json(&repo().join("crates/madiff-cli/tests/data/handSrc.mediapipe.json"));
@@ -112,21 +113,22 @@ fn the_hand_photo_matches_mediapipe_within_2_percent_of_the_diagonal() {
 #[ignore = "needs scripts/setup-assets.sh"]
 fn the_hand_entering_tree_avi_is_followed_and_written_as_waypoints() {
     let d = scratch("tree");
-    let out = madiff()
-        .args(["hands", "--quiet"])
-        .arg(asset("opencv-doc/tree.avi"))
-        .arg("--out")
-        .arg(d.join("hands.json"))
-        .arg("--csv")
-        .arg(d.join("waypoints.csv"))
-        .output()
-        .unwrap();
+    let out = hands(
+        &["--quiet"],
+        &asset("opencv-doc/tree.avi"),
+        &d.join("hands.json"),
+        &[("--csv", &d.join("waypoints.csv"))],
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     let f = json(&d.join("hands.json"));
     let frames = f["frames"].as_array().unwrap();
     assert_eq!(frames.len(), 449);
     assert_eq!(f["frame_size"], serde_json::json!([320, 240]));
-    let with: Vec<usize> = frames.iter().filter(|x| !x["hands"].as_array().unwrap().is_empty()).map(|x| x["frame"].as_u64().unwrap() as usize).collect();
+    let with: Vec<usize> = frames
+        .iter()
+        .filter(|x| !x["hands"].as_array().unwrap().is_empty())
+        .map(|x| x["frame"].as_u64().unwrap() as usize)
+        .collect();
     // The hand enters in the last ≈ 90 frames; before that nothing may be invented.
     assert!(with.iter().all(|&i| i >= 350), "hands before the hand enters: {with:?}");
     assert!(with.len() >= 30, "only {} frames with a hand", with.len());
@@ -149,15 +151,7 @@ fn a_corrupt_frame_is_named_and_nothing_is_written() {
     std::fs::create_dir_all(&frames).unwrap();
     std::fs::copy(asset("opencv-doc/handSrc.jpg"), frames.join("000.jpg")).unwrap();
     std::fs::write(frames.join("001.jpg"), b"not a jpeg").unwrap();
-    let out = madiff()
-        .args(["hands", "--quiet"])
-        .arg(&frames)
-        .arg("--out")
-        .arg(d.join("hands.json"))
-        .arg("--png")
-        .arg(d.join("png"))
-        .output()
-        .unwrap();
+    let out = hands(&["--quiet"], &frames, &d.join("hands.json"), &[("--png", &d.join("png"))]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("001.jpg"), "{}", stderr(&out));
     assert!(!d.join("hands.json").exists() && !d.join("png").exists());
@@ -188,4 +182,18 @@ fn agreement_with_mediapipe_python_on_real_footage() {
     for size in ["456x256", "960x540"] {
         assert!(r["synthetic"][size]["madiff"]["frames"].as_u64().unwrap() > 0);
     }
+}
+
+#[test]
+#[ignore = "needs scripts/setup-assets.sh (its CPU build of ONNX Runtime)"]
+fn cuda_on_the_cpu_only_runtime_says_so() {
+    let d = scratch("cuda");
+    let out = hands(&["--device", "cuda"], &asset("opencv-doc/handSrc.jpg"), &d.join("h.json"), &[]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("CPU-only") && stderr(&out).contains("onnxruntime-gpu"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(!d.join("h.json").exists());
 }

@@ -199,7 +199,12 @@ fn asset(rel: &str) -> PathBuf {
 /// `madiff predict --video VIDEO --checkpoint RUN --out OUT`.
 fn predict_video(run_dir: &Path, video: &Path, out: &Path) -> Command {
     let mut c = madiff();
-    c.args(["predict", "--samples", "4", "--checkpoint"]).arg(run_dir).arg("--video").arg(video).arg("--out").arg(out);
+    c.args(["predict", "--samples", "4", "--checkpoint"])
+        .arg(run_dir)
+        .arg("--video")
+        .arg(video)
+        .arg("--out")
+        .arg(out);
     c
 }
 
@@ -230,7 +235,15 @@ fn predict_video_refuses_npy_checkpoints_and_missing_videos() {
     std::fs::write(&npy_ck, patched).unwrap();
     let frame = dir.join("clip.png");
     image::RgbImage::new(32, 24).save(&frame).unwrap();
-    let out = madiff().args(["predict", "--checkpoint"]).arg(&npy_ck).arg("--video").arg(&frame).arg("--out").arg(dir.join("pred")).output().unwrap();
+    let out = madiff()
+        .args(["predict", "--checkpoint"])
+        .arg(&npy_ck)
+        .arg("--video")
+        .arg(&frame)
+        .arg("--out")
+        .arg(dir.join("pred"))
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(e.contains("features.source") && e.contains("backbone, none"), "{e}");
@@ -250,7 +263,8 @@ fn predict_video_on_tree_avi_forecasts_the_entering_hand() {
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
     assert_eq!(s["frames"], 449);
     assert!(s["tracked_frames"].as_u64().unwrap() >= 30, "{s}");
-    let p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("predictions.json")).unwrap()).unwrap();
+    let p: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("predictions.json")).unwrap()).unwrap();
     let keys = p["keyframes"].as_array().unwrap();
     assert!(!keys.is_empty());
     let window = p["window"].as_u64().unwrap() as usize;
@@ -271,7 +285,12 @@ fn predict_video_on_tree_avi_forecasts_the_entering_hand() {
     }
     // One overlay frame per video frame.
     let ffmpeg = asset("ffmpeg/ffmpeg");
-    let probe = Command::new(ffmpeg).arg("-i").arg(out_dir.join("overlay.mp4")).args(["-f", "null", "-"]).output().unwrap();
+    let probe = Command::new(ffmpeg)
+        .arg("-i")
+        .arg(out_dir.join("overlay.mp4"))
+        .args(["-f", "null", "-"])
+        .output()
+        .unwrap();
     let log = String::from_utf8_lossy(&probe.stderr);
     let frames = log.rsplit("frame=").next().unwrap().split_whitespace().next().unwrap().to_string();
     assert_eq!(frames, "449", "{log}");
@@ -297,10 +316,18 @@ fn predict_video_without_a_hand_or_too_short_writes_nothing() {
     }
     let out = predict_video(&run_dir, &dir.join("nohand.mp4"), &dir.join("p1")).output().unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("no hand was tracked"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no hand was tracked"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let out = predict_video(&run_dir, &dir.join("short.mp4"), &dir.join("p2")).output().unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("a forecast needs"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("a forecast needs"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for d in ["p1", "p2"] {
         let left: Vec<_> = std::fs::read_dir(dir.join(d)).map(|r| r.flatten().collect()).unwrap_or_default();
         assert!(left.is_empty(), "{d}: {left:?}");

@@ -30,7 +30,7 @@ pub fn find_installed(relative: &str) -> Option<PathBuf> {
         dir = d.parent().map(Path::to_path_buf);
     }
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.assets").join(relative);
-    repo.is_file().then_some(repo)
+    repo.is_file().then(|| std::fs::canonicalize(&repo).unwrap_or(repo))
 }
 
 /// The ffmpeg executable: `$MADIFF_FFMPEG`, then `.assets/ffmpeg/ffmpeg` (see the module doc),

@@ -266,7 +266,11 @@ impl FrameReader {
             FrameReader::Video(v) => {
                 let (w, h) = (v.width as u32, v.height as u32);
                 let rgb = v.next_rgb().transpose()?;
-                Some(rgb.map(|b| image::RgbImage::from_raw(w, h, b).expect("a decoded frame holds w·h·3 bytes")))
+                Some(
+                    rgb.map(|b| {
+                        image::RgbImage::from_raw(w, h, b).expect("a decoded frame holds w·h·3 bytes")
+                    }),
+                )
             }
         }
     }

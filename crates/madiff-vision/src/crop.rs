@@ -77,7 +77,14 @@ impl Letterbox {
 }
 
 /// Samples `frame` through `map` into a `width`×`height`×3 tensor in `layout`, values in `[0, 1]`.
-pub fn sample(frame: &RgbImage, map: &Affine, width: usize, height: usize, border: Border, layout: Layout) -> Vec<f32> {
+pub fn sample(
+    frame: &RgbImage,
+    map: &Affine,
+    width: usize,
+    height: usize,
+    border: Border,
+    layout: Layout,
+) -> Vec<f32> {
     let (fw, fh) = (frame.width() as i64, frame.height() as i64);
     let raw = frame.as_raw();
     let mut out = vec![0f32; width * height * 3];

@@ -29,11 +29,11 @@ impl Provider {
         match s {
             "cpu" => Ok(Provider::Cpu),
             "cuda" => Ok(Provider::Cuda(0)),
-            _ => s
-                .strip_prefix("cuda:")
-                .and_then(|n| n.parse().ok())
-                .map(Provider::Cuda)
-                .ok_or_else(|| VisionError::Provider(format!("unknown device {s:?} (cpu, cuda or cuda:N)"))),
+            _ => {
+                s.strip_prefix("cuda:").and_then(|n| n.parse().ok()).map(Provider::Cuda).ok_or_else(|| {
+                    VisionError::Provider(format!("unknown device {s:?} (cpu, cuda or cuda:N)"))
+                })
+            }
         }
     }
 }
@@ -97,7 +97,10 @@ impl OnnxModel {
             return Err(VisionError::ModelMissing { path: path.to_path_buf(), hint: String::new() });
         }
         let env = environment()?;
-        let onnx = |e: &dyn std::fmt::Display| VisionError::Onnx { path: path.to_path_buf(), message: e.to_string() };
+        let onnx = |e: &dyn std::fmt::Display| VisionError::Onnx {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        };
         let mut builder = Session::builder(env).map_err(|e| onnx(&e))?;
         builder = builder.with_optimization_level(GraphOptimizationLevel::All).map_err(|e| onnx(&e))?;
         if threads > 0 {
@@ -139,7 +142,8 @@ impl OnnxModel {
     /// Runs the model on f32 inputs and returns every output as f32, in the graph's order.
     pub fn run(&mut self, inputs: &[Input<'_>]) -> Result<Vec<Output>> {
         let path = self.path.clone();
-        let onnx = |e: &dyn std::fmt::Display| VisionError::Onnx { path: path.clone(), message: e.to_string() };
+        let onnx =
+            |e: &dyn std::fmt::Display| VisionError::Onnx { path: path.clone(), message: e.to_string() };
         let mut values = Vec::with_capacity(inputs.len());
         for input in inputs {
             let n: usize = input.shape.iter().product();
@@ -150,8 +154,12 @@ impl OnnxModel {
                     message: format!("shape {:?} holds {n} values, {} given", input.shape, input.data.len()),
                 });
             }
-            let tensor = TensorRef::from_array_view((input.shape.clone(), input.data)).map_err(|e| onnx(&e))?;
-            values.push((std::borrow::Cow::Borrowed(input.name), ort::session::SessionInputValue::from(tensor)));
+            let tensor =
+                TensorRef::from_array_view((input.shape.clone(), input.data)).map_err(|e| onnx(&e))?;
+            values.push((
+                std::borrow::Cow::Borrowed(input.name),
+                ort::session::SessionInputValue::from(tensor),
+            ));
         }
         let outputs = self.session.run(values).map_err(|e| onnx(&e))?;
         let mut out = Vec::with_capacity(outputs.len());

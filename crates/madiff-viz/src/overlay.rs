@@ -170,7 +170,8 @@ pub fn render_overlay(path: &Path, frame: &RgbImage, layers: &OverlayLayers<'_>)
             let y = h as i32 - 28;
             let w = 14 + 9 * text.chars().count() as i32;
             root.draw(&Rectangle::new([(6, y), (w, y + 22)], BLACK.mix(0.55).filled())).map_err(de)?;
-            root.draw(&Text::new(text.to_string(), (12, y + 3), (FAMILY, 16).into_font().color(&WHITE))).map_err(de)?;
+            root.draw(&Text::new(text.to_string(), (12, y + 3), (FAMILY, 16).into_font().color(&WHITE)))
+                .map_err(de)?;
         }
         Ok(())
     })?;

@@ -37,8 +37,14 @@ impl VideoWriter {
         name.push(".partial");
         let partial = path.with_file_name(name);
         let mut cmd = Command::new(&ffmpeg);
-        cmd.args(["-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24"])
-            .args(["-s", &format!("{width}x{height}"), "-r", &format!("{fps}"), "-i", "-"]);
+        cmd.args(["-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24"]).args([
+            "-s",
+            &format!("{width}x{height}"),
+            "-r",
+            &format!("{fps}"),
+            "-i",
+            "-",
+        ]);
         if gif {
             cmd.args(["-vf", "split[a][b];[a]palettegen[p];[b][p]paletteuse", "-f", "gif"]);
         } else {
@@ -53,16 +59,28 @@ impl VideoWriter {
             .spawn()
             .map_err(|e| fail(path, format!("cannot run {}: {e}", ffmpeg.display())))?;
         let stdin = child.stdin.take();
-        Ok(Self { child: Some(child), stdin, path: path.to_path_buf(), partial, size: (width, height), frames: 0 })
+        Ok(Self {
+            child: Some(child),
+            stdin,
+            path: path.to_path_buf(),
+            partial,
+            size: (width, height),
+            frames: 0,
+        })
     }
 
     /// Appends one frame (of the size given to [`VideoWriter::create`]).
     pub fn push(&mut self, frame: &RgbImage) -> Result<()> {
         if frame.dimensions() != self.size {
-            return Err(fail(&self.path, format!("frame {} is {:?}, the video is {:?}", self.frames, frame.dimensions(), self.size)));
+            return Err(fail(
+                &self.path,
+                format!("frame {} is {:?}, the video is {:?}", self.frames, frame.dimensions(), self.size),
+            ));
         }
         let stdin = self.stdin.as_mut().ok_or_else(|| fail(&self.path, "the encoder is closed".into()))?;
-        stdin.write_all(frame.as_raw()).map_err(|e| fail(&self.path, format!("ffmpeg stopped taking frames: {e}")))?;
+        stdin
+            .write_all(frame.as_raw())
+            .map_err(|e| fail(&self.path, format!("ffmpeg stopped taking frames: {e}")))?;
         self.frames += 1;
         Ok(())
     }
@@ -76,11 +94,16 @@ impl VideoWriter {
             let _ = std::fs::remove_file(&self.partial);
             return Err(fail(
                 &self.path,
-                format!("ffmpeg failed after {} frames: {}", self.frames, String::from_utf8_lossy(&out.stderr).trim()),
+                format!(
+                    "ffmpeg failed after {} frames: {}",
+                    self.frames,
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ),
             ));
         }
-        std::fs::rename(&self.partial, &self.path)
-            .map_err(|e| fail(&self.path, format!("cannot move {} into place: {e}", self.partial.display())))?;
+        std::fs::rename(&self.partial, &self.path).map_err(|e| {
+            fail(&self.path, format!("cannot move {} into place: {e}", self.partial.display()))
+        })?;
         Ok(self.frames)
     }
 }

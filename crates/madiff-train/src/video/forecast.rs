@@ -104,10 +104,21 @@ pub fn between(obs: &Observation, a: usize, b: usize) -> Homography {
 
 /// A window's waypoints for hand `id`: box centres at `frames`, gaps filled linearly (held at
 /// the ends). `None` when the hand is seen in fewer than `min_coverage` of them.
-fn track_points(obs: &Observation, frames: &[usize], id: u32, min_coverage: f64) -> Option<(Vec<[f64; 2]>, usize)> {
+fn track_points(
+    obs: &Observation,
+    frames: &[usize],
+    id: u32,
+    min_coverage: f64,
+) -> Option<(Vec<[f64; 2]>, usize)> {
     let seen: Vec<Option<[f64; 2]>> = frames
         .iter()
-        .map(|&f| obs.frames[f].hands.iter().find(|h| h.id == id).map(|h| [h.box_centre[0] as f64, h.box_centre[1] as f64]))
+        .map(|&f| {
+            obs.frames[f]
+                .hands
+                .iter()
+                .find(|h| h.id == id)
+                .map(|h| [h.box_centre[0] as f64, h.box_centre[1] as f64])
+        })
         .collect();
     let known: Vec<usize> = (0..seen.len()).filter(|&i| seen[i].is_some()).collect();
     if known.is_empty() || (known.len() as f64) < min_coverage * frames.len() as f64 {
@@ -140,7 +151,14 @@ fn track_points(obs: &Observation, frames: &[usize], id: u32, min_coverage: f64)
 /// The clip of hand `id` over `frames` (ending at the keyframe): waypoints and homographies in
 /// the window's first frame. Only the keyframe's image exists on disk (the feature source reads
 /// the last observed frame only).
-fn window_clip(obs: &Observation, frames: &[usize], id: u32, side: Side, points_px: &[[f64; 2]], frame_dir: &Path) -> Clip {
+fn window_clip(
+    obs: &Observation,
+    frames: &[usize],
+    id: u32,
+    side: Side,
+    points_px: &[[f64; 2]],
+    frame_dir: &Path,
+) -> Clip {
     let (w, h) = obs.size;
     let mut stack = vec![IDENTITY];
     for j in 1..frames.len() {
@@ -169,7 +187,9 @@ fn window_clip(obs: &Observation, frames: &[usize], id: u32, side: Side, points_
         canvas: Canvas::First,
         homographies: Some(stack),
         features: None,
-        frames: Some(FrameSource::Files(frames.iter().map(|f| frame_dir.join(format!("frame_{f:06}.png"))).collect())),
+        frames: Some(FrameSource::Files(
+            frames.iter().map(|f| frame_dir.join(format!("frame_{f:06}.png"))).collect(),
+        )),
         affordance: Vec::new(),
         verb: None,
     }
@@ -197,7 +217,9 @@ pub fn forecast_keyframes(
     for (ki, &k) in keys.iter().enumerate() {
         let frames: Vec<usize> = (0..window).map(|j| k - (window - 1 - j) * opts.stride).collect();
         let since = k.saturating_sub(opts.every - 1)..=k;
-        let stage = |f: &dyn Fn(&super::observe::FrameObservation) -> f64| since.clone().map(|i| f(&obs.frames[i])).sum::<f64>();
+        let stage = |f: &dyn Fn(&super::observe::FrameObservation) -> f64| {
+            since.clone().map(|i| f(&obs.frames[i])).sum::<f64>()
+        };
         let mut latency = Latency {
             decode_ms: stage(&|f| f.decode_ms),
             tracking_ms: stage(&|f| f.tracking_ms),
@@ -209,12 +231,19 @@ pub fn forecast_keyframes(
         for hand in &obs.frames[k].hands {
             match track_points(obs, &frames, hand.id, opts.min_coverage) {
                 Some((pts, filled)) => {
-                    clips.push(with_future_slots(&window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir), exp.cfg.run.max_len));
+                    clips.push(with_future_slots(
+                        &window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir),
+                        exp.cfg.run.max_len,
+                    ));
                     meta.push((hand.id, hand.handedness, filled));
                 }
                 None => skipped.push(Skipped {
                     frame: k,
-                    reason: format!("hand {} seen in under {:.0} % of its window", hand.id, opts.min_coverage * 100.0),
+                    reason: format!(
+                        "hand {} seen in under {:.0} % of its window",
+                        hand.id,
+                        opts.min_coverage * 100.0
+                    ),
                 }),
             }
         }
@@ -229,22 +258,34 @@ pub fn forecast_keyframes(
         let prepared = prepare(&clips, &exp.prepare_options())?;
         latency.features_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
-        let preds = predict_prepared(exp, &clips, &prepared, opts.samples, opts.seed.wrapping_add(ki as u64), false)?;
+        let preds =
+            predict_prepared(exp, &clips, &prepared, opts.samples, opts.seed.wrapping_add(ki as u64), false)?;
         latency.forecast_ms = t.elapsed().as_secs_f64() * 1e3;
-        latency.total_ms = latency.decode_ms + latency.tracking_ms + latency.homography_ms + latency.features_ms + latency.forecast_ms;
+        latency.total_ms = latency.decode_ms
+            + latency.tracking_ms
+            + latency.homography_ms
+            + latency.features_ms
+            + latency.forecast_ms;
         // From the window's first frame (normalised) into the keyframe's pixels.
-        let last = clips[0].homographies.as_ref().and_then(|s| s.get(window - 1)).copied().unwrap_or(IDENTITY);
-        let back = invert(&last).ok_or_else(|| TrainError::input(Path::new(&clips[0].id), "homography", "the window's egomotion is singular"))?;
+        let last =
+            clips[0].homographies.as_ref().and_then(|s| s.get(window - 1)).copied().unwrap_or(IDENTITY);
+        let back = invert(&last).ok_or_else(|| {
+            TrainError::input(Path::new(&clips[0].id), "homography", "the window's egomotion is singular")
+        })?;
         let to_px = |p: &[f32; 2]| -> [f32; 2] {
-            let q = apply(&back, [p[0] as f64 * w, p[1] as f64 * h]).unwrap_or([p[0] as f64 * w, p[1] as f64 * h]);
+            let q = apply(&back, [p[0] as f64 * w, p[1] as f64 * h])
+                .unwrap_or([p[0] as f64 * w, p[1] as f64 * h]);
             [q[0] as f32, q[1] as f32]
         };
         let mut hands = Vec::new();
         for ((clip, pred), (id, side, filled)) in clips.iter().zip(&preds).zip(meta) {
             let cp = clip_prediction(clip, pred);
-            let samples: Vec<Vec<[f32; 2]>> = cp.samples.iter().map(|s| s.iter().map(to_px).collect()).collect();
-            let normalised: Vec<Vec<[f32; 2]>> =
-                samples.iter().map(|s| s.iter().map(|p| [p[0] / w as f32, p[1] / h as f32]).collect()).collect();
+            let samples: Vec<Vec<[f32; 2]>> =
+                cp.samples.iter().map(|s| s.iter().map(to_px).collect()).collect();
+            let normalised: Vec<Vec<[f32; 2]>> = samples
+                .iter()
+                .map(|s| s.iter().map(|p| [p[0] / w as f32, p[1] / h as f32]).collect())
+                .collect();
             hands.push(HandForecast {
                 hand_id: id,
                 handedness: side,
@@ -293,7 +334,12 @@ mod tests {
     }
 
     fn obs(hands: &[Option<[f32; 2]>]) -> Observation {
-        Observation { size: (100, 50), fps: Some(30.0), frames: hands.iter().map(|&h| frame(h, 2.0)).collect(), images: vec![] }
+        Observation {
+            size: (100, 50),
+            fps: Some(30.0),
+            frames: hands.iter().map(|&h| frame(h, 2.0)).collect(),
+            images: vec![],
+        }
     }
 
     #[test]

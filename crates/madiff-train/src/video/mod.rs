@@ -91,23 +91,32 @@ pub fn predict_video(
         return Err(TrainError::input(
             &file,
             "features.source",
-            format!("\"npy\" (precomputed maps) cannot be computed from a video; train with one of: {}", video_sources()),
+            format!(
+                "\"npy\" (precomputed maps) cannot be computed from a video; train with one of: {}",
+                video_sources()
+            ),
         ));
     }
     let f = &opts.forecast;
     if f.every == 0 || f.stride == 0 || f.samples == 0 || !(0.0..=1.0).contains(&f.min_coverage) {
-        return Err(TrainError::input(video, "options", "--every, --stride and --samples must be at least 1"));
+        return Err(TrainError::input(
+            video,
+            "options",
+            "--every, --stride and --samples must be at least 1",
+        ));
     }
     if !video.is_file() {
         return Err(TrainError::input(video, "video", "no such file"));
     }
-    let mut tracker = madiff_vision::hands::load_tracker(opts.models.as_deref(), opts.provider, 1, Default::default())?;
+    let mut tracker =
+        madiff_vision::hands::load_tracker(opts.models.as_deref(), opts.provider, 1, Default::default())?;
     let window = observed_length(exp.cfg.run.max_len);
     let needed = (window - 1) * f.stride + 1;
     std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
     let scratch = tempdir(out)?;
     let result = (|| {
-        let bar = crate::progress::bar(0, opts.progress, "observe {spinner} {pos} frames {per_sec} {elapsed}");
+        let bar =
+            crate::progress::bar(0, opts.progress, "observe {spinner} {pos} frames {per_sec} {elapsed}");
         // Keyframes are only known once the length is: keep every frame a keyframe could be.
         let keep = |i: usize| i + 1 >= needed && (i + 1 - needed) % f.every == 0;
         let obs = observe::observe(video, &mut tracker, &opts.pair, &keep, &scratch, &|_| bar.inc(1))?;
@@ -117,28 +126,44 @@ pub fn predict_video(
             return Err(TrainError::input(
                 video,
                 "frames",
-                format!("{n} frames: a forecast needs {needed} ({window} waypoints, one every {} frames)", f.stride),
+                format!(
+                    "{n} frames: a forecast needs {needed} ({window} waypoints, one every {} frames)",
+                    f.stride
+                ),
             ));
         }
         let tracked = obs.frames.iter().filter(|o| !o.hands.is_empty()).count();
         if tracked == 0 {
-            return Err(TrainError::input(video, "hands", format!("no hand was tracked in any of its {n} frames")));
+            return Err(TrainError::input(
+                video,
+                "hands",
+                format!("no hand was tracked in any of its {n} frames"),
+            ));
         }
         let keys = keyframes(n, window, f);
-        let bar = crate::progress::bar(keys.len() as u64, opts.progress, "forecast {bar:30} {pos}/{len} keyframes {per_sec}");
+        let bar = crate::progress::bar(
+            keys.len() as u64,
+            opts.progress,
+            "forecast {bar:30} {pos}/{len} keyframes {per_sec}",
+        );
         let (done, skipped) = forecast_keyframes(&exp, &obs, f, &scratch, &|| bar.inc(1))?;
         bar.finish_and_clear();
         if done.is_empty() {
             return Err(TrainError::input(
                 video,
                 "hands",
-                format!("no keyframe had a hand seen in {:.0} % of its window ({tracked} of {n} frames tracked)", f.min_coverage * 100.0),
+                format!(
+                    "no keyframe had a hand seen in {:.0} % of its window ({tracked} of {n} frames tracked)",
+                    f.min_coverage * 100.0
+                ),
             ));
         }
-        let bar = crate::progress::bar(n as u64, opts.progress, "overlay {bar:30} {pos}/{len} frames {per_sec}");
+        let bar =
+            crate::progress::bar(n as u64, opts.progress, "overlay {bar:30} {pos}/{len} frames {per_sec}");
         overlay::write_overlay(video, &obs, &done, &out.join(&opts.overlay), &|| bar.inc(1))?;
         bar.finish_and_clear();
-        let lat = |g: &dyn Fn(&forecast::Latency) -> f64| median(done.iter().map(|k| g(&k.latency)).collect());
+        let lat =
+            |g: &dyn Fn(&forecast::Latency) -> f64| median(done.iter().map(|k| g(&k.latency)).collect());
         let median_latency = forecast::Latency {
             decode_ms: lat(&|l| l.decode_ms),
             tracking_ms: lat(&|l| l.tracking_ms),
@@ -162,7 +187,8 @@ pub fn predict_video(
             keyframes: done,
             skipped,
         };
-        let json = serde_json::to_vec_pretty(&preds).map_err(|e| TrainError::input_from(out, "json", "cannot be written", e))?;
+        let json = serde_json::to_vec_pretty(&preds)
+            .map_err(|e| TrainError::input_from(out, "json", "cannot be written", e))?;
         madiff_data::write_atomic(&out.join("predictions.json"), &json)?;
         Ok(preds)
     })();

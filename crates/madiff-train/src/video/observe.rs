@@ -71,7 +71,11 @@ pub fn observe(
         let rgb = rgb?;
         let dims = rgb.dimensions();
         if *size.get_or_insert(dims) != dims {
-            return Err(TrainError::input(video, format!("frame {index}"), format!("is {dims:?}, frame 0 is {:?}", size.unwrap_or(dims))));
+            return Err(TrainError::input(
+                video,
+                format!("frame {index}"),
+                format!("is {dims:?}, frame 0 is {:?}", size.unwrap_or(dims)),
+            ));
         }
         let grey = GreyImage::from_rgb8(dims.0 as usize, dims.1 as usize, rgb.as_raw())?;
         let decode_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -100,10 +104,18 @@ pub fn observe(
 
         if keep(index) {
             let path = frame_dir.join(format!("frame_{index:06}.png"));
-            madiff_viz::write_png_atomic(&path, &rgb).map_err(|e| TrainError::input(&path, "png", e.to_string()))?;
+            madiff_viz::write_png_atomic(&path, &rgb)
+                .map_err(|e| TrainError::input(&path, "png", e.to_string()))?;
             images.push((index, path));
         }
-        frames.push(FrameObservation { hands, to_previous, estimated, decode_ms, tracking_ms, homography_ms });
+        frames.push(FrameObservation {
+            hands,
+            to_previous,
+            estimated,
+            decode_ms,
+            tracking_ms,
+            homography_ms,
+        });
         progress(index);
     }
     let size = size.ok_or_else(|| TrainError::input(video, "frames", "the video has no frames"))?;

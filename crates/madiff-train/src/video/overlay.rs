@@ -29,7 +29,11 @@ pub fn write_overlay(
     while let Some(rgb) = reader.next_rgb() {
         let rgb = rgb?;
         if index >= obs.frames.len() {
-            return Err(TrainError::input(video, "frames", format!("decoded {} frames the second time, {} the first", index + 1, obs.frames.len())));
+            return Err(TrainError::input(
+                video,
+                "frames",
+                format!("decoded {} frames the second time, {} the first", index + 1, obs.frames.len()),
+            ));
         }
         while next < forecasts.len() && forecasts[next].frame <= index {
             next += 1;
@@ -46,7 +50,8 @@ pub fn write_overlay(
             let caption = format!("frame {index} · keyframe {} · {:.0} ms", kf.frame, kf.latency.total_ms);
             for hand in &kf.hands {
                 let past: Vec<[f32; 2]> = hand.past.iter().map(norm).collect();
-                let samples: Vec<Vec<[f32; 2]>> = hand.samples.iter().map(|s| s.iter().map(norm).collect()).collect();
+                let samples: Vec<Vec<[f32; 2]>> =
+                    hand.samples.iter().map(|s| s.iter().map(norm).collect()).collect();
                 let mean: Vec<[f32; 2]> = hand.mean.iter().map(norm).collect();
                 let mut heat = [[0f32; 32]; 32];
                 if index == kf.frame {
@@ -72,7 +77,14 @@ pub fn write_overlay(
             Some(i) => i,
             None => {
                 let caption = format!("frame {index}");
-                let layers = OverlayLayers { past: &[], samples: &[], mean: &[], truth: None, heatmap: None, caption: Some(&caption) };
+                let layers = OverlayLayers {
+                    past: &[],
+                    samples: &[],
+                    mean: &[],
+                    truth: None,
+                    heatmap: None,
+                    caption: Some(&caption),
+                };
                 render_overlay(out, &rgb, &layers).map_err(viz)?
             }
         };

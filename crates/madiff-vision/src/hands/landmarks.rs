@@ -49,7 +49,10 @@ impl LandmarkModel {
             return Err(VisionError::Interface {
                 path,
                 field: "Identity".into(),
-                message: format!("expected [1, 63], [1, 1], [1, 1]; got {:?}, {:?}, {:?}", coords.shape, presence.shape, handedness.shape),
+                message: format!(
+                    "expected [1, 63], [1, 1], [1, 1]; got {:?}, {:?}, {:?}",
+                    coords.shape, presence.shape, handedness.shape
+                ),
             });
         }
         Ok(project(&coords.data, presence.data[0], handedness.data[0], roi))

@@ -38,7 +38,12 @@ pub fn model_path(dir: Option<&Path>, name: &str) -> Result<PathBuf> {
 }
 
 /// Loads both models (from `dir`, or the default places of [`model_path`]) into a tracker.
-pub fn load_tracker(dir: Option<&Path>, provider: Provider, threads: usize, config: TrackerConfig) -> Result<HandTracker> {
+pub fn load_tracker(
+    dir: Option<&Path>,
+    provider: Provider,
+    threads: usize,
+    config: TrackerConfig,
+) -> Result<HandTracker> {
     let palm = palm::PalmDetector::load(&model_path(dir, PALM_MODEL)?, provider, threads)?;
     let landmarks = landmarks::LandmarkModel::load(&model_path(dir, LANDMARK_MODEL)?, provider, threads)?;
     Ok(HandTracker::new(palm, landmarks, config))

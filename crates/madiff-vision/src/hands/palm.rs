@@ -66,7 +66,10 @@ impl PalmDetector {
             return Err(VisionError::Interface {
                 path,
                 field: "Identity".into(),
-                message: format!("expected [1, {n}, {VALUES}] and [1, {n}, 1], got {:?} and {:?}", boxes.shape, logits.shape),
+                message: format!(
+                    "expected [1, {n}, {VALUES}] and [1, {n}, 1], got {:?} and {:?}",
+                    boxes.shape, logits.shape
+                ),
             });
         }
         let raw = decode(&boxes.data, &logits.data, &self.anchors, self.min_score);
@@ -90,7 +93,11 @@ pub fn decode(boxes: &[f32], logits: &[f32], anchors: &[(f32, f32)], min_score: 
         for (k, kp) in keypoints.iter_mut().enumerate() {
             *kp = (v[4 + 2 * k] / s + ax, v[5 + 2 * k] / s + ay);
         }
-        out.push(PalmDetection { score, bbox: [cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0], keypoints });
+        out.push(PalmDetection {
+            score,
+            bbox: [cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0],
+            keypoints,
+        });
     }
     out
 }
@@ -108,7 +115,8 @@ pub fn weighted_nms(mut dets: Vec<PalmDetection>, iou_threshold: f32) -> Vec<Pal
         dets = rest;
         cluster.insert(0, best);
         let total: f32 = cluster.iter().map(|d| d.score).sum();
-        let mut merged = PalmDetection { score: cluster[0].score, bbox: [0.0; 4], keypoints: [(0.0, 0.0); 7] };
+        let mut merged =
+            PalmDetection { score: cluster[0].score, bbox: [0.0; 4], keypoints: [(0.0, 0.0); 7] };
         for d in &cluster {
             let w = d.score / total;
             for j in 0..4 {

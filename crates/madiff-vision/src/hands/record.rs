@@ -77,7 +77,8 @@ impl HandRecord {
         let bbox = [x0.clamp(0.0, w), y0.clamp(0.0, h), x1.clamp(0.0, w), y1.clamp(0.0, h)];
         // MediaPipe's "Left" on a mirrored image is the wearer's right on an unmirrored one.
         let right = hand.landmarks.handedness;
-        let (handedness, handedness_score) = if right > 0.5 { (Side::Right, right) } else { (Side::Left, 1.0 - right) };
+        let (handedness, handedness_score) =
+            if right > 0.5 { (Side::Right, right) } else { (Side::Left, 1.0 - right) };
         HandRecord {
             id: hand.id,
             handedness,
@@ -162,7 +163,10 @@ mod tests {
                 FrameRecord { frame: 1, hands: vec![] },
                 FrameRecord {
                     frame: 2,
-                    hands: vec![HandRecord::new(&hand(1, 7.0), 640, 480), HandRecord::new(&hand(2, 50.0), 640, 480)],
+                    hands: vec![
+                        HandRecord::new(&hand(1, 7.0), 640, 480),
+                        HandRecord::new(&hand(2, 50.0), 640, 480),
+                    ],
                 },
             ],
         };

@@ -45,16 +45,7 @@ impl Roi {
         let (sx, sy) = (self.width / size as f32, self.height / size as f32);
         // frame = centre + R · ((u/size − ½)·w, (v/size − ½)·h)
         let (ox, oy) = (-0.5 * self.width, -0.5 * self.height);
-        Affine {
-            m: [
-                c * sx,
-                -s * sy,
-                self.cx + c * ox - s * oy,
-                s * sx,
-                c * sy,
-                self.cy + s * ox + c * oy,
-            ],
-        }
+        Affine { m: [c * sx, -s * sy, self.cx + c * ox - s * oy, s * sx, c * sy, self.cy + s * ox + c * oy] }
     }
 
     /// MediaPipe's rect transformation: shift along the rectangle's own axes (fractions of its
@@ -75,7 +66,12 @@ impl Roi {
     /// The axis-aligned bounds `(x0, y0, x1, y1)` of the (unrotated) rectangle, as MediaPipe's
     /// association compares them.
     pub fn bounds(&self) -> [f32; 4] {
-        [self.cx - self.width / 2.0, self.cy - self.height / 2.0, self.cx + self.width / 2.0, self.cy + self.height / 2.0]
+        [
+            self.cx - self.width / 2.0,
+            self.cy - self.height / 2.0,
+            self.cx + self.width / 2.0,
+            self.cy + self.height / 2.0,
+        ]
     }
 
     /// The landmark model's input square for a palm: the palm box with its rotation, shifted

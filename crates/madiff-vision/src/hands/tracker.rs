@@ -27,7 +27,13 @@ pub struct TrackerConfig {
 
 impl Default for TrackerConfig {
     fn default() -> Self {
-        Self { max_hands: 2, min_detection: 0.5, min_presence: 0.5, static_images: false, association_iou: 0.5 }
+        Self {
+            max_hands: 2,
+            min_detection: 0.5,
+            min_presence: 0.5,
+            static_images: false,
+            association_iou: 0.5,
+        }
     }
 }
 
@@ -92,17 +98,23 @@ impl HandTracker {
                 })
             });
             let t = Instant::now();
-            let tracked: Vec<Result<HandLandmarks>> = followed.iter().map(|(_, roi)| landmarks.run(frame, roi)).collect();
+            let tracked: Vec<Result<HandLandmarks>> =
+                followed.iter().map(|(_, roi)| landmarks.run(frame, roi)).collect();
             let tracked_ms = t.elapsed().as_secs_f64() * 1e3;
             let palms = job.map(|j| {
                 j.join().unwrap_or_else(|_| {
-                    Err(crate::error::VisionError::Frame { what: "palm detection".into(), message: "the detector thread panicked".into() })
+                    Err(crate::error::VisionError::Frame {
+                        what: "palm detection".into(),
+                        message: "the detector thread panicked".into(),
+                    })
                 })
             });
             (palms, tracked, tracked_ms)
         });
         let mut found: Vec<TrackedHand> = Vec::new();
-        let keep = |lm: &HandLandmarks| lm.presence >= config.min_presence && lm.points.iter().flatten().all(|v| v.is_finite());
+        let keep = |lm: &HandLandmarks| {
+            lm.presence >= config.min_presence && lm.points.iter().flatten().all(|v| v.is_finite())
+        };
         for (&(id, roi), lm) in followed.iter().zip(tracked) {
             let lm = lm?;
             if keep(&lm) {
@@ -128,7 +140,12 @@ impl HandTracker {
                 let lm = landmarks.run(frame, &roi)?;
                 if keep(&lm) {
                     self.next_id += 1;
-                    found.push(TrackedHand { id: self.next_id - 1, landmarks: lm, roi, palm_score: Some(p.score) });
+                    found.push(TrackedHand {
+                        id: self.next_id - 1,
+                        landmarks: lm,
+                        roi,
+                        palm_score: Some(p.score),
+                    });
                 }
             }
             times.landmarks_ms += t.elapsed().as_secs_f64() * 1e3;
