@@ -23,7 +23,9 @@ The defaults are the repository's ``golden/madiff_small.safetensors`` and
 ``crates/madiff-model/tests/fixtures/madiff_small.pth.tar``. Two small broken variants are
 written beside OUT for the loader's error tests: ``<stem>_missing_module.pth.tar`` (only
 ``epoch``, ``pre_encoder_state_dict`` and ``optimizer``) and ``<stem>_short_storage.pth.tar``
-(the same, with the storage of ``feat_embed.0.bias`` cut to half its elements). The output is
+(the same, with the storage of ``feat_embed.0.bias`` cut to half its elements). It also writes
+``crates/madiff-data/tests/fixtures/legacy_small.pth``, a small file in the legacy (pre-1.6)
+``torch.save`` format with strided views and half, long and float storages. The output is
 deterministic.
 """
 
@@ -69,7 +71,7 @@ def _make_fake_torch():
     utils._rebuild_tensor_v2 = _rebuild_tensor_v2
 
     classes = {}
-    for name in ("FloatStorage", "LongStorage"):
+    for name in ("FloatStorage", "LongStorage", "HalfStorage"):
         cls = type(name, (), {"__module__": "torch", "__qualname__": name})
         setattr(torch, name, cls)
         classes[name] = cls
@@ -95,11 +97,14 @@ class FakeStorage:
 
 
 class FakeTensor:
-    """A contiguous tensor over a whole storage, reduced the way torch.Tensor is."""
+    """A tensor over a storage (contiguous unless `stride` is given), reduced the way
+    torch.Tensor is."""
 
-    def __init__(self, storage, shape):
+    def __init__(self, storage, shape, offset=0, stride=None):
         self.storage = storage
         self.shape = tuple(shape)
+        self.offset = offset
+        self.stride = stride
 
     def __reduce_ex__(self, protocol):
         stride = []
@@ -107,10 +112,10 @@ class FakeTensor:
         for d in reversed(self.shape):
             stride.append(acc)
             acc *= d
-        stride = tuple(reversed(stride))
+        stride = tuple(self.stride) if self.stride is not None else tuple(reversed(stride))
         return (
             TORCH_UTILS._rebuild_tensor_v2,
-            (self.storage, 0, self.shape, stride, False, collections.OrderedDict()),
+            (self.storage, self.offset, self.shape, stride, False, collections.OrderedDict()),
         )
 
 
@@ -248,6 +253,38 @@ def write_pth(out_path, ckpt, storages):
     print(f"wrote {out_path}: {len(storages)} storages, {os.path.getsize(out_path)} bytes")
 
 
+def write_legacy_pth(out_path):
+    """A small checkpoint in torch.save's legacy (pre-1.6) format: the magic number, protocol
+    1001 and system info pickles, the object with persistent storage ids, the storage keys, then
+    each storage as an i64 element count and its raw little-endian elements. The state dict holds
+    a contiguous (2, 3) float tensor `w` (0..5), its transpose `wt` (a strided view of the same
+    storage), `tail` (offset 4, two elements), a long `n` = [7] and a half `h` = [1, -2]."""
+    floats = FakeStorage("140001", TORCH.FloatStorage, 6, struct.pack("<6f", *range(6)))
+    longs = FakeStorage("140002", TORCH.LongStorage, 1, struct.pack("<q", 7))
+    halves = FakeStorage("140003", TORCH.HalfStorage, 2, bytes.fromhex("003c00c0"))
+    sd = collections.OrderedDict()
+    sd["w"] = FakeTensor(floats, (2, 3))
+    sd["wt"] = FakeTensor(floats, (3, 2), stride=(1, 3))
+    sd["tail"] = FakeTensor(floats, (2,), offset=4)
+    sd["n"] = FakeTensor(longs, (1,))
+    sd["h"] = FakeTensor(halves, (2,))
+    buf = io.BytesIO()
+    for obj in (0x1950A86A20F9469CFC6C, 1001, {"protocol_version": 1001, "little_endian": True,
+                                               "type_sizes": {"short": 2, "int": 4, "long": 4}}):
+        pickle.dump(obj, buf, protocol=2)
+    TorchLikePickler(buf, protocol=2).dump({"epoch": 3, "state_dict": sd})
+    keys = [floats, longs, halves]
+    pickle.dump([st.key for st in keys], buf, protocol=2)
+    for st in keys:
+        buf.write(struct.pack("<q", st.numel))
+        buf.write(st.data)
+    tmp = out_path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(buf.getvalue())
+    os.replace(tmp, out_path)
+    print(f"wrote {out_path}: legacy format, {len(keys)} storages")
+
+
 def main(argv):
     golden_path = argv[1] if len(argv) > 1 else DEFAULT_GOLDEN
     out_path = argv[2] if len(argv) > 2 else DEFAULT_OUT
@@ -263,6 +300,7 @@ def main(argv):
         stem + "_short_storage.pth.tar",
         *build_checkpoint(golden, only_pre, short_storage="pre_encoder.feat_embed.0.bias"),
     )
+    write_legacy_pth(os.path.join(REPO, "crates", "madiff-data", "tests", "fixtures", "legacy_small.pth"))
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ pub mod linalg;
 pub mod npy;
 pub mod oct;
 pub mod pickle;
+pub mod torch_legacy;
 pub mod usst;
 
 pub use adapters::{load, n_obs_for, Format, LoadOptions, Split};

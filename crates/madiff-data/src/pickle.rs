@@ -46,6 +46,21 @@ pub enum Value {
     /// An object of a class this reader does not model, holding the class path
     /// (`scipy.interpolate._cubic.CubicHermiteSpline`).
     Unknown(String),
+    /// A persistent id (`PERSID` / `BINPERSID`): a reference the pickle leaves to its loader,
+    /// such as a legacy torch file's `('storage', type, key, location, size, None)`.
+    Persistent(Box<Value>),
+    /// A torch tensor as `torch._utils._rebuild_tensor_v2` describes it: a view of `storage` (a
+    /// [`Value::Persistent`]) at element `offset` with `size` and `stride` (in elements).
+    TorchTensor {
+        /// The storage's persistent id.
+        storage: Box<Value>,
+        /// First element of the view.
+        offset: usize,
+        /// Extent of every axis.
+        size: Vec<usize>,
+        /// Step of every axis, in elements.
+        stride: Vec<usize>,
+    },
 }
 
 impl Value {
@@ -152,6 +167,8 @@ impl Value {
             Value::Dict(_) => "dict",
             Value::Array(_) => "ndarray",
             Value::Unknown(_) => "object",
+            Value::Persistent(_) => "persistent id",
+            Value::TorchTensor { .. } => "torch.Tensor",
         }
     }
 }
@@ -661,7 +678,16 @@ impl<'a> Machine<'a> {
                     let k = self.u32()? as u64;
                     self.memo_get(k)?;
                 }
-                b'P' | b'Q' => return Err(self.err("persistent ids are not supported")),
+                b'P' => {
+                    let id = self.line_str()?.to_string();
+                    let o = self.inst(PERSISTENT, vec![Obj::Str(id)]);
+                    self.push(o)?;
+                }
+                b'Q' => {
+                    let id = self.pop()?;
+                    let o = self.inst(PERSISTENT, vec![id]);
+                    self.push(o)?;
+                }
                 0x82..=0x84 => return Err(self.err("extension registry codes are not supported")),
                 _ => return Err(self.err(format!("unknown opcode 0x{op:02x}"))),
             }
@@ -981,8 +1007,48 @@ impl Converter {
         })
     }
 
+    /// `_rebuild_tensor_v2(storage, offset, size, stride, requires_grad, hooks)`.
+    fn torch_tensor(&self, i: &Inst, depth: usize) -> Result<Value, PickleError> {
+        let bad = |what: &str| self.err(format!("torch tensor: {what}"));
+        let dims = |o: &Obj, what: &str| -> Result<Vec<usize>, PickleError> {
+            match o {
+                Obj::Tuple(t) => t
+                    .iter()
+                    .map(|d| match d {
+                        Obj::Int(v) if *v >= 0 => Ok(*v as usize),
+                        _ => Err(bad(&format!("{what} holds a value that is not a size"))),
+                    })
+                    .collect(),
+                _ => Err(bad(&format!("{what} is not a tuple"))),
+            }
+        };
+        let [storage, offset, size, stride, ..] = i.args.as_slice() else {
+            return Err(bad("fewer than 4 arguments"));
+        };
+        let storage = self.value(storage, depth + 1)?;
+        if !matches!(storage, Value::Persistent(_)) {
+            return Err(bad("the storage is not a persistent id"));
+        }
+        let offset = match offset {
+            Obj::Int(v) if *v >= 0 => *v as usize,
+            _ => return Err(bad("offset is not a size")),
+        };
+        let (size, stride) = (dims(size, "size")?, dims(stride, "stride")?);
+        if size.len() != stride.len() {
+            return Err(bad("size and stride differ in length"));
+        }
+        Ok(Value::TorchTensor { storage: Box::new(storage), offset, size, stride })
+    }
+
     fn instance(&self, i: &Inst, depth: usize) -> Result<Value, PickleError> {
         let class = i.class.as_ref();
+        if class == PERSISTENT {
+            let id = i.args.first().ok_or_else(|| self.err("persistent id without a value"))?;
+            return Ok(Value::Persistent(Box::new(self.value(id, depth + 1)?)));
+        }
+        if class == "torch._utils._rebuild_tensor_v2" || class == "torch._utils._rebuild_tensor" {
+            return self.torch_tensor(i, depth);
+        }
         if is_numpy(class, "multiarray._reconstruct") {
             return self.reconstruct(i, depth);
         }
@@ -1113,9 +1179,17 @@ impl Converter {
 
 /// Parse a pickle.
 pub fn from_bytes(bytes: &[u8]) -> Result<Value, PickleError> {
+    from_prefix(bytes).map(|(v, _)| v)
+}
+
+/// Parse the pickle at the start of `bytes` (up to its `STOP`), returning the value and the
+/// number of bytes it took: files such as legacy torch checkpoints hold several pickles and
+/// raw data one after another.
+pub fn from_prefix(bytes: &[u8]) -> Result<(Value, usize), PickleError> {
     let mut m =
         Machine { data: bytes, pos: 0, op_at: 0, stack: Vec::new(), marks: Vec::new(), memo: HashMap::new() };
     let result = m.run();
+    let used = m.pos;
     let converted = match &result {
         Ok(obj) => Converter { offset: bytes.len(), budget: std::cell::Cell::new(MAX_VALUES) }.value(obj, 0),
         Err(e) => Err(e.clone()),
@@ -1126,8 +1200,11 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Value, PickleError> {
         rest.push(obj);
     }
     teardown(rest);
-    converted
+    converted.map(|v| (v, used))
 }
+
+/// The class name under which persistent ids travel through the machine.
+const PERSISTENT: &str = "__persistent_id__";
 
 /// The most values one pickle may expand to.
 const MAX_VALUES: usize = 2_000_000;
@@ -1251,6 +1328,23 @@ impl Writer {
                 Some((m, n)) => self.global(m, n),
                 None => self.global("builtins", class),
             },
+            Value::Persistent(id) => {
+                self.value(id);
+                self.out.push(b'Q');
+            }
+            Value::TorchTensor { storage, offset, size, stride } => {
+                let dims = |d: &[usize]| Value::Tuple(d.iter().map(|&v| Value::Int(v as i64)).collect());
+                self.global("torch._utils", "_rebuild_tensor_v2");
+                self.out.push(b'(');
+                self.value(storage);
+                self.int(*offset as i64);
+                self.value(&dims(size));
+                self.value(&dims(stride));
+                self.out.push(0x89);
+                self.global("collections", "OrderedDict");
+                self.out.extend_from_slice(b")R");
+                self.out.extend_from_slice(b"tR");
+            }
         }
     }
     /// `_reconstruct(ndarray, (0,), b'b')`, then `BUILD (1, shape, dtype, False, raw)`.

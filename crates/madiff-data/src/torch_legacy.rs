@@ -1,0 +1,256 @@
+//! Legacy `torch.save` files (the format before PyTorch 1.6's zip archives), as older releases
+//! and torchvision's ImageNet weights ship them.
+//!
+//! Layout: five pickles and then raw bytes, one after another — a magic number, the protocol
+//! version (1001), a dict of system facts (`little_endian`, type sizes), the saved object itself
+//! with every storage left as a persistent id `('storage', torch.<Type>Storage, key, location,
+//! element count, view)`, and the list of storage keys; then, for each key in that order, the
+//! element count (little-endian i64) and the elements. Tensors in the object are
+//! `torch._utils._rebuild_tensor_v2(storage, offset, size, stride, …)` calls, which the pickle
+//! reader keeps as [`Value::TorchTensor`]; [`LegacyCheckpoint::tensor`] materialises one.
+
+use crate::error::{read_bytes, DataError};
+use crate::npy::{ArrayData, NdArray};
+use crate::pickle::{from_prefix, Value};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// One storage's element type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Element {
+    F32,
+    F64,
+    F16,
+    I64,
+    I32,
+    I16,
+    I8,
+    U8,
+    Bool,
+}
+
+impl Element {
+    fn from_class(class: &str) -> Option<Self> {
+        Some(match class.rsplit('.').next()? {
+            "FloatStorage" => Element::F32,
+            "DoubleStorage" => Element::F64,
+            "HalfStorage" => Element::F16,
+            "LongStorage" => Element::I64,
+            "IntStorage" => Element::I32,
+            "ShortStorage" => Element::I16,
+            "CharStorage" => Element::I8,
+            "ByteStorage" => Element::U8,
+            "BoolStorage" => Element::Bool,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Element::F64 | Element::I64 => 8,
+            Element::F32 | Element::I32 => 4,
+            Element::F16 | Element::I16 => 2,
+            Element::I8 | Element::U8 | Element::Bool => 1,
+        }
+    }
+}
+
+/// A legacy checkpoint read into memory: the saved object and its storages.
+pub struct LegacyCheckpoint {
+    path: PathBuf,
+    /// The saved object (a state dict, or a dict holding one), tensors as [`Value::TorchTensor`].
+    pub object: Value,
+    storages: HashMap<String, (Element, Vec<u8>)>,
+}
+
+fn invalid(path: &Path, msg: impl Into<String>) -> DataError {
+    DataError::Invalid { path: path.to_path_buf(), msg: msg.into() }
+}
+
+/// Reads a legacy `torch.save` file. A zip-format file (PyTorch ≥ 1.6) is an error that says so.
+pub fn read_legacy(path: &Path) -> Result<LegacyCheckpoint, DataError> {
+    let bytes = read_bytes(path)?;
+    if bytes.starts_with(b"PK\x03\x04") {
+        return Err(invalid(path, "a zip-format torch checkpoint (PyTorch ≥ 1.6), not the legacy format"));
+    }
+    let mut at = 0usize;
+    let mut next = |what: &str| -> Result<Value, DataError> {
+        let (v, used) = from_prefix(&bytes[at..]).map_err(|e| invalid(path, format!("{what}: {e}")))?;
+        at += used;
+        Ok(v)
+    };
+    next("magic number")?;
+    match next("protocol version")? {
+        Value::Int(1001) => {}
+        v => return Err(invalid(path, format!("protocol version {v:?}, expected 1001: not a legacy torch file"))),
+    }
+    let info = next("system info")?;
+    if info.get("little_endian").and_then(Value::as_bool) == Some(false) {
+        return Err(invalid(path, "saved on a big-endian machine, which is not supported"));
+    }
+    let object = next("saved object")?;
+    let keys = next("storage keys")?;
+    let keys: Vec<String> = keys
+        .as_list()
+        .ok_or_else(|| invalid(path, "storage keys are not a list"))?
+        .iter()
+        .map(|k| k.as_str().map(str::to_string).ok_or_else(|| invalid(path, "a storage key is not a string")))
+        .collect::<Result<_, _>>()?;
+    let mut types = HashMap::new();
+    collect_storages(&object, &mut types);
+    let mut storages = HashMap::new();
+    for key in keys {
+        let elem = *types
+            .get(&key)
+            .ok_or_else(|| invalid(path, format!("storage {key} is listed but no tensor uses it")))?;
+        let head = bytes.get(at..at + 8).ok_or_else(|| invalid(path, format!("storage {key}: file ends before its size (truncated?)")))?;
+        let n = i64::from_le_bytes(head.try_into().unwrap_or([0; 8]));
+        let len = usize::try_from(n)
+            .ok()
+            .and_then(|n| n.checked_mul(elem.size()))
+            .ok_or_else(|| invalid(path, format!("storage {key}: bad element count {n}")))?;
+        at += 8;
+        let data = bytes
+            .get(at..at + len)
+            .ok_or_else(|| invalid(path, format!("storage {key}: file ends inside its {len} bytes (truncated?)")))?;
+        storages.insert(key, (elem, data.to_vec()));
+        at += len;
+    }
+    Ok(LegacyCheckpoint { path: path.to_path_buf(), object, storages })
+}
+
+/// Storage key → element type of every persistent id below `v`.
+fn collect_storages(v: &Value, out: &mut HashMap<String, Element>) {
+    match v {
+        Value::Persistent(id) => {
+            if let Some(Value::Tuple(t)) = Some(id.as_ref()) {
+                if let (Some(Value::Unknown(class)), Some(Value::Str(key))) = (t.get(1), t.get(2)) {
+                    if let Some(e) = Element::from_class(class) {
+                        out.insert(key.clone(), e);
+                    }
+                }
+            }
+        }
+        Value::TorchTensor { storage, .. } => collect_storages(storage, out),
+        Value::List(items) | Value::Tuple(items) => items.iter().for_each(|x| collect_storages(x, out)),
+        Value::Dict(items) => items.iter().for_each(|(k, x)| {
+            collect_storages(k, out);
+            collect_storages(x, out);
+        }),
+        _ => {}
+    }
+}
+
+impl LegacyCheckpoint {
+    /// The file it was read from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Materialises a [`Value::TorchTensor`] of this file (any strides, row-major result).
+    pub fn tensor(&self, v: &Value) -> Result<NdArray, DataError> {
+        let Value::TorchTensor { storage, offset, size, stride } = v else {
+            return Err(invalid(&self.path, format!("a {} where a tensor was expected", v.type_name())));
+        };
+        let key = match storage.as_ref() {
+            Value::Persistent(id) => match id.as_ref() {
+                Value::Tuple(t) => t.get(2).and_then(Value::as_str),
+                _ => None,
+            },
+            _ => None,
+        }
+        .ok_or_else(|| invalid(&self.path, "a tensor's storage id has no key"))?;
+        let (elem, raw) =
+            self.storages.get(key).ok_or_else(|| invalid(&self.path, format!("storage {key} is not in the file")))?;
+        let count = raw.len() / elem.size();
+        let n: usize = size.iter().product();
+        // Element index of every output position, row-major over `size`.
+        let mut index = Vec::with_capacity(n);
+        let mut pos = vec![0usize; size.len()];
+        for _ in 0..n {
+            let i = offset + pos.iter().zip(stride).map(|(p, s)| p * s).sum::<usize>();
+            if i >= count {
+                return Err(invalid(&self.path, format!("a tensor of size {size:?} reads past storage {key} ({count} elements)")));
+            }
+            index.push(i);
+            for d in (0..pos.len()).rev() {
+                pos[d] += 1;
+                if pos[d] < size[d] {
+                    break;
+                }
+                pos[d] = 0;
+            }
+        }
+        let at = |i: usize, w: usize| &raw[i * w..(i + 1) * w];
+        let data = match elem {
+            Element::F32 => ArrayData::F32(index.iter().map(|&i| f32::from_le_bytes(at(i, 4).try_into().unwrap_or_default())).collect()),
+            Element::F64 => ArrayData::F64(index.iter().map(|&i| f64::from_le_bytes(at(i, 8).try_into().unwrap_or_default())).collect()),
+            Element::F16 => ArrayData::F32(index.iter().map(|&i| half_to_f32(u16::from_le_bytes(at(i, 2).try_into().unwrap_or_default()))).collect()),
+            Element::I64 => ArrayData::I64(index.iter().map(|&i| i64::from_le_bytes(at(i, 8).try_into().unwrap_or_default())).collect()),
+            Element::I32 => ArrayData::I32(index.iter().map(|&i| i32::from_le_bytes(at(i, 4).try_into().unwrap_or_default())).collect()),
+            Element::I16 => ArrayData::I32(index.iter().map(|&i| i16::from_le_bytes(at(i, 2).try_into().unwrap_or_default()) as i32).collect()),
+            Element::I8 => ArrayData::I32(index.iter().map(|&i| raw[i] as i8 as i32).collect()),
+            Element::U8 => ArrayData::U8(index.iter().map(|&i| raw[i]).collect()),
+            Element::Bool => ArrayData::Bool(index.iter().map(|&i| raw[i] != 0).collect()),
+        };
+        NdArray::new(size.clone(), data).map_err(|m| invalid(&self.path, m))
+    }
+
+    /// Every tensor of the saved state dict, by name in file order: the object itself when it
+    /// is a dict of tensors, else its `state_dict` or `model` entry.
+    pub fn state_dict(&self) -> Result<Vec<(String, NdArray)>, DataError> {
+        let dict = match &self.object {
+            Value::Dict(d) if d.iter().any(|(_, v)| matches!(v, Value::TorchTensor { .. })) => d.as_slice(),
+            v => v
+                .get("state_dict")
+                .or_else(|| v.get("model"))
+                .and_then(Value::as_dict)
+                .ok_or_else(|| invalid(&self.path, "no state dict (a dict of tensors, or one under `state_dict` / `model`)"))?,
+        };
+        let mut out = Vec::new();
+        for (k, v) in dict {
+            let name = k.as_str().ok_or_else(|| invalid(&self.path, "a state-dict key is not a string"))?;
+            if matches!(v, Value::TorchTensor { .. }) {
+                out.push((name.to_string(), self.tensor(v)?));
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// IEEE half → f32.
+fn half_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let frac = (h & 0x3ff) as u32;
+    let bits = match exp {
+        0 if frac == 0 => sign,
+        0 => {
+            // Subnormal: normalise.
+            let mut e = 127 - 15 + 1;
+            let mut f = frac;
+            while f & 0x400 == 0 {
+                f <<= 1;
+                e -= 1;
+            }
+            sign | (e << 23) | ((f & 0x3ff) << 13)
+        }
+        0x1f => sign | 0x7f80_0000 | (frac << 13),
+        _ => sign | ((exp + 127 - 15) << 23) | (frac << 13),
+    };
+    f32::from_bits(bits)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn halves_widen_exactly() {
+        assert_eq!(half_to_f32(0x3c00), 1.0);
+        assert_eq!(half_to_f32(0xc000), -2.0);
+        assert_eq!(half_to_f32(0x0001), 2f32.powi(-24));
+        assert!(half_to_f32(0x7e00).is_nan());
+        assert_eq!(half_to_f32(0x7c00), f32::INFINITY);
+    }
+}
