@@ -1,0 +1,5 @@
+//! Pretrained image backbones as candle modules, on the model's device.
+
+pub mod mobilenet_v2;
+
+pub use mobilenet_v2::{imagenet_input, MobileNetV2, Tap};
