@@ -59,7 +59,7 @@ pub fn predict_prepared(
     seed: u64,
     progress: bool,
 ) -> Result<Vec<Prediction>> {
-    let prepared = crate::goal::annotated(exp.goal(), prepared)?;
+    let prepared = exp.annotated(prepared)?;
     let bar = crate::progress::bar(prepared.len() as u64, progress, "{bar:30} {pos}/{len} clips {per_sec}");
     let seeds = Seeds::new(seed);
     let mut out = Vec::with_capacity(prepared.len());

@@ -87,6 +87,12 @@ impl Experiment {
                 cfg.features.goal.enabled,
                 cfg.run.motion_units,
             )?),
+            FeatureKind::MobilenetV2 => Box::new(crate::features::pretrained::PretrainedMobileNet::new(
+                &store.root().pp("pretrained"),
+                &crate::features::pretrained::weight_path(cfg.features.weights.as_deref()),
+                cfg.features.tap,
+                c,
+            )?),
             FeatureKind::Npy => Box::new(NpyFeatures { channels: c, device: device.clone() }),
             FeatureKind::None => Box::new(NoFeatures { channels: c, device: device.clone() }),
         };
@@ -122,13 +128,23 @@ impl Experiment {
         self.goal.as_ref()
     }
 
+    /// Prepared clips with what is computed once per clip added: the goal detector's answer
+    /// (when the run has one) and a frozen feature source's map.
+    pub fn annotated<'a>(&self, items: &'a [Prepared]) -> Result<std::borrow::Cow<'a, [Prepared]>> {
+        let mut items = crate::goal::annotated(self.goal(), items)?;
+        if self.cfg.features.source == FeatureKind::MobilenetV2 {
+            self.features.precompute(items.to_mut())?;
+        }
+        Ok(items)
+    }
+
     /// How clips must be prepared for this experiment.
     pub fn prepare_options(&self) -> PrepareOptions {
         PrepareOptions {
             max_len: self.cfg.run.max_len,
             motion_units: self.cfg.run.motion_units,
             origin: self.cfg.run.origin,
-            image_size: (self.cfg.features.source == FeatureKind::Backbone)
+            image_size: matches!(self.cfg.features.source, FeatureKind::Backbone | FeatureKind::MobilenetV2)
                 .then_some(self.cfg.features.input_size),
             glimpse: (self.cfg.features.glimpse > 0.0).then_some(self.cfg.features.glimpse),
             npy_channels: (self.cfg.features.source == FeatureKind::Npy)

@@ -13,6 +13,10 @@ pub enum FeatureKind {
     Npy,
     /// No visual input (trajectory-only ablation): zero maps.
     None,
+    /// torchvision's ImageNet MobileNetV2, frozen, on the last observed frame at 384×224: its
+    /// stride-32 (1280×7×12) or stride-16 (96×14×24, pooled to 7×12) map, computed once per
+    /// clip, brought to `glip_channels` by a trained 1×1 projection.
+    MobilenetV2,
 }
 
 /// Spatial soft-argmax heads of the backbone: each contributes the expected (x, y) of its
@@ -41,6 +45,11 @@ pub struct FeatureConfig {
     pub glimpse: f64,
     /// The goal detector next to the backbone (`[features.goal]`, off by default).
     pub goal: GoalConfig,
+    /// With `mobilenet_v2`: which map, `stride32` or `stride16`.
+    pub tap: madiff_vision::backbones::Tap,
+    /// With `mobilenet_v2`: the weight file (default: `.assets/mobilenet/mobilenet_v2-b0353104.pth`
+    /// from `scripts/setup-assets.sh`, found like every asset).
+    pub weights: Option<String>,
 }
 
 impl Default for FeatureConfig {
@@ -52,6 +61,8 @@ impl Default for FeatureConfig {
             npy_dir: None,
             glimpse: 0.0,
             goal: GoalConfig::default(),
+            tap: madiff_vision::backbones::Tap::Stride32,
+            weights: None,
         }
     }
 }
@@ -68,6 +79,13 @@ impl FeatureConfig {
         )?;
         let [w, h] = self.input_size;
         check(w > 0 && h > 0, "input_size", format!("[{w}, {h}]: both sides must be positive"))?;
+        if self.source == FeatureKind::MobilenetV2 {
+            check(
+                self.input_size == [384, 224],
+                "input_size",
+                format!("[{w}, {h}]: mobilenet_v2 takes [384, 224] (its stride-32 map is then GLIP's 7×12 grid)"),
+            )?;
+        }
         if self.goal.enabled {
             self.goal.validate().map_err(|e| e.within("goal"))?;
         }

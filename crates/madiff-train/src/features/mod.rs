@@ -1,8 +1,9 @@
-//! Where the visual feature maps come from: a trait with three sources — a residual CNN
-//! trained from scratch with the model ([`backbone`]), precomputed `.npy` maps (official GLIP
-//! layout), and none.
+//! Where the visual feature maps come from: a trait with four sources — a residual CNN
+//! trained from scratch with the model ([`backbone`]), torchvision's ImageNet MobileNetV2 frozen
+//! ([`pretrained`]), precomputed `.npy` maps (official GLIP layout), and none.
 
 pub mod backbone;
+pub mod pretrained;
 
 use crate::prepare::Prepared;
 use candle_core::{Device, Tensor};
@@ -14,6 +15,11 @@ pub trait FeatureSource {
     /// The maps for `items`, padded length `len`: (B, len, C, 7, 12), or (B, 1, C, 7, 12) when
     /// one map serves every slot of a clip. Trainable sources keep the autograd graph.
     fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor>;
+    /// Work done once per clip before batching (a frozen network's map, kept in the clip); the
+    /// default does nothing.
+    fn precompute(&self, _items: &mut [Prepared]) -> candle_core::Result<()> {
+        Ok(())
+    }
 }
 
 /// Precomputed maps read at preparation time (`Prepared::glip`).

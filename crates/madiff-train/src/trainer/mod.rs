@@ -200,8 +200,8 @@ pub fn train(
         tracing::info!(epoch = state.epoch, "resumed from {}", files.last().display());
     }
     // Stage 2: the detector's answer, once per clip.
-    let train = crate::goal::annotated(exp.goal(), train)?;
-    let val = crate::goal::annotated(exp.goal(), val)?;
+    let train = exp.annotated(train)?;
+    let val = exp.annotated(val)?;
     let (train, val) = (&train[..], &val[..]);
     // Stage 3: the model.
     let last_epoch = opts.stop_after.unwrap_or(o.epochs).min(o.epochs);
