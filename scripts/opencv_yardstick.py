@@ -10,7 +10,7 @@ built `madiff` binary. Run with the venv's python:
         --warps 50 --out target/yardstick.json
 
 Reports (JSON on stdout and in --out):
-  graf:      mean corner error on graf1/graf3 vs H1to3p (both tools; H maps graf1 into graf3)
+  graf:      mean corner error on graf1/graf3 vs H1to3p, both argument orders (both tools)
   warps:     per-warp corner errors on random warps of scikit-image photos (rotation <= 15 deg,
              scale 0.8-1.25, perspective <= 1e-4, noise, JPEG), medians, ratio madiff/OpenCV
   downscale: the same warps at 960x540 with --downscale 2 (the accuracy it costs)
@@ -152,12 +152,17 @@ def main():
         graf["opencv"] = {"corner_error": corner_error(h, h13, 800, 640), "inliers": inl, "matches": m}
         r = madiff_pair(args.madiff, g3, g1, args.threads)
         graf["madiff"] = {"corner_error": corner_error(r["H"], h13, 800, 640), "inliers": r["inliers"], "matches": r["matches"]}
-        # The other direction: H maps graf3 into graf1, compared with inverse(H1to3p) on graf3's corners.
+        # The other direction: H maps graf3 into graf1, compared with inverse(H1to3p) on graf3's corners,
+        # and (corner_error_graf1) at the true correspondences of graf1's corners c: |H (H1to3p c) - c|.
         h, inl, m, _ = cv.pair(i1, i3)
         h31 = np.linalg.inv(h13)
-        graf["opencv_reverse"] = {"corner_error": corner_error(h, h31, 800, 640), "inliers": inl, "matches": m}
+        graf["opencv_reverse"] = {"corner_error": corner_error(h, h31, 800, 640),
+                                  "corner_error_graf1": corner_error(h @ h13, np.eye(3), 800, 640), "inliers": inl, "matches": m}
         r = madiff_pair(args.madiff, g1, g3, args.threads)
-        graf["madiff_reverse"] = {"corner_error": corner_error(r["H"], h31, 800, 640), "inliers": r["inliers"], "matches": r["matches"]}
+        hm = np.asarray(r["H"], np.float64)
+        graf["madiff_reverse"] = {"corner_error": corner_error(hm, h31, 800, 640),
+                                  "corner_error_graf1": corner_error(hm @ h13, np.eye(3), 800, 640),
+                                  "inliers": r["inliers"], "matches": r["matches"]}
         report["graf"] = graf
         print(json.dumps({"graf": graf}), file=sys.stderr)
 
