@@ -39,7 +39,7 @@ pub use image::GreyImage;
 pub use masks::{load_clip_masks, load_pair_masks, FrameMasks, PairMasks};
 pub use matching::{match_features, Match};
 pub use pair::{estimate_images, estimate_pair, frame_features, PairFailure, PairParams, PairResult};
-pub use ransac::{find_homography, find_homography_weighted, RansacParams};
+pub use ransac::{find_homography, find_homography_two_sided, find_homography_weighted, RansacParams};
 pub use sift::{detect, detect_masked, Features, Keypoint, MaskBox, SiftParams};
 
 /// Alias of [`Features`] (the keypoints and descriptors of one image).

@@ -5,7 +5,7 @@
 use crate::homography::{self, Mat3, IDENTITY};
 use crate::image::GreyImage;
 use crate::matching::match_features;
-use crate::ransac::{find_homography_weighted, FitFailure, RansacParams};
+use crate::ransac::{find_homography_two_sided, FitFailure, RansacParams};
 use crate::sift::{detect_masked, Features, MaskBox, SiftParams};
 use serde::{Deserialize, Serialize};
 
@@ -22,8 +22,8 @@ pub struct PairParams {
     pub min_matches: usize,
     /// RANSAC and refinement.
     pub ransac: RansacParams,
-    /// Refinement weights matches by `1 / sigma^2` with `sigma = keypoint size^sigma_exponent`
-    /// (0 = unweighted).
+    /// Localisation noise of a keypoint in the refinement: `sigma = keypoint size^sigma_exponent`
+    /// in its own image, both images of a match (0 = the same for all).
     pub sigma_exponent: f64,
     /// Detect on the frame shrunk by this factor (1 = native); keypoints are mapped back to
     /// native pixels, so homographies are always in native pixel coordinates.
@@ -125,16 +125,12 @@ pub fn estimate_pair(earlier: &Features, later: &Features, params: &PairParams) 
     let at = |f: &Features, i: usize| [f.keypoints[i].x as f64, f.keypoints[i].y as f64];
     let src: Vec<[f64; 2]> = matches.iter().map(|mm| at(later, mm.query)).collect();
     let dst: Vec<[f64; 2]> = matches.iter().map(|mm| at(earlier, mm.train)).collect();
-    // Localisation uncertainty grows with keypoint scale: sigma = sqrt(size) of the two
-    // keypoints (measured on graf1/graf3: mean error per octave 0.9, 1.1, 1.6, 2.2 px).
-    let sigma: Vec<f64> = matches
-        .iter()
-        .map(|mm| {
-            let s = 0.5 * (later.keypoints[mm.query].size + earlier.keypoints[mm.train].size) as f64;
-            s.max(1e-3).powf(params.sigma_exponent)
-        })
-        .collect();
-    match find_homography_weighted(&src, &dst, Some(&sigma), &params.ransac) {
+    // Localisation uncertainty grows with keypoint scale (measured on graf1/graf3: mean error
+    // per octave 0.9, 1.1, 1.6, 2.2 px), in each image with its own keypoint's size.
+    let sigma = |f: &Features, i: usize| (f.keypoints[i].size as f64).max(1e-3).powf(params.sigma_exponent);
+    let sigma_src: Vec<f64> = matches.iter().map(|mm| sigma(later, mm.query)).collect();
+    let sigma_dst: Vec<f64> = matches.iter().map(|mm| sigma(earlier, mm.train)).collect();
+    match find_homography_two_sided(&src, &dst, &sigma_src, &sigma_dst, &params.ransac) {
         Ok(fit) => {
             if fit.h.iter().flatten().any(|v| !v.is_finite()) || homography::invert(&fit.h).is_none() {
                 return PairResult::failed(PairFailure::Singular, m);
@@ -156,6 +152,28 @@ pub fn estimate_images(a: &GreyImage, b: &GreyImage, params: &PairParams) -> Pai
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frame_features_drop_keypoints_inside_masks() {
+        let img = crate::sift::tests::blobs(240, 180, 3);
+        let boxes = [
+            MaskBox { x0: 20.0, y0: 30.0, x1: 110.0, y1: 120.0 },
+            MaskBox { x0: 150.0, y0: 0.0, x1: 240.0, y1: 60.0 },
+        ];
+        for downscale in [1.0, 2.0] {
+            let p = PairParams { downscale, ..PairParams::default() };
+            let all = frame_features(&img, &p, &[]);
+            let kept = frame_features(&img, &p, &boxes);
+            let inside = |k: &crate::sift::Keypoint| boxes.iter().any(|m| m.contains(k.x, k.y));
+            let outside: Vec<_> = all.keypoints.iter().filter(|k| !inside(k)).collect();
+            assert!(all.keypoints.iter().any(inside), "downscale {downscale}: no keypoint in the boxes");
+            // The masked detection drops exactly the keypoints inside the boxes (native pixels,
+            // also when detecting on a shrunk frame) and keeps their descriptors aligned.
+            assert!(!kept.keypoints.iter().any(inside), "downscale {downscale}");
+            assert_eq!(kept.keypoints.len(), outside.len(), "downscale {downscale}");
+            assert_eq!(kept.descriptors.len(), kept.keypoints.len() * crate::sift::DESCRIPTOR_LEN);
+        }
+    }
 
     #[test]
     fn blank_and_tiny_frames_give_flagged_identity() {

@@ -1,11 +1,15 @@
 //! Robust homography fitting: RANSAC over minimal 4-point samples with an adaptive iteration
-//! count (Fischler & Bolles 1981; H&Z Alg. 4.6), degenerate samples rejected, then
-//! Levenberg-Marquardt refinement of the reprojection error, first on the RANSAC inliers and
-//! then on tighter inlier sets re-selected under the refined model.
+//! count (Fischler & Bolles 1981; H&Z Alg. 4.6), degenerate samples rejected, then sampling
+//! stages at tighter thresholds over all correspondences and a Cauchy IRLS, scoring and
+//! minimising the transfer error whitened by the localisation noise of both images.
 //!
 //! The 4 px RANSAC threshold of the reference pipelines admits matches that are several
-//! pixels off; least squares over them biases the model (OpenCV's estimate is 4.7 px off in
-//! mean corner error on graf1/graf3). The tightening schedule fixes that.
+//! pixels off; least squares over them biases the model (OpenCV's estimate is 4.4 px off in
+//! mean corner error on graf1/graf3). Worse, on a scene with a second surface (graf's lower
+//! wall strip) the best-scoring 4 px model can be a compromise between both surfaces, and
+//! its inliers then lack part of the dominant one: the tighter stages therefore sample from
+//! all correspondences, with enough iterations to find samples precise enough for their
+//! threshold, and the final pool is re-selected under the refined model.
 
 use crate::homography::{
     self, apply, has_collinear_triple, normalizing_transform, orientation_consistent, Mat3,
@@ -23,12 +27,14 @@ pub struct RansacParams {
     pub max_iters: usize,
     /// Seed of the sample generator (results are a function of the inputs and this seed).
     pub seed: u64,
-    /// Inlier thresholds of the successive refinement rounds, pixels; each round re-selects
-    /// the inliers under the current model and refits it by Levenberg-Marquardt. An empty list
-    /// refines once on the RANSAC inliers (what OpenCV does).
+    /// Inlier thresholds of the successive refinement rounds (whitened pixels, see
+    /// [`find_homography_two_sided`]); each round samples a model at that threshold from all
+    /// correspondences, starting from the current one, re-selects its inliers and refits it
+    /// by Levenberg-Marquardt. An empty list keeps the RANSAC model.
     pub refine_thresholds: Vec<f64>,
-    /// Scale of the final Cauchy IRLS refinement over the sampling-threshold inliers
-    /// (scale-normalised pixels; 0 = off).
+    /// Scale of the final Cauchy IRLS over the inliers of the refined model at `threshold`, in
+    /// units of their noise scale (estimated from the median whitened error); 2.385 gives 95 %
+    /// efficiency under Gaussian noise; 0 = off.
     pub robust_scale: f64,
     /// A refinement round is skipped if it would keep fewer matches than this.
     pub min_refine_inliers: usize,
@@ -43,7 +49,7 @@ impl Default for RansacParams {
             seed: 0x5eed,
             refine_thresholds: vec![2.0, 1.0],
             min_refine_inliers: 8,
-            robust_scale: 0.5,
+            robust_scale: 2.385,
         }
     }
 }
@@ -93,6 +99,76 @@ fn err2(h: &Mat3, s: [f64; 2], d: [f64; 2]) -> f64 {
     match apply(h, s) {
         Some(p) => (p[0] - d[0]).powi(2) + (p[1] - d[1]).powi(2),
         None => f64::INFINITY,
+    }
+}
+
+/// Information matrix (inverse covariance) of one transfer residual `H s - d`, stored as
+/// `[a, b, c]` for the symmetric `[[a, b], [b, c]]`; the squared error of a residual `r` is
+/// `r^T W r`. `[w, 0, w]` is the scalar weight `w` of a forward error with exact sources.
+pub type Info = [f64; 3];
+
+/// Squared whitened transfer error `r^T W r` with `r = H s - d` (infinite if `s` maps to infinity).
+#[inline]
+fn err2w(h: &Mat3, s: [f64; 2], d: [f64; 2], w: &Info) -> f64 {
+    match apply(h, s) {
+        Some(p) => {
+            let (x, y) = (p[0] - d[0], p[1] - d[1]);
+            w[0] * x * x + 2.0 * w[1] * x * y + w[2] * y * y
+        }
+        None => f64::INFINITY,
+    }
+}
+
+/// Jacobian `d(H s)/ds` of the point mapping at `s` (`None` where `s` maps to infinity).
+pub fn transfer_jacobian(h: &Mat3, s: [f64; 2]) -> Option<[[f64; 2]; 2]> {
+    let w = h[2][0] * s[0] + h[2][1] * s[1] + h[2][2];
+    if w.abs() < madiff_data::homography::MIN_W || !w.is_finite() {
+        return None;
+    }
+    let u = (h[0][0] * s[0] + h[0][1] * s[1] + h[0][2]) / w;
+    let v = (h[1][0] * s[0] + h[1][1] * s[1] + h[1][2]) / w;
+    Some([
+        [(h[0][0] - u * h[2][0]) / w, (h[0][1] - u * h[2][1]) / w],
+        [(h[1][0] - v * h[2][0]) / w, (h[1][1] - v * h[2][1]) / w],
+    ])
+}
+
+/// Information matrix of `H s - d` when `s` and `d` carry isotropic noise of variances `var_s`
+/// and `var_d` (first order: covariance `var_d I + var_s J J^T`, `J` the Jacobian of `H` at `s`).
+/// With `var_s = 0` this is the scalar weight `1 / var_d`.
+pub fn transfer_info(h: &Mat3, s: [f64; 2], var_s: f64, var_d: f64) -> Info {
+    if var_s == 0.0 {
+        let w = 1.0 / var_d;
+        return [w, 0.0, w];
+    }
+    let Some(j) = transfer_jacobian(h, s) else { return [0.0; 3] };
+    let a = var_d + var_s * (j[0][0] * j[0][0] + j[0][1] * j[0][1]);
+    let b = var_s * (j[0][0] * j[1][0] + j[0][1] * j[1][1]);
+    let c = var_d + var_s * (j[1][0] * j[1][0] + j[1][1] * j[1][1]);
+    let det = a * c - b * b;
+    if det <= 0.0 || !det.is_finite() {
+        return [0.0; 3];
+    }
+    [c / det, -b / det, a / det]
+}
+
+/// Per-correspondence noise model of a fit: variances of the source and destination positions
+/// (relative, already normalised), from which the information matrices are recomputed under
+/// each new model.
+struct Noise<'a> {
+    var_s: &'a [f64],
+    var_d: &'a [f64],
+}
+
+impl Noise<'_> {
+    /// Information matrix of correspondence `i` (source point `s`) under `h`.
+    fn info(&self, h: &Mat3, s: [f64; 2], i: usize) -> Info {
+        transfer_info(h, s, self.var_s[i], self.var_d[i])
+    }
+
+    /// Information matrices of all correspondences under `h`.
+    fn infos(&self, h: &Mat3, src: &[[f64; 2]]) -> Vec<Info> {
+        src.iter().enumerate().map(|(i, &s)| self.info(h, s, i)).collect()
     }
 }
 
@@ -164,9 +240,9 @@ fn needed_iterations(conf: f64, w: f64, max_iters: usize) -> usize {
     }
 }
 
-/// Levenberg-Marquardt on the 8 free entries (`h33 = 1`) minimising the sum of squared forward
-/// reprojection errors of the selected correspondences (in normalised coordinates, which scales
-/// all residuals by the same factor and so has the same minimiser as pixels).
+/// Levenberg-Marquardt on the 8 free entries (`h33 = 1`) minimising the sum of weighted squared
+/// forward reprojection errors of the selected correspondences (in normalised coordinates, which
+/// scales all residuals by the same factor and so has the same minimiser as pixels).
 pub fn refine_lm(
     h0: &Mat3,
     src: &[[f64; 2]],
@@ -174,7 +250,20 @@ pub fn refine_lm(
     weights: &[f64],
     iters: usize,
 ) -> Option<Mat3> {
-    if src.len() < 4 || weights.len() != src.len() {
+    let infos: Vec<Info> = weights.iter().map(|&w| [w, 0.0, w]).collect();
+    refine_lm_info(h0, src, dst, &infos, iters)
+}
+
+/// [`refine_lm`] with a 2x2 information matrix per correspondence: minimises
+/// `sum r_i^T W_i r_i`, `r_i = H s_i - d_i` (the matrices are held fixed during the call).
+pub fn refine_lm_info(
+    h0: &Mat3,
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    weights: &[Info],
+    iters: usize,
+) -> Option<Mat3> {
+    if src.len() < 4 || weights.len() != src.len() || dst.len() != src.len() {
         return None;
     }
     let (ts, td) = (normalizing_transform(src), normalizing_transform(dst));
@@ -188,7 +277,7 @@ pub fn refine_lm(
     let to_mat = |v: &[f64; 8]| [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], 1.0]];
     let cost = |v: &[f64; 8]| -> f64 {
         let m = to_mat(v);
-        s.iter().zip(&d).zip(weights).map(|((&a, &b), &w)| w * err2(&m, a, b)).sum()
+        s.iter().zip(&d).zip(weights).map(|((&a, &b), w)| err2w(&m, a, b, w)).sum()
     };
     let mut v = to_vec(&hn);
     let mut c = cost(&v);
@@ -199,7 +288,7 @@ pub fn refine_lm(
     for _ in 0..iters {
         let mut jtj = [[0.0; 8]; 8];
         let mut jtr = [0.0; 8];
-        for ((&a, &b), &wt) in s.iter().zip(&d).zip(weights) {
+        for ((&a, &b), wt) in s.iter().zip(&d).zip(weights) {
             let (x, y) = (a[0], a[1]);
             let w = v[6] * x + v[7] * y + 1.0;
             if w.abs() < 1e-12 {
@@ -210,10 +299,13 @@ pub fn refine_lm(
             let ju = [x / w, y / w, 1.0 / w, 0.0, 0.0, 0.0, -u * x / w, -u * y / w];
             let jv = [0.0, 0.0, 0.0, x / w, y / w, 1.0 / w, -vv * x / w, -vv * y / w];
             let (ru, rv) = (u - b[0], vv - b[1]);
+            // W J and W r, W = [[wt0, wt1], [wt1, wt2]].
+            let wu: [f64; 8] = std::array::from_fn(|i| wt[0] * ju[i] + wt[1] * jv[i]);
+            let wv: [f64; 8] = std::array::from_fn(|i| wt[1] * ju[i] + wt[2] * jv[i]);
             for i in 0..8 {
-                jtr[i] += wt * (ju[i] * ru + jv[i] * rv);
+                jtr[i] += wu[i] * ru + wv[i] * rv;
                 for j in i..8 {
-                    jtj[i][j] += wt * (ju[i] * ju[j] + jv[i] * jv[j]);
+                    jtj[i][j] += wu[i] * ju[j] + wv[i] * jv[j];
                 }
             }
         }
@@ -254,25 +346,41 @@ pub fn refine_lm(
     Some(homography::normalize(&h))
 }
 
-/// One sampling stage over the correspondences `idx`: the 4-point model with the best MSAC
+/// One sampling stage over all correspondences: the 4-point model with the best MSAC
 /// score (sum of squared errors truncated at `thr^2`, Torr & Zisserman 2000), the iteration
-/// count adapted to the best inlier ratio so far. Returns the model and iterations run.
+/// count adapted to the best model's support so far. `init`, if given, is the model to beat (so
+/// a stage never returns a worse-scoring model than the one it starts from) and marks a
+/// refinement stage, whose support is counted within `thr / 2`. Returns the model and
+/// iterations run.
 fn sample_stage(
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
-    w: &[f64],
-    idx: &[usize],
+    w: &[Info],
     thr: f64,
+    init: Option<&Mat3>,
     p: &RansacParams,
     rng: &mut SplitMix64,
 ) -> Option<(Mat3, usize)> {
-    let n = idx.len();
+    let n = src.len().min(dst.len()).min(w.len());
     if n < 4 {
         return None;
     }
     let thr2 = thr * thr;
     let mut best: Option<(Mat3, f64, usize)> = None;
     let mut needed = p.max_iters.max(1);
+    // The iteration count for a confidence: from the inlier ratio when any all-inlier sample
+    // will do; in a refinement stage, whose threshold is near the noise level, from the ratio
+    // within thr / 2: a sample's points must be that precise for its model to land within thr.
+    let precise = init.is_some();
+    let support =
+        |h: &Mat3, count: usize| if precise { inliers_of(h, src, dst, w, 0.5 * thr).len() } else { count };
+    if let Some(h) = init {
+        let (cost, count) = msac(h, src, dst, w, thr2);
+        if count >= 4 {
+            needed = needed_iterations(p.confidence, support(h, count) as f64 / n as f64, p.max_iters);
+            best = Some((*h, cost, count));
+        }
+    }
     let mut iterations = 0;
     // Degenerate draws do not count as iterations but are bounded too.
     let mut draws = 0;
@@ -288,45 +396,51 @@ fn sample_stage(
                 }
             }
         }
-        let s4 = pick.map(|i| src[idx[i]]);
-        let d4 = pick.map(|i| dst[idx[i]]);
+        let s4 = pick.map(|i| src[i]);
+        let d4 = pick.map(|i| dst[i]);
         if has_collinear_triple(&s4) || has_collinear_triple(&d4) || !orientation_consistent(&s4, &d4) {
             continue;
         }
         iterations += 1;
         let Some(h) = minimal_solve(&s4, &d4) else { continue };
-        let (cost, count) = msac(&h, src, dst, w, idx, thr2);
-        if count >= 4 && best.as_ref().is_none_or(|b| cost < b.1) {
+        // Scoring stops as soon as the model cannot beat the best one (same decisions).
+        let Some((cost, count)) =
+            msac_below(&h, src, dst, w, thr2, best.as_ref().map_or(f64::INFINITY, |b| b.1))
+        else {
+            continue;
+        };
+        if count >= 4 {
             // Local optimisation (LO-RANSAC, Chum et al. 2003): refit on the model's inliers
             // and keep the refit while it scores better.
             let (mut h, mut cost, mut count) = (h, cost, count);
             for _ in 0..4 {
-                let sel = inliers_of(&h, src, dst, w, idx, thr2.sqrt());
+                let sel = inliers_of(&h, src, dst, w, thr2.sqrt());
                 if sel.len() < 5 {
                     break;
                 }
                 let cand = refit(&h, src, dst, w, &sel);
-                let (c2, n2) = msac(&cand, src, dst, w, idx, thr2);
+                let (c2, n2) = msac(&cand, src, dst, w, thr2);
                 if c2 >= cost {
                     break;
                 }
                 (h, cost, count) = (cand, c2, n2);
             }
+            needed = needed_iterations(p.confidence, support(&h, count) as f64 / n as f64, p.max_iters);
             best = Some((h, cost, count));
-            needed = needed_iterations(p.confidence, count as f64 / n as f64, p.max_iters);
         }
     }
     best.map(|(h, _, _)| (h, iterations))
 }
 
 /// Iteratively reweighted least squares for the Cauchy loss `c^2 log(1 + e^2 / c^2)` of the
-/// scale-normalised errors over `sel`: each round refits by LM with weights
-/// `w_i / (1 + w_i e_i^2 / c^2)`. Smooth, so it does not jump between competing inlier sets.
+/// whitened errors over `sel`: each round recomputes the information matrices under the current
+/// model and refits by LM with them scaled by `1 / (1 + e_i^2 / c^2)`. Smooth, so it does not
+/// jump between competing inlier sets.
 fn irls_cauchy(
     h0: &Mat3,
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
-    w: &[f64],
+    noise: &Noise,
     sel: &[usize],
     c: f64,
     rounds: usize,
@@ -336,8 +450,15 @@ fn irls_cauchy(
     let d: Vec<[f64; 2]> = sel.iter().map(|&i| dst[i]).collect();
     let c2 = c * c;
     for _ in 0..rounds {
-        let ws: Vec<f64> = sel.iter().map(|&i| w[i] / (1.0 + w[i] * err2(&h, src[i], dst[i]) / c2)).collect();
-        match refine_lm(&h, &s, &d, &ws, 10) {
+        let ws: Vec<Info> = sel
+            .iter()
+            .map(|&i| {
+                let w = noise.info(&h, src[i], i);
+                let f = 1.0 / (1.0 + err2w(&h, src[i], dst[i], &w) / c2);
+                w.map(|v| v * f)
+            })
+            .collect();
+        match refine_lm_info(&h, &s, &d, &ws, 10) {
             Some(r) => {
                 let change = crate::homography::mean_corner_error(&r, &h, 1000.0, 1000.0);
                 h = r;
@@ -351,40 +472,56 @@ fn irls_cauchy(
     h
 }
 
-/// MSAC cost (squared errors truncated at `thr2`) and inlier count of `h` over `idx`.
-fn msac(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], idx: &[usize], thr2: f64) -> (f64, usize) {
-    let (mut cost, mut count) = (0.0, 0usize);
-    for &i in idx {
-        let e = w[i] * err2(h, src[i], dst[i]);
-        if e < thr2 {
-            cost += e;
-            count += 1;
-        } else {
-            cost += thr2;
-        }
-    }
-    (cost, count)
-}
-
-/// Indices of the correspondences with forward error below `thr` under `h`.
-fn inliers_of(
+/// MSAC cost (squared errors truncated at `thr2`) and inlier count of `h`, or `None` as soon
+/// as the partial cost reaches `bound` (the model cannot score below it; checked every 16
+/// correspondences).
+fn msac_below(
     h: &Mat3,
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
-    w: &[f64],
-    idx: &[usize],
-    thr: f64,
-) -> Vec<usize> {
+    w: &[Info],
+    thr2: f64,
+    bound: f64,
+) -> Option<(f64, usize)> {
+    let (mut cost, mut count) = (0.0, 0usize);
+    let n = src.len().min(dst.len()).min(w.len());
+    for start in (0..n).step_by(16) {
+        let end = (start + 16).min(n);
+        // Branch-free form of `err2w` (a point mapped to infinity gives a non-finite or huge
+        // error, so an outlier, as there).
+        for ((s, d), wi) in src[start..end].iter().zip(&dst[start..end]).zip(&w[start..end]) {
+            let z = h[2][0] * s[0] + h[2][1] * s[1] + h[2][2];
+            let x = (h[0][0] * s[0] + h[0][1] * s[1] + h[0][2]) / z - d[0];
+            let y = (h[1][0] * s[0] + h[1][1] * s[1] + h[1][2]) / z - d[1];
+            let e = wi[0] * x * x + 2.0 * wi[1] * x * y + wi[2] * y * y;
+            let inlier = e < thr2;
+            cost += if inlier { e } else { thr2 };
+            count += inlier as usize;
+        }
+        if cost >= bound {
+            return None;
+        }
+    }
+    Some((cost, count))
+}
+
+/// MSAC cost (squared errors truncated at `thr2`) and inlier count of `h`.
+fn msac(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], thr2: f64) -> (f64, usize) {
+    msac_below(h, src, dst, w, thr2, f64::INFINITY).unwrap_or((f64::INFINITY, 0))
+}
+
+/// Indices of the correspondences with whitened error below `thr` under `h`.
+fn inliers_of(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], thr: f64) -> Vec<usize> {
     let t2 = thr * thr;
-    idx.iter().copied().filter(|&i| w[i] * err2(h, src[i], dst[i]) < t2).collect()
+    (0..src.len().min(dst.len()).min(w.len())).filter(|&i| err2w(h, src[i], dst[i], &w[i]) < t2).collect()
 }
 
 /// LM refit on the correspondences `sel`; keeps `h` if the refit fails.
-fn refit(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[f64], sel: &[usize]) -> Mat3 {
+fn refit(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], sel: &[usize]) -> Mat3 {
     let s: Vec<[f64; 2]> = sel.iter().map(|&i| src[i]).collect();
     let d: Vec<[f64; 2]> = sel.iter().map(|&i| dst[i]).collect();
-    let ws: Vec<f64> = sel.iter().map(|&i| w[i]).collect();
-    refine_lm(h, &s, &d, &ws, 10).unwrap_or(*h)
+    let ws: Vec<Info> = sel.iter().map(|&i| w[i]).collect();
+    refine_lm_info(h, &s, &d, &ws, 10).unwrap_or(*h)
 }
 
 /// Robustly fits `dst ~ H src` (unweighted). See [`find_homography_weighted`].
@@ -397,16 +534,20 @@ pub fn find_homography(
 }
 
 /// Robustly fits `dst ~ H src`:
-/// 1. RANSAC (MSAC score, LO refits) at `threshold` pixels over all correspondences;
-/// 2. for each `refine_thresholds` entry t: a second sampling stage restricted to the stage-1
-///    inliers (so a biased stage-1 model is replaced, not just polished), scored on
-///    scale-normalised errors `e_i / sigma_i` truncated at t, then LM on the correspondences
-///    within t of that model, minimising `sum (e_i / sigma_i)^2`.
+/// 1. RANSAC (MSAC score, LO refits) at `threshold` pixels of forward error over all
+///    correspondences;
+/// 2. for each `refine_thresholds` entry t: a second sampling stage over all correspondences,
+///    starting from the current model (so a model biased towards a second surface is replaced,
+///    not just polished), scored on noise-normalised errors truncated at t, its iteration count
+///    adapted to the support within t / 2; then LM on the correspondences within t of the
+///    chosen model;
+/// 3. Cauchy IRLS over the correspondences within `threshold` of the refined model.
 ///
 /// `sigma` gives each correspondence's localisation uncertainty (relative; normalised here to a
-/// median of 1, so thresholds stay roughly in pixels); SIFT positions get less precise with
-/// keypoint scale. `None` weighs all equally. A round that would keep fewer than
-/// `min_refine_inliers` correspondences ends the refinement.
+/// median of 1, so thresholds stay roughly in pixels), all of it attributed to `dst` (sources
+/// exact); SIFT positions get less precise with keypoint scale. `None` weighs all equally. A
+/// round that would keep fewer than `min_refine_inliers` correspondences ends the refinement.
+/// [`find_homography_two_sided`] takes the uncertainty of both points.
 pub fn find_homography_weighted(
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
@@ -414,38 +555,87 @@ pub fn find_homography_weighted(
     p: &RansacParams,
 ) -> Result<RansacFit, FitFailure> {
     let n = src.len().min(dst.len());
+    let zeros = vec![0.0; n];
+    let ones = vec![1.0; n];
+    let sigma_dst = match sigma {
+        Some(sg) if sg.len() >= n => &sg[..n],
+        _ => &ones[..],
+    };
+    find_homography_two_sided(src, dst, &zeros, sigma_dst, p)
+}
+
+/// Robustly fits `dst ~ H src` with localisation noise in both images: `sigma_src[i]` and
+/// `sigma_dst[i]` are the (relative) standard deviations of correspondence `i`'s source and
+/// destination positions. Stages as [`find_homography_weighted`], but the refinement stages
+/// score and minimise the transfer error whitened by its first-order covariance
+/// `sigma_d^2 I + sigma_s^2 J J^T` (`J` the Jacobian of `H` at the source point, recomputed under
+/// each refined model) — to first order the Mahalanobis form of the geometric error in both
+/// images, the same whichever image is the target (the stage-1 RANSAC keeps the forward pixel
+/// error of the reference pipelines). A forward-only error treats the source points as exact
+/// and weighs matches wrongly where `H` magnifies or shrinks the source's noise. The variances are normalised by the median of
+/// `sigma_s^2 + sigma_d^2`, so thresholds stay roughly in pixels. Invalid sigmas (not finite,
+/// negative, both zero, or a slice shorter than the points) fall back to unit noise in `dst`.
+pub fn find_homography_two_sided(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    sigma_src: &[f64],
+    sigma_dst: &[f64],
+    p: &RansacParams,
+) -> Result<RansacFit, FitFailure> {
+    let n = src.len().min(dst.len());
     if n < 4 {
         return Err(FitFailure::TooFewPoints);
     }
-    let ones = vec![1.0; n];
-    let weights: Vec<f64> = match sigma {
-        Some(sg) if sg.len() >= n && sg[..n].iter().all(|v| v.is_finite() && *v > 0.0) => {
-            let mut sorted = sg[..n].to_vec();
-            sorted.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-            let med = sorted[n / 2];
-            sg[..n].iter().map(|v| (med / v).powi(2)).collect()
-        }
-        _ => ones.clone(),
+    let valid = sigma_src.len() >= n
+        && sigma_dst.len() >= n
+        && (0..n).all(|i| {
+            let (a, b) = (sigma_src[i], sigma_dst[i]);
+            a.is_finite() && b.is_finite() && a >= 0.0 && b >= 0.0 && a * a + b * b > 0.0
+        });
+    let (mut var_s, mut var_d) = if valid {
+        (sigma_src[..n].iter().map(|v| v * v).collect(), sigma_dst[..n].iter().map(|v| v * v).collect())
+    } else {
+        (vec![0.0; n], vec![1.0; n])
     };
+    let mut total: Vec<f64> = (0..n).map(|i| var_s[i] + var_d[i]).collect();
+    total.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    let med = total[n / 2];
+    for v in var_s.iter_mut().chain(var_d.iter_mut()) {
+        *v /= med;
+    }
+    let unit = vec![[1.0, 0.0, 1.0]; n];
     let mut rng = SplitMix64(p.seed ^ (n as u64).wrapping_mul(0x2545_f491_4f6c_dd1d));
-    let all: Vec<usize> = (0..n).collect();
     let (mut h, iterations) =
-        sample_stage(src, dst, &ones, &all, p.threshold, p, &mut rng).ok_or(FitFailure::NoModel)?;
-    let pool = inliers_of(&h, src, dst, &ones, &all, p.threshold);
+        sample_stage(src, dst, &unit, p.threshold, None, p, &mut rng).ok_or(FitFailure::NoModel)?;
+    let noise = Noise { var_s: &var_s, var_d: &var_d };
     let min_keep = p.min_refine_inliers.max(4);
     for &t in &p.refine_thresholds {
-        if pool.len() < min_keep {
+        // Over all correspondences, not only the stage-1 inliers: a stage-1 model biased
+        // towards a second surface lacks inliers of the dominant one. The information
+        // matrices of the current model score the candidates (they change little between
+        // models this close), then are recomputed under the chosen one.
+        let infos = noise.infos(&h, src);
+        let Some((cand, _)) = sample_stage(src, dst, &infos, t, Some(&h), p, &mut rng) else {
             break;
-        }
-        let Some((cand, _)) = sample_stage(src, dst, &weights, &pool, t, p, &mut rng) else { break };
-        let sel = inliers_of(&cand, src, dst, &weights, &pool, t);
+        };
+        let infos = noise.infos(&cand, src);
+        let sel = inliers_of(&cand, src, dst, &infos, t);
         if sel.len() < min_keep {
             break;
         }
-        h = refit(&cand, src, dst, &weights, &sel);
+        h = refit(&cand, src, dst, &infos, &sel);
     }
+    // The final pool: inliers of the refined model at the sampling threshold (whitened).
+    let infos = noise.infos(&h, src);
+    let pool = inliers_of(&h, src, dst, &infos, p.threshold);
     if p.robust_scale > 0.0 && pool.len() >= min_keep {
-        h = irls_cauchy(&h, src, dst, &weights, &pool, p.robust_scale, 10);
+        // Noise scale of the pool: the median whitened error of a 2-D Gaussian residual is
+        // sqrt(2 ln 2) = 1.1774 sigma.
+        let mut e: Vec<f64> = pool.iter().map(|&i| err2w(&h, src[i], dst[i], &infos[i]).sqrt()).collect();
+        e.sort_by(|a, b| a.total_cmp(b));
+        let sigma_hat = e[e.len() / 2] / 1.1774;
+        let c = (p.robust_scale * sigma_hat).max(1e-3);
+        h = irls_cauchy(&h, src, dst, &noise, &pool, c, 10);
     }
     let thr2 = p.threshold * p.threshold;
     let inliers: Vec<bool> = (0..n).map(|i| err2(&h, src[i], dst[i]) < thr2).collect();
@@ -504,5 +694,98 @@ mod tests {
         assert_eq!(needed_iterations(0.995, 0.0, 2000), 2000);
         // w = 0.5: log(0.005) / log(1 - 1/16) = 82.1 -> 83.
         assert_eq!(needed_iterations(0.995, 0.5, 2000), 83);
+    }
+
+    /// Gaussian noise from the generator (Box-Muller).
+    fn gauss(r: &mut SplitMix64) -> f64 {
+        let u = ((r.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+        let v = (r.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+
+    #[test]
+    fn transfer_info_matches_the_propagated_covariance() {
+        // Exact sources: the scalar weight.
+        assert_eq!(transfer_info(&H, [10.0, 20.0], 0.0, 4.0), [0.25, 0.0, 0.25]);
+        // A uniform scale 2: covariance (1 + 4) I.
+        let s2 = [[2.0, 0.0, 5.0], [0.0, 2.0, -3.0], [0.0, 0.0, 1.0]];
+        let w = transfer_info(&s2, [7.0, 1.0], 1.0, 1.0);
+        assert!((w[0] - 0.2).abs() < 1e-12 && w[1].abs() < 1e-12 && (w[2] - 0.2).abs() < 1e-12, "{w:?}");
+        // The Jacobian of a perspective map against central differences.
+        let (x, y, d) = (300.0, 200.0, 1e-4);
+        let j = transfer_jacobian(&H, [x, y]).unwrap();
+        let f = |x: f64, y: f64| apply(&H, [x, y]).unwrap();
+        for (k, (a, b)) in [(f(x + d, y), f(x - d, y)), (f(x, y + d), f(x, y - d))].into_iter().enumerate() {
+            for r in 0..2 {
+                assert!((j[r][k] - (a[r] - b[r]) / (2.0 * d)).abs() < 1e-7, "J[{r}][{k}]");
+            }
+        }
+        // A point mapped to infinity carries no information.
+        let far = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.01, 0.0, 1.0]];
+        assert_eq!(transfer_info(&far, [100.0, 0.0], 1.0, 1.0), [0.0; 3]);
+    }
+
+    /// Correspondences of a dominant plane under `H` (noise `noise` px per coordinate in both
+    /// images), a second surface covering one corner, displaced `shift` px (growing by half
+    /// towards the corner) from where `H` maps it, and 1/7 gross outliers.
+    fn two_surfaces(seed: u64, noise: f64, shift: f64) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+        let mut r = SplitMix64(seed);
+        let (mut src, mut dst) = (Vec::new(), Vec::new());
+        for i in 0..420 {
+            let s = [r.below(6400) as f64 / 10.0, r.below(4800) as f64 / 10.0];
+            let mut d = apply(&H, s).unwrap();
+            if i % 7 == 0 {
+                d = [r.below(700) as f64, r.below(520) as f64];
+            } else if s[0] < 220.0 && s[1] > 330.0 {
+                let k = shift * (1.0 + 0.5 * (s[1] - 330.0) / 150.0);
+                d = [d[0] + 0.6 * k, d[1] - 0.8 * k];
+            }
+            let noisy = |p: [f64; 2], r: &mut SplitMix64| [p[0] + noise * gauss(r), p[1] + noise * gauss(r)];
+            src.push(noisy(s, &mut r));
+            dst.push(noisy(d, &mut r));
+        }
+        (src, dst)
+    }
+
+    #[test]
+    fn dominant_surface_wins_over_a_compromise_in_both_directions() {
+        // Noise 1.2 px in both images and a second surface 6-9 px off: the best 4 px model is
+        // often a compromise between the two. Over 5 scenes x 2 seeds x both directions the
+        // mean corner error is 0.86 px (the estimator without the tighter sampling stages
+        // over all correspondences and the re-selected final pool: 2.07 px).
+        let hi = homography::invert(&H).unwrap();
+        let mut errors = Vec::new();
+        for seed in 1..6 {
+            let (src, dst) = two_surfaces(seed, 1.2, 6.0);
+            for p_seed in [1u64, 77] {
+                let p = RansacParams { seed: p_seed, ..RansacParams::default() };
+                let fwd = find_homography(&src, &dst, &p).unwrap();
+                let back = find_homography(&dst, &src, &p).unwrap();
+                errors.push(mean_corner_error(&fwd.h, &H, 640.0, 480.0));
+                errors.push(mean_corner_error(&back.h, &hi, 640.0, 480.0));
+            }
+        }
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        assert!(mean < 1.2 && errors.iter().all(|&e| e < 2.5), "mean {mean:.3} px: {errors:?}");
+    }
+
+    #[test]
+    fn weighted_fit_keeps_the_forward_error_model() {
+        // `find_homography_weighted` is the two-sided fit with exact sources.
+        let (src, dst) = two_surfaces(9, 0.7, 6.0);
+        let sigma: Vec<f64> = (0..src.len()).map(|i| 1.0 + (i % 5) as f64).collect();
+        let zeros = vec![0.0; src.len()];
+        let p = RansacParams::default();
+        assert_eq!(
+            find_homography_weighted(&src, &dst, Some(&sigma), &p).unwrap(),
+            find_homography_two_sided(&src, &dst, &zeros, &sigma, &p).unwrap()
+        );
+        // Invalid sigmas fall back to unit noise in `dst`.
+        let ones = vec![1.0; src.len()];
+        let bad = vec![f64::NAN; src.len()];
+        assert_eq!(
+            find_homography_two_sided(&src, &dst, &bad, &ones, &p).unwrap(),
+            find_homography_weighted(&src, &dst, None, &p).unwrap()
+        );
     }
 }

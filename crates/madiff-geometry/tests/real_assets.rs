@@ -26,18 +26,43 @@ fn opencv_xml_matrix(path: &std::path::Path) -> Mat3 {
     [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]]
 }
 
+/// graf1, graf3 and H1to3p (graf1 -> graf3).
+fn graf() -> (GreyImage, GreyImage, Mat3) {
+    let g1 = GreyImage::load(&asset("opencv-doc/graf1.png")).unwrap();
+    let g3 = GreyImage::load(&asset("opencv-doc/graf3.png")).unwrap();
+    (g1, g3, opencv_xml_matrix(&asset("opencv-doc/H1to3p.xml")))
+}
+
 #[test]
 #[ignore = "needs .assets (scripts/setup-assets.sh)"]
 fn graf_40_degree_viewpoint_within_2px() {
-    let g1 = GreyImage::load(&asset("opencv-doc/graf1.png")).unwrap();
-    let g3 = GreyImage::load(&asset("opencv-doc/graf3.png")).unwrap();
-    let truth = opencv_xml_matrix(&asset("opencv-doc/H1to3p.xml")); // graf1 -> graf3
-                                                                    // H maps B = graf1 into A = graf3, i.e. it estimates H1to3p directly.
+    let (g1, g3, truth) = graf();
+    // H maps B = graf1 into A = graf3, i.e. it estimates H1to3p directly.
     let r = estimate_images(&g3, &g1, &PairParams::default());
     assert!(r.ok, "{r:?}");
     let err = mean_corner_error(&r.h, &truth, 800.0, 640.0);
     eprintln!("graf1->graf3: mean corner error {err:.3} px, {} inliers of {} matches", r.inliers, r.matches);
     assert!(err <= 2.0, "mean corner error {err:.3} px > 2 px");
+}
+
+/// Both argument orders of `pair`, each measured as the mean over graf1's corners `c` of the
+/// estimate's error at the true correspondence `(c, H1to3p c)`: with A = graf1, B = graf3, `H`
+/// maps graf3 into graf1 and the error is `|H (H1to3p c) - c|` (graf1 pixels); with A = graf3,
+/// B = graf1, `|H c - H1to3p c|` (graf3 pixels).
+#[test]
+#[ignore = "needs .assets (scripts/setup-assets.sh)"]
+fn graf_both_directions_within_2px() {
+    let (g1, g3, truth) = graf();
+    let to1 = estimate_images(&g1, &g3, &PairParams::default()); // graf3 -> graf1
+    let to3 = estimate_images(&g3, &g1, &PairParams::default()); // graf1 -> graf3
+    assert!(to1.ok && to3.ok, "{to1:?} {to3:?}");
+    let e1 = mean_corner_error(&mul(&to1.h, &truth), &madiff_geometry::IDENTITY, 800.0, 640.0);
+    let e3 = mean_corner_error(&to3.h, &truth, 800.0, 640.0);
+    eprintln!(
+        "pair graf1 graf3: {e1:.3} px ({} / {}); pair graf3 graf1: {e3:.3} px ({} / {})",
+        to1.inliers, to1.matches, to3.inliers, to3.matches
+    );
+    assert!(e1 <= 2.0 && e3 <= 2.0, "mean corner errors {e1:.3} px and {e3:.3} px, limit 2 px");
 }
 
 /// SplitMix64 for the warp parameters (deterministic).

@@ -237,7 +237,7 @@ pub(crate) fn neighbour_rows(data: &[f32], k0: usize, w: usize, n: usize) -> (us
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A deterministic textured test image (sum of blobs).
