@@ -136,3 +136,34 @@ fn scan_is_causal_and_reverse_is_anticausal() {
         assert!(diff(&y, &y2, p) > 0.0);
     }
 }
+
+#[test]
+fn scan_carried_over_a_split_equals_one_scan() {
+    // d = 80 spans a full and a partial channel chunk.
+    let (b, l, d, n, p) = (2, 9, 80, 4, 4);
+    let [xc, dtbc, params]: [Tensor; 3] = scan_inputs(b, l, d, n, 21).try_into().unwrap();
+    let whole = ops::selective_scan(&xc, &dtbc, &params, false).unwrap();
+    let (y0, s0) = ops::selective_scan_carry(&xc, &dtbc, &params, None).unwrap();
+    assert_eq!(max_rel(&y0, &whole), 0.0);
+    assert_eq!(s0.dims(), [b, n, d]);
+    let part = |t: &Tensor, a: usize, len: usize| t.narrow(1, a, len).unwrap().contiguous().unwrap();
+    let (ya, sa) = ops::selective_scan_carry(&part(&xc, 0, p), &part(&dtbc, 0, p), &params, None).unwrap();
+    let (yb, sb) =
+        ops::selective_scan_carry(&part(&xc, p, l - p), &part(&dtbc, p, l - p), &params, Some(&sa)).unwrap();
+    assert_eq!(max_rel(&Tensor::cat(&[&ya, &yb], 1).unwrap(), &whole), 0.0);
+    assert_eq!(max_rel(&sb, &s0), 0.0);
+    // Three sample-major copies of the rest start from their clip's state.
+    let tile = |t: &Tensor| Tensor::cat(&[t, t, t], 0).unwrap();
+    let (yt, _) = ops::selective_scan_carry(
+        &tile(&part(&xc, p, l - p)),
+        &tile(&part(&dtbc, p, l - p)),
+        &params,
+        Some(&sa),
+    )
+    .unwrap();
+    assert_eq!(max_rel(&yt, &tile(&yb)), 0.0);
+    // Start states that do not tile the batch are an error.
+    let three = Tensor::cat(&[&sa, &sa.narrow(0, 0, 1).unwrap()], 0).unwrap();
+    assert!(ops::selective_scan_carry(&part(&xc, p, l - p), &part(&dtbc, p, l - p), &params, Some(&three))
+        .is_err());
+}

@@ -40,6 +40,45 @@ pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
     }
 }
 
+/// dst (m × n, row stride n) = a·bᵀ, or dst + a·bᵀ with `accumulate`, on the crate's threads:
+/// `a` is (m × k) and `b` is (n × k), each given as a pointer and its row stride (≥ k), so a
+/// column block of a PyTorch weight is used in place.
+///
+/// # Safety
+/// `dst` must hold m·n values (initialised if `accumulate`), `a` and `b` their m and n rows of
+/// k values at the given strides, and no other thread may touch `dst` meanwhile.
+pub(crate) unsafe fn gemm_nt(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    accumulate: bool,
+    (a, lda): (*const f32, usize),
+    (b, ldb): (*const f32, usize),
+) {
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        1,
+        n as isize,
+        accumulate,
+        a,
+        1,
+        lda as isize,
+        b,
+        ldb as isize,
+        1,
+        1.0,
+        1.0,
+        false,
+        false,
+        false,
+        gemm::Parallelism::Rayon(rayon::current_num_threads()),
+    );
+}
+
 #[derive(Clone, Copy)]
 struct Gemm {
     rows: usize,
@@ -64,29 +103,7 @@ impl Gemm {
             }
         }
         // SAFETY: the slices hold m·k, n·k and m·n contiguous f32 values, as the strides say.
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                dst,
-                1,
-                n as isize,
-                read_dst,
-                x.as_ptr(),
-                1,
-                k as isize,
-                w.as_ptr(),
-                k as isize,
-                1,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::Rayon(rayon::current_num_threads()),
-            );
-        }
+        unsafe { gemm_nt(m, n, k, dst, read_dst, (x.as_ptr(), k), (w.as_ptr(), k)) };
         // SAFETY: the bias rows or the fill wrote every value, or the product did (k > 0).
         let y = unsafe { y.assume_written() };
         let mut dims = l.shape().dims().to_vec();

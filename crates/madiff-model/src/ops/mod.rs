@@ -3,7 +3,7 @@
 //! candle's fast norms have no backward and a Mamba step built from small tensor ops is slow, so
 //! the hot path of the denoiser is written here: the selective scan (no B×L×D×N tensor is ever
 //! materialised), the causal depthwise convolution with SiLU, the SiLU gate, RMSNorm,
-//! LayerNorm, the linear layer as a single graph node, and the 3×3 im2col and ReLU of a small CNN. [`reference`](mod@reference) keeps plain tensor-op versions as the test oracle.
+//! LayerNorm, the linear layer as a single graph node, RMSNorm → linear with a fixed input half (inference), and the 3×3 im2col and ReLU of a small CNN. [`reference`](mod@reference) keeps plain tensor-op versions as the test oracle.
 
 mod conv;
 #[cfg(feature = "cuda")]
@@ -20,6 +20,7 @@ mod im2col;
 mod kernel;
 mod linear;
 mod norm;
+mod norm_proj;
 pub mod reference;
 mod relu;
 mod scan;
@@ -29,5 +30,6 @@ pub use gate::silu_gate;
 pub use im2col::im2col3;
 pub use linear::linear;
 pub use norm::{layer_norm, rms_norm};
+pub use norm_proj::{fixed_half_proj, norm_proj_with_fixed, FixedHalf};
 pub use relu::relu;
-pub use scan::selective_scan;
+pub use scan::{selective_scan, selective_scan_carry};

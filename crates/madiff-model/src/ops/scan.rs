@@ -37,6 +37,63 @@ pub fn selective_scan(xc: &Tensor, dtbc: &Tensor, params: &Tensor, reverse: bool
     xc.contiguous()?.apply_op3(&dtbc.contiguous()?, &params.contiguous()?, op)
 }
 
+/// The causal selective scan of [`selective_scan`] (forward direction only) from given states,
+/// also returning the state after the last position: inference only, no gradient.
+///
+/// `init` holds (B₀, N, D) start states and batch item b starts from state b mod B₀ (a
+/// sample-major tiling of B₀ clips); without it the states start at zero, as in
+/// [`selective_scan`]. Scanning positions 0..p and then p..L from the returned states gives the
+/// same y as scanning 0..L at once. Returns y (B, L, D) and the final states (B, N, D).
+pub fn selective_scan_carry(
+    xc: &Tensor,
+    dtbc: &Tensor,
+    params: &Tensor,
+    init: Option<&Tensor>,
+) -> Result<(Tensor, Tensor)> {
+    let (b, l, d) = xc.dims3()?;
+    let (d2, p) = params.dims2()?;
+    if dtbc.dims() != [b, l, d + 2 * p.saturating_sub(2)] || d2 != d || p < 3 {
+        bail!(
+            "selective_scan_carry: shapes xc {:?}, dtbc {:?}, params {:?} do not fit together",
+            xc.dims(),
+            dtbc.dims(),
+            params.dims()
+        );
+    }
+    let dm = Dims { b, l, d, n: p - 2 };
+    if let Some(s) = init {
+        let items = s.dim(0)?;
+        if s.rank() != 3 || s.dims()[1..] != [dm.n, d] || items == 0 || b % items != 0 {
+            bail!("selective_scan_carry: start states {:?} for {b} items of ({}, {d})", s.dims(), dm.n);
+        }
+    }
+    let (y, fin) = with_data(xc, "scan x", |x| {
+        with_data(dtbc, "scan dtbc", |dbc| {
+            with_data(params, "scan params", |pv| {
+                let run = |init: Option<(&[f32], usize)>| {
+                    let (a, bias) = (decay_t(pv, dm), dt_bias(pv, dm));
+                    let inp = Inputs { x, dbc, params: pv, a_t: &a, bias: &bias };
+                    let (mut y, mut fin) = (Unfilled::new(b * l * d), Unfilled::new(b * dm.n * d));
+                    let carry = Carry { init, fin: Some(fin.ptr()) };
+                    let yp = y.ptr();
+                    (0..b * dm.chunks())
+                        .into_par_iter()
+                        .for_each(|t| fwd_dispatch(&inp, dm, false, Task::new(dm, t), yp, carry));
+                    // SAFETY: the tasks cover every (batch item, channel chunk); each writes all
+                    // of its positions and its final states.
+                    unsafe { (y.assume_written(), fin.assume_written()) }
+                };
+                match init {
+                    Some(s) => with_data(s, "scan start states", |sv| Ok(run(Some((sv, s.dim(0)?))))),
+                    None => Ok(run(None)),
+                }
+            })
+        })
+    })?;
+    let dev = xc.device();
+    Ok((Tensor::from_vec(y, (b, l, d), dev)?, Tensor::from_vec(fin, (b, dm.n, d), dev)?))
+}
+
 #[derive(Clone, Copy, Debug)]
 struct Dims {
     b: usize,
@@ -119,13 +176,28 @@ impl Task {
     }
 }
 
+/// States carried into and out of a forward scan, laid out (batch item, N, D).
+#[derive(Clone, Copy, Default)]
+struct Carry<'a> {
+    /// Start states of `.1` items; batch item b starts from state b mod `.1` (zeros if none).
+    init: Option<(&'a [f32], usize)>,
+    /// Where to write every batch item's state after its last position.
+    fin: Option<SharedMut>,
+}
+
 /// Forward of one task. The state is laid out (N, chunk) so that every update runs across
 /// channels: h[n][d] ← exp(Δ_d·A[n][d])·h[n][d] + Δ_d·x_d·B[n], y_d += C[n]·h[n][d].
 #[inline(always)]
-fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut) {
+fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, carry: Carry) {
     let (n, w, cw) = (dm.n, dm.w(), task.width());
     let (d0, d1) = (task.d0, task.d1);
     let mut h = vec![0f32; n * cw];
+    if let Some((s, items)) = carry.init {
+        let sb = task.b % items;
+        for k in 0..n {
+            h[k * cw..(k + 1) * cw].copy_from_slice(&s[(sb * n + k) * dm.d + d0..][..cw]);
+        }
+    }
     let mut delta = vec![0f32; cw];
     let mut dx = vec![0f32; cw];
     let mut acc = vec![0f32; cw];
@@ -147,6 +219,13 @@ fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut) {
         }
         for (i, v) in acc.iter().enumerate() {
             unsafe { y.write(row * dm.d + d0 + i, *v) };
+        }
+    }
+    if let Some(f) = carry.fin {
+        for k in 0..n {
+            for i in 0..cw {
+                unsafe { f.write((task.b * n + k) * dm.d + d0 + i, h[k * cw + i]) };
+            }
         }
     }
 }
@@ -364,7 +443,7 @@ macro_rules! multiversion {
     };
 }
 
-multiversion!(fwd_dispatch, forward_task, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut));
+multiversion!(fwd_dispatch, forward_task, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, carry: Carry));
 multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads));
 
 impl CustomOp3 for Scan {
@@ -395,7 +474,7 @@ impl CustomOp3 for Scan {
         let yp = y.ptr();
         (0..dm.b * dm.chunks())
             .into_par_iter()
-            .for_each(|t| fwd_dispatch(&inp, dm, self.reverse, Task::new(dm, t), yp));
+            .for_each(|t| fwd_dispatch(&inp, dm, self.reverse, Task::new(dm, t), yp, Carry::default()));
         // SAFETY: the tasks cover every (batch item, channel chunk) and write each position.
         let y = unsafe { y.assume_written() };
         Ok((CpuStorage::F32(y), Shape::from((dm.b, dm.l, dm.d))))

@@ -1,0 +1,205 @@
+//! RMSNorm followed by a bias-free linear layer, for inputs u = [h, μ] whose second half μ is
+//! fixed while h changes (inference only, no gradient).
+//!
+//! RMSNorm scales a token by one scalar s = rsqrt(mean(u²) + eps), so
+//! W·(w ⊙ u)·s = s·(W_h (w_h ⊙ h) + W_μ (w_μ ⊙ μ)) with W = [W_h | W_μ] and w = [w_h | w_μ].
+//! The μ product and Σμ² are computed once ([`fixed_half_proj`]); every later call
+//! ([`norm_proj_with_fixed`]) computes Σh², the token's scale and the h product only. The result
+//! equals `linear(rms_norm(u))` up to the order of the floating-point sums.
+
+use super::kernel::{with_data, Unfilled};
+use super::linear::gemm_nt;
+use candle_core::{bail, Result, Tensor};
+use rayon::prelude::*;
+
+/// The fixed half's share of RMSNorm → linear, one row per token of μ.
+#[derive(Debug, Clone)]
+pub struct FixedHalf {
+    /// W_μ (w_μ ⊙ μ): (tokens, out).
+    proj: Tensor,
+    /// Σ μ² per token: (tokens).
+    sq: Tensor,
+    /// Width of μ.
+    width: usize,
+}
+
+impl FixedHalf {
+    /// Tokens of μ this was computed for.
+    pub fn tokens(&self) -> usize {
+        self.sq.dim(0).unwrap_or(0)
+    }
+}
+
+/// Checks a norm weight (d) against a linear weight (out, d) and returns (out, d).
+fn weight_dims(norm_w: &Tensor, weight: &Tensor) -> Result<(usize, usize)> {
+    let (out, d) = weight.dims2()?;
+    if norm_w.dims() != [d] {
+        bail!(
+            "norm_proj: norm weight {:?} does not fit the linear weight {:?}",
+            norm_w.dims(),
+            weight.dims()
+        );
+    }
+    Ok((out, d))
+}
+
+/// Precomputes the fixed half μ (…, d_μ), the last d_μ channels of the input of RMSNorm with
+/// weight `norm_w` (d) followed by the linear layer `weight` (out, d).
+pub fn fixed_half_proj(mu: &Tensor, norm_w: &Tensor, weight: &Tensor) -> Result<FixedHalf> {
+    let (out, d) = weight_dims(norm_w, weight)?;
+    let dm = mu.dim(candle_core::D::Minus1)?;
+    if dm == 0 || dm >= d {
+        bail!("norm_proj: fixed half of width {dm} for an input of width {d}");
+    }
+    let (dh, rows) = (d - dm, mu.elem_count() / dm);
+    let (proj, sq) = with_data(mu, "norm_proj mu", |m| {
+        with_data(norm_w, "norm_proj norm weight", |nw| {
+            with_data(weight, "norm_proj weight", |w| {
+                let mut scaled = vec![0f32; rows * dm];
+                let mut sq = vec![0f32; rows];
+                scaled.par_chunks_mut(dm).zip(m.par_chunks(dm)).zip(sq.par_iter_mut()).for_each(
+                    |((s, mr), q)| {
+                        *q = mr.iter().map(|v| v * v).sum();
+                        for i in 0..dm {
+                            s[i] = mr[i] * nw[dh + i];
+                        }
+                    },
+                );
+                let mut proj = Unfilled::new(rows * out);
+                // SAFETY: `proj` has room for rows·out values; `scaled` holds rows rows of dm values
+                // and the weight out rows of d values, of which columns dh.. are read.
+                let proj = unsafe {
+                    gemm_nt(
+                        rows,
+                        out,
+                        dm,
+                        proj.ptr().0,
+                        false,
+                        (scaled.as_ptr(), dm),
+                        (w.as_ptr().add(dh), d),
+                    );
+                    proj.assume_written()
+                };
+                Ok((proj, sq))
+            })
+        })
+    })?;
+    let dev = mu.device();
+    Ok(FixedHalf {
+        proj: Tensor::from_vec(proj, (rows, out), dev)?,
+        sq: Tensor::from_vec(sq, rows, dev)?,
+        width: dm,
+    })
+}
+
+/// linear(rms_norm([h, μ])) for rows `h` (R, d_h) whose fixed half is token `src[r]` of `fixed`:
+/// out[r] = s_r·(W_h (w_h ⊙ h_r) + fixed.proj[src[r]]), s_r = rsqrt((Σh_r² + Σμ²)/d + eps).
+/// Returns (R, out).
+pub fn norm_proj_with_fixed(
+    h: &Tensor,
+    fixed: &FixedHalf,
+    src: &[usize],
+    norm_w: &Tensor,
+    weight: &Tensor,
+    eps: f64,
+) -> Result<Tensor> {
+    let (out, d) = weight_dims(norm_w, weight)?;
+    let (rows, dh) = h.dims2()?;
+    let tokens = fixed.tokens();
+    if dh + fixed.width != d
+        || fixed.proj.dims() != [tokens, out]
+        || src.len() != rows
+        || src.iter().any(|&s| s >= tokens)
+    {
+        bail!(
+            "norm_proj: rows {:?} with {} source indices into {tokens} fixed tokens do not fit the weight {:?}",
+            h.dims(),
+            src.len(),
+            weight.dims()
+        );
+    }
+    let eps = eps as f32;
+    let y = with_data(h, "norm_proj h", |hv| {
+        with_data(&fixed.proj, "norm_proj fixed", |pv| {
+            with_data(&fixed.sq, "norm_proj fixed squares", |qv| {
+                with_data(norm_w, "norm_proj norm weight", |nw| {
+                    with_data(weight, "norm_proj weight", |w| {
+                        let mut scaled = vec![0f32; rows * dh];
+                        let mut y = vec![0f32; rows * out];
+                        // Per row: the scale s, the scaled h half and s times the fixed product.
+                        scaled
+                            .par_chunks_mut(dh)
+                            .zip(y.par_chunks_mut(out.max(1)))
+                            .zip(hv.par_chunks(dh))
+                            .zip(src.par_iter())
+                            .for_each(|(((a, yr), hr), &j)| {
+                                let sh: f32 = hr.iter().map(|v| v * v).sum();
+                                let s = 1.0 / ((sh + qv[j]) / d as f32 + eps).sqrt();
+                                for i in 0..dh {
+                                    a[i] = hr[i] * s * nw[i];
+                                }
+                                for (o, &p) in yr.iter_mut().zip(&pv[j * out..(j + 1) * out]) {
+                                    *o = p * s;
+                                }
+                            });
+                        // SAFETY: `y` holds rows·out initialised values, `scaled` rows rows of dh
+                        // values and the weight out rows of d values, of which columns ..dh are read.
+                        unsafe {
+                            gemm_nt(
+                                rows,
+                                out,
+                                dh,
+                                y.as_mut_ptr(),
+                                true,
+                                (scaled.as_ptr(), dh),
+                                (w.as_ptr(), d),
+                            )
+                        };
+                        Ok(y)
+                    })
+                })
+            })
+        })
+    })?;
+    Ok(Tensor::from_vec(y, (rows, out), h.device())?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::{linear, rms_norm};
+    use candle_core::Device;
+
+    fn randn(shape: &[usize], seed: u64) -> Tensor {
+        let mut n = crate::diffusion::SeededNoise::new(seed);
+        crate::diffusion::NoiseSource::draw(&mut n, shape, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn equals_norm_then_linear_on_the_whole_input() {
+        let (dh, dm, out, tokens) = (24, 40, 48, 6);
+        let (w, nw) = (randn(&[out, dh + dm], 1), randn(&[dh + dm], 2).affine(0.3, 1.0).unwrap());
+        let mu = (randn(&[tokens, dm], 3) * 2.0).unwrap();
+        let fixed = fixed_half_proj(&mu, &nw, &w).unwrap();
+        // Rows 0..9 use the tokens in a shuffled order, some twice.
+        let src = [3, 0, 5, 5, 1, 2, 4, 0, 3];
+        let h = randn(&[src.len(), dh], 4);
+        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5).unwrap();
+        let idx = Tensor::new(&src.map(|v| v as u32), &Device::Cpu).unwrap();
+        let u = Tensor::cat(&[&h, &mu.index_select(&idx, 0).unwrap()], 1).unwrap();
+        let want = linear(&rms_norm(&u, &nw, 1e-5).unwrap(), &w, None).unwrap();
+        let err = (got - &want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(scale > 1.0 && err <= 2e-6 * scale, "max error {err} at scale {scale}");
+    }
+
+    #[test]
+    fn bad_shapes_are_errors() {
+        let (w, nw) = (randn(&[8, 6], 1), randn(&[6], 2));
+        assert!(fixed_half_proj(&randn(&[3, 6], 3), &nw, &w).is_err());
+        let fixed = fixed_half_proj(&randn(&[3, 2], 3), &nw, &w).unwrap();
+        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 3], &nw, &w, 1e-5).is_err());
+        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0], &nw, &w, 1e-5).is_err());
+        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 2], &nw, &w, 1e-5).is_ok());
+    }
+}
