@@ -1,11 +1,12 @@
 //! HOIMamba, the motion-aware Mamba denoiser (paper Eq. mdss_par).
 
-use crate::config::ModelConfig;
+use crate::config::{ModelConfig, MotionFusion};
 use crate::denoisers::embedding::{BlockMotion, BlockStack, DenoiserBlock};
-use crate::error::Result;
-use crate::mamba::MambaBlock;
+use crate::error::{Error, Result};
+use crate::mamba::{MambaBlock, SharedRows};
+use crate::ops::FixedHalf;
 use crate::params::Scope;
-use candle_core::Tensor;
+use candle_core::{DType, Tensor};
 
 pub use crate::denoisers::embedding::timestep_embedding;
 pub use crate::denoisers::Denoiser;
@@ -32,5 +33,57 @@ impl DenoiserBlock for MambaBlock {
             // Ablations v1 (no motion) and v2 (μ merged once into h0): vanilla selective scans.
             BlockMotion::Absent => self.forward(h),
         }
+    }
+}
+
+/// HOIMamba bound to the egomotion of a sampling batch of `samples` sample-major copies of some
+/// clips, whose first `prefix` frames are equal in every copy of a clip: the motion stream μ and
+/// its share of every block's RMSNorm → in_proj are computed once, at construction; each call
+/// runs the shared prefix once per clip and the other frames once per copy
+/// ([`MambaBlock::apply_shared`]). Equal to [`BlockStack::forward`] on the tiled batch up to
+/// the order of floating-point sums (the prefix's outputs are those of the first copy).
+#[derive(Debug)]
+pub struct SharedHoiMamba<'a> {
+    model: &'a HoiMamba,
+    fixed: Vec<FixedHalf>,
+    rows: SharedRows,
+}
+
+impl<'a> SharedHoiMamba<'a> {
+    /// Whether `model` can run shared: concatenated egomotion and causal scans.
+    pub fn supports(model: &HoiMamba) -> bool {
+        model.fusion() == MotionFusion::Concat && model.blocks().iter().all(MambaBlock::is_causal)
+    }
+
+    /// Binds `model` to the encoded egomotion m (clips, L, H) of `samples` copies sharing their
+    /// first `prefix` frames (fewer than L). Needs f32 tensors on the CPU and a model that
+    /// [`SharedHoiMamba::supports`] sharing.
+    pub fn new(model: &'a HoiMamba, m: &Tensor, samples: usize, prefix: usize) -> Result<Self> {
+        if !Self::supports(model) {
+            return Err(Error::input(
+                "denoiser",
+                "shared sampling needs concatenated egomotion and causal scans",
+            ));
+        }
+        if !m.device().is_cpu() || m.dtype() != DType::F32 {
+            return Err(Error::input("m", "shared sampling runs on f32 CPU tensors"));
+        }
+        let (clips, len, _) = m.dims3()?;
+        model.embedding().check(m, &vec![0.0; clips], m)?;
+        let mu = model.embedding().motion(m)?;
+        let fixed = model.blocks().iter().map(|b| b.fixed_half(&mu)).collect::<candle_core::Result<_>>()?;
+        Ok(Self { model, fixed, rows: SharedRows::new(clips, samples, len, prefix)? })
+    }
+
+    /// x̂0 (samples·clips, L, H) from x_t of that shape at timestep `t` (every item), whose
+    /// first `prefix` frames must be equal in every copy of a clip.
+    pub fn forward(&self, x_t: &Tensor, t: f32) -> Result<Tensor> {
+        let emb = self.model.embedding();
+        let items = x_t.dim(0)?;
+        let mut h = self.rows.gather(&emb.latents(x_t, &vec![t; items])?)?;
+        for (blk, fixed) in self.model.blocks().iter().zip(&self.fixed) {
+            h = blk.apply_shared(&h, fixed, &self.rows)?;
+        }
+        Ok(self.rows.scatter(&emb.output(&h)?)?)
     }
 }

@@ -2,7 +2,7 @@
 //! with this crate and compares it within that README's tolerances.
 
 use crate::config::ModelConfig;
-use crate::diffusion::{sample, GivenNoise, NoiseSchedule, SampleOptions};
+use crate::diffusion::{GivenNoise, NoiseSchedule, SampleOptions, SamplingPipeline};
 use crate::error::{Error, Result};
 use crate::madiff::{Batch, Madiff, Masks};
 use crate::params::{Kernels, ParamStore};
@@ -201,7 +201,9 @@ pub fn run_on(path: &Path, kernels: Kernels, dev: &Device) -> Result<GoldenRepor
         given.push_back(gold.get(&format!("sample.z.{k}"))?.clone());
     }
     let opts = SampleOptions { gap, ..SampleOptions::official() };
-    let run = sample(&model, &enc, &masks, &sched, &opts, &mut GivenNoise(given))?;
+    // The plain path: the reference tensors come from the unfactored computation.
+    let pipe = SamplingPipeline { reuse: false, ..SamplingPipeline::from_options(&model, &sched, &opts) };
+    let run = pipe.run(&enc, &masks, &mut GivenNoise(given))?;
     let steps_t: Vec<f32> = run.steps.iter().map(|&s| s as f32).collect();
     got.insert("sample.steps".into(), (Tensor::from_vec(steps_t.clone(), steps_t.len(), &dev)?, false));
     for (k, x) in run.states.iter().enumerate() {

@@ -1,8 +1,9 @@
 //! The whole MADiff network: encoders, denoiser and decoder, built from one config.
 
 use crate::config::ModelConfig;
+use crate::denoiser::SharedHoiMamba;
 use crate::denoisers::Denoiser;
-use crate::diffusion::{LatentDenoiser, LatentDiffusionModel};
+use crate::diffusion::{LatentDenoiser, LatentDiffusionModel, PreparedDenoiser, Tiling};
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -217,6 +218,32 @@ impl LatentDenoiser for Madiff {
     /// PreEncoder(g, LocEncoder(traj)) with the encoded visual features g.
     fn reencode(&self, traj: &Tensor, cond: &Encoded) -> Result<Tensor> {
         Madiff::reencode(self, traj, &cond.glip)
+    }
+
+    /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors:
+    /// [`SharedHoiMamba`] (the motion half once per run, the shared prefix once per clip).
+    fn prepare<'a>(
+        &'a self,
+        cond: &Encoded,
+        tiling: Tiling,
+    ) -> Result<Option<Box<dyn PreparedDenoiser + 'a>>> {
+        let m = &cond.motion;
+        match &self.denoiser {
+            Denoiser::Mamba(d)
+                if SharedHoiMamba::supports(d)
+                    && m.device().is_cpu()
+                    && m.dtype() == candle_core::DType::F32 =>
+            {
+                Ok(Some(Box::new(SharedHoiMamba::new(d, m, tiling.samples, tiling.shared_prefix)?)))
+            }
+            _ => Ok(None),
+        }
+    }
+}
+
+impl PreparedDenoiser for SharedHoiMamba<'_> {
+    fn denoise(&self, x_t: &Tensor, t: usize) -> Result<Tensor> {
+        self.forward(x_t, t as f32)
     }
 }
 

@@ -8,6 +8,9 @@ use crate::params::{Init, Kernels, Scope};
 use candle_core::Tensor;
 use rand::Rng;
 
+mod shared;
+pub use shared::SharedRows;
+
 /// One scan branch: causal conv → x_proj → Δ/B/C → selective scan (forward or reversed).
 #[derive(Debug, Clone)]
 struct ScanBranch {
@@ -152,6 +155,11 @@ impl MambaBlock {
             Kernels::Reference => reference::rms_norm(u, &self.norm, self.eps)?,
         };
         self.mixer.forward_head(&n, rows)
+    }
+
+    /// Whether every scan branch is causal (no anti-causal branch of the bidirectional ablation).
+    pub fn is_causal(&self) -> bool {
+        self.mixer.branches.iter().all(|b| !b.reverse)
     }
 
     /// u + Mixer(RMSNorm(u)).

@@ -1,6 +1,7 @@
 //! The sampling pipeline and the training objective against plain loops written out here with
-//! the same tensor operations: bit-identical results for every scheduler, with and without CDC
-//! and temperature, for every denoiser kind; and the pipeline over a denoiser that is not MADiff.
+//! the same tensor operations: bit-identical results of the plain path for every scheduler, with
+//! and without CDC and temperature, for every denoiser kind; the reusing path against the plain
+//! one; and the pipeline over a denoiser that is not MADiff.
 
 #[allow(dead_code)] // the helpers other test files use
 mod common;
@@ -9,9 +10,8 @@ use candle_core::{Device, Tensor};
 use common::{batch, tiny, values};
 use madiff_model::diffusion::schedule::WhereF32;
 use madiff_model::diffusion::{
-    sample, sample_many, training_losses, CdcGrid, Ddim, LatentDenoiser, LossAwareSampler, NoiseSchedule,
-    NoiseSource, SampleOptions, SamplerKind, SamplingPipeline, Scheduler, SeededNoise, SkippedDdpm,
-    TimestepDraw,
+    sample, training_losses, CdcGrid, Ddim, LatentDenoiser, LossAwareSampler, NoiseSchedule, NoiseSource,
+    SampleOptions, SamplerKind, SamplingPipeline, Scheduler, SeededNoise, SkippedDdpm, TimestepDraw,
 };
 use madiff_model::losses::{self, LossWeights};
 use madiff_model::{Batch, DenoiserKind, Encoded, Madiff, Masks, ModelConfig, ParamStore};
@@ -20,6 +20,11 @@ use madiff_model::{Batch, DenoiserKind, Encoded, Madiff, Masks, ModelConfig, Par
 fn configs() -> Vec<ModelConfig> {
     let of_kind = |denoiser| ModelConfig { denoiser, ..tiny() };
     vec![ModelConfig::small(), of_kind(DenoiserKind::Mlp), of_kind(DenoiserKind::Transformer)]
+}
+
+/// The plain pipeline `opts` describe (no reuse across steps and samples).
+fn plain<'a>(model: &'a Madiff, sched: &NoiseSchedule, opts: &SampleOptions) -> SamplingPipeline<'a> {
+    SamplingPipeline { reuse: false, ..SamplingPipeline::from_options(model, sched, opts) }
 }
 
 fn bits(t: &Tensor) -> Vec<u32> {
@@ -120,7 +125,7 @@ fn the_pipeline_reproduces_the_reference_loop_bit_for_bit() {
         let (model, _, masks, enc) = encoded(&cfg);
         for opts in option_grid() {
             let (states, waypoints) = reference(&model, &enc, &masks, &sched, &opts, 11);
-            let run = sample(&model, &enc, &masks, &sched, &opts, &mut SeededNoise::new(11)).unwrap();
+            let run = plain(&model, &sched, &opts).run(&enc, &masks, &mut SeededNoise::new(11)).unwrap();
             let what = format!("{:?} {opts:?}", cfg.denoiser);
             assert_eq!(run.steps, (0..1000).rev().step_by(opts.gap).collect::<Vec<_>>(), "{what}");
             assert_eq!(run.states.len(), states.len(), "{what}");
@@ -144,7 +149,8 @@ fn schedulers_built_by_hand_equal_the_options_and_many_samples_equal_a_tiled_run
         ),
     ];
     for (scheduler, opts) in by_hand {
-        let pipe = SamplingPipeline { temperature: 0.8, ..SamplingPipeline::new(&model, scheduler) };
+        let pipe =
+            SamplingPipeline { temperature: 0.8, reuse: false, ..SamplingPipeline::new(&model, scheduler) };
         let got = pipe.run(&enc, &masks, &mut SeededNoise::new(3)).unwrap();
         let opts = SampleOptions { temperature: 0.8, ..opts };
         let (_, want) = reference(&model, &enc, &masks, &sched, &opts, 3);
@@ -152,9 +158,9 @@ fn schedulers_built_by_hand_equal_the_options_and_many_samples_equal_a_tiled_run
     }
     // k samples: one run over the batch tiled k times, sample-major.
     let k = 3;
-    let w =
-        sample_many(&model, &enc, &masks, &sched, &SampleOptions::official(), &mut SeededNoise::new(4), k)
-            .unwrap();
+    let w = plain(&model, &sched, &SampleOptions::official())
+        .run_many(&enc, &masks, &mut SeededNoise::new(4), k)
+        .unwrap();
     let tile = |t: &Tensor| Tensor::cat(&vec![t; k], 0).unwrap();
     let enc_k = Encoded {
         motion: tile(&enc.motion),
@@ -166,6 +172,42 @@ fn schedulers_built_by_hand_equal_the_options_and_many_samples_equal_a_tiled_run
     let (_, want) = reference(&model, &enc_k, &masks_k, &sched, &SampleOptions::official(), 4);
     assert_eq!(w.dims(), &[k, 2, 12, 2]);
     assert_eq!(bits(&w), bits(&want));
+}
+
+/// Largest absolute difference of two tensors of one shape.
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    values(a).iter().zip(values(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn reuse_across_steps_and_samples_equals_the_plain_path() {
+    // Without CDC: its rounding to pixels can turn a last-bit difference into a pixel's.
+    let sched = NoiseSchedule::sqrt(1000);
+    let o = SampleOptions::official();
+    let grid = [o, SampleOptions { kind: SamplerKind::Ddim, eta: 0.5, temperature: 0.7, ..o }];
+    for cfg in configs() {
+        let (model, _, masks, enc) = encoded(&cfg);
+        for opts in grid {
+            let what = format!("{:?} {opts:?}", cfg.denoiser);
+            let reuse = SamplingPipeline::from_options(&model, &sched, &opts);
+            let (a, b) = (
+                reuse.run(&enc, &masks, &mut SeededNoise::new(8)).unwrap(),
+                plain(&model, &sched, &opts).run(&enc, &masks, &mut SeededNoise::new(8)).unwrap(),
+            );
+            for (x, y) in a.states.iter().zip(&b.states) {
+                assert!(max_diff(x, y) < 1e-4, "{what}: a state differs by {}", max_diff(x, y));
+            }
+            assert!(max_diff(&a.waypoints, &b.waypoints) < 1e-5, "{what}");
+            // Three samples per clip share the anchored past (n_obs 7 and 4: 4 frames).
+            let many = |p: &SamplingPipeline| p.run_many(&enc, &masks, &mut SeededNoise::new(9), 3).unwrap();
+            let (a, b) = (many(&reuse), many(&plain(&model, &sched, &opts)));
+            let d = max_diff(&a, &b);
+            assert!(d < 1e-5, "{what}: {} samples differ by {d}", a.dim(0).unwrap());
+            if cfg.denoiser != DenoiserKind::Mamba {
+                assert_eq!(bits(&a), bits(&b), "{what}: no prepared path, the same computation");
+            }
+        }
+    }
 }
 
 /// The training objective written out on the concrete network.

@@ -143,6 +143,21 @@ impl<B: DenoiserBlock> BlockStack<B> {
         Ok(Self { embed, blocks, fusion: cfg.motion_fusion })
     }
 
+    /// The frame embedding (time, positions, the shared LayerNorm).
+    pub fn embedding(&self) -> &FrameEmbedding {
+        &self.embed
+    }
+
+    /// The blocks, in order.
+    pub fn blocks(&self) -> &[B] {
+        &self.blocks
+    }
+
+    /// How the egomotion enters the blocks.
+    pub fn fusion(&self) -> MotionFusion {
+        self.fusion
+    }
+
     /// The 2-layer SiLU MLP on the sinusoidal embedding of `t` (B,) → (B, H).
     pub fn time_embedding(&self, t: &[f32], device: &Device) -> candle_core::Result<Tensor> {
         self.embed.time(t, device)

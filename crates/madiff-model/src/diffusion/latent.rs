@@ -19,6 +19,36 @@ pub trait LatentDenoiser {
     /// Encodes waypoints (B, L, 2) back to latents under `cond` (its visual features): the
     /// discrete → continuous half of the paper's CDC operation.
     fn reencode(&self, traj: &Tensor, cond: &Encoded) -> Result<Tensor>;
+
+    /// The denoiser bound to one sampling run over the conditioning `cond` of B clips, batched
+    /// as `tiling` says, computing once what depends only on the clips; `None` (the default)
+    /// where the denoiser has no such path, and the pipeline then calls
+    /// [`LatentDenoiser::denoise`] on the tiled conditioning.
+    fn prepare<'a>(
+        &'a self,
+        cond: &Encoded,
+        tiling: Tiling,
+    ) -> Result<Option<Box<dyn PreparedDenoiser + 'a>>> {
+        let _ = (cond, tiling);
+        Ok(None)
+    }
+}
+
+/// How the batch of a sampling run repeats its B clips: `samples` copies, sample-major (item
+/// k·B + b is copy k of clip b), with the same conditioning and the same timestep for every
+/// item, and the first `shared_prefix` frames of every copy of a clip equal at every step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Tiling {
+    /// Copies of every clip (at least 1).
+    pub samples: usize,
+    /// Leading frames equal in every copy of a clip (fewer than the padded length).
+    pub shared_prefix: usize,
+}
+
+/// A denoiser bound to the conditioning of one sampling run ([`LatentDenoiser::prepare`]).
+pub trait PreparedDenoiser {
+    /// x̂0 for the run's batch x_t (samples·B, L, H) at timestep `t` (every item).
+    fn denoise(&self, x_t: &Tensor, t: usize) -> Result<Tensor>;
 }
 
 /// A [`LatentDenoiser`] that also encodes a batch to its clean latent x0 and conditioning:

@@ -2,7 +2,7 @@
 //! anchoring of the official sampler, the paper's CDC operation between steps ("Inference with
 //! CDC") and the noise temperature.
 
-use super::latent::LatentDenoiser;
+use super::latent::{LatentDenoiser, PreparedDenoiser, Tiling};
 use super::sampling::{CdcGrid, NoiseSource, SampleOptions, Trajectory};
 use super::schedule::{NoiseSchedule, WhereF32};
 use super::scheduler::Scheduler;
@@ -17,6 +17,11 @@ use candle_core::Tensor;
 /// x̂0 = f(x_t, t, c); with CDC the future slots of x̂0 are decoded, rounded to the pixel grid
 /// and encoded again; the scheduler steps with a fresh tempered draw; the past slots are reset
 /// to the start state (anchoring, as the official sampler does). The final state is decoded.
+///
+/// With `reuse` (the default) the denoiser is bound to the run first
+/// ([`LatentDenoiser::prepare`]): what depends only on the clips is computed once, and with
+/// several samples per clip the anchored past frames, equal in every sample, once per clip. The
+/// result equals the plain path's up to the order of floating-point sums.
 pub struct SamplingPipeline<'a> {
     /// The network predicting x̂0.
     pub denoiser: &'a dyn LatentDenoiser,
@@ -27,12 +32,45 @@ pub struct SamplingPipeline<'a> {
     /// Scale of every Gaussian draw (start state and step noise): 1 samples the learned
     /// distribution (official); below 1 concentrates the samples around its mode.
     pub temperature: f64,
+    /// Bind the denoiser to the run ([`LatentDenoiser::prepare`]); without it every step calls
+    /// [`LatentDenoiser::denoise`] on the whole (tiled) batch, the plain path.
+    pub reuse: bool,
+}
+
+/// The plain path: [`LatentDenoiser::denoise`] on the tiled conditioning at every step.
+struct Plain<'a> {
+    model: &'a dyn LatentDenoiser,
+    cond: &'a Encoded,
+}
+
+impl PreparedDenoiser for Plain<'_> {
+    fn denoise(&self, x_t: &Tensor, t: usize) -> Result<Tensor> {
+        self.model.denoise(x_t, &vec![t; x_t.dim(0)?], self.cond)
+    }
+}
+
+/// `k` sample-major copies of every tensor of `cond` and of the masks' clips.
+fn tile(cond: &Encoded, masks: &Masks, k: usize) -> Result<(Encoded, Masks)> {
+    if k == 1 {
+        return Ok((cond.clone(), masks.clone()));
+    }
+    let t = |t: &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&vec![t; k], 0) };
+    let cond_k = Encoded {
+        motion: t(&cond.motion)?,
+        glip: t(&cond.glip)?,
+        loc: t(&cond.loc)?,
+        latent: t(&cond.latent)?,
+    };
+    let n_obs: Vec<usize> = (0..k).flat_map(|_| masks.n_obs.iter().copied()).collect();
+    let n_valid: Vec<usize> = (0..k).flat_map(|_| masks.n_valid.iter().copied()).collect();
+    let masks_k = Masks::with_observed(&n_valid, &n_obs, cond.latent.dim(1)?, cond.latent.device())?;
+    Ok((cond_k, masks_k))
 }
 
 impl<'a> SamplingPipeline<'a> {
-    /// `denoiser` stepped by `scheduler`, without CDC, at temperature 1.
+    /// `denoiser` stepped by `scheduler`, without CDC, at temperature 1, with reuse.
     pub fn new(denoiser: &'a dyn LatentDenoiser, scheduler: Box<dyn Scheduler + 'a>) -> Self {
-        Self { denoiser, scheduler, cdc: None, temperature: 1.0 }
+        Self { denoiser, scheduler, cdc: None, temperature: 1.0, reuse: true }
     }
 
     /// The pipeline `opts` describe over `schedule`.
@@ -41,7 +79,13 @@ impl<'a> SamplingPipeline<'a> {
         schedule: &NoiseSchedule,
         opts: &SampleOptions,
     ) -> Self {
-        Self { denoiser, scheduler: opts.scheduler(schedule), cdc: opts.cdc, temperature: opts.temperature }
+        Self {
+            denoiser,
+            scheduler: opts.scheduler(schedule),
+            cdc: opts.cdc,
+            temperature: opts.temperature,
+            reuse: true,
+        }
     }
 
     /// Samples future latents for an encoded batch and decodes them. `noise` gives one draw for
@@ -49,36 +93,7 @@ impl<'a> SamplingPipeline<'a> {
     /// draws of different updates stay aligned). `cond` should carry the test-time egomotion
     /// (future frames holding the last observed homography).
     pub fn run(&self, cond: &Encoded, masks: &Masks, noise: &mut dyn NoiseSource) -> Result<Trajectory> {
-        let f = &cond.latent;
-        let (b, l, _) = f.dims3()?;
-        if masks.obs.dims() != [b, l] || masks.future.dims() != [b, l] {
-            return Err(Error::input(
-                "masks",
-                format!("shape {:?}, expected {:?} for latents {:?}", masks.obs.dims(), [b, l], f.dims()),
-            ));
-        }
-        let dev = f.device();
-        let obs3 = masks.obs.unsqueeze(2)?.broadcast_as(f.shape())?;
-        let fut3 = masks.future.unsqueeze(2)?.broadcast_as(f.shape())?;
-        let tau = self.temperature;
-        let start = fut3.where_cond_f32(&noise.draw(f.dims(), dev)?.affine(tau, 0.0)?, f)?;
-        let steps = self.scheduler.timesteps().to_vec();
-        let mut x = start.clone();
-        let mut states = Vec::with_capacity(steps.len());
-        for &t in &steps {
-            let mut x0 = self.denoiser.denoise(&x, &vec![t; b], cond)?;
-            if let Some(grid) = &self.cdc {
-                // CDC: continuous latents → discrete pixels → continuous latents.
-                let px = grid.round(&self.denoiser.decode(&x0)?)?;
-                x0 = fut3.where_cond_f32(&self.denoiser.reencode(&px, cond)?, &x0)?;
-            }
-            let z = noise.draw(f.dims(), dev)?.affine(tau, 0.0)?;
-            x = self.scheduler.step(&x0, t, &x, &z)?;
-            x = obs3.where_cond_f32(&start, &x)?;
-            states.push(x.clone());
-        }
-        let waypoints = self.denoiser.decode(&x)?;
-        Ok(Trajectory { steps, states, waypoints })
+        self.run_tiled(cond, masks, noise, 1)
     }
 
     /// Draws `k` samples per clip (at least one) in one batched run: the batch is tiled k times
@@ -92,18 +107,67 @@ impl<'a> SamplingPipeline<'a> {
     ) -> Result<Tensor> {
         let k = k.max(1);
         let (b, l, _) = cond.latent.dims3()?;
-        let tile = |t: &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&vec![t; k], 0) };
-        let cond_k = Encoded {
-            motion: tile(&cond.motion)?,
-            glip: tile(&cond.glip)?,
-            loc: tile(&cond.loc)?,
-            latent: tile(&cond.latent)?,
-        };
-        let n_obs: Vec<usize> = (0..k).flat_map(|_| masks.n_obs.iter().copied()).collect();
-        let n_valid: Vec<usize> = (0..k).flat_map(|_| masks.n_valid.iter().copied()).collect();
-        let masks_k = Masks::with_observed(&n_valid, &n_obs, l, cond.latent.device())?;
-        let run = self.run(&cond_k, &masks_k, noise)?;
+        let run = self.run_tiled(cond, masks, noise, k)?;
         Ok(run.waypoints.reshape((k, b, l, 2))?)
+    }
+
+    /// [`SamplingPipeline::run`] on `k` sample-major copies of the batch.
+    fn run_tiled(
+        &self,
+        cond: &Encoded,
+        masks: &Masks,
+        noise: &mut dyn NoiseSource,
+        k: usize,
+    ) -> Result<Trajectory> {
+        let (b, l, _) = cond.latent.dims3()?;
+        if masks.obs.dims() != [b, l] || masks.future.dims() != [b, l] {
+            return Err(Error::input(
+                "masks",
+                format!(
+                    "shape {:?}, expected {:?} for latents {:?}",
+                    masks.obs.dims(),
+                    [b, l],
+                    cond.latent.dims()
+                ),
+            ));
+        }
+        let k = k.max(1);
+        let (cond_k, masks_k) = tile(cond, masks, k)?;
+        // Copies of a clip agree on its anchored past; one copy shares nothing.
+        let shared_prefix = match k {
+            1 => 0,
+            _ => masks.n_obs.iter().copied().min().unwrap_or(0).min(l.saturating_sub(1)),
+        };
+        let prepared = match self.reuse {
+            true => self.denoiser.prepare(cond, Tiling { samples: k, shared_prefix })?,
+            false => None,
+        };
+        let plain = Plain { model: self.denoiser, cond: &cond_k };
+        let den: &dyn PreparedDenoiser = prepared.as_deref().unwrap_or(&plain);
+        let (cond, masks) = (&cond_k, &masks_k);
+        let f = &cond.latent;
+        let dev = f.device();
+        let obs3 = masks.obs.unsqueeze(2)?.broadcast_as(f.shape())?;
+        let fut3 = masks.future.unsqueeze(2)?.broadcast_as(f.shape())?;
+        let tau = self.temperature;
+        let start = fut3.where_cond_f32(&noise.draw(f.dims(), dev)?.affine(tau, 0.0)?, f)?;
+        let steps = self.scheduler.timesteps().to_vec();
+        let mut x = start.clone();
+        let mut states = Vec::with_capacity(steps.len());
+        for &t in &steps {
+            let mut x0 = den.denoise(&x, t)?;
+            if let Some(grid) = &self.cdc {
+                // CDC: continuous latents → discrete pixels → continuous latents.
+                let px = grid.round(&self.denoiser.decode(&x0)?)?;
+                x0 = fut3.where_cond_f32(&self.denoiser.reencode(&px, cond)?, &x0)?;
+            }
+            let z = noise.draw(f.dims(), dev)?.affine(tau, 0.0)?;
+            x = self.scheduler.step(&x0, t, &x, &z)?;
+            x = obs3.where_cond_f32(&start, &x)?;
+            states.push(x.clone());
+        }
+        let waypoints = self.denoiser.decode(&x)?;
+        Ok(Trajectory { steps, states, waypoints })
     }
 }
 

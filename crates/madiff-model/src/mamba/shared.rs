@@ -1,0 +1,248 @@
+//! A Mamba block with concatenated egomotion run on a sampling batch whose motion half and
+//! past frames are shared (inference only, fused CPU kernels, forward scan).
+//!
+//! The batch is `samples` sample-major copies of `clips` clips of `len` frames. Its motion half
+//! μ is the same for every copy and every denoising step, so the μ share of RMSNorm → in_proj
+//! is computed once per clip and block ([`MambaBlock::fixed_half`]). Its first `prefix` frames
+//! are equal in every copy of a clip, and a causal block maps equal prefixes to equal outputs, so
+//! they are computed once per clip; every copy's remaining frames continue from that prefix's
+//! convolution inputs and scan states. The latent stream is held as rows ([`SharedRows`]): the
+//! clips' prefix frames, then every copy's remaining frames.
+
+use super::{MambaBlock, MambaMixer, ScanBranch};
+use crate::linear::Linear;
+use crate::ops::{self, FixedHalf};
+use candle_core::{bail, Result, Tensor};
+
+/// The row layout of a shared sampling batch: `clips · prefix` prefix rows (clip, frame), then
+/// `samples · clips · (len − prefix)` rows (copy k·clips + clip, frame − prefix).
+#[derive(Debug, Clone)]
+pub struct SharedRows {
+    clips: usize,
+    samples: usize,
+    len: usize,
+    prefix: usize,
+    /// For every row, its token (clip·len + frame) of the per-clip motion half.
+    src: Vec<usize>,
+}
+
+impl SharedRows {
+    /// The layout of `samples` copies of `clips` clips of `len` frames sharing their first
+    /// `prefix` frames; errors unless there is at least one copy, one clip and one unshared frame.
+    pub fn new(clips: usize, samples: usize, len: usize, prefix: usize) -> Result<Self> {
+        if clips == 0 || samples == 0 || prefix >= len {
+            bail!("shared rows: {samples} copies of {clips} clips of {len} frames sharing {prefix}");
+        }
+        let past = (0..clips).flat_map(|c| (0..prefix).map(move |f| c * len + f));
+        let rest = (0..samples * clips).flat_map(|i| (prefix..len).map(move |f| (i % clips) * len + f));
+        Ok(Self { clips, samples, len, prefix, src: past.chain(rest).collect() })
+    }
+
+    /// Frames shared by every copy of a clip.
+    pub fn prefix(&self) -> usize {
+        self.prefix
+    }
+
+    /// Rows of the layout.
+    pub fn rows(&self) -> usize {
+        self.src.len()
+    }
+
+    fn past_rows(&self) -> usize {
+        self.clips * self.prefix
+    }
+
+    fn items(&self) -> usize {
+        self.samples * self.clips
+    }
+
+    fn rest_len(&self) -> usize {
+        self.len - self.prefix
+    }
+
+    /// The rows of a full batch x (samples·clips, len, C): the prefix from the first copy, the
+    /// rest from every copy. Returns (rows, C).
+    pub fn gather(&self, x: &Tensor) -> Result<Tensor> {
+        let (items, len, c) = x.dims3()?;
+        if items != self.items() || len != self.len {
+            bail!("shared rows: batch {:?} for {} items of {} frames", x.dims(), self.items(), self.len);
+        }
+        let rest = x.narrow(1, self.prefix, self.rest_len())?.reshape((items * self.rest_len(), c))?;
+        if self.prefix == 0 {
+            return Ok(rest);
+        }
+        let past = x.narrow(0, 0, self.clips)?.narrow(1, 0, self.prefix)?.reshape((self.past_rows(), c))?;
+        Tensor::cat(&[&past, &rest], 0)
+    }
+
+    /// The full batch (samples·clips, len, C) of rows (rows, C), every copy with its clip's prefix.
+    pub fn scatter(&self, rows: &Tensor) -> Result<Tensor> {
+        let (past, rest) = self.split(rows)?;
+        match past {
+            None => Ok(rest),
+            Some(p) => Tensor::cat(&[&Tensor::cat(&vec![&p; self.samples], 0)?, &rest], 1),
+        }
+    }
+
+    /// Rows (rows, C) as the prefix (clips, prefix, C), if any, and the rest
+    /// (samples·clips, len − prefix, C).
+    fn split(&self, rows: &Tensor) -> Result<(Option<Tensor>, Tensor)> {
+        let (r, c) = rows.dims2()?;
+        if r != self.rows() {
+            bail!("shared rows: {r} rows for a layout of {}", self.rows());
+        }
+        let (pr, rest_len) = (self.past_rows(), self.rest_len());
+        let rest = rows.narrow(0, pr, r - pr)?.reshape((self.items(), rest_len, c))?;
+        let past = match self.prefix {
+            0 => None,
+            p => Some(rows.narrow(0, 0, pr)?.reshape((self.clips, p, c))?),
+        };
+        Ok((past, rest))
+    }
+
+    /// The rows of a prefix and a rest as [`SharedRows::split`] gives them.
+    fn join(&self, past: Option<&Tensor>, rest: &Tensor) -> Result<Tensor> {
+        let c = rest.dim(2)?;
+        let rest = rest.reshape((self.items() * self.rest_len(), c))?;
+        match past {
+            None => Ok(rest),
+            Some(p) => Tensor::cat(&[&p.reshape((self.past_rows(), c))?, &rest], 0),
+        }
+    }
+}
+
+impl ScanBranch {
+    /// y (rows, D_inner) of a causal branch from the in_proj output xz (rows, 2·D_inner).
+    fn forward_shared(&self, xz: &Tensor, rows: &SharedRows) -> Result<Tensor> {
+        if self.reverse {
+            bail!("shared rows need a causal scan");
+        }
+        let (past, rest) = rows.split(xz)?;
+        let conv = |x: &Tensor| ops::causal_conv1d_silu(x, &self.conv_w, &self.conv_b, false);
+        let xc_past = past.as_ref().map(conv).transpose()?;
+        // The rest's first outputs see the prefix's last d_conv − 1 inputs.
+        let taps = rows.prefix().min(self.conv_w.dim(2)? - 1);
+        let xc_rest = match &past {
+            Some(p) if taps > 0 => {
+                let tail = p.narrow(1, rows.prefix() - taps, taps)?;
+                let ext = Tensor::cat(&[&Tensor::cat(&vec![&tail; rows.samples], 0)?, &rest], 1)?;
+                conv(&ext)?.narrow(1, taps, rows.rest_len())?
+            }
+            _ => conv(&rest)?,
+        };
+        let xc = rows.join(xc_past.as_ref(), &xc_rest)?;
+        let xdbl = self.x_proj.forward(&xc)?;
+        let dt = Linear::from_parts(self.dt_w.clone(), None)
+            .forward(&xdbl.narrow(1, 0, self.dt_rank)?.contiguous()?)?;
+        let dtbc = Tensor::cat(&[&dt, &xdbl.narrow(1, self.dt_rank, 2 * self.d_state)?], 1)?;
+        let (dtbc_past, dtbc_rest) = rows.split(&dtbc)?;
+        let params = Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)?;
+        let (y_past, state) = match (&xc_past, &dtbc_past) {
+            (Some(x), Some(d)) => {
+                let (y, s) = ops::selective_scan_carry(x, d, &params, None)?;
+                (Some(y), Some(s))
+            }
+            _ => (None, None),
+        };
+        let (y_rest, _) =
+            ops::selective_scan_carry(&xc_rest.contiguous()?, &dtbc_rest, &params, state.as_ref())?;
+        rows.join(y_past.as_ref(), &y_rest)
+    }
+}
+
+impl MambaMixer {
+    /// The first `out_rows` output channels from the in_proj output xz (rows, 2·D_inner).
+    fn forward_shared(&self, xz: &Tensor, rows: &SharedRows, out_rows: usize) -> Result<Tensor> {
+        let mut y = self.branches[0].forward_shared(xz, rows)?;
+        for b in &self.branches[1..] {
+            y = (y + b.forward_shared(xz, rows)?)?;
+        }
+        let gated = ops::silu_gate(&y.unsqueeze(0)?, &xz.unsqueeze(0)?)?.squeeze(0)?;
+        Linear::from_parts(self.out_proj.weight().narrow(0, 0, out_rows)?, None).forward(&gated)
+    }
+}
+
+impl MambaBlock {
+    /// The share of the motion half μ (clips, len, H_μ) in RMSNorm → in_proj, where μ is the last
+    /// H_μ channels of the block's input [h, μ].
+    pub fn fixed_half(&self, mu: &Tensor) -> Result<FixedHalf> {
+        ops::fixed_half_proj(mu, &self.norm, self.mixer.in_proj.weight())
+    }
+
+    /// h + Mixer(RMSNorm([h, μ]))[..H] for latent rows h (rows, H) laid out as `rows`, with μ's
+    /// share `fixed` ([`MambaBlock::fixed_half`] of the clips' motion half).
+    pub fn apply_shared(&self, h: &Tensor, fixed: &FixedHalf, rows: &SharedRows) -> Result<Tensor> {
+        if fixed.tokens() != rows.clips * rows.len {
+            bail!(
+                "shared rows: a motion half of {} tokens for {} clips of {} frames",
+                fixed.tokens(),
+                rows.clips,
+                rows.len
+            );
+        }
+        let xz = ops::norm_proj_with_fixed(
+            h,
+            fixed,
+            &rows.src,
+            &self.norm,
+            self.mixer.in_proj.weight(),
+            self.eps,
+        )?;
+        h + self.mixer.forward_shared(&xz, rows, h.dim(1)?)?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ModelConfig;
+    use crate::diffusion::{NoiseSource, SeededNoise};
+    use crate::params::ParamStore;
+    use candle_core::Device;
+
+    fn randn(shape: &[usize], seed: u64) -> Tensor {
+        SeededNoise::new(seed).draw(shape, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn gather_then_scatter_restores_a_batch_with_shared_prefixes() {
+        let (clips, samples, len, prefix) = (2, 3, 5, 2);
+        let rows = SharedRows::new(clips, samples, len, prefix).unwrap();
+        assert_eq!(rows.rows(), clips * prefix + samples * clips * (len - prefix));
+        let first = Tensor::cat(&vec![&randn(&[clips, len, 4], 1); samples], 0).unwrap();
+        let rest = randn(&[samples * clips, len - prefix, 4], 2);
+        let x = Tensor::cat(&[&first.narrow(1, 0, prefix).unwrap(), &rest], 1).unwrap();
+        let back = rows.scatter(&rows.gather(&x).unwrap()).unwrap();
+        assert_eq!(
+            back.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            x.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+        );
+        assert!(SharedRows::new(clips, samples, len, len).is_err());
+        assert!(rows.gather(&randn(&[clips, len, 4], 3)).is_err());
+    }
+
+    #[test]
+    fn a_shared_block_equals_the_plain_block() {
+        let cfg = ModelConfig { hidden: 16, dt_rank: Some(3), ..ModelConfig::small() };
+        let store = ParamStore::new(&Device::Cpu, 7, false);
+        let blk = MambaBlock::new(&cfg, &store.root().pp("b")).unwrap();
+        let (clips, samples, len, h) = (2, 3, 7, cfg.hidden);
+        let mu = randn(&[clips, len, h], 4);
+        let first = Tensor::cat(&vec![&randn(&[clips, len, h], 5); samples], 0).unwrap();
+        for prefix in [0, 1, 4] {
+            let rows = SharedRows::new(clips, samples, len, prefix).unwrap();
+            let rest = randn(&[samples * clips, len - prefix, h], 6 + prefix as u64);
+            let x = match prefix {
+                0 => rest,
+                p => Tensor::cat(&[&first.narrow(1, 0, p).unwrap(), &rest], 1).unwrap(),
+            };
+            let mu_k = Tensor::cat(&vec![&mu; samples], 0).unwrap();
+            let want = (&x + blk.mix_head(&Tensor::cat(&[&x, &mu_k], 2).unwrap(), Some(h)).unwrap()).unwrap();
+            let fixed = blk.fixed_half(&mu).unwrap();
+            let got =
+                rows.scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows).unwrap()).unwrap();
+            let err = (got - &want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(err < 1e-5, "prefix {prefix}: max error {err}");
+        }
+    }
+}
