@@ -1,14 +1,21 @@
 //! `madiff bench`: throughput of the denoiser (inference, or a training step with backward and
-//! AdamW) against a same-run sgemm yardstick on the same threads, on the CPU or (in a `cuda`
-//! build) a GPU: `--device cpu|cuda|cuda:N`. On a GPU every timed run ends with a device
-//! synchronisation, and the yardstick is cuBLAS's sgemm on the same device.
+//! AdamW), of the selective scan and of a whole forecast (one clip, inputs to waypoints) against
+//! a same-run sgemm yardstick on the same threads, on the CPU or (in a `cuda` build) a GPU:
+//! `--device cpu|cuda|cuda:N`. On a GPU every timed run ends with a device synchronisation, and
+//! the yardstick is cuBLAS's sgemm on the same device.
+//!
+//! Every timing is taken over `--iters` runs after one warm-up. The JSON's figures are the best
+//! run (`"statistic": "best"`, the least noisy estimate on a shared machine, and the statistic
+//! of the yardstick); its `median` object repeats every time-derived figure for the median run.
 
 use anyhow::Context;
 use candle_core::{Device, Tensor};
 use clap::Subcommand;
-use madiff_model::diffusion::{NoiseSource, SeededNoise};
+use madiff_model::denoiser::SharedHoiMamba;
+use madiff_model::diffusion::{NoiseSchedule, NoiseSource, SampleOptions, SamplingPipeline, SeededNoise};
+use madiff_model::madiff::{hold_future_motion, observed_frames};
 use madiff_model::optim::{AdamW, AdamWConfig};
-use madiff_model::{ModelConfig, ParamStore, Preset, PresetName};
+use madiff_model::{Batch, Madiff, Masks, ModelConfig, ParamStore, Preset, PresetName};
 use serde_json::json;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -33,12 +40,37 @@ pub enum BenchCommand {
         /// Benchmark a training step instead of inference.
         #[arg(long)]
         train: bool,
+        /// Inference: also time the call inside sampling (the motion half computed once, the
+        /// past of the first floor(0.6·len) frames once per clip) on `batch` items made of
+        /// `batch / samples` clips with `samples` copies each.
+        #[arg(long, default_value_t = 1)]
+        samples: usize,
         /// Timed repetitions (after one warm-up).
         #[arg(long, default_value_t = 3)]
         iters: usize,
         /// Where to run: cpu, cuda or cuda:N (CUDA needs a `cuda` build, docs/gpu.md).
         #[arg(long, default_value = "cpu")]
         device: String,
+    },
+    /// One clip forecast end to end: inputs (waypoints, visual features, homographies) to the
+    /// waypoints of every sample, with reuse across steps and samples and, in the same run, the
+    /// plain path.
+    Forecast {
+        /// `official`, `paper` or `small`.
+        #[arg(long, default_value = "official")]
+        preset: PresetName,
+        /// Samples drawn for the clip.
+        #[arg(long, default_value_t = 10)]
+        samples: usize,
+        /// Denoising steps (the official sampler takes 4: t = 999, 666, 333, 0).
+        #[arg(long, default_value_t = 4)]
+        steps: usize,
+        /// Frames of the clip (all valid; the first floor(0.6·len) observed).
+        #[arg(long, default_value_t = 40)]
+        len: usize,
+        /// Timed repetitions of each path (after one warm-up).
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
     },
     /// The fused selective scan alone (forward, and forward + backward), official widths.
     Scan {
@@ -60,7 +92,7 @@ pub enum BenchCommand {
 /// Runs a benchmark and prints its JSON.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        BenchCommand::Denoiser { preset, config, batch, len, train, iters, device } => {
+        BenchCommand::Denoiser { preset, config, batch, len, train, samples, iters, device } => {
             let dev = madiff_model::parse_device(&device)?;
             let cfg = match &config {
                 Some(path) => {
@@ -78,7 +110,23 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
                 "--batch must be positive and --len in 1..={}",
                 cfg.max_positions
             );
-            let out = denoiser(&cfg, preset, batch, len, train, iters.max(1), &dev)?;
+            anyhow::ensure!(
+                samples > 0 && batch % samples == 0,
+                "--samples must be positive and divide --batch ({batch})"
+            );
+            let shape = Shape { batch, len, samples };
+            let out = denoiser(&cfg, preset, shape, train, iters.max(1), &dev)?;
+            println!("{}", serde_json::to_string_pretty(&out)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Forecast { preset, samples, steps, len, iters } => {
+            let cfg = Preset::get(preset).model;
+            anyhow::ensure!(
+                samples > 0 && steps > 0 && len > 1 && len <= cfg.max_positions,
+                "--samples and --steps must be positive and --len in 2..={}",
+                cfg.max_positions
+            );
+            let out = forecast(&cfg, preset, samples, steps, len, iters.max(1))?;
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
@@ -111,47 +159,117 @@ fn scan(batch: usize, len: usize, iters: usize, dev: &Device) -> anyhow::Result<
         Ok(())
     })?;
     let updates = (batch * len * d * n) as f64;
-    Ok(json!({
+    let figures = |pick: fn(&Timing) -> f64| {
+        json!({
+            "forward_ms": pick(&fwd) * 1e3, "forward_backward_ms": pick(&fwd_bwd) * 1e3,
+            "ns_per_state_update_forward": pick(&fwd) * 1e9 / updates,
+        })
+    };
+    let mut out = json!({
         "device": device_name(dev),
         "batch": batch, "len": len, "d_inner": d, "d_state": n,
-        "forward_ms": fwd * 1e3, "forward_backward_ms": fwd_bwd * 1e3,
-        "ns_per_state_update_forward": fwd * 1e9 / updates,
-    }))
+        "iters": iters,
+    });
+    merge(&mut out, figures(Timing::best), figures(Timing::median));
+    Ok(out)
+}
+
+/// FLOPs per frame of one Mamba block whose in_proj reads `in_width` input channels and whose
+/// out_proj computes `out_rows` output channels (the official block: d_model and d_model).
+fn block_flops_per_frame(cfg: &ModelConfig, in_width: usize, out_rows: usize) -> f64 {
+    let (di, r, n, k) = (cfg.d_inner(), cfg.dt_rank(), cfg.d_state, cfg.d_conv);
+    let branches = if cfg.scan == madiff_model::ScanDirection::Bidirectional { 2 } else { 1 };
+    let per_branch = 2.0 * (di * (r + 2 * n)) as f64
+        + 2.0 * (r * di) as f64
+        + 2.0 * (di * k) as f64
+        + 6.0 * (di * n) as f64;
+    2.0 * (in_width * 2 * di) as f64 + 2.0 * (di * out_rows) as f64 + branches as f64 * per_branch
 }
 
 /// FLOPs of one denoiser call on one clip of `len` frames. `executed`: what this implementation
 /// computes (with concatenated motion only the latent half of out_proj, since the motion half
 /// is discarded); otherwise the official computation's count (≈ 3.2 GFLOP, official preset).
 pub fn denoiser_flops(cfg: &ModelConfig, len: usize, executed: bool) -> f64 {
-    let (dm, di, r, n, k) = (cfg.d_model(), cfg.d_inner(), cfg.dt_rank(), cfg.d_state, cfg.d_conv);
-    let branches = if cfg.scan == madiff_model::ScanDirection::Bidirectional { 2 } else { 1 };
-    let l = len as f64;
-    let per_branch = 2.0 * l * (di * (r + 2 * n)) as f64
-        + 2.0 * l * (r * di) as f64
-        + 2.0 * l * (di * k) as f64
-        + 6.0 * l * (di * n) as f64;
     let concat = cfg.motion_fusion == madiff_model::MotionFusion::Concat;
-    let out_rows = if executed && concat { cfg.hidden } else { dm };
-    let per_layer =
-        2.0 * l * (dm * 2 * di) as f64 + 2.0 * l * (di * out_rows) as f64 + branches as f64 * per_branch;
+    let out_rows = if executed && concat { cfg.hidden } else { cfg.d_model() };
     let h = cfg.hidden as f64;
-    cfg.n_layers as f64 * per_layer + 2.0 * (h * 2.0 * h * 2.0)
+    cfg.n_layers as f64 * len as f64 * block_flops_per_frame(cfg, cfg.d_model(), out_rows)
+        + 2.0 * (h * 2.0 * h * 2.0)
 }
 
-/// Best time of `iters` runs after one warm-up (the minimum is the least noisy estimate on a
-/// shared machine, and the same statistic is used for the yardstick). Each run ends with a
-/// synchronisation of `dev`, so GPU work is timed to its completion.
-fn time<F: FnMut() -> anyhow::Result<()>>(dev: &Device, iters: usize, mut f: F) -> anyhow::Result<f64> {
-    f()?;
-    dev.synchronize()?;
-    let mut best = f64::INFINITY;
-    for _ in 0..iters {
-        let t0 = Instant::now();
+/// FLOPs of the blocks of a denoiser call inside sampling on `rows` frames (the shared
+/// prefix counted once): the latent half of in_proj and out_proj only.
+fn shared_call_flops(cfg: &ModelConfig, rows: usize) -> f64 {
+    cfg.n_layers as f64 * rows as f64 * block_flops_per_frame(cfg, cfg.hidden, cfg.hidden)
+}
+
+/// FLOPs of the motion half of in_proj for `frames` frames, computed once per sampling run.
+fn motion_half_flops(cfg: &ModelConfig, frames: usize) -> f64 {
+    cfg.n_layers as f64 * frames as f64 * 2.0 * (cfg.hidden * 2 * cfg.d_inner()) as f64
+}
+
+/// The best and the median of a benchmark's timed runs, in seconds.
+#[derive(Debug, Clone, Copy)]
+struct Timing {
+    best: f64,
+    median: f64,
+}
+
+impl Timing {
+    fn best(&self) -> f64 {
+        self.best
+    }
+    fn median(&self) -> f64 {
+        self.median
+    }
+}
+
+/// Times `iters` runs after one warm-up. Each run ends with a synchronisation of `dev`, so GPU
+/// work is timed to its completion.
+fn time<F: FnMut() -> anyhow::Result<()>>(dev: &Device, iters: usize, f: F) -> anyhow::Result<Timing> {
+    let mut fs: [Box<dyn FnMut() -> anyhow::Result<()> + '_>; 1] = [Box::new(f)];
+    Ok(time_each(dev, iters, &mut fs)?[0])
+}
+
+/// Times `iters` runs of each of `fs` after one warm-up each, alternating between them so that
+/// a change of the machine's load reaches all of them alike.
+fn time_each(
+    dev: &Device,
+    iters: usize,
+    fs: &mut [Box<dyn FnMut() -> anyhow::Result<()> + '_>],
+) -> anyhow::Result<Vec<Timing>> {
+    let mut runs = vec![Vec::with_capacity(iters.max(1)); fs.len()];
+    for f in fs.iter_mut() {
         f()?;
         dev.synchronize()?;
-        best = best.min(t0.elapsed().as_secs_f64());
     }
-    Ok(best)
+    for _ in 0..iters.max(1) {
+        for (f, r) in fs.iter_mut().zip(&mut runs) {
+            let t0 = Instant::now();
+            f()?;
+            dev.synchronize()?;
+            r.push(t0.elapsed().as_secs_f64());
+        }
+    }
+    Ok(runs
+        .into_iter()
+        .map(|mut r| {
+            r.sort_by(f64::total_cmp);
+            let mid = r.len() / 2;
+            let median = if r.len() % 2 == 1 { r[mid] } else { 0.5 * (r[mid - 1] + r[mid]) };
+            Timing { best: r[0], median }
+        })
+        .collect())
+}
+
+/// Adds the best run's figures to `out` with `"statistic": "best"` and the median run's as its
+/// `median` object.
+fn merge(out: &mut serde_json::Value, best: serde_json::Value, median: serde_json::Value) {
+    if let (Some(o), serde_json::Value::Object(b)) = (out.as_object_mut(), best) {
+        o.insert("statistic".into(), json!("best"));
+        o.extend(b);
+        o.insert("median".into(), median);
+    }
 }
 
 /// `cpu` or `cuda:N` for the JSON.
@@ -163,15 +281,16 @@ fn device_name(dev: &Device) -> String {
     }
 }
 
-/// sgemm yardstick: the in_proj-shaped product (B·L, d_model) × (d_model, 2·d_inner), GFLOP/s.
-fn sgemm_gflops(cfg: &ModelConfig, rows: usize, iters: usize, dev: &Device) -> anyhow::Result<f64> {
-    let a = Tensor::randn(0f32, 1.0, (rows, cfg.d_model()), &Device::Cpu)?.to_device(dev)?;
-    let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), cfg.d_model()), &Device::Cpu)?.to_device(dev)?;
+/// sgemm yardstick: the in_proj-shaped product (rows, k) × (k, 2·d_inner) in GFLOP/s, from its
+/// best run (at least 10).
+fn sgemm_gflops(cfg: &ModelConfig, rows: usize, k: usize, iters: usize, dev: &Device) -> anyhow::Result<f64> {
+    let a = Tensor::randn(0f32, 1.0, (rows, k), &Device::Cpu)?.to_device(dev)?;
+    let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), k), &Device::Cpu)?.to_device(dev)?;
     let secs = time(dev, iters.max(10), || {
         a.matmul(&b.t()?)?;
         Ok(())
     })?;
-    Ok(2.0 * rows as f64 * cfg.d_model() as f64 * 2.0 * cfg.d_inner() as f64 / secs / 1e9)
+    Ok(2.0 * rows as f64 * k as f64 * 2.0 * cfg.d_inner() as f64 / secs.best / 1e9)
 }
 
 fn peak_rss_mib() -> Option<f64> {
@@ -181,22 +300,30 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// The batch of a denoiser benchmark: `batch` items of `len` frames, `samples` copies per clip.
+#[derive(Debug, Clone, Copy)]
+struct Shape {
+    batch: usize,
+    len: usize,
+    samples: usize,
+}
+
 fn denoiser(
     cfg: &ModelConfig,
     preset: PresetName,
-    batch: usize,
-    len: usize,
+    shape: Shape,
     train: bool,
     iters: usize,
     dev: &Device,
 ) -> anyhow::Result<serde_json::Value> {
+    let Shape { batch, len, .. } = shape;
     let store = ParamStore::new(dev, 1, train);
     let model = madiff_model::denoiser::HoiMamba::new(cfg, &store.root().pp("model_denoise"))?;
     let mut noise = SeededNoise::new(2);
-    let shape = [batch, len, cfg.hidden];
-    let x = noise.draw(&shape, dev)?;
-    let m = noise.draw(&shape, dev)?;
-    let probe = noise.draw(&shape, dev)?;
+    let dims = [batch, len, cfg.hidden];
+    let x = noise.draw(&dims, dev)?;
+    let m = noise.draw(&dims, dev)?;
+    let probe = noise.draw(&dims, dev)?;
     let t: Vec<f32> = (0..batch).map(|i| ((i * 337) % 1000) as f32).collect();
     let passes = if train { 3.0 } else { 1.0 };
     let flops = denoiser_flops(cfg, len, true) * passes;
@@ -215,26 +342,205 @@ fn denoiser(
             Ok(())
         })?
     };
-    let gflops = flops * batch as f64 / secs / 1e9;
-    let effective = nominal * batch as f64 / secs / 1e9;
-    let sgemm = sgemm_gflops(cfg, batch * len, iters, dev)?;
-    Ok(json!({
+    let sgemm = sgemm_gflops(cfg, batch * len, cfg.d_model(), iters, dev)?;
+    let figures = |s: f64| {
+        let (gflops, effective) = (flops * batch as f64 / s / 1e9, nominal * batch as f64 / s / 1e9);
+        json!({
+            "ms_per_batch": s * 1e3,
+            "ms_per_clip": s * 1e3 / batch as f64,
+            "gflops": gflops,
+            "efficiency": gflops / sgemm,
+            "effective_gflops": effective,
+            "effective_efficiency": effective / sgemm,
+        })
+    };
+    let mut out = json!({
         "preset": preset,
         "device": device_name(dev),
         "mode": if train { "train_step" } else { "denoiser_call" },
         "batch": batch,
         "len": len,
+        "iters": iters,
         "threads": rayon::current_num_threads(),
         "params": store.num_params(),
-        "ms_per_batch": secs * 1e3,
-        "ms_per_clip": secs * 1e3 / batch as f64,
         "gflop_per_clip": flops / 1e9,
-        "gflops": gflops,
         "sgemm_gflops": sgemm,
-        "efficiency": gflops / sgemm,
         "nominal_gflop_per_clip": nominal / 1e9,
-        "effective_gflops": effective,
-        "effective_efficiency": effective / sgemm,
-        "peak_rss_mib": peak_rss_mib(),
-    }))
+    });
+    merge(&mut out, figures(secs.best), figures(secs.median));
+    if !train && dev.is_cpu() && SharedHoiMamba::supports(&model) {
+        let s = sampling_call(cfg, &model, shape, iters, &x, &m)?;
+        out.as_object_mut().expect("an object").insert("sampling_call".into(), s);
+    }
+    out.as_object_mut().expect("an object").insert("peak_rss_mib".into(), json!(peak_rss_mib()));
+    Ok(out)
+}
+
+/// The denoiser call inside sampling: [`SharedHoiMamba`] over `batch / samples` clips whose
+/// copies share their first floor(0.6·len) frames, beside the plain call of the same run.
+fn sampling_call(
+    cfg: &ModelConfig,
+    model: &madiff_model::denoiser::HoiMamba,
+    Shape { batch, len, samples }: Shape,
+    iters: usize,
+    x: &Tensor,
+    m: &Tensor,
+) -> anyhow::Result<serde_json::Value> {
+    let (dev, clips) = (Device::Cpu, batch / samples);
+    let prefix = observed_frames(len).min(len - 1);
+    let prefix = if samples > 1 { prefix } else { 0 };
+    // Copies of a clip: the motion of the first copy, x_t equal over the shared prefix.
+    let m = m.narrow(0, 0, clips)?;
+    let x = if prefix > 0 {
+        let past = Tensor::cat(&vec![&x.narrow(0, 0, clips)?.narrow(1, 0, prefix)?; samples], 0)?;
+        Tensor::cat(&[&past, &x.narrow(1, prefix, len - prefix)?], 1)?
+    } else {
+        x.clone()
+    };
+    let t0 = Instant::now();
+    let shared = SharedHoiMamba::new(model, &m, samples, prefix)?;
+    let prepare = t0.elapsed().as_secs_f64();
+    let m_k = Tensor::cat(&vec![&m; samples], 0)?;
+    let t = vec![666f32; batch];
+    let timings = time_each(
+        &dev,
+        iters,
+        &mut [
+            Box::new(|| {
+                shared.forward(&x, 666.0)?;
+                Ok(())
+            }),
+            Box::new(|| {
+                model.forward(&x, &t, &m_k)?;
+                Ok(())
+            }),
+        ],
+    )?;
+    let (secs, plain) = (timings[0], timings[1]);
+    let rows = clips * prefix + batch * (len - prefix);
+    let flops = shared_call_flops(cfg, rows);
+    let sgemm = sgemm_gflops(cfg, rows, cfg.hidden, iters, &dev)?;
+    let figures = |s: f64, p: f64| {
+        json!({
+            "ms_per_call": s * 1e3,
+            "ms_per_clip": s * 1e3 / batch as f64,
+            "plain_ms_per_clip": p * 1e3 / batch as f64,
+            "speedup": p / s,
+            "gflops": flops / s / 1e9,
+            "efficiency": flops / s / 1e9 / sgemm,
+        })
+    };
+    let mut out = json!({
+        "clips": clips,
+        "samples": samples,
+        "shared_prefix": prefix,
+        "rows": rows,
+        "prepare_ms": prepare * 1e3,
+        "gflop_per_call": flops / 1e9,
+        "sgemm_gflops": sgemm,
+        "sgemm_shape": [rows, cfg.hidden, 2 * cfg.d_inner()],
+    });
+    merge(&mut out, figures(secs.best, plain.best), figures(secs.median, plain.median));
+    Ok(out)
+}
+
+/// A random clip of `len` valid frames for `cfg`: small waypoints, visual features per frame,
+/// homographies near the identity.
+fn random_clip(cfg: &ModelConfig, len: usize) -> anyhow::Result<Batch> {
+    let dev = Device::Cpu;
+    let mut r = SeededNoise::new(3);
+    let traj = (r.draw(&[1, len, 2], &dev)? * 0.2)?;
+    let glip = r.draw(&[1, len, cfg.glip_channels, cfg.glip_h, cfg.glip_w], &dev)?;
+    let eye = Tensor::eye(3, candle_core::DType::F32, &dev)?.reshape((1, 1, 3, 3))?;
+    let motion = (r.draw(&[1, len, 3, 3], &dev)? * 0.05)?.broadcast_add(&eye)?;
+    Ok(Batch { traj, glip, motion, n_valid: vec![len] })
+}
+
+/// One clip forecast end to end (hold of the future egomotion, encoders, `steps` denoising
+/// steps for `samples` samples, decoder), with reuse and on the plain path, on the CPU.
+fn forecast(
+    cfg: &ModelConfig,
+    preset: PresetName,
+    samples: usize,
+    steps: usize,
+    len: usize,
+    iters: usize,
+) -> anyhow::Result<serde_json::Value> {
+    let dev = Device::Cpu;
+    let model = Madiff::new(cfg, &ParamStore::new(&dev, 1, false))?;
+    let schedule = NoiseSchedule::sqrt(1000);
+    let gap = match steps {
+        1 => schedule.len(),
+        s => (schedule.len() - 1) / (s - 1),
+    };
+    let timesteps = schedule.skipped_timesteps(gap);
+    anyhow::ensure!(
+        timesteps.len() == steps,
+        "--steps {steps}: no gap through {} timesteps gives that many steps",
+        schedule.len()
+    );
+    let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
+    let clip = random_clip(cfg, len)?;
+    let run = |reuse: bool| -> anyhow::Result<Tensor> {
+        let masks = Masks::new(&clip.n_valid, len, &dev)?;
+        let batch = Batch { motion: hold_future_motion(&clip.motion, &masks)?, ..clip.clone() };
+        let enc = model.encode(&batch, &masks)?;
+        let pipe = SamplingPipeline { reuse, ..SamplingPipeline::from_options(&model, &schedule, &opts) };
+        let w = pipe.run_many(&enc, &masks, &mut SeededNoise::new(4), samples)?;
+        Ok(w)
+    };
+    let (a, b) = (run(true)?, run(false)?);
+    let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+    let timings = time_each(
+        &dev,
+        iters,
+        &mut [
+            Box::new(|| {
+                run(true)?.flatten_all()?.to_vec1::<f32>()?;
+                Ok(())
+            }),
+            Box::new(|| {
+                run(false)?.flatten_all()?.to_vec1::<f32>()?;
+                Ok(())
+            }),
+        ],
+    )?;
+    let (reused, plain) = (timings[0], timings[1]);
+    let prefix = if samples > 1 { observed_frames(len).min(len - 1) } else { 0 };
+    let rows = prefix + samples * (len - prefix);
+    let flops = steps as f64 * shared_call_flops(cfg, rows) + motion_half_flops(cfg, len);
+    let plain_flops = (steps * samples) as f64 * denoiser_flops(cfg, len, true);
+    let sgemm = sgemm_gflops(cfg, rows, cfg.hidden, iters, &dev)?;
+    let sgemm_plain = sgemm_gflops(cfg, samples * len, cfg.d_model(), iters, &dev)?;
+    let figures = |r: f64, p: f64| {
+        json!({
+            "ms": r * 1e3,
+            "plain_ms": p * 1e3,
+            "speedup": p / r,
+            "gflops": flops / r / 1e9,
+            "efficiency": flops / r / 1e9 / sgemm,
+            "plain_gflops": plain_flops / p / 1e9,
+            "plain_efficiency": plain_flops / p / 1e9 / sgemm_plain,
+        })
+    };
+    let mut out = json!({
+        "preset": preset,
+        "device": "cpu",
+        "mode": "forecast",
+        "samples": samples,
+        "steps": timesteps,
+        "len": len,
+        "shared_prefix": prefix,
+        "iters": iters,
+        "threads": rayon::current_num_threads(),
+        "max_abs_difference": diff,
+        "denoiser_gflop": flops / 1e9,
+        "plain_denoiser_gflop": plain_flops / 1e9,
+        "sgemm_gflops": sgemm,
+        "sgemm_shape": [rows, cfg.hidden, 2 * cfg.d_inner()],
+        "plain_sgemm_gflops": sgemm_plain,
+        "plain_sgemm_shape": [samples * len, cfg.d_model(), 2 * cfg.d_inner()],
+    });
+    merge(&mut out, figures(reused.best, plain.best), figures(reused.median, plain.median));
+    Ok(out)
 }

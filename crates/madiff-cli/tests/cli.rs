@@ -74,7 +74,30 @@ fn bench_prints_the_promised_fields() {
         for key in ["ms_per_clip", "gflops", "sgemm_gflops", "efficiency"] {
             assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {v}");
         }
+        assert_eq!(v["statistic"], "best", "{v}");
+        let (best, median) =
+            (v["ms_per_clip"].as_f64().unwrap(), v["median"]["ms_per_clip"].as_f64().unwrap());
+        assert!(median >= best, "{v}");
     }
+}
+
+#[test]
+fn bench_forecast_times_both_paths_and_they_agree() {
+    let args = ["bench", "forecast", "--preset", "small", "--samples", "3", "--steps", "4", "--len", "10"];
+    let out = madiff().args(args).args(["--iters", "2"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["statistic"], "best", "{v}");
+    assert_eq!(v["steps"], serde_json::json!([999, 666, 333, 0]), "{v}");
+    assert_eq!(v["shared_prefix"], 6, "{v}");
+    for key in ["ms", "plain_ms", "speedup", "gflops", "efficiency"] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {v}");
+        assert!(v["median"][key].as_f64().is_some_and(|x| x > 0.0), "median {key} in {v}");
+    }
+    assert!(v["max_abs_difference"].as_f64().is_some_and(|d| d < 1e-4), "{v}");
+    let bad = madiff().args(["bench", "forecast", "--preset", "small", "--steps", "600"]).output().unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--steps 600"));
 }
 
 #[test]
