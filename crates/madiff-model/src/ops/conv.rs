@@ -49,14 +49,26 @@ impl Conv {
         }
     }
 
-    /// Pre-activation of row (b, l) into `out` (length D).
-    fn pre(&self, xz: &[f32], w: &[f32], bias: &[f32], b: usize, l: usize, out: &mut [f32]) {
+    /// The (D, K) weight as (K, D) taps, so a tap runs across contiguous channels.
+    fn taps(&self, w: &[f32]) -> Vec<f32> {
+        let mut t = vec![0f32; self.k * self.d];
+        for d in 0..self.d {
+            for j in 0..self.k {
+                t[j * self.d + d] = w[d * self.k + j];
+            }
+        }
+        t
+    }
+
+    /// Pre-activation of row (b, l) into `out` (length D), from the [`Conv::taps`] of the weight.
+    fn pre(&self, xz: &[f32], taps: &[f32], bias: &[f32], b: usize, l: usize, out: &mut [f32]) {
         out.copy_from_slice(bias);
         for j in 0..self.k {
             if let Some(s) = self.src(l, j) {
                 let xr = &xz[(b * self.l + s) * 2 * self.d..][..self.d];
-                for d in 0..self.d {
-                    out[d] += w[d * self.k + j] * xr[d];
+                let wj = &taps[j * self.d..][..self.d];
+                for ((o, &w), &x) in out.iter_mut().zip(wj).zip(xr) {
+                    *o += w * x;
                 }
             }
         }
@@ -79,9 +91,10 @@ impl CustomOp3 for Conv {
     ) -> Result<(CpuStorage, Shape)> {
         let (xz, w, bias) =
             (slice(s1, l1, "conv xz")?, slice(s2, l2, "conv weight")?, slice(s3, l3, "conv bias")?);
+        let taps = self.taps(w);
         let mut y = vec![0f32; self.b * self.l * self.d];
         y.par_chunks_mut(self.d).enumerate().for_each(|(row, out)| {
-            self.pre(xz, w, bias, row / self.l, row % self.l, out);
+            self.pre(xz, &taps, bias, row / self.l, row % self.l, out);
             for v in out.iter_mut() {
                 *v = silu(*v);
             }
@@ -123,12 +136,13 @@ impl CustomOp3 for Conv {
             with_data(weight, "conv weight", |w| {
                 with_data(bias, "conv bias", |bs| {
                     with_data(grad, "conv grad", |g| {
+                        let taps = self.taps(w);
                         gpart.par_chunks_mut(dn * (kn + 1)).enumerate().for_each(|(b, gp)| {
                             let mut pre = vec![0f32; dn];
                             // Each batch item owns its rows of gxz: scatter taps into them.
                             let mut gx = vec![0f32; ln * dn];
                             for l in 0..ln {
-                                self.pre(x, w, bs, b, l, &mut pre);
+                                self.pre(x, &taps, bs, b, l, &mut pre);
                                 let gr = &g[(b * ln + l) * dn..][..dn];
                                 for d in 0..dn {
                                     pre[d] = gr[d] * silu_grad(pre[d]);

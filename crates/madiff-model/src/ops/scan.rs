@@ -71,8 +71,8 @@ pub fn selective_scan_carry(
         with_data(dtbc, "scan dtbc", |dbc| {
             with_data(params, "scan params", |pv| {
                 let run = |init: Option<(&[f32], usize)>| {
-                    let (a, bias) = (decay_t(pv, dm), dt_bias(pv, dm));
-                    let inp = Inputs { x, dbc, params: pv, a_t: &a, bias: &bias };
+                    let lay = Layouts::new(pv, dm);
+                    let inp = lay.inputs(x, dbc, pv);
                     let (mut y, mut fin) = (Unfilled::new(b * l * d), Unfilled::new(b * dm.n * d));
                     let carry = Carry { init, fin: Some(fin.ptr()) };
                     let yp = y.ptr();
@@ -147,6 +147,26 @@ fn dt_bias(params: &[f32], dm: Dims) -> Vec<f32> {
     (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n + 1]).collect()
 }
 
+/// The per-channel parameters laid out for the kernels.
+struct Layouts {
+    a_t: Vec<f32>,
+    bias: Vec<f32>,
+    skip: Vec<f32>,
+}
+
+impl Layouts {
+    /// A transposed ([`decay_t`]), dt_bias and the skip weights D, each contiguous.
+    fn new(params: &[f32], dm: Dims) -> Self {
+        let skip = (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n]).collect();
+        Self { a_t: decay_t(params, dm), bias: dt_bias(params, dm), skip }
+    }
+
+    /// The kernels' view of x, dtbc and params.
+    fn inputs<'a>(&'a self, x: &'a [f32], dbc: &'a [f32], params: &'a [f32]) -> Inputs<'a> {
+        Inputs { x, dbc, params, a_t: &self.a_t, bias: &self.bias, skip: &self.skip }
+    }
+}
+
 struct Inputs<'a> {
     x: &'a [f32],
     dbc: &'a [f32],
@@ -155,6 +175,8 @@ struct Inputs<'a> {
     a_t: &'a [f32],
     /// dt_bias, (D).
     bias: &'a [f32],
+    /// D, (D).
+    skip: &'a [f32],
 }
 
 /// The (batch item, channel chunk) a task owns, with row accessors.
@@ -208,10 +230,11 @@ fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, car
         let dr = &inp.dbc[row * w..(row + 1) * w];
         let (bl, cl) = (&dr[dm.d..dm.d + n], &dr[dm.d + n..w]);
         softplus_into(&dr[d0..d1], &inp.bias[d0..d1], &mut delta);
+        let sk = &inp.skip[d0..d1];
         for i in 0..cw {
             dx[i] = delta[i] * xr[i];
             // Eqn (mdss2): the skip term D·x.
-            acc[i] = inp.params[(d0 + i) * (n + 2) + n] * xr[i];
+            acc[i] = sk[i] * xr[i];
         }
         for k in 0..n {
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
@@ -462,14 +485,8 @@ impl CustomOp3 for Scan {
     ) -> Result<(CpuStorage, Shape)> {
         let dm = self.dims;
         let params = slice(s3, l3, "scan params")?;
-        let (a, bias) = (decay_t(params, dm), dt_bias(params, dm));
-        let inp = Inputs {
-            x: slice(s1, l1, "scan x")?,
-            dbc: slice(s2, l2, "scan dtbc")?,
-            params,
-            a_t: &a,
-            bias: &bias,
-        };
+        let lay = Layouts::new(params, dm);
+        let inp = lay.inputs(slice(s1, l1, "scan x")?, slice(s2, l2, "scan dtbc")?, params);
         let mut y = Unfilled::new(dm.b * dm.l * dm.d);
         let yp = y.ptr();
         (0..dm.b * dm.chunks())
@@ -520,8 +537,8 @@ impl CustomOp3 for Scan {
             with_data(dtbc, "scan dtbc", |dbc| {
                 with_data(params, "scan params", |pr| {
                     with_data(grad, "scan grad", |gy| {
-                        let (a, bias) = (decay_t(pr, dm), dt_bias(pr, dm));
-                        let inp = Inputs { x, dbc, params: pr, a_t: &a, bias: &bias };
+                        let lay = Layouts::new(pr, dm);
+                        let inp = lay.inputs(x, dbc, pr);
                         (0..tasks)
                             .into_par_iter()
                             .for_each(|t| bwd_dispatch(&inp, gy, dm, self.reverse, Task::new(dm, t), &g));
