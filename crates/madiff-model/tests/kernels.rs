@@ -167,3 +167,24 @@ fn scan_carried_over_a_split_equals_one_scan() {
     assert!(ops::selective_scan_carry(&part(&xc, p, l - p), &part(&dtbc, p, l - p), &params, Some(&three))
         .is_err());
 }
+
+#[test]
+fn conv_after_a_history_equals_the_joined_conv() {
+    let (b, l, d, k) = (2, 6, 20, 4);
+    let w = randn(&[d, 1, k], 31, 0.5);
+    let bias = randn(&[d], 32, 0.2);
+    for h in [1, 3, 5] {
+        let hist = randn(&[b, h, 2 * d], 33, 1.0);
+        let xz = randn(&[b, l, 2 * d], 34, 1.0);
+        let joined = Tensor::cat(&[&hist, &xz], 1).unwrap();
+        let want = ops::causal_conv1d_silu(&joined, &w, &bias, false).unwrap().narrow(1, h, l).unwrap();
+        let got = ops::causal_conv1d_silu_after(&xz, &hist, &w, &bias).unwrap();
+        assert_eq!(max_rel(&got, &want), 0.0, "history of {h}");
+        // Three sample-major copies continue their clip's history.
+        let tile = |t: &Tensor| Tensor::cat(&[t, t, t], 0).unwrap();
+        let got = ops::causal_conv1d_silu_after(&tile(&xz), &hist, &w, &bias).unwrap();
+        assert_eq!(max_rel(&got, &tile(&want)), 0.0, "tiled, history of {h}");
+    }
+    let odd = randn(&[3, 2, 2 * d], 35, 1.0);
+    assert!(ops::causal_conv1d_silu_after(&randn(&[2, l, 2 * d], 36, 1.0), &odd, &w, &bias).is_err());
+}

@@ -124,9 +124,8 @@ impl ScanBranch {
         let taps = rows.prefix().min(self.conv_w.dim(2)? - 1);
         let xc_rest = match &past {
             Some(p) if taps > 0 => {
-                let tail = p.narrow(1, rows.prefix() - taps, taps)?;
-                let ext = Tensor::cat(&[&Tensor::cat(&vec![&tail; rows.samples], 0)?, &rest], 1)?;
-                conv(&ext)?.narrow(1, taps, rows.rest_len())?
+                let hist = p.narrow(1, rows.prefix() - taps, taps)?;
+                ops::causal_conv1d_silu_after(&rest, &hist, &self.conv_w, &self.conv_b)?
             }
             _ => conv(&rest)?,
         };

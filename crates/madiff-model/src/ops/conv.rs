@@ -62,10 +62,22 @@ impl Conv {
 
     /// Pre-activation of row (b, l) into `out` (length D), from the [`Conv::taps`] of the weight.
     fn pre(&self, xz: &[f32], taps: &[f32], bias: &[f32], b: usize, l: usize, out: &mut [f32]) {
+        let row = |j| self.src(l, j).map(|s| &xz[(b * self.l + s) * 2 * self.d..][..self.d]);
+        self.pre_from(row, taps, bias, out);
+    }
+
+    /// Pre-activation into `out` from the input row each tap j reads (none: zero padding).
+    #[inline(always)]
+    fn pre_from<'a>(
+        &self,
+        row: impl Fn(usize) -> Option<&'a [f32]>,
+        taps: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+    ) {
         out.copy_from_slice(bias);
         for j in 0..self.k {
-            if let Some(s) = self.src(l, j) {
-                let xr = &xz[(b * self.l + s) * 2 * self.d..][..self.d];
+            if let Some(xr) = row(j) {
                 let wj = &taps[j * self.d..][..self.d];
                 for ((o, &w), &x) in out.iter_mut().zip(wj).zip(xr) {
                     *o += w * x;
@@ -73,6 +85,60 @@ impl Conv {
             }
         }
     }
+}
+
+/// [`causal_conv1d_silu`] (causal direction) of a sequence that continues `hist` (B₀, H, 2D): the
+/// H positions before xz's first, item b continuing history item b mod B₀ (a sample-major tiling
+/// of B₀ clips). Equal to the convolution of the history and xz joined, without its first H
+/// outputs; inference only, no gradient. Returns (B, L, D).
+pub fn causal_conv1d_silu_after(
+    xz: &Tensor,
+    hist: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+) -> Result<Tensor> {
+    let (b, l, w2) = xz.dims3()?;
+    let (b0, h, hw) = hist.dims3()?;
+    let (d, one, k) = weight.dims3()?;
+    if one != 1 || w2 != 2 * d || hw != w2 || bias.dims() != [d] || b0 == 0 || b % b0 != 0 {
+        bail!(
+            "causal_conv1d_silu_after: xz {:?}, history {:?}, weight {:?}, bias {:?} do not fit together",
+            xz.dims(),
+            hist.dims(),
+            weight.dims(),
+            bias.dims()
+        );
+    }
+    let conv = Conv { b, l, d, k, reverse: false };
+    let y = with_data(xz, "conv xz", |x| {
+        with_data(hist, "conv history", |hv| {
+            with_data(weight, "conv weight", |w| {
+                with_data(bias, "conv bias", |bs| {
+                    let taps = conv.taps(w);
+                    let mut y = vec![0f32; b * l * d];
+                    y.par_chunks_mut(d).enumerate().for_each(|(r, out)| {
+                        let (bi, li) = (r / l, r % l);
+                        let row = |j: usize| {
+                            let off = k - 1 - j;
+                            if li >= off {
+                                Some(&x[(bi * l + li - off) * 2 * d..][..d])
+                            } else if off - li <= h {
+                                Some(&hv[((bi % b0) * h + h - (off - li)) * 2 * d..][..d])
+                            } else {
+                                None
+                            }
+                        };
+                        conv.pre_from(row, &taps, bs, out);
+                        for v in out.iter_mut() {
+                            *v = silu(*v);
+                        }
+                    });
+                    Ok(y)
+                })
+            })
+        })
+    })?;
+    Tensor::from_vec(y, (b, l, d), xz.device())
 }
 
 impl CustomOp3 for Conv {

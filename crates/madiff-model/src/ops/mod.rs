@@ -25,7 +25,7 @@ pub mod reference;
 mod relu;
 mod scan;
 
-pub use conv::causal_conv1d_silu;
+pub use conv::{causal_conv1d_silu, causal_conv1d_silu_after};
 pub use gate::silu_gate;
 pub use im2col::im2col3;
 pub use linear::linear;
