@@ -281,16 +281,27 @@ fn device_name(dev: &Device) -> String {
     }
 }
 
-/// sgemm yardstick: the in_proj-shaped product (rows, k) × (k, 2·d_inner) in GFLOP/s, from its
-/// best run (at least 10).
-fn sgemm_gflops(cfg: &ModelConfig, rows: usize, k: usize, iters: usize, dev: &Device) -> anyhow::Result<f64> {
+/// The sgemm yardstick's product: the in_proj-shaped (rows, k) × (k, 2·d_inner), as a closure
+/// to time and its FLOPs.
+type Sgemm = (Box<dyn FnMut() -> anyhow::Result<()>>, f64);
+
+fn sgemm_case(cfg: &ModelConfig, rows: usize, k: usize, dev: &Device) -> anyhow::Result<Sgemm> {
     let a = Tensor::randn(0f32, 1.0, (rows, k), &Device::Cpu)?.to_device(dev)?;
     let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), k), &Device::Cpu)?.to_device(dev)?;
-    let secs = time(dev, iters.max(10), || {
-        a.matmul(&b.t()?)?;
-        Ok(())
-    })?;
-    Ok(2.0 * rows as f64 * k as f64 * 2.0 * cfg.d_inner() as f64 / secs.best / 1e9)
+    let flops = 2.0 * rows as f64 * k as f64 * 2.0 * cfg.d_inner() as f64;
+    Ok((
+        Box::new(move || {
+            a.matmul(&b.t()?)?;
+            Ok(())
+        }),
+        flops,
+    ))
+}
+
+/// sgemm yardstick ([`sgemm_case`]) in GFLOP/s, from its best run (of at least 10).
+fn sgemm_gflops(cfg: &ModelConfig, rows: usize, k: usize, iters: usize, dev: &Device) -> anyhow::Result<f64> {
+    let (f, flops) = sgemm_case(cfg, rows, k, dev)?;
+    Ok(flops / time(dev, iters.max(10), f)?.best / 1e9)
 }
 
 fn peak_rss_mib() -> Option<f64> {
@@ -402,6 +413,8 @@ fn sampling_call(
     let prepare = t0.elapsed().as_secs_f64();
     let m_k = Tensor::cat(&vec![&m; samples], 0)?;
     let t = vec![666f32; batch];
+    let rows = clips * prefix + batch * (len - prefix);
+    let (sgemm_run, sgemm_flops) = sgemm_case(cfg, rows, cfg.hidden, &dev)?;
     let timings = time_each(
         &dev,
         iters,
@@ -414,12 +427,12 @@ fn sampling_call(
                 model.forward(&x, &t, &m_k)?;
                 Ok(())
             }),
+            sgemm_run,
         ],
     )?;
     let (secs, plain) = (timings[0], timings[1]);
-    let rows = clips * prefix + batch * (len - prefix);
     let flops = shared_call_flops(cfg, rows);
-    let sgemm = sgemm_gflops(cfg, rows, cfg.hidden, iters, &dev)?;
+    let sgemm = sgemm_flops / timings[2].best / 1e9;
     let figures = |s: f64, p: f64| {
         json!({
             "ms_per_call": s * 1e3,
@@ -457,7 +470,8 @@ fn random_clip(cfg: &ModelConfig, len: usize) -> anyhow::Result<Batch> {
 }
 
 /// One clip forecast end to end (hold of the future egomotion, encoders, `steps` denoising
-/// steps for `samples` samples, decoder), with reuse and on the plain path, on the CPU.
+/// steps for `samples` samples, decoder), with reuse and on the plain path, on the CPU, the
+/// runs of both and of the two sgemm yardsticks interleaved.
 fn forecast(
     cfg: &ModelConfig,
     preset: PresetName,
@@ -491,6 +505,10 @@ fn forecast(
     };
     let (a, b) = (run(true)?, run(false)?);
     let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+    let prefix = if samples > 1 { observed_frames(len).min(len - 1) } else { 0 };
+    let rows = prefix + samples * (len - prefix);
+    let (sgemm_run, sgemm_flops) = sgemm_case(cfg, rows, cfg.hidden, &dev)?;
+    let (sgemm_plain_run, sgemm_plain_flops) = sgemm_case(cfg, samples * len, cfg.d_model(), &dev)?;
     let timings = time_each(
         &dev,
         iters,
@@ -503,15 +521,15 @@ fn forecast(
                 run(false)?.flatten_all()?.to_vec1::<f32>()?;
                 Ok(())
             }),
+            sgemm_run,
+            sgemm_plain_run,
         ],
     )?;
     let (reused, plain) = (timings[0], timings[1]);
-    let prefix = if samples > 1 { observed_frames(len).min(len - 1) } else { 0 };
-    let rows = prefix + samples * (len - prefix);
     let flops = steps as f64 * shared_call_flops(cfg, rows) + motion_half_flops(cfg, len);
     let plain_flops = (steps * samples) as f64 * denoiser_flops(cfg, len, true);
-    let sgemm = sgemm_gflops(cfg, rows, cfg.hidden, iters, &dev)?;
-    let sgemm_plain = sgemm_gflops(cfg, samples * len, cfg.d_model(), iters, &dev)?;
+    let sgemm = sgemm_flops / timings[2].best / 1e9;
+    let sgemm_plain = sgemm_plain_flops / timings[3].best / 1e9;
     let figures = |r: f64, p: f64| {
         json!({
             "ms": r * 1e3,

@@ -93,7 +93,7 @@ pub fn fixed_half_proj(mu: &Tensor, norm_w: &Tensor, weight: &Tensor) -> Result<
 }
 
 /// linear(rms_norm([h, μ])) for rows `h` (R, d_h) whose fixed half is token `src[r]` of `fixed`:
-/// out[r] = s_r·(W_h (w_h ⊙ h_r) + fixed.proj[src[r]]), s_r = rsqrt((Σh_r² + Σμ²)/d + eps).
+/// `out[r] = s_r·(W_h (w_h ⊙ h_r) + fixed.proj[src[r]])` with `s_r = rsqrt((Σh_r² + Σμ²)/d + eps)`.
 /// Returns (R, out).
 pub fn norm_proj_with_fixed(
     h: &Tensor,
@@ -161,7 +161,7 @@ pub fn norm_proj_with_fixed(
             })
         })
     })?;
-    Ok(Tensor::from_vec(y, (rows, out), h.device())?)
+    Tensor::from_vec(y, (rows, out), h.device())
 }
 
 #[cfg(test)]
