@@ -50,9 +50,9 @@ pub struct SharedHoiMamba<'a> {
 }
 
 impl<'a> SharedHoiMamba<'a> {
-    /// Whether `model` can run shared: concatenated egomotion and causal scans.
+    /// Whether `model` can run shared: concatenated egomotion, fused kernels and causal scans.
     pub fn supports(model: &HoiMamba) -> bool {
-        model.fusion() == MotionFusion::Concat && model.blocks().iter().all(MambaBlock::is_causal)
+        model.fusion() == MotionFusion::Concat && model.blocks().iter().all(MambaBlock::can_share)
     }
 
     /// Binds `model` to the encoded egomotion m (clips, L, H) of `samples` copies sharing their
@@ -85,5 +85,41 @@ impl<'a> SharedHoiMamba<'a> {
             h = blk.apply_shared(&h, fixed, &self.rows)?;
         }
         Ok(self.rows.scatter(&emb.output(&h)?)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ScanDirection;
+    use crate::params::{Kernels, ParamStore};
+    use candle_core::Device;
+
+    fn build(cfg: &ModelConfig, kernels: Kernels) -> HoiMamba {
+        let store = ParamStore::new(&Device::Cpu, 3, false).with_kernels(kernels);
+        HoiMamba::new(cfg, &store.root().pp("model_denoise")).unwrap()
+    }
+
+    #[test]
+    fn sharing_needs_concatenated_motion_fused_kernels_and_causal_scans() {
+        let small = ModelConfig::small();
+        let m = Tensor::zeros((2, 8, small.hidden), DType::F32, &Device::Cpu).unwrap();
+        assert!(SharedHoiMamba::supports(&build(&small, Kernels::Fused)));
+        let refused = [
+            build(&small, Kernels::Reference),
+            build(&ModelConfig { scan: ScanDirection::Bidirectional, ..small.clone() }, Kernels::Fused),
+            build(&ModelConfig { motion_fusion: MotionFusion::Sum, ..small.clone() }, Kernels::Fused),
+        ];
+        for model in &refused {
+            assert!(!SharedHoiMamba::supports(model));
+            let err = SharedHoiMamba::new(model, &m, 3, 4).unwrap_err().to_string();
+            assert!(err.contains("shared sampling"), "{err}");
+        }
+        let model = build(&small, Kernels::Fused);
+        assert!(SharedHoiMamba::new(&model, &m, 3, 8).is_err(), "a prefix as long as the clip");
+        let shared = SharedHoiMamba::new(&model, &m, 3, 4).unwrap();
+        assert!(shared
+            .forward(&Tensor::zeros((5, 8, small.hidden), DType::F32, &Device::Cpu).unwrap(), 1.0)
+            .is_err());
     }
 }

@@ -157,9 +157,10 @@ impl MambaBlock {
         self.mixer.forward_head(&n, rows)
     }
 
-    /// Whether every scan branch is causal (no anti-causal branch of the bidirectional ablation).
-    pub fn is_causal(&self) -> bool {
-        self.mixer.branches.iter().all(|b| !b.reverse)
+    /// Whether the block can run on shared rows ([`MambaBlock::apply_shared`]): fused kernels and
+    /// causal scans only (no anti-causal branch of the bidirectional ablation).
+    pub fn can_share(&self) -> bool {
+        self.kernels == Kernels::Fused && self.mixer.branches.iter().all(|b| !b.reverse)
     }
 
     /// u + Mixer(RMSNorm(u)).
