@@ -12,7 +12,9 @@ use anyhow::Context;
 use candle_core::{Device, Tensor};
 use clap::Subcommand;
 use madiff_model::denoiser::SharedHoiMamba;
-use madiff_model::diffusion::{NoiseSchedule, NoiseSource, SampleOptions, SamplingPipeline, SeededNoise};
+use madiff_model::diffusion::{
+    NoiseSchedule, NoiseSource, Precision, SampleOptions, SamplingPipeline, SeededNoise,
+};
 use madiff_model::madiff::{hold_future_motion, observed_frames};
 use madiff_model::optim::{AdamW, AdamWConfig};
 use madiff_model::{Batch, Madiff, Masks, ModelConfig, ParamStore, Preset, PresetName};
@@ -71,6 +73,9 @@ pub enum BenchCommand {
         /// Timed repetitions of each path (after one warm-up).
         #[arg(long, default_value_t = 5)]
         iters: usize,
+        /// Also time the reusing path with its large products in bf16 on AMX tiles.
+        #[arg(long)]
+        bf16: bool,
     },
     /// The fused selective scan alone (forward, and forward + backward), official widths.
     Scan {
@@ -119,14 +124,14 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
-        BenchCommand::Forecast { preset, samples, steps, len, iters } => {
+        BenchCommand::Forecast { preset, samples, steps, len, iters, bf16 } => {
             let cfg = Preset::get(preset).model;
             anyhow::ensure!(
                 samples > 0 && steps > 0 && len > 1 && len <= cfg.max_positions,
                 "--samples and --steps must be positive and --len in 2..={}",
                 cfg.max_positions
             );
-            let out = forecast(&cfg, preset, samples, steps, len, iters.max(1))?;
+            let out = forecast(&cfg, preset, Sampling { samples, steps, len, bf16 }, iters.max(1))?;
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
@@ -409,7 +414,7 @@ fn sampling_call(
         x.clone()
     };
     let t0 = Instant::now();
-    let shared = SharedHoiMamba::new(model, &m, samples, prefix)?;
+    let shared = SharedHoiMamba::new(model, &m, samples, prefix, false)?;
     let prepare = t0.elapsed().as_secs_f64();
     let m_k = Tensor::cat(&vec![&m; samples], 0)?;
     let t = vec![666f32; batch];
@@ -469,15 +474,24 @@ fn random_clip(cfg: &ModelConfig, len: usize) -> anyhow::Result<Batch> {
     Ok(Batch { traj, glip, motion, n_valid: vec![len] })
 }
 
-/// One clip forecast end to end (hold of the future egomotion, encoders, `steps` denoising
-/// steps for `samples` samples, decoder), with reuse and on the plain path, on the CPU, the
-/// runs of both and of the two sgemm yardsticks interleaved.
-fn forecast(
-    cfg: &ModelConfig,
-    preset: PresetName,
+/// What a forecast benchmark samples: `samples` samples of one clip of `len` frames in `steps`
+/// steps, and whether the bf16 path is timed too.
+#[derive(Debug, Clone, Copy)]
+struct Sampling {
     samples: usize,
     steps: usize,
     len: usize,
+    bf16: bool,
+}
+
+/// One clip forecast end to end (hold of the future egomotion, encoders, `steps` denoising
+/// steps for `samples` samples, decoder), with reuse and on the plain path (and with `bf16` the
+/// reusing path in bf16), on the CPU, the runs of each path and of the two sgemm yardsticks
+/// interleaved.
+fn forecast(
+    cfg: &ModelConfig,
+    preset: PresetName,
+    Sampling { samples, steps, len, bf16 }: Sampling,
     iters: usize,
 ) -> anyhow::Result<serde_json::Value> {
     let dev = Device::Cpu;
@@ -495,16 +509,23 @@ fn forecast(
     );
     let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
     let clip = random_clip(cfg, len)?;
-    let run = |reuse: bool| -> anyhow::Result<Tensor> {
+    let run_as = |reuse: bool, precision: Precision| -> anyhow::Result<Tensor> {
         let masks = Masks::new(&clip.n_valid, len, &dev)?;
         let batch = Batch { motion: hold_future_motion(&clip.motion, &masks)?, ..clip.clone() };
         let enc = model.encode(&batch, &masks)?;
-        let pipe = SamplingPipeline { reuse, ..SamplingPipeline::from_options(&model, &schedule, &opts) };
-        let w = pipe.run_many(&enc, &masks, &mut SeededNoise::new(4), samples)?;
-        Ok(w)
+        let pipe =
+            SamplingPipeline { reuse, precision, ..SamplingPipeline::from_options(&model, &schedule, &opts) };
+        Ok(pipe.run_many(&enc, &masks, &mut SeededNoise::new(4), samples)?)
     };
-    let (a, b) = (run(true)?, run(false)?);
-    let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+    let run = |reuse: bool| run_as(reuse, Precision::F32);
+    let max_diff =
+        |a: Tensor, b: &Tensor| -> anyhow::Result<f32> { Ok((a - b)?.abs()?.max_all()?.to_scalar::<f32>()?) };
+    let plain_w = run(false)?;
+    let diff = max_diff(run(true)?, &plain_w)?;
+    let bf16_diff = match bf16 {
+        true => Some(max_diff(run_as(true, Precision::Bf16)?, &plain_w)?),
+        false => None,
+    };
     let prefix = if samples > 1 { observed_frames(len).min(len - 1) } else { 0 };
     let rows = prefix + samples * (len - prefix);
     let (sgemm_run, sgemm_flops) = sgemm_case(cfg, rows, cfg.hidden, &dev)?;
@@ -526,6 +547,24 @@ fn forecast(
         ],
     )?;
     let (reused, plain) = (timings[0], timings[1]);
+    // The bf16 path in a second alternation, beside the f32 reusing path again.
+    let bf16_timing = match bf16 {
+        true => Some(time_each(
+            &dev,
+            iters,
+            &mut [
+                Box::new(|| {
+                    run_as(true, Precision::Bf16)?.flatten_all()?.to_vec1::<f32>()?;
+                    Ok(())
+                }),
+                Box::new(|| {
+                    run(true)?.flatten_all()?.to_vec1::<f32>()?;
+                    Ok(())
+                }),
+            ],
+        )?),
+        false => None,
+    };
     let flops = steps as f64 * shared_call_flops(cfg, rows) + motion_half_flops(cfg, len);
     let plain_flops = (steps * samples) as f64 * denoiser_flops(cfg, len, true);
     let sgemm = sgemm_flops / timings[2].best / 1e9;
@@ -560,5 +599,11 @@ fn forecast(
         "plain_sgemm_shape": [samples * len, cfg.d_model(), 2 * cfg.d_inner()],
     });
     merge(&mut out, figures(reused.best, plain.best), figures(reused.median, plain.median));
+    if let (Some(t), Some(d)) = (bf16_timing, bf16_diff) {
+        let fig = |b: f64, f: f64| json!({"ms": b * 1e3, "f32_ms": f * 1e3, "speedup_over_f32": f / b});
+        let mut b = json!({"max_abs_difference_to_plain": d});
+        merge(&mut b, fig(t[0].best, t[1].best), fig(t[0].median, t[1].median));
+        out.as_object_mut().expect("an object").insert("bf16".into(), b);
+    }
     Ok(out)
 }

@@ -3,7 +3,7 @@
 use crate::config::{ModelConfig, MotionFusion};
 use crate::denoisers::embedding::{BlockMotion, BlockStack, DenoiserBlock};
 use crate::error::{Error, Result};
-use crate::mamba::{MambaBlock, SharedRows};
+use crate::mamba::{BlockBf16, MambaBlock, SharedRows};
 use crate::ops::FixedHalf;
 use crate::params::Scope;
 use candle_core::{DType, Tensor};
@@ -41,11 +41,15 @@ impl DenoiserBlock for MambaBlock {
 /// its share of every block's RMSNorm → in_proj are computed once, at construction; each call
 /// runs the shared prefix once per clip and the other frames once per copy
 /// ([`MambaBlock::apply_shared`]). Equal to [`BlockStack::forward`] on the tiled batch up to
-/// the order of floating-point sums (the prefix's outputs are those of the first copy).
+/// the order of floating-point sums (the prefix's outputs are those of the first copy); with
+/// bf16 the two large products of every block run in bf16 on AMX tiles instead (inputs rounded
+/// to 8 significant bits).
 #[derive(Debug)]
 pub struct SharedHoiMamba<'a> {
     model: &'a HoiMamba,
     fixed: Vec<FixedHalf>,
+    /// Packed weights per block where the products run in bf16; empty for f32.
+    bf16: Vec<BlockBf16>,
     rows: SharedRows,
 }
 
@@ -56,9 +60,10 @@ impl<'a> SharedHoiMamba<'a> {
     }
 
     /// Binds `model` to the encoded egomotion m (clips, L, H) of `samples` copies sharing their
-    /// first `prefix` frames (fewer than L). Needs f32 tensors on the CPU and a model that
-    /// [`SharedHoiMamba::supports`] sharing.
-    pub fn new(model: &'a HoiMamba, m: &Tensor, samples: usize, prefix: usize) -> Result<Self> {
+    /// first `prefix` frames (fewer than L), its large products in bf16 on AMX tiles with `bf16`.
+    /// Needs f32 tensors on the CPU, a model that [`SharedHoiMamba::supports`] sharing and, for
+    /// bf16, a CPU with AMX ([`crate::ops::bf16_available`]).
+    pub fn new(model: &'a HoiMamba, m: &Tensor, samples: usize, prefix: usize, bf16: bool) -> Result<Self> {
         if !Self::supports(model) {
             return Err(Error::input(
                 "denoiser",
@@ -72,7 +77,18 @@ impl<'a> SharedHoiMamba<'a> {
         model.embedding().check(m, &vec![0.0; clips], m)?;
         let mu = model.embedding().motion(m)?;
         let fixed = model.blocks().iter().map(|b| b.fixed_half(&mu)).collect::<candle_core::Result<_>>()?;
-        Ok(Self { model, fixed, rows: SharedRows::new(clips, samples, len, prefix)? })
+        if bf16 && !crate::ops::bf16_available() {
+            return Err(Error::input("precision", "bf16 needs a CPU with AMX (amx-bf16, amx-tile)"));
+        }
+        let bf16 = match bf16 {
+            true => model
+                .blocks()
+                .iter()
+                .map(|b| b.bf16_weights(m.dim(2)?))
+                .collect::<candle_core::Result<_>>()?,
+            false => Vec::new(),
+        };
+        Ok(Self { model, fixed, bf16, rows: SharedRows::new(clips, samples, len, prefix)? })
     }
 
     /// x̂0 (samples·clips, L, H) from x_t of that shape at timestep `t` (every item), whose
@@ -81,8 +97,8 @@ impl<'a> SharedHoiMamba<'a> {
         let emb = self.model.embedding();
         let items = x_t.dim(0)?;
         let mut h = self.rows.gather(&emb.latents(x_t, &vec![t; items])?)?;
-        for (blk, fixed) in self.model.blocks().iter().zip(&self.fixed) {
-            h = blk.apply_shared(&h, fixed, &self.rows)?;
+        for (i, (blk, fixed)) in self.model.blocks().iter().zip(&self.fixed).enumerate() {
+            h = blk.apply_shared(&h, fixed, &self.rows, self.bf16.get(i))?;
         }
         Ok(self.rows.scatter(&emb.output(&h)?)?)
     }
@@ -112,12 +128,12 @@ mod tests {
         ];
         for model in &refused {
             assert!(!SharedHoiMamba::supports(model));
-            let err = SharedHoiMamba::new(model, &m, 3, 4).unwrap_err().to_string();
+            let err = SharedHoiMamba::new(model, &m, 3, 4, false).unwrap_err().to_string();
             assert!(err.contains("shared sampling"), "{err}");
         }
         let model = build(&small, Kernels::Fused);
-        assert!(SharedHoiMamba::new(&model, &m, 3, 8).is_err(), "a prefix as long as the clip");
-        let shared = SharedHoiMamba::new(&model, &m, 3, 4).unwrap();
+        assert!(SharedHoiMamba::new(&model, &m, 3, 8, false).is_err(), "a prefix as long as the clip");
+        let shared = SharedHoiMamba::new(&model, &m, 3, 4, false).unwrap();
         assert!(shared
             .forward(&Tensor::zeros((5, 8, small.hidden), DType::F32, &Device::Cpu).unwrap(), 1.0)
             .is_err());

@@ -3,7 +3,7 @@
 use crate::config::ModelConfig;
 use crate::denoiser::SharedHoiMamba;
 use crate::denoisers::Denoiser;
-use crate::diffusion::{LatentDenoiser, LatentDiffusionModel, PreparedDenoiser, Tiling};
+use crate::diffusion::{LatentDenoiser, LatentDiffusionModel, Precision, PreparedDenoiser, Tiling};
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -221,20 +221,27 @@ impl LatentDenoiser for Madiff {
     }
 
     /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors:
-    /// [`SharedHoiMamba`] (the motion half once per run, the shared prefix once per clip).
+    /// [`SharedHoiMamba`] (the motion half once per run, the shared prefix once per clip), in
+    /// bf16 where asked; other denoisers and devices take the plain path in f32.
     fn prepare<'a>(
         &'a self,
         cond: &Encoded,
         tiling: Tiling,
+        precision: Precision,
     ) -> Result<Option<Box<dyn PreparedDenoiser + 'a>>> {
         let m = &cond.motion;
+        let bf16 = precision == Precision::Bf16;
         match &self.denoiser {
             Denoiser::Mamba(d)
                 if SharedHoiMamba::supports(d)
                     && m.device().is_cpu()
                     && m.dtype() == candle_core::DType::F32 =>
             {
-                Ok(Some(Box::new(SharedHoiMamba::new(d, m, tiling.samples, tiling.shared_prefix)?)))
+                let (k, p) = (tiling.samples, tiling.shared_prefix);
+                Ok(Some(Box::new(SharedHoiMamba::new(d, m, k, p, bf16)?)))
+            }
+            _ if bf16 => {
+                Err(Error::input("precision", "bf16 runs HOIMamba with concatenated egomotion on the CPU"))
             }
             _ => Ok(None),
         }

@@ -9,7 +9,7 @@ use candle_core::Tensor;
 use rand::Rng;
 
 mod shared;
-pub use shared::SharedRows;
+pub use shared::{BlockBf16, SharedRows};
 
 /// One scan branch: causal conv → x_proj → Δ/B/C → selective scan (forward or reversed).
 #[derive(Debug, Clone)]

@@ -11,7 +11,8 @@ use common::{batch, tiny, values};
 use madiff_model::diffusion::schedule::WhereF32;
 use madiff_model::diffusion::{
     sample, training_losses, CdcGrid, Ddim, LatentDenoiser, LossAwareSampler, NoiseSchedule, NoiseSource,
-    SampleOptions, SamplerKind, SamplingPipeline, Scheduler, SeededNoise, SkippedDdpm, TimestepDraw,
+    Precision, SampleOptions, SamplerKind, SamplingPipeline, Scheduler, SeededNoise, SkippedDdpm,
+    TimestepDraw,
 };
 use madiff_model::losses::{self, LossWeights};
 use madiff_model::{Batch, DenoiserKind, Encoded, Madiff, Masks, ModelConfig, ParamStore};
@@ -208,6 +209,34 @@ fn reuse_across_steps_and_samples_equals_the_plain_path() {
             }
         }
     }
+}
+
+#[test]
+fn bf16_sampling_stays_near_the_plain_path_or_says_why_not() {
+    let sched = NoiseSchedule::sqrt(1000);
+    let opts = SampleOptions::official();
+    let (model, _, masks, enc) = encoded(&ModelConfig::small());
+    let bf16 = SamplingPipeline {
+        precision: Precision::Bf16,
+        ..SamplingPipeline::from_options(&model, &sched, &opts)
+    };
+    let got = bf16.run_many(&enc, &masks, &mut SeededNoise::new(9), 3);
+    if madiff_model::ops::bf16_available() {
+        let want = plain(&model, &sched, &opts).run_many(&enc, &masks, &mut SeededNoise::new(9), 3).unwrap();
+        let d = max_diff(&got.unwrap(), &want);
+        assert!(d > 0.0 && d < 2e-2, "bf16 waypoints differ by {d}");
+    } else {
+        assert!(got.unwrap_err().to_string().contains("AMX"));
+    }
+    // Without reuse, or for a denoiser without a bf16 path, bf16 is an error.
+    let no_reuse = SamplingPipeline { reuse: false, ..bf16 };
+    assert!(no_reuse.run(&enc, &masks, &mut SeededNoise::new(9)).unwrap_err().to_string().contains("bf16"));
+    let (mlp, _, masks, enc) = encoded(&ModelConfig { denoiser: DenoiserKind::Mlp, ..tiny() });
+    let pipe = SamplingPipeline {
+        precision: Precision::Bf16,
+        ..SamplingPipeline::from_options(&mlp, &sched, &opts)
+    };
+    assert!(pipe.run(&enc, &masks, &mut SeededNoise::new(9)).unwrap_err().to_string().contains("bf16"));
 }
 
 /// The training objective written out on the concrete network.

@@ -24,14 +24,32 @@ pub trait LatentDenoiser {
     /// as `tiling` says, computing once what depends only on the clips; `None` (the default)
     /// where the denoiser has no such path, and the pipeline then calls
     /// [`LatentDenoiser::denoise`] on the tiled conditioning.
+    ///
+    /// `precision` asks for the arithmetic of the large products; a denoiser without a
+    /// [`Precision::Bf16`] path errors for it rather than computing in f32.
     fn prepare<'a>(
         &'a self,
         cond: &Encoded,
         tiling: Tiling,
+        precision: Precision,
     ) -> Result<Option<Box<dyn PreparedDenoiser + 'a>>> {
         let _ = (cond, tiling);
-        Ok(None)
+        match precision {
+            Precision::F32 => Ok(None),
+            Precision::Bf16 => Err(crate::Error::input("precision", "this denoiser has no bf16 path")),
+        }
     }
+}
+
+/// The arithmetic of a prepared denoiser's large matrix products.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Precision {
+    /// f32 throughout (the default): equal to the plain path up to the order of sums.
+    #[default]
+    F32,
+    /// Inputs of the large products rounded to bf16, sums in f32, on AMX tiles: faster, with
+    /// relative errors of about 1e-3 in those products.
+    Bf16,
 }
 
 /// How the batch of a sampling run repeats its B clips: `samples` copies, sample-major (item

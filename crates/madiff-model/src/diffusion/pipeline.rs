@@ -2,7 +2,7 @@
 //! anchoring of the official sampler, the paper's CDC operation between steps ("Inference with
 //! CDC") and the noise temperature.
 
-use super::latent::{LatentDenoiser, PreparedDenoiser, Tiling};
+use super::latent::{LatentDenoiser, Precision, PreparedDenoiser, Tiling};
 use super::sampling::{CdcGrid, NoiseSource, SampleOptions, Trajectory};
 use super::schedule::{NoiseSchedule, WhereF32};
 use super::scheduler::Scheduler;
@@ -35,6 +35,8 @@ pub struct SamplingPipeline<'a> {
     /// Bind the denoiser to the run ([`LatentDenoiser::prepare`]); without it every step calls
     /// [`LatentDenoiser::denoise`] on the whole (tiled) batch, the plain path.
     pub reuse: bool,
+    /// The arithmetic of the bound denoiser's large products (with `reuse`; f32 by default).
+    pub precision: Precision,
 }
 
 /// The plain path: [`LatentDenoiser::denoise`] on the tiled conditioning at every step.
@@ -70,7 +72,7 @@ fn tile(cond: &Encoded, masks: &Masks, k: usize) -> Result<(Encoded, Masks)> {
 impl<'a> SamplingPipeline<'a> {
     /// `denoiser` stepped by `scheduler`, without CDC, at temperature 1, with reuse.
     pub fn new(denoiser: &'a dyn LatentDenoiser, scheduler: Box<dyn Scheduler + 'a>) -> Self {
-        Self { denoiser, scheduler, cdc: None, temperature: 1.0, reuse: true }
+        Self { denoiser, scheduler, cdc: None, temperature: 1.0, reuse: true, precision: Precision::F32 }
     }
 
     /// The pipeline `opts` describe over `schedule`.
@@ -85,6 +87,7 @@ impl<'a> SamplingPipeline<'a> {
             cdc: opts.cdc,
             temperature: opts.temperature,
             reuse: true,
+            precision: Precision::F32,
         }
     }
 
@@ -139,7 +142,10 @@ impl<'a> SamplingPipeline<'a> {
             _ => masks.n_obs.iter().copied().min().unwrap_or(0).min(l.saturating_sub(1)),
         };
         let prepared = match self.reuse {
-            true => self.denoiser.prepare(cond, Tiling { samples: k, shared_prefix })?,
+            true => self.denoiser.prepare(cond, Tiling { samples: k, shared_prefix }, self.precision)?,
+            false if self.precision == Precision::Bf16 => {
+                return Err(Error::input("precision", "bf16 needs reuse (the plain path is f32)"));
+            }
             false => None,
         };
         let plain = Plain { model: self.denoiser, cond: &cond_k };

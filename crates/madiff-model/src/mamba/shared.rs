@@ -11,7 +11,7 @@
 
 use super::{MambaBlock, MambaMixer, ScanBranch};
 use crate::linear::Linear;
-use crate::ops::{self, FixedHalf};
+use crate::ops::{self, FixedHalf, PackedBf16};
 use candle_core::{bail, Result, Tensor};
 
 /// The row layout of a shared sampling batch: `clips · prefix` prefix rows (clip, frame), then
@@ -150,18 +150,47 @@ impl ScanBranch {
 }
 
 impl MambaMixer {
-    /// The first `out_rows` output channels from the in_proj output xz (rows, 2·D_inner).
-    fn forward_shared(&self, xz: &Tensor, rows: &SharedRows, out_rows: usize) -> Result<Tensor> {
+    /// The first `out_rows` output channels from the in_proj output xz (rows, 2·D_inner), with
+    /// the bf16 head of out_proj where one is given.
+    fn forward_shared(
+        &self,
+        xz: &Tensor,
+        rows: &SharedRows,
+        out_rows: usize,
+        bf16: Option<&PackedBf16>,
+    ) -> Result<Tensor> {
         let mut y = self.branches[0].forward_shared(xz, rows)?;
         for b in &self.branches[1..] {
             y = (y + b.forward_shared(xz, rows)?)?;
         }
         let gated = ops::silu_gate(&y.unsqueeze(0)?, &xz.unsqueeze(0)?)?.squeeze(0)?;
-        Linear::from_parts(self.out_proj.weight().narrow(0, 0, out_rows)?, None).forward(&gated)
+        match bf16 {
+            Some(w) => ops::linear_bf16(&gated, w, None),
+            None => Linear::from_parts(self.out_proj.weight().narrow(0, 0, out_rows)?, None).forward(&gated),
+        }
     }
 }
 
+/// A block's two large products packed for bf16 on AMX tiles ([`MambaBlock::bf16_weights`]).
+#[derive(Debug, Clone)]
+pub struct BlockBf16 {
+    /// The latent columns W_h of in_proj (2·D_inner, H).
+    in_latent: PackedBf16,
+    /// The latent rows of out_proj (H, D_inner).
+    out_head: PackedBf16,
+}
+
 impl MambaBlock {
+    /// The latent half of in_proj and the latent rows of out_proj packed for bf16 products, for
+    /// latents of width `hidden`.
+    pub fn bf16_weights(&self, hidden: usize) -> Result<BlockBf16> {
+        let (inp, out) = (self.mixer.in_proj.weight(), self.mixer.out_proj.weight());
+        Ok(BlockBf16 {
+            in_latent: PackedBf16::new(&inp.narrow(1, 0, hidden)?.contiguous()?)?,
+            out_head: PackedBf16::new(&out.narrow(0, 0, hidden)?.contiguous()?)?,
+        })
+    }
+
     /// The share of the motion half μ (clips, len, H_μ) in RMSNorm → in_proj, where μ is the last
     /// H_μ channels of the block's input [h, μ].
     pub fn fixed_half(&self, mu: &Tensor) -> Result<FixedHalf> {
@@ -169,8 +198,15 @@ impl MambaBlock {
     }
 
     /// h + Mixer(RMSNorm([h, μ]))[..H] for latent rows h (rows, H) laid out as `rows`, with μ's
-    /// share `fixed` ([`MambaBlock::fixed_half`] of the clips' motion half).
-    pub fn apply_shared(&self, h: &Tensor, fixed: &FixedHalf, rows: &SharedRows) -> Result<Tensor> {
+    /// share `fixed` ([`MambaBlock::fixed_half`] of the clips' motion half); with `bf16`
+    /// ([`MambaBlock::bf16_weights`]) the two large products run in bf16.
+    pub fn apply_shared(
+        &self,
+        h: &Tensor,
+        fixed: &FixedHalf,
+        rows: &SharedRows,
+        bf16: Option<&BlockBf16>,
+    ) -> Result<Tensor> {
         if fixed.tokens() != rows.clips * rows.len {
             bail!(
                 "shared rows: a motion half of {} tokens for {} clips of {} frames",
@@ -186,8 +222,9 @@ impl MambaBlock {
             &self.norm,
             self.mixer.in_proj.weight(),
             self.eps,
+            bf16.map(|w| &w.in_latent),
         )?;
-        h + self.mixer.forward_shared(&xz, rows, h.dim(1)?)?
+        h + self.mixer.forward_shared(&xz, rows, h.dim(1)?, bf16.map(|w| &w.out_head))?
     }
 }
 
@@ -238,10 +275,30 @@ mod tests {
             let mu_k = Tensor::cat(&vec![&mu; samples], 0).unwrap();
             let want = (&x + blk.mix_head(&Tensor::cat(&[&x, &mu_k], 2).unwrap(), Some(h)).unwrap()).unwrap();
             let fixed = blk.fixed_half(&mu).unwrap();
-            let got =
-                rows.scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows).unwrap()).unwrap();
+            let got = rows
+                .scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows, None).unwrap())
+                .unwrap();
             let err = (got - &want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
             assert!(err < 1e-5, "prefix {prefix}: max error {err}");
+            if ops::bf16_available() {
+                // bf16 products: errors of the order of 2⁻⁸ of the mixer's output.
+                let w = blk.bf16_weights(h).unwrap();
+                let got = rows
+                    .scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows, Some(&w)).unwrap());
+                let d = (got.unwrap() - &want)
+                    .unwrap()
+                    .abs()
+                    .unwrap()
+                    .max_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap();
+                let mix = (&want - &x).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                assert!(
+                    d > 0.0 && d < 2e-2 * mix,
+                    "prefix {prefix}: bf16 error {d} for a mixer output of {mix}"
+                );
+            }
         }
     }
 }

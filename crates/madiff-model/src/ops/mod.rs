@@ -3,8 +3,9 @@
 //! candle's fast norms have no backward and a Mamba step built from small tensor ops is slow, so
 //! the hot path of the denoiser is written here: the selective scan (no B×L×D×N tensor is ever
 //! materialised), the causal depthwise convolution with SiLU, the SiLU gate, RMSNorm,
-//! LayerNorm, the linear layer as a single graph node, RMSNorm → linear with a fixed input half (inference), and the 3×3 im2col and ReLU of a small CNN. [`reference`](mod@reference) keeps plain tensor-op versions as the test oracle.
+//! LayerNorm, the linear layer as a single graph node, RMSNorm → linear with a fixed input half (inference), bf16 products on AMX tiles (inference, opt-in), and the 3×3 im2col and ReLU of a small CNN. [`reference`](mod@reference) keeps plain tensor-op versions as the test oracle.
 
+mod amx;
 mod conv;
 #[cfg(feature = "cuda")]
 mod cuda;
@@ -25,6 +26,7 @@ pub mod reference;
 mod relu;
 mod scan;
 
+pub use amx::{bf16_available, linear_bf16, PackedBf16};
 pub use conv::{causal_conv1d_silu, causal_conv1d_silu_after};
 pub use gate::silu_gate;
 pub use im2col::im2col3;

@@ -7,6 +7,7 @@
 //! ([`norm_proj_with_fixed`]) computes Σh², the token's scale and the h product only. The result
 //! equals `linear(rms_norm(u))` up to the order of the floating-point sums.
 
+use super::amx::PackedBf16;
 use super::kernel::{with_data, Unfilled};
 use super::linear::gemm_nt;
 use candle_core::{bail, Result, Tensor};
@@ -94,7 +95,8 @@ pub fn fixed_half_proj(mu: &Tensor, norm_w: &Tensor, weight: &Tensor) -> Result<
 
 /// linear(rms_norm([h, μ])) for rows `h` (R, d_h) whose fixed half is token `src[r]` of `fixed`:
 /// `out[r] = s_r·(W_h (w_h ⊙ h_r) + fixed.proj[src[r]])` with `s_r = rsqrt((Σh_r² + Σμ²)/d + eps)`.
-/// Returns (R, out).
+/// Returns (R, out). With `bf16` (W_h packed, (out, d_h)) the h product runs in bf16 on AMX
+/// tiles ([`super::linear_bf16`]).
 pub fn norm_proj_with_fixed(
     h: &Tensor,
     fixed: &FixedHalf,
@@ -102,6 +104,7 @@ pub fn norm_proj_with_fixed(
     norm_w: &Tensor,
     weight: &Tensor,
     eps: f64,
+    bf16: Option<&PackedBf16>,
 ) -> Result<Tensor> {
     let (out, d) = weight_dims(norm_w, weight)?;
     let (rows, dh) = h.dims2()?;
@@ -118,8 +121,11 @@ pub fn norm_proj_with_fixed(
             weight.dims()
         );
     }
+    if bf16.is_some_and(|p| p.out() != out || p.depth() != dh) {
+        bail!("norm_proj: a packed weight that is not W_h ({out}, {dh})");
+    }
     let eps = eps as f32;
-    let y = with_data(h, "norm_proj h", |hv| {
+    let (scaled, y) = with_data(h, "norm_proj h", |hv| {
         with_data(&fixed.proj, "norm_proj fixed", |pv| {
             with_data(&fixed.sq, "norm_proj fixed squares", |qv| {
                 with_data(norm_w, "norm_proj norm weight", |nw| {
@@ -142,6 +148,9 @@ pub fn norm_proj_with_fixed(
                                     *o = p * s;
                                 }
                             });
+                        if bf16.is_some() {
+                            return Ok((scaled, y));
+                        }
                         // SAFETY: `y` holds rows·out initialised values, `scaled` rows rows of dh
                         // values and the weight out rows of d values, of which columns ..dh are read.
                         unsafe {
@@ -155,13 +164,17 @@ pub fn norm_proj_with_fixed(
                                 (w.as_ptr(), d),
                             )
                         };
-                        Ok(y)
+                        Ok((Vec::new(), y))
                     })
                 })
             })
         })
     })?;
-    Tensor::from_vec(y, (rows, out), h.device())
+    let y = Tensor::from_vec(y, (rows, out), h.device())?;
+    match bf16 {
+        Some(p) => super::linear_bf16(&Tensor::from_vec(scaled, (rows, dh), h.device())?, p, Some(&y)),
+        None => Ok(y),
+    }
 }
 
 #[cfg(test)]
@@ -184,7 +197,7 @@ mod tests {
         // Rows 0..9 use the tokens in a shuffled order, some twice.
         let src = [3, 0, 5, 5, 1, 2, 4, 0, 3];
         let h = randn(&[src.len(), dh], 4);
-        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5).unwrap();
+        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, None).unwrap();
         let idx = Tensor::new(&src.map(|v| v as u32), &Device::Cpu).unwrap();
         let u = Tensor::cat(&[&h, &mu.index_select(&idx, 0).unwrap()], 1).unwrap();
         let want = linear(&rms_norm(&u, &nw, 1e-5).unwrap(), &w, None).unwrap();
@@ -198,8 +211,8 @@ mod tests {
         let (w, nw) = (randn(&[8, 6], 1), randn(&[6], 2));
         assert!(fixed_half_proj(&randn(&[3, 6], 3), &nw, &w).is_err());
         let fixed = fixed_half_proj(&randn(&[3, 2], 3), &nw, &w).unwrap();
-        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 3], &nw, &w, 1e-5).is_err());
-        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0], &nw, &w, 1e-5).is_err());
-        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 2], &nw, &w, 1e-5).is_ok());
+        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 3], &nw, &w, 1e-5, None).is_err());
+        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0], &nw, &w, 1e-5, None).is_err());
+        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 2], &nw, &w, 1e-5, None).is_ok());
     }
 }

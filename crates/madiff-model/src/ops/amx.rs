@@ -1,0 +1,275 @@
+//! Matrix products in bf16 on Intel AMX tiles (inference only, opt-in): the inputs are rounded
+//! to bf16 (8 significant bits), the products summed in f32. Relative errors are about 1e-3 of
+//! Σ|a·b|, against about 1e-7 for the f32 products elsewhere.
+//!
+//! A weight is packed once ([`PackedBf16`]) into the tile layout the `tdpbf16ps` instruction
+//! reads (pairs of consecutive k for 16 output columns per 64-byte row); the activations are
+//! rounded and padded on every call. A C block of 32×32 uses four accumulator tiles, two A and
+//! two B tiles; the column blocks are shared among the threads.
+
+use super::kernel::with_data;
+use candle_core::{bail, Result, Tensor};
+use rayon::prelude::*;
+use std::sync::OnceLock;
+
+/// Rows, columns and depth of one tile product, and of the blocks the kernel pads to.
+const BLOCK: usize = 32;
+
+/// f32 → bf16 with rounding to nearest, ties to even (finite inputs).
+#[inline(always)]
+fn bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    (b.wrapping_add(0x7FFF + ((b >> 16) & 1)) >> 16) as u16
+}
+
+/// Whether this CPU and OS run AMX bf16 products (asks the kernel for the tile state once).
+pub fn bf16_available() -> bool {
+    static AVAILABLE: OnceLock<bool> = OnceLock::new();
+    *AVAILABLE.get_or_init(detect)
+}
+
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+fn detect() -> bool {
+    // CPUID.(7,0).EDX: bit 22 AMX-BF16, bit 24 AMX-TILE.
+    let edx = std::arch::x86_64::__cpuid_count(7, 0).edx;
+    if edx & (1 << 22) == 0 || edx & (1 << 24) == 0 {
+        return false;
+    }
+    // arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA): Linux enables the tile state per
+    // process on request.
+    let ret: i64;
+    // SAFETY: the arch_prctl system call (158) reads two integer arguments and touches no memory.
+    unsafe {
+        std::arch::asm!(
+            "syscall",
+            inlateout("rax") 158i64 => ret,
+            in("rdi") 0x1023i64,
+            in("rsi") 18i64,
+            lateout("rcx") _,
+            lateout("r11") _,
+            options(nostack)
+        );
+    }
+    ret == 0
+}
+
+#[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+fn detect() -> bool {
+    false
+}
+
+/// A weight (n × k, PyTorch's (out, in)) rounded to bf16 and laid out for the tiles: for every
+/// block of 16 output columns and every pair of k, 16 pairs; n and k padded with zeros to
+/// multiples of 32.
+#[derive(Debug, Clone)]
+pub struct PackedBf16 {
+    n: usize,
+    k: usize,
+    data: Vec<u16>,
+}
+
+impl PackedBf16 {
+    /// Packs the f32 weight `w` (n, k); an error unless it is a 2-D f32 CPU tensor.
+    pub fn new(w: &Tensor) -> Result<Self> {
+        let (n, k) = w.dims2()?;
+        let (np, kp) = (n.next_multiple_of(BLOCK), k.next_multiple_of(BLOCK));
+        let data = with_data(w, "bf16 weight", |wv| {
+            let mut data = vec![0u16; np * kp];
+            // Block jb, pair p: 16 columns × (k = 2p, 2p + 1), 64 bytes.
+            data.par_chunks_mut(16 * kp).enumerate().for_each(|(jb, blk)| {
+                for c in 0..16 {
+                    let j = jb * 16 + c;
+                    if j >= n {
+                        break;
+                    }
+                    for (kk, &v) in wv[j * k..(j + 1) * k].iter().enumerate() {
+                        blk[((kk / 2) * 16 + c) * 2 + kk % 2] = bf16(v);
+                    }
+                }
+            });
+            Ok(data)
+        })?;
+        Ok(Self { n, k, data })
+    }
+
+    /// Output columns n.
+    pub fn out(&self) -> usize {
+        self.n
+    }
+
+    /// Input depth k.
+    pub fn depth(&self) -> usize {
+        self.k
+    }
+}
+
+/// y = x·Wᵀ for x (…, k) and a packed weight W (n, k) in bf16 on AMX tiles, giving (…, n); with
+/// `add` (…, n), y = add + x·Wᵀ. Errors where AMX is unavailable ([`bf16_available`]).
+pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<Tensor> {
+    if !bf16_available() {
+        bail!("bf16 products need a CPU with AMX (amx-bf16, amx-tile) and Linux's permission for its tiles");
+    }
+    let k = x.dim(candle_core::D::Minus1)?;
+    let m = x.elem_count() / k.max(1);
+    let mut dims = x.dims().to_vec();
+    *dims.last_mut().expect("rank ≥ 1") = w.n;
+    if k != w.k || add.is_some_and(|a| a.dims() != dims.as_slice()) {
+        bail!(
+            "linear_bf16: input {:?}, weight ({}, {}), addend {:?} do not fit",
+            x.dims(),
+            w.n,
+            w.k,
+            add.map(|a| a.dims().to_vec())
+        );
+    }
+    let (mp, np, kp) = (m.next_multiple_of(BLOCK), w.n.next_multiple_of(BLOCK), w.k.next_multiple_of(BLOCK));
+    let a = with_data(x, "bf16 input", |xv| {
+        let mut a = vec![0u16; mp * kp];
+        a.par_chunks_mut(kp).zip(xv.par_chunks(k.max(1))).for_each(|(ar, xr)| {
+            for (o, &v) in ar.iter_mut().zip(xr) {
+                *o = bf16(v);
+            }
+        });
+        Ok(a)
+    })?;
+    // C (mp × np), one column block of 32 per task.
+    let mut c = vec![0f32; mp * np];
+    let cp = super::kernel::SharedMut(c.as_mut_ptr());
+    (0..np / BLOCK).into_par_iter().for_each(|jb| {
+        // SAFETY: `a` holds mp × kp and the packed weight np × kp values; the task writes only
+        // the columns jb·32..jb·32 + 32 of C, which has mp × np values.
+        unsafe { tile_block(mp, np, kp, a.as_ptr(), w.data.as_ptr(), cp, jb * BLOCK) }
+    });
+    let n = w.n;
+    let mut y = vec![0f32; m * n];
+    y.par_chunks_mut(n.max(1)).zip(c.par_chunks(np)).for_each(|(yr, cr)| yr.copy_from_slice(&cr[..n]));
+    if let Some(add) = add {
+        with_data(add, "bf16 addend", |av| {
+            y.par_iter_mut().zip(av.par_iter()).for_each(|(o, &v)| *o += v);
+            Ok(())
+        })?;
+    }
+    Tensor::from_vec(y, dims, x.device())
+}
+
+/// 64-byte tile configuration: palette 1, eight tiles of 16 rows × 64 bytes.
+#[repr(C, align(64))]
+struct TileConfig([u8; 64]);
+
+/// Columns j0..j0 + 32 of C = A·B for all mp rows, 32 × 32 blocks of four accumulators.
+///
+/// # Safety
+/// AMX must be available and enabled ([`bf16_available`]); `a` must hold mp × kp bf16 values,
+/// `b` the packed np × kp, `c` room for mp × np f32 values; mp, np, kp multiples of 32.
+#[cfg(target_arch = "x86_64")]
+unsafe fn tile_block(
+    mp: usize,
+    np: usize,
+    kp: usize,
+    a: *const u16,
+    b: *const u16,
+    c: super::kernel::SharedMut,
+    j0: usize,
+) {
+    use std::arch::asm;
+    let mut cfg = TileConfig([0; 64]);
+    cfg.0[0] = 1;
+    for t in 0..8 {
+        cfg.0[16 + 2 * t] = 64;
+        cfg.0[48 + t] = 16;
+    }
+    asm!("ldtilecfg [{}]", in(reg) cfg.0.as_ptr(), options(nostack));
+    let (lda, ldc, s64) = ((kp * 2) as isize, (np * 4) as isize, 64isize);
+    let pairs = kp / 2;
+    let (b0, b1) = (b.add((j0 / 16) * pairs * 32), b.add((j0 / 16 + 1) * pairs * 32));
+    for i0 in (0..mp).step_by(BLOCK) {
+        asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack));
+        for kb in 0..kp / BLOCK {
+            asm!(
+                "tileloadd tmm4, [{a0} + {lda}*1]",
+                "tileloadd tmm5, [{a1} + {lda}*1]",
+                "tileloadd tmm6, [{b0} + {s}*1]",
+                "tileloadd tmm7, [{b1} + {s}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                a0 = in(reg) a.add(i0 * kp + kb * BLOCK),
+                a1 = in(reg) a.add((i0 + 16) * kp + kb * BLOCK),
+                b0 = in(reg) b0.add(16 * kb * 32),
+                b1 = in(reg) b1.add(16 * kb * 32),
+                lda = in(reg) lda,
+                s = in(reg) s64,
+                options(nostack)
+            );
+        }
+        let c00 = c.0.add(i0 * np + j0);
+        asm!(
+            "tilestored [{c00} + {ldc}*1], tmm0",
+            "tilestored [{c01} + {ldc}*1], tmm1",
+            "tilestored [{c10} + {ldc}*1], tmm2",
+            "tilestored [{c11} + {ldc}*1], tmm3",
+            c00 = in(reg) c00,
+            c01 = in(reg) c00.add(16),
+            c10 = in(reg) c00.add(16 * np),
+            c11 = in(reg) c00.add(16 * np + 16),
+            ldc = in(reg) ldc,
+            options(nostack)
+        );
+    }
+    asm!("tilerelease", options(nostack));
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn tile_block(
+    _: usize,
+    _: usize,
+    _: usize,
+    _: *const u16,
+    _: *const u16,
+    _: super::kernel::SharedMut,
+    _: usize,
+) {
+    unreachable!("bf16_available is false off x86-64")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    fn randn(shape: &[usize], seed: u64) -> Tensor {
+        let mut n = crate::diffusion::SeededNoise::new(seed);
+        crate::diffusion::NoiseSource::draw(&mut n, shape, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn bf16_rounding_is_to_nearest_even() {
+        assert_eq!(bf16(1.0), 0x3F80);
+        assert_eq!(bf16(f32::from_bits(0x3F80_8000)), 0x3F80, "a tie rounds to the even 0x3F80");
+        assert_eq!(bf16(f32::from_bits(0x3F81_8000)), 0x3F82, "a tie rounds to the even 0x3F82");
+        assert_eq!(bf16(f32::from_bits(0x3F80_8001)), 0x3F81);
+        assert_eq!(bf16(-2.0), 0xC000);
+    }
+
+    #[test]
+    fn tile_products_match_f32_within_bf16_rounding() {
+        if !bf16_available() {
+            eprintln!("no AMX bf16 on this machine: the tile kernel is not exercised");
+            return;
+        }
+        // Shapes that pad m, n and k.
+        for (m, n, k) in [(37, 45, 70), (64, 96, 64), (5, 16, 33)] {
+            let (x, w) = (randn(&[m, k], 1), randn(&[n, k], 2));
+            let add = randn(&[m, n], 3);
+            let got = linear_bf16(&x, &PackedBf16::new(&w).unwrap(), Some(&add)).unwrap();
+            let want = (x.matmul(&w.t().unwrap()).unwrap() + &add).unwrap();
+            let scale = x.abs().unwrap().matmul(&w.abs().unwrap().t().unwrap()).unwrap();
+            let err = ((got - &want).unwrap().abs().unwrap() / (scale + 1e-3).unwrap()).unwrap();
+            let worst = err.max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(worst < 8e-3, "({m}, {n}, {k}): worst relative error {worst}");
+        }
+        let packed = PackedBf16::new(&randn(&[8, 6], 4)).unwrap();
+        assert!(linear_bf16(&randn(&[3, 5], 5), &packed, None).is_err());
+    }
+}
