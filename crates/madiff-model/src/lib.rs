@@ -34,6 +34,8 @@ pub mod optim;
 pub mod params;
 pub mod presets;
 pub mod seq2seq;
+#[cfg(test)]
+mod testing;
 
 pub use config::{DenoiserKind, ModelConfig, MotionFusion, ScanDirection};
 pub use denoisers::Denoiser;

@@ -3,7 +3,7 @@
 use crate::config::ModelConfig;
 use crate::denoiser::SharedHoiMamba;
 use crate::denoisers::Denoiser;
-use crate::diffusion::{LatentDenoiser, LatentDiffusionModel, Precision, PreparedDenoiser, Tiling};
+use crate::diffusion::{LatentDenoiser, LatentDiffusionModel, Precision, Prepared, PreparedDenoiser, Tiling};
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -223,12 +223,7 @@ impl LatentDenoiser for Madiff {
     /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors:
     /// [`SharedHoiMamba`] (the motion half once per run, the shared prefix once per clip), in
     /// bf16 where asked; other denoisers and devices take the plain path in f32.
-    fn prepare<'a>(
-        &'a self,
-        cond: &Encoded,
-        tiling: Tiling,
-        precision: Precision,
-    ) -> Result<Option<Box<dyn PreparedDenoiser + 'a>>> {
+    fn prepare<'a>(&'a self, cond: &Encoded, tiling: Tiling, precision: Precision) -> Prepared<'a> {
         let m = &cond.motion;
         let bf16 = precision == Precision::Bf16;
         match &self.denoiser {

@@ -27,12 +27,7 @@ pub trait LatentDenoiser {
     ///
     /// `precision` asks for the arithmetic of the large products; a denoiser without a
     /// [`Precision::Bf16`] path errors for it rather than computing in f32.
-    fn prepare<'a>(
-        &'a self,
-        cond: &Encoded,
-        tiling: Tiling,
-        precision: Precision,
-    ) -> Result<Option<Box<dyn PreparedDenoiser + 'a>>> {
+    fn prepare<'a>(&'a self, cond: &Encoded, tiling: Tiling, precision: Precision) -> Prepared<'a> {
         let _ = (cond, tiling);
         match precision {
             Precision::F32 => Ok(None),
@@ -62,6 +57,9 @@ pub struct Tiling {
     /// Leading frames equal in every copy of a clip (fewer than the padded length).
     pub shared_prefix: usize,
 }
+
+/// What [`LatentDenoiser::prepare`] returns: the bound denoiser, or `None` for the plain path.
+pub type Prepared<'a> = Result<Option<Box<dyn PreparedDenoiser + 'a>>>;
 
 /// A denoiser bound to the conditioning of one sampling run ([`LatentDenoiser::prepare`]).
 pub trait PreparedDenoiser {

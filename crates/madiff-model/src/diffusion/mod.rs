@@ -12,7 +12,7 @@ pub mod scheduler;
 pub mod timestep_sampler;
 pub mod training;
 
-pub use latent::{LatentDenoiser, LatentDiffusionModel, Precision, PreparedDenoiser, Tiling};
+pub use latent::{LatentDenoiser, LatentDiffusionModel, Precision, Prepared, PreparedDenoiser, Tiling};
 pub use pipeline::{sample, sample_many, SamplingPipeline};
 pub use sampling::{CdcGrid, GivenNoise, NoiseSource, SampleOptions, SamplerKind, SeededNoise, Trajectory};
 pub use schedule::NoiseSchedule;

@@ -232,13 +232,9 @@ impl MambaBlock {
 mod tests {
     use super::*;
     use crate::config::ModelConfig;
-    use crate::diffusion::{NoiseSource, SeededNoise};
     use crate::params::ParamStore;
+    use crate::testing::{max_abs_diff, randn};
     use candle_core::Device;
-
-    fn randn(shape: &[usize], seed: u64) -> Tensor {
-        SeededNoise::new(seed).draw(shape, &Device::Cpu).unwrap()
-    }
 
     #[test]
     fn gather_then_scatter_restores_a_batch_with_shared_prefixes() {
@@ -278,22 +274,15 @@ mod tests {
             let got = rows
                 .scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows, None).unwrap())
                 .unwrap();
-            let err = (got - &want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            let err = max_abs_diff(&got, &want);
             assert!(err < 1e-5, "prefix {prefix}: max error {err}");
             if ops::bf16_available() {
                 // bf16 products: errors of the order of 2⁻⁸ of the mixer's output.
                 let w = blk.bf16_weights(h).unwrap();
                 let got = rows
-                    .scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows, Some(&w)).unwrap());
-                let d = (got.unwrap() - &want)
-                    .unwrap()
-                    .abs()
-                    .unwrap()
-                    .max_all()
-                    .unwrap()
-                    .to_scalar::<f32>()
+                    .scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows, Some(&w)).unwrap())
                     .unwrap();
-                let mix = (&want - &x).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                let (d, mix) = (max_abs_diff(&got, &want), max_abs_diff(&want, &x));
                 assert!(
                     d > 0.0 && d < 2e-2 * mix,
                     "prefix {prefix}: bf16 error {d} for a mixer output of {mix}"

@@ -236,12 +236,7 @@ unsafe fn tile_block(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
-
-    fn randn(shape: &[usize], seed: u64) -> Tensor {
-        let mut n = crate::diffusion::SeededNoise::new(seed);
-        crate::diffusion::NoiseSource::draw(&mut n, shape, &Device::Cpu).unwrap()
-    }
+    use crate::testing::randn;
 
     #[test]
     fn bf16_rounding_is_to_nearest_even() {

@@ -181,12 +181,8 @@ pub fn norm_proj_with_fixed(
 mod tests {
     use super::*;
     use crate::ops::{linear, rms_norm};
+    use crate::testing::{max_abs_diff, randn};
     use candle_core::Device;
-
-    fn randn(shape: &[usize], seed: u64) -> Tensor {
-        let mut n = crate::diffusion::SeededNoise::new(seed);
-        crate::diffusion::NoiseSource::draw(&mut n, shape, &Device::Cpu).unwrap()
-    }
 
     #[test]
     fn equals_norm_then_linear_on_the_whole_input() {
@@ -201,7 +197,7 @@ mod tests {
         let idx = Tensor::new(&src.map(|v| v as u32), &Device::Cpu).unwrap();
         let u = Tensor::cat(&[&h, &mu.index_select(&idx, 0).unwrap()], 1).unwrap();
         let want = linear(&rms_norm(&u, &nw, 1e-5).unwrap(), &w, None).unwrap();
-        let err = (got - &want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let err = max_abs_diff(&got, &want);
         let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
         assert!(scale > 1.0 && err <= 2e-6 * scale, "max error {err} at scale {scale}");
     }
