@@ -47,6 +47,10 @@ pub enum BenchCommand {
         /// `batch / samples` clips with `samples` copies each.
         #[arg(long, default_value_t = 1)]
         samples: usize,
+        /// Inference: also time the call inside sampling with its large products in bf16 on AMX
+        /// tiles.
+        #[arg(long)]
+        bf16: bool,
         /// Timed repetitions (after one warm-up).
         #[arg(long, default_value_t = 3)]
         iters: usize,
@@ -97,7 +101,7 @@ pub enum BenchCommand {
 /// Runs a benchmark and prints its JSON.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        BenchCommand::Denoiser { preset, config, batch, len, train, samples, iters, device } => {
+        BenchCommand::Denoiser { preset, config, batch, len, train, samples, bf16, iters, device } => {
             let dev = madiff_model::parse_device(&device)?;
             let cfg = match &config {
                 Some(path) => {
@@ -119,7 +123,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
                 samples > 0 && batch % samples == 0,
                 "--samples must be positive and divide --batch ({batch})"
             );
-            let shape = Shape { batch, len, samples };
+            let shape = Shape { batch, len, samples, bf16 };
             let out = denoiser(&cfg, preset, shape, train, iters.max(1), &dev)?;
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
@@ -316,12 +320,14 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// The batch of a denoiser benchmark: `batch` items of `len` frames, `samples` copies per clip.
+/// The batch of a denoiser benchmark: `batch` items of `len` frames, `samples` copies per clip;
+/// and whether the call inside sampling is timed in bf16 too.
 #[derive(Debug, Clone, Copy)]
 struct Shape {
     batch: usize,
     len: usize,
     samples: usize,
+    bf16: bool,
 }
 
 fn denoiser(
@@ -397,7 +403,7 @@ fn denoiser(
 fn sampling_call(
     cfg: &ModelConfig,
     model: &madiff_model::denoiser::HoiMamba,
-    Shape { batch, len, samples }: Shape,
+    Shape { batch, len, samples, bf16 }: Shape,
     iters: usize,
     x: &Tensor,
     m: &Tensor,
@@ -459,6 +465,31 @@ fn sampling_call(
         "sgemm_shape": [rows, cfg.hidden, 2 * cfg.d_inner()],
     });
     merge(&mut out, figures(secs.best, plain.best), figures(secs.median, plain.median));
+    if bf16 {
+        // In a second alternation, beside the f32 call again.
+        let half = SharedHoiMamba::new(model, &m, samples, prefix, true)?;
+        let t = time_each(
+            &dev,
+            iters,
+            &mut [
+                Box::new(|| {
+                    half.forward(&x, 666.0)?;
+                    Ok(())
+                }),
+                Box::new(|| {
+                    shared.forward(&x, 666.0)?;
+                    Ok(())
+                }),
+            ],
+        )?;
+        let fig = |b: f64, f: f64| {
+            json!({"ms_per_clip": b * 1e3 / batch as f64, "f32_ms_per_clip": f * 1e3 / batch as f64,
+                   "speedup_over_f32": f / b})
+        };
+        let mut b = json!({});
+        merge(&mut b, fig(t[0].best, t[1].best), fig(t[0].median, t[1].median));
+        out.as_object_mut().expect("an object").insert("bf16".into(), b);
+    }
     Ok(out)
 }
 

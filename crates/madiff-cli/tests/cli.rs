@@ -95,6 +95,18 @@ fn bench_forecast_times_both_paths_and_they_agree() {
         assert!(v["median"][key].as_f64().is_some_and(|x| x > 0.0), "median {key} in {v}");
     }
     assert!(v["max_abs_difference"].as_f64().is_some_and(|d| d < 1e-4), "{v}");
+    // bf16 on AMX tiles: timed beside f32 where the CPU has AMX, an error that says so elsewhere.
+    let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
+    if out.status.success() {
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(v["bf16"]["ms"].as_f64().is_some_and(|x| x > 0.0), "{v}");
+        assert!(
+            v["bf16"]["max_abs_difference_to_plain"].as_f64().is_some_and(|d| d > 0.0 && d < 2e-2),
+            "{v}"
+        );
+    } else {
+        assert!(String::from_utf8_lossy(&out.stderr).contains("AMX"));
+    }
     let bad = madiff().args(["bench", "forecast", "--preset", "small", "--steps", "600"]).output().unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--steps 600"));

@@ -15,6 +15,9 @@ use std::sync::OnceLock;
 /// Rows, columns and depth of one tile product, and of the blocks the kernel pads to.
 const BLOCK: usize = 32;
 
+/// Rows of A per task (256 rows of bf16 at k = 512: 256 KiB).
+const ROWS: usize = 256;
+
 /// f32 → bf16 with rounding to nearest, ties to even (finite inputs).
 #[inline(always)]
 fn bf16(x: f32) -> u16 {
@@ -132,13 +135,16 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
         });
         Ok(a)
     })?;
-    // C (mp × np), one column block of 32 per task.
+    // C (mp × np), one task per (chunk of ROWS rows, block of 32 columns): a task's rows of A
+    // and columns of B stay in cache.
     let mut c = vec![0f32; mp * np];
     let cp = super::kernel::SharedMut(c.as_mut_ptr());
-    (0..np / BLOCK).into_par_iter().for_each(|jb| {
+    let (chunks, blocks) = (mp.div_ceil(ROWS), np / BLOCK);
+    (0..chunks * blocks).into_par_iter().for_each(|t| {
+        let (i0, j0) = ((t / blocks) * ROWS, (t % blocks) * BLOCK);
         // SAFETY: `a` holds mp × kp and the packed weight np × kp values; the task writes only
-        // the columns jb·32..jb·32 + 32 of C, which has mp × np values.
-        unsafe { tile_block(mp, np, kp, a.as_ptr(), w.data.as_ptr(), cp, jb * BLOCK) }
+        // rows i0..i0 + ROWS (within mp) of the columns j0..j0 + 32 of C (mp × np values).
+        unsafe { tile_block(np, kp, a.as_ptr(), w.data.as_ptr(), cp, i0..(i0 + ROWS).min(mp), j0) }
     });
     let n = w.n;
     let mut y = vec![0f32; m * n];
@@ -156,19 +162,20 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
 #[repr(C, align(64))]
 struct TileConfig([u8; 64]);
 
-/// Columns j0..j0 + 32 of C = A·B for all mp rows, 32 × 32 blocks of four accumulators.
+/// Rows `rows` and columns j0..j0 + 32 of C = A·B, 32 × 32 blocks of four accumulators.
 ///
 /// # Safety
-/// AMX must be available and enabled ([`bf16_available`]); `a` must hold mp × kp bf16 values,
-/// `b` the packed np × kp, `c` room for mp × np f32 values; mp, np, kp multiples of 32.
+/// AMX must be available and enabled ([`bf16_available`]); `a` must hold the rows of bf16
+/// values (kp each), `b` the packed np × kp, `c` room for those rows of np f32 values; the row
+/// bounds, np and kp multiples of 32.
 #[cfg(target_arch = "x86_64")]
 unsafe fn tile_block(
-    mp: usize,
     np: usize,
     kp: usize,
     a: *const u16,
     b: *const u16,
     c: super::kernel::SharedMut,
+    rows: std::ops::Range<usize>,
     j0: usize,
 ) {
     use std::arch::asm;
@@ -182,7 +189,7 @@ unsafe fn tile_block(
     let (lda, ldc, s64) = ((kp * 2) as isize, (np * 4) as isize, 64isize);
     let pairs = kp / 2;
     let (b0, b1) = (b.add((j0 / 16) * pairs * 32), b.add((j0 / 16 + 1) * pairs * 32));
-    for i0 in (0..mp).step_by(BLOCK) {
+    for i0 in rows.step_by(BLOCK) {
         asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack));
         for kb in 0..kp / BLOCK {
             asm!(
@@ -224,10 +231,10 @@ unsafe fn tile_block(
 unsafe fn tile_block(
     _: usize,
     _: usize,
-    _: usize,
     _: *const u16,
     _: *const u16,
     _: super::kernel::SharedMut,
+    _: std::ops::Range<usize>,
     _: usize,
 ) {
     unreachable!("bf16_available is false off x86-64")
@@ -253,8 +260,8 @@ mod tests {
             eprintln!("no AMX bf16 on this machine: the tile kernel is not exercised");
             return;
         }
-        // Shapes that pad m, n and k.
-        for (m, n, k) in [(37, 45, 70), (64, 96, 64), (5, 16, 33)] {
+        // Shapes that pad m, n and k; 300 rows span two row chunks.
+        for (m, n, k) in [(37, 45, 70), (64, 96, 64), (5, 16, 33), (300, 40, 64)] {
             let (x, w) = (randn(&[m, k], 1), randn(&[n, k], 2));
             let add = randn(&[m, n], 3);
             let got = linear_bf16(&x, &PackedBf16::new(&w).unwrap(), Some(&add)).unwrap();
