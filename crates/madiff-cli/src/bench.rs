@@ -236,17 +236,21 @@ impl Timing {
 /// Times `iters` runs after one warm-up. Each run ends with a synchronisation of `dev`, so GPU
 /// work is timed to its completion.
 fn time<F: FnMut() -> anyhow::Result<()>>(dev: &Device, iters: usize, f: F) -> anyhow::Result<Timing> {
-    let mut fs: [Box<dyn FnMut() -> anyhow::Result<()> + '_>; 1] = [Box::new(f)];
+    let mut fs: [Case<'_>; 1] = [Box::new(f)];
     Ok(time_each(dev, iters, &mut fs)?[0])
+}
+
+/// A case of [`time_each`]: a closure whose output is dropped.
+type Case<'a> = Box<dyn FnMut() -> anyhow::Result<()> + 'a>;
+
+/// `f` as a [`Case`].
+fn case<'a, T, E: Into<anyhow::Error>>(f: impl Fn() -> Result<T, E> + 'a) -> Case<'a> {
+    Box::new(move || f().map(drop).map_err(Into::into))
 }
 
 /// Times `iters` runs of each of `fs` after one warm-up each, alternating between them so that
 /// a change of the machine's load reaches all of them alike.
-fn time_each(
-    dev: &Device,
-    iters: usize,
-    fs: &mut [Box<dyn FnMut() -> anyhow::Result<()> + '_>],
-) -> anyhow::Result<Vec<Timing>> {
+fn time_each(dev: &Device, iters: usize, fs: &mut [Case<'_>]) -> anyhow::Result<Vec<Timing>> {
     let mut runs = vec![Vec::with_capacity(iters.max(1)); fs.len()];
     for f in fs.iter_mut() {
         f()?;
@@ -292,7 +296,7 @@ fn device_name(dev: &Device) -> String {
 
 /// The sgemm yardstick's product: the in_proj-shaped (rows, k) × (k, 2·d_inner), as a closure
 /// to time and its FLOPs.
-type Sgemm = (Box<dyn FnMut() -> anyhow::Result<()>>, f64);
+type Sgemm = (Case<'static>, f64);
 
 fn sgemm_case(cfg: &ModelConfig, rows: usize, k: usize, dev: &Device) -> anyhow::Result<Sgemm> {
     let a = Tensor::randn(0f32, 1.0, (rows, k), &Device::Cpu)?.to_device(dev)?;
@@ -429,17 +433,7 @@ fn sampling_call(
     let timings = time_each(
         &dev,
         iters,
-        &mut [
-            Box::new(|| {
-                shared.forward(&x, 666.0)?;
-                Ok(())
-            }),
-            Box::new(|| {
-                model.forward(&x, &t, &m_k)?;
-                Ok(())
-            }),
-            sgemm_run,
-        ],
+        &mut [case(|| shared.forward(&x, 666.0)), case(|| model.forward(&x, &t, &m_k)), sgemm_run],
     )?;
     let (secs, plain) = (timings[0], timings[1]);
     let flops = shared_call_flops(cfg, rows);
@@ -471,16 +465,7 @@ fn sampling_call(
         let t = time_each(
             &dev,
             iters,
-            &mut [
-                Box::new(|| {
-                    half.forward(&x, 666.0)?;
-                    Ok(())
-                }),
-                Box::new(|| {
-                    shared.forward(&x, 666.0)?;
-                    Ok(())
-                }),
-            ],
+            &mut [case(|| half.forward(&x, 666.0)), case(|| shared.forward(&x, 666.0))],
         )?;
         let fig = |b: f64, f: f64| {
             json!({"ms_per_clip": b * 1e3 / batch as f64, "f32_ms_per_clip": f * 1e3 / batch as f64,
@@ -565,14 +550,8 @@ fn forecast(
         &dev,
         iters,
         &mut [
-            Box::new(|| {
-                run(true)?.flatten_all()?.to_vec1::<f32>()?;
-                Ok(())
-            }),
-            Box::new(|| {
-                run(false)?.flatten_all()?.to_vec1::<f32>()?;
-                Ok(())
-            }),
+            case(|| -> anyhow::Result<_> { Ok(run(true)?.flatten_all()?.to_vec1::<f32>()?) }),
+            case(|| -> anyhow::Result<_> { Ok(run(false)?.flatten_all()?.to_vec1::<f32>()?) }),
             sgemm_run,
             sgemm_plain_run,
         ],
@@ -584,14 +563,10 @@ fn forecast(
             &dev,
             iters,
             &mut [
-                Box::new(|| {
-                    run_as(true, Precision::Bf16)?.flatten_all()?.to_vec1::<f32>()?;
-                    Ok(())
+                case(|| -> anyhow::Result<_> {
+                    Ok(run_as(true, Precision::Bf16)?.flatten_all()?.to_vec1::<f32>()?)
                 }),
-                Box::new(|| {
-                    run(true)?.flatten_all()?.to_vec1::<f32>()?;
-                    Ok(())
-                }),
+                case(|| -> anyhow::Result<_> { Ok(run(true)?.flatten_all()?.to_vec1::<f32>()?) }),
             ],
         )?),
         false => None,
