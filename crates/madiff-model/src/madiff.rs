@@ -1,8 +1,9 @@
 //! The whole MADiff network: encoders, denoiser and decoder, built from one config.
 
 use crate::config::ModelConfig;
+use crate::denoiser::SharedHoiMamba;
 use crate::denoisers::Denoiser;
-use crate::diffusion::{LatentDenoiser, LatentDiffusionModel};
+use crate::diffusion::{LatentDenoiser, LatentDiffusionModel, Precision, Prepared, PreparedDenoiser, Tiling};
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -217,6 +218,34 @@ impl LatentDenoiser for Madiff {
     /// PreEncoder(g, LocEncoder(traj)) with the encoded visual features g.
     fn reencode(&self, traj: &Tensor, cond: &Encoded) -> Result<Tensor> {
         Madiff::reencode(self, traj, &cond.glip)
+    }
+
+    /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors:
+    /// [`SharedHoiMamba`] (the motion half once per run, the shared prefix once per clip), in
+    /// bf16 where asked; other denoisers and devices take the plain path in f32.
+    fn prepare<'a>(&'a self, cond: &Encoded, tiling: Tiling, precision: Precision) -> Prepared<'a> {
+        let m = &cond.motion;
+        let bf16 = precision == Precision::Bf16;
+        match &self.denoiser {
+            Denoiser::Mamba(d)
+                if SharedHoiMamba::supports(d)
+                    && m.device().is_cpu()
+                    && m.dtype() == candle_core::DType::F32 =>
+            {
+                let (k, p) = (tiling.samples, tiling.shared_prefix);
+                Ok(Some(Box::new(SharedHoiMamba::new(d, m, k, p, bf16)?)))
+            }
+            _ if bf16 => {
+                Err(Error::input("precision", "bf16 runs HOIMamba with concatenated egomotion on the CPU"))
+            }
+            _ => Ok(None),
+        }
+    }
+}
+
+impl PreparedDenoiser for SharedHoiMamba<'_> {
+    fn denoise(&self, x_t: &Tensor, t: usize) -> Result<Tensor> {
+        self.forward(x_t, t as f32)
     }
 }
 
