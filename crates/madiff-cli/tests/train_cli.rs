@@ -246,7 +246,7 @@ fn predict_video_refuses_npy_checkpoints_and_missing_videos() {
         .unwrap();
     assert!(!out.status.success());
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(e.contains("features.source") && e.contains("backbone, none"), "{e}");
+    assert!(e.contains("features.source") && e.contains("backbone, mobilenet_v2, none"), "{e}");
     assert!(!dir.join("pred/predictions.json").exists());
 }
 
@@ -332,4 +332,29 @@ fn predict_video_without_a_hand_or_too_short_writes_nothing() {
         let left: Vec<_> = std::fs::read_dir(dir.join(d)).map(|r| r.flatten().collect()).unwrap_or_default();
         assert!(left.is_empty(), "{d}: {left:?}");
     }
+}
+
+/// A run on torchvision's ImageNet MobileNetV2 (frozen, its map computed once per clip) trains,
+/// evaluates and writes its checkpoint; a missing weight file names the setup script.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn a_mobilenet_v2_run_trains_and_evaluates() {
+    let dir = scratch("mobilenet");
+    let cfg = CONFIG.replace(
+        "source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1",
+        "source = \"mobilenet_v2\"\ninput_size = [384, 224]\ntap = \"stride16\"",
+    );
+    let run_dir = tiny_run(&dir, &cfg);
+    assert!(run_dir.join("best.safetensors").exists());
+    let data = dir.join("data");
+    let out = run(madiff().args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"]).arg(&run_dir).arg("--data").arg(&data));
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v.to_string().contains("ADE"), "{v}");
+    let missing = cfg.replace("tap = \"stride16\"", "tap = \"stride16\"\nweights = \"/no/mobilenet.pth\"");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, missing).unwrap();
+    let o = train(&bad, &data, &dir.join("run2")).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("/no/mobilenet.pth") && e.contains("setup-assets.sh"), "{e}");
 }

@@ -435,6 +435,7 @@ mod tests {
             ("[seq2seq]\nhidden = 0\n", "seq2seq.hidden"),
             ("[features]\nblocks = 9\n", "features.blocks"),
             ("[features]\ninput_size = [100, 56]\n", "features.input_size"),
+            ("[features]\nsource = \"mobilenet_v2\"\ninput_size = [96, 56]\n", "features.input_size"),
             ("[sampling]\nkind = \"euler\"\n", "sampling"),
         ] {
             match TrainConfig::from_toml(text, Path::new("s.toml")).unwrap_err() {
