@@ -50,7 +50,8 @@ pub struct EstimateOpts {
 }
 
 impl EstimateOpts {
-    fn params(&self) -> anyhow::Result<PairParams> {
+    /// The pair parameters these options select (checked).
+    pub(crate) fn params(&self) -> anyhow::Result<PairParams> {
         if !(self.downscale.is_finite() && self.downscale >= 1.0) {
             bail!("--downscale must be a number >= 1, got {}", self.downscale);
         }

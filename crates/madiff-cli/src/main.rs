@@ -7,6 +7,7 @@ mod demo;
 mod golden_cmd;
 mod hands_cmd;
 mod homography_cmd;
+mod prepare_cmd;
 mod synth_cmd;
 mod train_cmd;
 
@@ -54,6 +55,8 @@ enum Command {
         #[command(subcommand)]
         what: bench::BenchCommand,
     },
+    /// Prepare a raw dataset split: the homography and hand files the official loaders read.
+    Prepare(prepare_cmd::PrepareArgs),
     /// Dataset utilities (export a split as JSON lines).
     Data {
         #[command(subcommand)]
@@ -81,6 +84,7 @@ fn main() -> ExitCode {
         Command::Bench { what } => bench::run(what),
         Command::Homography { what } => homography_cmd::run(what),
         Command::Data { what } => data_cmd::run(what),
+        Command::Prepare(args) => prepare_cmd::run(args),
         Command::Synth(args) => synth_cmd::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Hands(args) => hands_cmd::run(args),

@@ -11,6 +11,7 @@
 //! |---|---|
 //! | the experiment definition (plain data, no other module) | [`config`] |
 //! | clips → padded arrays, once per run | [`prepare`] (and [`dataset`] to load a split) |
+//! | a raw dataset → the official loaders' egomotion and hand files (`madiff prepare`) | [`dataprep`] |
 //! | goal detector: fit, then annotate the prepared clips | [`goal`] |
 //! | visual maps of a batch (the backbone appends the goal annotations) | [`features`] |
 //! | network + features + detector, batching, loss, sampling, checkpoints | [`experiment`] |
@@ -30,6 +31,7 @@
 pub mod augment;
 pub mod commands;
 pub mod config;
+pub mod dataprep;
 pub mod dataset;
 pub mod ema;
 pub mod error;

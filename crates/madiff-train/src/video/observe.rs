@@ -40,9 +40,12 @@ pub struct Observation {
     pub images: Vec<(usize, PathBuf)>,
 }
 
+/// The margin [`hand_mask`] grows hand boxes by, as a fraction of their size.
+pub(crate) const HAND_MASK_MARGIN: f32 = 0.15;
+
 /// Mask of a hand for the egomotion keypoints: its landmark box grown by `margin` of its size
 /// on every side (the forearm and the hand's shadow move with the hand, not with the scene).
-fn hand_mask(h: &HandRecord, margin: f32) -> MaskBox {
+pub(crate) fn hand_mask(h: &HandRecord, margin: f32) -> MaskBox {
     let [x0, y0, x1, y1] = h.bbox;
     let (mx, my) = ((x1 - x0) * margin, (y1 - y0) * margin);
     MaskBox { x0: x0 - mx, y0: y0 - my, x1: x1 + mx, y1: y1 + my }
@@ -82,7 +85,7 @@ pub fn observe(
         let tracking_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
-        let masks: Vec<MaskBox> = hands.iter().map(|h| hand_mask(h, 0.15)).collect();
+        let masks: Vec<MaskBox> = hands.iter().map(|h| hand_mask(h, HAND_MASK_MARGIN)).collect();
         let features = frame_features(&grey, pair, &masks);
         let (to_previous, estimated) = match &previous {
             Some(prev) => {

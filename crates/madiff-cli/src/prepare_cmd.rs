@@ -1,0 +1,136 @@
+//! `madiff prepare`: the files the official loaders read (motion files, EK's homography cache,
+//! hand tracks), computed from a raw dataset split, resumably and in shards
+//! (`madiff_train::dataprep`; usage in `docs/prepare.md`).
+
+use crate::homography_cmd::EstimateOpts;
+use anyhow::bail;
+use madiff_data::{Format, LoadOptions, Split};
+use madiff_train::dataprep::{prepare, PrepareOptions, Shard, TrackerSettings};
+use madiff_vision::Provider;
+use serde_json::json;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Arguments of `madiff prepare`.
+#[derive(clap::Args)]
+pub struct PrepareArgs {
+    /// Dataset layout: egopat3d, h2o, ek100, ek55, egtea or synth.
+    #[arg(long)]
+    format: String,
+    /// Dataset root.
+    #[arg(long)]
+    root: PathBuf,
+    /// Split to prepare (train, val, test, test_unseen).
+    #[arg(long)]
+    split: String,
+    /// Write the homography stacks where the format's official loader reads them.
+    #[arg(long)]
+    homographies: bool,
+    /// Track hands into `<root>/hands/<clip>.json` (and mask them out of the homographies).
+    #[arg(long)]
+    hands: bool,
+    /// This process's shard `I/N` (0-based I): clip k of the sorted split belongs to shard k mod N.
+    /// Default: Slurm's SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT, else Kubernetes'
+    /// JOB_COMPLETION_INDEX with --shard-count or $MADIFF_SHARD_COUNT, else 0/1.
+    #[arg(long, value_name = "I/N", value_parser = Shard::parse)]
+    shard: Option<Shard>,
+    /// The shard count that goes with a scheduler's index (Kubernetes does not pass it).
+    #[arg(long, value_name = "N")]
+    shard_count: Option<usize>,
+    /// Clips processed at once (default: one per core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Failure report (default `<root>/prepare-report[-shard-I-of-N].json`).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Folder of the hand tracker's ONNX models (default: the assets folder).
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Hand tracker device: cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// EK: sample frames at the reference's hard-coded 60 fps.
+    #[arg(long)]
+    ek_fps_compat: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    opts: EstimateOpts,
+}
+
+/// Runs `madiff prepare`; exit 1 when a clip failed (listed in the report), 0 otherwise.
+pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
+    let format: Format = args.format.parse().map_err(anyhow::Error::msg)?;
+    if format == Format::User {
+        bail!("--format user is read as it is; prepare takes egopat3d, h2o, ek100, ek55, egtea or synth");
+    }
+    let split: Split = args.split.parse().map_err(anyhow::Error::msg)?;
+    if !args.homographies && !args.hands {
+        bail!("nothing to prepare: pass --homographies and/or --hands");
+    }
+    if args.shard_count == Some(0) {
+        bail!("--shard-count must be at least 1");
+    }
+    let shard = match args.shard {
+        Some(s) => s,
+        None => Shard::from_env(|k| std::env::var(k).ok(), args.shard_count)
+            .map_err(anyhow::Error::msg)?
+            .unwrap_or(Shard::WHOLE),
+    };
+    if args.jobs == Some(0) {
+        bail!("--jobs must be at least 1");
+    }
+    let workers = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let opts = PrepareOptions {
+        format,
+        format_name: args.format.to_ascii_lowercase(),
+        root: args.root.clone(),
+        split,
+        load: LoadOptions { ek_fps_compat: args.ek_fps_compat, ..LoadOptions::default() },
+        homographies: args.homographies,
+        hands: args.hands,
+        shard,
+        pair: args.opts.params()?,
+        tracker: TrackerSettings {
+            models: args.models,
+            provider: Provider::parse(&args.device)?,
+            ..Default::default()
+        },
+        workers,
+        report: args.report,
+        progress: !args.quiet,
+    };
+    let s = prepare(&opts)?;
+    let rate = (s.written + s.skipped) as f64 / s.seconds.max(1e-9);
+    eprintln!(
+        "madiff prepare: {} {} shard {}: {} of {} clips; {} written, {} skipped, {} failed in {:.1} s ({:.2} clips/s); report {}",
+        opts.format_name,
+        split.name(),
+        shard,
+        s.jobs,
+        s.split_jobs,
+        s.written,
+        s.skipped,
+        s.failed.len(),
+        s.seconds,
+        rate,
+        s.report.display()
+    );
+    for f in &s.failed {
+        eprintln!("madiff prepare: failed: {}: {}", f.clip, f.reason);
+    }
+    let summary = json!({
+        "shard": shard.to_string(),
+        "split_clips": s.split_jobs,
+        "clips": s.jobs,
+        "written": s.written,
+        "skipped": s.skipped,
+        "failed": s.failed.iter().map(|f| &f.clip).collect::<Vec<_>>(),
+        "seconds": s.seconds,
+        "clips_per_s": rate,
+        "report": s.report,
+    });
+    println!("{summary}");
+    Ok(if s.failed.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}

@@ -1,0 +1,322 @@
+//! `madiff prepare` on small synthetic worlds (and the EK100 fixture): sharded runs agree byte
+//! for byte with one process, reruns skip finished files and restore missing ones, one bad clip
+//! is reported without stopping the others, and the loaders read the output back.
+
+use madiff_data::{Format, LoadOptions, Split};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Variables a scheduler may have set around the test run; each command starts without them.
+const SCHEDULER_VARS: [&str; 5] = [
+    "SLURM_ARRAY_TASK_ID",
+    "SLURM_ARRAY_TASK_MIN",
+    "SLURM_ARRAY_TASK_COUNT",
+    "JOB_COMPLETION_INDEX",
+    "MADIFF_SHARD_COUNT",
+];
+
+fn madiff() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_madiff"));
+    for v in SCHEDULER_VARS {
+        c.env_remove(v);
+    }
+    c
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("madiff-prepare-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A synthetic world of 8 clips (5 in train) without its motion files; returns the removed
+/// true motion files by name.
+fn world(dir: &Path, size: &str) -> BTreeMap<String, Vec<u8>> {
+    let out = madiff()
+        .args(["synth", "--clips", "8", "--size", size, "--frames", "12", "--out"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let truth = files(&dir.join("motion_feats"));
+    std::fs::remove_dir_all(dir.join("motion_feats")).unwrap();
+    truth
+}
+
+/// Every file of a folder (not recursive), name → bytes.
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file())
+        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+        .collect()
+}
+
+fn prepare(root: &Path, extra: &[&str]) -> Command {
+    let mut c = madiff();
+    c.args(["prepare", "--format", "synth", "--split", "train", "--homographies", "--quiet", "--root"])
+        .arg(root)
+        .args(extra);
+    c
+}
+
+fn summary(out: &Output) -> serde_json::Value {
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!("{e}: {} / {}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+    })
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let q = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_tree(&p, &q);
+        } else {
+            std::fs::copy(&p, &q).unwrap();
+        }
+    }
+}
+
+#[test]
+fn two_shards_in_parallel_write_the_same_bytes_as_one_process() {
+    let d = scratch("shards");
+    let (one, two) = (d.join("one"), d.join("two"));
+    world(&one, "96x54");
+    copy_tree(&one, &two);
+
+    let out = prepare(&one, &[]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&out)["written"], 5);
+
+    // Shard 0 by flag, shard 1 from Slurm's array variables, both at once.
+    let a = prepare(&two, &["--shard", "0/2"]).stdout(std::process::Stdio::piped()).spawn().unwrap();
+    let b = prepare(&two, &[])
+        .env("SLURM_ARRAY_TASK_ID", "1")
+        .env("SLURM_ARRAY_TASK_COUNT", "2")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
+    assert!(a.status.success() && b.status.success());
+    assert_eq!(summary(&a)["clips"], 3, "clips 0, 2 and 4 of 5");
+    let sb = summary(&b);
+    assert_eq!(sb["shard"], "1/2");
+    assert_eq!(sb["clips"], 2, "clips 1 and 3 of 5");
+
+    let (f1, f2) = (files(&one.join("motion_feats")), files(&two.join("motion_feats")));
+    assert_eq!(f1.len(), 5);
+    assert_eq!(f1.keys().collect::<Vec<_>>(), f2.keys().collect::<Vec<_>>());
+    for (name, bytes) in &f1 {
+        assert!(f2[name] == *bytes, "{name} differs between one process and two shards");
+    }
+    for r in ["prepare-report-shard-0-of-2.json", "prepare-report-shard-1-of-2.json"] {
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(two.join(r)).unwrap()).unwrap();
+        assert_eq!(v["failed"].as_array().map(Vec::len), Some(0), "{r}");
+    }
+}
+
+#[test]
+fn a_rerun_restores_a_deleted_output_and_skips_the_others() {
+    let d = scratch("rerun");
+    world(&d, "96x54");
+    assert!(prepare(&d, &[]).status().unwrap().success());
+    let dir = d.join("motion_feats");
+    let before = files(&dir);
+    let mtimes = |dir: &Path| -> BTreeMap<String, std::time::SystemTime> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap())
+            .map(|e| {
+                (e.file_name().to_string_lossy().into_owned(), e.metadata().unwrap().modified().unwrap())
+            })
+            .collect()
+    };
+    let t0 = mtimes(&dir);
+    let victim = before.keys().nth(2).unwrap().clone();
+    std::fs::remove_file(dir.join(&victim)).unwrap();
+
+    let out = prepare(&d, &["--jobs", "1"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&out);
+    assert_eq!((s["written"].as_u64(), s["skipped"].as_u64()), (Some(1), Some(4)));
+    assert_eq!(files(&dir), before, "the restored file has the same bytes");
+    let t1 = mtimes(&dir);
+    for (name, t) in &t0 {
+        if *name != victim {
+            assert_eq!(t1[name], *t, "{name} was rewritten");
+        }
+    }
+    // No temporary files left beside the outputs.
+    assert!(std::fs::read_dir(&dir).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .starts_with('.')));
+}
+
+#[test]
+fn a_corrupt_frame_fails_its_clip_only_and_is_reported() {
+    let d = scratch("corrupt");
+    world(&d, "96x54");
+    let m = madiff_data::adapters::read_manifest(&d.join("synth_manifest.json")).unwrap();
+    let bad = m.clips.iter().find(|c| c.split == "train").unwrap().id.clone();
+    let frame = d.join("video_clips_hand").join(&bad).join("00005.jpg");
+    assert!(frame.is_file());
+    std::fs::write(&frame, b"not a jpeg at all").unwrap();
+
+    let out = prepare(&d, &[]).output().unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&out);
+    assert_eq!(s["written"], 4);
+    assert_eq!(s["failed"], serde_json::json!([bad]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&bad) && !err.contains("panicked"), "{err}");
+
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("prepare-report.json")).unwrap()).unwrap();
+    let failed = report["failed"].as_array().unwrap();
+    assert_eq!(failed.len(), 1);
+    assert_eq!(failed[0]["clip"], bad.as_str());
+    assert!(failed[0]["reason"].as_str().unwrap().contains("00005.jpg"), "{}", failed[0]["reason"]);
+    let written = files(&d.join("motion_feats"));
+    assert_eq!(written.len(), 4);
+    assert!(!written.contains_key(&format!("video_clips_hand__{}.npy", bad.replace('/', "__"))));
+}
+
+#[test]
+fn the_loader_reads_the_prepared_split_back_close_to_the_true_homographies() {
+    let d = scratch("loadback");
+    let truth = world(&d, "192x108");
+    assert!(prepare(&d, &[]).status().unwrap().success());
+    let clips = madiff_data::load(Format::Synth, &d, Split::Train, &LoadOptions::default()).unwrap();
+    assert_eq!(clips.len(), 5);
+    let (w, h) = (192.0, 108.0);
+    let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h], [w / 2.0, h / 2.0]];
+    let mut worst = Vec::new();
+    for c in &clips {
+        let hs = c.homographies.as_ref().expect("the loader finds the prepared motion file");
+        assert_eq!(hs.len(), c.n_valid());
+        assert!(hs.iter().flatten().flatten().all(|v| v.is_finite()));
+        assert_eq!(hs[0], madiff_data::homography::IDENTITY);
+        let name = format!("video_clips_hand__{}.npy", c.id.replace('/', "__"));
+        let path = d.join("true.npy");
+        std::fs::write(&path, &truth[&name]).unwrap();
+        let true_h = madiff_data::features::read_homographies(&path).unwrap();
+        let mut err: f64 = 0.0;
+        for (e, t) in hs.iter().zip(&true_h) {
+            for p in corners {
+                let (a, b) = (
+                    madiff_data::homography::apply(e, p).unwrap(),
+                    madiff_data::homography::apply(t, p).unwrap(),
+                );
+                err = err.max((a[0] - b[0]).abs().max((a[1] - b[1]).abs()));
+            }
+        }
+        worst.push(err);
+    }
+    worst.sort_by(f64::total_cmp);
+    // The median clip stays within 2 % of the frame width at every frame of the chain.
+    assert!(worst[2] < 0.02 * w, "worst corner error per clip (px): {worst:?}");
+}
+
+#[test]
+fn ek100_writes_the_homography_cache_the_loader_reads() {
+    let d = scratch("ek100");
+    let fixture = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../madiff-data/tests/fixtures/ek100"));
+    let root = d.join("ek100");
+    copy_tree(fixture, &root);
+    let cache = root.join("data/homos_train/P01/homo/P01_01/frame_0000000406.npy");
+    assert!(cache.is_file(), "the fixture has the cache file this test re-creates");
+    std::fs::remove_dir_all(root.join("data/homos_train")).unwrap();
+    // Raw frames for every frame the train clips use, taken from a synthetic world.
+    let synth = d.join("synth");
+    world(&synth, "192x108");
+    let m = madiff_data::adapters::read_manifest(&synth.join("synth_manifest.json")).unwrap();
+    let source = synth.join("video_clips_hand").join(&m.clips[0].id);
+    let clips = madiff_data::load(Format::Ek100, &root, Split::Train, &LoadOptions::default()).unwrap();
+    let frames = root.join("data/raw_images/EPIC-KITCHENS/P01/rgb_frames/P01_01");
+    std::fs::create_dir_all(&frames).unwrap();
+    let mut ids: Vec<u32> = clips.iter().flat_map(|c| c.frame_ids.clone()).collect();
+    ids.sort();
+    ids.dedup();
+    for (k, id) in ids.iter().enumerate() {
+        std::fs::copy(source.join(format!("{:05}.jpg", k % 12)), frames.join(format!("frame_{id:010}.jpg")))
+            .unwrap();
+    }
+
+    let out = madiff()
+        .args(["prepare", "--format", "ek100", "--split", "train", "--homographies", "--quiet", "--root"])
+        .arg(&root)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(cache.is_file(), "{}", String::from_utf8_lossy(&out.stdout));
+    let stack = madiff_data::features::read_homographies(&cache).unwrap();
+    assert_eq!(stack.len(), 10);
+    assert_eq!(stack[0], madiff_data::homography::IDENTITY);
+    let again = madiff_data::load(Format::Ek100, &root, Split::Train, &LoadOptions::default()).unwrap();
+    assert_eq!(again.len(), clips.len());
+}
+
+#[test]
+fn bad_shards_and_unsupported_formats_are_clear_errors() {
+    let d = scratch("bad");
+    let cases: [(&[&str], &str); 4] = [
+        (&["--shard", "2/2"], "0-based"),
+        (&["--shard", "0/0"], "at least 1"),
+        (&["--shard", "one/two"], "I/N"),
+        (&["--shard-count", "0"], "--shard-count"),
+    ];
+    for (args, needle) in cases {
+        let out = prepare(&d, args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle) && !err.contains("panicked"), "{args:?}: {err}");
+    }
+    let out = prepare(&d, &[]).env("JOB_COMPLETION_INDEX", "1").output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--shard-count") && err.contains("MADIFF_SHARD_COUNT"), "{err}");
+
+    let out = madiff()
+        .args(["prepare", "--format", "egtea", "--split", "test", "--homographies", "--root"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("EGTEA"), "{err}");
+    let out = madiff()
+        .args(["prepare", "--format", "synth", "--split", "train", "--root"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--homographies"));
+}
+
+/// Needs the hand tracker's models (`.assets/hands/`).
+#[test]
+#[ignore]
+fn hands_are_tracked_into_hands_files_and_mask_the_homographies() {
+    let d = scratch("hands");
+    world(&d, "192x108");
+    let out = prepare(&d, &["--hands"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let hands = files(&d.join("hands"));
+    assert_eq!(hands.len(), 5);
+    for (name, bytes) in &hands {
+        let f: madiff_vision::hands::HandsFile = serde_json::from_slice(bytes).unwrap();
+        assert_eq!(f.frames.len(), 12, "{name}");
+        assert_eq!(f.frame_size, [192, 108]);
+        assert!(f.source.starts_with("video_clips_hand/"), "{}", f.source);
+    }
+    assert_eq!(files(&d.join("motion_feats")).len(), 5);
+    // A second run finds both outputs of every clip.
+    let s = summary(&prepare(&d, &["--hands"]).output().unwrap());
+    assert_eq!(s["skipped"], 5);
+}

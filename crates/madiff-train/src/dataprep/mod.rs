@@ -1,0 +1,96 @@
+//! Dataset preparation at scale (`madiff prepare`): the files the official loaders read, computed
+//! from a raw dataset's frames, so that training runs on it exactly as on the official release.
+//!
+//! | file | job |
+//! |---|---|
+//! | which clips a process owns (`--shard I/N`, Slurm and Kubernetes indices) | [`shard`] |
+//! | the split's jobs: frames in, outputs per format | [`jobs`] |
+//! | one job's hand tracks and homographies | [`work`] |
+//! | the loop: skip finished outputs, parallel workers, progress, failure report | [`run`] |
+//!
+//! Every output is written atomically (a temporary file renamed over the target), so an output
+//! that exists is complete; a rerun skips it and a killed run rerun ends with the same bytes
+//! (estimation is deterministic: seeded RANSAC, results independent of the thread count).
+//! Not to be confused with [`crate::prepare`], which pads clips into batches.
+
+pub mod jobs;
+pub mod run;
+pub mod shard;
+pub mod work;
+
+pub use jobs::{split_jobs, FrameInput, Job, JobInput};
+pub use run::{prepare, Failure};
+pub use shard::Shard;
+
+use madiff_data::{Format, LoadOptions, Split};
+use madiff_geometry::PairParams;
+use madiff_vision::hands::TrackerConfig;
+use madiff_vision::Provider;
+use std::path::PathBuf;
+
+/// Where the hand tracker's models come from and how it runs.
+#[derive(Debug, Clone)]
+pub struct TrackerSettings {
+    /// Folder of the two ONNX models (default: `madiff_vision::hands::model_path`'s places).
+    pub models: Option<PathBuf>,
+    /// ONNX Runtime execution provider.
+    pub provider: Provider,
+    /// Detection and presence thresholds.
+    pub config: TrackerConfig,
+}
+
+impl Default for TrackerSettings {
+    fn default() -> Self {
+        TrackerSettings { models: None, provider: Provider::Cpu, config: TrackerConfig::default() }
+    }
+}
+
+/// What to prepare.
+#[derive(Debug, Clone)]
+pub struct PrepareOptions {
+    /// The dataset layout.
+    pub format: Format,
+    /// Its name in the report (`egopat3d`, `ek100`, …).
+    pub format_name: String,
+    /// The dataset root.
+    pub root: PathBuf,
+    /// The split whose clips are prepared.
+    pub split: Split,
+    /// Protocol options of the loader that lists the clips.
+    pub load: LoadOptions,
+    /// Write the homography stacks.
+    pub homographies: bool,
+    /// Write the hand tracks (and mask the hands out of the homographies' keypoints).
+    pub hands: bool,
+    /// This process's part of the split.
+    pub shard: Shard,
+    /// SIFT + RANSAC parameters.
+    pub pair: PairParams,
+    /// The hand tracker, for [`PrepareOptions::hands`].
+    pub tracker: TrackerSettings,
+    /// Clips in flight at once (worker threads).
+    pub workers: usize,
+    /// Report path (default `<root>/prepare-report[-shard-I-of-N].json`).
+    pub report: Option<PathBuf>,
+    /// Draw the progress bar.
+    pub progress: bool,
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct PrepareSummary {
+    /// Jobs in the whole split.
+    pub split_jobs: usize,
+    /// Jobs in this shard.
+    pub jobs: usize,
+    /// Jobs for which something was written.
+    pub written: usize,
+    /// Jobs whose outputs all existed.
+    pub skipped: usize,
+    /// Jobs that failed, in job order.
+    pub failed: Vec<Failure>,
+    /// Wall time of the run.
+    pub seconds: f64,
+    /// The report written.
+    pub report: PathBuf,
+}

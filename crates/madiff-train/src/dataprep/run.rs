@@ -1,0 +1,168 @@
+//! The run loop: this shard's jobs in parallel, finished outputs skipped, one clip's failure
+//! (an error or a panic) recorded and never stopping the others, a progress bar with clips/s and
+//! an ETA, and the JSON failure report.
+
+use super::jobs::{split_jobs, Job, JobInput};
+use super::work::{hand_masks, homographies, track_hands};
+use super::{PrepareOptions, PrepareSummary};
+use crate::error::{Result, TrainError};
+use madiff_vision::hands::{load_tracker, HandTracker};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::Path;
+use std::time::Instant;
+
+/// One clip that could not be prepared.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Failure {
+    /// The job's [`Job::clip`].
+    pub clip: String,
+    /// Why, with the file at fault.
+    pub reason: String,
+}
+
+/// What happened to one job.
+enum Outcome {
+    /// Every requested output already existed.
+    Skipped,
+    /// At least one output was written.
+    Written,
+}
+
+/// The report file: this shard's counts and failures (no timings, so reruns compare equal).
+#[derive(Serialize)]
+struct Report<'a> {
+    format: &'a str,
+    split: &'a str,
+    shard: String,
+    jobs: usize,
+    written: usize,
+    skipped: usize,
+    failed: &'a [Failure],
+}
+
+fn ensure_parent(path: &Path) -> Result<()> {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => std::fs::create_dir_all(d).map_err(|e| TrainError::io(d, e)),
+        _ => Ok(()),
+    }
+}
+
+/// A worker's tracker, loaded on first use.
+type TrackerSlot = Option<HandTracker>;
+
+fn run_job(input: &JobInput, opts: &PrepareOptions, tracker: &mut TrackerSlot) -> Result<Outcome> {
+    let mut wrote = false;
+    if opts.hands && !input.hands.is_file() {
+        if tracker.is_none() {
+            let t = &opts.tracker;
+            *tracker = Some(load_tracker(t.models.as_deref(), t.provider, 1, t.config.clone())?);
+        }
+        ensure_parent(&input.hands)?;
+        track_hands(input, &opts.root, tracker.as_mut().expect("loaded above"))?;
+        wrote = true;
+    }
+    if opts.homographies && !input.homographies.is_file() {
+        let masks = if input.hands.is_file() { hand_masks(&input.hands)? } else { Default::default() };
+        ensure_parent(&input.homographies)?;
+        homographies(input, &opts.pair, &masks)?;
+        wrote = true;
+    }
+    Ok(if wrote { Outcome::Written } else { Outcome::Skipped })
+}
+
+/// Runs one job, turning an error or a panic into a failure.
+fn guarded(
+    job: &Job,
+    opts: &PrepareOptions,
+    tracker: &mut TrackerSlot,
+) -> std::result::Result<Outcome, Failure> {
+    let fail = |reason: String| Failure { clip: job.clip.clone(), reason };
+    let input = job.input.as_ref().map_err(|r| fail(r.clone()))?;
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_job(input, opts, tracker))) {
+        Ok(Ok(o)) => Ok(o),
+        Ok(Err(e)) => Err(fail(format!("{e}"))),
+        Err(panic) => {
+            // The tracker may be mid-track; the next job starts from a fresh one.
+            *tracker = None;
+            let what = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown".into());
+            Err(fail(format!("internal error: {what}")))
+        }
+    }
+}
+
+/// Prepares this shard's part of the split (see [`PrepareOptions`]).
+pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
+    let started = Instant::now();
+    let all = split_jobs(opts.format, &opts.root, opts.split, &opts.load)?;
+    let mine: Vec<&Job> =
+        all.iter().enumerate().filter(|(k, _)| opts.shard.owns(*k)).map(|(_, j)| j).collect();
+    tracing::info!(
+        split = opts.split.name(),
+        shard = %opts.shard,
+        jobs = mine.len(),
+        of = all.len(),
+        "preparing"
+    );
+    let bar = crate::progress::bar(
+        mine.len() as u64,
+        opts.progress,
+        "prepare {bar:30} {pos}/{len} clips {per_sec} ETA {eta} {msg}",
+    );
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.workers)
+        .build()
+        .map_err(|e| TrainError::input("--jobs", "threads", e.to_string()))?;
+    let outcomes: Vec<std::result::Result<Outcome, Failure>> = pool.install(|| {
+        mine.par_iter()
+            .map_init(TrackerSlot::default, |tracker, job| {
+                let r = guarded(job, opts, tracker);
+                if let Err(f) = &r {
+                    tracing::warn!(clip = %f.clip, "{}", f.reason);
+                    bar.set_message("(failures are listed in the report)");
+                }
+                bar.inc(1);
+                r
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let (mut written, mut skipped, mut failed) = (0, 0, Vec::new());
+    for o in outcomes {
+        match o {
+            Ok(Outcome::Written) => written += 1,
+            Ok(Outcome::Skipped) => skipped += 1,
+            Err(f) => failed.push(f),
+        }
+    }
+    let report_path = opts
+        .report
+        .clone()
+        .unwrap_or_else(|| opts.root.join(format!("prepare-report{}.json", opts.shard.suffix())));
+    let report = Report {
+        format: &opts.format_name,
+        split: opts.split.name(),
+        shard: opts.shard.to_string(),
+        jobs: mine.len(),
+        written,
+        skipped,
+        failed: &failed,
+    };
+    let json = serde_json::to_vec_pretty(&report)
+        .map_err(|e| TrainError::input_from(&report_path, "(json)", "cannot serialise the report", e))?;
+    ensure_parent(&report_path)?;
+    madiff_data::write_atomic(&report_path, &json)?;
+    Ok(PrepareSummary {
+        split_jobs: all.len(),
+        jobs: mine.len(),
+        written,
+        skipped,
+        failed,
+        seconds: started.elapsed().as_secs_f64(),
+        report: report_path,
+    })
+}

@@ -1,0 +1,100 @@
+//! The two per-clip jobs: hand tracks (MediaPipe's tracker, the `madiff hands` JSON) and the
+//! frame → canvas homography stack (SIFT + RANSAC, the official motion-file layout), each
+//! written atomically. Homographies ignore keypoints inside the tracked hands' boxes when the
+//! clip has a hands file.
+
+use super::jobs::{FrameInput, JobInput};
+use crate::error::{Result, TrainError};
+use crate::video::observe::{hand_mask, HAND_MASK_MARGIN};
+use madiff_data::npy::{self, NdArray};
+use madiff_geometry::{
+    clip_homographies_stream_masked, frames, CanvasChoice, FrameMasks, FrameReader, PairParams,
+};
+use madiff_vision::hands::{FrameRecord, HandRecord, HandTracker, HandsFile};
+use std::path::Path;
+
+/// A reader over a job's frames.
+fn open(input: &FrameInput) -> Result<FrameReader> {
+    Ok(match input {
+        FrameInput::Path(p) => frames::open(p)?,
+        FrameInput::Files(files) => FrameReader::Folder { files: files.clone(), next: 0 },
+    })
+}
+
+/// The path as the hands file records it: relative to the dataset root where it lies below it,
+/// so that the file does not depend on where the dataset is mounted.
+fn source_name(input: &FrameInput, root: &Path) -> String {
+    let p = match input {
+        FrameInput::Path(p) => p.as_path(),
+        FrameInput::Files(files) => files.first().and_then(|f| f.parent()).unwrap_or(root),
+    };
+    p.strip_prefix(root).unwrap_or(p).display().to_string()
+}
+
+/// Tracks the hands of every frame of `job` (from a fresh track) and writes `job.hands`.
+pub fn track_hands(job: &JobInput, root: &Path, tracker: &mut HandTracker) -> Result<()> {
+    tracker.reset();
+    let mut reader = open(&job.frames)?;
+    let (mut records, mut size) = (Vec::new(), None);
+    while let Some(frame) = reader.next_rgb() {
+        let index = records.len();
+        let frame = frame?;
+        let dims = frame.dimensions();
+        if *size.get_or_insert(dims) != dims {
+            return Err(TrainError::input(
+                source_name(&job.frames, root),
+                format!("frame {index}"),
+                format!(
+                    "is {}×{}, frame 0 is {}×{}",
+                    dims.0,
+                    dims.1,
+                    size.unwrap_or(dims).0,
+                    size.unwrap_or(dims).1
+                ),
+            ));
+        }
+        let (found, _) = tracker.process(&frame)?;
+        let hands = found.iter().map(|h| HandRecord::new(h, dims.0, dims.1)).collect();
+        records.push(FrameRecord { frame: index, hands });
+    }
+    let (w, h) =
+        size.ok_or_else(|| TrainError::input(source_name(&job.frames, root), "frames", "no frames"))?;
+    let file = HandsFile { source: source_name(&job.frames, root), frame_size: [w, h], frames: records };
+    let json = serde_json::to_vec_pretty(&file)
+        .map_err(|e| TrainError::input_from(&job.hands, "(json)", "cannot serialise the hand tracks", e))?;
+    madiff_data::write_atomic(&job.hands, &json)?;
+    Ok(())
+}
+
+/// The keypoint masks of a hands file: every tracked hand's box, grown as the video pipeline
+/// grows it, per frame index.
+pub fn hand_masks(path: &Path) -> Result<FrameMasks> {
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    let file: HandsFile = serde_json::from_slice(&bytes)
+        .map_err(|e| TrainError::input_from(path, "(json)", "not a hands file (madiff hands' format)", e))?;
+    Ok(file
+        .frames
+        .iter()
+        .filter(|f| !f.hands.is_empty())
+        .map(|f| (f.frame, f.hands.iter().map(|h| hand_mask(h, HAND_MASK_MARGIN)).collect()))
+        .collect())
+}
+
+/// Estimates the frame → first-frame homographies of `job` (keypoints inside `masks` ignored) and
+/// writes them to `job.homographies` as an (F, 3, 3) float64 `.npy`.
+pub fn homographies(job: &JobInput, params: &PairParams, masks: &FrameMasks) -> Result<()> {
+    let reader = open(&job.frames)?;
+    let (stack, _) = clip_homographies_stream_masked(reader, CanvasChoice::First, params, masks)?;
+    if let Some(bad) = stack.iter().position(|m| m.iter().flatten().any(|v| !v.is_finite())) {
+        return Err(TrainError::input(
+            &job.homographies,
+            format!("[{bad}]"),
+            "non-finite homography; not written",
+        ));
+    }
+    let data: Vec<f64> = stack.iter().flat_map(|m| m.iter().flatten().copied()).collect();
+    let arr = NdArray::from_f64(vec![stack.len(), 3, 3], data)
+        .map_err(|e| TrainError::input(&job.homographies, "(array)", e.to_string()))?;
+    npy::write(&job.homographies, &arr)?;
+    Ok(())
+}
