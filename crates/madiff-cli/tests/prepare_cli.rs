@@ -160,32 +160,45 @@ fn a_rerun_restores_a_deleted_output_and_skips_the_others() {
 }
 
 #[test]
-fn a_corrupt_frame_fails_its_clip_only_and_is_reported() {
+fn bad_frames_fail_their_clips_only_and_are_reported() {
     let d = scratch("corrupt");
     world(&d, "96x54");
     let m = madiff_data::adapters::read_manifest(&d.join("synth_manifest.json")).unwrap();
-    let bad = m.clips.iter().find(|c| c.split == "train").unwrap().id.clone();
-    let frame = d.join("video_clips_hand").join(&bad).join("00005.jpg");
-    assert!(frame.is_file());
-    std::fs::write(&frame, b"not a jpeg at all").unwrap();
+    let train: Vec<String> = m.clips.iter().filter(|c| c.split == "train").map(|c| c.id.clone()).collect();
+    let (corrupt, gap, bad_label) = (&train[0], &train[1], &train[2]);
+    let frames = |id: &str| d.join("video_clips_hand").join(id);
+    std::fs::write(frames(corrupt).join("00005.jpg"), b"not a jpeg at all").unwrap();
+    std::fs::remove_file(frames(gap).join("00004.jpg")).unwrap();
+    // A broken trajectory file is the loader's business, not a reason to skip the clip's frames.
+    std::fs::write(d.join("trajectory_repair").join(format!("{bad_label}.pkl")), b"junk").unwrap();
 
     let out = prepare(&d, &[]).output().unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
     let s = summary(&out);
-    assert_eq!(s["written"], 4);
-    assert_eq!(s["failed"], serde_json::json!([bad]));
+    assert_eq!(s["written"], 3);
+    let mut expected = vec![corrupt.clone(), gap.clone()];
+    expected.sort();
+    assert_eq!(s["failed"], serde_json::json!(expected));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains(&bad) && !err.contains("panicked"), "{err}");
+    assert!(
+        err.contains(corrupt.as_str()) && err.contains(gap.as_str()) && !err.contains("panicked"),
+        "{err}"
+    );
 
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("prepare-report.json")).unwrap()).unwrap();
     let failed = report["failed"].as_array().unwrap();
-    assert_eq!(failed.len(), 1);
-    assert_eq!(failed[0]["clip"], bad.as_str());
-    assert!(failed[0]["reason"].as_str().unwrap().contains("00005.jpg"), "{}", failed[0]["reason"]);
+    assert_eq!(failed.len(), 2);
+    let reason =
+        |id: &str| failed.iter().find(|f| f["clip"] == id).unwrap()["reason"].as_str().unwrap().to_owned();
+    assert!(reason(corrupt).contains("00005.jpg"), "{}", reason(corrupt));
+    assert!(reason(gap).contains("00004"), "{}", reason(gap));
     let written = files(&d.join("motion_feats"));
-    assert_eq!(written.len(), 4);
-    assert!(!written.contains_key(&format!("video_clips_hand__{}.npy", bad.replace('/', "__"))));
+    assert_eq!(written.len(), 3);
+    for id in [corrupt, gap] {
+        assert!(!written.contains_key(&format!("video_clips_hand__{}.npy", id.replace('/', "__"))));
+    }
+    assert!(written.contains_key(&format!("video_clips_hand__{}.npy", bad_label.replace('/', "__"))));
 }
 
 #[test]

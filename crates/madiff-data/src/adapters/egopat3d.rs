@@ -61,6 +61,12 @@ fn record_number(name: &str) -> Option<u32> {
 /// All clips of `split` (hard-coded splits), in scene / record / clip name order.
 pub(super) fn load(root: &Path, split: Split) -> Result<Vec<Clip>, DataError> {
     let frame = super::synth::frame_size_of(root)?.unwrap_or(EGOPAT_FRAME);
+    egopat_clip_ids(root, split)?.into_iter().map(|(id, pkl)| load_clip(root, &id, &pkl, frame)).collect()
+}
+
+/// The `<scene>/<record>/<clip>` ids of `split` (hard-coded splits) and their trajectory
+/// pickles, in scene / record / clip name order, from the folder names alone (no file is read).
+pub fn egopat_clip_ids(root: &Path, split: Split) -> Result<Vec<(String, PathBuf)>, DataError> {
     let tr = root.join("trajectory_repair");
     if !tr.is_dir() {
         return Err(DataError::missing(&tr, "EgoPAT3D-DT trajectory folder"));
@@ -80,8 +86,7 @@ pub(super) fn load(root: &Path, split: Split) -> Result<Vec<Clip>, DataError> {
             }
             for (cname, cpath) in list_dir(&rdir)? {
                 if let Some(clip) = cname.strip_suffix(".pkl") {
-                    let id = format!("{scene}/{rname}/{clip}");
-                    out.push(load_clip(root, &id, &cpath, frame)?);
+                    out.push((format!("{scene}/{rname}/{clip}"), cpath));
                 }
             }
         }

@@ -8,11 +8,11 @@ mod synth;
 mod user;
 
 pub use egopat3d::{
-    egopat_split_records, EGOPAT_FRAME, EGOPAT_MAX_FRAMES, EGOPAT_SEEN_SCENES, EGOPAT_UNSEEN_SCENES,
+    egopat_clip_ids, egopat_split_records, EGOPAT_FRAME, EGOPAT_MAX_FRAMES, EGOPAT_SEEN_SCENES, EGOPAT_UNSEEN_SCENES,
 };
 pub use epic_protocol::{ek_observed_times, EK_FUTURE, EK_PAST};
 pub use h2o::{h2o_project, h2o_windows, H2O_STRIDE, H2O_WINDOW};
-pub use synth::{read_manifest, SynthClipMeta, SynthManifest};
+pub use synth::{read_manifest, SynthClipMeta, SynthManifest, MANIFEST};
 
 use crate::clip::Clip;
 use crate::error::DataError;

@@ -8,12 +8,16 @@
 //! | ek100, ek55 | observation window | the 10 observed `rgb_frames/…/frame_<n>.jpg` | `data/homos_{train,test}/<participant>/homo/<video>/frame_<first observed>.npy`, (10,3,3), frame k → first observed frame |
 //! | egtea | — | none in any released pipeline | none: an error |
 //!
+//! EgoPAT3D-DT and synth clips are listed from folder names (synth: the manifest) without reading
+//! a trajectory file, so a broken one does not stop the others; a clip's frame folder must be
+//! numbered from `00000` without a gap. H2O-PT and EK jobs come from the loaders' clips (the
+//! annotations decide which videos and frames there are).
 //! Hand tracks go to `hands/<name>.json` with `<name>` the job's [`Job::clip`] with `/` → `__`.
 //! Jobs are sorted by [`Job::clip`] and unique, so the list (and its shards) is the same in every
 //! process.
 
 use crate::error::{Result, TrainError};
-use madiff_data::adapters::EK_PAST;
+use madiff_data::adapters::{egopat_clip_ids, read_manifest, EK_PAST, MANIFEST};
 use madiff_data::{Clip, Format, FrameSource, LoadOptions, Split};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -63,40 +67,86 @@ pub fn split_jobs(format: Format, root: &Path, split: Split, load: &LoadOptions)
         }
         _ => {}
     }
-    let clips = madiff_data::load(format, root, split, load)?;
-    let mut jobs = BTreeMap::new();
-    for c in &clips {
-        let job = match format {
-            Format::H2o => h2o_job(root, c),
-            Format::Ek100 | Format::Ek55 => ek_job(root, split, c),
-            _ => egopat_job(root, c),
+    if matches!(format, Format::EgoPat3d | Format::Synth) {
+        // The clip list from folder names (or the manifest) alone: a bad trajectory file or frame
+        // is that clip's failure, not the run's.
+        let ids: Vec<String> = if format == Format::Synth {
+            let m = read_manifest(&root.join(MANIFEST))?;
+            m.clips
+                .into_iter()
+                .filter(|c| c.split.parse::<Split>().ok() == Some(split))
+                .map(|c| c.id)
+                .collect()
+        } else {
+            egopat_clip_ids(root, split)?.into_iter().map(|(id, _)| id).collect()
         };
-        jobs.entry(job.clip.clone()).or_insert(job);
+        return Ok(unique(ids.iter().map(|id| egopat_job(root, id))));
     }
-    Ok(jobs.into_values().collect())
+    let clips = madiff_data::load(format, root, split, load)?;
+    Ok(unique(clips.iter().map(|c| match format {
+        Format::H2o => h2o_job(root, c),
+        _ => ek_job(root, split, c),
+    })))
+}
+
+/// Jobs sorted by name, the first of each name kept.
+fn unique(jobs: impl Iterator<Item = Job>) -> Vec<Job> {
+    let mut by_name = BTreeMap::new();
+    for job in jobs {
+        by_name.entry(job.clip.clone()).or_insert(job);
+    }
+    by_name.into_values().collect()
 }
 
 fn hands_path(root: &Path, clip: &str) -> PathBuf {
     root.join("hands").join(format!("{}.json", clip.replace('/', "__")))
 }
 
-fn egopat_job(root: &Path, c: &Clip) -> Job {
-    let frames = match &c.frames {
-        Some(FrameSource::Video { path, .. }) => Ok(FrameInput::Path(path.clone())),
-        Some(FrameSource::Files(files)) => match files.first().and_then(|f| f.parent()) {
-            Some(dir) => Ok(FrameInput::Path(dir.to_path_buf())),
-            None => Err("the clip lists no frames".to_owned()),
-        },
-        None => Err(format!(
-            "no frames: neither {0}.mp4 nor a folder {0}/ of 00000.jpg|png",
-            root.join("video_clips_hand").join(&c.id).display()
-        )),
+fn egopat_job(root: &Path, id: &str) -> Job {
+    let base = root.join("video_clips_hand").join(id);
+    let mut mp4 = base.clone().into_os_string();
+    mp4.push(".mp4");
+    let mp4 = PathBuf::from(mp4);
+    let frames = if mp4.is_file() {
+        Ok(FrameInput::Path(mp4))
+    } else if base.is_dir() {
+        numbered_frames(&base).map(FrameInput::Files)
+    } else {
+        Err(format!("no frames: neither {0}.mp4 nor a folder {0}/ of 00000.jpg|png", base.display()))
     };
-    let motion = root.join("motion_feats").join(format!("video_clips_hand__{}.npy", c.id.replace('/', "__")));
+    let motion = root.join("motion_feats").join(format!("video_clips_hand__{}.npy", id.replace('/', "__")));
     Job {
-        clip: c.id.clone(),
-        input: frames.map(|frames| JobInput { frames, homographies: motion, hands: hands_path(root, &c.id) }),
+        clip: id.to_owned(),
+        input: frames.map(|frames| JobInput { frames, homographies: motion, hands: hands_path(root, id) }),
     }
+}
+
+/// The frames `00000.jpg|png`, `00001.…`, … of a clip folder, which must be numbered from 0
+/// without a gap (a missing frame would shift every later homography).
+fn numbered_frames(dir: &Path) -> std::result::Result<Vec<PathBuf>, String> {
+    let entries = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let mut files: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|x| x.to_str())
+                .is_some_and(|x| x.eq_ignore_ascii_case("jpg") || x.eq_ignore_ascii_case("png"))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(format!("{}: no 00000.jpg|png frames", dir.display()));
+    }
+    for (i, f) in files.iter().enumerate() {
+        if f.file_stem().and_then(|s| s.to_str()) != Some(format!("{i:05}").as_str()) {
+            return Err(format!(
+                "{}: frame {i:05}.jpg|png is missing (found {})",
+                dir.display(),
+                f.display()
+            ));
+        }
+    }
+    Ok(files)
 }
 
 fn h2o_job(root: &Path, c: &Clip) -> Job {
