@@ -333,3 +333,71 @@ fn hands_are_tracked_into_hands_files_and_mask_the_homographies() {
     let s = summary(&prepare(&d, &["--hands"]).output().unwrap());
     assert_eq!(s["skipped"], 5);
 }
+
+/// Needs ffmpeg (`.assets/ffmpeg/`, `$MADIFF_FFMPEG` or on PATH) to make the fixture's video.
+#[test]
+#[ignore]
+fn h2o_writes_per_video_motion_files_the_loader_re_anchors() {
+    let d = scratch("h2o");
+    let fixture = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../madiff-data/tests/fixtures/h2o"));
+    let root = d.join("h2o");
+    copy_tree(fixture, &root);
+    std::fs::remove_dir_all(root.join("motion_feats")).unwrap();
+    // One synthetic clip long enough for the test windows (frames 0…263) as the sample's video.
+    let synth = d.join("synth");
+    let out = madiff()
+        .args([
+            "synth",
+            "--clips",
+            "1",
+            "--size",
+            "128x72",
+            "--frames",
+            "270",
+            "--split-mix",
+            "0,0,1,0",
+            "--out",
+        ])
+        .arg(&synth)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m = madiff_data::adapters::read_manifest(&synth.join("synth_manifest.json")).unwrap();
+    let frames = synth.join("video_clips_hand").join(&m.clips[0].id);
+    std::fs::create_dir_all(root.join("video")).unwrap();
+    let ffmpeg = madiff_geometry::frames::find_ffmpeg().expect("ffmpeg");
+    let status = Command::new(ffmpeg)
+        .args(["-y", "-loglevel", "error", "-framerate", "30", "-i"])
+        .arg(frames.join("%05d.jpg"))
+        .args(["-c:v", "mpeg4", "-q:v", "2"])
+        .arg(root.join("video/sub1_h1_0.mp4"))
+        .status()
+        .unwrap();
+    assert!(status.success());
+
+    let out = madiff()
+        .args(["prepare", "--format", "h2o", "--split", "test", "--homographies", "--quiet", "--root"])
+        .arg(&root)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&out)["written"], 1, "one job per video, not per window");
+    let stack =
+        madiff_data::features::read_homographies(&root.join("motion_feats/video__sub1_h1_0.npy")).unwrap();
+    assert_eq!(stack.len(), 270);
+    assert_eq!(stack[0], madiff_data::homography::IDENTITY);
+    let clips = madiff_data::load(Format::H2o, &root, Split::Test, &LoadOptions::default()).unwrap();
+    assert_eq!(clips.len(), 4);
+    for c in &clips {
+        let hs = c.homographies.as_ref().expect("the loader finds the prepared motion file");
+        assert_eq!(hs.len(), c.n_valid());
+        let off: f64 = hs[0]
+            .iter()
+            .flatten()
+            .zip(madiff_data::homography::IDENTITY.iter().flatten())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(off < 1e-9, "{}: not re-anchored to the window start: {:?}", c.id, hs[0]);
+        assert!(hs.iter().flatten().flatten().all(|v| v.is_finite()));
+    }
+}
