@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""OpenCV yardstick for madiff-geometry (issue 2): accuracy and speed of `madiff homography pair`
+"""OpenCV yardstick for madiff-geometry: accuracy and speed of `madiff homography pair`
 against OpenCV SIFT + BFMatcher (k=2, ratio 0.7) + findHomography (RANSAC, 4 px) on the same
 pairs, in the same run, on the same number of threads.
 
