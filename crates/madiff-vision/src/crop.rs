@@ -89,14 +89,14 @@ pub fn sample(
     let raw = frame.as_raw();
     let mut out = vec![0f32; width * height * 3];
     let plane = width * height;
-    let pixel = |x: i64, y: i64, c: usize| -> f32 {
-        let inside = x >= 0 && y >= 0 && x < fw && y < fh;
-        if !inside && border == Border::Zero {
-            return 0.0;
+    // Byte offset of a source pixel, or None where the zero border applies.
+    let at = |x: i64, y: i64| -> Option<usize> {
+        if (x < 0 || y < 0 || x >= fw || y >= fh) && border == Border::Zero {
+            return None;
         }
-        let (x, y) = (x.clamp(0, fw - 1), y.clamp(0, fh - 1));
-        raw[((y * fw + x) * 3) as usize + c] as f32
+        Some(((y.clamp(0, fh - 1) * fw + x.clamp(0, fw - 1)) * 3) as usize)
     };
+    const SCALE: f32 = 1.0 / 255.0;
     for v in 0..height {
         for u in 0..width {
             // Source position of this output pixel's centre, in pixel-centre coordinates.
@@ -105,15 +105,34 @@ pub fn sample(
             let (x0, y0) = (x.floor(), y.floor());
             let (tx, ty) = (x - x0, y - y0);
             let (x0, y0) = (x0 as i64, y0 as i64);
-            for c in 0..3 {
-                let top = pixel(x0, y0, c) * (1.0 - tx) + pixel(x0 + 1, y0, c) * tx;
-                let bottom = pixel(x0, y0 + 1, c) * (1.0 - tx) + pixel(x0 + 1, y0 + 1, c) * tx;
-                let value = (top * (1.0 - ty) + bottom * ty) / 255.0;
-                let i = match layout {
-                    Layout::Hwc => (v * width + u) * 3 + c,
-                    Layout::Chw => c * plane + v * width + u,
-                };
-                out[i] = value;
+            let taps = [
+                (at(x0, y0), (1.0 - tx) * (1.0 - ty)),
+                (at(x0 + 1, y0), tx * (1.0 - ty)),
+                (at(x0, y0 + 1), (1.0 - tx) * ty),
+                (at(x0 + 1, y0 + 1), tx * ty),
+            ];
+            let mut rgb = [0f32; 3];
+            for (offset, w) in taps {
+                if let Some(o) = offset {
+                    let p = &raw[o..o + 3];
+                    rgb[0] += w * p[0] as f32;
+                    rgb[1] += w * p[1] as f32;
+                    rgb[2] += w * p[2] as f32;
+                }
+            }
+            match layout {
+                Layout::Hwc => {
+                    let i = (v * width + u) * 3;
+                    out[i] = rgb[0] * SCALE;
+                    out[i + 1] = rgb[1] * SCALE;
+                    out[i + 2] = rgb[2] * SCALE;
+                }
+                Layout::Chw => {
+                    let i = v * width + u;
+                    out[i] = rgb[0] * SCALE;
+                    out[plane + i] = rgb[1] * SCALE;
+                    out[2 * plane + i] = rgb[2] * SCALE;
+                }
             }
         }
     }
