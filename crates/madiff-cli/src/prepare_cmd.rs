@@ -29,6 +29,16 @@ pub struct PrepareArgs {
     /// Track hands into `<root>/hands/<clip>.json` (and mask them out of the homographies).
     #[arg(long)]
     hands: bool,
+    /// Write every frame's feature map of this frozen source into `<root>/glip_feats/` (the
+    /// official naming; (F, C, 7, 12) float32): `mobilenet_v2` (torchvision's ImageNet weights).
+    #[arg(long, value_name = "SOURCE")]
+    features: Option<String>,
+    /// With --features: the map, `stride32` (1280 channels) or `stride16` (96, pooled to 7×12).
+    #[arg(long, default_value = "stride32")]
+    tap: String,
+    /// With --features: the weight file (default: .assets/mobilenet/ from scripts/setup-assets.sh).
+    #[arg(long)]
+    weights: Option<PathBuf>,
     /// This process's shard `I/N` (0-based I): clip k of the sorted split belongs to shard k mod N.
     /// Default: Slurm's SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT, else Kubernetes'
     /// JOB_COMPLETION_INDEX with --shard-count or $MADIFF_SHARD_COUNT, else 0/1.
@@ -66,9 +76,30 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         bail!("--format user is read as it is; prepare takes egopat3d, h2o, ek100, ek55, egtea or synth");
     }
     let split: Split = args.split.parse().map_err(anyhow::Error::msg)?;
-    if !args.homographies && !args.hands {
-        bail!("nothing to prepare: pass --homographies and/or --hands");
+    if !args.homographies && !args.hands && args.features.is_none() {
+        bail!("nothing to prepare: pass --homographies, --hands and/or --features");
     }
+    let features = match args.features.as_deref() {
+        None => None,
+        Some("mobilenet_v2") => {
+            if matches!(format, Format::Ek100 | Format::Ek55) {
+                bail!("--features: the {} loaders read no per-frame features (egopat3d, synth and h2o do)", args.format);
+            }
+            let tap = match args.tap.as_str() {
+                "stride32" => madiff_vision::backbones::Tap::Stride32,
+                "stride16" => madiff_vision::backbones::Tap::Stride16,
+                t => bail!("--tap {t:?}: expected stride32 or stride16"),
+            };
+            let weights = madiff_train::features::pretrained::weight_path(
+                args.weights.as_ref().map(|p| p.to_string_lossy().into_owned()).as_deref(),
+            );
+            if !weights.is_file() {
+                bail!("--features mobilenet_v2: weight file {} not found: run scripts/setup-assets.sh or pass --weights", weights.display());
+            }
+            Some(madiff_train::dataprep::FeatureSettings { tap, weights })
+        }
+        Some(other) => bail!("--features {other:?}: the frozen sources are: mobilenet_v2"),
+    };
     if args.shard_count == Some(0) {
         bail!("--shard-count must be at least 1");
     }
@@ -90,6 +121,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         load: LoadOptions { ek_fps_compat: args.ek_fps_compat, ..LoadOptions::default() },
         homographies: args.homographies,
         hands: args.hands,
+        features,
         shard,
         pair: args.opts.params()?,
         tracker: TrackerSettings {

@@ -279,7 +279,9 @@ fn ek100_writes_the_homography_cache_the_loader_reads() {
 #[test]
 fn bad_shards_and_unsupported_formats_are_clear_errors() {
     let d = scratch("bad");
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 6] = [
+        (&["--features", "glip"], "mobilenet_v2"),
+        (&["--features", "mobilenet_v2", "--tap", "stride8"], "stride32 or stride16"),
         (&["--shard", "2/2"], "0-based"),
         (&["--shard", "0/0"], "at least 1"),
         (&["--shard", "one/two"], "I/N"),
@@ -304,6 +306,13 @@ fn bad_shards_and_unsupported_formats_are_clear_errors() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("EGTEA"), "{err}");
+    let out = madiff()
+        .args(["prepare", "--format", "ek100", "--split", "test", "--features", "mobilenet_v2", "--root"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("read no per-frame features"), "{err}");
     let out = madiff()
         .args(["prepare", "--format", "synth", "--split", "train", "--root"])
         .arg(&d)
@@ -400,4 +409,43 @@ fn h2o_writes_per_video_motion_files_the_loader_re_anchors() {
         assert!(off < 1e-9, "{}: not re-anchored to the window start: {:?}", c.id, hs[0]);
         assert!(hs.iter().flatten().flatten().all(|v| v.is_finite()));
     }
+}
+
+/// Needs torchvision's MobileNetV2 weights (`.assets/mobilenet/`). Every frame's map lands in
+/// `glip_feats/` in the official naming, a rerun skips it, and a run with `features.source =
+/// "npy"` trains on it.
+#[test]
+#[ignore]
+fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
+    let d = scratch("features");
+    world(&d, "96x54");
+    for split in ["train", "val"] {
+        let out = madiff()
+            .args(["prepare", "--format", "synth", "--features", "mobilenet_v2", "--quiet", "--split", split, "--root"])
+            .arg(&d)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let feats = files(&d.join("glip_feats"));
+    assert!(!feats.is_empty());
+    for (name, bytes) in &feats {
+        let head = String::from_utf8_lossy(&bytes[..128]);
+        assert!(head.contains("'shape': (12, 1280, 7, 12)") && head.contains("<f4"), "{name}: {head}");
+    }
+    let again = madiff()
+        .args(["prepare", "--format", "synth", "--features", "mobilenet_v2", "--quiet", "--split", "train", "--root"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert_eq!(summary(&again)["written"], 0);
+    let cfg = d.join("npy.toml");
+    std::fs::write(
+        &cfg,
+        "preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nglip_channels = 1280\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"npy\"\n[optim]\nbatch_size = 4\nepochs = 1\n[run]\nmax_len = 12\n",
+    )
+    .unwrap();
+    let out = madiff().args(["train", "--config"]).arg(&cfg).arg("--data").arg(&d).arg("--out").arg(d.join("run")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(d.join("run/last.safetensors").exists());
 }

@@ -40,6 +40,9 @@ pub struct JobInput {
     pub homographies: PathBuf,
     /// The hand tracks to write (or to read the masks from).
     pub hands: PathBuf,
+    /// The per-frame feature maps to write, where the format's loader reads any
+    /// (`glip_feats/`, the motion file's name); `None` for EK, whose loaders read none.
+    pub features: Option<PathBuf>,
 }
 
 /// One unit of work.
@@ -117,7 +120,12 @@ fn egopat_job(root: &Path, id: &str) -> Job {
     let motion = root.join("motion_feats").join(format!("video_clips_hand__{}.npy", id.replace('/', "__")));
     Job {
         clip: id.to_owned(),
-        input: frames.map(|frames| JobInput { frames, homographies: motion, hands: hands_path(root, id) }),
+        input: frames.map(|frames| JobInput {
+            frames,
+            features: motion.file_name().map(|n| root.join("glip_feats").join(n)),
+            homographies: motion,
+            hands: hands_path(root, id),
+        }),
     }
 }
 
@@ -156,6 +164,7 @@ fn h2o_job(root: &Path, c: &Clip) -> Job {
         Ok(JobInput {
             frames: FrameInput::Path(video),
             homographies: root.join("motion_feats").join(format!("video__{sample}.npy")),
+            features: Some(root.join("glip_feats").join(format!("video__{sample}.npy"))),
             hands: hands_path(root, &sample),
         })
     } else {
@@ -206,6 +215,7 @@ fn ek_job(root: &Path, split: Split, c: &Clip) -> Job {
             frames: FrameInput::Files(files.to_vec()),
             homographies: out,
             hands: hands_path(root, &clip),
+            features: None,
         }),
         clip,
     }

@@ -5,7 +5,7 @@
 //! |---|---|
 //! | which clips a process owns (`--shard I/N`, Slurm and Kubernetes indices) | [`shard`] |
 //! | the split's jobs: frames in, outputs per format | [`jobs`] |
-//! | one job's hand tracks and homographies | [`work`] |
+//! | one job's hand tracks, homographies and feature maps | [`work`] |
 //! | the loop: skip finished outputs, parallel workers, progress, failure report | [`run`] |
 //!
 //! Every output is written atomically (a temporary file renamed over the target), so an output
@@ -45,6 +45,15 @@ impl Default for TrackerSettings {
     }
 }
 
+/// A frozen feature source for `--features`: torchvision's ImageNet MobileNetV2.
+#[derive(Debug, Clone)]
+pub struct FeatureSettings {
+    /// Which map: stride 32 (1280×7×12) or stride 16 (96×14×24, pooled to 7×12).
+    pub tap: madiff_vision::backbones::Tap,
+    /// The weight file.
+    pub weights: PathBuf,
+}
+
 /// What to prepare.
 #[derive(Debug, Clone)]
 pub struct PrepareOptions {
@@ -62,6 +71,8 @@ pub struct PrepareOptions {
     pub homographies: bool,
     /// Write the hand tracks (and mask the hands out of the homographies' keypoints).
     pub hands: bool,
+    /// Write per-frame feature maps (`glip_feats/`-shaped `.npy`) of this frozen source.
+    pub features: Option<FeatureSettings>,
     /// This process's part of the split.
     pub shard: Shard,
     /// SIFT + RANSAC parameters.

@@ -48,19 +48,36 @@ fn ensure_parent(path: &Path) -> Result<()> {
     }
 }
 
-/// A worker's tracker, loaded on first use.
-type TrackerSlot = Option<HandTracker>;
+/// A worker's models, loaded on first use.
+#[derive(Default)]
+struct Slot {
+    tracker: Option<HandTracker>,
+    net: Option<madiff_vision::backbones::MobileNetV2>,
+}
 
-fn run_job(input: &JobInput, opts: &PrepareOptions, tracker: &mut TrackerSlot) -> Result<Outcome> {
+fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<Outcome> {
     let mut wrote = false;
     if opts.hands && !input.hands.is_file() {
-        if tracker.is_none() {
+        if slot.tracker.is_none() {
             let t = &opts.tracker;
-            *tracker = Some(load_tracker(t.models.as_deref(), t.provider, 1, t.config.clone())?);
+            slot.tracker = Some(load_tracker(t.models.as_deref(), t.provider, 1, t.config.clone())?);
         }
         ensure_parent(&input.hands)?;
-        track_hands(input, &opts.root, tracker.as_mut().expect("loaded above"))?;
+        track_hands(input, &opts.root, slot.tracker.as_mut().expect("loaded above"))?;
         wrote = true;
+    }
+    if let Some(f) = &opts.features {
+        let out = input.features.as_ref().ok_or_else(|| {
+            TrainError::input(&opts.root, "--features", format!("the {} loaders read no per-frame features", opts.format_name))
+        })?;
+        if !out.is_file() {
+            if slot.net.is_none() {
+                slot.net = Some(madiff_vision::backbones::MobileNetV2::load(&f.weights, &candle_core::Device::Cpu)?);
+            }
+            ensure_parent(out)?;
+            super::work::feature_maps(input, out, slot.net.as_ref().expect("loaded above"), f.tap)?;
+            wrote = true;
+        }
     }
     if opts.homographies && !input.homographies.is_file() {
         let masks = if input.hands.is_file() { hand_masks(&input.hands)? } else { Default::default() };
@@ -75,16 +92,16 @@ fn run_job(input: &JobInput, opts: &PrepareOptions, tracker: &mut TrackerSlot) -
 fn guarded(
     job: &Job,
     opts: &PrepareOptions,
-    tracker: &mut TrackerSlot,
+    slot: &mut Slot,
 ) -> std::result::Result<Outcome, Failure> {
     let fail = |reason: String| Failure { clip: job.clip.clone(), reason };
     let input = job.input.as_ref().map_err(|r| fail(r.clone()))?;
-    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_job(input, opts, tracker))) {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_job(input, opts, slot))) {
         Ok(Ok(o)) => Ok(o),
         Ok(Err(e)) => Err(fail(format!("{e}"))),
         Err(panic) => {
             // The tracker may be mid-track; the next job starts from a fresh one.
-            *tracker = None;
+            slot.tracker = None;
             let what = panic
                 .downcast_ref::<String>()
                 .cloned()
@@ -119,8 +136,8 @@ pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
         .map_err(|e| TrainError::input("--jobs", "threads", e.to_string()))?;
     let outcomes: Vec<std::result::Result<Outcome, Failure>> = pool.install(|| {
         mine.par_iter()
-            .map_init(TrackerSlot::default, |tracker, job| {
-                let r = guarded(job, opts, tracker);
+            .map_init(Slot::default, |slot, job| {
+                let r = guarded(job, opts, slot);
                 if let Err(f) = &r {
                     tracing::warn!(clip = %f.clip, "{}", f.reason);
                     bar.set_message("(failures are listed in the report)");

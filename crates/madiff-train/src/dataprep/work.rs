@@ -1,6 +1,6 @@
-//! The two per-clip jobs: hand tracks (MediaPipe's tracker, the `madiff hands` JSON) and the
-//! frame → canvas homography stack (SIFT + RANSAC, the official motion-file layout), each
-//! written atomically. Homographies ignore keypoints inside the tracked hands' boxes when the
+//! The per-clip jobs: hand tracks (MediaPipe's tracker, the `madiff hands` JSON), the frame →
+//! canvas homography stack (SIFT + RANSAC, the official motion-file layout) and per-frame feature
+//! maps of a frozen network (the official `glip_feats/` layout), each written atomically. Homographies ignore keypoints inside the tracked hands' boxes when the
 //! clip has a hands file.
 
 use super::jobs::{FrameInput, JobInput};
@@ -96,5 +96,55 @@ pub fn homographies(job: &JobInput, params: &PairParams, masks: &FrameMasks) -> 
     let arr = NdArray::from_f64(vec![stack.len(), 3, 3], data)
         .map_err(|e| TrainError::input(&job.homographies, "(array)", e.to_string()))?;
     npy::write(&job.homographies, &arr)?;
+    Ok(())
+}
+
+/// Frames per MobileNetV2 batch.
+const FEATURE_BATCH: usize = 16;
+
+/// Every frame's MobileNetV2 map of `job` (frames resized to 384×224, ImageNet-normalised;
+/// the stride-16 map average-pooled to 7×12), written to `out` as an (F, C, 7, 12) float32 `.npy`:
+/// the official `glip_feats/` layout, which `features.source = "npy"` reads with
+/// `model.glip_channels = C`.
+pub fn feature_maps(
+    job: &JobInput,
+    out: &Path,
+    net: &madiff_vision::backbones::MobileNetV2,
+    tap: madiff_vision::backbones::Tap,
+) -> Result<()> {
+    use madiff_vision::backbones::{imagenet_input, Tap};
+    let device = candle_core::Device::Cpu;
+    let mut reader = open(&job.frames)?;
+    let (mut data, mut frames, mut batch) = (Vec::new(), 0usize, Vec::new());
+    let mut flush = |batch: &mut Vec<candle_core::Tensor>, data: &mut Vec<f32>| -> Result<()> {
+        if batch.is_empty() {
+            return Ok(());
+        }
+        let x = candle_core::Tensor::stack(batch, 0)?;
+        let map = net.features(&x, tap)?;
+        let map = if tap == Tap::Stride16 { map.avg_pool2d(2)? } else { map };
+        data.extend(map.flatten_all()?.to_vec1::<f32>()?);
+        batch.clear();
+        Ok(())
+    };
+    while let Some(frame) = reader.next_rgb() {
+        let frame = frame?;
+        batch.push(imagenet_input(&frame, 384, 224, &device)?);
+        frames += 1;
+        if batch.len() == FEATURE_BATCH {
+            flush(&mut batch, &mut data)?;
+        }
+    }
+    flush(&mut batch, &mut data)?;
+    if frames == 0 {
+        return Err(TrainError::input(out, "frames", "the clip has no frames"));
+    }
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(TrainError::input(out, format!("[{i}]"), "non-finite feature; not written"));
+    }
+    let c = madiff_vision::backbones::MobileNetV2::channels(tap);
+    let arr = NdArray::from_f32(vec![frames, c, 7, 12], data)
+        .map_err(|e| TrainError::input(out, "(array)", e.to_string()))?;
+    npy::write(out, &arr)?;
     Ok(())
 }
