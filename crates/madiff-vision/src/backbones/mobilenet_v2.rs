@@ -5,9 +5,9 @@
 //! (6,96,3,1), (6,160,3,2), (6,320,1,1)), a 1×1 head to 1280 channels, ReLU6 after every
 //! convolution but the blocks' projections; the classifier is global average pooling and a
 //! 1280 → 1000 linear layer. Batch norms (ε = 1e-5) are folded into the convolutions at load, so
-//! the network is the frozen, evaluation-mode one. Depthwise convolutions are nine shifted
-//! multiply-adds and 1×1 convolutions matrix products: candle ops only, so the module runs on
-//! any device candle does.
+//! the network is the frozen, evaluation-mode one. 1×1 convolutions are matrix products;
+//! depthwise convolutions are one direct loop on the CPU and nine shifted multiply-adds of
+//! candle ops elsewhere, so the module runs on any device candle does.
 //!
 //! Feature taps: the stride-16 map (after block 13, 96 channels) and the stride-32 map (after the
 //! head, 1280 channels); a 224×384 input gives 14×24 and 7×12, the latter GLIP's grid.
@@ -212,6 +212,7 @@ impl Conv {
                     .and_then(|y| y.broadcast_add(&self.bias.reshape((1, co, 1))?))
                     .and_then(|y| y.reshape((b, co, h, w)))
             }
+            Kind::Depthwise3 if x.device().is_cpu() => depthwise3_cpu(x, &self.weight, &self.bias, self.stride),
             Kind::Depthwise3 => depthwise3(x, &self.weight, &self.bias, self.stride),
         }
         .map_err(candle_err)?;
@@ -245,6 +246,44 @@ fn depthwise3(x: &Tensor, w: &Tensor, bias: &Tensor, stride: usize) -> candle_co
         }
     }
     Ok(acc)
+}
+
+/// [`depthwise3`] as one direct loop over the host's values (a channel plane per task), for CPU
+/// tensors: the same sums without nine full-size intermediate tensors.
+fn depthwise3_cpu(x: &Tensor, w: &Tensor, bias: &Tensor, stride: usize) -> candle_core::Result<Tensor> {
+    use rayon::prelude::*;
+    let (b, c, h, wd) = x.dims4()?;
+    let (ho, wo) = (h.div_ceil(stride), wd.div_ceil(stride));
+    let xs = x.flatten_all()?.to_vec1::<f32>()?;
+    let ws = w.flatten_all()?.to_vec1::<f32>()?;
+    let bs = bias.to_vec1::<f32>()?;
+    let mut out = vec![0f32; b * c * ho * wo];
+    out.par_chunks_mut(ho * wo).enumerate().for_each(|(plane, o)| {
+        let ch = plane % c;
+        let src = &xs[plane * h * wd..(plane + 1) * h * wd];
+        let k = &ws[ch * 9..ch * 9 + 9];
+        for oy in 0..ho {
+            let row = &mut o[oy * wo..(oy + 1) * wo];
+            row.iter_mut().for_each(|v| *v = bs[ch]);
+            for ky in 0..3 {
+                let iy = (oy * stride + ky) as isize - 1;
+                if iy < 0 || iy as usize >= h {
+                    continue;
+                }
+                let line = &src[iy as usize * wd..(iy as usize + 1) * wd];
+                for kx in 0..3 {
+                    let tap = k[ky * 3 + kx];
+                    for (ox, v) in row.iter_mut().enumerate() {
+                        let ix = (ox * stride + kx) as isize - 1;
+                        if ix >= 0 && (ix as usize) < wd {
+                            *v += tap * line[ix as usize];
+                        }
+                    }
+                }
+            }
+        }
+    });
+    Tensor::from_vec(out, (b, c, ho, wo), x.device())
 }
 
 /// The state dict being turned into folded convolutions.
@@ -331,8 +370,8 @@ mod tests {
         let xt = Tensor::from_vec(x.clone(), (b, c, h, w), &dev).unwrap();
         let kt = Tensor::from_vec(k.clone(), (c, 1, 3, 3), &dev).unwrap();
         let bias = Tensor::from_vec(vec![0.5f32, -1.0], c, &dev).unwrap();
-        for stride in [1, 2] {
-            let y = depthwise3(&xt, &kt, &bias, stride).unwrap();
+        for (stride, fast) in [(1, false), (2, false), (1, true), (2, true)] {
+            let y = if fast { depthwise3_cpu(&xt, &kt, &bias, stride) } else { depthwise3(&xt, &kt, &bias, stride) }.unwrap();
             let (ho, wo) = (h.div_ceil(stride), w.div_ceil(stride));
             assert_eq!(y.dims(), [b, c, ho, wo]);
             let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
