@@ -116,7 +116,7 @@ pub fn feature_maps(
     let device = candle_core::Device::Cpu;
     let mut reader = open(&job.frames)?;
     let (mut data, mut frames, mut batch) = (Vec::new(), 0usize, Vec::new());
-    let mut flush = |batch: &mut Vec<candle_core::Tensor>, data: &mut Vec<f32>| -> Result<()> {
+    let flush = |batch: &mut Vec<candle_core::Tensor>, data: &mut Vec<f32>| -> Result<()> {
         if batch.is_empty() {
             return Ok(());
         }
