@@ -10,48 +10,33 @@
 //! reader keeps as [`Value::TorchTensor`]; [`LegacyCheckpoint::tensor`] materialises one.
 
 use crate::error::{read_bytes, DataError};
-use crate::npy::{ArrayData, NdArray};
+use crate::npy::{decode_raw, NdArray};
 use crate::pickle::{from_prefix, Value};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// One storage's element type.
+/// One storage's element type: its numpy type string (what [`crate::npy`] decodes) and size.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Element {
-    F32,
-    F64,
-    F16,
-    I64,
-    I32,
-    I16,
-    I8,
-    U8,
-    Bool,
+struct Element {
+    descr: &'static str,
+    size: usize,
 }
 
 impl Element {
     fn from_class(class: &str) -> Option<Self> {
-        Some(match class.rsplit('.').next()? {
-            "FloatStorage" => Element::F32,
-            "DoubleStorage" => Element::F64,
-            "HalfStorage" => Element::F16,
-            "LongStorage" => Element::I64,
-            "IntStorage" => Element::I32,
-            "ShortStorage" => Element::I16,
-            "CharStorage" => Element::I8,
-            "ByteStorage" => Element::U8,
-            "BoolStorage" => Element::Bool,
+        let (descr, size) = match class.rsplit('.').next()? {
+            "FloatStorage" => ("<f4", 4),
+            "DoubleStorage" => ("<f8", 8),
+            "HalfStorage" => ("<f2", 2),
+            "LongStorage" => ("<i8", 8),
+            "IntStorage" => ("<i4", 4),
+            "ShortStorage" => ("<i2", 2),
+            "CharStorage" => ("|i1", 1),
+            "ByteStorage" => ("|u1", 1),
+            "BoolStorage" => ("|b1", 1),
             _ => return None,
-        })
-    }
-
-    fn size(self) -> usize {
-        match self {
-            Element::F64 | Element::I64 => 8,
-            Element::F32 | Element::I32 => 4,
-            Element::F16 | Element::I16 => 2,
-            Element::I8 | Element::U8 | Element::Bool => 1,
-        }
+        };
+        Some(Element { descr, size })
     }
 }
 
@@ -107,7 +92,7 @@ pub fn read_legacy(path: &Path) -> Result<LegacyCheckpoint, DataError> {
         let n = i64::from_le_bytes(head.try_into().unwrap_or([0; 8]));
         let len = usize::try_from(n)
             .ok()
-            .and_then(|n| n.checked_mul(elem.size()))
+            .and_then(|n| n.checked_mul(elem.size))
             .ok_or_else(|| invalid(path, format!("storage {key}: bad element count {n}")))?;
         at += 8;
         let data = bytes
@@ -162,17 +147,17 @@ impl LegacyCheckpoint {
         .ok_or_else(|| invalid(&self.path, "a tensor's storage id has no key"))?;
         let (elem, raw) =
             self.storages.get(key).ok_or_else(|| invalid(&self.path, format!("storage {key} is not in the file")))?;
-        let count = raw.len() / elem.size();
+        let (w, count) = (elem.size, raw.len() / elem.size);
+        // The view's elements gathered in row-major order over `size`, then decoded as npy data.
         let n: usize = size.iter().product();
-        // Element index of every output position, row-major over `size`.
-        let mut index = Vec::with_capacity(n);
+        let mut gathered = Vec::with_capacity(n * w);
         let mut pos = vec![0usize; size.len()];
         for _ in 0..n {
             let i = offset + pos.iter().zip(stride).map(|(p, s)| p * s).sum::<usize>();
             if i >= count {
                 return Err(invalid(&self.path, format!("a tensor of size {size:?} reads past storage {key} ({count} elements)")));
             }
-            index.push(i);
+            gathered.extend_from_slice(&raw[i * w..(i + 1) * w]);
             for d in (0..pos.len()).rev() {
                 pos[d] += 1;
                 if pos[d] < size[d] {
@@ -181,19 +166,7 @@ impl LegacyCheckpoint {
                 pos[d] = 0;
             }
         }
-        let at = |i: usize, w: usize| &raw[i * w..(i + 1) * w];
-        let data = match elem {
-            Element::F32 => ArrayData::F32(index.iter().map(|&i| f32::from_le_bytes(at(i, 4).try_into().unwrap_or_default())).collect()),
-            Element::F64 => ArrayData::F64(index.iter().map(|&i| f64::from_le_bytes(at(i, 8).try_into().unwrap_or_default())).collect()),
-            Element::F16 => ArrayData::F32(index.iter().map(|&i| half_to_f32(u16::from_le_bytes(at(i, 2).try_into().unwrap_or_default()))).collect()),
-            Element::I64 => ArrayData::I64(index.iter().map(|&i| i64::from_le_bytes(at(i, 8).try_into().unwrap_or_default())).collect()),
-            Element::I32 => ArrayData::I32(index.iter().map(|&i| i32::from_le_bytes(at(i, 4).try_into().unwrap_or_default())).collect()),
-            Element::I16 => ArrayData::I32(index.iter().map(|&i| i16::from_le_bytes(at(i, 2).try_into().unwrap_or_default()) as i32).collect()),
-            Element::I8 => ArrayData::I32(index.iter().map(|&i| raw[i] as i8 as i32).collect()),
-            Element::U8 => ArrayData::U8(index.iter().map(|&i| raw[i]).collect()),
-            Element::Bool => ArrayData::Bool(index.iter().map(|&i| raw[i] != 0).collect()),
-        };
-        NdArray::new(size.clone(), data).map_err(|m| invalid(&self.path, m))
+        decode_raw(elem.descr, size, false, &gathered).map_err(|m| invalid(&self.path, m))
     }
 
     /// Every tensor of the saved state dict, by name in file order: the object itself when it
@@ -215,42 +188,5 @@ impl LegacyCheckpoint {
             }
         }
         Ok(out)
-    }
-}
-
-/// IEEE half → f32.
-fn half_to_f32(h: u16) -> f32 {
-    let sign = ((h >> 15) as u32) << 31;
-    let exp = ((h >> 10) & 0x1f) as u32;
-    let frac = (h & 0x3ff) as u32;
-    let bits = match exp {
-        0 if frac == 0 => sign,
-        0 => {
-            // Subnormal: normalise.
-            let mut e = 127 - 15 + 1;
-            let mut f = frac;
-            while f & 0x400 == 0 {
-                f <<= 1;
-                e -= 1;
-            }
-            sign | (e << 23) | ((f & 0x3ff) << 13)
-        }
-        0x1f => sign | 0x7f80_0000 | (frac << 13),
-        _ => sign | ((exp + 127 - 15) << 23) | (frac << 13),
-    };
-    f32::from_bits(bits)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn halves_widen_exactly() {
-        assert_eq!(half_to_f32(0x3c00), 1.0);
-        assert_eq!(half_to_f32(0xc000), -2.0);
-        assert_eq!(half_to_f32(0x0001), 2f32.powi(-24));
-        assert!(half_to_f32(0x7e00).is_nan());
-        assert_eq!(half_to_f32(0x7c00), f32::INFINITY);
     }
 }
