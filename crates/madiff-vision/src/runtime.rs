@@ -129,16 +129,6 @@ impl OnnxModel {
         &self.path
     }
 
-    /// Names of the graph's inputs, in order.
-    pub fn input_names(&self) -> Vec<String> {
-        self.session.inputs().iter().map(|o| o.name().to_string()).collect()
-    }
-
-    /// Names of the graph's outputs, in order.
-    pub fn output_names(&self) -> Vec<String> {
-        self.session.outputs().iter().map(|o| o.name().to_string()).collect()
-    }
-
     /// Runs the model on f32 inputs and returns every output as f32, in the graph's order.
     pub fn run(&mut self, inputs: &[Input<'_>]) -> Result<Vec<Output>> {
         let path = self.path.clone();
