@@ -112,7 +112,7 @@ pub fn feature_maps(
     net: &madiff_vision::backbones::MobileNetV2,
     tap: madiff_vision::backbones::Tap,
 ) -> Result<()> {
-    use madiff_vision::backbones::{imagenet_input, Tap};
+    use madiff_vision::backbones::imagenet_input;
     let device = candle_core::Device::Cpu;
     let mut reader = open(&job.frames)?;
     let (mut data, mut frames, mut batch) = (Vec::new(), 0usize, Vec::new());
@@ -121,8 +121,7 @@ pub fn feature_maps(
             return Ok(());
         }
         let x = candle_core::Tensor::stack(batch, 0)?;
-        let map = net.features(&x, tap)?;
-        let map = if tap == Tap::Stride16 { map.avg_pool2d(2)? } else { map };
+        let map = net.grid_features(&x, tap)?;
         data.extend(map.flatten_all()?.to_vec1::<f32>()?);
         batch.clear();
         Ok(())

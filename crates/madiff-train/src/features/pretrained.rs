@@ -8,8 +8,7 @@ use crate::prepare::Prepared;
 use candle_core::{Device, Tensor};
 use madiff_model::linear::Linear;
 use madiff_model::params::Scope;
-use madiff_vision::backbones::mobilenet_v2::{IMAGENET_MEAN, IMAGENET_STD};
-use madiff_vision::backbones::{MobileNetV2, Tap};
+use madiff_vision::backbones::{imagenet_normalise, MobileNetV2, Tap};
 use std::path::{Path, PathBuf};
 
 /// Frames per MobileNetV2 batch while precomputing.
@@ -49,19 +48,14 @@ impl PretrainedMobileNet {
 
     /// (B, C_raw, 7, 12) maps of prepared (3, 224, 384) frames in `[−0.5, 0.5]`.
     fn maps(&self, frames: &[&[f32]]) -> candle_core::Result<Vec<f32>> {
-        let plane = 224 * 384;
-        let mut v = Vec::with_capacity(frames.len() * 3 * plane);
+        let mut v = Vec::with_capacity(frames.len() * 3 * 224 * 384);
         for f in frames {
-            for c in 0..3 {
-                v.extend(f[c * plane..(c + 1) * plane].iter().map(|x| (x + 0.5 - IMAGENET_MEAN[c]) / IMAGENET_STD[c]));
-            }
+            let start = v.len();
+            v.extend(f.iter().map(|x| x + 0.5));
+            imagenet_normalise(&mut v[start..]);
         }
         let x = Tensor::from_vec(v, (frames.len(), 3, 224, 384), &self.device)?;
-        let map = self.net.features(&x, self.tap).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-        let map = match self.tap {
-            Tap::Stride32 => map,
-            Tap::Stride16 => map.avg_pool2d(2)?,
-        };
+        let map = self.net.grid_features(&x, self.tap).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         map.flatten_all()?.to_vec1::<f32>()
     }
 }

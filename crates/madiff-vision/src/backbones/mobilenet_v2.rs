@@ -81,10 +81,20 @@ pub fn imagenet_input(img: &RgbImage, width: u32, height: u32, device: &Device) 
     let mut v = vec![0f32; 3 * plane];
     for (i, p) in r.pixels().enumerate() {
         for c in 0..3 {
-            v[c * plane + i] = (p[c] as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+            v[c * plane + i] = p[c] as f32 / 255.0;
         }
     }
+    imagenet_normalise(&mut v);
     Tensor::from_vec(v, (3, height as usize, width as usize), device).map_err(candle_err)
+}
+
+/// Normalises one (3, H, W) RGB image with values in `[0, 1]` by ImageNet's mean and standard
+/// deviation, in place.
+pub fn imagenet_normalise(chw: &mut [f32]) {
+    let plane = (chw.len() / 3).max(1);
+    for (channel, (m, s)) in chw.chunks_mut(plane).zip(IMAGENET_MEAN.iter().zip(&IMAGENET_STD)) {
+        channel.iter_mut().for_each(|x| *x = (*x - m) / s);
+    }
 }
 
 fn candle_err(e: candle_core::Error) -> VisionError {
@@ -172,6 +182,16 @@ impl MobileNetV2 {
             }
         }
         self.head.forward(&y)
+    }
+
+    /// The map at `tap` on GLIP's 7×12 grid for a (B, 3, 224, 384) batch: the stride-32 map as it
+    /// is, the stride-16 map (14×24) average-pooled 2×2.
+    pub fn grid_features(&self, x: &Tensor, tap: Tap) -> Result<Tensor> {
+        let map = self.features(x, tap)?;
+        match tap {
+            Tap::Stride32 => Ok(map),
+            Tap::Stride16 => map.avg_pool2d(2).map_err(candle_err),
+        }
     }
 
     /// ImageNet class scores (logits) of a (B, 3, H, W) batch.

@@ -2,4 +2,4 @@
 
 pub mod mobilenet_v2;
 
-pub use mobilenet_v2::{imagenet_input, MobileNetV2, Tap};
+pub use mobilenet_v2::{imagenet_input, imagenet_normalise, MobileNetV2, Tap};
