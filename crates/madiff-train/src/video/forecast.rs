@@ -197,8 +197,13 @@ fn window_clip(
 
 /// The keyframes of a video of `n` frames: every `every`-th frame from the first with a full window.
 pub fn keyframes(n: usize, window: usize, opts: &ForecastOptions) -> Vec<usize> {
+    (0..n).filter(|&k| is_keyframe(k, window, opts)).collect()
+}
+
+/// Whether frame `k` is a keyframe (see [`keyframes`]), whatever the video's length.
+pub fn is_keyframe(k: usize, window: usize, opts: &ForecastOptions) -> bool {
     let first = (window - 1) * opts.stride;
-    (first..n).filter(|k| (k - first) % opts.every == 0).collect()
+    k >= first && (k - first) % opts.every == 0
 }
 
 /// Forecasts every keyframe of `obs` with `exp`; `progress` is called after each keyframe.

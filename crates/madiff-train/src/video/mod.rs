@@ -117,8 +117,8 @@ pub fn predict_video(
     let result = (|| {
         let bar =
             crate::progress::bar(0, opts.progress, "observe {spinner} {pos} frames {per_sec} {elapsed}");
-        // Keyframes are only known once the length is: keep every frame a keyframe could be.
-        let keep = |i: usize| i + 1 >= needed && (i + 1 - needed) % f.every == 0;
+        // Keep the frame of every keyframe for the feature source.
+        let keep = |i: usize| forecast::is_keyframe(i, window, f);
         let obs = observe::observe(video, &mut tracker, &opts.pair, &keep, &scratch, &|_| bar.inc(1))?;
         bar.finish_and_clear();
         let n = obs.frames.len();
