@@ -95,27 +95,13 @@ pub fn run(args: HandsArgs) -> Result<ExitCode> {
         let index = frames.len();
         let frame = frame.with_context(|| format!("frame {index} of {}", args.input.display()))?;
         let dims = frame.dimensions();
-        match size {
-            None => size = Some(dims),
-            Some(s) if s != dims => {
-                bail!(
-                    "{}: frame {index} is {}×{}, frame 0 is {}×{}",
-                    args.input.display(),
-                    dims.0,
-                    dims.1,
-                    s.0,
-                    s.1
-                )
-            }
-            _ => {}
-        }
+        size.get_or_insert(dims);
         let t = Instant::now();
-        let (found, times) = tracker.process(&frame)?;
+        let (records, times) = hands::track(&mut tracker, &frame)?;
         tracking_ms += t.elapsed().as_secs_f64() * 1e3;
         palm_ms += times.palm_ms;
         palm_runs += usize::from(times.palm_ms > 0.0);
         landmark_ms += times.landmarks_ms;
-        let records: Vec<HandRecord> = found.iter().map(|h| HandRecord::new(h, dims.0, dims.1)).collect();
         if let Some(dir) = &png_partial {
             draw(&dir.join(format!("frame_{index:06}.png")), frame, &records, index)?;
         }

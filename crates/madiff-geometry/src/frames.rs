@@ -18,6 +18,8 @@ pub enum FrameReader {
         files: Vec<PathBuf>,
         /// Next file to read.
         next: usize,
+        /// Width and height of the first frame read; every later one must match it.
+        size: Option<(usize, usize)>,
     },
     /// A video decoded by ffmpeg.
     Video(VideoDecoder),
@@ -38,7 +40,7 @@ pub struct VideoDecoder {
 pub fn open(path: &Path) -> Result<FrameReader> {
     let meta = std::fs::metadata(path).map_err(|source| GeometryError::Io { path: path.into(), source })?;
     if meta.is_file() && is_image_file(path) {
-        return Ok(FrameReader::Folder { files: vec![path.to_path_buf()], next: 0 });
+        return Ok(FrameReader::files(vec![path.to_path_buf()]));
     }
     if meta.is_dir() {
         let mut files: Vec<PathBuf> = std::fs::read_dir(path)
@@ -53,7 +55,7 @@ pub fn open(path: &Path) -> Result<FrameReader> {
                 message: "no .png/.jpg/.jpeg files in the folder".into(),
             });
         }
-        Ok(FrameReader::Folder { files, next: 0 })
+        Ok(FrameReader::files(files))
     } else {
         Ok(FrameReader::Video(VideoDecoder::open(path)?))
     }
@@ -243,7 +245,24 @@ impl Drop for VideoDecoder {
     }
 }
 
+/// Checks folder frame `p`'s size `dims` against the first frame's (recorded on first use).
+fn same_size(p: &Path, dims: (usize, usize), first: &mut Option<(usize, usize)>) -> Result<()> {
+    let f = *first.get_or_insert(dims);
+    if f != dims {
+        return Err(GeometryError::BadImage {
+            what: p.display().to_string(),
+            message: format!("is {}×{}, the first frame is {}×{}", dims.0, dims.1, f.0, f.1),
+        });
+    }
+    Ok(())
+}
+
 impl FrameReader {
+    /// A reader over these image files, in order (all of one size).
+    pub fn files(files: Vec<PathBuf>) -> Self {
+        FrameReader::Folder { files, next: 0, size: None }
+    }
+
     /// Frames per second of a video (`None` for images, or when ffmpeg reports none).
     pub fn fps(&self) -> Option<f64> {
         match self {
@@ -255,12 +274,16 @@ impl FrameReader {
     /// The next frame in colour; `None` after the last one.
     pub fn next_rgb(&mut self) -> Option<Result<image::RgbImage>> {
         match self {
-            FrameReader::Folder { files, next } => {
+            FrameReader::Folder { files, next, size } => {
                 let p = files.get(*next)?;
                 *next += 1;
-                Some(image::open(p).map(|im| im.to_rgb8()).map_err(|e| GeometryError::BadImage {
+                let img = image::open(p).map(|im| im.to_rgb8()).map_err(|e| GeometryError::BadImage {
                     what: p.display().to_string(),
                     message: e.to_string(),
+                });
+                Some(img.and_then(|im| {
+                    same_size(p, (im.width() as usize, im.height() as usize), size)?;
+                    Ok(im)
                 }))
             }
             FrameReader::Video(v) => {
@@ -281,10 +304,13 @@ impl Iterator for FrameReader {
 
     fn next(&mut self) -> Option<Self::Item> {
         match self {
-            FrameReader::Folder { files, next } => {
+            FrameReader::Folder { files, next, size } => {
                 let p = files.get(*next)?;
                 *next += 1;
-                Some(GreyImage::load(p))
+                Some(GreyImage::load(p).and_then(|im| {
+                    same_size(p, (im.width(), im.height()), size)?;
+                    Ok(im)
+                }))
             }
             FrameReader::Video(v) => v.next_frame().transpose(),
         }
@@ -299,6 +325,22 @@ pub fn read_all(path: &Path) -> Result<Vec<GreyImage>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn folder_frames_of_another_size_are_errors_naming_the_file() {
+        let d = std::env::temp_dir().join(format!("madiff-frames-sizes-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        image::RgbImage::new(8, 6).save(d.join("a.png")).unwrap();
+        image::RgbImage::new(6, 6).save(d.join("b.png")).unwrap();
+        let mut r = open(&d).unwrap();
+        assert!(r.next_rgb().unwrap().is_ok());
+        let e = r.next_rgb().unwrap().unwrap_err().to_string();
+        assert!(e.contains("b.png") && e.contains("6×6") && e.contains("8×6"), "{e}");
+        let mut grey = open(&d).unwrap();
+        assert!(grey.next().unwrap().is_ok());
+        assert!(grey.next().unwrap().unwrap_err().to_string().contains("b.png"));
+        std::fs::remove_dir_all(&d).unwrap();
+    }
 
     #[test]
     fn parses_ffmpeg_banner() {

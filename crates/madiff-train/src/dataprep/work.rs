@@ -10,14 +10,14 @@ use madiff_data::npy::{self, NdArray};
 use madiff_geometry::{
     clip_homographies_stream_masked, frames, CanvasChoice, FrameMasks, FrameReader, PairParams,
 };
-use madiff_vision::hands::{FrameRecord, HandRecord, HandTracker, HandsFile};
+use madiff_vision::hands::{FrameRecord, HandTracker, HandsFile};
 use std::path::Path;
 
 /// A reader over a job's frames.
 fn open(input: &FrameInput) -> Result<FrameReader> {
     Ok(match input {
         FrameInput::Path(p) => frames::open(p)?,
-        FrameInput::Files(files) => FrameReader::Folder { files: files.clone(), next: 0 },
+        FrameInput::Files(files) => FrameReader::files(files.clone()),
     })
 }
 
@@ -39,22 +39,8 @@ pub fn track_hands(job: &JobInput, root: &Path, tracker: &mut HandTracker) -> Re
     while let Some(frame) = reader.next_rgb() {
         let index = records.len();
         let frame = frame?;
-        let dims = frame.dimensions();
-        if *size.get_or_insert(dims) != dims {
-            return Err(TrainError::input(
-                source_name(&job.frames, root),
-                format!("frame {index}"),
-                format!(
-                    "is {}×{}, frame 0 is {}×{}",
-                    dims.0,
-                    dims.1,
-                    size.unwrap_or(dims).0,
-                    size.unwrap_or(dims).1
-                ),
-            ));
-        }
-        let (found, _) = tracker.process(&frame)?;
-        let hands = found.iter().map(|h| HandRecord::new(h, dims.0, dims.1)).collect();
+        size.get_or_insert(frame.dimensions());
+        let (hands, _) = madiff_vision::hands::track(tracker, &frame)?;
         records.push(FrameRecord { frame: index, hands });
     }
     let (w, h) =

@@ -73,19 +73,12 @@ pub fn observe(
         let index = frames.len();
         let rgb = rgb?;
         let dims = rgb.dimensions();
-        if *size.get_or_insert(dims) != dims {
-            return Err(TrainError::input(
-                video,
-                format!("frame {index}"),
-                format!("is {dims:?}, frame 0 is {:?}", size.unwrap_or(dims)),
-            ));
-        }
+        size.get_or_insert(dims);
         let grey = GreyImage::from_rgb8(dims.0 as usize, dims.1 as usize, rgb.as_raw())?;
         let decode_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();
-        let (found, _) = tracker.process(&rgb)?;
-        let hands: Vec<HandRecord> = found.iter().map(|h| HandRecord::new(h, dims.0, dims.1)).collect();
+        let (hands, _) = madiff_vision::hands::track(tracker, &rgb)?;
         let tracking_ms = t.elapsed().as_secs_f64() * 1e3;
 
         let t = Instant::now();

@@ -37,6 +37,13 @@ pub fn model_path(dir: Option<&Path>, name: &str) -> Result<PathBuf> {
     })
 }
 
+/// Tracks the hands of the next frame and turns them into records in that frame's pixels.
+pub fn track(tracker: &mut HandTracker, frame: &image::RgbImage) -> Result<(Vec<HandRecord>, StageTimes)> {
+    let (found, times) = tracker.process(frame)?;
+    let (w, h) = frame.dimensions();
+    Ok((found.iter().map(|t| HandRecord::new(t, w, h)).collect(), times))
+}
+
 /// Loads both models (from `dir`, or the default places of [`model_path`]) into a tracker.
 pub fn load_tracker(
     dir: Option<&Path>,
