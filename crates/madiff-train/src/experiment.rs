@@ -132,7 +132,7 @@ impl Experiment {
     /// (when the run has one) and a frozen feature source's map.
     pub fn annotated<'a>(&self, items: &'a [Prepared]) -> Result<std::borrow::Cow<'a, [Prepared]>> {
         let mut items = crate::goal::annotated(self.goal(), items)?;
-        if self.cfg.features.source == FeatureKind::MobilenetV2 {
+        if self.features.precomputes() {
             self.features.precompute(items.to_mut())?;
         }
         Ok(items)

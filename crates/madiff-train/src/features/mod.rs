@@ -15,6 +15,10 @@ pub trait FeatureSource {
     /// The maps for `items`, padded length `len`: (B, len, C, 7, 12), or (B, 1, C, 7, 12) when
     /// one map serves every slot of a clip. Trainable sources keep the autograd graph.
     fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor>;
+    /// Whether [`FeatureSource::precompute`] has work to do (the clips are then copied for it).
+    fn precomputes(&self) -> bool {
+        false
+    }
     /// Work done once per clip before batching (a frozen network's map, kept in the clip); the
     /// default does nothing.
     fn precompute(&self, _items: &mut [Prepared]) -> candle_core::Result<()> {

@@ -65,6 +65,10 @@ impl FeatureSource for PretrainedMobileNet {
         "mobilenet_v2"
     }
 
+    fn precomputes(&self) -> bool {
+        true
+    }
+
     fn precompute(&self, items: &mut [Prepared]) -> candle_core::Result<()> {
         let per = self.raw_channels() * 84;
         let todo: Vec<usize> = (0..items.len()).filter(|&i| items[i].glip.as_ref().is_none_or(|g| g.len() != per)).collect();
