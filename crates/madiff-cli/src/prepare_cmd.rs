@@ -83,7 +83,10 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         None => None,
         Some("mobilenet_v2") => {
             if matches!(format, Format::Ek100 | Format::Ek55) {
-                bail!("--features: the {} loaders read no per-frame features (egopat3d, synth and h2o do)", args.format);
+                bail!(
+                    "--features: the {} loaders read no per-frame features (egopat3d, synth and h2o do)",
+                    args.format
+                );
             }
             let tap = match args.tap.as_str() {
                 "stride32" => madiff_vision::backbones::Tap::Stride32,

@@ -421,7 +421,17 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
     world(&d, "96x54");
     for split in ["train", "val"] {
         let out = madiff()
-            .args(["prepare", "--format", "synth", "--features", "mobilenet_v2", "--quiet", "--split", split, "--root"])
+            .args([
+                "prepare",
+                "--format",
+                "synth",
+                "--features",
+                "mobilenet_v2",
+                "--quiet",
+                "--split",
+                split,
+                "--root",
+            ])
             .arg(&d)
             .output()
             .unwrap();
@@ -434,7 +444,17 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
         assert!(head.contains("'shape': (12, 1280, 7, 12)") && head.contains("<f4"), "{name}: {head}");
     }
     let again = madiff()
-        .args(["prepare", "--format", "synth", "--features", "mobilenet_v2", "--quiet", "--split", "train", "--root"])
+        .args([
+            "prepare",
+            "--format",
+            "synth",
+            "--features",
+            "mobilenet_v2",
+            "--quiet",
+            "--split",
+            "train",
+            "--root",
+        ])
         .arg(&d)
         .output()
         .unwrap();
@@ -445,7 +465,15 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
         "preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nglip_channels = 1280\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"npy\"\n[optim]\nbatch_size = 4\nepochs = 1\n[run]\nmax_len = 12\n",
     )
     .unwrap();
-    let out = madiff().args(["train", "--config"]).arg(&cfg).arg("--data").arg(&d).arg("--out").arg(d.join("run")).output().unwrap();
+    let out = madiff()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--data")
+        .arg(&d)
+        .arg("--out")
+        .arg(d.join("run"))
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(d.join("run/last.safetensors").exists());
 }

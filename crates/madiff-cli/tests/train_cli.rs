@@ -347,7 +347,11 @@ fn a_mobilenet_v2_run_trains_and_evaluates() {
     let run_dir = tiny_run(&dir, &cfg);
     assert!(run_dir.join("best.safetensors").exists());
     let data = dir.join("data");
-    let out = run(madiff().args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"]).arg(&run_dir).arg("--data").arg(&data));
+    let out = run(madiff()
+        .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
+        .arg(&run_dir)
+        .arg("--data")
+        .arg(&data));
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(v.to_string().contains("ADE"), "{v}");
     let missing = cfg.replace("tap = \"stride16\"", "tap = \"stride16\"\nweights = \"/no/mobilenet.pth\"");

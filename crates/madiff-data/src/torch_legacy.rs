@@ -67,7 +67,12 @@ pub fn read_legacy(path: &Path) -> Result<LegacyCheckpoint, DataError> {
     next("magic number")?;
     match next("protocol version")? {
         Value::Int(1001) => {}
-        v => return Err(invalid(path, format!("protocol version {v:?}, expected 1001: not a legacy torch file"))),
+        v => {
+            return Err(invalid(
+                path,
+                format!("protocol version {v:?}, expected 1001: not a legacy torch file"),
+            ))
+        }
     }
     let info = next("system info")?;
     if info.get("little_endian").and_then(Value::as_bool) == Some(false) {
@@ -88,16 +93,18 @@ pub fn read_legacy(path: &Path) -> Result<LegacyCheckpoint, DataError> {
         let elem = *types
             .get(&key)
             .ok_or_else(|| invalid(path, format!("storage {key} is listed but no tensor uses it")))?;
-        let head = bytes.get(at..at + 8).ok_or_else(|| invalid(path, format!("storage {key}: file ends before its size (truncated?)")))?;
+        let head = bytes
+            .get(at..at + 8)
+            .ok_or_else(|| invalid(path, format!("storage {key}: file ends before its size (truncated?)")))?;
         let n = i64::from_le_bytes(head.try_into().unwrap_or([0; 8]));
         let len = usize::try_from(n)
             .ok()
             .and_then(|n| n.checked_mul(elem.size))
             .ok_or_else(|| invalid(path, format!("storage {key}: bad element count {n}")))?;
         at += 8;
-        let data = bytes
-            .get(at..at + len)
-            .ok_or_else(|| invalid(path, format!("storage {key}: file ends inside its {len} bytes (truncated?)")))?;
+        let data = bytes.get(at..at + len).ok_or_else(|| {
+            invalid(path, format!("storage {key}: file ends inside its {len} bytes (truncated?)"))
+        })?;
         storages.insert(key, (elem, data.to_vec()));
         at += len;
     }
@@ -145,8 +152,10 @@ impl LegacyCheckpoint {
             _ => None,
         }
         .ok_or_else(|| invalid(&self.path, "a tensor's storage id has no key"))?;
-        let (elem, raw) =
-            self.storages.get(key).ok_or_else(|| invalid(&self.path, format!("storage {key} is not in the file")))?;
+        let (elem, raw) = self
+            .storages
+            .get(key)
+            .ok_or_else(|| invalid(&self.path, format!("storage {key} is not in the file")))?;
         let (w, count) = (elem.size, raw.len() / elem.size);
         // The view's elements gathered in row-major order over `size`, then decoded as npy data.
         let n: usize = size.iter().product();
@@ -155,7 +164,10 @@ impl LegacyCheckpoint {
         for _ in 0..n {
             let i = offset + pos.iter().zip(stride).map(|(p, s)| p * s).sum::<usize>();
             if i >= count {
-                return Err(invalid(&self.path, format!("a tensor of size {size:?} reads past storage {key} ({count} elements)")));
+                return Err(invalid(
+                    &self.path,
+                    format!("a tensor of size {size:?} reads past storage {key} ({count} elements)"),
+                ));
             }
             gathered.extend_from_slice(&raw[i * w..(i + 1) * w]);
             for d in (0..pos.len()).rev() {
@@ -174,11 +186,14 @@ impl LegacyCheckpoint {
     pub fn state_dict(&self) -> Result<Vec<(String, NdArray)>, DataError> {
         let dict = match &self.object {
             Value::Dict(d) if d.iter().any(|(_, v)| matches!(v, Value::TorchTensor { .. })) => d.as_slice(),
-            v => v
-                .get("state_dict")
-                .or_else(|| v.get("model"))
-                .and_then(Value::as_dict)
-                .ok_or_else(|| invalid(&self.path, "no state dict (a dict of tensors, or one under `state_dict` / `model`)"))?,
+            v => {
+                v.get("state_dict").or_else(|| v.get("model")).and_then(Value::as_dict).ok_or_else(|| {
+                    invalid(
+                        &self.path,
+                        "no state dict (a dict of tensors, or one under `state_dict` / `model`)",
+                    )
+                })?
+            }
         };
         let mut out = Vec::new();
         for (k, v) in dict {

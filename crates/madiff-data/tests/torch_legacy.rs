@@ -50,7 +50,10 @@ fn truncated_and_foreign_files_are_errors_naming_the_file() {
 #[test]
 #[ignore = "needs scripts/setup-assets.sh"]
 fn torchvision_mobilenet_v2_weights_read() {
-    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../.assets/mobilenet/mobilenet_v2-b0353104.pth"));
+    let p = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../.assets/mobilenet/mobilenet_v2-b0353104.pth"
+    ));
     let sd = read_legacy(&p).unwrap().state_dict().unwrap();
     assert_eq!(sd.len(), 314);
     assert_eq!(sd[0].0, "features.0.0.weight");

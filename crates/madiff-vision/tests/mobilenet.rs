@@ -25,8 +25,10 @@ fn centre_crop(path: &PathBuf) -> image::RgbImage {
 fn top1(net: &MobileNetV2, path: &PathBuf) -> (usize, f32) {
     let x = imagenet_input(&centre_crop(path), 224, 224, &Device::Cpu).unwrap().unsqueeze(0).unwrap();
     let logits = net.classify(&x).unwrap();
-    let p = candle_core::Tensor::exp(&logits.broadcast_sub(&logits.max_keepdim(1).unwrap()).unwrap()).unwrap();
-    let p = p.broadcast_div(&p.sum_keepdim(1).unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let p =
+        candle_core::Tensor::exp(&logits.broadcast_sub(&logits.max_keepdim(1).unwrap()).unwrap()).unwrap();
+    let p =
+        p.broadcast_div(&p.sum_keepdim(1).unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
     let (i, v) = p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap();
     (i, *v)
 }

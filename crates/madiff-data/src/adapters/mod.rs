@@ -8,7 +8,8 @@ mod synth;
 mod user;
 
 pub use egopat3d::{
-    egopat_clip_ids, egopat_split_records, EGOPAT_FRAME, EGOPAT_MAX_FRAMES, EGOPAT_SEEN_SCENES, EGOPAT_UNSEEN_SCENES,
+    egopat_clip_ids, egopat_split_records, EGOPAT_FRAME, EGOPAT_MAX_FRAMES, EGOPAT_SEEN_SCENES,
+    EGOPAT_UNSEEN_SCENES,
 };
 pub use epic_protocol::{ek_observed_times, EK_FUTURE, EK_PAST};
 pub use h2o::{h2o_project, h2o_windows, H2O_STRIDE, H2O_WINDOW};

@@ -83,7 +83,9 @@ impl FeatureConfig {
             check(
                 self.input_size == [384, 224],
                 "input_size",
-                format!("[{w}, {h}]: mobilenet_v2 takes [384, 224] (its stride-32 map is then GLIP's 7×12 grid)"),
+                format!(
+                    "[{w}, {h}]: mobilenet_v2 takes [384, 224] (its stride-32 map is then GLIP's 7×12 grid)"
+                ),
             )?;
         }
         if self.goal.enabled {

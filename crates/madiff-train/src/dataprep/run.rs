@@ -68,11 +68,16 @@ fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<O
     }
     if let Some(f) = &opts.features {
         let out = input.features.as_ref().ok_or_else(|| {
-            TrainError::input(&opts.root, "--features", format!("the {} loaders read no per-frame features", opts.format_name))
+            TrainError::input(
+                &opts.root,
+                "--features",
+                format!("the {} loaders read no per-frame features", opts.format_name),
+            )
         })?;
         if !out.is_file() {
             if slot.net.is_none() {
-                slot.net = Some(madiff_vision::backbones::MobileNetV2::load(&f.weights, &candle_core::Device::Cpu)?);
+                slot.net =
+                    Some(madiff_vision::backbones::MobileNetV2::load(&f.weights, &candle_core::Device::Cpu)?);
             }
             ensure_parent(out)?;
             super::work::feature_maps(input, out, slot.net.as_ref().expect("loaded above"), f.tap)?;
@@ -89,11 +94,7 @@ fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<O
 }
 
 /// Runs one job, turning an error or a panic into a failure.
-fn guarded(
-    job: &Job,
-    opts: &PrepareOptions,
-    slot: &mut Slot,
-) -> std::result::Result<Outcome, Failure> {
+fn guarded(job: &Job, opts: &PrepareOptions, slot: &mut Slot) -> std::result::Result<Outcome, Failure> {
     let fail = |reason: String| Failure { clip: job.clip.clone(), reason };
     let input = job.input.as_ref().map_err(|r| fail(r.clone()))?;
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_job(input, opts, slot))) {

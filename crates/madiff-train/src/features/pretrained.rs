@@ -71,13 +71,17 @@ impl FeatureSource for PretrainedMobileNet {
 
     fn precompute(&self, items: &mut [Prepared]) -> candle_core::Result<()> {
         let per = self.raw_channels() * 84;
-        let todo: Vec<usize> = (0..items.len()).filter(|&i| items[i].glip.as_ref().is_none_or(|g| g.len() != per)).collect();
+        let todo: Vec<usize> =
+            (0..items.len()).filter(|&i| items[i].glip.as_ref().is_none_or(|g| g.len() != per)).collect();
         for chunk in todo.chunks(CHUNK) {
             let frames: Vec<&[f32]> = chunk
                 .iter()
                 .map(|&i| match &items[i].image {
                     Some(img) if img.len() == 3 * 224 * 384 => Ok(img.as_slice()),
-                    _ => Err(candle_core::Error::Msg(format!("clip {} has no 384×224 frame for mobilenet_v2", items[i].index))),
+                    _ => Err(candle_core::Error::Msg(format!(
+                        "clip {} has no 384×224 frame for mobilenet_v2",
+                        items[i].index
+                    ))),
                 })
                 .collect::<candle_core::Result<_>>()?;
             let maps = self.maps(&frames)?;
@@ -97,7 +101,10 @@ impl FeatureSource for PretrainedMobileNet {
         for p in items {
             match &p.glip {
                 Some(g) if g.len() == per => v.extend_from_slice(g),
-                _ => candle_core::bail!("clip {} has no precomputed mobilenet_v2 map (precompute first)", p.index),
+                _ => candle_core::bail!(
+                    "clip {} has no precomputed mobilenet_v2 map (precompute first)",
+                    p.index
+                ),
             }
         }
         let _ = len; // one map per clip, shared across slots (L = 1)

@@ -65,8 +65,15 @@ pub struct MobileNetV2 {
 }
 
 /// Block settings (t, c, n, s) of MobileNetV2.
-const SETTINGS: [(usize, usize, usize, usize); 7] =
-    [(1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1)];
+const SETTINGS: [(usize, usize, usize, usize); 7] = [
+    (1, 16, 1, 1),
+    (6, 24, 2, 2),
+    (6, 32, 3, 2),
+    (6, 64, 4, 2),
+    (6, 96, 3, 1),
+    (6, 160, 3, 2),
+    (6, 320, 1, 1),
+];
 
 /// ImageNet's per-channel mean and standard deviation (RGB, values in `[0, 1]`).
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -110,11 +117,18 @@ impl MobileNetV2 {
                 hint: " (installs .assets/mobilenet/mobilenet_v2-b0353104.pth)".into(),
             });
         }
-        let ck = madiff_data::torch_legacy::read_legacy(path)
-            .map_err(|e| VisionError::Interface { path: path.into(), field: "file".into(), message: e.to_string() })?;
+        let ck = madiff_data::torch_legacy::read_legacy(path).map_err(|e| VisionError::Interface {
+            path: path.into(),
+            field: "file".into(),
+            message: e.to_string(),
+        })?;
         let sd: HashMap<String, NdArray> = ck
             .state_dict()
-            .map_err(|e| VisionError::Interface { path: path.into(), field: "state dict".into(), message: e.to_string() })?
+            .map_err(|e| VisionError::Interface {
+                path: path.into(),
+                field: "state dict".into(),
+                message: e.to_string(),
+            })?
             .into_iter()
             .collect();
         let w = Weights { sd: &sd, path, device };
@@ -129,14 +143,32 @@ impl MobileNetV2 {
                 let block = if t == 1 {
                     Block {
                         expand: None,
-                        depthwise: w.conv(&format!("{p}.0.0"), &format!("{p}.0.1"), stride, Kind::Depthwise3, true)?,
+                        depthwise: w.conv(
+                            &format!("{p}.0.0"),
+                            &format!("{p}.0.1"),
+                            stride,
+                            Kind::Depthwise3,
+                            true,
+                        )?,
                         project: w.conv(&format!("{p}.1"), &format!("{p}.2"), 1, Kind::Pointwise, false)?,
                         residual: false,
                     }
                 } else {
                     Block {
-                        expand: Some(w.conv(&format!("{p}.0.0"), &format!("{p}.0.1"), 1, Kind::Pointwise, true)?),
-                        depthwise: w.conv(&format!("{p}.1.0"), &format!("{p}.1.1"), stride, Kind::Depthwise3, true)?,
+                        expand: Some(w.conv(
+                            &format!("{p}.0.0"),
+                            &format!("{p}.0.1"),
+                            1,
+                            Kind::Pointwise,
+                            true,
+                        )?),
+                        depthwise: w.conv(
+                            &format!("{p}.1.0"),
+                            &format!("{p}.1.1"),
+                            stride,
+                            Kind::Depthwise3,
+                            true,
+                        )?,
                         project: w.conv(&format!("{p}.2"), &format!("{p}.3"), 1, Kind::Pointwise, false)?,
                         residual: stride == 1 && channels == c,
                     }
@@ -147,7 +179,8 @@ impl MobileNetV2 {
             }
         }
         let head = w.conv("features.18.0", "features.18.1", 1, Kind::Pointwise, true)?;
-        let classifier = (w.tensor("classifier.1.weight", &[1000, 1280])?, w.tensor("classifier.1.bias", &[1000])?);
+        let classifier =
+            (w.tensor("classifier.1.weight", &[1000, 1280])?, w.tensor("classifier.1.bias", &[1000])?);
         Ok(Self { stem, blocks, head, classifier, path: path.to_path_buf() })
     }
 
@@ -232,7 +265,9 @@ impl Conv {
                     .and_then(|y| y.broadcast_add(&self.bias.reshape((1, co, 1))?))
                     .and_then(|y| y.reshape((b, co, h, w)))
             }
-            Kind::Depthwise3 if x.device().is_cpu() => depthwise3_cpu(x, &self.weight, &self.bias, self.stride),
+            Kind::Depthwise3 if x.device().is_cpu() => {
+                depthwise3_cpu(x, &self.weight, &self.bias, self.stride)
+            }
             Kind::Depthwise3 => depthwise3(x, &self.weight, &self.bias, self.stride),
         }
         .map_err(candle_err)?;
@@ -259,7 +294,10 @@ fn depthwise3(x: &Tensor, w: &Tensor, bias: &Tensor, stride: usize) -> candle_co
             let view = if stride == 1 {
                 view
             } else {
-                view.reshape((b, c, ho, stride, wo, stride))?.narrow(3, 0, 1)?.narrow(5, 0, 1)?.reshape((b, c, ho, wo))?
+                view.reshape((b, c, ho, stride, wo, stride))?
+                    .narrow(3, 0, 1)?
+                    .narrow(5, 0, 1)?
+                    .reshape((b, c, ho, wo))?
             };
             let tap = taps.narrow(1, ky * 3 + kx, 1)?.reshape((1, c, 1, 1))?;
             acc = (acc + view.broadcast_mul(&tap)?)?;
@@ -322,7 +360,11 @@ impl Weights<'_> {
         })?;
         match &a.data {
             ArrayData::F32(v) => Ok((&a.shape, v)),
-            _ => Err(VisionError::Interface { path: self.path.into(), field: name.into(), message: "not f32".into() }),
+            _ => Err(VisionError::Interface {
+                path: self.path.into(),
+                field: name.into(),
+                message: "not f32".into(),
+            }),
         }
     }
 
@@ -354,7 +396,8 @@ impl Weights<'_> {
             }
             Ok(v.to_vec())
         };
-        let (gamma, beta, mean, var) = (get("weight")?, get("bias")?, get("running_mean")?, get("running_var")?);
+        let (gamma, beta, mean, var) =
+            (get("weight")?, get("bias")?, get("running_mean")?, get("running_var")?);
         let mut folded = w.to_vec();
         let mut bias = vec![0f32; co];
         for o in 0..co {
@@ -391,7 +434,12 @@ mod tests {
         let kt = Tensor::from_vec(k.clone(), (c, 1, 3, 3), &dev).unwrap();
         let bias = Tensor::from_vec(vec![0.5f32, -1.0], c, &dev).unwrap();
         for (stride, fast) in [(1, false), (2, false), (1, true), (2, true)] {
-            let y = if fast { depthwise3_cpu(&xt, &kt, &bias, stride) } else { depthwise3(&xt, &kt, &bias, stride) }.unwrap();
+            let y = if fast {
+                depthwise3_cpu(&xt, &kt, &bias, stride)
+            } else {
+                depthwise3(&xt, &kt, &bias, stride)
+            }
+            .unwrap();
             let (ho, wo) = (h.div_ceil(stride), w.div_ceil(stride));
             assert_eq!(y.dims(), [b, c, ho, wo]);
             let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
@@ -403,7 +451,8 @@ mod tests {
                             for kx in 0..3 {
                                 let (iy, ix) = ((oy * stride + ky) as i64 - 1, (ox * stride + kx) as i64 - 1);
                                 if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
-                                    s += k[ch * 9 + ky * 3 + kx] * x[(ch * h + iy as usize) * w + ix as usize];
+                                    s +=
+                                        k[ch * 9 + ky * 3 + kx] * x[(ch * h + iy as usize) * w + ix as usize];
                                 }
                             }
                         }
