@@ -419,8 +419,8 @@ fn h2o_writes_per_video_motion_files_the_loader_re_anchors() {
 fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
     let d = scratch("features");
     world(&d, "96x54");
-    for split in ["train", "val"] {
-        let out = madiff()
+    let features = |split: &str| {
+        madiff()
             .args([
                 "prepare",
                 "--format",
@@ -434,7 +434,10 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
             ])
             .arg(&d)
             .output()
-            .unwrap();
+            .unwrap()
+    };
+    for split in ["train", "val"] {
+        let out = features(split);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     }
     let feats = files(&d.join("glip_feats"));
@@ -443,21 +446,7 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
         let head = String::from_utf8_lossy(&bytes[..128]);
         assert!(head.contains("'shape': (12, 1280, 7, 12)") && head.contains("<f4"), "{name}: {head}");
     }
-    let again = madiff()
-        .args([
-            "prepare",
-            "--format",
-            "synth",
-            "--features",
-            "mobilenet_v2",
-            "--quiet",
-            "--split",
-            "train",
-            "--root",
-        ])
-        .arg(&d)
-        .output()
-        .unwrap();
+    let again = features("train");
     assert_eq!(summary(&again)["written"], 0);
     let cfg = d.join("npy.toml");
     std::fs::write(
