@@ -8,6 +8,7 @@ mod golden_cmd;
 mod hands_cmd;
 mod homography_cmd;
 mod prepare_cmd;
+mod serve_cmd;
 mod synth_cmd;
 mod train_cmd;
 
@@ -57,6 +58,12 @@ enum Command {
     },
     /// Prepare a raw dataset split: the homography and hand files the official loaders read.
     Prepare(prepare_cmd::PrepareArgs),
+    /// The streaming service: forecasts for every keyframe of live frames over WebSocket, one
+    /// clip per request, health, Prometheus metrics and a live page.
+    Serve(serve_cmd::ServeArgs),
+    /// Stream a video to `madiff serve` and print or save its forecasts (or load-test it with
+    /// several streams).
+    Client(serve_cmd::ClientArgs),
     /// Dataset utilities (export a split as JSON lines).
     Data {
         #[command(subcommand)]
@@ -92,6 +99,8 @@ fn main() -> ExitCode {
         Command::Eval(args) => train_cmd::eval(args),
         Command::Predict(args) => train_cmd::predict(args),
         Command::Report(args) => train_cmd::report(args),
+        Command::Serve(args) => serve_cmd::serve(args),
+        Command::Client(args) => serve_cmd::client(args),
     };
     match result {
         Ok(code) => code,

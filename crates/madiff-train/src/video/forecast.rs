@@ -215,97 +215,125 @@ pub fn forecast_keyframes(
     progress: &dyn Fn(),
 ) -> Result<(Vec<KeyframeForecast>, Vec<Skipped>)> {
     let window = observed_length(exp.cfg.run.max_len);
-    let (w, h) = (obs.size.0 as f64, obs.size.1 as f64);
     let mut done = Vec::new();
     let mut skipped = Vec::new();
     let keys = keyframes(obs.frames.len(), window, opts);
     for (ki, &k) in keys.iter().enumerate() {
-        let frames: Vec<usize> = (0..window).map(|j| k - (window - 1 - j) * opts.stride).collect();
-        let since = k.saturating_sub(opts.every - 1)..=k;
-        let stage = |f: &dyn Fn(&super::observe::FrameObservation) -> f64| {
-            since.clone().map(|i| f(&obs.frames[i])).sum::<f64>()
-        };
-        let mut latency = Latency {
-            decode_ms: stage(&|f| f.decode_ms),
-            tracking_ms: stage(&|f| f.tracking_ms),
-            homography_ms: stage(&|f| f.homography_ms),
-            ..Latency::default()
-        };
-        let mut clips = Vec::new();
-        let mut meta = Vec::new();
-        for hand in &obs.frames[k].hands {
-            match track_points(obs, &frames, hand.id, opts.min_coverage) {
-                Some((pts, filled)) => {
-                    clips.push(with_future_slots(
-                        &window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir),
-                        exp.cfg.run.max_len,
-                    ));
-                    meta.push((hand.id, hand.handedness, filled));
-                }
-                None => skipped.push(Skipped {
-                    frame: k,
-                    reason: format!(
-                        "hand {} seen in under {:.0} % of its window",
-                        hand.id,
-                        opts.min_coverage * 100.0
-                    ),
-                }),
-            }
-        }
-        if clips.is_empty() {
-            if obs.frames[k].hands.is_empty() {
-                skipped.push(Skipped { frame: k, reason: "no hand tracked".into() });
-            }
-            progress();
-            continue;
-        }
-        let t = Instant::now();
-        let prepared = prepare(&clips, &exp.prepare_options())?;
-        latency.features_ms = t.elapsed().as_secs_f64() * 1e3;
-        let t = Instant::now();
-        let preds =
-            predict_prepared(exp, &clips, &prepared, opts.samples, opts.seed.wrapping_add(ki as u64), false)?;
-        latency.forecast_ms = t.elapsed().as_secs_f64() * 1e3;
-        latency.total_ms = latency.decode_ms
-            + latency.tracking_ms
-            + latency.homography_ms
-            + latency.features_ms
-            + latency.forecast_ms;
-        // From the window's first frame (normalised) into the keyframe's pixels.
-        let last =
-            clips[0].homographies.as_ref().and_then(|s| s.get(window - 1)).copied().unwrap_or(IDENTITY);
-        let back = invert(&last).ok_or_else(|| {
-            TrainError::input(Path::new(&clips[0].id), "homography", "the window's egomotion is singular")
-        })?;
-        let to_px = |p: &[f32; 2]| -> [f32; 2] {
-            let q = apply(&back, [p[0] as f64 * w, p[1] as f64 * h])
-                .unwrap_or([p[0] as f64 * w, p[1] as f64 * h]);
-            [q[0] as f32, q[1] as f32]
-        };
-        let mut hands = Vec::new();
-        for ((clip, pred), (id, side, filled)) in clips.iter().zip(&preds).zip(meta) {
-            let cp = clip_prediction(clip, pred);
-            let samples: Vec<Vec<[f32; 2]>> =
-                cp.samples.iter().map(|s| s.iter().map(to_px).collect()).collect();
-            let normalised: Vec<Vec<[f32; 2]>> = samples
-                .iter()
-                .map(|s| s.iter().map(|p| [p[0] / w as f32, p[1] / h as f32]).collect())
-                .collect();
-            hands.push(HandForecast {
-                hand_id: id,
-                handedness: side,
-                observed_frames: frames.clone(),
-                interpolated: filled,
-                past: cp.past.iter().map(to_px).collect(),
-                mean: cp.mean.iter().map(to_px).collect(),
-                hotspot: sample_hotspot(&normalised, &[]).iter().map(|r| r.to_vec()).collect(),
-                samples,
-            });
-        }
-        done.push(KeyframeForecast { frame: k, hands, latency });
+        let (forecast, skips) = forecast_keyframe(exp, obs, k, ki, opts, frame_dir)?;
+        done.extend(forecast);
+        skipped.extend(skips);
         progress();
     }
     Ok((done, skipped))
+}
+
+/// Forecasts keyframe `k` of `obs`, the `ordinal`-th keyframe (it samples with seed
+/// `opts.seed + ordinal`): one forecast per hand seen there with a full enough window, and the
+/// hands (or the keyframe) without one. The frame `k` needs a full window behind it
+/// ([`is_keyframe`]) and its image in `frame_dir` where the feature source reads frames.
+pub fn forecast_keyframe(
+    exp: &Experiment,
+    obs: &Observation,
+    k: usize,
+    ordinal: usize,
+    opts: &ForecastOptions,
+    frame_dir: &Path,
+) -> Result<(Option<KeyframeForecast>, Vec<Skipped>)> {
+    let window = observed_length(exp.cfg.run.max_len);
+    let (w, h) = (obs.size.0 as f64, obs.size.1 as f64);
+    let mut skipped = Vec::new();
+    let span = (window - 1) * opts.stride;
+    if k < span || k >= obs.frames.len() {
+        return Err(TrainError::input(
+            Path::new("keyframe"),
+            "frame",
+            format!("frame {k} has no full window of {window} waypoints in {} frames", obs.frames.len()),
+        ));
+    }
+    let frames: Vec<usize> = (0..window).map(|j| k - (window - 1 - j) * opts.stride).collect();
+    let since = k.saturating_sub(opts.every - 1)..=k;
+    let stage = |f: &dyn Fn(&super::observe::FrameObservation) -> f64| {
+        since.clone().map(|i| f(&obs.frames[i])).sum::<f64>()
+    };
+    let mut latency = Latency {
+        decode_ms: stage(&|f| f.decode_ms),
+        tracking_ms: stage(&|f| f.tracking_ms),
+        homography_ms: stage(&|f| f.homography_ms),
+        ..Latency::default()
+    };
+    let mut clips = Vec::new();
+    let mut meta = Vec::new();
+    for hand in &obs.frames[k].hands {
+        match track_points(obs, &frames, hand.id, opts.min_coverage) {
+            Some((pts, filled)) => {
+                clips.push(with_future_slots(
+                    &window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir),
+                    exp.cfg.run.max_len,
+                ));
+                meta.push((hand.id, hand.handedness, filled));
+            }
+            None => skipped.push(Skipped {
+                frame: k,
+                reason: format!(
+                    "hand {} seen in under {:.0} % of its window",
+                    hand.id,
+                    opts.min_coverage * 100.0
+                ),
+            }),
+        }
+    }
+    if clips.is_empty() {
+        if obs.frames[k].hands.is_empty() {
+            skipped.push(Skipped { frame: k, reason: "no hand tracked".into() });
+        }
+        return Ok((None, skipped));
+    }
+    let t = Instant::now();
+    let prepared = prepare(&clips, &exp.prepare_options())?;
+    latency.features_ms = t.elapsed().as_secs_f64() * 1e3;
+    let t = Instant::now();
+    let preds = predict_prepared(
+        exp,
+        &clips,
+        &prepared,
+        opts.samples,
+        opts.seed.wrapping_add(ordinal as u64),
+        false,
+    )?;
+    latency.forecast_ms = t.elapsed().as_secs_f64() * 1e3;
+    latency.total_ms = latency.decode_ms
+        + latency.tracking_ms
+        + latency.homography_ms
+        + latency.features_ms
+        + latency.forecast_ms;
+    // From the window's first frame (normalised) into the keyframe's pixels.
+    let last = clips[0].homographies.as_ref().and_then(|s| s.get(window - 1)).copied().unwrap_or(IDENTITY);
+    let back = invert(&last).ok_or_else(|| {
+        TrainError::input(Path::new(&clips[0].id), "homography", "the window's egomotion is singular")
+    })?;
+    let to_px = |p: &[f32; 2]| -> [f32; 2] {
+        let q =
+            apply(&back, [p[0] as f64 * w, p[1] as f64 * h]).unwrap_or([p[0] as f64 * w, p[1] as f64 * h]);
+        [q[0] as f32, q[1] as f32]
+    };
+    let mut hands = Vec::new();
+    for ((clip, pred), (id, side, filled)) in clips.iter().zip(&preds).zip(meta) {
+        let cp = clip_prediction(clip, pred);
+        let samples: Vec<Vec<[f32; 2]>> = cp.samples.iter().map(|s| s.iter().map(to_px).collect()).collect();
+        let normalised: Vec<Vec<[f32; 2]>> =
+            samples.iter().map(|s| s.iter().map(|p| [p[0] / w as f32, p[1] / h as f32]).collect()).collect();
+        hands.push(HandForecast {
+            hand_id: id,
+            handedness: side,
+            observed_frames: frames.clone(),
+            interpolated: filled,
+            past: cp.past.iter().map(to_px).collect(),
+            mean: cp.mean.iter().map(to_px).collect(),
+            hotspot: sample_hotspot(&normalised, &[]).iter().map(|r| r.to_vec()).collect(),
+            samples,
+        });
+    }
+    Ok((Some(KeyframeForecast { frame: k, hands, latency }), skipped))
 }
 
 #[cfg(test)]

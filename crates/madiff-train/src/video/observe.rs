@@ -41,11 +41,11 @@ pub struct Observation {
 }
 
 /// The margin [`hand_mask`] grows hand boxes by, as a fraction of their size.
-pub(crate) const HAND_MASK_MARGIN: f32 = 0.15;
+pub const HAND_MASK_MARGIN: f32 = 0.15;
 
 /// Mask of a hand for the egomotion keypoints: its landmark box grown by `margin` of its size
 /// on every side (the forearm and the hand's shadow move with the hand, not with the scene).
-pub(crate) fn hand_mask(h: &HandRecord, margin: f32) -> MaskBox {
+pub fn hand_mask(h: &HandRecord, margin: f32) -> MaskBox {
     let [x0, y0, x1, y1] = h.bbox;
     let (mx, my) = ((x1 - x0) * margin, (y1 - y0) * margin);
     MaskBox { x0: x0 - mx, y0: y0 - my, x1: x1 + mx, y1: y1 + my }

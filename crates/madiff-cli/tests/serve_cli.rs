@@ -1,0 +1,663 @@
+//! `madiff serve` as a user runs it, driven by `madiff_serve::client` (the reference client)
+//! and raw WebSocket and HTTP requests, on a tiny trained run with synthetic frames.
+
+use futures_util::{SinkExt, StreamExt};
+use madiff_serve::client::{EncodedVideo, ServiceClient, StreamReport};
+use madiff_serve::load::frames_accounted;
+use madiff_serve::predict::encode_base64;
+use madiff_serve::protocol::{encode_frame, ClientHand, FrameHeader, ServerMessage, StreamOptions};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use tokio_tungstenite::tungstenite::Message;
+
+fn madiff() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_madiff"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("madiff-serve-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{:?} failed: {}", cmd, String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// A tiny run (window of 7 waypoints, 5 future) with the from-scratch CNN as its feature source.
+const CONFIG: &str = r#"
+preset = "small"
+seed = 2
+[model]
+hidden = 16
+n_layers = 1
+glip_channels = 12
+loc_mid = 8
+post_h1 = 16
+post_h2 = 8
+[features]
+source = "backbone"
+input_size = [24, 14]
+blocks = 1
+[optim]
+lr = 2e-3
+batch_size = 8
+epochs = 1
+[run]
+max_len = 12
+"#;
+
+fn tiny_run(dir: &Path) -> PathBuf {
+    let data = dir.join("data");
+    run(madiff()
+        .args(["synth", "--clips", "16", "--seed", "5", "--size", "96x54", "--frames", "12", "--out"])
+        .arg(&data));
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let run_dir = dir.join("run");
+    run(madiff().arg("train").arg("--config").arg(&cfg).arg("--data").arg(&data).arg("--out").arg(&run_dir));
+    run_dir
+}
+
+/// A running `madiff serve` on a free port; killed on drop.
+struct Server {
+    child: Child,
+    url: String,
+}
+
+impl Server {
+    fn start(run_dir: &Path, extra: &[&str]) -> Self {
+        let mut child = madiff()
+            .args(["serve", "--checkpoint"])
+            .arg(run_dir)
+            .args(["--listen", "127.0.0.1:0"])
+            .args(extra)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+        let url = loop {
+            let line = lines.next().expect("madiff serve ended before listening").unwrap();
+            if let Some(rest) = line.split(" on ").nth(1) {
+                break rest.split_whitespace().next().unwrap().to_string();
+            }
+        };
+        // Keep reading its log so that it never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines {});
+        Self { child, url }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Frames of a textured scene panning one pixel per frame, as PNGs.
+fn panning(n: usize, (w, h): (u32, u32)) -> EncodedVideo {
+    let mut state = 12345u32;
+    let scene = image::RgbImage::from_fn(w + n as u32, h, |x, y| {
+        state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+        let v = ((x / 3 + y / 3) % 2) as u8 * 120 + (state >> 25) as u8;
+        image::Rgb([v, v / 2 + 40, 255 - v])
+    });
+    let frames = (0..n)
+        .map(|i| {
+            let f = image::imageops::crop_imm(&scene, i as u32, 0, w, h).to_image();
+            madiff_serve::client::encode_image(&f, madiff_serve::client::Encoding::Png).unwrap()
+        })
+        .collect();
+    EncodedVideo { size: (w, h), frames }
+}
+
+/// The hand of stream `s` at frame `i`.
+fn hand(s: usize, i: usize) -> Vec<ClientHand> {
+    vec![ClientHand {
+        id: 1,
+        position: [10.0 + 4.0 * s as f32 + i as f32, 20.0 + s as f32],
+        side: None,
+        bbox: None,
+    }]
+}
+
+fn opts(samples: usize, every: usize) -> StreamOptions {
+    StreamOptions { samples, every, ..Default::default() }
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap()
+}
+
+fn json(bytes: &[u8]) -> serde_json::Value {
+    serde_json::from_slice(bytes).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(bytes)))
+}
+
+/// Sends `messages` on a fresh stream's socket (then the end of the stream, with `end`) and
+/// returns every answer until the stream ends.
+async fn raw_stream(url: &str, messages: Vec<Message>, end: bool) -> Vec<ServerMessage> {
+    let c = ServiceClient::new(url);
+    let created = c.create_stream(&opts(2, 1)).await.unwrap();
+    let ws = format!("{}{}", url.replacen("http", "ws", 1), created.ws);
+    let (socket, _) = tokio_tungstenite::connect_async(&ws).await.unwrap();
+    let (mut sink, mut source) = socket.split();
+    for m in messages {
+        if sink.send(m).await.is_err() {
+            break;
+        }
+        // One at a time, so that no frame is dropped for arriving early.
+        tokio::time::sleep(Duration::from_millis(30)).await;
+    }
+    if end {
+        let _ = sink.send(Message::Text(r#"{"type":"end"}"#.into())).await;
+    }
+    let mut out = Vec::new();
+    while let Some(Ok(m)) = source.next().await {
+        if let Message::Text(t) = m {
+            let m: ServerMessage = serde_json::from_str(&t).unwrap();
+            let end = matches!(m, ServerMessage::End { .. });
+            out.push(m);
+            if end {
+                break;
+            }
+        }
+    }
+    out
+}
+
+fn frame(no: u64, hands: Option<Vec<ClientHand>>, image: &[u8]) -> Message {
+    Message::Binary(encode_frame(&FrameHeader { frame: no, timestamp: 0.0, hands }, image).into())
+}
+
+fn errors(msgs: &[ServerMessage]) -> Vec<(Option<u64>, String, String)> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            ServerMessage::Error { frame, field, message } => Some((*frame, field.clone(), message.clone())),
+            _ => None,
+        })
+        .collect()
+}
+
+fn check_forecasts(r: &StreamReport, s: usize, samples: usize, keyframes: usize) {
+    assert!(frames_accounted(r), "stream {s}: {r:?}");
+    assert!(r.errors.is_empty(), "stream {s}: {:?}", r.errors);
+    assert_eq!(r.forecasts.len(), keyframes, "stream {s}");
+    for f in &r.forecasts {
+        assert_eq!(f.hands.len(), 1, "stream {s} frame {}", f.frame);
+        let h = &f.hands[0];
+        assert_eq!(h.samples.len(), samples);
+        assert_eq!((h.past.len(), h.observed_frames.last().copied()), (7, Some(f.frame)));
+        // The last observed waypoint is this stream's own hand at the keyframe (no mixing).
+        let want = hand(s, f.frame as usize)[0].position;
+        let got = h.past[6];
+        assert!(
+            (got[0] - want[0]).abs() < 1e-3 && (got[1] - want[1]).abs() < 1e-3,
+            "stream {s}: {got:?} vs {want:?}"
+        );
+        assert!(h.samples.iter().flatten().flatten().all(|v| v.is_finite()));
+        assert_eq!(h.hotspot.len(), 32);
+        assert!(f.latency.total_ms >= f.latency.forecast_ms && f.latency.forecast_ms > 0.0);
+    }
+}
+
+#[test]
+fn a_stream_forecasts_its_keyframes_and_bad_input_harms_no_other_stream() {
+    let dir = scratch("stream");
+    let run_dir = tiny_run(&dir);
+    let server = Server::start(&run_dir, &["--max-message-bytes", "300000", "--max-streams", "4"]);
+    let url = server.url.clone();
+    let video = panning(20, (96, 54));
+    let good_png = video.frames[0].clone();
+    let rt = runtime();
+    rt.block_on(async {
+        let c = ServiceClient::new(&url);
+        // A well-behaved stream beside a stream of bad input.
+        let good = {
+            let (c, v) = (c.clone(), video.clone());
+            tokio::spawn(async move {
+                let hands = |i: usize| hand(0, i);
+                c.stream(&opts(3, 2), &v, 15.0, Some(&hands), &mut |_| {}).await.unwrap()
+            })
+        };
+        let mut gif = b"GIF89a".to_vec();
+        gif.extend_from_slice(&[0; 32]);
+        let mut cut = good_png.clone();
+        cut.truncate(cut.len() / 3);
+        let small = panning(1, (48, 27)).frames.remove(0);
+        let mut bad_header = vec![5, 0, 0, 0];
+        bad_header.extend_from_slice(b"{\"frame\": \"one\"}");
+        let msgs = vec![
+            Message::Binary(b"xy".to_vec().into()),
+            Message::Binary(vec![255, 255, 0, 0, 1, 2].into()),
+            Message::Binary(bad_header.into()),
+            frame(0, None, &gif),
+            frame(1, None, &cut),
+            frame(2, Some(hand(9, 0)), &good_png),
+            frame(2, Some(hand(9, 1)), &good_png),
+            frame(3, Some(hand(9, 1)), &small),
+            frame(
+                4,
+                Some(vec![ClientHand { id: 1, position: [1.0, 2.0], side: Some("up".into()), bbox: None }]),
+                &good_png,
+            ),
+            Message::Text(r#"{"type":"pause"}"#.into()),
+            Message::Binary(vec![0u8; 400_000].into()),
+        ];
+        // The oversized message ends the stream (the service stops reading its socket).
+        let answers = raw_stream(&url, msgs, false).await;
+        let errs = errors(&answers);
+        let fields: Vec<&str> = errs.iter().map(|e| e.1.as_str()).collect();
+        assert_eq!(
+            fields,
+            ["header", "header", "header", "image", "image", "frame", "image", "hands", "control", "message"],
+            "{errs:#?}"
+        );
+        assert!(errs[3].2.contains("not accepted"), "{errs:?}");
+        assert!(errs[5].2.contains("must increase"), "{errs:?}");
+        assert!(errs[6].2.contains("stream of 96×54"), "{errs:?}");
+        assert!(errs[9].2.contains("300000"), "{errs:?}");
+        let observed: Vec<u64> = answers
+            .iter()
+            .filter_map(|m| match m {
+                ServerMessage::Observed { frame, .. } => Some(*frame),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(observed, [2]);
+        assert!(matches!(answers.last(), Some(ServerMessage::End { processed: 1, .. })), "{answers:?}");
+
+        // The good stream got every keyframe (frames 6, 8, …, 18) untouched.
+        let good = good.await.unwrap();
+        check_forecasts(&good, 0, 3, 7);
+
+        // HTTP errors are JSON naming the field.
+        let (st, body) = c.request("POST", "/v1/streams", Some(br#"{"sample": 3}"#)).await.unwrap();
+        assert_eq!(
+            (st, json(&body)["field"].as_str()),
+            (400, Some("sample")),
+            "{}",
+            String::from_utf8_lossy(&body)
+        );
+        let (st, body) = c.request("POST", "/v1/streams", Some(b"{not json")).await.unwrap();
+        assert_eq!(st, 400, "{}", String::from_utf8_lossy(&body));
+        let (st, body) = c.request("POST", "/v1/streams", Some(br#"{"samples": 0}"#)).await.unwrap();
+        assert_eq!((st, json(&body)["field"].as_str()), (400, Some("options")));
+        let (st, body) = c.request("DELETE", "/v1/streams/nope", None).await.unwrap();
+        assert_eq!((st, json(&body)["field"].as_str()), (404, Some("id")));
+        let (st, body) = c.request("GET", "/v1/streams/nope/ws", None).await.unwrap();
+        assert_eq!((st, json(&body)["field"].as_str()), (404, Some("id")));
+        let (st, _) = c.request("GET", "/no/such/route", None).await.unwrap();
+        assert_eq!(st, 404);
+        let unknown = format!("{}/v1/streams/s999/ws", url.replacen("http", "ws", 1));
+        assert!(tokio_tungstenite::connect_async(&unknown).await.is_err());
+
+        // The stream limit, then deleting streams frees their slots.
+        let mut ids = Vec::new();
+        for _ in 0..4 {
+            ids.push(c.create_stream(&opts(1, 1)).await.unwrap().id);
+        }
+        let (st, body) = c.request("POST", "/v1/streams", None).await.unwrap();
+        assert_eq!((st, json(&body)["field"].as_str()), (503, Some("streams")));
+        for id in &ids {
+            let (st, _) = c.request("DELETE", &format!("/v1/streams/{id}"), None).await.unwrap();
+            assert_eq!(st, 204);
+        }
+        assert!(c.create_stream(&opts(1, 1)).await.is_ok());
+
+        // One clip in one request: its frames as base64 PNGs with the client's hand positions.
+        let frames: Vec<serde_json::Value> = video.frames[..8]
+            .iter()
+            .enumerate()
+            .map(|(i, f)| serde_json::json!({"image": encode_base64(f), "hands": hand(0, i)}))
+            .collect();
+        let req = serde_json::json!({"options": {"samples": 2}, "frames": frames});
+        let (st, body) =
+            c.request("POST", "/v1/predict", Some(&serde_json::to_vec(&req).unwrap())).await.unwrap();
+        assert_eq!(st, 200, "{}", String::from_utf8_lossy(&body));
+        let answer = json(&body);
+        assert_eq!(answer["hands"][0]["samples"].as_array().map(Vec::len), Some(2));
+        assert_eq!(answer["hands"][0]["past"].as_array().map(Vec::len), Some(7));
+        let bad = serde_json::json!({"frames": [{"image": "@@@"}]});
+        let (st, body) =
+            c.request("POST", "/v1/predict", Some(&serde_json::to_vec(&bad).unwrap())).await.unwrap();
+        assert_eq!((st, json(&body)["field"].as_str()), (422, Some("frames[0].image")));
+        let clip = serde_json::json!({"clip": {"frame_size": [96, 54], "waypoints": vec![[1.0, 2.0]; 7]}});
+        let (st, body) =
+            c.request("POST", "/v1/predict", Some(&serde_json::to_vec(&clip).unwrap())).await.unwrap();
+        // The run's features read frames, so a clip without them is refused.
+        assert_eq!(
+            (st, json(&body)["field"].as_str()),
+            (422, Some("clip")),
+            "{}",
+            String::from_utf8_lossy(&body)
+        );
+
+        // Health and metrics.
+        let (st, body) = c.request("GET", "/healthz", None).await.unwrap();
+        assert_eq!((st, json(&body)["status"].as_str()), (200, Some("ok")));
+        let (_, body) = c.request("GET", "/metrics", None).await.unwrap();
+        let text = String::from_utf8(body).unwrap();
+        let value = |name: &str| -> f64 {
+            let line =
+                text.lines().find(|l| l.starts_with(name)).unwrap_or_else(|| panic!("{name} in {text}"));
+            line.rsplit(' ').next().unwrap().parse().unwrap()
+        };
+        assert!(value("madiff_forecasts_total ") >= 8.0, "{text}");
+        assert!(value("madiff_frames_rejected_total ") >= 9.0, "{text}");
+        assert!(value("madiff_frames_processed_total ") >= 21.0, "{text}");
+        assert!(text.contains("madiff_requests_total{route=\"/v1/streams\",status=\"400\"} 3"), "{text}");
+        assert!(text.contains("madiff_keyframe_stage_seconds_count{stage=\"forecast\"}"), "{text}");
+    });
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn no_stream_loses_or_mixes_frames_under_load_and_limits_are_enforced() {
+    let dir = scratch("load");
+    let run_dir = tiny_run(&dir);
+    // One worker and one waiting frame per stream: frames sent as fast as possible get dropped.
+    let server = Server::start(&run_dir, &["--workers", "1", "--queue-depth", "1"]);
+    let video = panning(24, (96, 54));
+    let rt = runtime();
+    let reports: Vec<StreamReport> = rt.block_on(async {
+        let c = ServiceClient::new(&server.url);
+        let tasks: Vec<_> = (0..6)
+            .map(|s| {
+                let (c, v) = (c.clone(), video.clone());
+                tokio::spawn(async move {
+                    let hands = move |i: usize| hand(s, i);
+                    c.stream(&opts(2, 1), &v, 0.0, Some(&hands), &mut |_| {}).await.unwrap()
+                })
+            })
+            .collect();
+        let mut out = Vec::new();
+        for t in tasks {
+            out.push(t.await.unwrap());
+        }
+        out
+    });
+    let mut dropped = 0;
+    for (s, r) in reports.iter().enumerate() {
+        assert!(frames_accounted(r), "stream {s}: {r:?}");
+        assert_eq!(r.sent, 24);
+        // Every forecast is this stream's own, at a processed frame.
+        for f in &r.forecasts {
+            assert!(r.observed.contains(&f.frame));
+            let want = hand(s, f.frame as usize)[0].position;
+            assert!((f.hands[0].past[6][0] - want[0]).abs() < 1e-3, "stream {s} frame {}", f.frame);
+            // Waypoints are the stream's processed frames (some were dropped).
+            assert!(f.hands[0].observed_frames.iter().all(|o| r.observed.contains(o)));
+        }
+        dropped += r.dropped.len();
+    }
+    assert!(dropped > 0, "nothing was dropped: the test did not load the service");
+    drop(server);
+
+    // Per-stream frame rate and global request rate.
+    let server = Server::start(&run_dir, &["--stream-fps", "5", "--global-rps", "4"]);
+    rt.block_on(async {
+        let c = ServiceClient::new(&server.url);
+        let hands = |i: usize| hand(0, i);
+        let r = c.stream(&opts(1, 1), &panning(12, (96, 54)), 0.0, Some(&hands), &mut |_| {}).await.unwrap();
+        assert!(frames_accounted(&r));
+        let rate: Vec<_> = errors(&r.errors).into_iter().filter(|e| e.1 == "rate").collect();
+        assert!(rate.len() >= 5, "{:?}", r.errors);
+        let mut statuses = Vec::new();
+        for _ in 0..8 {
+            statuses.push(c.request("POST", "/v1/streams", None).await.unwrap().0);
+        }
+        assert!(statuses.contains(&429), "{statuses:?}");
+        let (st, body) = c.request("GET", "/healthz", None).await.unwrap();
+        assert_eq!(st, 200, "health is not rate-limited: {}", String::from_utf8_lossy(&body));
+    });
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sigterm_lets_open_streams_finish_and_stops_the_service() {
+    let dir = scratch("sigterm");
+    let run_dir = tiny_run(&dir);
+    let mut server = Server::start(&run_dir, &[]);
+    let video = panning(60, (96, 54));
+    let pid = server.child.id();
+    let rt = runtime();
+    let report = rt.block_on(async {
+        let c = ServiceClient::new(&server.url);
+        let hands = |i: usize| hand(0, i);
+        let mut signalled = false;
+        c.stream(&opts(2, 2), &video, 20.0, Some(&hands), &mut |m| {
+            if matches!(m, ServerMessage::Forecast(_)) && !signalled {
+                signalled = true;
+                let st = Command::new("kill").args(["-TERM", &pid.to_string()]).status().unwrap();
+                assert!(st.success());
+            }
+        })
+        .await
+        .unwrap()
+    });
+    assert!(
+        matches!(&report.end, Some(ServerMessage::End { reason, .. }) if reason == "shutdown"),
+        "{:?}",
+        report.end
+    );
+    assert!(!report.forecasts.is_empty());
+    assert!(report.observed.len() < 60, "the stream was cut short");
+    assert!(report.observed.windows(2).all(|w| w[0] < w[1]));
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = server.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(20), "madiff serve did not stop");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn asset(rel: &str) -> PathBuf {
+    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../.assets")).join(rel);
+    assert!(p.exists(), "{} missing: run scripts/setup-assets.sh", p.display());
+    p
+}
+
+/// The last `frames` frames of tree.avi (a hand reaching into a tree, 320×240 at 15 frames per
+/// second) as `name`.
+fn tree_clip(dir: &Path, name: &str, frames: usize, codec: &[&str]) -> PathBuf {
+    let out = dir.join(name);
+    let first = 449 - frames;
+    let st = Command::new(asset("ffmpeg/ffmpeg"))
+        .args(["-v", "error", "-y", "-i"])
+        .arg(asset("opencv-doc/tree.avi"))
+        .args(["-vf", &format!("fps=15,select=gte(n\\,{first}),setpts=PTS-STARTPTS")])
+        .args(codec)
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    out
+}
+
+/// The run a heavy test serves: `MADIFF_SERVE_CHECKPOINT` (e.g. the demo's) or a tiny trained one.
+fn served_run(dir: &Path) -> PathBuf {
+    match std::env::var_os("MADIFF_SERVE_CHECKPOINT") {
+        Some(p) => PathBuf::from(p),
+        None => tiny_run(dir),
+    }
+}
+
+/// The service's forecasts on a video's frames (sent losslessly, one at a time, with its own
+/// hand tracker) are those of `madiff predict --video` on the same video.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn the_service_forecasts_what_predict_video_forecasts() {
+    let dir = scratch("same");
+    let run_dir = served_run(&dir);
+    let video = tree_clip(&dir, "clip.mp4", 70, &["-pix_fmt", "yuv420p"]);
+    let out = dir.join("predict");
+    run(madiff()
+        .args(["predict", "--samples", "3", "--every", "5", "--seed", "4", "--checkpoint"])
+        .arg(&run_dir)
+        .arg("--video")
+        .arg(&video)
+        .arg("--out")
+        .arg(&out));
+    let want = json(&std::fs::read(out.join("predictions.json")).unwrap());
+    let want = want["keyframes"].as_array().unwrap().clone();
+    assert!(!want.is_empty());
+
+    let server = Server::start(&run_dir, &[]);
+    let frames =
+        madiff_serve::client::encode_video(&video, None, madiff_serve::client::Encoding::Png, None).unwrap();
+    let opts = StreamOptions { samples: 3, every: 5, seed: 4, ..Default::default() };
+    let report = runtime().block_on(async {
+        ServiceClient::new(&server.url).stream(&opts, &frames, 8.0, None, &mut |_| {}).await.unwrap()
+    });
+    assert!(frames_accounted(&report) && report.dropped.is_empty(), "{report:?}");
+    let got: Vec<_> = report.forecasts.iter().filter(|f| !f.hands.is_empty()).collect();
+    assert_eq!(got.len(), want.len(), "keyframes with a forecast");
+    let mut worst = 0f64;
+    for (g, w) in got.iter().zip(&want) {
+        assert_eq!(g.frame, w["frame"].as_u64().unwrap());
+        let wh = w["hands"].as_array().unwrap();
+        assert_eq!(g.hands.len(), wh.len(), "frame {}", g.frame);
+        for (gh, wh) in g.hands.iter().zip(wh) {
+            assert_eq!(gh.hand_id as u64, wh["hand_id"].as_u64().unwrap());
+            let ws = wh["samples"].as_array().unwrap();
+            for (gs, ws) in gh.samples.iter().zip(ws) {
+                for (p, q) in gs.iter().zip(ws.as_array().unwrap()) {
+                    for c in 0..2 {
+                        worst = worst.max((p[c] as f64 - q[c].as_f64().unwrap()).abs());
+                    }
+                }
+            }
+        }
+    }
+    assert!(worst < 1e-3, "largest difference {worst} px");
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// chromedriver and the browser it started (found by its profile folder), stopped on drop,
+/// whether the test passes or not.
+struct Driver {
+    child: Child,
+    profile: PathBuf,
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = Command::new("pkill").arg("-f").arg(self.profile.display().to_string()).status();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// The live page in headless Chromium: it loads, streams a short clip picked in its file input,
+/// and draws the forecasts over the video. Writes the screenshot to
+/// `target/serve-page.png`.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh and Debian's chromium and chromium-driver"]
+fn the_live_page_streams_a_clip_and_draws_forecasts() {
+    let dir = scratch("page");
+    let run_dir = served_run(&dir);
+    let video = tree_clip(&dir, "clip.webm", 90, &["-c:v", "libvpx", "-b:v", "2M"]);
+    let server = Server::start(&run_dir, &[]);
+    let port = free_port();
+    let profile = dir.join("chromium-profile");
+    let _driver = Driver {
+        child: Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("chromedriver (Debian's chromium-driver) is not installed"),
+        profile: profile.clone(),
+    };
+    let shot = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../target/serve-page.png"));
+    let result = runtime().block_on(async {
+        let mut caps = serde_json::Map::new();
+        caps.insert(
+            "goog:chromeOptions".into(),
+            serde_json::json!({
+                "binary": "/usr/bin/chromium",
+                "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    "--disable-dev-shm-usage", "--window-size=1000,760",
+                    format!("--user-data-dir={}", profile.display())],
+            }),
+        );
+        let mut client = None;
+        for _ in 0..50 {
+            match fantoccini::ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+                .capabilities(caps.clone())
+                .connect(&format!("http://127.0.0.1:{port}"))
+                .await
+            {
+                Ok(c) => {
+                    client = Some(c);
+                    break;
+                }
+                Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
+            }
+        }
+        let c = client.expect("no WebDriver session");
+        c.goto(&server.url).await.unwrap();
+        let title = c.title().await.unwrap();
+        assert!(title.contains("madiff"), "{title}");
+        let input = c.find(fantoccini::Locator::Css("#file")).await.unwrap();
+        input.send_keys(&video.display().to_string()).await.unwrap();
+        let status = c.find(fantoccini::Locator::Css("#status")).await.unwrap();
+        let t = Instant::now();
+        while status.attr("data-state").await.unwrap().as_deref() != Some("ready") {
+            assert!(t.elapsed() < Duration::from_secs(30), "the page did not load the clip: {:?}", status.text().await);
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        c.execute("document.getElementById('fps').value = 12; document.getElementById('every').value = 6;", vec![])
+            .await
+            .unwrap();
+        c.find(fantoccini::Locator::Css("#start")).await.unwrap().click().await.unwrap();
+        let t = Instant::now();
+        loop {
+            let state = status.attr("data-state").await.unwrap().unwrap_or_default();
+            if state == "done" || state == "closed" || state == "error" {
+                break;
+            }
+            assert!(t.elapsed() < Duration::from_secs(120), "the stream did not end: {:?}", status.text().await);
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        let text = status.text().await.unwrap();
+        let forecasts: usize = status.attr("data-forecasts").await.unwrap().unwrap_or_default().parse().unwrap();
+        // Pixels of the forecast mean's colour on the canvas.
+        let drawn = c
+            .execute(
+                "const v = document.getElementById('view'); const d = v.getContext('2d').getImageData(0, 0, v.width, v.height).data;
+                 let n = 0; for (let i = 0; i < d.length; i += 4) { if (d[i] > 230 && d[i+1] > 70 && d[i+1] < 110 && d[i+2] > 150 && d[i+2] < 190) n++; } return n;",
+                vec![],
+            )
+            .await
+            .unwrap();
+        let png = c.screenshot().await.unwrap();
+        let _ = c.close().await;
+        (text, forecasts, drawn.as_u64().unwrap_or(0), png)
+    });
+    let (text, forecasts, drawn, png) = result;
+    std::fs::write(&shot, &png).unwrap();
+    assert!(forecasts >= 1, "no forecast drawn: {text}");
+    assert!(text.contains("stream ended"), "{text}");
+    assert!(drawn > 20, "the forecast is not on the canvas ({drawn} pixels): {text}");
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}

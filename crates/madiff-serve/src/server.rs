@@ -1,0 +1,682 @@
+//! The HTTP and WebSocket service (`madiff serve`) on tokio + axum.
+//!
+//! Routes: `POST /v1/streams`, `DELETE /v1/streams/{id}`, `GET /v1/streams/{id}/ws`,
+//! `POST /v1/predict`, `GET /healthz`, `GET /metrics`, and the live page at `GET /`.
+//!
+//! Every stream has a bounded queue of frames waiting to be processed (a newer frame drops the
+//! oldest one, counted and reported) and a bounded buffer of answers (a client that does not
+//! read loses answers, counted, and never holds up the service). Frames are processed on the
+//! blocking pool, at most `workers` at once over all streams, one at a time per stream.
+
+use crate::limits::{Limits, TokenBucket};
+use crate::metrics::Metrics;
+use crate::predict::{predict, PredictRequest};
+use crate::protocol::{
+    decode_frame, ClientControl, ErrorBody, Forecast, FrameHeader, ServerMessage, StreamCreated,
+    StreamOptions,
+};
+use crate::stream::{scratch_dir, Shared, StreamState};
+use axum::body::Bytes;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{DefaultBodyLimit, MatchedPath, Path as UrlPath, Request, State};
+use axum::http::{header, StatusCode};
+use axum::middleware::Next;
+use axum::response::{Html, IntoResponse, Response};
+use axum::routing::{delete, get, post};
+use axum::{Json, Router};
+use futures_util::{SinkExt, StreamExt};
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, Notify, Semaphore};
+
+/// What the service is started with.
+pub struct ServeConfig {
+    /// The model and the tracker settings every stream shares.
+    pub shared: Shared,
+    /// The checkpoint file (reported by `/healthz`).
+    pub checkpoint: PathBuf,
+    /// Limits.
+    pub limits: Limits,
+    /// Frames processed at once over all streams (at least 1).
+    pub workers: usize,
+    /// Where streams keep their keyframe images while a forecast reads them.
+    pub scratch: PathBuf,
+}
+
+/// A frame waiting in a stream's queue.
+struct Pending {
+    header: FrameHeader,
+    data: Bytes,
+    arrived: Instant,
+}
+
+/// A stream's handle, shared by its WebSocket session, its worker and the routes.
+struct StreamHandle {
+    id: String,
+    queue: Mutex<VecDeque<Pending>>,
+    wake: Notify,
+    /// Set when the stream must stop: the reason given in its last message.
+    stop: Mutex<Option<String>>,
+    stopped: Notify,
+    connected: AtomicBool,
+    created: Instant,
+    rate: Mutex<TokenBucket>,
+    processed: AtomicU64,
+    dropped: AtomicU64,
+    forecasts: AtomicU64,
+    state: Mutex<Option<StreamState>>,
+}
+
+impl StreamHandle {
+    fn stop_with(&self, reason: &str) {
+        if let Ok(mut s) = self.stop.lock() {
+            s.get_or_insert_with(|| reason.to_string());
+        }
+        self.stopped.notify_waiters();
+        self.wake.notify_one();
+    }
+
+    fn stop_reason(&self) -> Option<String> {
+        self.stop.lock().ok().and_then(|s| s.clone())
+    }
+}
+
+/// The running service: what every route and stream shares.
+pub struct Service {
+    shared: Arc<Shared>,
+    checkpoint: PathBuf,
+    limits: Limits,
+    scratch: PathBuf,
+    streams: Mutex<HashMap<String, Arc<StreamHandle>>>,
+    metrics: Metrics,
+    compute: Arc<Semaphore>,
+    global_rate: Mutex<TokenBucket>,
+    next_id: AtomicU64,
+    sessions: AtomicUsize,
+    sessions_done: Notify,
+    draining: AtomicBool,
+    started: Instant,
+}
+
+/// An error answer: a status and the JSON body `{"error", "field"}`.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    body: ErrorBody,
+}
+
+impl ApiError {
+    /// An error with `status` about `field`.
+    pub fn new(status: StatusCode, field: &str, error: impl Into<String>) -> Self {
+        Self { status, body: ErrorBody { error: error.into(), field: field.into() } }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.status, Json(self.body)).into_response()
+    }
+}
+
+impl Service {
+    /// A service over `cfg` (nothing listens yet: see [`Service::router`] and [`serve`]).
+    pub fn new(cfg: ServeConfig) -> Arc<Self> {
+        let rps = cfg.limits.global_rps;
+        Arc::new(Self {
+            shared: Arc::new(cfg.shared),
+            checkpoint: cfg.checkpoint,
+            scratch: cfg.scratch,
+            streams: Mutex::new(HashMap::new()),
+            metrics: Metrics::default(),
+            compute: Arc::new(Semaphore::new(cfg.workers.max(1))),
+            global_rate: Mutex::new(TokenBucket::new(rps, rps.max(1.0))),
+            next_id: AtomicU64::new(1),
+            sessions: AtomicUsize::new(0),
+            sessions_done: Notify::new(),
+            draining: AtomicBool::new(false),
+            started: Instant::now(),
+            limits: cfg.limits,
+        })
+    }
+
+    /// The service's metrics.
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    /// The routes of the service.
+    pub fn router(self: &Arc<Self>) -> Router {
+        Router::new()
+            .route("/", get(page))
+            .route("/healthz", get(healthz))
+            .route("/metrics", get(metrics))
+            .route("/v1/streams", post(create_stream))
+            .route("/v1/streams/{id}", delete(delete_stream))
+            .route("/v1/streams/{id}/ws", get(open_ws))
+            .route("/v1/predict", post(predict_route))
+            .fallback(not_found)
+            .layer(axum::middleware::from_fn_with_state(self.clone(), count_requests))
+            .layer(DefaultBodyLimit::max(self.limits.max_message_bytes))
+            .with_state(self.clone())
+    }
+
+    /// Stops taking frames and streams, lets every stream finish the frame it is processing,
+    /// and waits (at most `grace`) until every stream has said its last message.
+    pub async fn drain(&self, grace: Duration) {
+        self.draining.store(true, Ordering::SeqCst);
+        let handles: Vec<_> = self.streams.lock().map(|m| m.values().cloned().collect()).unwrap_or_default();
+        for h in &handles {
+            h.stop_with("shutdown");
+        }
+        let deadline = tokio::time::Instant::now() + grace;
+        while self.sessions.load(Ordering::SeqCst) > 0 {
+            let wait = self.sessions_done.notified();
+            if self.sessions.load(Ordering::SeqCst) == 0 {
+                break;
+            }
+            if tokio::time::timeout_at(deadline, wait).await.is_err() {
+                tracing::warn!(
+                    "{} streams still open after the grace period",
+                    self.sessions.load(Ordering::SeqCst)
+                );
+                break;
+            }
+        }
+    }
+
+    /// Removes streams that have had no WebSocket for longer than the idle timeout.
+    fn reap_idle(&self) {
+        let timeout = Duration::from_secs_f64(self.limits.idle_timeout_s.max(0.0));
+        if let Ok(mut m) = self.streams.lock() {
+            let before = m.len();
+            m.retain(|_, h| h.connected.load(Ordering::SeqCst) || h.created.elapsed() < timeout);
+            let removed = before - m.len();
+            if removed > 0 {
+                self.metrics.active_streams.fetch_sub(removed as u64, Ordering::SeqCst);
+                tracing::info!("removed {removed} streams never connected within {:?}", timeout);
+            }
+        }
+    }
+
+    fn remove(&self, id: &str) -> Option<Arc<StreamHandle>> {
+        let h = self.streams.lock().ok()?.remove(id);
+        if h.is_some() {
+            self.metrics.active_streams.fetch_sub(1, Ordering::SeqCst);
+        }
+        h
+    }
+}
+
+/// Serves `service` on `listener` until `shutdown` resolves, then drains the streams (at most
+/// `grace`) and returns.
+pub async fn serve(
+    service: Arc<Service>,
+    listener: tokio::net::TcpListener,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    grace: Duration,
+) -> std::io::Result<()> {
+    let reaper = {
+        let s = service.clone();
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(Duration::from_secs(1)).await;
+                s.reap_idle();
+            }
+        })
+    };
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let svc = service.clone();
+    let signal = async move {
+        shutdown.await;
+        tracing::info!("shutting down: draining the open streams");
+        // Streams end first (their sockets are upgraded connections the server does not wait for).
+        svc.drain(grace).await;
+        let _ = tx.send(());
+    };
+    let app = service.router();
+    let server = axum::serve(listener, app).with_graceful_shutdown(async move {
+        signal.await;
+    });
+    let result = server.await;
+    let _ = rx.await;
+    reaper.abort();
+    result
+}
+
+/// Resolves on SIGTERM or Ctrl-C.
+pub async fn termination() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+}
+
+async fn count_requests(State(svc): State<Arc<Service>>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string())
+        .unwrap_or_else(|| "unmatched".into());
+    let t = Instant::now();
+    let limited =
+        route != "/healthz" && route != "/metrics" && !svc.global_rate.lock().map_or(true, |mut b| b.take());
+    let resp = if limited {
+        ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            "rate",
+            format!("over the service's limit of {} requests per second", svc.limits.global_rps),
+        )
+        .into_response()
+    } else {
+        next.run(req).await
+    };
+    svc.metrics.request(&route, resp.status().as_u16(), t.elapsed().as_secs_f64());
+    resp
+}
+
+async fn not_found() -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, "path", "no such route")
+}
+
+async fn page() -> Html<&'static str> {
+    Html(crate::page::INDEX_HTML)
+}
+
+async fn healthz(State(svc): State<Arc<Service>>) -> Json<serde_json::Value> {
+    let status = if svc.draining.load(Ordering::SeqCst) { "draining" } else { "ok" };
+    Json(serde_json::json!({
+        "status": status,
+        "checkpoint": svc.checkpoint.display().to_string(),
+        "window": madiff_train::video::forecast::observed_length(svc.shared.exp.cfg.run.max_len),
+        "streams": svc.metrics.active_streams.load(Ordering::SeqCst),
+        "uptime_s": svc.started.elapsed().as_secs_f64(),
+    }))
+}
+
+async fn metrics(State(svc): State<Arc<Service>>) -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], svc.metrics.render())
+}
+
+/// Parses a JSON body (an empty body is `{}`), naming the field at fault.
+fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    let body = if body.iter().all(u8::is_ascii_whitespace) { &b"{}"[..] } else { body };
+    serde_json::from_slice(body).map_err(|e| {
+        let msg = e.to_string();
+        let field = msg.split('`').nth(1).filter(|_| msg.contains("field")).unwrap_or("body").to_string();
+        ApiError::new(StatusCode::BAD_REQUEST, &field, format!("invalid request body: {msg}"))
+    })
+}
+
+async fn create_stream(State(svc): State<Arc<Service>>, body: Bytes) -> Result<Response, ApiError> {
+    if svc.draining.load(Ordering::SeqCst) {
+        return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"));
+    }
+    let opts: StreamOptions = parse_body(&body)?;
+    let n = svc.next_id.fetch_add(1, Ordering::SeqCst);
+    let id = format!("s{n}");
+    let shared = svc.shared.clone();
+    let dir = scratch_dir(&svc.scratch, &id);
+    let o = opts.clone();
+    let state = tokio::task::spawn_blocking(move || StreamState::new(&shared, o, dir, true))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "stream", e.to_string()))?
+        .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, &e.field, e.message))?;
+    let created = StreamCreated {
+        ws: format!("/v1/streams/{id}/ws"),
+        id: id.clone(),
+        window: state.window(),
+        first_keyframe: state.first_keyframe(),
+        options: opts,
+    };
+    let handle = Arc::new(StreamHandle {
+        id: id.clone(),
+        rate: Mutex::new(TokenBucket::new(svc.limits.stream_fps, svc.limits.stream_fps.max(1.0))),
+        queue: Mutex::new(VecDeque::new()),
+        wake: Notify::new(),
+        stop: Mutex::new(None),
+        stopped: Notify::new(),
+        connected: AtomicBool::new(false),
+        created: Instant::now(),
+        processed: AtomicU64::new(0),
+        dropped: AtomicU64::new(0),
+        forecasts: AtomicU64::new(0),
+        state: Mutex::new(Some(state)),
+    });
+    {
+        let mut m = svc
+            .streams
+            .lock()
+            .map_err(|_| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "streams", "lock"))?;
+        if m.len() >= svc.limits.max_streams {
+            return Err(ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "streams",
+                format!("{} streams open: the limit is {}", m.len(), svc.limits.max_streams),
+            ));
+        }
+        m.insert(id.clone(), handle);
+    }
+    svc.metrics.active_streams.fetch_add(1, Ordering::SeqCst);
+    svc.metrics.streams_opened.fetch_add(1, Ordering::SeqCst);
+    tracing::info!(stream = %id, "stream created");
+    Ok((StatusCode::CREATED, Json(created)).into_response())
+}
+
+async fn delete_stream(
+    State(svc): State<Arc<Service>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<StatusCode, ApiError> {
+    match svc.remove(&id) {
+        Some(h) => {
+            h.stop_with("deleted");
+            Ok(StatusCode::NO_CONTENT)
+        }
+        None => Err(ApiError::new(StatusCode::NOT_FOUND, "id", format!("no stream {id:?}"))),
+    }
+}
+
+async fn open_ws(
+    State(svc): State<Arc<Service>>,
+    UrlPath(id): UrlPath<String>,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Result<Response, ApiError> {
+    let handle = svc
+        .streams
+        .lock()
+        .ok()
+        .and_then(|m| m.get(&id).cloned())
+        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, "id", format!("no stream {id:?}")))?;
+    if svc.draining.load(Ordering::SeqCst) {
+        return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"));
+    }
+    let ws = ws.map_err(|e| ApiError::new(e.status(), "upgrade", format!("not a WebSocket request: {e}")))?;
+    if handle.connected.swap(true, Ordering::SeqCst) {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "id",
+            format!("stream {id:?} already has a WebSocket"),
+        ));
+    }
+    svc.sessions.fetch_add(1, Ordering::SeqCst);
+    let max = svc.limits.max_message_bytes;
+    Ok(ws
+        .max_message_size(max)
+        .max_frame_size(max)
+        .on_failed_upgrade({
+            let svc = svc.clone();
+            move |_| end_session(&svc)
+        })
+        .on_upgrade(move |socket| async move {
+            session(svc.clone(), handle, socket).await;
+            end_session(&svc);
+        }))
+}
+
+fn end_session(svc: &Service) {
+    svc.sessions.fetch_sub(1, Ordering::SeqCst);
+    svc.sessions_done.notify_waiters();
+}
+
+/// One stream's WebSocket: a reader that queues frames, a worker that processes them, a
+/// writer that sends the answers.
+async fn session(svc: Arc<Service>, handle: Arc<StreamHandle>, socket: WebSocket) {
+    let (mut sink, mut source) = socket.split();
+    let (tx, mut rx) = mpsc::channel::<ServerMessage>(svc.limits.reply_buffer.max(1));
+    let writer = tokio::spawn(async move {
+        while let Some(msg) = rx.recv().await {
+            let text = serde_json::to_string(&msg).unwrap_or_default();
+            if sink.send(Message::Text(text.into())).await.is_err() {
+                break;
+            }
+        }
+        let _ = sink.send(Message::Close(None)).await;
+    });
+    let worker = tokio::spawn(work(svc.clone(), handle.clone(), tx.clone()));
+    loop {
+        let stopped = handle.stopped.notified();
+        tokio::pin!(stopped);
+        stopped.as_mut().enable();
+        if handle.stop_reason().is_some() {
+            break;
+        }
+        let msg = tokio::select! {
+            m = source.next() => m,
+            _ = &mut stopped => break,
+        };
+        match msg {
+            None | Some(Ok(Message::Close(_))) => {
+                handle.stop_with("client closed");
+                break;
+            }
+            Some(Err(e)) => {
+                svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
+                let _ = tx.try_send(ServerMessage::Error {
+                    frame: None,
+                    field: "message".into(),
+                    message: format!(
+                        "unreadable message (the limit is {} bytes): {e}",
+                        svc.limits.max_message_bytes
+                    ),
+                });
+                handle.stop_with("unreadable message");
+                break;
+            }
+            Some(Ok(Message::Binary(data))) => accept_frame(&svc, &handle, data, &tx),
+            Some(Ok(Message::Text(text))) => match serde_json::from_str::<ClientControl>(&text) {
+                Ok(ClientControl::End) => {
+                    handle.stop_with("client");
+                    break;
+                }
+                Err(e) => {
+                    svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
+                    let _ = tx.try_send(ServerMessage::Error {
+                        frame: None,
+                        field: "control".into(),
+                        message: format!("invalid control message: {e}"),
+                    });
+                }
+            },
+            Some(Ok(_)) => {}
+        }
+    }
+    let _ = worker.await;
+    drop(tx);
+    let _ = writer.await;
+    if handle.stop_reason().as_deref() == Some("unreadable message") {
+        // The rest of that message is still unread: closing now would reset the connection
+        // and could discard the answers just sent before the client reads them.
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    drop(source);
+    svc.remove(&handle.id);
+    tracing::info!(stream = %handle.id, reason = handle.stop_reason().unwrap_or_default(), "stream ended");
+}
+
+/// Queues a frame message, or answers why it is refused.
+fn accept_frame(svc: &Service, handle: &StreamHandle, data: Bytes, tx: &mpsc::Sender<ServerMessage>) {
+    let reply = |m: ServerMessage| {
+        if tx.try_send(m).is_err() {
+            svc.metrics.replies_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    };
+    let header = match decode_frame(&data) {
+        Ok((h, _)) => h,
+        Err((field, message)) => {
+            svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
+            return reply(ServerMessage::Error { frame: None, field, message });
+        }
+    };
+    if !handle.rate.lock().map_or(false, |mut b| b.take()) {
+        svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
+        return reply(ServerMessage::Error {
+            frame: Some(header.frame),
+            field: "rate".into(),
+            message: format!("over the limit of {} frames per second per stream", svc.limits.stream_fps),
+        });
+    }
+    let dropped: Vec<u64> = {
+        let Ok(mut q) = handle.queue.lock() else { return };
+        q.push_back(Pending { header, data, arrived: Instant::now() });
+        let mut out = Vec::new();
+        while q.len() > svc.limits.queue_depth.max(1) {
+            if let Some(p) = q.pop_front() {
+                out.push(p.header.frame);
+            }
+        }
+        out
+    };
+    if !dropped.is_empty() {
+        let n = dropped.len() as u64;
+        svc.metrics.frames_dropped.fetch_add(n, Ordering::Relaxed);
+        let total = handle.dropped.fetch_add(n, Ordering::Relaxed) + n;
+        reply(ServerMessage::Dropped { frames: dropped, total });
+    }
+    handle.wake.notify_one();
+}
+
+/// The stream's worker: processes queued frames one at a time until the stream stops; a client
+/// that ends the stream has its queue processed first.
+async fn work(svc: Arc<Service>, handle: Arc<StreamHandle>, tx: mpsc::Sender<ServerMessage>) {
+    let reply = |m: ServerMessage| {
+        if tx.try_send(m).is_err() {
+            svc.metrics.replies_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    };
+    loop {
+        let reason = handle.stop_reason();
+        let finish_queue = matches!(reason.as_deref(), None | Some("client"));
+        let next = if finish_queue { handle.queue.lock().ok().and_then(|mut q| q.pop_front()) } else { None };
+        let Some(job) = next else {
+            if reason.is_some() {
+                break;
+            }
+            handle.wake.notified().await;
+            continue;
+        };
+        let Ok(permit) = svc.compute.clone().acquire_owned().await else { break };
+        let Some(mut state) = handle.state.lock().ok().and_then(|mut s| s.take()) else { break };
+        let shared = svc.shared.clone();
+        let max_pixels = svc.limits.max_frame_pixels;
+        let started = Instant::now();
+        let queue_ms = started.duration_since(job.arrived).as_secs_f64() * 1e3;
+        let done = tokio::task::spawn_blocking(move || {
+            let out = match decode_frame(&job.data) {
+                Ok((_, image)) => state.process(&shared, &job.header, image, max_pixels),
+                Err((field, message)) => Err(crate::stream::FrameError { field, message }),
+            };
+            drop(permit);
+            (state, job.header, out)
+        })
+        .await;
+        let Ok((state, header, out)) = done else {
+            tracing::error!(stream = %handle.id, "a frame's processing panicked; the stream ends");
+            handle.stop_with("internal error");
+            break;
+        };
+        if let Ok(mut s) = handle.state.lock() {
+            *s = Some(state);
+        }
+        match out {
+            Err(e) => {
+                svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
+                reply(ServerMessage::Error { frame: Some(header.frame), field: e.field, message: e.message });
+            }
+            Ok(o) => {
+                svc.metrics.frames_processed.fetch_add(1, Ordering::Relaxed);
+                handle.processed.fetch_add(1, Ordering::Relaxed);
+                reply(ServerMessage::Observed {
+                    frame: header.frame,
+                    hands: o.hands,
+                    estimated: o.estimated,
+                });
+                if let Some(k) = o.forecast {
+                    let mut latency = k.latency;
+                    latency.queue_ms = queue_ms;
+                    latency.total_ms += queue_ms;
+                    svc.metrics.keyframe(&latency);
+                    svc.metrics.forecasts.fetch_add(1, Ordering::Relaxed);
+                    handle.forecasts.fetch_add(1, Ordering::Relaxed);
+                    reply(ServerMessage::Forecast(Forecast {
+                        frame: header.frame,
+                        timestamp: header.timestamp,
+                        keyframe: k.keyframe,
+                        hands: k.hands,
+                        skipped: o.skipped,
+                        latency,
+                    }));
+                }
+            }
+        }
+    }
+    // Frames still queued when the stream stopped are dropped, and said so.
+    let left: Vec<u64> =
+        handle.queue.lock().map(|mut q| q.drain(..).map(|p| p.header.frame).collect()).unwrap_or_default();
+    if !left.is_empty() {
+        let n = left.len() as u64;
+        svc.metrics.frames_dropped.fetch_add(n, Ordering::Relaxed);
+        let total = handle.dropped.fetch_add(n, Ordering::Relaxed) + n;
+        reply(ServerMessage::Dropped { frames: left, total });
+    }
+    let end = ServerMessage::End {
+        processed: handle.processed.load(Ordering::Relaxed),
+        dropped: handle.dropped.load(Ordering::Relaxed),
+        forecasts: handle.forecasts.load(Ordering::Relaxed),
+        reason: handle.stop_reason().unwrap_or_else(|| "client".into()),
+    };
+    let _ = tokio::time::timeout(Duration::from_secs(5), tx.send(end)).await;
+}
+
+async fn predict_route(
+    State(svc): State<Arc<Service>>,
+    body: Bytes,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    if svc.draining.load(Ordering::SeqCst) {
+        return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"));
+    }
+    let req: PredictRequest = parse_body(&body)?;
+    if req.frame_count() > svc.limits.max_predict_frames {
+        return Err(ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "frames",
+            format!("{} frames: the limit is {}", req.frame_count(), svc.limits.max_predict_frames),
+        ));
+    }
+    let permit = svc
+        .compute
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(|_| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"))?;
+    let shared = svc.shared.clone();
+    let limits = svc.limits.clone();
+    let dir = scratch_dir(&svc.scratch, &format!("predict-{}", svc.next_id.fetch_add(1, Ordering::SeqCst)));
+    let out = tokio::task::spawn_blocking(move || {
+        let r = predict(&shared, req, &limits, dir);
+        drop(permit);
+        r
+    })
+    .await
+    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "predict", e.to_string()))?;
+    match out {
+        Ok(f) => {
+            svc.metrics.keyframe(&f.latency);
+            svc.metrics.forecasts.fetch_add(1, Ordering::Relaxed);
+            Ok(Json(serde_json::to_value(f).unwrap_or_default()))
+        }
+        Err(e) => Err(ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, &e.field, e.message)),
+    }
+}

@@ -1,0 +1,479 @@
+//! One stream's state and its per-frame work, done once per frame: decode, hands (the tracker,
+//! or the client's positions), the frame's keypoints (kept for the next frame's pair) and its
+//! homography into the previous frame, a ring of the frames a window needs, and at keyframes the
+//! forecast of `madiff predict --video` on that window.
+
+use crate::protocol::{ClientHand, FrameHeader, SeenHand, StageLatency, StreamOptions, WireHandForecast};
+use madiff_geometry::{estimate_pair, frame_features, Features, GreyImage, MaskBox, PairParams, IDENTITY};
+use madiff_train::experiment::Experiment;
+use madiff_train::video::forecast::{self, is_keyframe, observed_length, ForecastOptions};
+use madiff_train::video::observe::{FrameObservation, Observation};
+use madiff_vision::hands::{HandRecord, HandTracker, Side};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// A frame refused by [`StreamState::process`]: the part at fault and why. The stream goes on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameError {
+    /// `image`, `frame`, `hands`, `forecast`, …
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl FrameError {
+    fn new(field: &str, message: impl Into<String>) -> Self {
+        Self { field: field.into(), message: message.into() }
+    }
+}
+
+/// What one processed frame gives.
+#[derive(Debug, Clone)]
+pub struct FrameOutcome {
+    /// Hands seen in it.
+    pub hands: Vec<SeenHand>,
+    /// Whether its homography into the previous frame was estimated.
+    pub estimated: bool,
+    /// The forecast, where the frame is a keyframe with a hand to forecast.
+    pub forecast: Option<KeyframeOutcome>,
+    /// Hands (or the keyframe) without a forecast at a keyframe, and why.
+    pub skipped: Vec<String>,
+}
+
+/// A keyframe's forecast on the stream.
+#[derive(Debug, Clone)]
+pub struct KeyframeOutcome {
+    /// The stream's keyframe count before this one.
+    pub keyframe: usize,
+    /// One forecast per hand.
+    pub hands: Vec<WireHandForecast>,
+    /// Per-stage latency (no queueing; the caller adds it).
+    pub latency: StageLatency,
+}
+
+/// Where a stream's hands come from.
+enum Hands {
+    /// Not needed yet: the tracker is loaded at the first frame without client positions.
+    Unloaded,
+    /// MediaPipe's tracker.
+    Tracker(Box<HandTracker>),
+}
+
+/// What the service shares with every stream: the model and how to load a tracker.
+pub struct Shared {
+    /// The checkpoint's experiment.
+    pub exp: Experiment,
+    /// Folder of the hand models (`None`: the default places).
+    pub models: Option<PathBuf>,
+    /// Egomotion settings.
+    pub pair: PairParams,
+}
+
+/// One stream's state.
+pub struct StreamState {
+    opts: StreamOptions,
+    window: usize,
+    /// Frames of the ring: enough for a window and for the latency of a keyframe's span.
+    keep: usize,
+    hands: Hands,
+    size: Option<(u32, u32)>,
+    previous: Option<Features>,
+    last_frame: Option<u64>,
+    /// The ring: the last `keep` processed frames and their client numbers.
+    ring: VecDeque<(u64, FrameObservation)>,
+    /// Frames processed (the stream's timeline length).
+    processed: usize,
+    keyframes: usize,
+    /// The latest frame's pixels (the feature source reads the keyframe).
+    latest: Option<image::RgbImage>,
+    scratch: PathBuf,
+    /// Forecast at keyframes as frames arrive (false: only [`StreamState::forecast_latest`]).
+    auto_forecast: bool,
+}
+
+impl StreamState {
+    /// A new stream for `shared`'s checkpoint laid out as `opts`, writing keyframe images for
+    /// the feature source under `scratch` (created; removed on drop); with `auto_forecast`, every
+    /// keyframe is forecast as it is processed.
+    pub fn new(
+        shared: &Shared,
+        opts: StreamOptions,
+        scratch: PathBuf,
+        auto_forecast: bool,
+    ) -> Result<Self, FrameError> {
+        if opts.samples == 0
+            || opts.every == 0
+            || opts.stride == 0
+            || !(0.0..=1.0).contains(&opts.min_coverage)
+        {
+            return Err(FrameError::new(
+                "options",
+                "samples, every and stride must be at least 1 and min_coverage within [0, 1]",
+            ));
+        }
+        let window = observed_length(shared.exp.cfg.run.max_len);
+        let span = (window - 1) * opts.stride;
+        std::fs::create_dir_all(&scratch)
+            .map_err(|e| FrameError::new("scratch", format!("{}: {e}", scratch.display())))?;
+        Ok(Self {
+            keep: span.max(opts.every - 1) + 1,
+            opts,
+            window,
+            hands: Hands::Unloaded,
+            size: None,
+            previous: None,
+            last_frame: None,
+            ring: VecDeque::new(),
+            processed: 0,
+            keyframes: 0,
+            latest: None,
+            scratch,
+            auto_forecast,
+        })
+    }
+
+    /// Observed waypoints per forecast.
+    pub fn window(&self) -> usize {
+        self.window
+    }
+
+    /// Frames the stream needs before its first keyframe.
+    pub fn first_keyframe(&self) -> usize {
+        (self.window - 1) * self.opts.stride + 1
+    }
+
+    /// Frames processed so far.
+    pub fn processed(&self) -> usize {
+        self.processed
+    }
+
+    fn forecast_options(&self) -> ForecastOptions {
+        ForecastOptions {
+            every: self.opts.every,
+            stride: self.opts.stride,
+            samples: self.opts.samples,
+            seed: self.opts.seed,
+            min_coverage: self.opts.min_coverage,
+        }
+    }
+
+    /// Processes one frame: the image bytes (JPEG or PNG) and its header. A refused frame
+    /// leaves the state as it was.
+    pub fn process(
+        &mut self,
+        shared: &Shared,
+        header: &FrameHeader,
+        image: &[u8],
+        max_pixels: u64,
+    ) -> Result<FrameOutcome, FrameError> {
+        if let Some(last) = self.last_frame {
+            if header.frame <= last {
+                return Err(FrameError::new(
+                    "frame",
+                    format!("frame number {} after {last}: numbers must increase", header.frame),
+                ));
+            }
+        }
+        let t = Instant::now();
+        let rgb = decode_image(image, self.size, max_pixels)?;
+        let dims = rgb.dimensions();
+        let grey = GreyImage::from_rgb8(dims.0 as usize, dims.1 as usize, rgb.as_raw())
+            .map_err(|e| FrameError::new("image", e.to_string()))?;
+        let decode_ms = ms(t);
+
+        let t = Instant::now();
+        let hands = match &header.hands {
+            Some(given) => client_hands(given, dims)?,
+            None => self.track(shared, &rgb)?,
+        };
+        let tracking_ms = ms(t);
+        self.observe(shared, header.frame, rgb, &grey, hands, decode_ms, tracking_ms)
+    }
+
+    /// Appends a decoded frame with its hands to the timeline and forecasts it if it is a keyframe.
+    #[allow(clippy::too_many_arguments)]
+    fn observe(
+        &mut self,
+        shared: &Shared,
+        frame: u64,
+        rgb: image::RgbImage,
+        grey: &GreyImage,
+        hands: Vec<HandRecord>,
+        decode_ms: f64,
+        tracking_ms: f64,
+    ) -> Result<FrameOutcome, FrameError> {
+        let t = Instant::now();
+        let masks: Vec<MaskBox> = hands.iter().map(hand_mask).collect();
+        let features = frame_features(grey, &shared.pair, &masks);
+        let (to_previous, estimated) = match &self.previous {
+            Some(prev) => {
+                let r = estimate_pair(prev, &features, &shared.pair);
+                if r.ok {
+                    (r.h, true)
+                } else {
+                    (IDENTITY, false)
+                }
+            }
+            None => (IDENTITY, false),
+        };
+        let homography_ms = ms(t);
+        let seen = hands.iter().map(|h| SeenHand { id: h.id, position: h.box_centre }).collect();
+        self.size.get_or_insert(rgb.dimensions());
+        self.previous = Some(features);
+        self.last_frame = Some(frame);
+        self.latest = Some(rgb);
+        self.ring.push_back((
+            frame,
+            FrameObservation { hands, to_previous, estimated, decode_ms, tracking_ms, homography_ms },
+        ));
+        while self.ring.len() > self.keep {
+            self.ring.pop_front();
+        }
+        let index = self.processed;
+        self.processed += 1;
+        let mut out = FrameOutcome { hands: seen, estimated, forecast: None, skipped: Vec::new() };
+        if self.auto_forecast && is_keyframe(index, self.window, &self.forecast_options()) {
+            let ordinal = self.keyframes;
+            self.keyframes += 1;
+            let (fc, skipped) = self.forecast_latest(shared, ordinal)?;
+            out.forecast = fc;
+            out.skipped = skipped;
+        }
+        Ok(out)
+    }
+
+    /// Forecasts at the latest frame (its window must be in the ring) as keyframe `ordinal`.
+    pub fn forecast_latest(
+        &self,
+        shared: &Shared,
+        ordinal: usize,
+    ) -> Result<(Option<KeyframeOutcome>, Vec<String>), FrameError> {
+        let (Some(size), Some(rgb)) = (self.size, &self.latest) else {
+            return Err(FrameError::new("frames", "no frame yet"));
+        };
+        let k = self.ring.len() - 1;
+        if k < (self.window - 1) * self.opts.stride {
+            return Err(FrameError::new(
+                "frames",
+                format!(
+                    "{} frames: a forecast needs {} ({} waypoints, one every {} frames)",
+                    self.ring.len(),
+                    self.first_keyframe(),
+                    self.window,
+                    self.opts.stride
+                ),
+            ));
+        }
+        let obs = Observation {
+            size,
+            fps: None,
+            frames: self.ring.iter().map(|(_, f)| f.clone()).collect(),
+            images: Vec::new(),
+        };
+        // The feature source reads the keyframe's image only.
+        let png = self.scratch.join(format!("frame_{k:06}.png"));
+        let needs_frames = shared.exp.cfg.features.source != madiff_train::config::FeatureKind::None;
+        let t = Instant::now();
+        if needs_frames {
+            madiff_viz::write_png_atomic(&png, rgb).map_err(|e| FrameError::new("scratch", e.to_string()))?;
+        }
+        let write_ms = ms(t);
+        let result = forecast::forecast_keyframe(
+            &shared.exp,
+            &obs,
+            k,
+            ordinal,
+            &self.forecast_options(),
+            &self.scratch,
+        );
+        let _ = std::fs::remove_file(&png);
+        let (fc, skipped) = result.map_err(|e| FrameError::new("forecast", e.to_string()))?;
+        let skipped = skipped.into_iter().map(|s| s.reason).collect();
+        let frame_of = |i: usize| self.ring.get(i).map_or(0, |(f, _)| *f);
+        let fc = fc.map(|f| {
+            let last = &self.ring[k].1;
+            let latency = StageLatency {
+                queue_ms: 0.0,
+                decode_ms: last.decode_ms,
+                tracking_ms: last.tracking_ms,
+                homography_ms: last.homography_ms,
+                features_ms: f.latency.features_ms + write_ms,
+                forecast_ms: f.latency.forecast_ms,
+                total_ms: last.decode_ms
+                    + last.tracking_ms
+                    + last.homography_ms
+                    + f.latency.features_ms
+                    + write_ms
+                    + f.latency.forecast_ms,
+            };
+            KeyframeOutcome {
+                keyframe: ordinal,
+                hands: f.hands.into_iter().map(|h| WireHandForecast::new(h, &frame_of)).collect(),
+                latency,
+            }
+        });
+        Ok((fc, skipped))
+    }
+
+    fn track(&mut self, shared: &Shared, rgb: &image::RgbImage) -> Result<Vec<HandRecord>, FrameError> {
+        if matches!(self.hands, Hands::Unloaded) {
+            let t = madiff_vision::hands::load_tracker(
+                shared.models.as_deref(),
+                madiff_vision::Provider::Cpu,
+                1,
+                Default::default(),
+            )
+            .map_err(|e| {
+                FrameError::new(
+                    "hands",
+                    format!("the frame gives no hand positions and the hand tracker cannot load: {e}"),
+                )
+            })?;
+            self.hands = Hands::Tracker(Box::new(t));
+        }
+        let Hands::Tracker(t) = &mut self.hands else { unreachable!("loaded above") };
+        madiff_vision::hands::track(t, rgb)
+            .map(|(h, _)| h)
+            .map_err(|e| FrameError::new("hands", e.to_string()))
+    }
+}
+
+impl Drop for StreamState {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.scratch);
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Decodes a JPEG or PNG, refusing other formats, frames over `max_pixels` and, once a stream
+/// has a size, frames of another size.
+pub fn decode_image(
+    bytes: &[u8],
+    size: Option<(u32, u32)>,
+    max_pixels: u64,
+) -> Result<image::RgbImage, FrameError> {
+    let format = image::guess_format(bytes)
+        .map_err(|_| FrameError::new("image", "not a JPEG or PNG image (unknown signature)"))?;
+    if !matches!(format, image::ImageFormat::Jpeg | image::ImageFormat::Png) {
+        return Err(FrameError::new(
+            "image",
+            format!("{format:?} images are not accepted: send JPEG or PNG"),
+        ));
+    }
+    let reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), format);
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| FrameError::new("image", format!("unreadable {format:?} header: {e}")))?;
+    if (w as u64) * (h as u64) > max_pixels || w == 0 || h == 0 {
+        return Err(FrameError::new(
+            "image",
+            format!("a {w}×{h} frame exceeds the limit of {max_pixels} pixels (or is empty)"),
+        ));
+    }
+    if let Some((sw, sh)) = size {
+        if (w, h) != (sw, sh) {
+            return Err(FrameError::new("image", format!("a {w}×{h} frame in a stream of {sw}×{sh} frames")));
+        }
+    }
+    let img = image::load_from_memory_with_format(bytes, format)
+        .map_err(|e| FrameError::new("image", format!("corrupt {format:?}: {e}")))?;
+    Ok(img.to_rgb8())
+}
+
+/// The tracker's records for hand positions a client sends.
+fn client_hands(given: &[ClientHand], (w, h): (u32, u32)) -> Result<Vec<HandRecord>, FrameError> {
+    let mut out: Vec<HandRecord> = Vec::with_capacity(given.len());
+    for c in given {
+        let [x, y] = c.position;
+        if !x.is_finite() || !y.is_finite() {
+            return Err(FrameError::new(
+                "hands",
+                format!("hand {}: position {:?} is not finite", c.id, c.position),
+            ));
+        }
+        if out.iter().any(|o| o.id == c.id) {
+            return Err(FrameError::new("hands", format!("hand id {} given twice", c.id)));
+        }
+        let handedness = match c.side.as_deref() {
+            None | Some("right") => Side::Right,
+            Some("left") => Side::Left,
+            Some(s) => {
+                return Err(FrameError::new("hands", format!("hand {}: side {s:?} (left or right)", c.id)))
+            }
+        };
+        let (bw, bh) = (w as f32 / 10.0, h as f32 / 10.0);
+        let bbox = c.bbox.unwrap_or([x - bw / 2.0, y - bh / 2.0, x + bw / 2.0, y + bh / 2.0]);
+        if bbox.iter().any(|v| !v.is_finite()) {
+            return Err(FrameError::new("hands", format!("hand {}: box {bbox:?} is not finite", c.id)));
+        }
+        out.push(HandRecord {
+            id: c.id,
+            handedness,
+            handedness_score: 1.0,
+            score: 1.0,
+            palm_score: None,
+            bbox,
+            box_centre: c.position,
+            centroid: c.position,
+            landmarks: Vec::new(),
+        });
+    }
+    Ok(out)
+}
+
+/// The keypoint mask of a hand: its box grown as `madiff predict --video` grows it.
+fn hand_mask(h: &HandRecord) -> MaskBox {
+    madiff_train::video::observe::hand_mask(h, madiff_train::video::observe::HAND_MASK_MARGIN)
+}
+
+/// A fresh scratch folder for one stream under `root`.
+pub fn scratch_dir(root: &Path, id: &str) -> PathBuf {
+    root.join(format!("stream-{id}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn png(w: u32, h: u32) -> Vec<u8> {
+        let mut out = Vec::new();
+        image::RgbImage::new(w, h)
+            .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+            .unwrap();
+        out
+    }
+
+    #[test]
+    fn images_are_checked_before_they_are_decoded() {
+        assert_eq!(decode_image(&png(8, 4), None, 100).unwrap().dimensions(), (8, 4));
+        let e = decode_image(&png(8, 4), None, 16).unwrap_err();
+        assert!(e.message.contains("exceeds"), "{e:?}");
+        let e = decode_image(&png(8, 4), Some((4, 8)), 100).unwrap_err();
+        assert!(e.message.contains("stream of 4×8"), "{e:?}");
+        assert!(decode_image(b"hello world", None, 100).unwrap_err().message.contains("signature"));
+        let mut cut = png(8, 4);
+        cut.truncate(cut.len() / 2);
+        assert_eq!(decode_image(&cut, None, 100).unwrap_err().field, "image");
+        let mut gif = b"GIF89a".to_vec();
+        gif.extend_from_slice(&[0; 20]);
+        assert!(decode_image(&gif, None, 100).unwrap_err().message.contains("not accepted"));
+    }
+
+    #[test]
+    fn client_hands_become_records_and_bad_ones_are_refused() {
+        let given = vec![ClientHand { id: 3, position: [50.0, 20.0], side: Some("left".into()), bbox: None }];
+        let r = client_hands(&given, (100, 40)).unwrap();
+        assert_eq!((r[0].id, r[0].handedness, r[0].box_centre), (3, Side::Left, [50.0, 20.0]));
+        assert_eq!(r[0].bbox, [45.0, 18.0, 55.0, 22.0]);
+        let nan = vec![ClientHand { id: 1, position: [f32::NAN, 0.0], side: None, bbox: None }];
+        assert!(client_hands(&nan, (10, 10)).unwrap_err().message.contains("not finite"));
+        let twice = vec![given[0].clone(), given[0].clone()];
+        assert!(client_hands(&twice, (10, 10)).unwrap_err().message.contains("twice"));
+        let side = vec![ClientHand { side: Some("up".into()), ..given[0].clone() }];
+        assert!(client_hands(&side, (10, 10)).is_err());
+    }
+}
