@@ -30,6 +30,11 @@ impl Linear {
         &self.weight
     }
 
+    /// The weight and, where there is one, the bias.
+    pub(crate) fn tensors(&self) -> Vec<&Tensor> {
+        std::iter::once(&self.weight).chain(self.bias.as_ref()).collect()
+    }
+
     /// Applies the layer to (…, in), giving (…, out), as one fused graph node on the CPU.
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 {

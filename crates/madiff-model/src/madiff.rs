@@ -3,9 +3,12 @@
 use crate::config::ModelConfig;
 use crate::denoiser::SharedHoiMamba;
 use crate::denoisers::Denoiser;
-use crate::diffusion::{LatentDenoiser, LatentDiffusionModel, Precision, Prepared, PreparedDenoiser, Tiling};
+use crate::diffusion::{
+    LatentDenoiser, LatentDiffusionModel, Precision, Prepared, PreparedCached, PreparedDenoiser, Tiling,
+};
 use crate::encoders::{GlipEncoder, LocEncoder, MotionEncoder, PostEncoder, PreEncoder};
 use crate::error::{Error, Result};
+use crate::mamba::PrefixCache;
 use crate::params::ParamStore;
 use candle_core::{Device, Tensor};
 
@@ -237,6 +240,30 @@ impl LatentDenoiser for Madiff {
             }
             _ if bf16 => {
                 Err(Error::input("precision", "bf16 runs HOIMamba with concatenated egomotion on the CPU"))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors: the cache is
+    /// synced ([`PrefixCache::sync`]) and the run computes the future tokens only, in bf16 where
+    /// asked; other denoisers and devices take the ordinary path.
+    fn prepare_cached<'a>(
+        &'a self,
+        cond: &Encoded,
+        n_obs: usize,
+        timesteps: &[usize],
+        precision: Precision,
+        cache: &'a mut PrefixCache,
+    ) -> PreparedCached<'a> {
+        let f32_cpu = |t: &Tensor| t.device().is_cpu() && t.dtype() == candle_core::DType::F32;
+        match &self.denoiser {
+            Denoiser::Mamba(d)
+                if PrefixCache::supports(d) && f32_cpu(&cond.motion) && f32_cpu(&cond.latent) =>
+            {
+                let stats = cache.sync(d, cond, n_obs, timesteps)?;
+                let cache: &'a PrefixCache = cache;
+                Ok(Some((Box::new(cache.bind(d, cond, precision == Precision::Bf16)?), stats)))
             }
             _ => Ok(None),
         }

@@ -8,7 +8,9 @@ use crate::params::{Init, Kernels, Scope};
 use candle_core::Tensor;
 use rand::Rng;
 
+mod prefix;
 mod shared;
+pub use prefix::{CacheStats, PrefixCache};
 pub use shared::{BlockBf16, SharedRows};
 
 /// One scan branch: causal conv → x_proj → Δ/B/C → selective scan (forward or reversed).

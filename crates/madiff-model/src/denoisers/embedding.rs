@@ -86,6 +86,37 @@ impl FrameEmbedding {
         self.norm.forward(&pos.broadcast_add(x_t)?.broadcast_add(&emb.unsqueeze(1)?)?)
     }
 
+    /// [`FrameEmbedding::latents`] of the frames `first..first + len` of a longer sequence,
+    /// held by x_t (B, len, H): their rows of the position table, the same time embedding and
+    /// LayerNorm. Errors where those frames run past the table.
+    pub fn latents_at(&self, x_t: &Tensor, t: &[f32], first: usize) -> candle_core::Result<Tensor> {
+        let emb = self.time(t, x_t.device())?;
+        let pos = self.positions.narrow(0, first, x_t.dim(1)?)?.unsqueeze(0)?;
+        self.norm.forward(&pos.broadcast_add(x_t)?.broadcast_add(&emb.unsqueeze(1)?)?)
+    }
+
+    /// [`FrameEmbedding::motion`] of the frames `first..first + len` of a longer sequence, held
+    /// by m (B, len, H).
+    pub fn motion_at(&self, m: &Tensor, first: usize) -> candle_core::Result<Tensor> {
+        let pos = self.positions.narrow(0, first, m.dim(1)?)?.unsqueeze(0)?;
+        self.norm.forward(&pos.broadcast_add(m)?)
+    }
+
+    /// Every parameter tensor, in a fixed order (the time MLP, the position table, the
+    /// LayerNorm).
+    pub(crate) fn tensors(&self) -> Vec<&Tensor> {
+        let mut v = self.time_in.tensors();
+        v.extend(self.time_out.tensors());
+        v.push(&self.positions);
+        v.extend(self.norm.tensors());
+        v
+    }
+
+    /// Width H of the latents.
+    pub fn hidden(&self) -> usize {
+        self.hidden
+    }
+
     /// The motion stream μ = LN(P + m) (step 4: same table, same LayerNorm).
     pub fn motion(&self, m: &Tensor) -> candle_core::Result<Tensor> {
         self.norm.forward(&self.positions(m.dim(1)?)?.broadcast_add(m)?)

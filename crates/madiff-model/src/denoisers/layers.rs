@@ -27,6 +27,11 @@ impl LayerNorm {
         })
     }
 
+    /// The weight and the bias.
+    pub(crate) fn tensors(&self) -> Vec<&Tensor> {
+        vec![&self.weight, &self.bias]
+    }
+
     /// Normalises (…, dim).
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         match self.kernels {

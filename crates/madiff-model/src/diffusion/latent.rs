@@ -4,6 +4,7 @@
 
 use crate::error::Result;
 use crate::madiff::{Batch, Encoded, Masks};
+use crate::mamba::{CacheStats, PrefixCache};
 use candle_core::Tensor;
 
 /// A denoiser of trajectory latents with the maps between latents and waypoints: all the
@@ -34,7 +35,32 @@ pub trait LatentDenoiser {
             Precision::Bf16 => Err(crate::Error::input("precision", "this denoiser has no bf16 path")),
         }
     }
+
+    /// The denoiser bound to a sampling run of one clip (`cond`, batch 1) that continues
+    /// `cache`: the cache is first brought up to the clip's first `n_obs` tokens at the
+    /// sampler's `timesteps` ([`PrefixCache::sync`]), and the bound denoiser computes only the
+    /// other tokens of the run's copies, from the cached states, taking the past slots' x̂0 from
+    /// the cache. Returns it with what the sync reused and computed, or `None` (the default)
+    /// where the denoiser cannot continue a cache (the pipeline then takes its ordinary path).
+    ///
+    /// `precision` asks for the arithmetic of the future tokens' large products (the cached
+    /// past is computed in f32).
+    fn prepare_cached<'a>(
+        &'a self,
+        cond: &Encoded,
+        n_obs: usize,
+        timesteps: &[usize],
+        precision: Precision,
+        cache: &'a mut PrefixCache,
+    ) -> PreparedCached<'a> {
+        let _ = (cond, n_obs, timesteps, precision, cache);
+        Ok(None)
+    }
 }
+
+/// What [`LatentDenoiser::prepare_cached`] returns: the bound denoiser with the cache's
+/// statistics for the run, or `None` for the ordinary path.
+pub type PreparedCached<'a> = Result<Option<(Box<dyn PreparedDenoiser + 'a>, CacheStats)>>;
 
 /// The arithmetic of a prepared denoiser's large matrix products.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

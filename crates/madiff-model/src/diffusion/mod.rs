@@ -12,7 +12,10 @@ pub mod scheduler;
 pub mod timestep_sampler;
 pub mod training;
 
-pub use latent::{LatentDenoiser, LatentDiffusionModel, Precision, Prepared, PreparedDenoiser, Tiling};
+pub use crate::mamba::{CacheStats, PrefixCache};
+pub use latent::{
+    LatentDenoiser, LatentDiffusionModel, Precision, Prepared, PreparedCached, PreparedDenoiser, Tiling,
+};
 pub use pipeline::{sample, sample_many, SamplingPipeline};
 pub use sampling::{CdcGrid, GivenNoise, NoiseSource, SampleOptions, SamplerKind, SeededNoise, Trajectory};
 pub use schedule::NoiseSchedule;

@@ -8,6 +8,7 @@ use super::schedule::{NoiseSchedule, WhereF32};
 use super::scheduler::Scheduler;
 use crate::error::{Error, Result};
 use crate::madiff::{Encoded, Masks};
+use crate::mamba::{CacheStats, PrefixCache};
 use candle_core::Tensor;
 
 /// A denoiser and a scheduler with what happens around each step.
@@ -49,6 +50,23 @@ impl PreparedDenoiser for Plain<'_> {
     fn denoise(&self, x_t: &Tensor, t: usize) -> Result<Tensor> {
         self.model.denoise(x_t, &vec![t; x_t.dim(0)?], self.cond)
     }
+}
+
+/// Errors unless the masks are (B, L) for latents (B, L, H).
+fn check_masks(cond: &Encoded, masks: &Masks) -> Result<()> {
+    let (b, l, _) = cond.latent.dims3()?;
+    if masks.obs.dims() != [b, l] || masks.future.dims() != [b, l] {
+        return Err(Error::input(
+            "masks",
+            format!(
+                "shape {:?}, expected {:?} for latents {:?}",
+                masks.obs.dims(),
+                [b, l],
+                cond.latent.dims()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// `k` sample-major copies of every tensor of `cond` and of the masks' clips.
@@ -114,6 +132,42 @@ impl<'a> SamplingPipeline<'a> {
         Ok(run.waypoints.reshape((k, b, l, 2))?)
     }
 
+    /// [`SamplingPipeline::run_many`] for one clip (batch 1) continuing a prefix cache of its
+    /// past: the cache is brought up to the clip's first n_obs tokens ([`PrefixCache::sync`]
+    /// computes only the past tokens after the reused ones), and every step runs only the future
+    /// tokens of the k samples from the cached states. Returns waypoints (k, 1, L, 2) equal to
+    /// `run_many`'s for the same noise up to the order of floating-point sums, with what the
+    /// sync reused and computed.
+    ///
+    /// Runs the same noise draws, CDC, anchoring and precision as `run_many`, whatever `reuse`
+    /// says. Where the denoiser cannot continue a cache ([`LatentDenoiser::prepare_cached`]:
+    /// other denoisers, bidirectional scans, summed egomotion, reference kernels, other devices)
+    /// it runs `run_many` and reports [`CacheStats::cached`] false, leaving the cache as it was.
+    pub fn run_many_cached(
+        &self,
+        cond: &Encoded,
+        masks: &Masks,
+        noise: &mut dyn NoiseSource,
+        k: usize,
+        cache: &mut PrefixCache,
+    ) -> Result<(Tensor, CacheStats)> {
+        let k = k.max(1);
+        let (b, l, _) = cond.latent.dims3()?;
+        check_masks(cond, masks)?;
+        if b != 1 || masks.n_obs.len() != 1 {
+            return Err(Error::input("cond", format!("a batch of {b} clips; a prefix cache holds one clip")));
+        }
+        let steps = self.scheduler.timesteps().to_vec();
+        match self.denoiser.prepare_cached(cond, masks.n_obs[0], &steps, self.precision, cache)? {
+            None => Ok((self.run_many(cond, masks, noise, k)?, CacheStats::default())),
+            Some((den, stats)) => {
+                let (cond_k, masks_k) = tile(cond, masks, k)?;
+                let run = self.steps(den.as_ref(), &cond_k, &masks_k, noise)?;
+                Ok((run.waypoints.reshape((k, b, l, 2))?, stats))
+            }
+        }
+    }
+
     /// [`SamplingPipeline::run`] on `k` sample-major copies of the batch.
     fn run_tiled(
         &self,
@@ -122,18 +176,8 @@ impl<'a> SamplingPipeline<'a> {
         noise: &mut dyn NoiseSource,
         k: usize,
     ) -> Result<Trajectory> {
-        let (b, l, _) = cond.latent.dims3()?;
-        if masks.obs.dims() != [b, l] || masks.future.dims() != [b, l] {
-            return Err(Error::input(
-                "masks",
-                format!(
-                    "shape {:?}, expected {:?} for latents {:?}",
-                    masks.obs.dims(),
-                    [b, l],
-                    cond.latent.dims()
-                ),
-            ));
-        }
+        let l = cond.latent.dim(1)?;
+        check_masks(cond, masks)?;
         let k = k.max(1);
         let (cond_k, masks_k) = tile(cond, masks, k)?;
         // Copies of a clip agree on its anchored past; one copy shares nothing.
@@ -150,7 +194,18 @@ impl<'a> SamplingPipeline<'a> {
         };
         let plain = Plain { model: self.denoiser, cond: &cond_k };
         let den: &dyn PreparedDenoiser = prepared.as_deref().unwrap_or(&plain);
-        let (cond, masks) = (&cond_k, &masks_k);
+        self.steps(den, &cond_k, &masks_k, noise)
+    }
+
+    /// The sampling loop over the (tiled) batch `cond` with its masks, the denoiser `den`
+    /// predicting x̂0 for the whole batch.
+    fn steps(
+        &self,
+        den: &dyn PreparedDenoiser,
+        cond: &Encoded,
+        masks: &Masks,
+        noise: &mut dyn NoiseSource,
+    ) -> Result<Trajectory> {
         let f = &cond.latent;
         let dev = f.device();
         let obs3 = masks.obs.unsqueeze(2)?.broadcast_as(f.shape())?;

@@ -175,9 +175,9 @@ impl MambaMixer {
 #[derive(Debug, Clone)]
 pub struct BlockBf16 {
     /// The latent columns W_h of in_proj (2·D_inner, H).
-    in_latent: PackedBf16,
+    pub(super) in_latent: PackedBf16,
     /// The latent rows of out_proj (H, D_inner).
-    out_head: PackedBf16,
+    pub(super) out_head: PackedBf16,
 }
 
 impl MambaBlock {

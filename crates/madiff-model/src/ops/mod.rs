@@ -30,6 +30,7 @@ pub use amx::{bf16_available, linear_bf16, PackedBf16};
 pub use conv::{causal_conv1d_silu, causal_conv1d_silu_after};
 pub use gate::silu_gate;
 pub use im2col::im2col3;
+pub(crate) use kernel::with_data;
 pub use linear::linear;
 pub use norm::{layer_norm, rms_norm};
 pub use norm_proj::{fixed_half_proj, norm_proj_with_fixed, FixedHalf};
