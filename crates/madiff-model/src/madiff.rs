@@ -245,9 +245,9 @@ impl LatentDenoiser for Madiff {
         }
     }
 
-    /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors: the cache is
-    /// synced ([`PrefixCache::sync`]) and the run computes the future tokens only, in bf16 where
-    /// asked; other denoisers and devices take the ordinary path.
+    /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors: the run
+    /// computes the past tokens after the reused ones and the future tokens only, the latter in
+    /// bf16 where asked; other denoisers and devices take the ordinary path.
     fn prepare_cached<'a>(
         &'a self,
         cond: &Encoded,
@@ -261,9 +261,8 @@ impl LatentDenoiser for Madiff {
             Denoiser::Mamba(d)
                 if PrefixCache::supports(d) && f32_cpu(&cond.motion) && f32_cpu(&cond.latent) =>
             {
-                let stats = cache.sync(d, cond, n_obs, timesteps)?;
-                let cache: &'a PrefixCache = cache;
-                Ok(Some((Box::new(cache.bind(d, cond, precision == Precision::Bf16)?), stats)))
+                let (run, stats) = cache.start(d, cond, n_obs, timesteps, precision == Precision::Bf16)?;
+                Ok(Some((Box::new(run), stats)))
             }
             _ => Ok(None),
         }

@@ -21,6 +21,7 @@ use crate::linear::Linear;
 use crate::madiff::Encoded;
 use crate::ops::{self, FixedHalf};
 use candle_core::{DType, Tensor, TensorId};
+use std::cell::RefCell;
 
 /// What one sync of a [`PrefixCache`] did with the past tokens of a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -107,20 +108,46 @@ impl ScanBranch {
     }
 }
 
+/// Latent tokens entering a block ([`MambaBlock::continue_split`]): `tokens` (items, len, H)
+/// whose token j has μ's share at row `first + j` of the block's fixed half.
+#[derive(Debug, Clone, Copy)]
+struct Tokens<'t> {
+    tokens: &'t Tensor,
+    first: usize,
+}
+
+impl Tokens<'_> {
+    /// The rows of the tokens, item after item, and their fixed-half rows.
+    fn rows(&self) -> candle_core::Result<(Tensor, Vec<usize>)> {
+        let (items, len, h) = self.tokens.dims3()?;
+        let src = (0..items).flat_map(|_| self.first..self.first + len).collect();
+        Ok((self.tokens.reshape((items * len, h))?, src))
+    }
+}
+
+/// Some rows (rows, C) of `t` back as (items, len, C).
+fn unrows(t: &Tensor, first: usize, like: &Tensor) -> candle_core::Result<Tensor> {
+    let (items, len, _) = like.dims3()?;
+    t.narrow(0, first, items * len)?.reshape((items, len, t.dim(1)?))
+}
+
 impl MambaBlock {
-    /// h + Mixer(RMSNorm([h, μ]))[..H] for latent tokens h (items, len, H) that follow
-    /// `states` (one per branch), where token j of every item has μ's share `fixed` row j
-    /// ([`MambaBlock::fixed_half`] of those len tokens); with `keep` also the states after
-    /// them; with `bf16` the two large products in bf16.
-    fn continue_from(
+    /// h + Mixer(RMSNorm([h, μ]))[..H] for two runs of latent tokens: `past` tokens that follow
+    /// `states` (one per branch; item b of the past continues state item b mod their count),
+    /// then `future` tokens that follow the past tokens' new states (or `states` without past
+    /// tokens; every future item continues state item 0 of one item). μ's share comes from
+    /// `fixed` ([`MambaBlock::fixed_half`]) at the rows the [`Tokens`] say. The two large
+    /// products run once over the rows of both, in bf16 with `bf16` (the conv and the scans run
+    /// per run). Returns the updated past and future tokens and the states after the past
+    /// tokens (`states` again without them).
+    fn continue_split(
         &self,
-        h: &Tensor,
+        past: Option<Tokens<'_>>,
+        future: Option<Tokens<'_>>,
         fixed: &FixedHalf,
         states: &[BranchState],
-        keep: bool,
         bf16: Option<&BlockBf16>,
-    ) -> candle_core::Result<(Tensor, Vec<BranchState>)> {
-        let (items, len, hd) = h.dims3()?;
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Vec<BranchState>)> {
         if states.len() != self.mixer.branches.len() {
             candle_core::bail!(
                 "prefix cache: {} states for {} scan branches",
@@ -128,9 +155,17 @@ impl MambaBlock {
                 self.mixer.branches.len()
             );
         }
-        let src: Vec<usize> = (0..items).flat_map(|_| 0..len).collect();
+        let runs: Vec<Tokens<'_>> = past.iter().chain(future.iter()).copied().collect();
+        let Some(h0) = runs.first() else { return Ok((None, None, states.to_vec())) };
+        let hd = h0.tokens.dim(2)?;
+        let (mut rows, mut src) = (Vec::with_capacity(2), Vec::new());
+        for r in &runs {
+            let (t, s) = r.rows()?;
+            rows.push(t);
+            src.extend(s);
+        }
         let xz = ops::norm_proj_with_fixed(
-            &h.reshape((items * len, hd))?,
+            &Tensor::cat(&rows, 0)?,
             fixed,
             &src,
             &self.norm,
@@ -138,27 +173,44 @@ impl MambaBlock {
             self.eps,
             bf16.map(|w| &w.in_latent),
         )?;
-        let xz = xz.reshape((items, len, xz.dim(1)?))?;
-        let mut y: Option<Tensor> = None;
-        let mut next = Vec::with_capacity(states.len());
-        for (b, s) in self.mixer.branches.iter().zip(states) {
-            let (yb, st) = b.continue_from(&xz, s, keep)?;
-            y = Some(match y {
-                Some(y) => (y + yb)?,
-                None => yb,
-            });
-            next.extend(st);
+        // Per run: the branches' outputs from its start states, and the states after it.
+        let mut gated = Vec::with_capacity(runs.len());
+        let (mut start, mut next, mut first) = (states.to_vec(), states.to_vec(), 0);
+        for (i, r) in runs.iter().enumerate() {
+            let xz_r = unrows(&xz, first, r.tokens)?;
+            first += r.tokens.elem_count() / hd;
+            let keep = past.is_some() && i == 0;
+            let mut y: Option<Tensor> = None;
+            for (j, b) in self.mixer.branches.iter().enumerate() {
+                let (yb, st) = b.continue_from(&xz_r, &start[j], keep)?;
+                y = Some(match y {
+                    Some(y) => (y + yb)?,
+                    None => yb,
+                });
+                if let Some(st) = st {
+                    next[j] = st;
+                }
+            }
+            let Some(y) = y else { candle_core::bail!("prefix cache: a mixer without scan branches") };
+            let g = ops::silu_gate(&y, &xz_r)?;
+            gated.push(g.reshape((g.elem_count() / g.dim(2)?, g.dim(2)?))?);
+            start = next.clone();
         }
-        let Some(y) = y else { candle_core::bail!("prefix cache: a mixer without scan branches") };
-        let gated = ops::silu_gate(&y, &xz)?;
+        let gated = Tensor::cat(&gated, 0)?;
         let out = match bf16 {
-            Some(w) => ops::linear_bf16(&gated.reshape((items * len, gated.dim(2)?))?, &w.out_head, None)?
-                .reshape((items, len, hd))?,
+            Some(w) => ops::linear_bf16(&gated, &w.out_head, None)?,
             None => {
                 Linear::from_parts(self.mixer.out_proj.weight().narrow(0, 0, hd)?, None).forward(&gated)?
             }
         };
-        Ok(((h + out)?, next))
+        let (mut first, mut outs) = (0, Vec::with_capacity(2));
+        for r in &runs {
+            outs.push((r.tokens + unrows(&out, first, r.tokens)?)?);
+            first += r.tokens.elem_count() / hd;
+        }
+        let mut outs = outs.into_iter();
+        let past_out = past.and_then(|_| outs.next());
+        Ok((past_out, outs.next(), next))
     }
 
     /// The block's parameter tensors.
@@ -290,6 +342,10 @@ impl PrefixCache {
     /// first token: the states after a token in the middle are not kept. Errors on shapes that
     /// do not fit, on other devices or dtypes and for models that cannot cache
     /// ([`PrefixCache::supports`]); the cache is cleared where computing the states fails.
+    ///
+    /// A sampling run ([`crate::diffusion::SamplingPipeline::run_many_cached`]) syncs by itself,
+    /// and cheaper: it runs the new past tokens inside its denoising steps, beside the future
+    /// tokens, so that the large weights are read once per step.
     pub fn sync(
         &mut self,
         model: &HoiMamba,
@@ -297,6 +353,28 @@ impl PrefixCache {
         n_obs: usize,
         timesteps: &[usize],
     ) -> Result<CacheStats> {
+        let new = self.reconcile(model, cond, n_obs, timesteps)?;
+        let reused = self.len;
+        if n_obs > reused {
+            let rows = |t: &Tensor| t.narrow(1, reused, n_obs - reused);
+            if let Err(e) = self.advance(model, &rows(&cond.latent)?, &rows(&cond.motion)?) {
+                self.clear();
+                return Err(e);
+            }
+        }
+        (self.f, self.m, self.len) = (new.f, new.m, n_obs);
+        Ok(CacheStats { cached: true, reused, computed: n_obs - reused })
+    }
+
+    /// Checks a sync's inputs and keeps of the cache what continues into the new past (all of
+    /// it or nothing), returning the new past's rows.
+    fn reconcile(
+        &mut self,
+        model: &HoiMamba,
+        cond: &Encoded,
+        n_obs: usize,
+        timesteps: &[usize],
+    ) -> Result<PastRows> {
         if !Self::supports(model) {
             return Err(Error::input(
                 "denoiser",
@@ -328,16 +406,18 @@ impl PrefixCache {
             return Err(Error::input("timesteps", "a prefix cache needs at least one timestep"));
         }
         let key = ModelKey::of(model)?;
-        let f_rows = f.narrow(1, 0, n_obs)?.flatten_all()?.to_vec1::<f32>()?;
-        let m_rows = m.narrow(1, 0, n_obs)?.flatten_all()?.to_vec1::<f32>()?;
+        let new = PastRows {
+            f: f.narrow(1, 0, n_obs)?.flatten_all()?.to_vec1::<f32>()?,
+            m: m.narrow(1, 0, n_obs)?.flatten_all()?.to_vec1::<f32>()?,
+        };
         let p = self.len;
         let continues = key.is_some()
             && self.key == key
             && self.hidden == hidden
             && self.timesteps == timesteps
             && p <= n_obs
-            && same_bits(&self.f, &f_rows[..p * h])
-            && same_bits(&self.m, &m_rows[..p * h]);
+            && same_bits(&self.f, &new.f[..p * h])
+            && same_bits(&self.m, &new.m[..p * h]);
         if !continues {
             self.clear();
             self.key = key;
@@ -346,18 +426,7 @@ impl PrefixCache {
             self.states =
                 model.blocks().iter().map(|b| vec![BranchState::EMPTY; b.mixer.branches.len()]).collect();
         }
-        let reused = self.len;
-        if n_obs > reused {
-            let rows = |t: &Tensor| t.narrow(1, reused, n_obs - reused);
-            if let Err(e) = self.advance(model, &rows(f)?, &rows(m)?) {
-                self.clear();
-                return Err(e);
-            }
-        }
-        self.f = f_rows;
-        self.m = m_rows;
-        self.len = n_obs;
-        Ok(CacheStats { cached: true, reused, computed: n_obs - reused })
+        Ok(new)
     }
 
     /// Runs the past tokens f_new and m_new (1, n, H), which follow the cached ones, through
@@ -370,70 +439,165 @@ impl PrefixCache {
         let t: Vec<f32> = self.timesteps.iter().map(|&t| t as f32).collect();
         let mut h = emb.latents_at(&Tensor::cat(&vec![f_new; steps], 0)?, &t, first)?;
         for (blk, states) in model.blocks().iter().zip(&mut self.states) {
-            let (next, st) = blk.continue_from(&h, &blk.fixed_half(&mu)?, states, true, None)?;
-            h = next;
+            let past = Tokens { tokens: &h, first: 0 };
+            let (next, _, st) = blk.continue_split(Some(past), None, &blk.fixed_half(&mu)?, states, None)?;
+            h = next.ok_or_else(|| Error::input("prefix cache", "a block without output"))?;
             *states = st;
         }
-        let out = emb.output(&h)?;
-        self.out = Some(match self.out.take() {
-            Some(prev) => Tensor::cat(&[&prev, &out], 1)?,
-            None => out,
+        self.append(&emb.output(&h)?)?;
+        Ok(())
+    }
+
+    /// Appends the outputs (T, n, H) of new past tokens.
+    fn append(&mut self, out: &Tensor) -> candle_core::Result<()> {
+        self.out = Some(match &self.out {
+            Some(prev) => Tensor::cat(&[prev, out], 1)?,
+            None => out.clone(),
         });
         Ok(())
     }
 
-    /// The cache bound to a sampling run of the clip it was last synced to (`cond`, batch 1):
-    /// the future tokens' egomotion share is computed here, once per run; with `bf16` the two
-    /// large products of every block run in bf16 on AMX tiles for the future tokens (the
-    /// cached past stays f32).
-    pub(crate) fn bind<'a>(
-        &'a self,
+    /// A sampling run of one clip (`cond`, batch 1) continuing the cache: reconciles the cache
+    /// with the clip's first `n_obs` tokens at `timesteps` and binds it to the run, which
+    /// computes the past tokens after the reused ones inside its denoising steps and adds them
+    /// to the cache once every timestep has run. With `bf16` the future tokens' two large
+    /// products run in bf16 on AMX tiles and the new past tokens are synced first, in f32.
+    pub(crate) fn start<'a>(
+        &'a mut self,
         model: &'a HoiMamba,
         cond: &Encoded,
+        n_obs: usize,
+        timesteps: &[usize],
         bf16: bool,
-    ) -> Result<CachedRun<'a>> {
-        let (_, l, h) = cond.motion.dims3()?;
-        if self.timesteps.is_empty() || self.hidden != h || self.len > l {
-            return Err(Error::input("cond", "a prefix cache bound to a clip it was not synced to"));
-        }
-        let future = l - self.len;
-        let fixed = match future {
-            0 => Vec::new(),
-            n => {
-                let mu = model.embedding().motion_at(&cond.motion.narrow(1, self.len, n)?, self.len)?;
-                model.blocks().iter().map(|b| b.fixed_half(&mu)).collect::<candle_core::Result<_>>()?
-            }
-        };
+    ) -> Result<(CachedRun<'a>, CacheStats)> {
         if bf16 && !ops::bf16_available() {
             return Err(Error::input("precision", "bf16 needs a CPU with AMX (amx-bf16, amx-tile)"));
         }
-        let bf16 = match bf16 && future > 0 {
+        let (stats, new) = match bf16 {
+            true => {
+                let stats = self.sync(model, cond, n_obs, timesteps)?;
+                (stats, PastRows { f: self.f.clone(), m: self.m.clone() })
+            }
+            false => {
+                let new = self.reconcile(model, cond, n_obs, timesteps)?;
+                (CacheStats { cached: true, reused: self.len, computed: n_obs - self.len }, new)
+            }
+        };
+        let (l, h, first) = (cond.motion.dim(1)?, self.hidden, self.len);
+        // The share of μ of the tokens the run computes: the new past tokens, then the future.
+        let fixed = match l - first {
+            0 => Vec::new(),
+            n => {
+                let mu = model.embedding().motion_at(&cond.motion.narrow(1, first, n)?, first)?;
+                model.blocks().iter().map(|b| b.fixed_half(&mu)).collect::<candle_core::Result<_>>()?
+            }
+        };
+        let pending = match n_obs - first {
+            0 => None,
+            n => Some(Pending {
+                f: cond.latent.narrow(1, first, n)?,
+                rows: new.clone(),
+                staged: vec![None; self.timesteps.len()],
+            }),
+        };
+        let bf16 = match bf16 && l > n_obs {
             true => model.blocks().iter().map(|b| b.bf16_weights(h)).collect::<candle_core::Result<_>>()?,
             false => Vec::new(),
         };
-        Ok(CachedRun { model, cache: self, fixed, bf16, len: l })
+        let run = CachedRun {
+            model,
+            state: RefCell::new(RunState { cache: self, pending }),
+            past: new.f,
+            fixed,
+            first,
+            n_obs,
+            len: l,
+            bf16,
+        };
+        Ok((run, stats))
     }
 }
 
-/// A [`PrefixCache`] bound to one sampling run of its clip ([`PrefixCache::bind`]): x̂0 of the
-/// past slots from the cache, of the future slots from the cached states.
+/// The f and m rows (n_obs · H each) of a past.
+#[derive(Debug, Clone)]
+struct PastRows {
+    f: Vec<f32>,
+    m: Vec<f32>,
+}
+
+/// The past tokens of a run after the cached ones, computed timestep by timestep.
+struct Pending {
+    /// Their f rows (1, n, H).
+    f: Tensor,
+    /// The whole past's rows, for the cache once every timestep has run.
+    rows: PastRows,
+    /// Per timestep, once run: every block's branch states after them (one item) and their
+    /// outputs (1, n, H).
+    staged: Vec<Option<(Vec<Vec<BranchState>>, Tensor)>>,
+}
+
+/// The cache a run continues and what it adds.
+struct RunState<'a> {
+    cache: &'a mut PrefixCache,
+    pending: Option<Pending>,
+}
+
+impl RunState<'_> {
+    /// Adds the pending tokens to the cache once every timestep has staged them.
+    fn commit_if_complete(&mut self) -> candle_core::Result<()> {
+        let Some(p) = &self.pending else { return Ok(()) };
+        if p.staged.iter().any(Option::is_none) {
+            return Ok(());
+        }
+        let Some(p) = self.pending.take() else { return Ok(()) };
+        let staged: Vec<_> = p.staged.into_iter().flatten().collect();
+        let c = &mut *self.cache;
+        for (j, states) in c.states.iter_mut().enumerate() {
+            for (b, st) in states.iter_mut().enumerate() {
+                let per_t: Vec<&BranchState> = staged.iter().map(|(s, _)| &s[j][b]).collect();
+                let cat = |pick: fn(&BranchState) -> Option<&Tensor>| -> candle_core::Result<Option<Tensor>> {
+                    let ts: Option<Vec<&Tensor>> = per_t.iter().map(|s| pick(s)).collect();
+                    ts.map(|ts| Tensor::cat(&ts, 0)).transpose()
+                };
+                *st = BranchState { hist: cat(|s| s.hist.as_ref())?, scan: cat(|s| s.scan.as_ref())? };
+            }
+        }
+        let outs: Vec<&Tensor> = staged.iter().map(|(_, o)| o).collect();
+        c.append(&Tensor::cat(&outs, 0)?)?;
+        c.len += p.f.dim(1)?;
+        (c.f, c.m) = (p.rows.f, p.rows.m);
+        Ok(())
+    }
+}
+
+/// A [`PrefixCache`] bound to one sampling run of its clip ([`PrefixCache::start`]): x̂0 of the
+/// cached past slots from the cache, of the other slots computed from the cached states; the
+/// past tokens after the cached ones join the cache once every timestep has run them.
 pub(crate) struct CachedRun<'a> {
     model: &'a HoiMamba,
-    cache: &'a PrefixCache,
-    /// The future tokens' share of every block's RMSNorm → in_proj.
+    state: RefCell<RunState<'a>>,
+    /// The f rows of the run's past (n_obs · H), which the past slots of x_t must hold.
+    past: Vec<f32>,
+    /// Every block's μ share of the tokens first..L (new past tokens, then the future).
     fixed: Vec<FixedHalf>,
-    /// Packed weights per block where the future tokens' products run in bf16; empty for f32.
-    bf16: Vec<BlockBf16>,
+    /// Cached past tokens at the start of the run.
+    first: usize,
+    /// Past tokens of the run.
+    n_obs: usize,
     /// Slots of the clip.
     len: usize,
+    /// Packed weights per block where the future tokens' products run in bf16; empty for f32.
+    bf16: Vec<BlockBf16>,
 }
 
 impl CachedRun<'_> {
     /// x̂0 (K, L, H) for K copies x_t (K, L, H) of the clip at timestep `t`, whose past slots
-    /// must hold the cached f rows.
+    /// must hold the clip's past rows of f.
     fn forward(&self, x_t: &Tensor, t: usize) -> Result<Tensor> {
-        let c = self.cache;
+        let mut guard = self.state.borrow_mut();
+        let st = &mut *guard;
         let (k, l, h) = x_t.dims3()?;
+        let c = &*st.cache;
         if l != self.len || h != c.hidden || k == 0 {
             return Err(Error::input(
                 "x_t",
@@ -448,26 +612,65 @@ impl CachedRun<'_> {
         let Some(i) = c.timesteps.iter().position(|&s| s == t) else {
             return Err(Error::input("t", format!("timestep {t} is not among the cached {:?}", c.timesteps)));
         };
-        let p = c.len;
-        let mut parts = Vec::with_capacity(2);
+        let (p, first) = (self.n_obs, self.first);
         if p > 0 {
             let past = x_t.narrow(1, 0, p)?.flatten_all()?.to_vec1::<f32>()?;
-            if !past.chunks(p * h).all(|r| same_bits(r, &c.f)) {
-                return Err(Error::input("x_t", "past slots that differ from the cached past"));
+            if !past.chunks(p * h).all(|r| same_bits(r, &self.past)) {
+                return Err(Error::input("x_t", "past slots that differ from the clip's past"));
             }
+        }
+        let emb = self.model.embedding();
+        // The new past tokens where this timestep has not run them yet.
+        let staged = st.pending.as_ref().and_then(|q| q.staged[i].clone());
+        let mut hp = match (&st.pending, &staged) {
+            (Some(q), None) => Some(emb.latents_at(&q.f, &[t as f32], first)?),
+            _ => None,
+        };
+        let mut z = match l > p {
+            true => Some(emb.latents_at(&x_t.narrow(1, p, l - p)?, &vec![t as f32; k], p)?),
+            false => None,
+        };
+        let mut new_states = Vec::with_capacity(c.states.len());
+        for (j, (blk, states)) in self.model.blocks().iter().zip(&c.states).enumerate() {
+            let base: Vec<BranchState> = match &staged {
+                Some((s, _)) => s[j].clone(),
+                None => states.iter().map(|s| s.item(i)).collect::<candle_core::Result<_>>()?,
+            };
+            let past = hp.as_ref().map(|tokens| Tokens { tokens, first: 0 });
+            let future = z.as_ref().map(|tokens| Tokens { tokens, first: p - first });
+            let (hp_next, z_next, next) =
+                blk.continue_split(past, future, &self.fixed[j], &base, self.bf16.get(j))?;
+            (hp, z) = (hp_next, z_next);
+            new_states.push(next);
+        }
+        let new_out = match (hp, staged) {
+            (Some(hp), _) => Some(emb.output(&hp)?),
+            (None, Some((_, out))) => Some(out),
+            (None, None) => None,
+        };
+        let mut parts = Vec::with_capacity(3);
+        if first > 0 {
             let out = c.out.as_ref().ok_or_else(|| Error::input("x_t", "a prefix cache without outputs"))?;
-            parts.push(Tensor::cat(&vec![&out.narrow(0, i, 1)?; k], 0)?);
+            parts.push(out.narrow(0, i, 1)?.narrow(1, 0, first)?);
         }
-        if l > p {
-            let emb = self.model.embedding();
-            let mut z = emb.latents_at(&x_t.narrow(1, p, l - p)?, &vec![t as f32; k], p)?;
-            for (j, (blk, states)) in self.model.blocks().iter().zip(&c.states).enumerate() {
-                let st = states.iter().map(|s| s.item(i)).collect::<candle_core::Result<Vec<_>>>()?;
-                z = blk.continue_from(&z, &self.fixed[j], &st, false, self.bf16.get(j))?.0;
+        parts.extend(new_out.clone());
+        let mut x0 = match parts.len() {
+            0 => None,
+            _ => Some(Tensor::cat(&vec![&Tensor::cat(&parts, 1)?; k], 0)?),
+        };
+        if let Some(z) = z {
+            x0 = Some(match x0 {
+                Some(past) => Tensor::cat(&[&past, &emb.output(&z)?], 1)?,
+                None => emb.output(&z)?,
+            });
+        }
+        if let (Some(q), Some(out)) = (&mut st.pending, new_out) {
+            if q.staged[i].is_none() {
+                q.staged[i] = Some((new_states, out));
             }
-            parts.push(emb.output(&z)?);
         }
-        Ok(Tensor::cat(&parts, 1)?)
+        st.commit_if_complete()?;
+        x0.ok_or_else(|| Error::input("x_t", "a clip without slots"))
     }
 }
 
@@ -597,9 +800,21 @@ mod tests {
         for p in 1..=5 {
             assert_eq!(cached_equals_full(&pipe, &cond, p, 3, &mut cache), stats(p - 1, 1), "p {p}");
         }
-        assert_eq!(cached_equals_full(&pipe, &cond, 7, 3, &mut cache), stats(5, 2));
+        // An eager sync, then a run that has nothing left to compute.
+        let crate::Denoiser::Mamba(d) = &m.denoiser else { panic!("a Mamba denoiser") };
+        assert_eq!(cache.sync(d, &cond, 6, &[999, 666, 333, 0]).unwrap(), stats(5, 1));
+        assert_eq!(cached_equals_full(&pipe, &cond, 6, 3, &mut cache), stats(6, 0));
+        // A run stopped after one of its timesteps adds nothing to the cache.
+        let (run, _) = cache.start(d, &cond, 7, &[999, 666, 333, 0], false).unwrap();
+        let x = Tensor::cat(&[&cond.latent; 3], 0).unwrap();
+        run.forward(&x, 666).unwrap();
+        run.forward(&x, 666).unwrap();
+        drop(run);
+        assert_eq!(cache.len(), 6);
+        assert_eq!(cached_equals_full(&pipe, &cond, 6, 3, &mut cache), stats(6, 0));
+        assert_eq!(cached_equals_full(&pipe, &cond, 8, 3, &mut cache), stats(6, 2));
         // Every slot in the past: nothing left to sample but the cache still serves.
-        assert_eq!(cached_equals_full(&pipe, &cond, L, 2, &mut cache), stats(7, L - 7));
+        assert_eq!(cached_equals_full(&pipe, &cond, L, 2, &mut cache), stats(8, L - 8));
     }
 
     #[test]
@@ -637,6 +852,26 @@ mod tests {
         assert_eq!(cached_equals_full(&pipe2, &future_changed, 5, 2, &mut cache), stats(0, 5));
         cache.clear();
         assert!(cache.is_empty() && cache.timesteps().is_empty());
+    }
+
+    #[test]
+    fn padded_clips_match_the_full_path_in_every_slot() {
+        let cfg = ModelConfig::small();
+        let m = model(&cfg, 9);
+        let s = sampler(&m, 333, false);
+        let cond = clip(&cfg, 9);
+        let padded = Masks::with_observed(&[L - 3], &[5], L, &Device::Cpu).unwrap();
+        let mut cache = PrefixCache::new();
+        for k in [1, 3] {
+            let (got, _) = s
+                .pipe(true)
+                .run_many_cached(&cond, &padded, &mut SeededNoise::new(5), k, &mut cache)
+                .unwrap();
+            let want = s.pipe(false).run_many(&cond, &padded, &mut SeededNoise::new(5), k).unwrap();
+            let err = max_abs_diff(&got, &want);
+            assert!(err < 1e-5, "k {k}: max |Δ| {err}");
+        }
+        assert_eq!(cache.len(), 5);
     }
 
     #[test]
@@ -702,7 +937,7 @@ mod tests {
         assert!(cache.is_empty());
         // A bound cache refuses timesteps it does not hold and past slots it did not cache.
         cache.sync(d, &cond, 6, &[999, 0]).unwrap();
-        let run = cache.bind(d, &cond, false).unwrap();
+        let (run, _) = cache.start(d, &cond, 6, &[999, 0], false).unwrap();
         let x = cond.latent.clone();
         assert!(run.forward(&x, 999).is_ok());
         assert!(run.forward(&x, 500).is_err());
