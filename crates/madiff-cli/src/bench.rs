@@ -1,5 +1,6 @@
 //! `madiff bench`: throughput of the denoiser (inference, or a training step with backward and
-//! AdamW), of the selective scan and of a whole forecast (one clip, inputs to waypoints) against
+//! AdamW), of the selective scan, of a whole forecast (one clip, inputs to waypoints) and of a
+//! streaming forecast from a prefix cache (`bench prefix`) against
 //! a same-run sgemm yardstick on the same threads, on the CPU or (in a `cuda` build) a GPU:
 //! `--device cpu|cuda|cuda:N`. On a GPU every timed run ends with a device synchronisation, and
 //! the yardstick is cuBLAS's sgemm on the same device.
@@ -13,7 +14,7 @@ use candle_core::{Device, Tensor};
 use clap::Subcommand;
 use madiff_model::denoiser::SharedHoiMamba;
 use madiff_model::diffusion::{
-    NoiseSchedule, NoiseSource, Precision, SampleOptions, SamplingPipeline, SeededNoise,
+    NoiseSchedule, NoiseSource, Precision, PrefixCache, SampleOptions, SamplingPipeline, SeededNoise,
 };
 use madiff_model::madiff::{hold_future_motion, observed_frames};
 use madiff_model::optim::{AdamW, AdamWConfig};
@@ -81,6 +82,27 @@ pub enum BenchCommand {
         #[arg(long)]
         bf16: bool,
     },
+    /// A streaming forecast of one clip whose past grew by one token since its last forecast:
+    /// sampled from a prefix cache warmed on the shorter past (only the new past token and the
+    /// future tokens are computed), beside the shared-prefix path (`run_many` with reuse) and
+    /// the plain path, and a cold cache, in the same run; all from the encoded clip.
+    Prefix {
+        /// `official`, `paper` or `small` (the demo's sizes).
+        #[arg(long, default_value = "official")]
+        preset: PresetName,
+        /// Samples drawn for the clip.
+        #[arg(long, default_value_t = 10)]
+        samples: usize,
+        /// Denoising steps (the official sampler takes 4: t = 999, 666, 333, 0).
+        #[arg(long, default_value_t = 4)]
+        steps: usize,
+        /// Frames of the clip (all valid; the first floor(0.6·len) observed).
+        #[arg(long, default_value_t = 40)]
+        len: usize,
+        /// Timed repetitions of each path (after one warm-up).
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
+    },
     /// The fused selective scan alone (forward, and forward + backward), official widths.
     Scan {
         /// Clips per batch.
@@ -137,6 +159,17 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             );
             let out = forecast(&cfg, preset, Sampling { samples, steps, len, bf16 }, iters.max(1))?;
             println!("{}", serde_json::to_string_pretty(&out)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Prefix { preset, samples, steps, len, iters } => {
+            let cfg = Preset::get(preset).model;
+            anyhow::ensure!(
+                samples > 0 && steps > 0 && len > 1 && len <= cfg.max_positions,
+                "--samples and --steps must be positive and --len in 2..={}",
+                cfg.max_positions
+            );
+            let sampling = Sampling { samples, steps, len, bf16: false };
+            println!("{}", serde_json::to_string_pretty(&prefix(&cfg, preset, sampling, iters.max(1))?)?);
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Scan { batch, len, iters, device } => {
@@ -513,16 +546,7 @@ fn forecast(
     let dev = Device::Cpu;
     let model = Madiff::new(cfg, &ParamStore::new(&dev, 1, false))?;
     let schedule = NoiseSchedule::sqrt(1000);
-    let gap = match steps {
-        1 => schedule.len(),
-        s => (schedule.len() - 1) / (s - 1),
-    };
-    let timesteps = schedule.skipped_timesteps(gap);
-    anyhow::ensure!(
-        timesteps.len() == steps,
-        "--steps {steps}: no gap through {} timesteps gives that many steps",
-        schedule.len()
-    );
+    let (gap, timesteps) = skipped_gap(&schedule, steps)?;
     let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
     let clip = random_clip(cfg, len)?;
     let run_as = |reuse: bool, precision: Precision| -> anyhow::Result<Tensor> {
@@ -611,5 +635,117 @@ fn forecast(
         merge(&mut b, fig(t[0].best, t[1].best), fig(t[0].median, t[1].median));
         out.as_object_mut().expect("an object").insert("bf16".into(), b);
     }
+    Ok(out)
+}
+
+/// The gap of the skipped sampler that visits `steps` timesteps of `schedule`, and those
+/// timesteps; errors where no gap gives that many.
+fn skipped_gap(schedule: &NoiseSchedule, steps: usize) -> anyhow::Result<(usize, Vec<usize>)> {
+    let gap = match steps {
+        1 => schedule.len(),
+        s => (schedule.len() - 1) / (s - 1),
+    };
+    let timesteps = schedule.skipped_timesteps(gap);
+    anyhow::ensure!(
+        timesteps.len() == steps,
+        "--steps {steps}: no gap through {} timesteps gives that many steps",
+        schedule.len()
+    );
+    Ok((gap, timesteps))
+}
+
+/// A streaming forecast from a prefix cache ([`PrefixCache`]): one clip of `len` frames whose
+/// past is its first n_obs = floor(0.6·len) frames, `samples` samples in `steps` steps, timed
+/// (a) from a cache warmed on the first n_obs − 1 frames (the past grown by one token), (b) on
+/// the shared-prefix path (`run_many`, reuse on), (c) on the plain path (reuse off) and (d) from
+/// an empty cache, the runs of the four interleaved; all sample the encoded clip (the encoders,
+/// run once per forecast by each path alike, are timed apart).
+fn prefix(
+    cfg: &ModelConfig,
+    preset: PresetName,
+    Sampling { samples, steps, len, .. }: Sampling,
+    iters: usize,
+) -> anyhow::Result<serde_json::Value> {
+    let dev = Device::Cpu;
+    let model = Madiff::new(cfg, &ParamStore::new(&dev, 1, false))?;
+    let schedule = NoiseSchedule::sqrt(1000);
+    let (gap, timesteps) = skipped_gap(&schedule, steps)?;
+    let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
+    let clip = random_clip(cfg, len)?;
+    let n_obs = observed_frames(len);
+    anyhow::ensure!(n_obs >= 1, "--len {len}: no observed frame to cache");
+    // The clip as a stream sees it with `n` frames observed: the future egomotion holds the
+    // last observed homography.
+    let encode = |n: usize| -> anyhow::Result<(madiff_model::Encoded, Masks)> {
+        let masks = Masks::with_observed(&clip.n_valid, &[n], len, &dev)?;
+        let batch = Batch { motion: hold_future_motion(&clip.motion, &masks)?, ..clip.clone() };
+        Ok((model.encode(&batch, &masks)?, masks))
+    };
+    let pipe =
+        |reuse: bool| SamplingPipeline { reuse, ..SamplingPipeline::from_options(&model, &schedule, &opts) };
+    let noise = || SeededNoise::new(4);
+    let mut warm = PrefixCache::new();
+    let (prev, prev_masks) = encode(n_obs - 1)?;
+    pipe(true).run_many_cached(&prev, &prev_masks, &mut noise(), samples, &mut warm)?;
+    let (enc, masks) = encode(n_obs)?;
+    let cached = |cache: &PrefixCache| -> anyhow::Result<(Tensor, madiff_model::diffusion::CacheStats)> {
+        let mut cache = cache.clone();
+        Ok(pipe(true).run_many_cached(&enc, &masks, &mut noise(), samples, &mut cache)?)
+    };
+    let full = |reuse: bool| -> anyhow::Result<Tensor> {
+        Ok(pipe(reuse).run_many(&enc, &masks, &mut noise(), samples)?)
+    };
+    let (cached_w, stats) = cached(&warm)?;
+    let (_, cold_stats) = cached(&PrefixCache::new())?;
+    anyhow::ensure!(stats.cached, "the {preset:?} denoiser cannot continue a prefix cache");
+    let max_diff =
+        |a: &Tensor, b: Tensor| -> anyhow::Result<f32> { Ok((a - b)?.abs()?.max_all()?.to_scalar::<f32>()?) };
+    let diff_shared = max_diff(&cached_w, full(true)?)?;
+    let diff_plain = max_diff(&cached_w, full(false)?)?;
+    let empty = PrefixCache::new();
+    let host = |w: Tensor| -> anyhow::Result<Vec<f32>> { Ok(w.flatten_all()?.to_vec1::<f32>()?) };
+    let timings = time_each(
+        &dev,
+        iters,
+        &mut [
+            case(|| host(cached(&warm)?.0)),
+            case(|| host(full(true)?)),
+            case(|| host(full(false)?)),
+            case(|| host(cached(&empty)?.0)),
+        ],
+    )?;
+    let encode_t = time(&dev, iters, || {
+        encode(n_obs)?;
+        Ok(())
+    })?;
+    let figures = |pick: fn(&Timing) -> f64| {
+        let [a, b, c, d] = [0, 1, 2, 3].map(|i| pick(&timings[i]));
+        json!({
+            "cached_ms": a * 1e3,
+            "shared_ms": b * 1e3,
+            "plain_ms": c * 1e3,
+            "cold_cache_ms": d * 1e3,
+            "speedup_over_shared": b / a,
+            "speedup_over_plain": c / a,
+            "encode_ms": pick(&encode_t) * 1e3,
+        })
+    };
+    let mut out = json!({
+        "preset": preset,
+        "device": "cpu",
+        "mode": "prefix",
+        "scope": "sampling from the encoded clip (encode_ms apart)",
+        "samples": samples,
+        "steps": timesteps,
+        "len": len,
+        "n_obs": n_obs,
+        "iters": iters,
+        "threads": rayon::current_num_threads(),
+        "cache": {"reused": stats.reused, "computed": stats.computed},
+        "cold_cache": {"reused": cold_stats.reused, "computed": cold_stats.computed},
+        "max_abs_difference_to_shared": diff_shared,
+        "max_abs_difference_to_plain": diff_plain,
+    });
+    merge(&mut out, figures(Timing::best), figures(Timing::median));
     Ok(out)
 }

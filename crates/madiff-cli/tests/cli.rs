@@ -113,6 +113,31 @@ fn bench_forecast_times_both_paths_and_they_agree() {
 }
 
 #[test]
+fn bench_prefix_times_the_cache_beside_both_full_paths_and_they_agree() {
+    let args = ["bench", "prefix", "--preset", "small", "--samples", "3", "--steps", "4", "--len", "10"];
+    let out = madiff().args(args).args(["--iters", "2"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["statistic"], "best", "{v}");
+    assert_eq!(v["steps"], serde_json::json!([999, 666, 333, 0]), "{v}");
+    // floor(0.6·10) = 6 observed frames: 5 from the warm cache, 1 computed.
+    assert_eq!(v["n_obs"], 6, "{v}");
+    assert_eq!(v["cache"], serde_json::json!({"reused": 5, "computed": 1}), "{v}");
+    assert_eq!(v["cold_cache"], serde_json::json!({"reused": 0, "computed": 6}), "{v}");
+    for key in
+        ["cached_ms", "shared_ms", "plain_ms", "cold_cache_ms", "speedup_over_shared", "speedup_over_plain"]
+    {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {v}");
+        assert!(v["median"][key].as_f64().is_some_and(|x| x > 0.0), "median {key} in {v}");
+    }
+    for key in ["max_abs_difference_to_shared", "max_abs_difference_to_plain"] {
+        assert!(v[key].as_f64().is_some_and(|d| d < 1e-4), "{key} in {v}");
+    }
+    let bad = madiff().args(["bench", "prefix", "--preset", "small", "--len", "1"]).output().unwrap();
+    assert!(!bad.status.success());
+}
+
+#[test]
 fn bench_rejects_an_unknown_config_key_naming_it() {
     let path = scratch("config").join("model.json");
     std::fs::write(&path, r#"{"hidden": 8, "n_layer": 1}"#).unwrap();
