@@ -631,7 +631,13 @@ impl CachedRun<'_> {
             false => None,
         };
         let mut new_states = Vec::with_capacity(c.states.len());
-        for (j, (blk, states)) in self.model.blocks().iter().zip(&c.states).enumerate() {
+        let fixed =
+            |j: usize| self.fixed.get(j).ok_or_else(|| Error::input("prefix cache", "no egomotion share"));
+        let blocks = match hp.is_some() || z.is_some() {
+            true => self.model.blocks(),
+            false => &[],
+        };
+        for (j, (blk, states)) in blocks.iter().zip(&c.states).enumerate() {
             let base: Vec<BranchState> = match &staged {
                 Some((s, _)) => s[j].clone(),
                 None => states.iter().map(|s| s.item(i)).collect::<candle_core::Result<_>>()?,
@@ -639,7 +645,7 @@ impl CachedRun<'_> {
             let past = hp.as_ref().map(|tokens| Tokens { tokens, first: 0 });
             let future = z.as_ref().map(|tokens| Tokens { tokens, first: p - first });
             let (hp_next, z_next, next) =
-                blk.continue_split(past, future, &self.fixed[j], &base, self.bf16.get(j))?;
+                blk.continue_split(past, future, fixed(j)?, &base, self.bf16.get(j))?;
             (hp, z) = (hp_next, z_next);
             new_states.push(next);
         }
@@ -649,9 +655,11 @@ impl CachedRun<'_> {
             (None, None) => None,
         };
         let mut parts = Vec::with_capacity(3);
-        if first > 0 {
+        // The cached past: `first` tokens while the run's new tokens are pending, all n_obs once
+        // they joined the cache.
+        if c.len > 0 {
             let out = c.out.as_ref().ok_or_else(|| Error::input("x_t", "a prefix cache without outputs"))?;
-            parts.push(out.narrow(0, i, 1)?.narrow(1, 0, first)?);
+            parts.push(out.narrow(0, i, 1)?.narrow(1, 0, c.len)?);
         }
         parts.extend(new_out.clone());
         let mut x0 = match parts.len() {
@@ -815,6 +823,7 @@ mod tests {
         assert_eq!(cached_equals_full(&pipe, &cond, 8, 3, &mut cache), stats(6, 2));
         // Every slot in the past: nothing left to sample but the cache still serves.
         assert_eq!(cached_equals_full(&pipe, &cond, L, 2, &mut cache), stats(8, L - 8));
+        assert_eq!(cached_equals_full(&pipe, &cond, L, 2, &mut cache), stats(L, 0));
     }
 
     #[test]
@@ -935,10 +944,18 @@ mod tests {
         let narrow = Encoded { latent: cond.latent.narrow(2, 0, 8).unwrap(), ..cond.clone() };
         assert!(cache.sync(d, &narrow, 6, &[999]).is_err());
         assert!(cache.is_empty());
-        // A bound cache refuses timesteps it does not hold and past slots it did not cache.
-        cache.sync(d, &cond, 6, &[999, 0]).unwrap();
-        let (run, _) = cache.start(d, &cond, 6, &[999, 0], false).unwrap();
+        // A run's timesteps again after its new tokens joined the cache give the same x̂0.
+        cache.sync(d, &cond, 4, &[999, 0]).unwrap();
+        let (run, s) = cache.start(d, &cond, 6, &[999, 0], false).unwrap();
+        assert_eq!(s, stats(4, 2));
         let x = cond.latent.clone();
+        let first: Vec<Tensor> = [999, 0, 999, 0].iter().map(|&t| run.forward(&x, t).unwrap()).collect();
+        assert_eq!(max_abs_diff(&first[0], &first[2]), 0.0);
+        assert_eq!(max_abs_diff(&first[1], &first[3]), 0.0);
+        drop(run);
+        assert_eq!(cache.len(), 6);
+        // A bound cache refuses timesteps it does not hold and past slots it did not cache.
+        let (run, _) = cache.start(d, &cond, 6, &[999, 0], false).unwrap();
         assert!(run.forward(&x, 999).is_ok());
         assert!(run.forward(&x, 500).is_err());
         assert!(run.forward(&(&x + 1.0).unwrap(), 999).is_err());
