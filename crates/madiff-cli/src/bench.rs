@@ -102,6 +102,10 @@ pub enum BenchCommand {
         /// Timed repetitions of each path (after one warm-up).
         #[arg(long, default_value_t = 5)]
         iters: usize,
+        /// Also time the cached and the shared-prefix paths with their large products in bf16
+        /// on AMX tiles.
+        #[arg(long)]
+        bf16: bool,
     },
     /// The fused selective scan alone (forward, and forward + backward), official widths.
     Scan {
@@ -161,14 +165,14 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
-        BenchCommand::Prefix { preset, samples, steps, len, iters } => {
+        BenchCommand::Prefix { preset, samples, steps, len, iters, bf16 } => {
             let cfg = Preset::get(preset).model;
             anyhow::ensure!(
                 samples > 0 && steps > 0 && len > 1 && len <= cfg.max_positions,
                 "--samples and --steps must be positive and --len in 2..={}",
                 cfg.max_positions
             );
-            let sampling = Sampling { samples, steps, len, bf16: false };
+            let sampling = Sampling { samples, steps, len, bf16 };
             println!("{}", serde_json::to_string_pretty(&prefix(&cfg, preset, sampling, iters.max(1))?)?);
             Ok(ExitCode::SUCCESS)
         }
@@ -659,17 +663,22 @@ fn skipped_gap(schedule: &NoiseSchedule, steps: usize) -> anyhow::Result<(usize,
 /// (a) from a cache warmed on the first n_obs − 1 frames (the past grown by one token), (b) on
 /// the shared-prefix path (`run_many`, reuse on), (c) on the plain path (reuse off) and (d) from
 /// an empty cache, the runs of the four interleaved; all sample the encoded clip (the encoders,
-/// run once per forecast by each path alike, are timed apart).
+/// run once per forecast by each path alike, are timed apart). With `bf16`, (a) and (b) again
+/// with their large products in bf16, in a second alternation.
 fn prefix(
     cfg: &ModelConfig,
     preset: PresetName,
-    Sampling { samples, steps, len, .. }: Sampling,
+    Sampling { samples, steps, len, bf16 }: Sampling,
     iters: usize,
 ) -> anyhow::Result<serde_json::Value> {
     let dev = Device::Cpu;
     let model = Madiff::new(cfg, &ParamStore::new(&dev, 1, false))?;
     let schedule = NoiseSchedule::sqrt(1000);
     let (gap, timesteps) = skipped_gap(&schedule, steps)?;
+    anyhow::ensure!(
+        !bf16 || madiff_model::ops::bf16_available(),
+        "--bf16 needs a CPU with AMX (amx-bf16, amx-tile)"
+    );
     let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
     let clip = random_clip(cfg, len)?;
     let n_obs = observed_frames(len);
@@ -681,17 +690,24 @@ fn prefix(
         let batch = Batch { motion: hold_future_motion(&clip.motion, &masks)?, ..clip.clone() };
         Ok((model.encode(&batch, &masks)?, masks))
     };
-    let pipe =
-        |reuse: bool| SamplingPipeline { reuse, ..SamplingPipeline::from_options(&model, &schedule, &opts) };
+    let pipe_as = |reuse: bool, precision: Precision| SamplingPipeline {
+        reuse,
+        precision,
+        ..SamplingPipeline::from_options(&model, &schedule, &opts)
+    };
+    let pipe = |reuse: bool| pipe_as(reuse, Precision::F32);
     let noise = || SeededNoise::new(4);
     let mut warm = PrefixCache::new();
     let (prev, prev_masks) = encode(n_obs - 1)?;
     pipe(true).run_many_cached(&prev, &prev_masks, &mut noise(), samples, &mut warm)?;
     let (enc, masks) = encode(n_obs)?;
-    let cached = |cache: &PrefixCache| -> anyhow::Result<(Tensor, madiff_model::diffusion::CacheStats)> {
+    let cached_as = |cache: &PrefixCache,
+                     precision: Precision|
+     -> anyhow::Result<(Tensor, madiff_model::diffusion::CacheStats)> {
         let mut cache = cache.clone();
-        Ok(pipe(true).run_many_cached(&enc, &masks, &mut noise(), samples, &mut cache)?)
+        Ok(pipe_as(true, precision).run_many_cached(&enc, &masks, &mut noise(), samples, &mut cache)?)
     };
+    let cached = |cache: &PrefixCache| cached_as(cache, Precision::F32);
     let full = |reuse: bool| -> anyhow::Result<Tensor> {
         Ok(pipe(reuse).run_many(&enc, &masks, &mut noise(), samples)?)
     };
@@ -747,5 +763,20 @@ fn prefix(
         "max_abs_difference_to_plain": diff_plain,
     });
     merge(&mut out, figures(Timing::best), figures(Timing::median));
+    if bf16 {
+        let half = || -> anyhow::Result<Tensor> {
+            Ok(pipe_as(true, Precision::Bf16).run_many(&enc, &masks, &mut noise(), samples)?)
+        };
+        let diff = max_diff(&cached_as(&warm, Precision::Bf16)?.0, full(false)?)?;
+        let t = time_each(
+            &dev,
+            iters,
+            &mut [case(|| host(cached_as(&warm, Precision::Bf16)?.0)), case(|| host(half()?))],
+        )?;
+        let fig = |a: f64, b: f64| json!({"cached_ms": a * 1e3, "shared_ms": b * 1e3, "speedup_over_shared": b / a});
+        let mut b = json!({"max_abs_difference_to_plain": diff});
+        merge(&mut b, fig(t[0].best, t[1].best), fig(t[0].median, t[1].median));
+        out.as_object_mut().expect("an object").insert("bf16".into(), b);
+    }
     Ok(out)
 }

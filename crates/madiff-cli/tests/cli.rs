@@ -133,6 +133,18 @@ fn bench_prefix_times_the_cache_beside_both_full_paths_and_they_agree() {
     for key in ["max_abs_difference_to_shared", "max_abs_difference_to_plain"] {
         assert!(v[key].as_f64().is_some_and(|d| d < 1e-4), "{key} in {v}");
     }
+    // bf16 on AMX tiles: timed where the CPU has AMX, an error that says so elsewhere.
+    let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
+    if out.status.success() {
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(v["bf16"]["cached_ms"].as_f64().is_some_and(|x| x > 0.0), "{v}");
+        assert!(
+            v["bf16"]["max_abs_difference_to_plain"].as_f64().is_some_and(|d| d > 0.0 && d < 2e-2),
+            "{v}"
+        );
+    } else {
+        assert!(String::from_utf8_lossy(&out.stderr).contains("AMX"));
+    }
     let bad = madiff().args(["bench", "prefix", "--preset", "small", "--len", "1"]).output().unwrap();
     assert!(!bad.status.success());
 }
