@@ -758,6 +758,7 @@ fn prefix(
         "iters": iters,
         "threads": rayon::current_num_threads(),
         "cache": {"reused": stats.reused, "computed": stats.computed},
+        "cache_mib": warm.memory_bytes() as f64 / (1u64 << 20) as f64,
         "cold_cache": {"reused": cold_stats.reused, "computed": cold_stats.computed},
         "max_abs_difference_to_shared": diff_shared,
         "max_abs_difference_to_plain": diff_plain,

@@ -277,7 +277,9 @@ fn same_bits(a: &[f32], b: &[f32]) -> bool {
 /// d_conv − 1 cached tokens and the selective-scan state (N × D_inner), the denoiser's output
 /// on the cached tokens, and the cached tokens' rows of f and m (so that a later sync can tell
 /// which leading tokens are unchanged). [`PrefixCache::sync`] brings it up to a clip's past;
-/// [`crate::diffusion::SamplingPipeline::run_many_cached`] samples from it.
+/// [`crate::diffusion::SamplingPipeline::run_many_cached`] samples from it. On the official
+/// sizes (6 blocks, D_inner 2048, N 16, d_conv 4) with the 4-step sampler and 24 past tokens it
+/// holds about 4.4 MiB ([`PrefixCache::memory_bytes`]); clones share the tensors.
 ///
 /// A cache is tied to the weights it was filled with: it tells models apart by their parameter
 /// tensors (ids, shapes and a sample of values), and keeps nothing for a model whose parameters
@@ -319,6 +321,13 @@ impl PrefixCache {
     /// The sampler timesteps the states are for (empty before the first sync).
     pub fn timesteps(&self) -> &[usize] {
         &self.timesteps
+    }
+
+    /// Bytes of the cached states, outputs and rows (tensors shared with clones counted in full).
+    pub fn memory_bytes(&self) -> usize {
+        let t = |t: &Option<Tensor>| t.as_ref().map_or(0, |t| t.elem_count());
+        let states: usize = self.states.iter().flatten().map(|s| t(&s.hist) + t(&s.scan)).sum();
+        4 * (states + t(&self.out) + self.f.len() + self.m.len())
     }
 
     /// Forgets every cached token, state and the model they were computed with.
@@ -790,6 +799,12 @@ mod tests {
                 let mut cache = PrefixCache::new();
                 assert_eq!(cached_equals_full(&pipe, &cond, 7, k, &mut cache), stats(0, 7));
                 assert_eq!((cache.len(), cache.timesteps()), (7, &[999, 666, 333, 0][..]));
+                // Per block and timestep: d_conv − 1 rows of xz and the N × D_inner scan state;
+                // per timestep the outputs; the rows of f and m.
+                let (di, t) = (cfg.d_inner(), 4);
+                let per_block = t * ((cfg.d_conv - 1) * 2 * di + cfg.d_state * di);
+                let want = cfg.n_layers * per_block + t * 7 * cfg.hidden + 2 * 7 * cfg.hidden;
+                assert_eq!(cache.memory_bytes(), 4 * want);
                 // The same past again: nothing to compute.
                 assert_eq!(cached_equals_full(&pipe, &cond, 7, k, &mut cache), stats(7, 0));
             }
