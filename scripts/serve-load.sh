@@ -4,7 +4,8 @@
 # SAMPLES samples per forecast. Every stream stops by itself after FRAMES frames.
 #
 #   bash scripts/serve-load.sh RUN [LABEL]      (RUN: a run folder or checkpoint)
-#   STREAMS="1 8 32" FPS=4 EVERY=1 FRAMES=80 SAMPLES=10 WORKERS=0 (defaults)
+#   STREAMS="1 8 32" FPS=4 EVERY=1 FRAMES=99 SAMPLES=10 WORKERS=0 SERVE_ARGS= (defaults;
+#   SERVE_ARGS: more `madiff serve` flags, e.g. "--egomotion-downscale 2")
 #
 # Writes target/serve-load/LABEL-N.json (the client's load report) and prints a markdown table.
 set -euo pipefail
@@ -14,7 +15,7 @@ label=${2:-$(basename "$run")}
 streams=${STREAMS:-"1 8 32"}
 fps=${FPS:-4}
 every=${EVERY:-1}
-frames=${FRAMES:-80}
+frames=${FRAMES:-99}
 samples=${SAMPLES:-10}
 workers=${WORKERS:-0}
 out=target/serve-load
@@ -23,14 +24,14 @@ cargo build -q -p madiff-cli
 bin=target/debug/madiff
 ffmpeg=.assets/ffmpeg/ffmpeg
 [ -x "$ffmpeg" ] || ffmpeg=ffmpeg
-clip=$out/tree-456x256.mp4
+clip=$out/tree-hand-456x256.mp4
 if [ ! -s "$clip" ]; then
   "$ffmpeg" -v error -y -i .assets/opencv-doc/tree.avi \
-    -vf 'fps=15,select=gte(n\,349),setpts=PTS-STARTPTS,scale=456:256' -pix_fmt yuv420p "$clip"
+    -vf 'fps=15,select=gte(n\,400),setpts=PTS-STARTPTS,scale=456:342,crop=456:256:0:0' -pix_fmt yuv420p "$clip"
 fi
 for n in $streams; do
   log=$out/$label-$n.serve.log
-  "$bin" serve --checkpoint "$run" --listen 127.0.0.1:0 --workers "$workers" 2> "$log" &
+  "$bin" serve --checkpoint "$run" --listen 127.0.0.1:0 --workers "$workers" ${SERVE_ARGS:-} 2> "$log" &
   pid=$!
   url=
   for _ in $(seq 100); do
@@ -40,7 +41,7 @@ for n in $streams; do
   done
   [ -n "$url" ] || { cat "$log"; kill "$pid"; exit 1; }
   echo "== $label: $n streams at $fps frames/s, a keyframe every $every ($url), load $(cut -d' ' -f1 /proc/loadavg)" >&2
-  "$bin" client --server "$url" "$clip" --streams "$n" --fps "$fps" --every "$every" --samples "$samples" \
+  "$bin" client --server "$url" "$clip" --load --streams "$n" --fps "$fps" --every "$every" --samples "$samples" \
     --max-frames "$frames" --out "$out/$label-$n.json" > /dev/null || echo "streams $n: frames not accounted" >&2
   kill -TERM "$pid"
   wait "$pid" || true

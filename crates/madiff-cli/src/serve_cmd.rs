@@ -47,6 +47,13 @@ pub struct ServeArgs {
     /// Seconds a created stream may wait for its WebSocket.
     #[arg(long, default_value_t = 60.0)]
     idle_timeout: f64,
+    /// Detect the egomotion keypoints on frames shrunk by this factor (1: native, as `madiff
+    /// predict --video`; 2 is about three times faster).
+    #[arg(long, default_value_t = 1.0)]
+    egomotion_downscale: f64,
+    /// Most hands followed at once per stream (the palm detector runs while fewer are followed).
+    #[arg(long, default_value_t = 2)]
+    max_hands: usize,
     /// Seconds given to open streams to finish on SIGTERM.
     #[arg(long, default_value_t = 30.0)]
     grace: f64,
@@ -65,6 +72,11 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
             madiff_train::video::video_sources()
         );
     }
+    anyhow::ensure!(
+        a.egomotion_downscale >= 1.0 && a.egomotion_downscale.is_finite(),
+        "--egomotion-downscale must be at least 1"
+    );
+    let pair = madiff_geometry::PairParams { downscale: a.egomotion_downscale, ..Default::default() };
     let workers = if a.workers == 0 { rayon::current_num_threads().max(1) } else { a.workers };
     let limits = madiff_serve::Limits {
         max_streams: a.max_streams,
@@ -81,7 +93,11 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         shared: madiff_serve::Shared {
             exp,
             models: a.models.clone(),
-            pair: madiff_geometry::PairParams::default(),
+            pair,
+            tracker: madiff_vision::hands::TrackerConfig {
+                max_hands: a.max_hands.max(1),
+                ..Default::default()
+            },
         },
         checkpoint: file.clone(),
         limits,
@@ -144,10 +160,13 @@ pub struct ClientArgs {
     /// Send at most this many frames.
     #[arg(long)]
     max_frames: Option<usize>,
-    /// Concurrent streams of the same frames (a load test; prints its report).
+    /// Concurrent streams of the same frames (more than one: a load test).
     #[arg(long, default_value_t = 1)]
     streams: usize,
-    /// Write every answer (one stream) or the load report (several) here as JSON lines / JSON.
+    /// Print (and with --out write) the load report instead of the answers, whatever --streams.
+    #[arg(long)]
+    load: bool,
+    /// Write every answer (JSON lines) or, for a load test, its report (JSON) here.
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -166,7 +185,7 @@ pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    if a.streams > 1 {
+    if a.streams > 1 || a.load {
         let (report, _) =
             rt.block_on(madiff_serve::load::run_load(&a.server, &opts, &video, a.streams, a.fps))?;
         let json = serde_json::to_string_pretty(&report)?;
@@ -194,7 +213,7 @@ pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
                     "frame {:>5}: {} [{:.0} ms]",
                     f.frame,
                     if hands.is_empty() { "no forecast".to_string() } else { hands.join(", ") },
-                    f.latency.total_ms
+                    f.latency.stages.total_ms
                 );
             }
             ServerMessage::Error { frame, field, message } => {

@@ -1,6 +1,10 @@
 //! `madiff serve` as a user runs it, driven by `madiff_serve::client` (the reference client)
-//! and raw WebSocket and HTTP requests, on a tiny trained run with synthetic frames.
+//! and raw WebSocket and HTTP requests, on a tiny trained run (a window of 7 waypoints) with
+//! synthetic frames.
 
+mod common;
+
+use common::*;
 use futures_util::{SinkExt, StreamExt};
 use madiff_serve::client::{EncodedVideo, ServiceClient, StreamReport};
 use madiff_serve::load::frames_accounted;
@@ -11,58 +15,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::Message;
-
-fn madiff() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_madiff"))
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("madiff-serve-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn run(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap();
-    assert!(out.status.success(), "{:?} failed: {}", cmd, String::from_utf8_lossy(&out.stderr));
-    String::from_utf8(out.stdout).unwrap()
-}
-
-/// A tiny run (window of 7 waypoints, 5 future) with the from-scratch CNN as its feature source.
-const CONFIG: &str = r#"
-preset = "small"
-seed = 2
-[model]
-hidden = 16
-n_layers = 1
-glip_channels = 12
-loc_mid = 8
-post_h1 = 16
-post_h2 = 8
-[features]
-source = "backbone"
-input_size = [24, 14]
-blocks = 1
-[optim]
-lr = 2e-3
-batch_size = 8
-epochs = 1
-[run]
-max_len = 12
-"#;
-
-fn tiny_run(dir: &Path) -> PathBuf {
-    let data = dir.join("data");
-    run(madiff()
-        .args(["synth", "--clips", "16", "--seed", "5", "--size", "96x54", "--frames", "12", "--out"])
-        .arg(&data));
-    let cfg = dir.join("tiny.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
-    let run_dir = dir.join("run");
-    run(madiff().arg("train").arg("--config").arg(&cfg).arg("--data").arg(&data).arg("--out").arg(&run_dir));
-    run_dir
-}
 
 /// A running `madiff serve` on a free port; killed on drop.
 struct Server {
@@ -192,7 +144,7 @@ fn check_forecasts(r: &StreamReport, s: usize, samples: usize, keyframes: usize)
         assert_eq!(f.hands.len(), 1, "stream {s} frame {}", f.frame);
         let h = &f.hands[0];
         assert_eq!(h.samples.len(), samples);
-        assert_eq!((h.past.len(), h.observed_frames.last().copied()), (7, Some(f.frame)));
+        assert_eq!((h.past.len(), h.observed_frames.last().copied()), (7, Some(f.frame as usize)));
         // The last observed waypoint is this stream's own hand at the keyframe (no mixing).
         let want = hand(s, f.frame as usize)[0].position;
         let got = h.past[6];
@@ -202,14 +154,16 @@ fn check_forecasts(r: &StreamReport, s: usize, samples: usize, keyframes: usize)
         );
         assert!(h.samples.iter().flatten().flatten().all(|v| v.is_finite()));
         assert_eq!(h.hotspot.len(), 32);
-        assert!(f.latency.total_ms >= f.latency.forecast_ms && f.latency.forecast_ms > 0.0);
+        assert!(
+            f.latency.stages.total_ms >= f.latency.stages.forecast_ms && f.latency.stages.forecast_ms > 0.0
+        );
     }
 }
 
 #[test]
 fn a_stream_forecasts_its_keyframes_and_bad_input_harms_no_other_stream() {
     let dir = scratch("stream");
-    let run_dir = tiny_run(&dir);
+    let run_dir = tiny_run(&dir, CONFIG);
     let server = Server::start(&run_dir, &["--max-message-bytes", "300000", "--max-streams", "4"]);
     let url = server.url.clone();
     let video = panning(20, (96, 54));
@@ -361,7 +315,7 @@ fn a_stream_forecasts_its_keyframes_and_bad_input_harms_no_other_stream() {
 #[test]
 fn no_stream_loses_or_mixes_frames_under_load_and_limits_are_enforced() {
     let dir = scratch("load");
-    let run_dir = tiny_run(&dir);
+    let run_dir = tiny_run(&dir, CONFIG);
     // One worker and one waiting frame per stream: frames sent as fast as possible get dropped.
     let server = Server::start(&run_dir, &["--workers", "1", "--queue-depth", "1"]);
     let video = panning(24, (96, 54));
@@ -393,7 +347,7 @@ fn no_stream_loses_or_mixes_frames_under_load_and_limits_are_enforced() {
             let want = hand(s, f.frame as usize)[0].position;
             assert!((f.hands[0].past[6][0] - want[0]).abs() < 1e-3, "stream {s} frame {}", f.frame);
             // Waypoints are the stream's processed frames (some were dropped).
-            assert!(f.hands[0].observed_frames.iter().all(|o| r.observed.contains(o)));
+            assert!(f.hands[0].observed_frames.iter().all(|o| r.observed.contains(&(*o as u64))));
         }
         dropped += r.dropped.len();
     }
@@ -424,7 +378,7 @@ fn no_stream_loses_or_mixes_frames_under_load_and_limits_are_enforced() {
 #[test]
 fn sigterm_lets_open_streams_finish_and_stops_the_service() {
     let dir = scratch("sigterm");
-    let run_dir = tiny_run(&dir);
+    let run_dir = tiny_run(&dir, CONFIG);
     let mut server = Server::start(&run_dir, &[]);
     let video = panning(60, (96, 54));
     let pid = server.child.id();
@@ -463,12 +417,6 @@ fn sigterm_lets_open_streams_finish_and_stops_the_service() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-fn asset(rel: &str) -> PathBuf {
-    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../.assets")).join(rel);
-    assert!(p.exists(), "{} missing: run scripts/setup-assets.sh", p.display());
-    p
-}
-
 /// The last `frames` frames of tree.avi (a hand reaching into a tree, 320×240 at 15 frames per
 /// second) as `name`.
 fn tree_clip(dir: &Path, name: &str, frames: usize, codec: &[&str]) -> PathBuf {
@@ -490,7 +438,7 @@ fn tree_clip(dir: &Path, name: &str, frames: usize, codec: &[&str]) -> PathBuf {
 fn served_run(dir: &Path) -> PathBuf {
     match std::env::var_os("MADIFF_SERVE_CHECKPOINT") {
         Some(p) => PathBuf::from(p),
-        None => tiny_run(dir),
+        None => tiny_run(dir, CONFIG),
     }
 }
 

@@ -5,7 +5,7 @@
 //! - [`protocol`]: the JSON and binary messages of the routes and the WebSocket;
 //! - [`stream`]: one stream's per-frame work (decode, hands, homography) and its forecasts;
 //! - [`predict`]: one clip in one request;
-//! - [`server`]: the routes, the per-stream queues and the shutdown;
+//! - [`server`]: the routes, the per-stream queues and the shutdown; [`pool`]: its worker threads;
 //! - [`limits`], [`metrics`]: what the service refuses and what it counts;
 //! - [`page`]: the live page;
 //! - [`client`], [`load`]: the reference client and the load test built on it.
@@ -16,6 +16,7 @@ pub mod limits;
 pub mod load;
 pub mod metrics;
 pub mod page;
+pub mod pool;
 pub mod predict;
 pub mod protocol;
 pub mod server;

@@ -113,12 +113,12 @@ pub async fn run_load(
     };
     let stages = vec![
         ("queue".to_string(), all(&|l| l.queue_ms)),
-        ("decode".to_string(), all(&|l| l.decode_ms)),
-        ("tracking".to_string(), all(&|l| l.tracking_ms)),
-        ("homography".to_string(), all(&|l| l.homography_ms)),
-        ("features".to_string(), all(&|l| l.features_ms)),
-        ("forecast".to_string(), all(&|l| l.forecast_ms)),
-        ("total".to_string(), all(&|l| l.total_ms)),
+        ("decode".to_string(), all(&|l| l.stages.decode_ms)),
+        ("tracking".to_string(), all(&|l| l.stages.tracking_ms)),
+        ("homography".to_string(), all(&|l| l.stages.homography_ms)),
+        ("features".to_string(), all(&|l| l.stages.features_ms)),
+        ("forecast".to_string(), all(&|l| l.stages.forecast_ms)),
+        ("total".to_string(), all(&|l| l.stages.total_ms)),
     ];
     let forecasts: usize = reports.iter().map(|r| r.forecasts.len()).sum();
     let every = opts.every.max(1);

@@ -87,14 +87,15 @@ impl Metrics {
     /// Records the stages of one keyframe.
     pub fn keyframe(&self, l: &StageLatency) {
         let Ok(mut m) = self.stages.lock() else { return };
+        let s = &l.stages;
         for (stage, ms) in [
             ("queue", l.queue_ms),
-            ("decode", l.decode_ms),
-            ("tracking", l.tracking_ms),
-            ("homography", l.homography_ms),
-            ("features", l.features_ms),
-            ("forecast", l.forecast_ms),
-            ("total", l.total_ms),
+            ("decode", s.decode_ms),
+            ("tracking", s.tracking_ms),
+            ("homography", s.homography_ms),
+            ("features", s.features_ms),
+            ("forecast", s.forecast_ms),
+            ("total", s.total_ms),
         ] {
             m.entry(stage).or_default().observe(ms / 1e3);
         }
@@ -180,7 +181,12 @@ mod tests {
         let m = Metrics::default();
         m.request("/healthz", 200, 0.002);
         m.request("/healthz", 200, 0.3);
-        m.keyframe(&StageLatency { total_ms: 120.0, forecast_ms: 80.0, ..Default::default() });
+        let stages = madiff_train::video::forecast::Latency {
+            total_ms: 120.0,
+            forecast_ms: 80.0,
+            ..Default::default()
+        };
+        m.keyframe(&StageLatency { queue_ms: 0.0, stages });
         m.frames_dropped.fetch_add(3, Ordering::Relaxed);
         let text = m.render();
         assert!(text.contains("madiff_requests_total{route=\"/healthz\",status=\"200\"} 2"), "{text}");

@@ -2,7 +2,7 @@
 //! stream would, or as precomputed inputs (waypoints and egomotion), forecast at its last frame.
 
 use crate::limits::Limits;
-use crate::protocol::{ClientHand, FrameHeader, StageLatency, StreamOptions, WireHandForecast};
+use crate::protocol::{ClientHand, FrameHeader, StageLatency, StreamOptions};
 use crate::stream::{FrameError, Shared, StreamState};
 use madiff_train::config::FeatureKind;
 use madiff_train::video::forecast::{forecast_keyframe, observed_length, ForecastOptions};
@@ -67,7 +67,7 @@ pub struct PrecomputedClip {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PredictAnswer {
     /// One forecast per hand at the clip's last frame.
-    pub hands: Vec<WireHandForecast>,
+    pub hands: Vec<madiff_train::video::forecast::HandForecast>,
     /// Hands seen there without a forecast, and why.
     pub skipped: Vec<String>,
     /// Per-stage latency of the last frame.
@@ -190,12 +190,15 @@ fn predict_clip(
     Ok(match fc {
         Some(k) => PredictAnswer {
             latency: StageLatency {
-                features_ms: k.latency.features_ms,
-                forecast_ms: k.latency.forecast_ms,
-                total_ms: total,
-                ..Default::default()
+                queue_ms: 0.0,
+                stages: madiff_train::video::forecast::Latency {
+                    features_ms: k.latency.features_ms,
+                    forecast_ms: k.latency.forecast_ms,
+                    total_ms: total,
+                    ..Default::default()
+                },
             },
-            hands: k.hands.into_iter().map(|h| WireHandForecast::new(h, &|i| i as u64)).collect(),
+            hands: k.hands.into_iter().map(|h| crate::protocol::client_numbered(h, &|i| i as u64)).collect(),
             skipped,
         },
         None => PredictAnswer { hands: Vec::new(), skipped, latency: StageLatency::default() },

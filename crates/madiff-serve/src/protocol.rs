@@ -5,7 +5,7 @@
 //! then the image (JPEG or PNG). Text messages from the client are JSON control messages
 //! ([`ClientControl`]); everything the service sends is a JSON text message ([`ServerMessage`]).
 
-use madiff_train::video::forecast::HandForecast;
+use madiff_train::video::forecast::{HandForecast, Latency};
 use serde::{Deserialize, Serialize};
 
 /// How a stream's forecasts are laid out (`POST /v1/streams`); every field has a default.
@@ -96,23 +96,16 @@ pub enum ClientControl {
 }
 
 /// Time spent on one keyframe (ms): waiting in the stream's queue, then the keyframe's own
-/// decoding, tracking and homography, its features and its forecast.
+/// decoding, tracking and homography, its features and its forecast (`stages`, whose
+/// `total_ms` counts the wait too: from arrival to the answer). On the wire the stages sit
+/// beside `queue_ms`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageLatency {
     /// From arrival to the start of processing.
     pub queue_ms: f64,
-    /// Image decoding.
-    pub decode_ms: f64,
-    /// Hand tracking.
-    pub tracking_ms: f64,
-    /// Keypoints and homography.
-    pub homography_ms: f64,
-    /// The feature source.
-    pub features_ms: f64,
-    /// The network and the sampler.
-    pub forecast_ms: f64,
-    /// From arrival to the answer.
-    pub total_ms: f64,
+    /// The stages of `madiff predict --video`'s latency, for this keyframe alone.
+    #[serde(flatten)]
+    pub stages: Latency,
 }
 
 /// One hand seen in a processed frame.
@@ -134,48 +127,18 @@ pub struct Forecast {
     /// The stream's keyframe count before this one.
     pub keyframe: usize,
     /// One forecast per hand (pixels of the keyframe; `observed_frames` are client frame numbers).
-    pub hands: Vec<WireHandForecast>,
+    pub hands: Vec<HandForecast>,
     /// Hands seen at the keyframe without a forecast, and why.
     pub skipped: Vec<String>,
     /// Per-stage latency.
     pub latency: StageLatency,
 }
 
-/// [`HandForecast`] with the observed frames as the client numbered them.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct WireHandForecast {
-    /// The hand's track id.
-    pub hand_id: u32,
-    /// `left` or `right`.
-    pub handedness: String,
-    /// Client frame numbers of the observed waypoints.
-    pub observed_frames: Vec<u64>,
-    /// Waypoints filled in where the hand was not seen.
-    pub interpolated: usize,
-    /// Observed waypoints (pixels).
-    pub past: Vec<[f32; 2]>,
-    /// Every sample's future waypoints (pixels).
-    pub samples: Vec<Vec<[f32; 2]>>,
-    /// Their mean (pixels).
-    pub mean: Vec<[f32; 2]>,
-    /// The hotspot of the samples' end points over the keyframe, 32×32 `[row][col]`.
-    pub hotspot: Vec<Vec<f32>>,
-}
-
-impl WireHandForecast {
-    /// `h` with its stream-timeline frame indices mapped to client frame numbers by `frame_of`.
-    pub fn new(h: HandForecast, frame_of: &dyn Fn(usize) -> u64) -> Self {
-        Self {
-            hand_id: h.hand_id,
-            handedness: format!("{:?}", h.handedness).to_lowercase(),
-            observed_frames: h.observed_frames.iter().map(|&f| frame_of(f)).collect(),
-            interpolated: h.interpolated,
-            past: h.past,
-            samples: h.samples,
-            mean: h.mean,
-            hotspot: h.hotspot,
-        }
-    }
+/// `h` with its stream-timeline frame indices (`observed_frames`) replaced by the client's
+/// frame numbers, as `frame_of` maps them.
+pub fn client_numbered(mut h: HandForecast, frame_of: &dyn Fn(usize) -> u64) -> HandForecast {
+    h.observed_frames = h.observed_frames.iter().map(|&f| frame_of(f) as usize).collect();
+    h
 }
 
 /// Messages from the service on a stream's WebSocket.

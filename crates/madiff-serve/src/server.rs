@@ -5,11 +5,12 @@
 //!
 //! Every stream has a bounded queue of frames waiting to be processed (a newer frame drops the
 //! oldest one, counted and reported) and a bounded buffer of answers (a client that does not
-//! read loses answers, counted, and never holds up the service). Frames are processed on the
-//! blocking pool, at most `workers` at once over all streams, one at a time per stream.
+//! read loses answers, counted, and never holds up the service). Frames are processed on a fixed
+//! pool of `workers` threads ([`ComputePool`]), one at a time per stream.
 
 use crate::limits::{Limits, TokenBucket};
 use crate::metrics::Metrics;
+use crate::pool::ComputePool;
 use crate::predict::{predict, PredictRequest};
 use crate::protocol::{
     decode_frame, ClientControl, ErrorBody, Forecast, FrameHeader, ServerMessage, StreamCreated,
@@ -30,7 +31,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tokio::sync::{mpsc, Notify, Semaphore};
+use tokio::sync::{mpsc, Notify};
 
 /// What the service is started with.
 pub struct ServeConfig {
@@ -92,7 +93,7 @@ pub struct Service {
     scratch: PathBuf,
     streams: Mutex<HashMap<String, Arc<StreamHandle>>>,
     metrics: Metrics,
-    compute: Arc<Semaphore>,
+    compute: ComputePool,
     global_rate: Mutex<TokenBucket>,
     next_id: AtomicU64,
     sessions: AtomicUsize,
@@ -131,7 +132,7 @@ impl Service {
             scratch: cfg.scratch,
             streams: Mutex::new(HashMap::new()),
             metrics: Metrics::default(),
-            compute: Arc::new(Semaphore::new(cfg.workers.max(1))),
+            compute: ComputePool::new(cfg.workers),
             global_rate: Mutex::new(TokenBucket::new(rps, rps.max(1.0))),
             next_id: AtomicU64::new(1),
             sessions: AtomicUsize::new(0),
@@ -567,22 +568,21 @@ async fn work(svc: Arc<Service>, handle: Arc<StreamHandle>, tx: mpsc::Sender<Ser
             handle.wake.notified().await;
             continue;
         };
-        let Ok(permit) = svc.compute.clone().acquire_owned().await else { break };
         let Some(mut state) = handle.state.lock().ok().and_then(|mut s| s.take()) else { break };
         let shared = svc.shared.clone();
         let max_pixels = svc.limits.max_frame_pixels;
-        let started = Instant::now();
-        let queue_ms = started.duration_since(job.arrived).as_secs_f64() * 1e3;
-        let done = tokio::task::spawn_blocking(move || {
-            let out = match decode_frame(&job.data) {
-                Ok((_, image)) => state.process(&shared, &job.header, image, max_pixels),
-                Err((field, message)) => Err(crate::stream::FrameError { field, message }),
-            };
-            drop(permit);
-            (state, job.header, out)
-        })
-        .await;
-        let Ok((state, header, out)) = done else {
+        let done = svc
+            .compute
+            .run(move || {
+                let queue_ms = job.arrived.elapsed().as_secs_f64() * 1e3;
+                let out = match decode_frame(&job.data) {
+                    Ok((_, image)) => state.process(&shared, &job.header, image, max_pixels),
+                    Err((field, message)) => Err(crate::stream::FrameError { field, message }),
+                };
+                (state, job.header, out, queue_ms)
+            })
+            .await;
+        let Some((state, header, out, queue_ms)) = done else {
             tracing::error!(stream = %handle.id, "a frame's processing panicked; the stream ends");
             handle.stop_with("internal error");
             break;
@@ -606,7 +606,7 @@ async fn work(svc: Arc<Service>, handle: Arc<StreamHandle>, tx: mpsc::Sender<Ser
                 if let Some(k) = o.forecast {
                     let mut latency = k.latency;
                     latency.queue_ms = queue_ms;
-                    latency.total_ms += queue_ms;
+                    latency.stages.total_ms += queue_ms;
                     svc.metrics.keyframe(&latency);
                     svc.metrics.forecasts.fetch_add(1, Ordering::Relaxed);
                     handle.forecasts.fetch_add(1, Ordering::Relaxed);
@@ -655,22 +655,12 @@ async fn predict_route(
             format!("{} frames: the limit is {}", req.frame_count(), svc.limits.max_predict_frames),
         ));
     }
-    let permit = svc
-        .compute
-        .clone()
-        .acquire_owned()
-        .await
-        .map_err(|_| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"))?;
     let shared = svc.shared.clone();
     let limits = svc.limits.clone();
     let dir = scratch_dir(&svc.scratch, &format!("predict-{}", svc.next_id.fetch_add(1, Ordering::SeqCst)));
-    let out = tokio::task::spawn_blocking(move || {
-        let r = predict(&shared, req, &limits, dir);
-        drop(permit);
-        r
-    })
-    .await
-    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "predict", e.to_string()))?;
+    let out = svc.compute.run(move || predict(&shared, req, &limits, dir)).await.ok_or_else(|| {
+        ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "predict", "the request's work failed")
+    })?;
     match out {
         Ok(f) => {
             svc.metrics.keyframe(&f.latency);

@@ -3,10 +3,10 @@
 //! homography into the previous frame, a ring of the frames a window needs, and at keyframes the
 //! forecast of `madiff predict --video` on that window.
 
-use crate::protocol::{ClientHand, FrameHeader, SeenHand, StageLatency, StreamOptions, WireHandForecast};
+use crate::protocol::{ClientHand, FrameHeader, SeenHand, StageLatency, StreamOptions};
 use madiff_geometry::{estimate_pair, frame_features, Features, GreyImage, MaskBox, PairParams, IDENTITY};
 use madiff_train::experiment::Experiment;
-use madiff_train::video::forecast::{self, is_keyframe, observed_length, ForecastOptions};
+use madiff_train::video::forecast::{self, is_keyframe, observed_length, ForecastOptions, Latency};
 use madiff_train::video::observe::{FrameObservation, Observation};
 use madiff_vision::hands::{HandRecord, HandTracker, Side};
 use std::collections::VecDeque;
@@ -47,7 +47,7 @@ pub struct KeyframeOutcome {
     /// The stream's keyframe count before this one.
     pub keyframe: usize,
     /// One forecast per hand.
-    pub hands: Vec<WireHandForecast>,
+    pub hands: Vec<madiff_train::video::forecast::HandForecast>,
     /// Per-stage latency (no queueing; the caller adds it).
     pub latency: StageLatency,
 }
@@ -68,6 +68,8 @@ pub struct Shared {
     pub models: Option<PathBuf>,
     /// Egomotion settings.
     pub pair: PairParams,
+    /// Hand tracker settings.
+    pub tracker: madiff_vision::hands::TrackerConfig,
 }
 
 /// One stream's state.
@@ -295,21 +297,23 @@ impl StreamState {
             let last = &self.ring[k].1;
             let latency = StageLatency {
                 queue_ms: 0.0,
-                decode_ms: last.decode_ms,
-                tracking_ms: last.tracking_ms,
-                homography_ms: last.homography_ms,
-                features_ms: f.latency.features_ms + write_ms,
-                forecast_ms: f.latency.forecast_ms,
-                total_ms: last.decode_ms
-                    + last.tracking_ms
-                    + last.homography_ms
-                    + f.latency.features_ms
-                    + write_ms
-                    + f.latency.forecast_ms,
+                stages: Latency {
+                    decode_ms: last.decode_ms,
+                    tracking_ms: last.tracking_ms,
+                    homography_ms: last.homography_ms,
+                    features_ms: f.latency.features_ms + write_ms,
+                    forecast_ms: f.latency.forecast_ms,
+                    total_ms: last.decode_ms
+                        + last.tracking_ms
+                        + last.homography_ms
+                        + f.latency.features_ms
+                        + write_ms
+                        + f.latency.forecast_ms,
+                },
             };
             KeyframeOutcome {
                 keyframe: ordinal,
-                hands: f.hands.into_iter().map(|h| WireHandForecast::new(h, &frame_of)).collect(),
+                hands: f.hands.into_iter().map(|h| crate::protocol::client_numbered(h, &frame_of)).collect(),
                 latency,
             }
         });
@@ -322,7 +326,7 @@ impl StreamState {
                 shared.models.as_deref(),
                 madiff_vision::Provider::Cpu,
                 1,
-                Default::default(),
+                shared.tracker.clone(),
             )
             .map_err(|e| {
                 FrameError::new(

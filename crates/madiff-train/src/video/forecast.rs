@@ -13,7 +13,7 @@ use crate::prepare::{prepare, with_future_slots};
 use madiff_data::homography::{apply, compose, invert, IDENTITY};
 use madiff_data::{Canvas, Clip, FrameSource, Hand, Homography};
 use madiff_vision::hands::Side;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 
@@ -34,7 +34,7 @@ pub struct ForecastOptions {
 
 /// Time spent per stage for one keyframe (ms): decoding, tracking and homographies of the
 /// frames since the previous keyframe, then this keyframe's features and forecast.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Latency {
     /// Decoding.
     pub decode_ms: f64,
@@ -51,7 +51,7 @@ pub struct Latency {
 }
 
 /// One hand's forecast at a keyframe, in the keyframe's pixels.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HandForecast {
     /// The tracker's id of the hand.
     pub hand_id: u32,
