@@ -30,13 +30,15 @@ pub struct PrepareArgs {
     #[arg(long)]
     hands: bool,
     /// Write every frame's feature map of this frozen source into `<root>/glip_feats/` (the
-    /// official naming; (F, C, 7, 12) float32): `mobilenet_v2` (torchvision's ImageNet weights).
+    /// official naming; (F, C, 7, 12) float32): `mobilenet_v2` (torchvision's ImageNet weights)
+    /// or `handfeat` (the palm detector's 256-channel hand-aware map).
     #[arg(long, value_name = "SOURCE")]
     features: Option<String>,
     /// With --features: the map, `stride32` (1280 channels) or `stride16` (96, pooled to 7×12).
     #[arg(long, default_value = "stride32")]
     tap: String,
-    /// With --features: the weight file (default: .assets/mobilenet/ from scripts/setup-assets.sh).
+    /// With --features: the weight file (mobilenet_v2) or the palm model (handfeat); default: the
+    /// installed asset from scripts/setup-assets.sh.
     #[arg(long)]
     weights: Option<PathBuf>,
     /// This process's shard `I/N` (0-based I): clip k of the sorted split belongs to shard k mod N.
@@ -99,9 +101,24 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
             if !weights.is_file() {
                 bail!("--features mobilenet_v2: weight file {} not found: run scripts/setup-assets.sh or pass --weights", weights.display());
             }
-            Some(madiff_train::dataprep::FeatureSettings { tap, weights })
+            Some(madiff_train::dataprep::FeatureSettings::MobileNetV2 { tap, weights })
         }
-        Some(other) => bail!("--features {other:?}: the frozen sources are: mobilenet_v2"),
+        Some("handfeat") => {
+            if matches!(format, Format::Ek100 | Format::Ek55) {
+                bail!(
+                    "--features: the {} loaders read no per-frame features (egopat3d, synth and h2o do)",
+                    args.format
+                );
+            }
+            let model = madiff_train::features::handfeat::model_path(
+                args.weights.as_ref().map(|p| p.to_string_lossy().into_owned()).as_deref(),
+            );
+            if !model.is_file() {
+                bail!("--features handfeat: palm model {} not found: run scripts/setup-assets.sh or pass --weights", model.display());
+            }
+            Some(madiff_train::dataprep::FeatureSettings::Handfeat { model })
+        }
+        Some(other) => bail!("--features {other:?}: the frozen sources are: mobilenet_v2, handfeat"),
     };
     if args.shard_count == Some(0) {
         bail!("--shard-count must be at least 1");

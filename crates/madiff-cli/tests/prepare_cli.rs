@@ -280,7 +280,7 @@ fn ek100_writes_the_homography_cache_the_loader_reads() {
 fn bad_shards_and_unsupported_formats_are_clear_errors() {
     let d = scratch("bad");
     let cases: [(&[&str], &str); 6] = [
-        (&["--features", "glip"], "mobilenet_v2"),
+        (&["--features", "glip"], "mobilenet_v2, handfeat"),
         (&["--features", "mobilenet_v2", "--tap", "stride8"], "stride32 or stride16"),
         (&["--shard", "2/2"], "0-based"),
         (&["--shard", "0/0"], "at least 1"),
@@ -411,13 +411,10 @@ fn h2o_writes_per_video_motion_files_the_loader_re_anchors() {
     }
 }
 
-/// Needs torchvision's MobileNetV2 weights (`.assets/mobilenet/`). Every frame's map lands in
-/// `glip_feats/` in the official naming, a rerun skips it, and a run with `features.source =
-/// "npy"` trains on it.
-#[test]
-#[ignore]
-fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
-    let d = scratch("features");
+/// Every frame's map of a frozen `source` (`channels` per map) lands in `glip_feats/` in the
+/// official naming, a rerun skips it, and a run with `features.source = "npy"` trains on it.
+fn features_are_written_where_the_npy_source_reads_them(source: &str, channels: usize) {
+    let d = scratch(&format!("features-{source}"));
     world(&d, "96x54");
     let features = |split: &str| {
         madiff()
@@ -426,7 +423,7 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
                 "--format",
                 "synth",
                 "--features",
-                "mobilenet_v2",
+                source,
                 "--quiet",
                 "--split",
                 split,
@@ -444,14 +441,15 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
     assert!(!feats.is_empty());
     for (name, bytes) in &feats {
         let head = String::from_utf8_lossy(&bytes[..128]);
-        assert!(head.contains("'shape': (12, 1280, 7, 12)") && head.contains("<f4"), "{name}: {head}");
+        let shape = format!("'shape': (12, {channels}, 7, 12)");
+        assert!(head.contains(&shape) && head.contains("<f4"), "{name}: {head}");
     }
     let again = features("train");
     assert_eq!(summary(&again)["written"], 0);
     let cfg = d.join("npy.toml");
     std::fs::write(
         &cfg,
-        "preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nglip_channels = 1280\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"npy\"\n[optim]\nbatch_size = 4\nepochs = 1\n[run]\nmax_len = 12\n",
+        format!("preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nglip_channels = {channels}\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"npy\"\n[optim]\nbatch_size = 4\nepochs = 1\n[run]\nmax_len = 12\n"),
     )
     .unwrap();
     let out = madiff()
@@ -465,4 +463,18 @@ fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(d.join("run/last.safetensors").exists());
+}
+
+/// Needs torchvision's MobileNetV2 weights (`.assets/mobilenet/`).
+#[test]
+#[ignore]
+fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
+    features_are_written_where_the_npy_source_reads_them("mobilenet_v2", 1280);
+}
+
+/// Needs MediaPipe's palm model (`.assets/hands/`).
+#[test]
+#[ignore]
+fn palm_features_are_written_where_the_npy_source_reads_them() {
+    features_are_written_where_the_npy_source_reads_them("handfeat", 256);
 }

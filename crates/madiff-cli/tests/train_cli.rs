@@ -295,3 +295,45 @@ fn a_mobilenet_v2_run_trains_and_evaluates() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("/no/mobilenet.pth") && e.contains("setup-assets.sh"), "{e}");
 }
+
+/// A run on the palm detector's hand-aware map (frozen, 256 channels, as GLIP's) trains,
+/// evaluates and forecasts on a video; a missing model names the setup script.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn a_handfeat_run_trains_evaluates_and_forecasts_a_video() {
+    let dir = scratch("handfeat");
+    let cfg = CONFIG
+        .replace(
+            "source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1",
+            "source = \"handfeat\"\ninput_size = [384, 224]",
+        )
+        .replace("glip_channels = 12", "glip_channels = 256");
+    let run_dir = tiny_run(&dir, &cfg);
+    let data = dir.join("data");
+    let out = run(madiff()
+        .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
+        .arg(&run_dir)
+        .arg("--data")
+        .arg(&data));
+    assert!(out.contains("ADE"), "{out}");
+    let pred = dir.join("pred");
+    run(&mut predict_video(&run_dir, &asset("opencv-doc/tree.avi"), &pred));
+    let p: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(pred.join("predictions.json")).unwrap()).unwrap();
+    assert!(!p["keyframes"].as_array().unwrap().is_empty());
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        cfg.replace("input_size = [384, 224]", "input_size = [384, 224]\nweights = \"/no/palm.onnx\""),
+    )
+    .unwrap();
+    let o = train(&bad, &data, &dir.join("run2")).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("/no/palm.onnx") && e.contains("setup-assets.sh"), "{e}");
+    let wrong = dir.join("wrong.toml");
+    std::fs::write(&wrong, cfg.replace("input_size = [384, 224]", "input_size = [96, 56]")).unwrap();
+    let o = train(&wrong, &data, &dir.join("run3")).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("handfeat takes [384, 224]"), "{e}");
+}

@@ -93,6 +93,11 @@ impl Experiment {
                 cfg.features.tap,
                 c,
             )?),
+            FeatureKind::Handfeat => Box::new(crate::features::handfeat::HandFeatures::new(
+                &store.root().pp("handfeat"),
+                &crate::features::handfeat::model_path(cfg.features.weights.as_deref()),
+                c,
+            )?),
             FeatureKind::Npy => Box::new(NpyFeatures { channels: c, device: device.clone() }),
             FeatureKind::None => Box::new(NoFeatures { channels: c, device: device.clone() }),
         };
@@ -144,8 +149,11 @@ impl Experiment {
             max_len: self.cfg.run.max_len,
             motion_units: self.cfg.run.motion_units,
             origin: self.cfg.run.origin,
-            image_size: matches!(self.cfg.features.source, FeatureKind::Backbone | FeatureKind::MobilenetV2)
-                .then_some(self.cfg.features.input_size),
+            image_size: matches!(
+                self.cfg.features.source,
+                FeatureKind::Backbone | FeatureKind::MobilenetV2 | FeatureKind::Handfeat
+            )
+            .then_some(self.cfg.features.input_size),
             glimpse: (self.cfg.features.glimpse > 0.0).then_some(self.cfg.features.glimpse),
             npy_channels: (self.cfg.features.source == FeatureKind::Npy)
                 .then_some(self.cfg.model.glip_channels),

@@ -11,6 +11,7 @@
 pub mod backbones;
 pub mod crop;
 pub mod error;
+pub mod graph_taps;
 pub mod hands;
 pub mod runtime;
 

@@ -93,6 +93,38 @@ pub struct OnnxModel {
 impl OnnxModel {
     /// Loads `path` on `provider` with `threads` intra-op threads (0: ONNX Runtime's default).
     pub fn load(path: &Path, provider: Provider, threads: usize) -> Result<Self> {
+        let mut builder = Self::builder(path, provider, threads)?;
+        let session = builder
+            .commit_from_file(path)
+            .map_err(|e| VisionError::Onnx { path: path.to_path_buf(), message: e.to_string() })?;
+        Ok(Self { session, path: path.to_path_buf() })
+    }
+
+    /// Like [`OnnxModel::load`], with the outputs of the last nodes whose names start with
+    /// `node_prefixes` added to the model's outputs ([`crate::graph_taps::expose`]); returns the
+    /// model and those outputs' names.
+    pub fn load_with_taps(
+        path: &Path,
+        provider: Provider,
+        threads: usize,
+        node_prefixes: &[&str],
+    ) -> Result<(Self, Vec<String>)> {
+        let mut builder = Self::builder(path, provider, threads)?;
+        let bytes = std::fs::read(path)
+            .map_err(|e| VisionError::Onnx { path: path.to_path_buf(), message: e.to_string() })?;
+        let (bytes, names) = crate::graph_taps::expose(&bytes, node_prefixes, path)?;
+        let session = builder
+            .commit_from_memory(&bytes)
+            .map_err(|e| VisionError::Onnx { path: path.to_path_buf(), message: e.to_string() })?;
+        Ok((Self { session, path: path.to_path_buf() }, names))
+    }
+
+    /// A session builder for `path`'s model on `provider` with `threads` intra-op threads.
+    fn builder(
+        path: &Path,
+        provider: Provider,
+        threads: usize,
+    ) -> Result<ort::session::builder::SessionBuilder> {
         if !path.is_file() {
             return Err(VisionError::ModelMissing { path: path.to_path_buf(), hint: String::new() });
         }
@@ -120,8 +152,7 @@ impl OnnxModel {
             let cuda = ort::ep::CUDA::default().with_device_id(id as i32).build().error_on_failure();
             builder = builder.with_execution_providers([cuda]).map_err(|e| onnx(&e))?;
         }
-        let session = builder.commit_from_file(path).map_err(|e| onnx(&e))?;
-        Ok(Self { session, path: path.to_path_buf() })
+        Ok(builder)
     }
 
     /// The model file.

@@ -17,6 +17,10 @@ pub enum FeatureKind {
     /// stride-32 (1280×7×12) or stride-16 (96×14×24, pooled to 7×12) map, computed once per
     /// clip, brought to `glip_channels` by a trained 1×1 projection.
     MobilenetV2,
+    /// MediaPipe's palm detector (ONNX), frozen, on the last observed frame at 384×224: its
+    /// hand-aware 256×12×12 map resampled over the frame's rows to 256×7×12, computed once per
+    /// clip (a 1×1 projection where `glip_channels` is not 256).
+    Handfeat,
 }
 
 /// Spatial soft-argmax heads of the backbone: each contributes the expected (x, y) of its
@@ -48,7 +52,8 @@ pub struct FeatureConfig {
     /// With `mobilenet_v2`: which map, `stride32` or `stride16`.
     pub tap: madiff_vision::backbones::Tap,
     /// With `mobilenet_v2`: the weight file (default: `.assets/mobilenet/mobilenet_v2-b0353104.pth`
-    /// from `scripts/setup-assets.sh`, found like every asset).
+    /// from `scripts/setup-assets.sh`, found like every asset); with `handfeat`: the palm model
+    /// (default: the installed `palm_detection_full.onnx`).
     pub weights: Option<String>,
 }
 
@@ -85,6 +90,15 @@ impl FeatureConfig {
                 "input_size",
                 format!(
                     "[{w}, {h}]: mobilenet_v2 takes [384, 224] (its stride-32 map is then GLIP's 7×12 grid)"
+                ),
+            )?;
+        }
+        if self.source == FeatureKind::Handfeat {
+            check(
+                self.input_size == [384, 224],
+                "input_size",
+                format!(
+                    "[{w}, {h}]: handfeat takes [384, 224] (letterboxed, its rows fill 7 of the map's 12)"
                 ),
             )?;
         }

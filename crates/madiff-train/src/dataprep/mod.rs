@@ -45,13 +45,21 @@ impl Default for TrackerSettings {
     }
 }
 
-/// A frozen feature source for `--features`: torchvision's ImageNet MobileNetV2.
+/// A frozen feature source for `--features`.
 #[derive(Debug, Clone)]
-pub struct FeatureSettings {
-    /// Which map: stride 32 (1280×7×12) or stride 16 (96×14×24, pooled to 7×12).
-    pub tap: madiff_vision::backbones::Tap,
-    /// The weight file.
-    pub weights: PathBuf,
+pub enum FeatureSettings {
+    /// torchvision's ImageNet MobileNetV2.
+    MobileNetV2 {
+        /// Which map: stride 32 (1280×7×12) or stride 16 (96×14×24, pooled to 7×12).
+        tap: madiff_vision::backbones::Tap,
+        /// The weight file.
+        weights: PathBuf,
+    },
+    /// The palm detector's hand-aware map (256×7×12).
+    Handfeat {
+        /// The palm model.
+        model: PathBuf,
+    },
 }
 
 /// What to prepare.

@@ -52,7 +52,7 @@ fn ensure_parent(path: &Path) -> Result<()> {
 #[derive(Default)]
 struct Slot {
     tracker: Option<HandTracker>,
-    net: Option<madiff_vision::backbones::MobileNetV2>,
+    net: Option<super::work::FrameNet>,
 }
 
 fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<Outcome> {
@@ -76,11 +76,10 @@ fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<O
         })?;
         if !out.is_file() {
             if slot.net.is_none() {
-                slot.net =
-                    Some(madiff_vision::backbones::MobileNetV2::load(&f.weights, &candle_core::Device::Cpu)?);
+                slot.net = Some(super::work::FrameNet::load(f)?);
             }
             ensure_parent(out)?;
-            super::work::feature_maps(input, out, slot.net.as_ref().expect("loaded above"), f.tap)?;
+            super::work::feature_maps(input, out, slot.net.as_mut().expect("loaded above"))?;
             wrote = true;
         }
     }

@@ -85,50 +85,98 @@ pub fn homographies(job: &JobInput, params: &PairParams, masks: &FrameMasks) -> 
     Ok(())
 }
 
-/// Frames per MobileNetV2 batch.
+/// Frames per feature batch.
 const FEATURE_BATCH: usize = 16;
 
-/// Every frame's MobileNetV2 map of `job` (frames resized to 384×224, ImageNet-normalised;
-/// the stride-16 map average-pooled to 7×12), written to `out` as an (F, C, 7, 12) float32 `.npy`:
-/// the official `glip_feats/` layout, which `features.source = "npy"` reads with
-/// `model.glip_channels = C`.
-pub fn feature_maps(
-    job: &JobInput,
-    out: &Path,
-    net: &madiff_vision::backbones::MobileNetV2,
-    tap: madiff_vision::backbones::Tap,
-) -> Result<()> {
-    use madiff_vision::backbones::imagenet_input;
-    let device = candle_core::Device::Cpu;
-    let mut reader = open(&job.frames)?;
-    let (mut data, mut frames, mut batch) = (Vec::new(), 0usize, Vec::new());
-    let flush = |batch: &mut Vec<candle_core::Tensor>, data: &mut Vec<f32>| -> Result<()> {
-        if batch.is_empty() {
-            return Ok(());
-        }
-        let x = candle_core::Tensor::stack(batch, 0)?;
-        let map = net.grid_features(&x, tap)?;
-        data.extend(map.flatten_all()?.to_vec1::<f32>()?);
-        batch.clear();
-        Ok(())
-    };
-    while let Some(frame) = reader.next_rgb() {
-        let frame = frame?;
-        batch.push(imagenet_input(&frame, 384, 224, &device)?);
-        frames += 1;
-        if batch.len() == FEATURE_BATCH {
-            flush(&mut batch, &mut data)?;
+/// A loaded frozen feature network.
+pub enum FrameNet {
+    /// MobileNetV2 and its map.
+    MobileNetV2(madiff_vision::backbones::MobileNetV2, madiff_vision::backbones::Tap),
+    /// The palm detector's map.
+    Palm(madiff_vision::backbones::palm_map::PalmMap),
+}
+
+impl FrameNet {
+    /// Loads the network `f` names (MobileNetV2 on the CPU device, the palm model on ONNX
+    /// Runtime's CPU provider).
+    pub fn load(f: &super::FeatureSettings) -> Result<Self> {
+        Ok(match f {
+            super::FeatureSettings::MobileNetV2 { tap, weights } => Self::MobileNetV2(
+                madiff_vision::backbones::MobileNetV2::load(weights, &candle_core::Device::Cpu)?,
+                *tap,
+            ),
+            super::FeatureSettings::Handfeat { model } => Self::Palm(
+                madiff_vision::backbones::palm_map::PalmMap::load(model, madiff_vision::Provider::Cpu, 1)?,
+            ),
+        })
+    }
+
+    /// Channels of its maps.
+    pub fn channels(&self) -> usize {
+        match self {
+            Self::MobileNetV2(_, tap) => madiff_vision::backbones::MobileNetV2::channels(*tap),
+            Self::Palm(_) => madiff_vision::backbones::palm_map::CHANNELS,
         }
     }
-    flush(&mut batch, &mut data)?;
+
+    /// The (C, 7, 12) maps of frames, concatenated.
+    fn maps(&mut self, frames: &[image::RgbImage]) -> Result<Vec<f32>> {
+        match self {
+            Self::MobileNetV2(net, tap) => {
+                let device = candle_core::Device::Cpu;
+                let xs = frames
+                    .iter()
+                    .map(|f| madiff_vision::backbones::imagenet_input(f, 384, 224, &device))
+                    .collect::<std::result::Result<Vec<_>, _>>()?;
+                let map = net.grid_features(&candle_core::Tensor::stack(&xs, 0)?, *tap)?;
+                Ok(map.flatten_all()?.to_vec1::<f32>()?)
+            }
+            Self::Palm(net) => {
+                let mut out =
+                    Vec::with_capacity(frames.len() * madiff_vision::backbones::palm_map::CHANNELS * 84);
+                for f in frames {
+                    // As the training clips' frames: 384×224, values in [0, 1].
+                    let small = image::imageops::resize(f, 384, 224, image::imageops::FilterType::Triangle);
+                    let mut chw = vec![0f32; 3 * 224 * 384];
+                    for (x, y, p) in small.enumerate_pixels() {
+                        for c in 0..3 {
+                            chw[c * 224 * 384 + y as usize * 384 + x as usize] = p[c] as f32 / 255.0;
+                        }
+                    }
+                    out.extend(net.map(&chw, 384, 224)?);
+                }
+                Ok(out)
+            }
+        }
+    }
+}
+
+/// Every frame's map of `job` from `net` (MobileNetV2: frames resized to 384×224,
+/// ImageNet-normalised, the stride-16 map average-pooled to 7×12; the palm detector: frames
+/// resized to 384×224 and letterboxed), written to `out` as an (F, C, 7, 12) float32 `.npy`:
+/// the official `glip_feats/` layout, which `features.source = "npy"` reads with
+/// `model.glip_channels = C`.
+pub fn feature_maps(job: &JobInput, out: &Path, net: &mut FrameNet) -> Result<()> {
+    let mut reader = open(&job.frames)?;
+    let (mut data, mut frames, mut batch) = (Vec::new(), 0usize, Vec::new());
+    while let Some(frame) = reader.next_rgb() {
+        batch.push(frame?);
+        frames += 1;
+        if batch.len() == FEATURE_BATCH {
+            data.extend(net.maps(&batch)?);
+            batch.clear();
+        }
+    }
+    if !batch.is_empty() {
+        data.extend(net.maps(&batch)?);
+    }
     if frames == 0 {
         return Err(TrainError::input(out, "frames", "the clip has no frames"));
     }
     if let Some(i) = data.iter().position(|v| !v.is_finite()) {
         return Err(TrainError::input(out, format!("[{i}]"), "non-finite feature; not written"));
     }
-    let c = madiff_vision::backbones::MobileNetV2::channels(tap);
-    let arr = NdArray::from_f32(vec![frames, c, 7, 12], data)
+    let arr = NdArray::from_f32(vec![frames, net.channels(), 7, 12], data)
         .map_err(|e| TrainError::input(out, "(array)", e.to_string()))?;
     npy::write(out, &arr)?;
     Ok(())

@@ -1,8 +1,10 @@
-//! Where the visual feature maps come from: a trait with four sources — a residual CNN
+//! Where the visual feature maps come from: a trait with five sources — a residual CNN
 //! trained from scratch with the model ([`backbone`]), torchvision's ImageNet MobileNetV2 frozen
-//! ([`pretrained`]), precomputed `.npy` maps (official GLIP layout), and none.
+//! ([`pretrained`]), the palm detector's hand-aware map frozen ([`handfeat`]), precomputed
+//! `.npy` maps (official GLIP layout), and none.
 
 pub mod backbone;
+pub mod handfeat;
 pub mod pretrained;
 
 use crate::prepare::Prepared;
