@@ -179,7 +179,7 @@ fn predict_video_refuses_npy_checkpoints_and_missing_videos() {
         .unwrap();
     assert!(!out.status.success());
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(e.contains("features.source") && e.contains("backbone, mobilenet_v2, none"), "{e}");
+    assert!(e.contains("features.source") && e.contains("backbone, mobilenet_v2, handfeat, none"), "{e}");
     assert!(!dir.join("pred/predictions.json").exists());
 }
 
