@@ -179,7 +179,10 @@ fn predict_video_refuses_npy_checkpoints_and_missing_videos() {
         .unwrap();
     assert!(!out.status.success());
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(e.contains("features.source") && e.contains("backbone, mobilenet_v2, handfeat, none"), "{e}");
+    assert!(
+        e.contains("features.source") && e.contains("backbone, mobilenet_v2, handfeat, onnx, none"),
+        "{e}"
+    );
     assert!(!dir.join("pred/predictions.json").exists());
 }
 
@@ -336,4 +339,39 @@ fn a_handfeat_run_trains_evaluates_and_forecasts_a_video() {
     let o = train(&wrong, &data, &dir.join("run3")).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("handfeat takes [384, 224]"), "{e}");
+}
+
+/// A run on a user's ONNX model with a text prompt (the fixture of
+/// `scripts/make_onnx_fixture.py`, read at an intermediate node) trains and evaluates; a
+/// missing tap section or model file is named.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn an_onnx_run_with_a_text_prompt_trains_and_evaluates() {
+    let dir = scratch("onnx");
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../madiff-vision/tests/fixtures");
+    let section = format!(
+        "source = \"onnx\"\ninput_size = [96, 56]\n[features.onnx]\nmodel = \"{}\"\nmean = [0.5, 0.5, 0.5]\nstd = [0.25, 0.25, 0.25]\ntap_node = \"fuse/\"\nchannels = 8\n[features.onnx.text]\ntokenizer = \"{}\"\nprompt = \"hand, which is cutting\"",
+        fixtures.join("prompted.onnx").display(),
+        fixtures.join("prompted_tokenizer.json").display()
+    );
+    // [features.onnx] and its text table follow the [features] keys, before [optim].
+    let cfg = CONFIG.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", &section);
+    let run_dir = tiny_run(&dir, &cfg);
+    let data = dir.join("data");
+    let out = run(madiff()
+        .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
+        .arg(&run_dir)
+        .arg("--data")
+        .arg(&data));
+    assert!(out.contains("ADE"), "{out}");
+    let missing = dir.join("missing.toml");
+    std::fs::write(&missing, cfg.replace("prompted.onnx", "absent.onnx")).unwrap();
+    let o = train(&missing, &data, &dir.join("run2")).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("absent.onnx") && e.contains("features.onnx.model"), "{e}");
+    let no_tap = dir.join("no_tap.toml");
+    std::fs::write(&no_tap, cfg.replace("tap_node = \"fuse/\"\n", "")).unwrap();
+    let o = train(&no_tap, &data, &dir.join("run3")).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("onnx.tap"), "{e}");
 }

@@ -98,6 +98,21 @@ impl Experiment {
                 &crate::features::handfeat::model_path(cfg.features.weights.as_deref()),
                 c,
             )?),
+            FeatureKind::Onnx => {
+                let spec = cfg.features.onnx.as_ref().ok_or_else(|| {
+                    crate::TrainError::input(
+                        std::path::Path::new("config"),
+                        "features.onnx",
+                        "source = \"onnx\" needs a [features.onnx] section",
+                    )
+                })?;
+                Box::new(crate::features::onnx::OnnxFeatures::new(
+                    &store.root().pp("onnx"),
+                    spec,
+                    cfg.features.input_size,
+                    c,
+                )?)
+            }
             FeatureKind::Npy => Box::new(NpyFeatures { channels: c, device: device.clone() }),
             FeatureKind::None => Box::new(NoFeatures { channels: c, device: device.clone() }),
         };
@@ -151,7 +166,7 @@ impl Experiment {
             origin: self.cfg.run.origin,
             image_size: matches!(
                 self.cfg.features.source,
-                FeatureKind::Backbone | FeatureKind::MobilenetV2 | FeatureKind::Handfeat
+                FeatureKind::Backbone | FeatureKind::MobilenetV2 | FeatureKind::Handfeat | FeatureKind::Onnx
             )
             .then_some(self.cfg.features.input_size),
             glimpse: (self.cfg.features.glimpse > 0.0).then_some(self.cfg.features.glimpse),

@@ -1,9 +1,11 @@
-//! Perception: ONNX Runtime loaded at run time ([`runtime`]), frame resampling into model inputs
-//! ([`crop`]), MediaPipe's two-stage hand tracker ([`hands`]) and pretrained image backbones as
-//! candle modules ([`backbones`]: torchvision's ImageNet MobileNetV2).
+//! Perception: ONNX Runtime loaded at run time ([`runtime`]) with intermediate tensors exposed
+//! as outputs ([`graph_taps`]), frame resampling into model inputs ([`crop`]), MediaPipe's
+//! two-stage hand tracker ([`hands`]), pretrained image backbones ([`backbones`]: torchvision's
+//! ImageNet MobileNetV2 as a candle module, the palm detector's map, any ONNX model's map) and
+//! text prompts for models that take them ([`prompt`]).
 //!
 //! What it is for: turning a user's frames into hand tracks (`madiff hands`, and the hand input of
-//! video prediction). What it is not: no video decoding (`madiff-geometry` reads frames), no
+//! video prediction) and into frozen visual features. What it is not: no video decoding (`madiff-geometry` reads frames), no
 //! training, no drawing (`madiff-viz`).
 
 #![warn(missing_docs)]
@@ -13,6 +15,7 @@ pub mod crop;
 pub mod error;
 pub mod graph_taps;
 pub mod hands;
+pub mod prompt;
 pub mod runtime;
 
 pub use error::{Result, VisionError};

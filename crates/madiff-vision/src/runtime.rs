@@ -73,6 +73,16 @@ pub struct Input<'a> {
     pub data: &'a [f32],
 }
 
+/// One int64 input tensor (token ids, attention masks): its name, shape and values.
+pub struct IntInput<'a> {
+    /// The graph input's name.
+    pub name: &'a str,
+    /// The tensor's shape.
+    pub shape: Vec<usize>,
+    /// The values, `shape.iter().product()` of them.
+    pub data: &'a [i64],
+}
+
 /// One output tensor read back from a run.
 #[derive(Clone, Debug)]
 pub struct Output {
@@ -162,11 +172,32 @@ impl OnnxModel {
 
     /// Runs the model on f32 inputs and returns every output as f32, in the graph's order.
     pub fn run(&mut self, inputs: &[Input<'_>]) -> Result<Vec<Output>> {
+        self.run_with(inputs, &[])
+    }
+
+    /// [`OnnxModel::run`] with int64 inputs beside the f32 ones.
+    pub fn run_with(&mut self, inputs: &[Input<'_>], ints: &[IntInput<'_>]) -> Result<Vec<Output>> {
         let path = self.path.clone();
         let onnx =
             |e: &dyn std::fmt::Display| VisionError::Onnx { path: path.clone(), message: e.to_string() };
         let mut values = Vec::with_capacity(inputs.len());
         for input in inputs {
+            let n: usize = input.shape.iter().product();
+            if n != input.data.len() {
+                return Err(VisionError::Interface {
+                    path: self.path.clone(),
+                    field: input.name.to_string(),
+                    message: format!("shape {:?} holds {n} values, {} given", input.shape, input.data.len()),
+                });
+            }
+            let tensor =
+                TensorRef::from_array_view((input.shape.clone(), input.data)).map_err(|e| onnx(&e))?;
+            values.push((
+                std::borrow::Cow::Borrowed(input.name),
+                ort::session::SessionInputValue::from(tensor),
+            ));
+        }
+        for input in ints {
             let n: usize = input.shape.iter().product();
             if n != input.data.len() {
                 return Err(VisionError::Interface {

@@ -21,6 +21,11 @@ pub enum FeatureKind {
     /// hand-aware 256×12×12 map resampled over the frame's rows to 256×7×12, computed once per
     /// clip (a 1×1 projection where `glip_channels` is not 256).
     Handfeat,
+    /// A user's ONNX model (`[features.onnx]`: file, image input, layout, normalisation, tap,
+    /// optional text prompt), frozen, on the last observed frame at `input_size`: its tapped map
+    /// average-pooled to C×7×12, computed once per clip, brought to `glip_channels` by a trained
+    /// 1×1 projection.
+    Onnx,
 }
 
 /// Spatial soft-argmax heads of the backbone: each contributes the expected (x, y) of its
@@ -55,6 +60,8 @@ pub struct FeatureConfig {
     /// from `scripts/setup-assets.sh`, found like every asset); with `handfeat`: the palm model
     /// (default: the installed `palm_detection_full.onnx`).
     pub weights: Option<String>,
+    /// With `onnx`: the model and how to run it (`[features.onnx]`).
+    pub onnx: Option<madiff_vision::backbones::onnx_map::OnnxMapSpec>,
 }
 
 impl Default for FeatureConfig {
@@ -68,6 +75,7 @@ impl Default for FeatureConfig {
             goal: GoalConfig::default(),
             tap: madiff_vision::backbones::Tap::Stride32,
             weights: None,
+            onnx: None,
         }
     }
 }
@@ -101,6 +109,17 @@ impl FeatureConfig {
                     "[{w}, {h}]: handfeat takes [384, 224] (letterboxed, its rows fill 7 of the map's 12)"
                 ),
             )?;
+        }
+        if self.source == FeatureKind::Onnx {
+            let spec = self.onnx.as_ref();
+            check(
+                spec.is_some(),
+                "onnx",
+                "source = \"onnx\" needs a [features.onnx] section (model, tap, channels)",
+            )?;
+            if let Some(Err((field, message))) = spec.map(|s| s.check()) {
+                check(false, &format!("onnx.{field}"), message)?;
+            }
         }
         if self.goal.enabled {
             self.goal.validate().map_err(|e| e.within("goal"))?;

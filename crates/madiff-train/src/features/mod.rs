@@ -1,10 +1,12 @@
-//! Where the visual feature maps come from: a trait with five sources — a residual CNN
+//! Where the visual feature maps come from: a trait with six sources — a residual CNN
 //! trained from scratch with the model ([`backbone`]), torchvision's ImageNet MobileNetV2 frozen
-//! ([`pretrained`]), the palm detector's hand-aware map frozen ([`handfeat`]), precomputed
-//! `.npy` maps (official GLIP layout), and none.
+//! ([`pretrained`]), the palm detector's hand-aware map frozen ([`handfeat`]), a user's ONNX
+//! model with an optional text prompt ([`onnx`]), precomputed `.npy` maps (official GLIP
+//! layout), and none.
 
 pub mod backbone;
 pub mod handfeat;
+pub mod onnx;
 pub mod pretrained;
 
 use crate::prepare::Prepared;

@@ -64,7 +64,7 @@ pub struct VideoOptions {
 
 /// The feature sources a video can feed (everything but precomputed `.npy` maps).
 pub fn video_sources() -> &'static str {
-    "backbone, mobilenet_v2, handfeat, none"
+    "backbone, mobilenet_v2, handfeat, onnx, none"
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
