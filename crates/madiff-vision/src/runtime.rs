@@ -180,38 +180,12 @@ impl OnnxModel {
         let path = self.path.clone();
         let onnx =
             |e: &dyn std::fmt::Display| VisionError::Onnx { path: path.clone(), message: e.to_string() };
-        let mut values = Vec::with_capacity(inputs.len());
+        let mut values = Vec::with_capacity(inputs.len() + ints.len());
         for input in inputs {
-            let n: usize = input.shape.iter().product();
-            if n != input.data.len() {
-                return Err(VisionError::Interface {
-                    path: self.path.clone(),
-                    field: input.name.to_string(),
-                    message: format!("shape {:?} holds {n} values, {} given", input.shape, input.data.len()),
-                });
-            }
-            let tensor =
-                TensorRef::from_array_view((input.shape.clone(), input.data)).map_err(|e| onnx(&e))?;
-            values.push((
-                std::borrow::Cow::Borrowed(input.name),
-                ort::session::SessionInputValue::from(tensor),
-            ));
+            values.push(self.value(input.name, &input.shape, input.data)?);
         }
         for input in ints {
-            let n: usize = input.shape.iter().product();
-            if n != input.data.len() {
-                return Err(VisionError::Interface {
-                    path: self.path.clone(),
-                    field: input.name.to_string(),
-                    message: format!("shape {:?} holds {n} values, {} given", input.shape, input.data.len()),
-                });
-            }
-            let tensor =
-                TensorRef::from_array_view((input.shape.clone(), input.data)).map_err(|e| onnx(&e))?;
-            values.push((
-                std::borrow::Cow::Borrowed(input.name),
-                ort::session::SessionInputValue::from(tensor),
-            ));
+            values.push(self.value(input.name, &input.shape, input.data)?);
         }
         let outputs = self.session.run(values).map_err(|e| onnx(&e))?;
         let mut out = Vec::with_capacity(outputs.len());
@@ -228,6 +202,28 @@ impl OnnxModel {
             });
         }
         Ok(out)
+    }
+}
+
+impl OnnxModel {
+    /// One named input value viewing `data` as `shape`, checked to hold as many values.
+    fn value<'v, T: ort::value::PrimitiveTensorElementType + std::fmt::Debug + Clone + 'static>(
+        &self,
+        name: &'v str,
+        shape: &[usize],
+        data: &'v [T],
+    ) -> Result<(std::borrow::Cow<'v, str>, ort::session::SessionInputValue<'v>)> {
+        let n: usize = shape.iter().product();
+        if n != data.len() {
+            return Err(VisionError::Interface {
+                path: self.path.clone(),
+                field: name.to_string(),
+                message: format!("shape {shape:?} holds {n} values, {} given", data.len()),
+            });
+        }
+        let tensor = TensorRef::from_array_view((shape.to_vec(), data))
+            .map_err(|e| VisionError::Onnx { path: self.path.clone(), message: e.to_string() })?;
+        Ok((std::borrow::Cow::Borrowed(name), ort::session::SessionInputValue::from(tensor)))
     }
 }
 

@@ -70,26 +70,6 @@ impl FeatureSource for HandFeatures {
     }
 
     fn batch_features(&self, items: &[&Prepared], _len: usize) -> candle_core::Result<Tensor> {
-        let per = CHANNELS * 84;
-        let mut v = Vec::with_capacity(items.len() * per);
-        for p in items {
-            match &p.glip {
-                Some(g) if g.len() == per => v.extend_from_slice(g),
-                _ => {
-                    candle_core::bail!("clip {} has no precomputed handfeat map (precompute first)", p.index)
-                }
-            }
-        }
-        let b = items.len();
-        let raw = Tensor::from_vec(v, (b, CHANNELS, 84), &self.device)?;
-        // One map per clip, shared across slots (L = 1).
-        match &self.project {
-            None => raw.reshape((b, 1, CHANNELS, 7, 12)),
-            Some(project) => {
-                let y = project.forward(&raw.transpose(1, 2)?.contiguous()?)?; // (B, 84, C_out)
-                let out = y.dim(2)?;
-                y.transpose(1, 2)?.reshape((b, 1, out, 7, 12))?.contiguous()
-            }
-        }
+        super::frozen_batch(items, CHANNELS, self.project.as_ref(), &self.device, "handfeat")
     }
 }

@@ -30,6 +30,36 @@ pub trait FeatureSource {
     }
 }
 
+/// The precomputed per-clip maps of a frozen source `name` (C × 84 values each, channel-major)
+/// as the (B, 1, C_out, 7, 12) batch of `items`, through the 1×1 `project`ion where there is one
+/// (one map per clip, shared across slots).
+pub(crate) fn frozen_batch(
+    items: &[&Prepared],
+    c: usize,
+    project: Option<&madiff_model::linear::Linear>,
+    device: &Device,
+    name: &str,
+) -> candle_core::Result<Tensor> {
+    let per = c * 84;
+    let mut v = Vec::with_capacity(items.len() * per);
+    for p in items {
+        match &p.glip {
+            Some(g) if g.len() == per => v.extend_from_slice(g),
+            _ => candle_core::bail!("clip {} has no precomputed {name} map (precompute first)", p.index),
+        }
+    }
+    let b = items.len();
+    let raw = Tensor::from_vec(v, (b, c, 84), device)?;
+    match project {
+        None => raw.reshape((b, 1, c, 7, 12)),
+        Some(project) => {
+            let y = project.forward(&raw.transpose(1, 2)?.contiguous()?)?; // (B, 84, C_out)
+            let out = y.dim(2)?;
+            y.transpose(1, 2)?.reshape((b, 1, out, 7, 12))?.contiguous()
+        }
+    }
+}
+
 /// Precomputed maps read at preparation time (`Prepared::glip`).
 pub struct NpyFeatures {
     /// Channels C.

@@ -68,20 +68,6 @@ impl FeatureSource for OnnxFeatures {
     }
 
     fn batch_features(&self, items: &[&Prepared], _len: usize) -> candle_core::Result<Tensor> {
-        let c = self.raw_channels();
-        let per = c * 84;
-        let mut v = Vec::with_capacity(items.len() * per);
-        for p in items {
-            match &p.glip {
-                Some(g) if g.len() == per => v.extend_from_slice(g),
-                _ => candle_core::bail!("clip {} has no precomputed onnx map (precompute first)", p.index),
-            }
-        }
-        let b = items.len();
-        // One map per clip, shared across slots (L = 1).
-        let raw = Tensor::from_vec(v, (b, c, 84), &self.device)?.transpose(1, 2)?.contiguous()?;
-        let y = self.project.forward(&raw)?;
-        let out = y.dim(2)?;
-        y.transpose(1, 2)?.reshape((b, 1, out, 7, 12))?.contiguous()
+        super::frozen_batch(items, self.raw_channels(), Some(&self.project), &self.device, "onnx")
     }
 }

@@ -94,24 +94,7 @@ impl FeatureSource for PretrainedMobileNet {
         Ok(())
     }
 
-    fn batch_features(&self, items: &[&Prepared], len: usize) -> candle_core::Result<Tensor> {
-        let c = self.raw_channels();
-        let per = c * 84;
-        let mut v = Vec::with_capacity(items.len() * per);
-        for p in items {
-            match &p.glip {
-                Some(g) if g.len() == per => v.extend_from_slice(g),
-                _ => candle_core::bail!(
-                    "clip {} has no precomputed mobilenet_v2 map (precompute first)",
-                    p.index
-                ),
-            }
-        }
-        let _ = len; // one map per clip, shared across slots (L = 1)
-        let b = items.len();
-        let raw = Tensor::from_vec(v, (b, c, 84), &self.device)?.transpose(1, 2)?.contiguous()?; // (B, 84, C)
-        let y = self.project.forward(&raw)?; // (B, 84, C_out)
-        let out = y.dim(2)?;
-        y.transpose(1, 2)?.reshape((b, 1, out, 7, 12))?.contiguous()
+    fn batch_features(&self, items: &[&Prepared], _len: usize) -> candle_core::Result<Tensor> {
+        super::frozen_batch(items, self.raw_channels(), Some(&self.project), &self.device, "mobilenet_v2")
     }
 }
