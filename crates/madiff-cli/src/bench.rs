@@ -61,52 +61,14 @@ pub enum BenchCommand {
     },
     /// One clip forecast end to end: inputs (waypoints, visual features, homographies) to the
     /// waypoints of every sample, with reuse across steps and samples and, in the same run, the
-    /// plain path.
-    Forecast {
-        /// `official`, `paper` or `small`.
-        #[arg(long, default_value = "official")]
-        preset: PresetName,
-        /// Samples drawn for the clip.
-        #[arg(long, default_value_t = 10)]
-        samples: usize,
-        /// Denoising steps (the official sampler takes 4: t = 999, 666, 333, 0).
-        #[arg(long, default_value_t = 4)]
-        steps: usize,
-        /// Frames of the clip (all valid; the first floor(0.6·len) observed).
-        #[arg(long, default_value_t = 40)]
-        len: usize,
-        /// Timed repetitions of each path (after one warm-up).
-        #[arg(long, default_value_t = 5)]
-        iters: usize,
-        /// Also time the reusing path with its large products in bf16 on AMX tiles.
-        #[arg(long)]
-        bf16: bool,
-    },
+    /// plain path (with --bf16 also the reusing path with its large products in bf16).
+    Forecast(ClipBench),
     /// A streaming forecast of one clip whose past grew by one token since its last forecast:
     /// sampled from a prefix cache warmed on the shorter past (only the new past token and the
     /// future tokens are computed), beside the shared-prefix path (`run_many` with reuse) and
-    /// the plain path, and a cold cache, in the same run; all from the encoded clip.
-    Prefix {
-        /// `official`, `paper` or `small` (the demo's sizes).
-        #[arg(long, default_value = "official")]
-        preset: PresetName,
-        /// Samples drawn for the clip.
-        #[arg(long, default_value_t = 10)]
-        samples: usize,
-        /// Denoising steps (the official sampler takes 4: t = 999, 666, 333, 0).
-        #[arg(long, default_value_t = 4)]
-        steps: usize,
-        /// Frames of the clip (all valid; the first floor(0.6·len) observed).
-        #[arg(long, default_value_t = 40)]
-        len: usize,
-        /// Timed repetitions of each path (after one warm-up).
-        #[arg(long, default_value_t = 5)]
-        iters: usize,
-        /// Also time the cached and the shared-prefix paths with their large products in bf16
-        /// on AMX tiles.
-        #[arg(long)]
-        bf16: bool,
-    },
+    /// the plain path, and a cold cache, in the same run; all from the encoded clip (with
+    /// --bf16 also the cached and shared-prefix paths in bf16).
+    Prefix(ClipBench),
     /// The fused selective scan alone (forward, and forward + backward), official widths.
     Scan {
         /// Clips per batch.
@@ -122,6 +84,29 @@ pub enum BenchCommand {
         #[arg(long, default_value = "cpu")]
         device: String,
     },
+}
+
+/// The clip and sampler of `bench forecast` and `bench prefix`.
+#[derive(clap::Args)]
+pub struct ClipBench {
+    /// `official`, `paper` or `small` (the demo's sizes).
+    #[arg(long, default_value = "official")]
+    preset: PresetName,
+    /// Samples drawn for the clip.
+    #[arg(long, default_value_t = 10)]
+    samples: usize,
+    /// Denoising steps (the official sampler takes 4: t = 999, 666, 333, 0).
+    #[arg(long, default_value_t = 4)]
+    steps: usize,
+    /// Frames of the clip (all valid; the first floor(0.6·len) observed).
+    #[arg(long, default_value_t = 40)]
+    len: usize,
+    /// Timed repetitions of each path (after one warm-up).
+    #[arg(long, default_value_t = 5)]
+    iters: usize,
+    /// Also time the reusing paths with their large products in bf16 on AMX tiles.
+    #[arg(long)]
+    bf16: bool,
 }
 
 /// Runs a benchmark and prints its JSON.
@@ -154,7 +139,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
-        BenchCommand::Forecast { preset, samples, steps, len, iters, bf16 } => {
+        BenchCommand::Forecast(ClipBench { preset, samples, steps, len, iters, bf16 }) => {
             let cfg = Preset::get(preset).model;
             anyhow::ensure!(
                 samples > 0 && steps > 0 && len > 1 && len <= cfg.max_positions,
@@ -165,7 +150,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
         }
-        BenchCommand::Prefix { preset, samples, steps, len, iters, bf16 } => {
+        BenchCommand::Prefix(ClipBench { preset, samples, steps, len, iters, bf16 }) => {
             let cfg = Preset::get(preset).model;
             anyhow::ensure!(
                 samples > 0 && steps > 0 && len > 1 && len <= cfg.max_positions,

@@ -283,13 +283,7 @@ fn a_mobilenet_v2_run_trains_and_evaluates() {
     let run_dir = tiny_run(&dir, &cfg);
     assert!(run_dir.join("best.safetensors").exists());
     let data = dir.join("data");
-    let out = run(madiff()
-        .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
-        .arg(&run_dir)
-        .arg("--data")
-        .arg(&data));
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    assert!(v.to_string().contains("ADE"), "{v}");
+    evaluates(&run_dir, &data);
     let missing = cfg.replace("tap = \"stride16\"", "tap = \"stride16\"\nweights = \"/no/mobilenet.pth\"");
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, missing).unwrap();
@@ -313,12 +307,7 @@ fn a_handfeat_run_trains_evaluates_and_forecasts_a_video() {
         .replace("glip_channels = 12", "glip_channels = 256");
     let run_dir = tiny_run(&dir, &cfg);
     let data = dir.join("data");
-    let out = run(madiff()
-        .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
-        .arg(&run_dir)
-        .arg("--data")
-        .arg(&data));
-    assert!(out.contains("ADE"), "{out}");
+    evaluates(&run_dir, &data);
     let pred = dir.join("pred");
     run(&mut predict_video(&run_dir, &asset("opencv-doc/tree.avi"), &pred));
     let p: serde_json::Value =
@@ -358,12 +347,7 @@ fn an_onnx_run_with_a_text_prompt_trains_and_evaluates() {
     let cfg = CONFIG.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", &section);
     let run_dir = tiny_run(&dir, &cfg);
     let data = dir.join("data");
-    let out = run(madiff()
-        .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
-        .arg(&run_dir)
-        .arg("--data")
-        .arg(&data));
-    assert!(out.contains("ADE"), "{out}");
+    evaluates(&run_dir, &data);
     let missing = dir.join("missing.toml");
     std::fs::write(&missing, cfg.replace("prompted.onnx", "absent.onnx")).unwrap();
     let o = train(&missing, &data, &dir.join("run2")).output().unwrap();
@@ -374,4 +358,15 @@ fn an_onnx_run_with_a_text_prompt_trains_and_evaluates() {
     let o = train(&no_tap, &data, &dir.join("run3")).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("onnx.tap"), "{e}");
+}
+
+/// `madiff eval` of `run_dir` on `data`'s training split reports ADE.
+fn evaluates(run_dir: &Path, data: &Path) {
+    let out = run(madiff()
+        .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
+        .arg(run_dir)
+        .arg("--data")
+        .arg(data));
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v.to_string().contains("ADE"), "{v}");
 }
