@@ -292,6 +292,15 @@ fn a_stream_forecasts_its_keyframes_and_bad_input_harms_no_other_stream() {
             String::from_utf8_lossy(&body)
         );
 
+        // A body over the size limit is refused with a JSON error too.
+        let (st, body) = c.request("POST", "/v1/predict", Some(&vec![b' '; 400_000])).await.unwrap();
+        assert_eq!(
+            (st, json(&body)["field"].as_str()),
+            (413, Some("body")),
+            "{}",
+            String::from_utf8_lossy(&body)
+        );
+
         // Health and metrics.
         let (st, body) = c.request("GET", "/healthz", None).await.unwrap();
         assert_eq!((st, json(&body)["status"].as_str()), (200, Some("ok")));

@@ -312,9 +312,13 @@ async fn metrics(State(svc): State<Arc<Service>>) -> impl IntoResponse {
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], svc.metrics.render())
 }
 
-/// Parses a JSON body (an empty body is `{}`), naming the field at fault.
-fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    let body = if body.iter().all(u8::is_ascii_whitespace) { &b"{}"[..] } else { body };
+/// Parses a JSON body (an empty body is `{}`), naming the field at fault; a body the server could
+/// not take (over the size limit) gets its status as a JSON error too.
+fn parse_body<T: serde::de::DeserializeOwned>(
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> Result<T, ApiError> {
+    let body = body.map_err(|e| ApiError::new(e.status(), "body", e.body_text()))?;
+    let body = if body.iter().all(u8::is_ascii_whitespace) { &b"{}"[..] } else { &body[..] };
     serde_json::from_slice(body).map_err(|e| {
         let msg = e.to_string();
         let field = msg.split('`').nth(1).filter(|_| msg.contains("field")).unwrap_or("body").to_string();
@@ -322,11 +326,14 @@ fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError
     })
 }
 
-async fn create_stream(State(svc): State<Arc<Service>>, body: Bytes) -> Result<Response, ApiError> {
+async fn create_stream(
+    State(svc): State<Arc<Service>>,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> Result<Response, ApiError> {
     if svc.draining.load(Ordering::SeqCst) {
         return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"));
     }
-    let opts: StreamOptions = parse_body(&body)?;
+    let opts: StreamOptions = parse_body(body)?;
     let n = svc.next_id.fetch_add(1, Ordering::SeqCst);
     let id = format!("s{n}");
     let shared = svc.shared.clone();
@@ -642,12 +649,12 @@ async fn work(svc: Arc<Service>, handle: Arc<StreamHandle>, tx: mpsc::Sender<Ser
 
 async fn predict_route(
     State(svc): State<Arc<Service>>,
-    body: Bytes,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     if svc.draining.load(Ordering::SeqCst) {
         return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"));
     }
-    let req: PredictRequest = parse_body(&body)?;
+    let req: PredictRequest = parse_body(body)?;
     if req.frame_count() > svc.limits.max_predict_frames {
         return Err(ApiError::new(
             StatusCode::PAYLOAD_TOO_LARGE,
