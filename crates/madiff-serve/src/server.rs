@@ -50,7 +50,8 @@ pub struct ServeConfig {
 /// A frame waiting in a stream's queue.
 struct Pending {
     header: FrameHeader,
-    data: Bytes,
+    /// The image bytes (the message after its header).
+    image: Bytes,
     arrived: Instant,
 }
 
@@ -521,8 +522,8 @@ fn accept_frame(svc: &Service, handle: &StreamHandle, data: Bytes, tx: &mpsc::Se
             svc.metrics.replies_dropped.fetch_add(1, Ordering::Relaxed);
         }
     };
-    let header = match decode_frame(&data) {
-        Ok((h, _)) => h,
+    let (header, image) = match decode_frame(&data) {
+        Ok((h, image)) => (h, data.slice(data.len() - image.len()..)),
         Err((field, message)) => {
             svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
             return reply(ServerMessage::Error { frame: None, field, message });
@@ -538,7 +539,7 @@ fn accept_frame(svc: &Service, handle: &StreamHandle, data: Bytes, tx: &mpsc::Se
     }
     let dropped: Vec<u64> = {
         let Ok(mut q) = handle.queue.lock() else { return };
-        q.push_back(Pending { header, data, arrived: Instant::now() });
+        q.push_back(Pending { header, image, arrived: Instant::now() });
         let mut out = Vec::new();
         while q.len() > svc.limits.queue_depth.max(1) {
             if let Some(p) = q.pop_front() {
@@ -582,10 +583,7 @@ async fn work(svc: Arc<Service>, handle: Arc<StreamHandle>, tx: mpsc::Sender<Ser
             .compute
             .run(move || {
                 let queue_ms = job.arrived.elapsed().as_secs_f64() * 1e3;
-                let out = match decode_frame(&job.data) {
-                    Ok((_, image)) => state.process(&shared, &job.header, image, max_pixels),
-                    Err((field, message)) => Err(crate::stream::FrameError { field, message }),
-                };
+                let out = state.process(&shared, &job.header, &job.image, max_pixels);
                 (state, job.header, out, queue_ms)
             })
             .await;

@@ -82,8 +82,10 @@ pub struct StreamState {
     size: Option<(u32, u32)>,
     previous: Option<Features>,
     last_frame: Option<u64>,
-    /// The ring: the last `keep` processed frames and their client numbers.
-    ring: VecDeque<(u64, FrameObservation)>,
+    /// The ring: the last `keep` processed frames, as the observation a keyframe's forecast
+    /// reads, and their client numbers.
+    ring: Observation,
+    numbers: VecDeque<u64>,
     /// Frames processed (the stream's timeline length).
     processed: usize,
     keyframes: usize,
@@ -126,7 +128,8 @@ impl StreamState {
             size: None,
             previous: None,
             last_frame: None,
-            ring: VecDeque::new(),
+            ring: Observation { size: (0, 0), fps: None, frames: Vec::new(), images: Vec::new() },
+            numbers: VecDeque::new(),
             processed: 0,
             keyframes: 0,
             latest: None,
@@ -221,16 +224,22 @@ impl StreamState {
         };
         let homography_ms = ms(t);
         let seen = hands.iter().map(|h| SeenHand { id: h.id, position: h.box_centre }).collect();
-        self.size.get_or_insert(rgb.dimensions());
+        self.ring.size = *self.size.get_or_insert(rgb.dimensions());
         self.previous = Some(features);
         self.last_frame = Some(frame);
         self.latest = Some(rgb);
-        self.ring.push_back((
-            frame,
-            FrameObservation { hands, to_previous, estimated, decode_ms, tracking_ms, homography_ms },
-        ));
-        while self.ring.len() > self.keep {
-            self.ring.pop_front();
+        self.ring.frames.push(FrameObservation {
+            hands,
+            to_previous,
+            estimated,
+            decode_ms,
+            tracking_ms,
+            homography_ms,
+        });
+        self.numbers.push_back(frame);
+        if self.ring.frames.len() > self.keep {
+            self.ring.frames.remove(0);
+            self.numbers.pop_front();
         }
         let index = self.processed;
         self.processed += 1;
@@ -251,28 +260,22 @@ impl StreamState {
         shared: &Shared,
         ordinal: usize,
     ) -> Result<(Option<KeyframeOutcome>, Vec<String>), FrameError> {
-        let (Some(size), Some(rgb)) = (self.size, &self.latest) else {
+        let Some(rgb) = &self.latest else {
             return Err(FrameError::new("frames", "no frame yet"));
         };
-        let k = self.ring.len() - 1;
+        let k = self.ring.frames.len() - 1;
         if k < (self.window - 1) * self.opts.stride {
             return Err(FrameError::new(
                 "frames",
                 format!(
                     "{} frames: a forecast needs {} ({} waypoints, one every {} frames)",
-                    self.ring.len(),
+                    self.ring.frames.len(),
                     self.first_keyframe(),
                     self.window,
                     self.opts.stride
                 ),
             ));
         }
-        let obs = Observation {
-            size,
-            fps: None,
-            frames: self.ring.iter().map(|(_, f)| f.clone()).collect(),
-            images: Vec::new(),
-        };
         // The feature source reads the keyframe's image only.
         let png = self.scratch.join(format!("frame_{k:06}.png"));
         let needs_frames = shared.exp.cfg.features.source != madiff_train::config::FeatureKind::None;
@@ -283,7 +286,7 @@ impl StreamState {
         let write_ms = ms(t);
         let result = forecast::forecast_keyframe(
             &shared.exp,
-            &obs,
+            &self.ring,
             k,
             ordinal,
             &self.forecast_options(),
@@ -292,9 +295,9 @@ impl StreamState {
         let _ = std::fs::remove_file(&png);
         let (fc, skipped) = result.map_err(|e| FrameError::new("forecast", e.to_string()))?;
         let skipped = skipped.into_iter().map(|s| s.reason).collect();
-        let frame_of = |i: usize| self.ring.get(i).map_or(0, |(f, _)| *f);
+        let frame_of = |i: usize| self.numbers.get(i).copied().unwrap_or(0);
         let fc = fc.map(|f| {
-            let last = &self.ring[k].1;
+            let last = &self.ring.frames[k];
             let latency = StageLatency {
                 queue_ms: 0.0,
                 stages: Latency {
