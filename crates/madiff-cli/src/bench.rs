@@ -533,11 +533,7 @@ fn forecast(
     iters: usize,
 ) -> anyhow::Result<serde_json::Value> {
     let dev = Device::Cpu;
-    let model = Madiff::new(cfg, &ParamStore::new(&dev, 1, false))?;
-    let schedule = NoiseSchedule::sqrt(1000);
-    let (gap, timesteps) = skipped_gap(&schedule, steps)?;
-    let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
-    let clip = random_clip(cfg, len)?;
+    let ClipSetup { model, schedule, timesteps, opts, clip } = clip_setup(cfg, preset, steps, len)?;
     let run_as = |reuse: bool, precision: Precision| -> anyhow::Result<Tensor> {
         let masks = Masks::new(&clip.n_valid, len, &dev)?;
         let batch = Batch { motion: hold_future_motion(&clip.motion, &masks)?, ..clip.clone() };
@@ -629,6 +625,25 @@ fn forecast(
 
 /// The gap of the skipped sampler that visits `steps` timesteps of `schedule`, and those
 /// timesteps; errors where no gap gives that many.
+/// What `bench forecast` and `bench prefix` sample: a freshly initialised model on the CPU,
+/// the sqrt schedule, the preset's sampler at `steps` skipped steps, and a random clip.
+struct ClipSetup {
+    model: Madiff,
+    schedule: NoiseSchedule,
+    timesteps: Vec<usize>,
+    opts: SampleOptions,
+    clip: Batch,
+}
+
+fn clip_setup(cfg: &ModelConfig, preset: PresetName, steps: usize, len: usize) -> anyhow::Result<ClipSetup> {
+    let model = Madiff::new(cfg, &ParamStore::new(&Device::Cpu, 1, false))?;
+    let schedule = NoiseSchedule::sqrt(1000);
+    let (gap, timesteps) = skipped_gap(&schedule, steps)?;
+    let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
+    let clip = random_clip(cfg, len)?;
+    Ok(ClipSetup { model, schedule, timesteps, opts, clip })
+}
+
 fn skipped_gap(schedule: &NoiseSchedule, steps: usize) -> anyhow::Result<(usize, Vec<usize>)> {
     let gap = match steps {
         1 => schedule.len(),
@@ -656,16 +671,12 @@ fn prefix(
     Sampling { samples, steps, len, bf16 }: Sampling,
     iters: usize,
 ) -> anyhow::Result<serde_json::Value> {
-    let dev = Device::Cpu;
-    let model = Madiff::new(cfg, &ParamStore::new(&dev, 1, false))?;
-    let schedule = NoiseSchedule::sqrt(1000);
-    let (gap, timesteps) = skipped_gap(&schedule, steps)?;
     anyhow::ensure!(
         !bf16 || madiff_model::ops::bf16_available(),
         "--bf16 needs a CPU with AMX (amx-bf16, amx-tile)"
     );
-    let opts = SampleOptions { gap, ..Preset::get(preset).sampling };
-    let clip = random_clip(cfg, len)?;
+    let dev = Device::Cpu;
+    let ClipSetup { model, schedule, timesteps, opts, clip } = clip_setup(cfg, preset, steps, len)?;
     let n_obs = observed_frames(len);
     anyhow::ensure!(n_obs >= 1, "--len {len}: no observed frame to cache");
     // The clip as a stream sees it with `n` frames observed: the future egomotion holds the
