@@ -18,7 +18,7 @@ use madiff_model::diffusion::{
 };
 use madiff_model::madiff::{hold_future_motion, observed_frames};
 use madiff_model::optim::{AdamW, AdamWConfig};
-use madiff_model::{Batch, Madiff, Masks, ModelConfig, ParamStore, Preset, PresetName};
+use madiff_model::{Batch, Kernels, Madiff, Masks, ModelConfig, ParamStore, Preset, PresetName};
 use serde_json::json;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -270,6 +270,11 @@ fn case<'a, T, E: Into<anyhow::Error>>(f: impl Fn() -> Result<T, E> + 'a) -> Cas
     Box::new(move || f().map(drop).map_err(Into::into))
 }
 
+/// A [`Case`] from a closure that needs mutable state (an optimiser).
+fn case_mut<'a>(f: impl FnMut() -> anyhow::Result<()> + 'a) -> Case<'a> {
+    Box::new(f)
+}
+
 /// Times `iters` runs of each of `fs` after one warm-up each, alternating between them so that
 /// a change of the machine's load reaches all of them alike.
 fn time_each(dev: &Device, iters: usize, fs: &mut [Case<'_>]) -> anyhow::Result<Vec<Timing>> {
@@ -295,6 +300,16 @@ fn time_each(dev: &Device, iters: usize, fs: &mut [Case<'_>]) -> anyhow::Result<
             Timing { best: r[0], median }
         })
         .collect())
+}
+
+/// The median of each phase of a training step (forward, backward, optimizer), in ms per clip.
+fn phase_medians(runs: &[[f64; 3]], batch: usize) -> serde_json::Value {
+    let median = |i: usize| {
+        let mut v: Vec<f64> = runs.iter().map(|r| r[i]).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN) * 1e3 / batch as f64
+    };
+    json!({ "forward": median(0), "backward": median(1), "optimizer": median(2) })
 }
 
 /// Adds the best run's figures to `out` with `"statistic": "best"` and the median run's as its
@@ -374,16 +389,49 @@ fn denoiser(
     let probe = noise.draw(&dims, dev)?;
     let t: Vec<f32> = (0..batch).map(|i| ((i * 337) % 1000) as f32).collect();
     let passes = if train { 3.0 } else { 1.0 };
+    let mut phase_split = None;
     let flops = denoiser_flops(cfg, len, true) * passes;
     let nominal = denoiser_flops(cfg, len, false) * passes;
+    let mut per_op = None;
     let secs = if train {
         let mut opt = AdamW::official(store.vars(), AdamWConfig::default());
-        time(dev, iters, || {
+        // The baseline of the same run: every kernel its own graph node (no whole-block node).
+        let base_store = ParamStore::new(dev, 1, true).with_kernels(Kernels::PerOp);
+        let base = madiff_model::denoiser::HoiMamba::new(cfg, &base_store.root().pp("model_denoise"))?;
+        let mut base_opt = AdamW::official(base_store.vars(), AdamWConfig::default());
+        let phases = std::cell::RefCell::new(Vec::new());
+        let step = case_mut(|| {
+            let t0 = Instant::now();
             let out = model.forward(&x, &t, &m)?;
-            let grads = out.mul(&probe)?.sum_all()?.backward()?;
+            dev.synchronize()?;
+            let t1 = Instant::now();
+            let grads = madiff_model::autograd::backward(&out.mul(&probe)?.sum_all()?)?;
+            dev.synchronize()?;
+            let t2 = Instant::now();
             opt.step(&grads)?;
+            dev.synchronize()?;
+            let t3 = Instant::now();
+            phases.borrow_mut().push([t1 - t0, t2 - t1, t3 - t2].map(|d| d.as_secs_f64()));
             Ok(())
-        })?
+        });
+        let base_step = case_mut(|| {
+            let out = base.forward(&x, &t, &m)?;
+            base_opt.step(&madiff_model::autograd::backward(&out.mul(&probe)?.sum_all()?)?)?;
+            Ok(())
+        });
+        let mut cases = if dev.is_cpu() { vec![step, base_step] } else { vec![step] };
+        let timings = time_each(dev, iters, &mut cases)?;
+        drop(cases);
+        phase_split = Some(phase_medians(&phases.into_inner()[1..], batch));
+        if let Some(b) = timings.get(1) {
+            per_op = Some(json!({
+                "ms_per_clip": b.best * 1e3 / batch as f64,
+                "median_ms_per_clip": b.median * 1e3 / batch as f64,
+                "speedup": b.best / timings[0].best,
+                "median_speedup": b.median / timings[0].median,
+            }));
+        }
+        timings[0]
     } else {
         time(dev, iters, || {
             model.forward(&x, &t, &m)?;
@@ -416,6 +464,12 @@ fn denoiser(
         "nominal_gflop_per_clip": nominal / 1e9,
     });
     merge(&mut out, figures(secs.best), figures(secs.median));
+    if let Some(p) = phase_split {
+        out.as_object_mut().expect("an object").insert("phases_median_ms_per_clip".into(), p);
+    }
+    if let Some(p) = per_op {
+        out.as_object_mut().expect("an object").insert("per_op_nodes".into(), p);
+    }
     if !train && dev.is_cpu() && SharedHoiMamba::supports(&model) {
         let s = sampling_call(cfg, &model, shape, iters, &x, &m)?;
         out.as_object_mut().expect("an object").insert("sampling_call".into(), s);

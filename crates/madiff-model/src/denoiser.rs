@@ -28,7 +28,7 @@ impl DenoiserBlock for MambaBlock {
             // is u + Mixer(RMSNorm(u)), of which only the first H channels survive (the motion
             // half is replaced by μ again), so only those are computed:
             // h ← h + Mixer(RMSNorm(u))[..H], identical to the official result.
-            BlockMotion::Concat(mu) => h + self.mix_head(&Tensor::cat(&[h, mu], 2)?, Some(h.dim(2)?))?,
+            BlockMotion::Concat(mu) => self.apply_concat(h, mu),
             BlockMotion::Sum(mu) => h + self.mix(&(h + mu)?)?,
             // Ablations v1 (no motion) and v2 (μ merged once into h0): vanilla selective scans.
             BlockMotion::Absent => self.forward(h),

@@ -155,7 +155,7 @@ pub fn run_on(path: &Path, kernels: Kernels, dev: &Device) -> Result<GoldenRepor
     let t = gold.values("denoise.t")?;
     let out = model.denoiser.forward(&x_t, &t, &m)?;
     let probe = out.mul(gold.get("denoise.probe")?)?.sum_all()?;
-    let grads = probe.backward()?;
+    let grads = crate::autograd::backward(&probe)?;
     got.insert("denoise.output".into(), (out.detach(), false));
     for (name, var) in store.vars() {
         if name.starts_with("model_denoise.") {

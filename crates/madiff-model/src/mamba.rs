@@ -61,7 +61,9 @@ impl ScanBranch {
     /// y (B, L, D_inner) from the in_proj output xz (B, L, 2·D_inner).
     fn forward(&self, xz: &Tensor, kernels: Kernels) -> candle_core::Result<Tensor> {
         let xc = match kernels {
-            Kernels::Fused => ops::causal_conv1d_silu(xz, &self.conv_w, &self.conv_b, self.reverse)?,
+            Kernels::Fused | Kernels::PerOp => {
+                ops::causal_conv1d_silu(xz, &self.conv_w, &self.conv_b, self.reverse)?
+            }
             Kernels::Reference => {
                 reference::causal_conv1d_silu(xz, &self.conv_w, &self.conv_b, self.reverse)?
             }
@@ -72,7 +74,7 @@ impl ScanBranch {
         let dtbc = Tensor::cat(&[&dt, &xdbl.narrow(2, self.dt_rank, 2 * self.d_state)?], 2)?;
         let params = Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)?;
         match kernels {
-            Kernels::Fused => ops::selective_scan(&xc, &dtbc, &params, self.reverse),
+            Kernels::Fused | Kernels::PerOp => ops::selective_scan(&xc, &dtbc, &params, self.reverse),
             Kernels::Reference => reference::selective_scan(&xc, &dtbc, &params, self.reverse),
         }
     }
@@ -114,7 +116,7 @@ impl MambaMixer {
             y = (y + b.forward(&xz, self.kernels)?)?;
         }
         let gated = match self.kernels {
-            Kernels::Fused => ops::silu_gate(&y, &xz)?,
+            Kernels::Fused | Kernels::PerOp => ops::silu_gate(&y, &xz)?,
             Kernels::Reference => reference::silu_gate(&y, &xz)?,
         };
         match rows {
@@ -153,7 +155,7 @@ impl MambaBlock {
     /// The first `rows` channels of Mixer(RMSNorm(u)) (all with `None`).
     pub fn mix_head(&self, u: &Tensor, rows: Option<usize>) -> candle_core::Result<Tensor> {
         let n = match self.kernels {
-            Kernels::Fused => ops::rms_norm(u, &self.norm, self.eps)?,
+            Kernels::Fused | Kernels::PerOp => ops::rms_norm(u, &self.norm, self.eps)?,
             Kernels::Reference => reference::rms_norm(u, &self.norm, self.eps)?,
         };
         self.mixer.forward_head(&n, rows)
@@ -162,11 +164,55 @@ impl MambaBlock {
     /// Whether the block can run on shared rows ([`MambaBlock::apply_shared`]): fused kernels and
     /// causal scans only (no anti-causal branch of the bidirectional ablation).
     pub fn can_share(&self) -> bool {
-        self.kernels == Kernels::Fused && self.mixer.branches.iter().all(|b| !b.reverse)
+        matches!(self.kernels, Kernels::Fused | Kernels::PerOp)
+            && self.mixer.branches.iter().all(|b| !b.reverse)
     }
 
     /// u + Mixer(RMSNorm(u)).
     pub fn forward(&self, u: &Tensor) -> candle_core::Result<Tensor> {
         u + self.mix(u)?
+    }
+
+    /// h + Mixer(RMSNorm([h, μ]))[..H], the update of a block with concatenated egomotion: one
+    /// graph node ([`ops::concat_block`]) where it can be, the separate kernels elsewhere. Both
+    /// give the same values; the one node's weight gradients reach the gradient store through
+    /// [`crate::autograd::backward`].
+    pub fn apply_concat(&self, h: &Tensor, mu: &Tensor) -> candle_core::Result<Tensor> {
+        if self.whole_node(h, mu) {
+            return ops::concat_block(h, mu, &self.weights());
+        }
+        h + self.mix_head(&Tensor::cat(&[h, mu], 2)?, Some(h.dim(2)?))?
+    }
+
+    /// Whether [`MambaBlock::apply_concat`] runs as one node: fused kernels, one causal scan, f32
+    /// on the CPU, and (when the weights are trainable) an input that records the graph, so that
+    /// the node's backward runs and hands the weight gradients over.
+    fn whole_node(&self, h: &Tensor, mu: &Tensor) -> bool {
+        let w = &self.mixer.in_proj;
+        self.kernels == Kernels::Fused
+            && self.mixer.branches.len() == 1
+            && !self.mixer.branches[0].reverse
+            && h.device().is_cpu()
+            && h.dtype() == candle_core::DType::F32
+            && mu.dtype() == candle_core::DType::F32
+            && (!w.weight().is_variable() || h.track_op() || mu.track_op())
+    }
+
+    /// The block's weights for [`ops::concat_block`] (the forward scan branch).
+    fn weights(&self) -> ops::BlockWeights {
+        let (m, br) = (&self.mixer, &self.mixer.branches[0]);
+        ops::BlockWeights {
+            norm: self.norm.clone(),
+            in_proj: m.in_proj.weight().clone(),
+            conv_w: br.conv_w.clone(),
+            conv_b: br.conv_b.clone(),
+            x_proj: br.x_proj.weight().clone(),
+            dt_w: br.dt_w.clone(),
+            dt_b: br.dt_b.clone(),
+            a_log: br.a_log.clone(),
+            d: br.d.clone(),
+            out_proj: m.out_proj.weight().clone(),
+            eps: self.eps as f32,
+        }
     }
 }

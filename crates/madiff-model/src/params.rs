@@ -24,8 +24,11 @@ pub enum Init {
 /// Which kernels the network's forward pass uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
-    /// The fused CPU kernels of [`crate::ops`] (default).
+    /// The fused CPU kernels of [`crate::ops`] (default), a Mamba block with concatenated
+    /// egomotion as one graph node ([`crate::ops::concat_block`]).
     Fused,
+    /// The same kernels, one graph node each (the whole-block node's oracle).
+    PerOp,
     /// The plain tensor-op oracle of [`crate::ops::reference`].
     Reference,
 }

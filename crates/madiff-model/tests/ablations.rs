@@ -70,7 +70,7 @@ fn every_variant_trains_every_parameter() {
         assert_eq!(model.denoiser.kind(), cfg.denoiser, "{name}");
         let l = loss.to_scalar::<f32>().unwrap();
         assert!(l.is_finite() && l > 0.0, "{name}: loss {l}");
-        let grads = loss.backward().unwrap();
+        let grads = madiff_model::autograd::backward(&loss).unwrap();
         assert!(store.vars().len() > 10, "{name}");
         for (pname, var) in store.vars() {
             let g = grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: {pname} got no gradient"));
@@ -244,7 +244,7 @@ fn seq2seq_trains_every_parameter_and_is_deterministic() {
         assert_ne!(l, loss_for(2).1.to_scalar::<f32>().unwrap());
         let has_visual = store.vars().iter().any(|(n, _)| n.starts_with("seq2seq.visual_embed."));
         assert_eq!(has_visual, use_visual);
-        let grads = loss.backward().unwrap();
+        let grads = madiff_model::autograd::backward(&loss).unwrap();
         for (name, var) in store.vars() {
             let g = grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name} got no gradient"));
             let norm = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
@@ -263,7 +263,7 @@ fn seq2seq_learns_under_the_shared_optimizer() {
     let first = model.loss(&b, &masks).unwrap().to_scalar::<f32>().unwrap();
     for _ in 0..30 {
         let loss = model.loss(&b, &masks).unwrap();
-        let missing = opt.step(&loss.backward().unwrap()).unwrap();
+        let missing = opt.step(&madiff_model::autograd::backward(&loss).unwrap()).unwrap();
         assert!(missing.is_empty(), "{missing:?}");
     }
     let last = model.loss(&b, &masks).unwrap().to_scalar::<f32>().unwrap();

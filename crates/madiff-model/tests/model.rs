@@ -57,7 +57,7 @@ fn every_parameter_gets_a_gradient_in_every_variant() {
         .unwrap();
         let loss = out.loss.to_scalar::<f32>().unwrap();
         assert!(loss.is_finite() && loss > 0.0, "{name}: loss {loss}");
-        let grads = out.loss.backward().unwrap();
+        let grads = madiff_model::autograd::backward(&out.loss).unwrap();
         for (pname, var) in store.vars() {
             let g = grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: {pname} got no gradient"));
             let norm = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();

@@ -314,7 +314,10 @@ fn the_training_objective_reproduces_the_reference_bit_for_bit() {
             assert_eq!(bits(g), bits(w), "{:?}", cfg.denoiser);
         }
         // Same gradients too.
-        let (ga, gb) = (l.loss.backward().unwrap(), want[0].sum_all().unwrap().backward().unwrap());
+        let (ga, gb) = (
+            madiff_model::autograd::backward(&l.loss).unwrap(),
+            want[0].sum_all().unwrap().backward().unwrap(),
+        );
         for (name, var) in store.vars() {
             let (a, b) = (ga.get(var.as_tensor()).unwrap(), gb.get(var.as_tensor()).unwrap());
             assert_eq!(bits(a), bits(b), "{:?} {name}", cfg.denoiser);

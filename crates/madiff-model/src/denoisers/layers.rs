@@ -35,7 +35,7 @@ impl LayerNorm {
     /// Normalises (…, dim).
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         match self.kernels {
-            Kernels::Fused => ops::layer_norm(x, &self.weight, &self.bias, self.eps),
+            Kernels::Fused | Kernels::PerOp => ops::layer_norm(x, &self.weight, &self.bias, self.eps),
             Kernels::Reference => reference::layer_norm(x, &self.weight, &self.bias, self.eps),
         }
     }

@@ -24,7 +24,9 @@ pub fn causal_conv1d_silu(xz: &Tensor, weight: &Tensor, bias: &Tensor, reverse: 
     xz.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)
 }
 
-struct Conv {
+/// The causal (or anti-causal) depthwise convolution with SiLU of [`causal_conv1d_silu`], for
+/// B sequences of L positions and D channels with K taps.
+pub(crate) struct Conv {
     b: usize,
     l: usize,
     d: usize,
@@ -33,6 +35,11 @@ struct Conv {
 }
 
 impl Conv {
+    /// The causal convolution of `b` sequences of `l` positions, `d` channels and `k` taps.
+    pub(crate) fn causal(b: usize, l: usize, d: usize, k: usize) -> Self {
+        Self { b, l, d, k, reverse: false }
+    }
+
     #[cfg(feature = "cuda")]
     fn cuda_dims(&self) -> super::cuda::conv::ConvDims {
         super::cuda::conv::ConvDims { b: self.b, l: self.l, d: self.d, k: self.k, reverse: self.reverse }
@@ -84,6 +91,79 @@ impl Conv {
                 }
             }
         }
+    }
+
+    /// SiLU(conv(x) + bias) for every row, from xz (B, L, 2D), the weight (D, 1, K) and bias.
+    pub(crate) fn forward_rows(&self, xz: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+        let taps = self.taps(w);
+        let mut y = vec![0f32; self.b * self.l * self.d];
+        y.par_chunks_mut(self.d).enumerate().with_min_len(16).for_each(|(row, out)| {
+            self.pre(xz, &taps, bias, row / self.l, row % self.l, out);
+            for v in out.iter_mut() {
+                *v = silu(*v);
+            }
+        });
+        y
+    }
+
+    /// The backward of [`Conv::forward_rows`] from the output gradient `g`: writes ∂x into the
+    /// first half of every row of `gxz` (B, L, 2D), leaving its gate half as it is, and returns
+    /// the weight and bias gradients, summed over batch items in order.
+    pub(crate) fn backward_rows(
+        &self,
+        x: &[f32],
+        w: &[f32],
+        bs: &[f32],
+        g: &[f32],
+        gxz: &mut [f32],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (bn, ln, dn, kn) = (self.b, self.l, self.d, self.k);
+        assert_eq!(gxz.len(), bn * ln * 2 * dn, "conv backward: gxz of the wrong size");
+        let mut gpart = vec![0f32; bn * dn * (kn + 1)];
+        let gxp = SharedMut(gxz.as_mut_ptr());
+        let taps = self.taps(w);
+        // Per batch item: the tap gradients laid out (K, D), then the bias gradient (D).
+        gpart.par_chunks_mut(dn * (kn + 1)).enumerate().for_each(|(b, gp)| {
+            let mut pre = vec![0f32; dn];
+            // Each batch item owns its rows of gxz: scatter taps into them.
+            let mut gx = vec![0f32; ln * dn];
+            for l in 0..ln {
+                self.pre(x, &taps, bs, b, l, &mut pre);
+                let gr = &g[(b * ln + l) * dn..][..dn];
+                for ((p, &gv), gb) in pre.iter_mut().zip(gr).zip(&mut gp[kn * dn..][..dn]) {
+                    *p = gv * silu_grad(*p);
+                    *gb += *p;
+                }
+                for j in 0..kn {
+                    if let Some(s) = self.src(l, j) {
+                        let xr = &x[(b * ln + s) * 2 * dn..][..dn];
+                        let gxr = &mut gx[s * dn..(s + 1) * dn];
+                        let (gpj, tj) = (&mut gp[j * dn..][..dn], &taps[j * dn..][..dn]);
+                        let ins = pre.iter().zip(xr).zip(tj);
+                        for ((gpv, gxv), ((&p, &xv), &t)) in gpj.iter_mut().zip(gxr.iter_mut()).zip(ins) {
+                            *gpv += p * xv;
+                            *gxv += p * t;
+                        }
+                    }
+                }
+            }
+            for l in 0..ln {
+                // SAFETY: rows of batch item b belong to this task; the first D values of each.
+                unsafe {
+                    std::ptr::copy_nonoverlapping(gx[l * dn..].as_ptr(), gxp.at((b * ln + l) * 2 * dn), dn)
+                };
+            }
+        });
+        let gp = reduce_partials(&gpart, dn * (kn + 1));
+        let mut gw = vec![0f32; dn * kn];
+        let mut gb = vec![0f32; dn];
+        for d in 0..dn {
+            for j in 0..kn {
+                gw[d * kn + j] = gp[j * dn + d];
+            }
+            gb[d] = gp[kn * dn + d];
+        }
+        (gw, gb)
     }
 }
 
@@ -157,15 +237,7 @@ impl CustomOp3 for Conv {
     ) -> Result<(CpuStorage, Shape)> {
         let (xz, w, bias) =
             (slice(s1, l1, "conv xz")?, slice(s2, l2, "conv weight")?, slice(s3, l3, "conv bias")?);
-        let taps = self.taps(w);
-        let mut y = vec![0f32; self.b * self.l * self.d];
-        y.par_chunks_mut(self.d).enumerate().for_each(|(row, out)| {
-            self.pre(xz, &taps, bias, row / self.l, row % self.l, out);
-            for v in out.iter_mut() {
-                *v = silu(*v);
-            }
-        });
-        Ok((CpuStorage::F32(y), Shape::from((self.b, self.l, self.d))))
+        Ok((CpuStorage::F32(self.forward_rows(xz, w, bias)), Shape::from((self.b, self.l, self.d))))
     }
 
     #[cfg(feature = "cuda")]
@@ -196,53 +268,13 @@ impl CustomOp3 for Conv {
         }
         let (bn, ln, dn, kn) = (self.b, self.l, self.d, self.k);
         let mut gxz = vec![0f32; bn * ln * 2 * dn];
-        let mut gpart = vec![0f32; bn * dn * (kn + 1)];
-        let gxp = SharedMut(gxz.as_mut_ptr());
-        with_data(xz, "conv xz", |x| {
+        let (gw, gb) = with_data(xz, "conv xz", |x| {
             with_data(weight, "conv weight", |w| {
                 with_data(bias, "conv bias", |bs| {
-                    with_data(grad, "conv grad", |g| {
-                        let taps = self.taps(w);
-                        gpart.par_chunks_mut(dn * (kn + 1)).enumerate().for_each(|(b, gp)| {
-                            let mut pre = vec![0f32; dn];
-                            // Each batch item owns its rows of gxz: scatter taps into them.
-                            let mut gx = vec![0f32; ln * dn];
-                            for l in 0..ln {
-                                self.pre(x, &taps, bs, b, l, &mut pre);
-                                let gr = &g[(b * ln + l) * dn..][..dn];
-                                for d in 0..dn {
-                                    pre[d] = gr[d] * silu_grad(pre[d]);
-                                    gp[d * (kn + 1) + kn] += pre[d];
-                                }
-                                for j in 0..kn {
-                                    if let Some(s) = self.src(l, j) {
-                                        let xr = &x[(b * ln + s) * 2 * dn..][..dn];
-                                        let gxr = &mut gx[s * dn..(s + 1) * dn];
-                                        for d in 0..dn {
-                                            gp[d * (kn + 1) + j] += pre[d] * xr[d];
-                                            gxr[d] += pre[d] * w[d * kn + j];
-                                        }
-                                    }
-                                }
-                            }
-                            for l in 0..ln {
-                                for d in 0..dn {
-                                    unsafe { gxp.write((b * ln + l) * 2 * dn + d, gx[l * dn + d]) };
-                                }
-                            }
-                        });
-                        Ok(())
-                    })
+                    with_data(grad, "conv grad", |g| Ok(self.backward_rows(x, w, bs, g, &mut gxz)))
                 })
             })
         })?;
-        let gp = reduce_partials(&gpart, dn * (kn + 1));
-        let mut gw = vec![0f32; dn * kn];
-        let mut gb = vec![0f32; dn];
-        for d in 0..dn {
-            gw[d * kn..(d + 1) * kn].copy_from_slice(&gp[d * (kn + 1)..d * (kn + 1) + kn]);
-            gb[d] = gp[d * (kn + 1) + kn];
-        }
         let dev = xz.device();
         Ok((
             Some(Tensor::from_vec(gxz, (bn, ln, 2 * dn), dev)?),

@@ -17,6 +17,41 @@ struct Gate {
     d: usize,
 }
 
+/// y ⊙ SiLU(z) for every row, with z the second half of the rows of `xz` (rows of 2d values).
+pub(crate) fn gate_rows(y: &[f32], xz: &[f32], d: usize) -> Vec<f32> {
+    let mut out = vec![0f32; y.len()];
+    out.par_chunks_mut(d).zip(y.par_chunks(d)).zip(xz.par_chunks(2 * d)).with_min_len(16).for_each(
+        |((o, yr), xr)| {
+            for ((o, &yv), &z) in o.iter_mut().zip(yr).zip(&xr[d..]) {
+                *o = yv * silu(z);
+            }
+        },
+    );
+    out
+}
+
+/// The backward of [`gate_rows`] from the output gradient `g`: writes ∂y into `gy` and ∂z into
+/// the second half of every row of `gxz`, leaving its first half as it is.
+pub(crate) fn gate_rows_backward(
+    yv: &[f32],
+    xv: &[f32],
+    g: &[f32],
+    d: usize,
+    gy: &mut [f32],
+    gxz: &mut [f32],
+) {
+    gy.par_chunks_mut(d).zip(gxz.par_chunks_mut(2 * d)).enumerate().with_min_len(16).for_each(
+        |(r, (gyr, gxr))| {
+            let (yr, zr, gr) = (&yv[r * d..][..d], &xv[r * 2 * d + d..][..d], &g[r * d..][..d]);
+            let outs = gyr.iter_mut().zip(&mut gxr[d..]);
+            for ((gyo, gzo), ((&z, &yv), &gv)) in outs.zip(zr.iter().zip(yr).zip(gr)) {
+                *gyo = gv * silu(z);
+                *gzo = gv * yv * silu_grad(z);
+            }
+        },
+    );
+}
+
 impl CustomOp2 for Gate {
     fn name(&self) -> &'static str {
         "madiff-silu-gate"
@@ -30,14 +65,7 @@ impl CustomOp2 for Gate {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (y, xz) = (slice(s1, l1, "gate y")?, slice(s2, l2, "gate xz")?);
-        let d = self.d;
-        let mut out = vec![0f32; y.len()];
-        out.par_chunks_mut(d).zip(y.par_chunks(d)).zip(xz.par_chunks(2 * d)).for_each(|((o, yr), xr)| {
-            for i in 0..d {
-                o[i] = yr[i] * silu(xr[d + i]);
-            }
-        });
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+        Ok((CpuStorage::F32(gate_rows(y, xz, self.d)), l1.shape().clone()))
     }
 
     #[cfg(feature = "cuda")]
@@ -69,17 +97,7 @@ impl CustomOp2 for Gate {
                 with_data(grad, "gate grad", |g| {
                     let mut gy = vec![0f32; yv.len()];
                     let mut gxz = vec![0f32; xv.len()];
-                    gy.par_chunks_mut(d).zip(gxz.par_chunks_mut(2 * d)).enumerate().for_each(
-                        |(r, (gyr, gxr))| {
-                            let (yr, xr, gr) =
-                                (&yv[r * d..][..d], &xv[r * 2 * d..][..2 * d], &g[r * d..][..d]);
-                            for i in 0..d {
-                                let z = xr[d + i];
-                                gyr[i] = gr[i] * silu(z);
-                                gxr[d + i] = gr[i] * yr[i] * silu_grad(z);
-                            }
-                        },
-                    );
+                    gate_rows_backward(yv, xv, g, d, &mut gy, &mut gxz);
                     Ok((gy, gxz))
                 })
             })

@@ -36,6 +36,12 @@ impl SharedMut {
     pub(crate) unsafe fn write(self, i: usize, v: f32) {
         *self.0.add(i) = v;
     }
+
+    /// The address of element `i`, for a task's copy into its own range.
+    #[inline(always)]
+    pub(crate) fn at(self, i: usize) -> *mut f32 {
+        self.0.wrapping_add(i)
+    }
 }
 
 /// An f32 buffer of `n` values that the caller fills completely through [`Unfilled::ptr`]

@@ -56,6 +56,46 @@ pub(crate) unsafe fn gemm_nt(
     (a, lda): (*const f32, usize),
     (b, ldb): (*const f32, usize),
 ) {
+    gemm_strided(m, n, k, dst, accumulate, Operand::rows(a, lda), Operand::cols(b, ldb));
+}
+
+/// A matrix operand of [`gemm_strided`] read in place: element (i, j) is at
+/// `ptr + i·row_stride + j·col_stride`.
+#[derive(Clone, Copy)]
+pub(crate) struct Operand {
+    ptr: *const f32,
+    row_stride: isize,
+    col_stride: isize,
+}
+
+impl Operand {
+    /// A row-major matrix whose rows are `stride` values apart.
+    pub(crate) fn rows(ptr: *const f32, stride: usize) -> Self {
+        Self { ptr, row_stride: stride as isize, col_stride: 1 }
+    }
+
+    /// The transpose of a row-major matrix whose rows are `stride` values apart.
+    pub(crate) fn cols(ptr: *const f32, stride: usize) -> Self {
+        Self { ptr, row_stride: 1, col_stride: stride as isize }
+    }
+}
+
+/// dst (m × n, row stride n) = a·b, or dst + a·b with `accumulate`, for a (m × k) and b (k × n)
+/// read in place ([`Operand`]), on the crate's threads. With the operands' strides of a candle
+/// matmul on the same tensors, the result is that matmul's, bit for bit.
+///
+/// # Safety
+/// `dst` must hold m·n values (initialised if `accumulate`), the operands every element their
+/// strides reach, and no other thread may touch `dst` meanwhile.
+pub(crate) unsafe fn gemm_strided(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    accumulate: bool,
+    a: Operand,
+    b: Operand,
+) {
     gemm::gemm(
         m,
         n,
@@ -64,12 +104,12 @@ pub(crate) unsafe fn gemm_nt(
         1,
         n as isize,
         accumulate,
-        a,
-        1,
-        lda as isize,
-        b,
-        ldb as isize,
-        1,
+        a.ptr,
+        a.col_stride,
+        a.row_stride,
+        b.ptr,
+        b.col_stride,
+        b.row_stride,
         1.0,
         1.0,
         false,

@@ -6,6 +6,7 @@
 //! LayerNorm, the linear layer as a single graph node, RMSNorm → linear with a fixed input half (inference), bf16 products on AMX tiles (inference, opt-in), and the 3×3 im2col and ReLU of a small CNN. [`reference`](mod@reference) keeps plain tensor-op versions as the test oracle.
 
 mod amx;
+mod block;
 mod conv;
 #[cfg(feature = "cuda")]
 mod cuda;
@@ -27,6 +28,7 @@ mod relu;
 mod scan;
 
 pub use amx::{bf16_available, linear_bf16, PackedBf16};
+pub use block::{concat_block, BlockWeights};
 pub use conv::{causal_conv1d_silu, causal_conv1d_silu_after};
 pub use gate::silu_gate;
 pub use im2col::im2col3;

@@ -36,6 +36,50 @@ fn inv_rms(x: &[f32], eps: f32) -> f32 {
     1.0 / (ms + eps).sqrt()
 }
 
+/// RMSNorm of the rows of `x` (rows of `d` values) with weight `w`, in parallel over rows.
+pub(crate) fn rms_rows(x: &[f32], w: &[f32], d: usize, eps: f32) -> Vec<f32> {
+    let mut y = vec![0f32; x.len()];
+    y.par_chunks_mut(d).zip(x.par_chunks(d)).with_min_len(16).for_each(|(yr, xr)| {
+        let r = inv_rms(xr, eps);
+        for i in 0..d {
+            yr[i] = xr[i] * r * w[i];
+        }
+    });
+    y
+}
+
+/// The backward of [`rms_rows`]: (∂x, ∂w) from the output gradient `g`. The weight gradient
+/// is summed over tasks of [`ROWS`] rows in a fixed order.
+pub(crate) fn rms_rows_backward(
+    xv: &[f32],
+    wv: &[f32],
+    g: &[f32],
+    d: usize,
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut gx = vec![0f32; xv.len()];
+    let tasks = xv.len().div_ceil(ROWS * d);
+    let mut gw_part = vec![0f32; tasks * d];
+    gx.par_chunks_mut(ROWS * d).zip(gw_part.par_chunks_mut(d)).enumerate().for_each(|(t, (gxc, gwp))| {
+        for (j, gxr) in gxc.chunks_mut(d).enumerate() {
+            let row = t * ROWS + j;
+            let (xr, gr) = (&xv[row * d..][..d], &g[row * d..][..d]);
+            let r = inv_rms(xr, eps);
+            // With x̂ = x·r and ĝ = g·w: dx = r·(ĝ − x̂·mean(ĝ·x̂)).
+            let mut m = 0f32;
+            for i in 0..d {
+                gwp[i] += gr[i] * xr[i] * r;
+                m += gr[i] * wv[i] * xr[i] * r;
+            }
+            m /= d as f32;
+            for i in 0..d {
+                gxr[i] = r * (gr[i] * wv[i] - xr[i] * r * m);
+            }
+        }
+    });
+    (gx, reduce_partials(&gw_part, d))
+}
+
 impl CustomOp2 for Rms {
     fn name(&self) -> &'static str {
         "madiff-rms-norm"
@@ -49,14 +93,7 @@ impl CustomOp2 for Rms {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (x, w) = (slice(s1, l1, "rms_norm x")?, slice(s2, l2, "rms_norm weight")?);
-        let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(self.d).zip(x.par_chunks(self.d)).for_each(|(yr, xr)| {
-            let r = inv_rms(xr, self.eps);
-            for i in 0..self.d {
-                yr[i] = xr[i] * r * w[i];
-            }
-        });
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
+        Ok((CpuStorage::F32(rms_rows(x, w, self.d, self.eps)), l1.shape().clone()))
     }
 
     #[cfg(feature = "cuda")]
@@ -85,31 +122,7 @@ impl CustomOp2 for Rms {
         }
         let (gx, gw) = with_data(x, "rms_norm x", |xv| {
             with_data(w, "rms_norm weight", |wv| {
-                with_data(grad, "rms_norm grad", |g| {
-                    let mut gx = vec![0f32; xv.len()];
-                    let tasks = xv.len().div_ceil(ROWS * d);
-                    let mut gw_part = vec![0f32; tasks * d];
-                    gx.par_chunks_mut(ROWS * d).zip(gw_part.par_chunks_mut(d)).enumerate().for_each(
-                        |(t, (gxc, gwp))| {
-                            for (j, gxr) in gxc.chunks_mut(d).enumerate() {
-                                let row = t * ROWS + j;
-                                let (xr, gr) = (&xv[row * d..][..d], &g[row * d..][..d]);
-                                let r = inv_rms(xr, self.eps);
-                                // With x̂ = x·r and ĝ = g·w: dx = r·(ĝ − x̂·mean(ĝ·x̂)).
-                                let mut m = 0f32;
-                                for i in 0..d {
-                                    gwp[i] += gr[i] * xr[i] * r;
-                                    m += gr[i] * wv[i] * xr[i] * r;
-                                }
-                                m /= d as f32;
-                                for i in 0..d {
-                                    gxr[i] = r * (gr[i] * wv[i] - xr[i] * r * m);
-                                }
-                            }
-                        },
-                    );
-                    Ok((gx, reduce_partials(&gw_part, d)))
-                })
+                with_data(grad, "rms_norm grad", |g| Ok(rms_rows_backward(xv, wv, g, d, self.eps)))
             })
         })?;
         let dev = x.device();

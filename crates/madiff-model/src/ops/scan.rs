@@ -72,7 +72,7 @@ pub fn selective_scan_carry(
             with_data(params, "scan params", |pv| {
                 let run = |init: Option<(&[f32], usize)>| {
                     let lay = Layouts::new(pv, dm);
-                    let inp = lay.inputs(x, dbc, pv);
+                    let inp = lay.inputs(x, dbc);
                     let (mut y, mut fin) = (Unfilled::new(b * l * d), Unfilled::new(b * dm.n * d));
                     let carry = Carry { init, fin: Some(fin.ptr()) };
                     let yp = y.ptr();
@@ -94,12 +94,13 @@ pub fn selective_scan_carry(
     Ok((Tensor::from_vec(y, (b, l, d), dev)?, Tensor::from_vec(fin, (b, dm.n, d), dev)?))
 }
 
+/// The sizes of a scan: batch items, positions, channels and states.
 #[derive(Clone, Copy, Debug)]
-struct Dims {
-    b: usize,
-    l: usize,
-    d: usize,
-    n: usize,
+pub(crate) struct Dims {
+    pub(crate) b: usize,
+    pub(crate) l: usize,
+    pub(crate) d: usize,
+    pub(crate) n: usize,
 }
 
 impl Dims {
@@ -162,15 +163,14 @@ impl Layouts {
     }
 
     /// The kernels' view of x, dtbc and params.
-    fn inputs<'a>(&'a self, x: &'a [f32], dbc: &'a [f32], params: &'a [f32]) -> Inputs<'a> {
-        Inputs { x, dbc, params, a_t: &self.a_t, bias: &self.bias, skip: &self.skip }
+    fn inputs<'a>(&'a self, x: &'a [f32], dbc: &'a [f32]) -> Inputs<'a> {
+        Inputs { x, dbc, a_t: &self.a_t, bias: &self.bias, skip: &self.skip }
     }
 }
 
 struct Inputs<'a> {
     x: &'a [f32],
     dbc: &'a [f32],
-    params: &'a [f32],
     /// A = −exp(A_log), (N, D).
     a_t: &'a [f32],
     /// dt_bias, (D).
@@ -231,10 +231,14 @@ fn forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, car
         let (bl, cl) = (&dr[dm.d..dm.d + n], &dr[dm.d + n..w]);
         softplus_into(&dr[d0..d1], &inp.bias[d0..d1], &mut delta);
         let sk = &inp.skip[d0..d1];
-        for i in 0..cw {
-            dx[i] = delta[i] * xr[i];
-            // Eqn (mdss2): the skip term D·x.
-            acc[i] = sk[i] * xr[i];
+        // Equal lengths up front, so that the loop runs without bounds checks (vectorised).
+        {
+            let (sk, xr, dl, dx, acc) = (&sk[..cw], &xr[..cw], &delta[..cw], &mut dx[..cw], &mut acc[..cw]);
+            for i in 0..cw {
+                dx[i] = dl[i] * xr[i];
+                // Eqn (mdss2): the skip term D·x.
+                acc[i] = sk[i] * xr[i];
+            }
         }
         for k in 0..n {
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
@@ -272,18 +276,36 @@ struct History {
     decay: Vec<f32>,
 }
 
+impl History {
+    const fn new() -> Self {
+        Self { delta: Vec::new(), dx: Vec::new(), h: Vec::new(), decay: Vec::new() }
+    }
+
+    /// Sizes the buffers to `per_step` values of Δ and Δ·x and `states` of h and exp(ΔA),
+    /// keeping what they hold (zero only where they grow).
+    fn fit(&mut self, per_step: usize, states: usize) {
+        self.delta.resize(per_step, 0.0);
+        self.dx.resize(per_step, 0.0);
+        self.h.resize(states, 0.0);
+        self.decay.resize(states, 0.0);
+    }
+}
+
+thread_local! {
+    /// Each thread's [`History`] buffers, reused from task to task (no allocation or zero-fill
+    /// per task).
+    static HISTORY: std::cell::RefCell<History> = const { std::cell::RefCell::new(History::new()) };
+}
+
 /// The forward recurrence of one task again, for the backward pass: the states without the
 /// output y, keeping the [`History`].
 #[inline(always)]
-fn recompute_task(inp: &Inputs, dm: Dims, rev: bool, task: Task) -> History {
+fn recompute_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, hs: &mut History) {
     let (n, w, cw) = (dm.n, dm.w(), task.width());
     let (d0, d1, sw) = (task.d0, task.d1, n * cw);
-    let mut hs = History {
-        delta: vec![0f32; dm.l * cw],
-        dx: vec![0f32; dm.l * cw],
-        h: vec![0f32; dm.l * sw],
-        decay: vec![0f32; dm.l * sw],
-    };
+    // Every value of the history is written below before it is read: the buffers are reused
+    // from the thread's previous task as they are.
+    hs.fit(dm.l * cw, dm.l * sw);
     let mut h = vec![0f32; sw];
     for step in 0..dm.l {
         let l = dm.pos(step, rev);
@@ -310,7 +332,6 @@ fn recompute_task(inp: &Inputs, dm: Dims, rev: bool, task: Task) -> History {
             }
         }
     }
-    hs
 }
 
 /// One adjoint row across channels (see [`backward_task`]), with ĥ the adjoint state of row k:
@@ -374,11 +395,11 @@ struct Grads {
 /// Backward of one task: recompute the states, then run the adjoint recurrence in reverse,
 /// vectorised across channels like the forward pass.
 #[inline(always)]
-fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads) {
+fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads, hs: &mut History) {
     let (n, w, cw) = (dm.n, dm.w(), task.width());
     let (d0, d1) = (task.d0, task.d1);
     let sw = n * cw;
-    let hs = recompute_task(inp, dm, rev, task);
+    recompute_task(inp, dm, rev, task, hs);
     let zeros = vec![0f32; sw];
     let mut gh = vec![0f32; sw];
     let mut gbc = vec![0f32; dm.l * 2 * n];
@@ -387,6 +408,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
     let (mut gd, mut gbias) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut gdelta, mut ghb) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut tc, mut tb) = (vec![0f32; cw], vec![0f32; cw]);
+    let (mut gx_row, mut gdt_row) = (vec![0f32; cw], vec![0f32; cw]);
     for step in (0..dm.l).rev() {
         let l = dm.pos(step, rev);
         let row = task.b * dm.l + l;
@@ -417,16 +439,16 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
             gcl[k] += sum16(&tc);
             gbl[k] += sum16(&tb);
         }
-        for i in 0..cw {
-            let d = d0 + i;
-            // ∂Δ also collects Σ_k ĥ_k·B_k·x from the input term Δ·B·x.
-            let gdt = (gdelta[i] + ghb[i] * xr[i]) * sigmoid(dr[d] + inp.bias[d]);
-            gd[i] += gyr[i] * xr[i];
-            gbias[i] += gdt;
-            unsafe {
-                g.gx.write(row * dm.d + d, gyr[i] * inp.params[d * (n + 2) + n] + ghb[i] * delta[i]);
-                g.gdbc.write(row * w + d, gdt);
-            }
+        let (skip, bias, dtr) = (&inp.skip[d0..d1], &inp.bias[d0..d1], &dr[d0..d1]);
+        channel_terms(
+            (&mut gd, &mut gbias, &mut gx_row, &mut gdt_row),
+            (&gdelta, &ghb, xr, gyr, delta),
+            (skip, bias, dtr),
+        );
+        // SAFETY: row `row`, channels d0..d1 of ∂x and of ∂Δ belong to this task alone.
+        unsafe {
+            std::ptr::copy_nonoverlapping(gx_row.as_ptr(), g.gx.at(row * dm.d + d0), cw);
+            std::ptr::copy_nonoverlapping(gdt_row.as_ptr(), g.gdbc.at(row * w + d0), cw);
         }
     }
     let t = task.b * dm.chunks() + d0 / CHUNK;
@@ -442,6 +464,29 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
             g.gp_part.write(base + n, gd[i]);
             g.gp_part.write(base + n + 1, gbias[i]);
         }
+    }
+}
+
+/// The per-channel terms of one step of [`backward_task`]: ∂Δ (through softplus) also collects
+/// Σ_k ĥ_k·B_k·x from the input term Δ·B·x; ∂D += gy·x; ∂dt_bias += ∂dt; ∂x = gy·D + Σ_k ĥ_k·B_k·Δ.
+#[inline(always)]
+fn channel_terms(
+    (gd, gbias, gx, gdt): (&mut [f32], &mut [f32], &mut [f32], &mut [f32]),
+    (gdelta, ghb, xr, gyr, delta): (&[f32], &[f32], &[f32], &[f32], &[f32]),
+    (skip, bias, dtr): (&[f32], &[f32], &[f32]),
+) {
+    // σ(dt + bias) first, in a loop of its own (vectorised), into ∂dt's row.
+    for ((o, &dt), &bs) in gdt.iter_mut().zip(dtr).zip(bias) {
+        *o = sigmoid(dt + bs);
+    }
+    let outs = gd.iter_mut().zip(gbias.iter_mut()).zip(gx.iter_mut().zip(gdt.iter_mut()));
+    let ins = gdelta.iter().zip(ghb).zip(xr.iter().zip(gyr)).zip(delta.iter().zip(skip));
+    for (((gd, gbias), (gx, gdt)), (((&gdl, &ghb), (&x, &gy)), (&dl, &sk))) in outs.zip(ins) {
+        let g = (gdl + ghb * x) * *gdt;
+        *gd += gy * x;
+        *gbias += g;
+        *gx = gy * sk + ghb * dl;
+        *gdt = g;
     }
 }
 
@@ -467,7 +512,71 @@ macro_rules! multiversion {
 }
 
 multiversion!(fwd_dispatch, forward_task, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, carry: Carry));
-multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads));
+multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads, hs: &mut History));
+
+/// The fused selective scan of [`selective_scan`] on slices: y (B·L·D) from x (B·L·D), dtbc
+/// (B·L·(D + 2N)) and params (D·(N + 2)).
+pub(crate) fn scan_rows(x: &[f32], dbc: &[f32], params: &[f32], dm: Dims, reverse: bool) -> Vec<f32> {
+    let lay = Layouts::new(params, dm);
+    let inp = lay.inputs(x, dbc);
+    let mut y = Unfilled::new(dm.b * dm.l * dm.d);
+    let yp = y.ptr();
+    (0..dm.b * dm.chunks())
+        .into_par_iter()
+        .for_each(|t| fwd_dispatch(&inp, dm, reverse, Task::new(dm, t), yp, Carry::default()));
+    // SAFETY: the tasks cover every (batch item, channel chunk) and write each position.
+    unsafe { y.assume_written() }
+}
+
+/// The backward of [`scan_rows`] from the output gradient `gy`: (∂x, ∂dtbc, ∂params), the
+/// partial sums over channel chunks and batch items reduced in a fixed order.
+pub(crate) fn scan_rows_backward(
+    x: &[f32],
+    dbc: &[f32],
+    pr: &[f32],
+    gy: &[f32],
+    dm: Dims,
+    reverse: bool,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (n, w) = (dm.n, dm.w());
+    // Every value of these buffers is written below: by the tasks, and the B/C columns of
+    // `gdbc` by the reduction after them.
+    let mut gx = Unfilled::new(dm.b * dm.l * dm.d);
+    let mut gdbc = Unfilled::new(dm.b * dm.l * w);
+    let tasks = dm.b * dm.chunks();
+    let mut gbc_part = Unfilled::new(tasks * dm.l * 2 * n);
+    let mut gp_part = Unfilled::new(dm.b * dm.d * (n + 2));
+    let g = Grads { gx: gx.ptr(), gdbc: gdbc.ptr(), gbc_part: gbc_part.ptr(), gp_part: gp_part.ptr() };
+    let lay = Layouts::new(pr, dm);
+    let inp = lay.inputs(x, dbc);
+    (0..tasks).into_par_iter().for_each(|t| {
+        let task = Task::new(dm, t);
+        HISTORY.with(|cell| match cell.try_borrow_mut() {
+            Ok(mut hs) => bwd_dispatch(&inp, gy, dm, reverse, task, &g, &mut hs),
+            // Re-entered on this thread (a task waiting inside another): buffers of its own.
+            Err(_) => bwd_dispatch(&inp, gy, dm, reverse, task, &g, &mut History::new()),
+        })
+    });
+    // SAFETY: see above; the tasks wrote gx, the Δ columns of gdbc and both partial buffers.
+    let (gx, gbc_part, gp_part) =
+        unsafe { (gx.assume_written(), gbc_part.assume_written(), gp_part.assume_written()) };
+    let gdbc_ptr = gdbc.ptr();
+    // B and C gradients: sum the channel chunks of each (b, l) in a fixed order.
+    let per_b = dm.chunks() * dm.l * 2 * n;
+    for b in 0..dm.b {
+        let s = reduce_partials(&gbc_part[b * per_b..(b + 1) * per_b], dm.l * 2 * n);
+        for l in 0..dm.l {
+            let row = b * dm.l + l;
+            for (j, v) in s[l * 2 * n..(l + 1) * 2 * n].iter().enumerate() {
+                unsafe { gdbc_ptr.write(row * w + dm.d + j, *v) };
+            }
+        }
+    }
+    // SAFETY: the Δ columns came from the tasks, the B/C columns from the loop above.
+    let gdbc = unsafe { gdbc.assume_written() };
+    let gp = reduce_partials(&gp_part, dm.d * (n + 2));
+    (gx, gdbc, gp)
+}
 
 impl CustomOp3 for Scan {
     fn name(&self) -> &'static str {
@@ -484,16 +593,8 @@ impl CustomOp3 for Scan {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let dm = self.dims;
-        let params = slice(s3, l3, "scan params")?;
-        let lay = Layouts::new(params, dm);
-        let inp = lay.inputs(slice(s1, l1, "scan x")?, slice(s2, l2, "scan dtbc")?, params);
-        let mut y = Unfilled::new(dm.b * dm.l * dm.d);
-        let yp = y.ptr();
-        (0..dm.b * dm.chunks())
-            .into_par_iter()
-            .for_each(|t| fwd_dispatch(&inp, dm, self.reverse, Task::new(dm, t), yp, Carry::default()));
-        // SAFETY: the tasks cover every (batch item, channel chunk) and write each position.
-        let y = unsafe { y.assume_written() };
+        let (x, dbc) = (slice(s1, l1, "scan x")?, slice(s2, l2, "scan dtbc")?);
+        let y = scan_rows(x, dbc, slice(s3, l3, "scan params")?, dm, self.reverse);
         Ok((CpuStorage::F32(y), Shape::from((dm.b, dm.l, dm.d))))
     }
 
@@ -524,47 +625,17 @@ impl CustomOp3 for Scan {
             return Ok((Some(gx), Some(gdbc), Some(gp)));
         }
         let dm = self.dims;
-        let (n, w) = (dm.n, dm.w());
-        // Every value of these buffers is written below: by the tasks, and the B/C columns of
-        // `gdbc` by the reduction after them.
-        let mut gx = Unfilled::new(dm.b * dm.l * dm.d);
-        let mut gdbc = Unfilled::new(dm.b * dm.l * w);
-        let tasks = dm.b * dm.chunks();
-        let mut gbc_part = Unfilled::new(tasks * dm.l * 2 * n);
-        let mut gp_part = Unfilled::new(dm.b * dm.d * (n + 2));
-        let g = Grads { gx: gx.ptr(), gdbc: gdbc.ptr(), gbc_part: gbc_part.ptr(), gp_part: gp_part.ptr() };
-        with_data(xc, "scan x", |x| {
+        let (gx, gdbc, gp) = with_data(xc, "scan x", |x| {
             with_data(dtbc, "scan dtbc", |dbc| {
                 with_data(params, "scan params", |pr| {
                     with_data(grad, "scan grad", |gy| {
-                        let lay = Layouts::new(pr, dm);
-                        let inp = lay.inputs(x, dbc, pr);
-                        (0..tasks)
-                            .into_par_iter()
-                            .for_each(|t| bwd_dispatch(&inp, gy, dm, self.reverse, Task::new(dm, t), &g));
-                        Ok(())
+                        Ok(scan_rows_backward(x, dbc, pr, gy, dm, self.reverse))
                     })
                 })
             })
         })?;
-        // SAFETY: see above; the tasks wrote gx, the Δ columns of gdbc and both partial buffers.
-        let (gx, gbc_part, gp_part) =
-            unsafe { (gx.assume_written(), gbc_part.assume_written(), gp_part.assume_written()) };
-        let gdbc_ptr = gdbc.ptr();
-        // B and C gradients: sum the channel chunks of each (b, l) in a fixed order.
-        let per_b = dm.chunks() * dm.l * 2 * n;
-        for b in 0..dm.b {
-            let s = reduce_partials(&gbc_part[b * per_b..(b + 1) * per_b], dm.l * 2 * n);
-            for l in 0..dm.l {
-                let row = b * dm.l + l;
-                for (j, v) in s[l * 2 * n..(l + 1) * 2 * n].iter().enumerate() {
-                    unsafe { gdbc_ptr.write(row * w + dm.d + j, *v) };
-                }
-            }
-        }
-        // SAFETY: the Δ columns came from the tasks, the B/C columns from the loop above.
-        let gdbc = unsafe { gdbc.assume_written() };
-        let gp = reduce_partials(&gp_part, dm.d * (n + 2));
+        let n = dm.n;
+        let w = dm.w();
         let dev = xc.device();
         Ok((
             Some(Tensor::from_vec(gx, (dm.b, dm.l, dm.d), dev)?),

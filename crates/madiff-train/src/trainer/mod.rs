@@ -251,7 +251,7 @@ pub fn train(
                     last_good: last_good(),
                 });
             }
-            opt.step(&l.loss.backward()?)?;
+            opt.step(&madiff_model::autograd::backward(&l.loss)?)?;
             if !parameters_finite(&exp.store)? {
                 return Err(TrainError::Diverged {
                     epoch: epoch + 1,
