@@ -5,12 +5,17 @@
 //! (6,96,3,1), (6,160,3,2), (6,320,1,1)), a 1×1 head to 1280 channels, ReLU6 after every
 //! convolution but the blocks' projections; the classifier is global average pooling and a
 //! 1280 → 1000 linear layer. Batch norms (ε = 1e-5) are folded into the convolutions at load, so
-//! the network is the frozen, evaluation-mode one. 1×1 convolutions are matrix products;
-//! depthwise convolutions are one direct loop on the CPU and nine shifted multiply-adds of
-//! candle ops elsewhere, so the module runs on any device candle does.
+//! the network is the evaluation-mode one. 1×1 convolutions are matrix products; depthwise
+//! convolutions are one direct loop on the CPU and nine shifted multiply-adds of candle ops
+//! elsewhere ([`super::depthwise`], with a backward on both), so the module runs on any device
+//! candle does.
 //!
 //! Feature taps: the stride-16 map (after block 13, 96 channels) and the stride-32 map (after the
 //! head, 1280 channels); a 224×384 input gives 14×24 and 7×12, the latter GLIP's grid.
+//!
+//! For fine-tuning, the network splits before the last n stages of a tap:
+//! [`MobileNetV2::prefix_features`] is the frozen start's map, and [`MobileNetV2::suffix`] the
+//! rest as a [`Suffix`] whose weights can be made trainable.
 
 use crate::error::{Result, VisionError};
 use candle_core::{DType, Device, Tensor};
@@ -30,6 +35,7 @@ pub enum Tap {
 }
 
 /// A convolution with its batch norm folded in (weight, bias) and whether ReLU6 follows.
+#[derive(Clone)]
 struct Conv {
     weight: Tensor,
     bias: Tensor,
@@ -48,6 +54,7 @@ enum Kind {
     Pointwise,
 }
 
+#[derive(Clone)]
 struct Block {
     expand: Option<Conv>,
     depthwise: Conv,
@@ -104,6 +111,18 @@ pub fn imagenet_normalise(chw: &mut [f32]) {
     }
 }
 
+/// Refuses a batch that is not (B, 3, H, W) with H and W positive multiples of 32.
+fn check_input(x: &Tensor) -> Result<()> {
+    let (_, c, h, w) = x.dims4().map_err(candle_err)?;
+    if c != 3 || h % 32 != 0 || w % 32 != 0 || h == 0 || w == 0 {
+        return Err(VisionError::Frame {
+            what: "mobilenet_v2 input".into(),
+            message: format!("{:?}: expected (B, 3, H, W) with H and W multiples of 32", x.dims()),
+        });
+    }
+    Ok(())
+}
+
 fn candle_err(e: candle_core::Error) -> VisionError {
     VisionError::Frame { what: "mobilenet_v2".into(), message: e.to_string() }
 }
@@ -132,53 +151,7 @@ impl MobileNetV2 {
             .into_iter()
             .collect();
         let w = Weights { sd: &sd, path, device };
-        let stem = w.conv("features.0.0", "features.0.1", 2, Kind::Dense3, true)?;
-        let mut blocks = Vec::new();
-        let mut index = 1;
-        let mut channels = 32;
-        for (t, c, n, s) in SETTINGS {
-            for rep in 0..n {
-                let stride = if rep == 0 { s } else { 1 };
-                let p = format!("features.{index}.conv");
-                let block = if t == 1 {
-                    Block {
-                        expand: None,
-                        depthwise: w.conv(
-                            &format!("{p}.0.0"),
-                            &format!("{p}.0.1"),
-                            stride,
-                            Kind::Depthwise3,
-                            true,
-                        )?,
-                        project: w.conv(&format!("{p}.1"), &format!("{p}.2"), 1, Kind::Pointwise, false)?,
-                        residual: false,
-                    }
-                } else {
-                    Block {
-                        expand: Some(w.conv(
-                            &format!("{p}.0.0"),
-                            &format!("{p}.0.1"),
-                            1,
-                            Kind::Pointwise,
-                            true,
-                        )?),
-                        depthwise: w.conv(
-                            &format!("{p}.1.0"),
-                            &format!("{p}.1.1"),
-                            stride,
-                            Kind::Depthwise3,
-                            true,
-                        )?,
-                        project: w.conv(&format!("{p}.2"), &format!("{p}.3"), 1, Kind::Pointwise, false)?,
-                        residual: stride == 1 && channels == c,
-                    }
-                };
-                blocks.push(block);
-                channels = c;
-                index += 1;
-            }
-        }
-        let head = w.conv("features.18.0", "features.18.1", 1, Kind::Pointwise, true)?;
+        let (stem, blocks, head) = build(|spec| w.conv(&spec))?;
         let classifier =
             (w.tensor("classifier.1.weight", &[1000, 1280])?, w.tensor("classifier.1.bias", &[1000])?);
         Ok(Self { stem, blocks, head, classifier, path: path.to_path_buf() })
@@ -197,16 +170,72 @@ impl MobileNetV2 {
         }
     }
 
+    /// Stages of inverted residual blocks (rows of the block settings) that come before the map
+    /// at `tap`: all 7 for the stride-32 map, the first 5 (through block 13) for the stride-16
+    /// map.
+    pub fn stages(tap: Tap) -> usize {
+        match tap {
+            Tap::Stride32 => SETTINGS.len(),
+            Tap::Stride16 => 5,
+        }
+    }
+
+    /// Blocks `[first, end)` of the last `n` stages before `tap`, the first one's input channels
+    /// and stride.
+    fn split(tap: Tap, n: usize) -> Result<(usize, usize, usize, usize)> {
+        let k = Self::stages(tap);
+        if n == 0 || n > k {
+            return Err(VisionError::Frame {
+                what: "mobilenet_v2 split".into(),
+                message: format!(
+                    "{n} stages: the {} map comes after {k} stages (1 to {k} can be split off)",
+                    match tap {
+                        Tap::Stride32 => "stride-32",
+                        Tap::Stride16 => "stride-16",
+                    }
+                ),
+            });
+        }
+        let kept = &SETTINGS[..k - n];
+        let first = kept.iter().map(|s| s.2).sum();
+        let end = SETTINGS[..k].iter().map(|s| s.2).sum();
+        let channels = kept.last().map_or(32, |s| s.1);
+        let stride = kept.iter().fold(2, |acc, s| acc * s.3);
+        Ok((first, end, channels, stride))
+    }
+
+    /// The map of a (B, 3, H, W) ImageNet-normalised batch just before the last `n` stages of
+    /// `tap` (the input of [`MobileNetV2::suffix`]): (B, C, H/s, W/s) with the suffix's
+    /// [`Suffix::input_channels`] and [`Suffix::input_stride`].
+    pub fn prefix_features(&self, x: &Tensor, tap: Tap, n: usize) -> Result<Tensor> {
+        check_input(x)?;
+        let (first, ..) = Self::split(tap, n)?;
+        let mut y = self.stem.forward(x)?;
+        for b in &self.blocks[..first] {
+            y = b.forward(&y)?;
+        }
+        Ok(y)
+    }
+
+    /// The network from the last `n` stages before `tap` on (1 ≤ n ≤ [`MobileNetV2::stages`]),
+    /// as a module of its own: [`Suffix::forward`] of [`MobileNetV2::prefix_features`] is
+    /// [`MobileNetV2::grid_features`].
+    pub fn suffix(&self, tap: Tap, n: usize) -> Result<Suffix> {
+        let (first, end, in_channels, in_stride) = Self::split(tap, n)?;
+        Ok(Suffix {
+            first,
+            blocks: self.blocks[first..end].to_vec(),
+            head: (tap == Tap::Stride32).then(|| self.head.clone()),
+            pool: tap == Tap::Stride16,
+            in_channels,
+            in_stride,
+        })
+    }
+
     /// The feature map at `tap` of a (B, 3, H, W) ImageNet-normalised batch (H and W multiples
     /// of 32).
     pub fn features(&self, x: &Tensor, tap: Tap) -> Result<Tensor> {
-        let (_, c, h, w) = x.dims4().map_err(candle_err)?;
-        if c != 3 || h % 32 != 0 || w % 32 != 0 || h == 0 || w == 0 {
-            return Err(VisionError::Frame {
-                what: "mobilenet_v2 input".into(),
-                message: format!("{:?}: expected (B, 3, H, W) with H and W multiples of 32", x.dims()),
-            });
-        }
+        check_input(x)?;
         let mut y = self.stem.forward(x)?;
         for (i, b) in self.blocks.iter().enumerate() {
             y = b.forward(&y)?;
@@ -265,10 +294,7 @@ impl Conv {
                     .and_then(|y| y.broadcast_add(&self.bias.reshape((1, co, 1))?))
                     .and_then(|y| y.reshape((b, co, h, w)))
             }
-            Kind::Depthwise3 if x.device().is_cpu() => {
-                depthwise3_cpu(x, &self.weight, &self.bias, self.stride)
-            }
-            Kind::Depthwise3 => depthwise3(x, &self.weight, &self.bias, self.stride),
+            Kind::Depthwise3 => super::depthwise::depthwise3(x, &self.weight, &self.bias, self.stride),
         }
         .map_err(candle_err)?;
         if self.relu6 {
@@ -279,69 +305,200 @@ impl Conv {
     }
 }
 
-/// 3×3 depthwise convolution, padding 1, stride 1 or 2: nine shifted views of the padded input,
-/// each scaled by its per-channel tap.
-fn depthwise3(x: &Tensor, w: &Tensor, bias: &Tensor, stride: usize) -> candle_core::Result<Tensor> {
-    let (b, c, h, wd) = x.dims4()?;
-    let (ho, wo) = (h.div_ceil(stride), wd.div_ceil(stride));
-    // Pad by one, and to a multiple of the stride so that stride-2 taps can be picked by reshaping.
-    let padded = x.pad_with_zeros(2, 1, 1 + ho * stride - h)?.pad_with_zeros(3, 1, 1 + wo * stride - wd)?;
-    let taps = w.reshape((c, 9))?;
-    let mut acc = bias.reshape((1, c, 1, 1))?.broadcast_as((b, c, ho, wo))?.contiguous()?;
-    for ky in 0..3 {
-        for kx in 0..3 {
-            let view = padded.narrow(2, ky, ho * stride)?.narrow(3, kx, wo * stride)?;
-            let view = if stride == 1 {
-                view
-            } else {
-                view.reshape((b, c, ho, stride, wo, stride))?
-                    .narrow(3, 0, 1)?
-                    .narrow(5, 0, 1)?
-                    .reshape((b, c, ho, wo))?
-            };
-            let tap = taps.narrow(1, ky * 3 + kx, 1)?.reshape((1, c, 1, 1))?;
-            acc = (acc + view.broadcast_mul(&tap)?)?;
-        }
-    }
-    Ok(acc)
+/// What one convolution of the network is: its state-dict names (the convolution's and its
+/// batch norm's), channels in and out, stride, kind, and whether ReLU6 follows.
+struct ConvSpec {
+    conv: String,
+    bn: String,
+    ci: usize,
+    co: usize,
+    stride: usize,
+    kind: Kind,
+    relu6: bool,
 }
 
-/// [`depthwise3`] as one direct loop over the host's values (a channel plane per task), for CPU
-/// tensors: the same sums without nine full-size intermediate tensors.
-fn depthwise3_cpu(x: &Tensor, w: &Tensor, bias: &Tensor, stride: usize) -> candle_core::Result<Tensor> {
-    use rayon::prelude::*;
-    let (b, c, h, wd) = x.dims4()?;
-    let (ho, wo) = (h.div_ceil(stride), wd.div_ceil(stride));
-    let xs = x.flatten_all()?.to_vec1::<f32>()?;
-    let ws = w.flatten_all()?.to_vec1::<f32>()?;
-    let bs = bias.to_vec1::<f32>()?;
-    let mut out = vec![0f32; b * c * ho * wo];
-    out.par_chunks_mut(ho * wo).enumerate().for_each(|(plane, o)| {
-        let ch = plane % c;
-        let src = &xs[plane * h * wd..(plane + 1) * h * wd];
-        let k = &ws[ch * 9..ch * 9 + 9];
-        for oy in 0..ho {
-            let row = &mut o[oy * wo..(oy + 1) * wo];
-            row.iter_mut().for_each(|v| *v = bs[ch]);
-            for ky in 0..3 {
-                let iy = (oy * stride + ky) as isize - 1;
-                if iy < 0 || iy as usize >= h {
-                    continue;
+impl ConvSpec {
+    /// The convolution weight's shape in the state dict.
+    fn shape(&self) -> Vec<usize> {
+        match self.kind {
+            Kind::Dense3 => vec![self.co, self.ci, 3, 3],
+            Kind::Depthwise3 => vec![self.co, 1, 3, 3],
+            Kind::Pointwise => vec![self.co, self.ci, 1, 1],
+        }
+    }
+}
+
+/// The network's stem, blocks and head, each convolution made by `conv` from its spec.
+fn build(mut conv: impl FnMut(ConvSpec) -> Result<Conv>) -> Result<(Conv, Vec<Block>, Conv)> {
+    let spec = |conv: &str, bn: &str, (ci, co): (usize, usize), stride, kind, relu6| ConvSpec {
+        conv: conv.to_string(),
+        bn: bn.to_string(),
+        ci,
+        co,
+        stride,
+        kind,
+        relu6,
+    };
+    let stem = conv(spec("features.0.0", "features.0.1", (3, 32), 2, Kind::Dense3, true))?;
+    let mut blocks = Vec::new();
+    let mut index = 1;
+    let mut channels = 32;
+    for (t, c, n, s) in SETTINGS {
+        for rep in 0..n {
+            let stride = if rep == 0 { s } else { 1 };
+            let p = format!("features.{index}.conv");
+            let hidden = channels * t;
+            let block = if t == 1 {
+                Block {
+                    expand: None,
+                    depthwise: conv(spec(
+                        &format!("{p}.0.0"),
+                        &format!("{p}.0.1"),
+                        (hidden, hidden),
+                        stride,
+                        Kind::Depthwise3,
+                        true,
+                    ))?,
+                    project: conv(spec(
+                        &format!("{p}.1"),
+                        &format!("{p}.2"),
+                        (hidden, c),
+                        1,
+                        Kind::Pointwise,
+                        false,
+                    ))?,
+                    residual: false,
                 }
-                let line = &src[iy as usize * wd..(iy as usize + 1) * wd];
-                for kx in 0..3 {
-                    let tap = k[ky * 3 + kx];
-                    for (ox, v) in row.iter_mut().enumerate() {
-                        let ix = (ox * stride + kx) as isize - 1;
-                        if ix >= 0 && (ix as usize) < wd {
-                            *v += tap * line[ix as usize];
-                        }
+            } else {
+                Block {
+                    expand: Some(conv(spec(
+                        &format!("{p}.0.0"),
+                        &format!("{p}.0.1"),
+                        (channels, hidden),
+                        1,
+                        Kind::Pointwise,
+                        true,
+                    ))?),
+                    depthwise: conv(spec(
+                        &format!("{p}.1.0"),
+                        &format!("{p}.1.1"),
+                        (hidden, hidden),
+                        stride,
+                        Kind::Depthwise3,
+                        true,
+                    ))?,
+                    project: conv(spec(
+                        &format!("{p}.2"),
+                        &format!("{p}.3"),
+                        (hidden, c),
+                        1,
+                        Kind::Pointwise,
+                        false,
+                    ))?,
+                    residual: stride == 1 && channels == c,
+                }
+            };
+            blocks.push(block);
+            channels = c;
+            index += 1;
+        }
+    }
+    let head = conv(spec("features.18.0", "features.18.1", (320, 1280), 1, Kind::Pointwise, true))?;
+    Ok((stem, blocks, head))
+}
+
+/// The trainable end of the network ([`MobileNetV2::suffix`]): its last stages of inverted
+/// residual blocks, then the 1×1 head (stride-32 tap) or 2×2 average pooling (stride-16 tap).
+/// Its folded weights (batch norms stay folded) can be swapped for trainable ones
+/// ([`Suffix::map_params`]); every operation has a backward, on every device.
+#[derive(Clone)]
+pub struct Suffix {
+    first: usize,
+    blocks: Vec<Block>,
+    head: Option<Conv>,
+    pool: bool,
+    in_channels: usize,
+    in_stride: usize,
+}
+
+impl Suffix {
+    /// Channels of the map it takes ([`MobileNetV2::prefix_features`]).
+    pub fn input_channels(&self) -> usize {
+        self.in_channels
+    }
+
+    /// Stride of the map it takes relative to the frame (2 to 32).
+    pub fn input_stride(&self) -> usize {
+        self.in_stride
+    }
+
+    /// Its convolutions by name: `blocks.{i}.expand|depthwise|project` (i counts the network's
+    /// 17 blocks from 0) and `head`.
+    fn convs_mut(&mut self) -> Vec<(String, &mut Conv)> {
+        let mut out = Vec::new();
+        for (k, b) in self.blocks.iter_mut().enumerate() {
+            let i = self.first + k;
+            if let Some(e) = b.expand.as_mut() {
+                out.push((format!("blocks.{i}.expand"), e));
+            }
+            out.push((format!("blocks.{i}.depthwise"), &mut b.depthwise));
+            out.push((format!("blocks.{i}.project"), &mut b.project));
+        }
+        if let Some(h) = self.head.as_mut() {
+            out.push(("head".to_string(), h));
+        }
+        out
+    }
+
+    /// Every weight and bias by name (`blocks.16.expand.weight`, …, `head.bias`), in a fixed
+    /// order.
+    pub fn params(&self) -> Vec<(String, Tensor)> {
+        let mut copy = self.clone();
+        copy.convs_mut()
+            .into_iter()
+            .flat_map(|(n, c)| {
+                [(format!("{n}.weight"), c.weight.clone()), (format!("{n}.bias"), c.bias.clone())]
+            })
+            .collect()
+    }
+
+    /// The same module with every weight and bias replaced by `f(name, current)` (names as
+    /// [`Suffix::params`]); a replacement of another shape is an error naming the parameter.
+    pub fn map_params<E: From<VisionError>>(
+        mut self,
+        mut f: impl FnMut(&str, &Tensor) -> std::result::Result<Tensor, E>,
+    ) -> std::result::Result<Self, E> {
+        for (name, conv) in self.convs_mut() {
+            for (what, slot) in [("weight", &mut conv.weight), ("bias", &mut conv.bias)] {
+                let full = format!("{name}.{what}");
+                let t = f(&full, slot)?;
+                if t.dims() != slot.dims() {
+                    return Err(VisionError::Frame {
+                        what: format!("mobilenet_v2 {full}"),
+                        message: format!("shape {:?}, expected {:?}", t.dims(), slot.dims()),
                     }
+                    .into());
                 }
+                *slot = t;
             }
         }
-    });
-    Tensor::from_vec(out, (b, c, ho, wo), x.device())
+        Ok(self)
+    }
+
+    /// The tap's map on the grid of [`MobileNetV2::grid_features`] from the prefix's map.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut y = x.clone();
+        for b in &self.blocks {
+            y = b.forward(&y)?;
+        }
+        if let Some(h) = &self.head {
+            y = h.forward(&y)?;
+        }
+        if self.pool {
+            y = y.avg_pool2d(2).map_err(candle_err)?;
+        }
+        Ok(y)
+    }
 }
 
 /// The state dict being turned into folded convolutions.
@@ -380,9 +537,18 @@ impl Weights<'_> {
         Tensor::from_slice(v, s, self.device).map_err(candle_err)
     }
 
-    /// Convolution `conv` (weight only) with batch norm `bn` folded in.
-    fn conv(&self, conv: &str, bn: &str, stride: usize, kind: Kind, relu6: bool) -> Result<Conv> {
+    /// Convolution `spec.conv` (weight only, of the spec's shape) with batch norm `spec.bn`
+    /// folded in.
+    fn conv(&self, spec: &ConvSpec) -> Result<Conv> {
+        let ConvSpec { conv, bn, stride, kind, relu6, .. } = spec;
         let (shape, w) = self.raw(&format!("{conv}.weight"))?;
+        if shape != spec.shape() {
+            return Err(VisionError::Interface {
+                path: self.path.into(),
+                field: format!("{conv}.weight"),
+                message: format!("shape {shape:?}, expected {:?}", spec.shape()),
+            });
+        }
         let co = shape[0];
         let per = w.len() / co.max(1);
         let get = |n: &str| -> Result<Vec<f32>> {
@@ -408,9 +574,9 @@ impl Weights<'_> {
         Ok(Conv {
             weight: Tensor::from_vec(folded, shape, self.device).map_err(candle_err)?,
             bias: Tensor::from_vec(bias, co, self.device).map_err(candle_err)?,
-            stride,
-            kind,
-            relu6,
+            stride: *stride,
+            kind: *kind,
+            relu6: *relu6,
         })
     }
 }
@@ -425,48 +591,105 @@ mod tests {
     use super::*;
 
     #[test]
-    fn depthwise_matches_a_direct_loop() {
-        let dev = Device::Cpu;
-        let (b, c, h, w) = (1, 2, 5, 6);
-        let x: Vec<f32> = (0..b * c * h * w).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
-        let k: Vec<f32> = (0..c * 9).map(|i| ((i * 5) % 7) as f32 * 0.25 - 0.5).collect();
-        let xt = Tensor::from_vec(x.clone(), (b, c, h, w), &dev).unwrap();
-        let kt = Tensor::from_vec(k.clone(), (c, 1, 3, 3), &dev).unwrap();
-        let bias = Tensor::from_vec(vec![0.5f32, -1.0], c, &dev).unwrap();
-        for (stride, fast) in [(1, false), (2, false), (1, true), (2, true)] {
-            let y = if fast {
-                depthwise3_cpu(&xt, &kt, &bias, stride)
-            } else {
-                depthwise3(&xt, &kt, &bias, stride)
-            }
-            .unwrap();
-            let (ho, wo) = (h.div_ceil(stride), w.div_ceil(stride));
-            assert_eq!(y.dims(), [b, c, ho, wo]);
-            let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            for ch in 0..c {
-                for oy in 0..ho {
-                    for ox in 0..wo {
-                        let mut s = [0.5f32, -1.0][ch];
-                        for ky in 0..3 {
-                            for kx in 0..3 {
-                                let (iy, ix) = ((oy * stride + ky) as i64 - 1, (ox * stride + kx) as i64 - 1);
-                                if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
-                                    s +=
-                                        k[ch * 9 + ky * 3 + kx] * x[(ch * h + iy as usize) * w + ix as usize];
-                                }
-                            }
-                        }
-                        let got = y[(ch * ho + oy) * wo + ox];
-                        assert!((got - s).abs() < 1e-4, "stride {stride} c{ch} ({oy},{ox}): {got} vs {s}");
-                    }
-                }
-            }
-        }
-    }
-
-    #[test]
     fn a_missing_weight_file_names_the_setup_script() {
         let e = MobileNetV2::load(Path::new("/no/mobilenet.pth"), &Device::Cpu).err().unwrap().to_string();
         assert!(e.contains("setup-assets.sh") && e.contains("/no/mobilenet.pth"), "{e}");
+    }
+
+    /// The architecture with small pseudo-random weights and no file (tests of the split).
+    fn synthetic(device: &Device) -> MobileNetV2 {
+        let mut state = 12345u64;
+        let (stem, blocks, head) = build(|spec| {
+            let shape = spec.shape();
+            let n: usize = shape.iter().product();
+            let scale = (3.0 / (n / spec.co) as f32).sqrt();
+            let mut draw = || {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
+            };
+            let weight: Vec<f32> = (0..n).map(|_| draw()).collect();
+            let bias: Vec<f32> = (0..spec.co).map(|_| 0.1 * draw()).collect();
+            Ok(Conv {
+                weight: Tensor::from_vec(weight, shape, device).map_err(candle_err)?,
+                bias: Tensor::from_vec(bias, spec.co, device).map_err(candle_err)?,
+                stride: spec.stride,
+                kind: spec.kind,
+                relu6: spec.relu6,
+            })
+        })
+        .unwrap();
+        let classifier = (
+            Tensor::zeros((1000, 1280), DType::F32, device).unwrap(),
+            Tensor::zeros(1000, DType::F32, device).unwrap(),
+        );
+        MobileNetV2 { stem, blocks, head, classifier, path: PathBuf::new() }
+    }
+
+    fn input(device: &Device) -> Tensor {
+        let v: Vec<f32> = (0..2 * 3 * 64 * 96).map(|i| ((i * 37 % 101) as f32 / 101.0 - 0.5) * 2.0).collect();
+        Tensor::from_vec(v, (2, 3, 64, 96), device).unwrap()
+    }
+
+    #[test]
+    fn the_prefix_then_the_suffix_is_the_whole_network() {
+        let dev = Device::Cpu;
+        let net = synthetic(&dev);
+        let x = input(&dev);
+        for tap in [Tap::Stride32, Tap::Stride16] {
+            let whole = to_host(&net.grid_features(&x, tap).unwrap()).unwrap();
+            for n in 1..=MobileNetV2::stages(tap) {
+                let prefix = net.prefix_features(&x, tap, n).unwrap();
+                let suffix = net.suffix(tap, n).unwrap();
+                let s = suffix.input_stride();
+                assert_eq!(prefix.dims(), [2, suffix.input_channels(), 64 / s, 96 / s], "{tap:?} {n}");
+                let y = to_host(&suffix.forward(&prefix).unwrap()).unwrap();
+                assert_eq!(y.len(), whole.len());
+                let worst = y.iter().zip(&whole).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+                assert!(worst < 1e-4, "{tap:?} {n}: {worst}");
+            }
+            for n in [0, MobileNetV2::stages(tap) + 1] {
+                let e = net.suffix(tap, n).err().unwrap().to_string();
+                assert!(e.contains(&format!("{n} stages")), "{e}");
+                assert!(net.prefix_features(&x, tap, n).is_err());
+            }
+        }
+        // One stage off the stride-32 map: block 16 (960 → 320) and the head.
+        let names: Vec<String> =
+            net.suffix(Tap::Stride32, 1).unwrap().params().into_iter().map(|p| p.0).collect();
+        assert_eq!(names.first().map(String::as_str), Some("blocks.16.expand.weight"));
+        assert_eq!(names.last().map(String::as_str), Some("head.bias"));
+        assert_eq!(names.len(), 8);
+    }
+
+    #[test]
+    fn a_trainable_suffix_gives_every_weight_a_gradient() {
+        let dev = Device::Cpu;
+        let net = synthetic(&dev);
+        let x = net.prefix_features(&input(&dev), Tap::Stride32, 2).unwrap();
+        let mut vars = Vec::new();
+        let suffix = net
+            .suffix(Tap::Stride32, 2)
+            .unwrap()
+            .map_params(|name, t| {
+                let v = candle_core::Var::from_tensor(t).map_err(candle_err)?;
+                vars.push((name.to_string(), v.clone()));
+                Ok::<_, VisionError>(v.as_tensor().clone())
+            })
+            .unwrap();
+        assert_eq!(vars.len(), suffix.params().len());
+        let g = suffix.forward(&x).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, v) in &vars {
+            let gr = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{name} has no gradient"));
+            assert!(gr.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0, "{name}");
+        }
+        // A replacement of another shape is refused by name.
+        let e = net
+            .suffix(Tap::Stride32, 1)
+            .unwrap()
+            .map_params(|_, t| Ok::<_, VisionError>(t.narrow(0, 0, 1).map_err(candle_err)?))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("blocks.16.expand.weight"), "{e}");
     }
 }
