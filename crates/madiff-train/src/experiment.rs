@@ -92,6 +92,8 @@ impl Experiment {
                 &crate::features::pretrained::weight_path(cfg.features.weights.as_deref()),
                 cfg.features.tap,
                 c,
+                cfg.features.goal.enabled.then_some(cfg.run.motion_units),
+                cfg.features.finetune_stages,
             )?),
             FeatureKind::Handfeat => Box::new(crate::features::handfeat::HandFeatures::new(
                 &store.root().pp("handfeat"),

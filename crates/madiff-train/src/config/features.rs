@@ -16,6 +16,10 @@ pub enum FeatureKind {
     /// torchvision's ImageNet MobileNetV2, frozen, on the last observed frame at 384×224: its
     /// stride-32 (1280×7×12) or stride-16 (96×14×24, pooled to 7×12) map, computed once per
     /// clip, brought to `glip_channels` by a trained 1×1 projection.
+    /// With `finetune_stages = n`, its last n stages (and the head for the stride-32 map) train
+    /// with the model instead, on the frozen start's map computed once per clip.
+    /// With `[features.goal]`, the goal detector's answer fills the map's last
+    /// [`GOAL_CHANNELS`] channels (the projection makes the others).
     MobilenetV2,
     /// MediaPipe's palm detector (ONNX), frozen, on the last observed frame at 384×224: its
     /// hand-aware 256×12×12 map resampled over the frame's rows to 256×7×12, computed once per
@@ -32,7 +36,7 @@ pub enum FeatureKind {
 /// attention over the 84 cells as two channels of the map.
 pub const WHERE_HEADS: usize = 4;
 
-/// Channels the goal detector's answer takes in the backbone map: the located goal in the
+/// Channels the goal detector's answer takes in the map (backbone or mobilenet_v2): the located goal in the
 /// trajectory's coordinates (x, y), in the frame's centred coordinates (x, y), and its
 /// confidence.
 pub const GOAL_CHANNELS: usize = 5;
@@ -62,6 +66,10 @@ pub struct FeatureConfig {
     pub weights: Option<String>,
     /// With `onnx`: the model and how to run it (`[features.onnx]`).
     pub onnx: Option<madiff_vision::backbones::onnx_map::OnnxMapSpec>,
+    /// With `mobilenet_v2`: how many of its last stages of inverted residual blocks (before the
+    /// tap; the stride-32 tap's 1×1 head with them) train with the model, batch norms folded
+    /// and frozen (0: the whole network frozen).
+    pub finetune_stages: usize,
 }
 
 impl Default for FeatureConfig {
@@ -76,6 +84,7 @@ impl Default for FeatureConfig {
             tap: madiff_vision::backbones::Tap::Stride32,
             weights: None,
             onnx: None,
+            finetune_stages: 0,
         }
     }
 }
@@ -98,6 +107,26 @@ impl FeatureConfig {
                 "input_size",
                 format!(
                     "[{w}, {h}]: mobilenet_v2 takes [384, 224] (its stride-32 map is then GLIP's 7×12 grid)"
+                ),
+            )?;
+        }
+        if self.finetune_stages > 0 {
+            check(
+                self.source == FeatureKind::MobilenetV2,
+                "finetune_stages",
+                format!(
+                    "{}: fine-tuning applies to mobilenet_v2 only: set source = \"mobilenet_v2\" or finetune_stages = 0",
+                    self.finetune_stages
+                ),
+            )?;
+            let stages = madiff_vision::backbones::MobileNetV2::stages(self.tap);
+            check(
+                self.finetune_stages <= stages,
+                "finetune_stages",
+                format!(
+                    "{}: mobilenet_v2 has {stages} stages before the {} tap (0 to {stages})",
+                    self.finetune_stages,
+                    tap_name(self.tap)
                 ),
             )?;
         }
@@ -128,6 +157,14 @@ impl FeatureConfig {
     }
 }
 
+/// A tap's name in the config (`stride32`, `stride16`).
+fn tap_name(tap: madiff_vision::backbones::Tap) -> &'static str {
+    match tap {
+        madiff_vision::backbones::Tap::Stride32 => "stride32",
+        madiff_vision::backbones::Tap::Stride16 => "stride16",
+    }
+}
+
 /// How the goal detector is built and trained (`[features.goal]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -154,6 +191,11 @@ pub struct GoalConfig {
     pub candidates: usize,
     /// Epochs each candidate trains before the choice (the first epochs of the full schedule).
     pub probe_epochs: usize,
+    /// The detector's frame `[w, h]` (even): `features.input_size` divided by a whole factor,
+    /// each pixel the mean of its block of the feature source's frame (unset: the feature
+    /// source's frame as it is). Lets a detector trained on smaller frames (the demo's 192×112)
+    /// serve mobilenet_v2's 384×224.
+    pub input_size: Option<[usize; 2]>,
 }
 
 impl Default for GoalConfig {
@@ -169,6 +211,7 @@ impl Default for GoalConfig {
             sigma: 1.0,
             candidates: 1,
             probe_epochs: 3,
+            input_size: None,
         }
     }
 }
@@ -194,7 +237,21 @@ impl GoalConfig {
             self.candidates <= 1 || (self.probe_epochs > 0 && self.probe_epochs <= self.epochs),
             "probe_epochs",
             format!("{}: must be in 1..=epochs ({}) with several candidates", self.probe_epochs, self.epochs),
-        )
+        )?;
+        if let Some([w, h]) = self.input_size {
+            check(
+                w > 0 && h > 0 && w % 2 == 0 && h % 2 == 0,
+                "input_size",
+                format!("[{w}, {h}]: both sides must be even and positive"),
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The detector's frame for a feature source's frame of `frame` = `[w, h]`: `input_size`,
+    /// else `frame`.
+    pub fn frame(&self, frame: [usize; 2]) -> [usize; 2] {
+        self.input_size.unwrap_or(frame)
     }
 }
 
@@ -213,11 +270,33 @@ mod tests {
             (GoalConfig { candidates: 0, ..GoalConfig::default() }, "candidates"),
             (GoalConfig { candidates: 2, probe_epochs: 31, ..GoalConfig::default() }, "probe_epochs"),
             (GoalConfig { candidates: 2, probe_epochs: 0, ..GoalConfig::default() }, "probe_epochs"),
+            (GoalConfig { input_size: Some([97, 56]), ..GoalConfig::default() }, "input_size"),
         ] {
             assert_eq!(cfg.validate().unwrap_err().field, key);
             let features = FeatureConfig { goal: GoalConfig { enabled: true, ..cfg }, ..Default::default() };
             assert_eq!(features.validate().unwrap_err().field, format!("goal.{key}"));
         }
         assert!(GoalConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn finetune_stages_need_mobilenet_v2_and_at_most_its_stages() {
+        let mobilenet = FeatureConfig {
+            source: FeatureKind::MobilenetV2,
+            input_size: [384, 224],
+            finetune_stages: 7,
+            ..Default::default()
+        };
+        assert!(mobilenet.validate().is_ok());
+        let e = FeatureConfig { finetune_stages: 8, ..mobilenet.clone() }.validate().unwrap_err();
+        assert_eq!(e.field, "finetune_stages");
+        assert!(e.msg.contains("7 stages before the stride32 tap"), "{}", e.msg);
+        let e = FeatureConfig { tap: madiff_vision::backbones::Tap::Stride16, ..mobilenet.clone() }
+            .validate()
+            .unwrap_err();
+        assert!(e.msg.contains("5 stages before the stride16 tap"), "{}", e.msg);
+        let e = FeatureConfig { finetune_stages: 1, ..Default::default() }.validate().unwrap_err();
+        assert_eq!(e.field, "finetune_stages");
+        assert!(e.msg.contains("mobilenet_v2 only"), "{}", e.msg);
     }
 }

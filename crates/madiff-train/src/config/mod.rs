@@ -222,26 +222,45 @@ impl TrainConfig {
         let [w, h] = features.input_size;
         if features.goal.enabled {
             let field = "features.goal.enabled";
+            let mobilenet = features.source == FeatureKind::MobilenetV2;
             check(
-                backbone,
+                backbone || mobilenet,
                 field,
-                "the goal detector looks at the backbone's frame: set features.source = \"backbone\"",
+                "the goal detector looks at the feature source's frame: set features.source = \"backbone\" or \"mobilenet_v2\"",
             )?;
             check(
                 features.glimpse == 0.0,
                 field,
                 "the goal detector needs the whole frame: set features.glimpse = 0",
             )?;
-            check(w % 2 == 0 && h % 2 == 0, field, "the goal detector needs an even features.input_size")?;
+            let [gw, gh] = features.goal.frame([w, h]);
             check(
-                model.glip_channels > 2 * WHERE_HEADS + GOAL_CHANNELS,
-                field,
-                format!(
-                    "model.glip_channels must exceed {} ({} soft-argmax and {GOAL_CHANNELS} goal channels)",
-                    2 * WHERE_HEADS + GOAL_CHANNELS,
-                    2 * WHERE_HEADS
-                ),
+                gw > 0 && w % gw == 0 && gh > 0 && h % gh == 0 && w / gw == h / gh,
+                "features.goal.input_size",
+                format!("[{gw}, {gh}]: features.input_size [{w}, {h}] must be a whole multiple of it (the same in both sides)"),
             )?;
+            check(
+                gw % 2 == 0 && gh % 2 == 0,
+                field,
+                "the goal detector needs an even frame (features.input_size or features.goal.input_size)",
+            )?;
+            if backbone {
+                check(
+                    model.glip_channels > 2 * WHERE_HEADS + GOAL_CHANNELS,
+                    field,
+                    format!(
+                        "model.glip_channels must exceed {} ({} soft-argmax and {GOAL_CHANNELS} goal channels)",
+                        2 * WHERE_HEADS + GOAL_CHANNELS,
+                        2 * WHERE_HEADS
+                    ),
+                )?;
+            } else {
+                check(
+                    model.glip_channels > GOAL_CHANNELS,
+                    field,
+                    format!("model.glip_channels must exceed {GOAL_CHANNELS} (the goal channels)"),
+                )?;
+            }
         }
         check(
             !backbone || (w % 12 == 0 && h % 7 == 0),
@@ -370,10 +389,32 @@ mod tests {
             ("[features]\nglimpse = 0.5\n[features.goal]\nenabled = true\n", "features.goal.enabled"),
             ("[features.goal]\nenabled = true\nwidth = 0\n", "features.goal.width"),
             ("[features.goal]\nenabled = true\nwhat = 1\n", "what"),
+            ("[features]\nfinetune_stages = 1\n", "features.finetune_stages"),
+            ("[features]\nfinetune_stage = 1\n", "finetune_stage"),
+            (
+                "[features]\nsource = \"mobilenet_v2\"\ninput_size = [384, 224]\n[features.goal]\nenabled = true\ninput_size = [100, 56]\n",
+                "features.goal.input_size",
+            ),
+            (
+                "[model]\nglip_channels = 5\n[features]\nsource = \"mobilenet_v2\"\ninput_size = [384, 224]\n[features.goal]\nenabled = true\n",
+                "features.goal.enabled",
+            ),
         ] {
             let e = TrainConfig::from_toml(text, Path::new("a.toml")).unwrap_err().to_string();
             assert!(e.contains(field) && e.contains("a.toml"), "{text}: {e}");
         }
+    }
+
+    #[test]
+    fn mobilenet_v2_takes_the_goal_detector_and_fine_tuning() {
+        let cfg = TrainConfig::from_toml(
+            "[features]\nsource = \"mobilenet_v2\"\ninput_size = [384, 224]\nfinetune_stages = 2\n[features.goal]\nenabled = true\ninput_size = [192, 112]\n",
+            Path::new("m.toml"),
+        )
+        .unwrap();
+        assert_eq!(cfg.features.finetune_stages, 2);
+        assert_eq!(cfg.features.goal.frame([384, 224]), [192, 112]);
+        assert_eq!(TrainConfig::from_toml("", Path::new("m.toml")).unwrap().features.finetune_stages, 0);
     }
 
     #[test]

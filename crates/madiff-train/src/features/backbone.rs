@@ -125,22 +125,29 @@ impl FeatureSource for Backbone {
         let _ = len; // one map per clip: the network shares it across slots (L = 1)
         let mut map = self.forward(&patches)?;
         if self.goal_channels {
-            let mut v = Vec::with_capacity(items.len() * GOAL_CHANNELS);
-            for p in items {
-                let Some(f) = p.located_goal else {
-                    candle_core::bail!(
-                        "clip {} has no goal-detector annotation (run the goal stage: goal::annotate)",
-                        p.index
-                    )
-                };
-                v.extend(goal_channels(p, &f, self.units));
-            }
-            let g = Tensor::from_vec(v, (items.len(), 1, 1, GOAL_CHANNELS), &self.device)?;
+            let g =
+                goal_rows(items, self.units, &self.device)?.reshape((items.len(), 1, 1, GOAL_CHANNELS))?;
             map = Tensor::cat(&[&map, &g.broadcast_as((items.len(), 7, 12, GOAL_CHANNELS))?], 3)?;
         }
         map.permute((0, 3, 1, 2))?.unsqueeze(1)?.contiguous()
         // (B, 1, C, 7, 12)
     }
+}
+
+/// The (B, [`GOAL_CHANNELS`]) goal channels of `items`: [`goal_channels`] of each clip's
+/// goal-detector annotation (`Prepared::located_goal`); a clip without one is an error naming it.
+pub fn goal_rows(items: &[&Prepared], units: MotionUnits, device: &Device) -> candle_core::Result<Tensor> {
+    let mut v = Vec::with_capacity(items.len() * GOAL_CHANNELS);
+    for p in items {
+        let Some(f) = p.located_goal else {
+            candle_core::bail!(
+                "clip {} has no goal-detector annotation (run the goal stage: goal::annotate)",
+                p.index
+            )
+        };
+        v.extend(goal_channels(p, &f, units));
+    }
+    Tensor::from_vec(v, (items.len(), GOAL_CHANNELS), device)
 }
 
 /// The goal channels of one clip from the detector's `[x, y, confidence]` (centred coordinates

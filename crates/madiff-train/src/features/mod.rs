@@ -1,6 +1,6 @@
 //! Where the visual feature maps come from: a trait with six sources — a residual CNN
 //! trained from scratch with the model ([`backbone`]), torchvision's ImageNet MobileNetV2 frozen
-//! ([`pretrained`]), the palm detector's hand-aware map frozen ([`handfeat`]), a user's ONNX
+//! or with its last stages fine-tuned ([`pretrained`]), the palm detector's hand-aware map frozen ([`handfeat`]), a user's ONNX
 //! model with an optional text prompt ([`onnx`]), precomputed `.npy` maps (official GLIP
 //! layout), and none.
 
@@ -30,6 +30,36 @@ pub trait FeatureSource {
     }
 }
 
+/// The precomputed per-clip values of a source `name` (`per` each, `Prepared::glip`) of
+/// `items`, stacked; a clip without them is an error naming it.
+pub(crate) fn stacked(items: &[&Prepared], per: usize, name: &str) -> candle_core::Result<Vec<f32>> {
+    let mut v = Vec::with_capacity(items.len() * per);
+    for p in items {
+        match &p.glip {
+            Some(g) if g.len() == per => v.extend_from_slice(g),
+            _ => candle_core::bail!("clip {} has no precomputed {name} map (precompute first)", p.index),
+        }
+    }
+    Ok(v)
+}
+
+/// (B, C, 84) channel-major maps on the 7×12 grid as the (B, 1, C_out, 7, 12) batch, through
+/// the 1×1 `project`ion where there is one (one map per clip, shared across slots).
+pub(crate) fn project_cells(
+    raw: &Tensor,
+    project: Option<&madiff_model::linear::Linear>,
+) -> candle_core::Result<Tensor> {
+    let (b, c, _) = raw.dims3()?;
+    match project {
+        None => raw.reshape((b, 1, c, 7, 12)),
+        Some(project) => {
+            let y = project.forward(&raw.transpose(1, 2)?.contiguous()?)?; // (B, 84, C_out)
+            let out = y.dim(2)?;
+            y.transpose(1, 2)?.reshape((b, 1, out, 7, 12))?.contiguous()
+        }
+    }
+}
+
 /// The precomputed per-clip maps of a frozen source `name` (C × 84 values each, channel-major)
 /// as the (B, 1, C_out, 7, 12) batch of `items`, through the 1×1 `project`ion where there is one
 /// (one map per clip, shared across slots).
@@ -40,24 +70,8 @@ pub(crate) fn frozen_batch(
     device: &Device,
     name: &str,
 ) -> candle_core::Result<Tensor> {
-    let per = c * 84;
-    let mut v = Vec::with_capacity(items.len() * per);
-    for p in items {
-        match &p.glip {
-            Some(g) if g.len() == per => v.extend_from_slice(g),
-            _ => candle_core::bail!("clip {} has no precomputed {name} map (precompute first)", p.index),
-        }
-    }
-    let b = items.len();
-    let raw = Tensor::from_vec(v, (b, c, 84), device)?;
-    match project {
-        None => raw.reshape((b, 1, c, 7, 12)),
-        Some(project) => {
-            let y = project.forward(&raw.transpose(1, 2)?.contiguous()?)?; // (B, 84, C_out)
-            let out = y.dim(2)?;
-            y.transpose(1, 2)?.reshape((b, 1, out, 7, 12))?.contiguous()
-        }
-    }
+    let raw = Tensor::from_vec(stacked(items, c * 84, name)?, (items.len(), c, 84), device)?;
+    project_cells(&raw, project)
 }
 
 /// Precomputed maps read at preparation time (`Prepared::glip`).

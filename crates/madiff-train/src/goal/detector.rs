@@ -11,25 +11,58 @@ use madiff_model::ParamStore;
 use std::collections::HashMap;
 use std::path::Path;
 
+/// The (3, h/k, w/k) image of k×k block means of a (3, h, w) image of `[w, h]`, into `out`.
+fn block_means(img: &[f32], [w, h]: [usize; 2], k: usize, out: &mut Vec<f32>) {
+    let (sw, sh) = (w / k, h / k);
+    out.clear();
+    out.resize(3 * sh * sw, 0.0);
+    let scale = 1.0 / (k * k) as f32;
+    for c in 0..3 {
+        for y in 0..sh * k {
+            let row = &img[(c * h + y) * w..][..sw * k];
+            let o = &mut out[(c * sh + y / k) * sw..][..sw];
+            for (x, v) in row.iter().enumerate() {
+                o[x / k] += v * scale;
+            }
+        }
+    }
+}
+
 /// The detector and its own parameter store.
 pub struct GoalDetector {
     store: ParamStore,
     stem: Linear,
     convs: Vec<Linear>,
     head: Linear,
+    /// The prepared clips' frame (`features.input_size`).
+    frame: [usize; 2],
+    /// The detector's own frame (`features.goal.input_size`, else `frame`).
     input: [usize; 2],
     cfg: GoalConfig,
 }
 
 impl GoalDetector {
-    /// A detector for frames of `input` = `[w, h]` (both even), its parameters drawn from
-    /// `init_seed`, on `device`.
-    pub fn new(device: &Device, init_seed: u64, input: [usize; 2], cfg: &GoalConfig) -> Result<Self> {
-        if input[0] % 2 != 0 || input[1] % 2 != 0 {
+    /// A detector for prepared frames of `frame` = `[w, h]`, seen at `cfg.input_size` (each
+    /// pixel the mean of its block of the frame; unset: the frame as it is; even sides, a whole
+    /// factor of the frame's), its parameters drawn from `init_seed`, on `device`.
+    pub fn new(device: &Device, init_seed: u64, frame: [usize; 2], cfg: &GoalConfig) -> Result<Self> {
+        let input = cfg.frame(frame);
+        if input[0] % 2 != 0 || input[1] % 2 != 0 || input[0] == 0 || input[1] == 0 {
             return Err(TrainError::config(
                 "<goal detector>",
                 "features.input_size",
                 format!("the goal detector needs an even frame size, got {}×{}", input[0], input[1]),
+            ));
+        }
+        if frame[0] % input[0] != 0 || frame[1] % input[1] != 0 || frame[0] / input[0] != frame[1] / input[1]
+        {
+            return Err(TrainError::config(
+                "<goal detector>",
+                "features.goal.input_size",
+                format!(
+                    "{}×{} is not the {}×{} frame divided by a whole factor",
+                    input[0], input[1], frame[0], frame[1]
+                ),
             ));
         }
         let store = ParamStore::new(device, init_seed, true);
@@ -40,7 +73,7 @@ impl GoalDetector {
             .map(|i| Linear::new(&root.pp(format!("convs.{i}")), 9 * w, w, true))
             .collect::<madiff_model::Result<Vec<_>>>()?;
         let head = Linear::new(&root.pp("head"), w, 1, true)?;
-        Ok(Self { store, stem, convs, head, input, cfg: cfg.clone() })
+        Ok(Self { store, stem, convs, head, frame, input, cfg: cfg.clone() })
     }
 
     /// The detector's parameters (names relative to the detector: `stem.weight`, …).
@@ -53,8 +86,13 @@ impl GoalDetector {
         &self.cfg
     }
 
-    /// Frame size `[w, h]`.
+    /// The prepared frames' size `[w, h]` (what [`GoalDetector::new`] was given).
     pub fn input_size(&self) -> [usize; 2] {
+        self.frame
+    }
+
+    /// The size `[w, h]` the detector sees frames at.
+    pub fn detector_size(&self) -> [usize; 2] {
         self.input
     }
 
@@ -69,22 +107,30 @@ impl GoalDetector {
         (self.input[1] / 2, self.input[0] / 2)
     }
 
-    /// (B, h/2, w/2, 12) space-to-depth stack of the clips' (3, h, w) frames, each mirrored
-    /// left-right where `mirror[i]`.
+    /// (B, h/2, w/2, 12) space-to-depth stack of the clips' frames at the detector's (3, h, w)
+    /// size (block means of larger prepared frames), each mirrored left-right where `mirror[i]`.
     pub fn stack(&self, items: &[&Prepared], mirror: &[bool]) -> Result<Tensor> {
         let [w, h] = self.input;
+        let [fw, fh] = self.frame;
         let (gh, gw) = self.grid();
         let mut v = Vec::with_capacity(items.len() * gh * gw * 12);
+        let mut small = Vec::new();
         for (i, p) in items.iter().enumerate() {
             let img = match &p.image {
-                Some(img) if img.len() == 3 * h * w => img,
+                Some(img) if img.len() == 3 * fh * fw => img,
                 _ => {
                     return Err(TrainError::input(
                         format!("clip {}", p.index),
                         "image",
-                        format!("no {w}×{h} frame for the goal detector"),
+                        format!("no {fw}×{fh} frame for the goal detector"),
                     ))
                 }
+            };
+            let img = if self.frame == self.input {
+                img.as_slice()
+            } else {
+                block_means(img, self.frame, fw / w, &mut small);
+                small.as_slice()
             };
             let flip = mirror.get(i).copied().unwrap_or(false);
             for r in 0..gh {

@@ -364,6 +364,32 @@ mod tests {
     }
 
     #[test]
+    fn a_larger_frame_is_seen_at_the_detectors_own_size() {
+        let [w, h] = SIZE;
+        let small = item(0, 6, 4);
+        // The same frame at twice the size, each pixel a 2×2 block.
+        let img = small.image.as_ref().unwrap();
+        let big_img: Vec<f32> = (0..3 * 4 * w * h)
+            .map(|i| (i / (2 * w), i % (2 * w)))
+            .map(|(r, x)| img[(r / 2) * w + x / 2])
+            .collect();
+        let big = Prepared { image: Some(big_img), ..small.clone() };
+        let cfg = GoalConfig { input_size: Some(SIZE), ..GoalConfig::default() };
+        let det_big = GoalDetector::new(&Device::Cpu, 5, [2 * w, 2 * h], &cfg).unwrap();
+        let det_small = GoalDetector::new(&Device::Cpu, 5, SIZE, &GoalConfig::default()).unwrap();
+        assert_eq!(det_big.detector_size(), SIZE);
+        assert_eq!(det_big.grid(), det_small.grid());
+        let a = det_big.stack(&[&big], &[true]).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = det_small.stack(&[&small], &[true]).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6));
+        assert_eq!(det_big.locate_one(&big).unwrap(), det_small.locate_one(&small).unwrap());
+        // A frame of the detector's own size is not what this one reads; a factor must be whole.
+        let e = det_big.stack(&[&small], &[]).unwrap_err().to_string();
+        assert!(e.contains("48×28"), "{e}");
+        assert!(GoalDetector::new(&Device::Cpu, 5, [2 * w + 2, 2 * h], &cfg).is_err());
+    }
+
+    #[test]
     fn annotations_are_the_answer_for_each_clip_alone_and_weights_round_trip() {
         let cfg = GoalConfig { width: 4, depth: 1, epochs: 1, ..GoalConfig::default() };
         let det = detector(&cfg);

@@ -20,6 +20,7 @@ use crate::augment;
 use crate::ema::Ema;
 use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
+use crate::features::pretrained::FINETUNED;
 use crate::lr::learning_rate;
 use crate::prepare::Prepared;
 use candle_core::Tensor;
@@ -132,12 +133,15 @@ pub fn train(
         crate::goal::fit(det, seeds, train, val, out, opts.progress)?;
     }
     // The model's optimiser: the detector's parameters live in their own store, frozen here.
+    // No weight decay for the denoiser (as official) nor for fine-tuned pretrained weights
+    // (decay would pull them towards zero, not towards their pretrained values).
     let mut opt = AdamW::new(
         exp.store
             .vars()
             .into_iter()
             .map(|(n, v)| {
-                let wd = if n.starts_with("model_denoise.") { 0.0 } else { o.weight_decay };
+                let exempt = n.starts_with("model_denoise.") || n.starts_with(FINETUNED);
+                let wd = if exempt { 0.0 } else { o.weight_decay };
                 (n, v, wd)
             })
             .collect(),
