@@ -25,6 +25,11 @@ SOURCES = {
     "backbone": {"features": {"source": "backbone"}},
     "backbone + goal": {"features": {"source": "backbone", "goal": {"enabled": True}}},
     "mobilenet_v2": {"features": {"source": "mobilenet_v2", "input_size": [384, 224]}},
+    # The demo's detector sees its own 192×112 frame: mobilenet_v2's 384×224 averaged 2×2.
+    "mobilenet_v2 + goal": {"features": {"source": "mobilenet_v2", "input_size": [384, 224],
+                                         "goal": {"enabled": True, "input_size": [192, 112]}}},
+    "mobilenet_v2 fine-tuned": {"features": {"source": "mobilenet_v2", "input_size": [384, 224],
+                                             "finetune_stages": 1}},
     "handfeat": {"features": {"source": "handfeat", "input_size": [384, 224]}},
 }
 METHODS = {"MADiff": {}, "Seq2Seq": {"method": "seq2seq"}}

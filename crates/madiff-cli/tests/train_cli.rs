@@ -293,6 +293,82 @@ fn a_mobilenet_v2_run_trains_and_evaluates() {
     assert!(e.contains("/no/mobilenet.pth") && e.contains("setup-assets.sh"), "{e}");
 }
 
+/// A run on MobileNetV2 with the goal detector (trained on the frames at a quarter of
+/// mobilenet_v2's 384×224) trains, writes the detector's report and evaluates; the projection
+/// makes all but the 5 goal channels.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn a_mobilenet_v2_run_with_the_goal_detector_trains_and_evaluates() {
+    let dir = scratch("mobilenet-goal");
+    let cfg = CONFIG.replace(
+        "source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1",
+        "source = \"mobilenet_v2\"\ninput_size = [384, 224]\n[features.goal]\nenabled = true\ninput_size = [96, 56]\nwidth = 4\ndepth = 1\nepochs = 1",
+    );
+    let run_dir = tiny_run(&dir, &cfg);
+    assert!(run_dir.join("goal.json").exists() && run_dir.join("goal.safetensors").exists());
+    let ck =
+        madiff_train::experiment::Experiment::read_checkpoint(&run_dir.join("last.safetensors")).unwrap();
+    assert_eq!(ck.tensors["pretrained.project.weight"].dims(), &[12 - 5, 1280]);
+    evaluates(&run_dir, &dir.join("data"));
+    // A goal frame that does not divide mobilenet_v2's is named.
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, cfg.replace("input_size = [96, 56]", "input_size = [100, 56]")).unwrap();
+    let o = train(&bad, &dir.join("data"), &dir.join("run2")).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("features.goal.input_size"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A run that fine-tunes MobileNetV2's last stage (and head) trains them: the checkpoint holds
+/// them, moved from the pretrained weights, and evaluation reads them back (the same scores
+/// twice). Bad `finetune_stages` are named.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn a_fine_tuned_mobilenet_v2_run_trains_and_evaluates() {
+    let dir = scratch("mobilenet-finetune");
+    let cfg = CONFIG.replace(
+        "source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1",
+        "source = \"mobilenet_v2\"\ninput_size = [384, 224]\nfinetune_stages = 1",
+    );
+    let run_dir = tiny_run(&dir, &cfg);
+    let data = dir.join("data");
+    let ck =
+        madiff_train::experiment::Experiment::read_checkpoint(&run_dir.join("last.safetensors")).unwrap();
+    let weights = madiff_train::features::pretrained::weight_path(None);
+    let net = madiff_vision::backbones::MobileNetV2::load(&weights, &candle_core::Device::Cpu).unwrap();
+    let pretrained = net.suffix(madiff_vision::backbones::Tap::Stride32, 1).unwrap().params();
+    assert_eq!(pretrained.len(), 8);
+    for (name, t) in pretrained {
+        let saved = &ck.tensors[&format!("pretrained.finetune.{name}")];
+        assert_eq!(saved.dims(), t.dims(), "{name}");
+        let moved = (saved - &t).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(moved > 0.0, "{name} did not train");
+    }
+    let eval = || {
+        run(madiff()
+            .args(["eval", "--split", "train", "--samples", "2", "--json", "--checkpoint"])
+            .arg(&run_dir)
+            .arg("--data")
+            .arg(&data))
+    };
+    let first: serde_json::Value = serde_json::from_str(&eval()).unwrap();
+    assert!(first.to_string().contains("ADE"), "{first}");
+    let second: serde_json::Value = serde_json::from_str(&eval()).unwrap();
+    assert_eq!(first["methods"], second["methods"]);
+    for (text, want) in [
+        ("finetune_stages = 8", "7 stages before the stride32 tap"),
+        ("tap = \"stride16\"\nfinetune_stages = 6", "5 stages before the stride16 tap"),
+        ("finetune_stage = 1", "finetune_stage"),
+    ] {
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, cfg.replace("finetune_stages = 1", text)).unwrap();
+        let o = train(&bad, &data, &dir.join("run2")).output().unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && e.contains("bad.toml") && e.contains(want), "{text}: {e}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A run on the palm detector's hand-aware map (frozen, 256 channels, as GLIP's) trains,
 /// evaluates and forecasts on a video; a missing model names the setup script.
 #[test]

@@ -56,7 +56,7 @@ pub struct FeatureConfig {
     /// Backbone input: 0 = the whole last observed frame; in (0, 1] a window of this fraction of
     /// the frame centred on the hand's last observed position (a hand-centred glimpse).
     pub glimpse: f64,
-    /// The goal detector next to the backbone (`[features.goal]`, off by default).
+    /// The goal detector next to the backbone or mobilenet_v2 (`[features.goal]`, off by default).
     pub goal: GoalConfig,
     /// With `mobilenet_v2`: which map, `stride32` or `stride16`.
     pub tap: madiff_vision::backbones::Tap,

@@ -47,14 +47,16 @@ impl GoalDetector {
     /// factor of the frame's), its parameters drawn from `init_seed`, on `device`.
     pub fn new(device: &Device, init_seed: u64, frame: [usize; 2], cfg: &GoalConfig) -> Result<Self> {
         let input = cfg.frame(frame);
-        if input[0] % 2 != 0 || input[1] % 2 != 0 || input[0] == 0 || input[1] == 0 {
+        if !input[0].is_multiple_of(2) || !input[1].is_multiple_of(2) || input[0] == 0 || input[1] == 0 {
             return Err(TrainError::config(
                 "<goal detector>",
                 "features.input_size",
                 format!("the goal detector needs an even frame size, got {}×{}", input[0], input[1]),
             ));
         }
-        if frame[0] % input[0] != 0 || frame[1] % input[1] != 0 || frame[0] / input[0] != frame[1] / input[1]
+        if !frame[0].is_multiple_of(input[0])
+            || !frame[1].is_multiple_of(input[1])
+            || frame[0] / input[0] != frame[1] / input[1]
         {
             return Err(TrainError::config(
                 "<goal detector>",

@@ -16,8 +16,10 @@
 //!    `goal.json` and `goal.safetensors`; [`annotate`] stores its answer in each prepared clip
 //!    (`Prepared::located_goal`), once per clip.
 //!
-//! The backbone (`crate::features::backbone`) then appends those annotations to its map as
-//! [`crate::config::GOAL_CHANNELS`] channels; the detector stays frozen while the model trains.
+//! The backbone (`crate::features::backbone`) or MobileNetV2 (`crate::features::pretrained`)
+//! then appends those annotations to its map as [`crate::config::GOAL_CHANNELS`] channels; the
+//! detector stays frozen while the model trains. It sees the feature source's frame, or that
+//! frame averaged down to `features.goal.input_size`.
 
 pub mod detector;
 pub mod stage;

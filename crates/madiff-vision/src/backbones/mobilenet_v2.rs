@@ -686,7 +686,7 @@ mod tests {
         let e = net
             .suffix(Tap::Stride32, 1)
             .unwrap()
-            .map_params(|_, t| Ok::<_, VisionError>(t.narrow(0, 0, 1).map_err(candle_err)?))
+            .map_params(|_, t| t.narrow(0, 0, 1).map_err(candle_err))
             .err()
             .unwrap()
             .to_string();
