@@ -3,7 +3,7 @@
 Seq2Seq with the demo's configuration (configs/demo/base.toml) on the demo's training world and
 is scored on its seen (test) and unseen (test_unseen) scenes with `madiff eval`.
 
-Usage (after `cargo build -p madiff-cli`): python3 scripts/compare-sources.py DEMO_OUT [OUT_DIR] [--seeds=1,2,3] [--sources=a,b]
+Usage (after `cargo build -p madiff-cli`, or with MADIFF_BIN naming a madiff binary): python3 scripts/compare-sources.py DEMO_OUT [OUT_DIR] [--seeds=1,2,3] [--sources=a,b]
        python3 scripts/compare-sources.py --table OUT_DIR/compare.json
 DEMO_OUT is a `madiff demo --out` folder (its data-train/, data-test/ and goal/goal.safetensors,
 the goal detector the demo trained, reused by the "+ goal" rows). Prints a markdown table and
@@ -17,7 +17,8 @@ import sys
 import tomllib
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BIN = os.path.join(REPO, "target", "debug", "madiff")
+# The madiff binary: MADIFF_BIN, else the debug build.
+BIN = os.environ.get("MADIFF_BIN") or os.path.join(REPO, "target", "debug", "madiff")
 
 # name → overlay on the demo's base configuration (goal detector off unless "+ goal").
 SOURCES = {

@@ -8,17 +8,26 @@
 
 use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, TensorId};
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 
 thread_local! {
     /// Weight gradients handed over during the backward running on this thread, by weight.
     static PENDING: RefCell<HashMap<TensorId, (Tensor, Tensor)>> = RefCell::new(HashMap::new());
+    /// Whether a [`backward`] is running on this thread.
+    static ACTIVE: Cell<bool> = const { Cell::new(false) };
 }
 
 /// Hands over the gradient of `weight` from a graph node's backward (summed with any earlier
-/// one for the same weight in this backward).
+/// one for the same weight in this backward). Outside [`backward`] (a plain `Tensor::backward`,
+/// which would drop the gradient) this is an error saying so.
 pub(crate) fn deliver(weight: &Tensor, grad: Tensor) -> Result<()> {
+    if !ACTIVE.with(Cell::get) {
+        candle_core::bail!(
+            "a whole Mamba block node computed its weights' gradients outside \
+             madiff_model::autograd::backward; call that instead of Tensor::backward"
+        );
+    }
     PENDING.with(|p| {
         let mut p = p.borrow_mut();
         match p.remove(&weight.id()) {
@@ -33,7 +42,9 @@ pub(crate) fn deliver(weight: &Tensor, grad: Tensor) -> Result<()> {
 /// plus the weight gradients that whole-block nodes computed.
 pub fn backward(loss: &Tensor) -> Result<GradStore> {
     PENDING.with(|p| p.borrow_mut().clear());
+    let was = ACTIVE.with(|a| a.replace(true));
     let grads = loss.backward();
+    ACTIVE.with(|a| a.set(was));
     let pending: Vec<_> = PENDING.with(|p| p.borrow_mut().drain().map(|(_, v)| v).collect());
     let mut grads = grads?;
     for (w, g) in pending {

@@ -316,7 +316,7 @@ fn the_training_objective_reproduces_the_reference_bit_for_bit() {
         // Same gradients too.
         let (ga, gb) = (
             madiff_model::autograd::backward(&l.loss).unwrap(),
-            want[0].sum_all().unwrap().backward().unwrap(),
+            madiff_model::autograd::backward(&want[0].sum_all().unwrap()).unwrap(),
         );
         for (name, var) in store.vars() {
             let (a, b) = (ga.get(var.as_tensor()).unwrap(), gb.get(var.as_tensor()).unwrap());

@@ -10,8 +10,8 @@
 //! on the same tensors. Results equal the separate kernels' bit for bit.
 //!
 //! The node's inputs are h and μ only. The weights' gradients are handed to
-//! [`crate::autograd::backward`], which adds them to the gradient store; a plain
-//! `Tensor::backward` would miss them, so [`concat_block`] is used only where the caller asks.
+//! [`crate::autograd::backward`], which adds them to the gradient store; under a plain
+//! `Tensor::backward`, which would drop them, the node's backward is an error saying so.
 
 use super::conv::Conv;
 use super::gate::{gate_rows, gate_rows_backward};
@@ -238,7 +238,7 @@ impl ConcatBlock {
         let mut hn = out;
         hn.par_chunks_mut(4096)
             .zip(h.par_chunks(4096))
-            .for_each(|(o, hv)| o.iter_mut().zip(hv).for_each(|(o, &hv)| *o = hv + *o));
+            .for_each(|(o, hv)| o.iter_mut().zip(hv).for_each(|(o, &hv)| *o += hv));
         (hn, Saved { nrm, xz, xc, dt_in, dtbc, params, y, gated })
     }
 
@@ -477,6 +477,18 @@ mod tests {
                 assert_eq!(worst, 0.0, "{n}: differs by up to {worst}");
             }
         }
+    }
+
+    #[test]
+    fn a_plain_backward_through_a_whole_block_node_is_an_error_not_a_silent_loss() {
+        let cfg = ModelConfig::small();
+        let store = ParamStore::new(&Device::Cpu, 5, true);
+        let model = HoiMamba::new(&cfg, &store.root().pp("model_denoise")).unwrap();
+        let x = Var::from_tensor(&randn(&[2, 5, cfg.hidden], 1)).unwrap();
+        let out = model.forward(x.as_tensor(), &[1.0, 2.0], &randn(&[2, 5, cfg.hidden], 2)).unwrap();
+        let err = out.sum_all().unwrap().backward().map(drop).unwrap_err().to_string();
+        assert!(err.contains("autograd::backward"), "{err}");
+        assert!(crate::autograd::backward(&out.sum_all().unwrap()).is_ok());
     }
 
     #[test]

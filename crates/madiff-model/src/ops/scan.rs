@@ -367,10 +367,14 @@ fn adjoint_row(
     }
 }
 
-/// Sum with sixteen independent lanes (vectorises without reassociation flags).
+/// The sixteen lane sums of `v` (element i into lane i mod 16, in order), into `lanes`; their
+/// sum in lane order ([`lane_total`]) is the vector's sum. Kept apart so that a task can take
+/// the lanes of many vectors first and add each up later, with independent additions in flight
+/// instead of one chain of sixteen after every vector.
 #[inline(always)]
-fn sum16(v: &[f32]) -> f32 {
-    let mut lanes = [0f32; 16];
+fn lanes16(v: &[f32], lanes: &mut [f32]) {
+    let lanes: &mut [f32; 16] = lanes.try_into().expect("sixteen lanes");
+    *lanes = [0f32; 16];
     let mut chunks = v.chunks_exact(16);
     for c in &mut chunks {
         for j in 0..16 {
@@ -380,6 +384,11 @@ fn sum16(v: &[f32]) -> f32 {
     for (l, x) in lanes.iter_mut().zip(chunks.remainder()) {
         *l += x;
     }
+}
+
+/// The sum of sixteen lanes in lane order.
+#[inline(always)]
+fn lane_total(lanes: &[f32]) -> f32 {
     lanes.iter().sum()
 }
 
@@ -403,6 +412,8 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
     let zeros = vec![0f32; sw];
     let mut gh = vec![0f32; sw];
     let mut gbc = vec![0f32; dm.l * 2 * n];
+    // The lanes of every term vector of ∂B and ∂C, added up once the recurrence is done.
+    let mut lanes = vec![0f32; dm.l * 2 * n * 16];
     // Σ_l q·Δ per (N, chunk); times A at the end gives ∂A_log (∂A/∂A_log = A).
     let mut gqd = vec![0f32; sw];
     let (mut gd, mut gbias) = (vec![0f32; cw], vec![0f32; cw]);
@@ -422,7 +433,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
         let (delta, dx) = (&hs.delta[step * cw..(step + 1) * cw], &hs.dx[step * cw..(step + 1) * cw]);
         gdelta.fill(0.0);
         ghb.fill(0.0);
-        let (gbl, gcl) = gbc[l * 2 * n..(l + 1) * 2 * n].split_at_mut(n);
+        let (lb, lc) = lanes[l * 2 * n * 16..(l + 1) * 2 * n * 16].split_at_mut(n * 16);
         for k in 0..n {
             let r = k * cw..(k + 1) * cw;
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
@@ -436,8 +447,8 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
                 (delta, dx, ak),
                 (bl[k], cl[k]),
             );
-            gcl[k] += sum16(&tc);
-            gbl[k] += sum16(&tb);
+            lanes16(&tc, &mut lc[k * 16..(k + 1) * 16]);
+            lanes16(&tb, &mut lb[k * 16..(k + 1) * 16]);
         }
         let (skip, bias, dtr) = (&inp.skip[d0..d1], &inp.bias[d0..d1], &dr[d0..d1]);
         channel_terms(
@@ -450,6 +461,9 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
             std::ptr::copy_nonoverlapping(gx_row.as_ptr(), g.gx.at(row * dm.d + d0), cw);
             std::ptr::copy_nonoverlapping(gdt_row.as_ptr(), g.gdbc.at(row * w + d0), cw);
         }
+    }
+    for (g, l) in gbc.iter_mut().zip(lanes.chunks_exact(16)) {
+        *g += lane_total(l);
     }
     let t = task.b * dm.chunks() + d0 / CHUNK;
     unsafe {
@@ -470,6 +484,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
 /// The per-channel terms of one step of [`backward_task`]: ∂Δ (through softplus) also collects
 /// Σ_k ĥ_k·B_k·x from the input term Δ·B·x; ∂D += gy·x; ∂dt_bias += ∂dt; ∂x = gy·D + Σ_k ĥ_k·B_k·Δ.
 #[inline(always)]
+#[allow(clippy::type_complexity)]
 fn channel_terms(
     (gd, gbias, gx, gdt): (&mut [f32], &mut [f32], &mut [f32], &mut [f32]),
     (gdelta, ghb, xr, gyr, delta): (&[f32], &[f32], &[f32], &[f32], &[f32]),
