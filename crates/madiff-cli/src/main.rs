@@ -56,7 +56,8 @@ enum Command {
         #[command(subcommand)]
         what: bench::BenchCommand,
     },
-    /// Prepare a raw dataset split: the homography and hand files the official loaders read.
+    /// Prepare a raw dataset split: the homography, hand and per-frame feature files the official
+    /// loaders read.
     Prepare(prepare_cmd::PrepareArgs),
     /// The streaming service: forecasts for every keyframe of live frames over WebSocket, one
     /// clip per request, health, Prometheus metrics and a live page.

@@ -5,7 +5,8 @@
 use crate::homography_cmd::EstimateOpts;
 use anyhow::bail;
 use madiff_data::{Format, LoadOptions, Split};
-use madiff_train::dataprep::{prepare, PrepareOptions, Shard, TrackerSettings};
+use madiff_train::config::{FeatureKind, TrainConfig};
+use madiff_train::dataprep::{prepare, FeatureSettings, PrepareOptions, Shard, TrackerSettings};
 use madiff_vision::Provider;
 use serde_json::json;
 use std::path::PathBuf;
@@ -30,14 +31,21 @@ pub struct PrepareArgs {
     #[arg(long)]
     hands: bool,
     /// Write every frame's feature map of this frozen source into `<root>/glip_feats/` (the
-    /// official naming; (F, C, 7, 12) float32): `mobilenet_v2` (torchvision's ImageNet weights)
-    /// or `handfeat` (the palm detector's 256-channel hand-aware map).
+    /// official naming; (F, C, 7, 12) float32): `mobilenet_v2` (torchvision's ImageNet weights),
+    /// `handfeat` (the palm detector's 256-channel hand-aware map) or `onnx` (the model of
+    /// --config's `[features.onnx]`, C = its `channels`).
     #[arg(long, value_name = "SOURCE")]
     features: Option<String>,
-    /// With --features: the map, `stride32` (1280 channels) or `stride16` (96, pooled to 7×12).
+    /// With --features onnx: the experiment file whose `[features]` has `source = "onnx"`; its
+    /// `[features.onnx]` and `input_size` are used as training uses them (relative paths from
+    /// the current folder).
+    #[arg(long, value_name = "EXPERIMENT.toml")]
+    config: Option<PathBuf>,
+    /// With --features mobilenet_v2: the map, `stride32` (1280 channels) or `stride16` (96, pooled
+    /// to 7×12).
     #[arg(long, default_value = "stride32")]
     tap: String,
-    /// With --features: the weight file (mobilenet_v2) or the palm model (handfeat); default: the
+    /// With --features mobilenet_v2 or handfeat: the weight file or the palm model; default: the
     /// installed asset from scripts/setup-assets.sh.
     #[arg(long)]
     weights: Option<PathBuf>,
@@ -71,6 +79,33 @@ pub struct PrepareArgs {
     opts: EstimateOpts,
 }
 
+/// The `onnx` source as the experiment file at `path` sets it up for training: its
+/// `[features.onnx]` and `features.input_size`, the files it names checked.
+fn onnx_settings(path: &std::path::Path) -> anyhow::Result<FeatureSettings> {
+    let cfg = TrainConfig::load(path)?;
+    let f = &cfg.features;
+    if f.source != FeatureKind::Onnx {
+        bail!(
+            "{}: features.source: {}: --features onnx reads an experiment with source = \"onnx\"",
+            path.display(),
+            serde_json::to_string(&f.source)?
+        );
+    }
+    if f.glimpse != 0.0 {
+        bail!(
+            "{}: features.glimpse: {}: a hand-centred window is cut per clip at training time; prepare writes whole-frame maps (glimpse = 0)",
+            path.display(),
+            f.glimpse
+        );
+    }
+    let Some(spec) = f.onnx.clone() else {
+        bail!("{}: features.onnx: source = \"onnx\" needs a [features.onnx] section", path.display());
+    };
+    madiff_train::features::onnx::check_files(&spec)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(FeatureSettings::Onnx { spec: Box::new(spec), input_size: f.input_size })
+}
+
 /// Runs `madiff prepare`; exit 1 when a clip failed (listed in the report), 0 otherwise.
 pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
     let format: Format = args.format.parse().map_err(anyhow::Error::msg)?;
@@ -101,7 +136,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
             if !weights.is_file() {
                 bail!("--features mobilenet_v2: weight file {} not found: run scripts/setup-assets.sh or pass --weights", weights.display());
             }
-            Some(madiff_train::dataprep::FeatureSettings::MobileNetV2 { tap, weights })
+            Some(FeatureSettings::MobileNetV2 { tap, weights })
         }
         Some("handfeat") => {
             if matches!(format, Format::Ek100 | Format::Ek55) {
@@ -116,10 +151,28 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
             if !model.is_file() {
                 bail!("--features handfeat: palm model {} not found: run scripts/setup-assets.sh or pass --weights", model.display());
             }
-            Some(madiff_train::dataprep::FeatureSettings::Handfeat { model })
+            Some(FeatureSettings::Handfeat { model })
         }
-        Some(other) => bail!("--features {other:?}: the frozen sources are: mobilenet_v2, handfeat"),
+        Some("onnx") => {
+            if matches!(format, Format::Ek100 | Format::Ek55) {
+                bail!(
+                    "--features: the {} loaders read no per-frame features (egopat3d, synth and h2o do)",
+                    args.format
+                );
+            }
+            if args.weights.is_some() {
+                bail!("--weights: --features onnx takes its model from [features.onnx] of --config");
+            }
+            let Some(path) = args.config.as_deref() else {
+                bail!("--features onnx needs --config EXPERIMENT.toml: the experiment whose [features.onnx] names the model");
+            };
+            Some(onnx_settings(path)?)
+        }
+        Some(other) => bail!("--features {other:?}: the frozen sources are: mobilenet_v2, handfeat, onnx"),
     };
+    if args.config.is_some() && args.features.as_deref() != Some("onnx") {
+        bail!("--config is read with --features onnx only");
+    }
     if args.shard_count == Some(0) {
         bail!("--shard-count must be at least 1");
     }

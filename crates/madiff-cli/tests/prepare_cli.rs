@@ -2,6 +2,8 @@
 //! for byte with one process, reruns skip finished files and restore missing ones, one bad clip
 //! is reported without stopping the others, and the loaders read the output back.
 
+mod common;
+
 use madiff_data::{Format, LoadOptions, Split};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -411,9 +413,14 @@ fn h2o_writes_per_video_motion_files_the_loader_re_anchors() {
     }
 }
 
-/// Every frame's map of a frozen `source` (`channels` per map) lands in `glip_feats/` in the
-/// official naming, a rerun skips it, and a run with `features.source = "npy"` trains on it.
-fn features_are_written_where_the_npy_source_reads_them(source: &str, channels: usize) {
+/// Every frame's map of a frozen `source` (`channels` per map, `extra` arguments to `prepare`)
+/// lands in `glip_feats/` in the official naming, a rerun skips it, and a run with
+/// `features.source = "npy"` trains on it. Returns the world.
+fn features_are_written_where_the_npy_source_reads_them(
+    source: &str,
+    channels: usize,
+    extra: &[&std::ffi::OsStr],
+) -> PathBuf {
     let d = scratch(&format!("features-{source}"));
     world(&d, "96x54");
     let features = |split: &str| {
@@ -430,6 +437,7 @@ fn features_are_written_where_the_npy_source_reads_them(source: &str, channels: 
                 "--root",
             ])
             .arg(&d)
+            .args(extra)
             .output()
             .unwrap()
     };
@@ -463,18 +471,132 @@ fn features_are_written_where_the_npy_source_reads_them(source: &str, channels: 
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(d.join("run/last.safetensors").exists());
+    d
 }
 
 /// Needs torchvision's MobileNetV2 weights (`.assets/mobilenet/`).
 #[test]
 #[ignore]
 fn mobilenet_features_are_written_where_the_npy_source_reads_them() {
-    features_are_written_where_the_npy_source_reads_them("mobilenet_v2", 1280);
+    features_are_written_where_the_npy_source_reads_them("mobilenet_v2", 1280, &[]);
 }
 
 /// Needs MediaPipe's palm model (`.assets/hands/`).
 #[test]
 #[ignore]
 fn palm_features_are_written_where_the_npy_source_reads_them() {
-    features_are_written_where_the_npy_source_reads_them("handfeat", 256);
+    features_are_written_where_the_npy_source_reads_them("handfeat", 256, &[]);
+}
+
+/// An experiment file on the committed ONNX fixture (`scripts/make_onnx_fixture.py`: image +
+/// text, read at an intermediate node, 8 channels) at 96×56, in `dir`.
+fn onnx_experiment(dir: &Path) -> PathBuf {
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../madiff-vision/tests/fixtures");
+    let section = format!(
+        "source = \"onnx\"\ninput_size = [96, 56]\n[features.onnx]\nmodel = \"{}\"\nmean = [0.5, 0.5, 0.5]\nstd = [0.25, 0.25, 0.25]\ntap_node = \"fuse/\"\nchannels = 8\n[features.onnx.text]\ntokenizer = \"{}\"\nprompt = \"hand, which is cutting\"",
+        fixtures.join("prompted.onnx").display(),
+        fixtures.join("prompted_tokenizer.json").display()
+    );
+    let cfg = dir.join("onnx.toml");
+    std::fs::write(
+        &cfg,
+        common::CONFIG.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", &section),
+    )
+    .unwrap();
+    cfg
+}
+
+/// `--features onnx --config E` writes the maps of E's `[features.onnx]` model at
+/// `features.input_size`, equal to those the training source computes for the same frames.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh (ONNX Runtime)"]
+fn onnx_features_are_the_training_sources_maps() {
+    let conf = scratch("onnx-config");
+    let cfg = onnx_experiment(&conf);
+    let d = features_are_written_where_the_npy_source_reads_them(
+        "onnx",
+        8,
+        &["--config".as_ref(), cfg.as_os_str()],
+    );
+    // The training source on the same clips: the last observed frame's map.
+    let exp = madiff_train::Experiment::new(
+        &madiff_train::TrainConfig::load(&cfg).unwrap(),
+        &candle_core::Device::Cpu,
+        false,
+    )
+    .unwrap();
+    let clips = madiff_data::load(Format::Synth, &d, Split::Train, &LoadOptions::default()).unwrap();
+    assert!(!clips.is_empty());
+    let mut items = madiff_train::prepare::prepare(&clips, &exp.prepare_options()).unwrap();
+    exp.features.precompute(&mut items).unwrap();
+    for (clip, p) in clips.iter().zip(&items) {
+        let fr = clip.features.as_ref().expect("the loader finds the prepared maps");
+        let arr = madiff_data::npy::read(&fr.path).unwrap();
+        assert_eq!(arr.shape, [12, 8, 7, 12], "{}", fr.path.display());
+        let row = fr.frames.start + p.n_obs - 1;
+        let written = &arr.to_f32()[row * 8 * 84..(row + 1) * 8 * 84];
+        assert!(written.iter().any(|v| *v != written[0]), "{}: a constant map", clip.id);
+        let trained = p.glip.as_ref().expect("precomputed");
+        assert_eq!(written, trained.as_slice(), "{}: row {row}", clip.id);
+    }
+}
+
+/// `--features onnx` without `--config`, with an experiment of another source, with a missing
+/// model or tokenizer, or with an unknown key is an error naming the file and the field.
+#[test]
+fn onnx_features_need_an_onnx_experiment() {
+    let d = scratch("onnx-errors");
+    let cfg = onnx_experiment(&d);
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let attempt = |extra: &[&std::ffi::OsStr]| {
+        let out = madiff()
+            .args([
+                "prepare",
+                "--format",
+                "synth",
+                "--split",
+                "train",
+                "--features",
+                "onnx",
+                "--quiet",
+                "--root",
+            ])
+            .arg(&d)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let with = |name: &str, body: String| {
+        let p = d.join(name);
+        std::fs::write(&p, body).unwrap();
+        let e = attempt(&["--config".as_ref(), p.as_os_str()]);
+        assert!(e.contains(&p.display().to_string()), "{e}");
+        e
+    };
+    let e = attempt(&[]);
+    assert!(e.contains("--features onnx needs --config"), "{e}");
+    let e = with("backbone.toml", common::CONFIG.to_string());
+    assert!(e.contains("features.source") && e.contains("\"backbone\""), "{e}");
+    let e = with("no_model.toml", text.replace("prompted.onnx", "absent.onnx"));
+    assert!(e.contains("absent.onnx") && e.contains("features.onnx.model"), "{e}");
+    let e = with("no_tokenizer.toml", text.replace("prompted_tokenizer.json", "absent.json"));
+    assert!(e.contains("absent.json") && e.contains("features.onnx.text.tokenizer"), "{e}");
+    let e = with("unknown.toml", text.replace("channels = 8\n", "channels = 8\ncolour = 1\n"));
+    assert!(e.contains("colour"), "{e}");
+    let e = with(
+        "glimpse.toml",
+        text.replace("input_size = [96, 56]\n", "input_size = [96, 56]\nglimpse = 0.5\n"),
+    );
+    assert!(e.contains("features.glimpse"), "{e}");
+    let out = madiff()
+        .args(["prepare", "--format", "synth", "--split", "train", "--homographies", "--quiet", "--root"])
+        .arg(&d)
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("--config is read with --features onnx only"), "{e}");
 }

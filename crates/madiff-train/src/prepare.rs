@@ -210,17 +210,23 @@ pub fn normalise(h: &Homography, (w, hh): (u32, u32)) -> Homography {
     out
 }
 
-/// Loads frame `k` of a clip, resized to `[w, h]`, as (3, h, w) values in [−0.5, 0.5].
-pub fn load_frame(clip: &Clip, k: usize, [w, h]: [usize; 2]) -> Result<Vec<f32>> {
-    let img = crate::frames::clip_frame(clip, k)?;
-    let small = image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Triangle);
+/// Loads frame `k` of a clip, resized to `[w, h]`, as (3, h, w) values in [−0.5, 0.5]
+/// ([`frame_values`]).
+pub fn load_frame(clip: &Clip, k: usize, size: [usize; 2]) -> Result<Vec<f32>> {
+    Ok(frame_values(&crate::frames::clip_frame(clip, k)?, size))
+}
+
+/// A frame resized to `[w, h]` (triangle filter) as (3, h, w) values in [−0.5, 0.5]: what a
+/// backbone is given as a clip's frame ([`Prepared::image`]).
+pub fn frame_values(img: &image::RgbImage, [w, h]: [usize; 2]) -> Vec<f32> {
+    let small = image::imageops::resize(img, w as u32, h as u32, image::imageops::FilterType::Triangle);
     let mut out = vec![0f32; 3 * h * w];
     for (x, y, px) in small.enumerate_pixels() {
         for c in 0..3 {
             out[(c * h + y as usize) * w + x as usize] = px.0[c] as f32 / 255.0 - 0.5;
         }
     }
-    Ok(out)
+    out
 }
 
 /// Waypoint `k` in pixels of its own frame (see [`point_in_frame`]).

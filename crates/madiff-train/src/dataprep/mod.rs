@@ -60,6 +60,14 @@ pub enum FeatureSettings {
         /// The palm model.
         model: PathBuf,
     },
+    /// A user's ONNX model as an experiment's `[features.onnx]` sets it up (C×7×12, C =
+    /// `spec.channels`), run as the training source `onnx` runs it.
+    Onnx {
+        /// The model, its tap and optional text prompt (relative paths from the current folder).
+        spec: Box<madiff_vision::backbones::onnx_map::OnnxMapSpec>,
+        /// The frame size `[w, h]` the model sees (`features.input_size`).
+        input_size: [usize; 2],
+    },
 }
 
 /// What to prepare.

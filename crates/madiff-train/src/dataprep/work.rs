@@ -94,11 +94,13 @@ pub enum FrameNet {
     MobileNetV2(madiff_vision::backbones::MobileNetV2, madiff_vision::backbones::Tap),
     /// The palm detector's map.
     Palm(madiff_vision::backbones::palm_map::PalmMap),
+    /// A user's ONNX model and the frame size `[w, h]` it sees.
+    Onnx(Box<madiff_vision::backbones::onnx_map::OnnxMap>, [usize; 2]),
 }
 
 impl FrameNet {
-    /// Loads the network `f` names (MobileNetV2 on the CPU device, the palm model on ONNX
-    /// Runtime's CPU provider).
+    /// Loads the network `f` names (MobileNetV2 on the CPU device, the palm model and a user's
+    /// ONNX model on ONNX Runtime's CPU provider).
     pub fn load(f: &super::FeatureSettings) -> Result<Self> {
         Ok(match f {
             super::FeatureSettings::MobileNetV2 { tap, weights } => Self::MobileNetV2(
@@ -108,6 +110,9 @@ impl FrameNet {
             super::FeatureSettings::Handfeat { model } => Self::Palm(
                 madiff_vision::backbones::palm_map::PalmMap::load(model, madiff_vision::Provider::Cpu, 1)?,
             ),
+            super::FeatureSettings::Onnx { spec, input_size } => {
+                Self::Onnx(Box::new(crate::features::onnx::load(spec)?), *input_size)
+            }
         })
     }
 
@@ -116,6 +121,7 @@ impl FrameNet {
         match self {
             Self::MobileNetV2(_, tap) => madiff_vision::backbones::MobileNetV2::channels(*tap),
             Self::Palm(_) => madiff_vision::backbones::palm_map::CHANNELS,
+            Self::Onnx(net, _) => net.channels(),
         }
     }
 
@@ -147,15 +153,25 @@ impl FrameNet {
                 }
                 Ok(out)
             }
+            Self::Onnx(net, size) => {
+                // Exactly the training source's frames and map.
+                let mut out = Vec::with_capacity(frames.len() * net.channels() * 84);
+                for f in frames {
+                    let frame = crate::prepare::frame_values(f, *size);
+                    out.extend(crate::features::onnx::frame_map(net, &frame, *size)?);
+                }
+                Ok(out)
+            }
         }
     }
 }
 
 /// Every frame's map of `job` from `net` (MobileNetV2: frames resized to 384×224,
 /// ImageNet-normalised, the stride-16 map average-pooled to 7×12; the palm detector: frames
-/// resized to 384×224 and letterboxed), written to `out` as an (F, C, 7, 12) float32 `.npy`:
-/// the official `glip_feats/` layout, which `features.source = "npy"` reads with
-/// `model.glip_channels = C`.
+/// resized to 384×224 and letterboxed; a user's ONNX model: frames resized to its `input_size`
+/// and normalised as its spec says, the tap average-pooled to 7×12), written to `out` as an
+/// (F, C, 7, 12) float32 `.npy`: the official `glip_feats/` layout, which
+/// `features.source = "npy"` reads with `model.glip_channels = C`.
 pub fn feature_maps(job: &JobInput, out: &Path, net: &mut FrameNet) -> Result<()> {
     let mut reader = open(&job.frames)?;
     let (mut data, mut frames, mut batch) = (Vec::new(), 0usize, Vec::new());

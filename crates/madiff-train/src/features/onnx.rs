@@ -10,6 +10,7 @@ use candle_core::{Device, Tensor};
 use madiff_model::linear::Linear;
 use madiff_model::params::Scope;
 use madiff_vision::backbones::onnx_map::{OnnxMap, OnnxMapSpec};
+use std::path::Path;
 use std::sync::Mutex;
 
 /// A user's ONNX model's map, projected.
@@ -24,12 +25,8 @@ impl OnnxFeatures {
     /// Loads the model `spec` names (ONNX Runtime's CPU provider, one thread) for frames of
     /// `size` `[w, h]`, and the projection under `scope` (`onnx.project`) to `channels`.
     pub fn new(scope: &Scope, spec: &OnnxMapSpec, size: [usize; 2], channels: usize) -> crate::Result<Self> {
-        let model = std::path::Path::new(&spec.model);
-        if !model.is_file() {
-            return Err(crate::TrainError::input(model, "features.onnx.model", "no such model file"));
-        }
         let device = scope.store().device().clone();
-        let net = OnnxMap::load(spec, madiff_vision::Provider::Cpu, 1)?;
+        let net = load(spec)?;
         let project = Linear::new(&scope.pp("project"), net.channels(), channels, true)?;
         Ok(Self { net: Mutex::new(net), project, size, device })
     }
@@ -37,6 +34,46 @@ impl OnnxFeatures {
     fn raw_channels(&self) -> usize {
         self.net.lock().map(|n| n.channels()).unwrap_or(0)
     }
+}
+
+/// Checks that the files `spec` names exist (the model, and the tokenizer of a text prompt),
+/// relative paths taken from the current folder; the error names the file and its
+/// `features.onnx` key.
+pub fn check_files(spec: &OnnxMapSpec) -> crate::Result<()> {
+    let model = Path::new(&spec.model);
+    if !model.is_file() {
+        return Err(crate::TrainError::input(model, "features.onnx.model", "no such model file"));
+    }
+    if let Some(text) = &spec.text {
+        let tokenizer = Path::new(&text.tokenizer);
+        if !tokenizer.is_file() {
+            return Err(crate::TrainError::input(
+                tokenizer,
+                "features.onnx.text.tokenizer",
+                "no such tokenizer file",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Loads the model `spec` names as the training source runs it (files checked by
+/// [`check_files`]; ONNX Runtime's CPU provider, one thread).
+pub fn load(spec: &OnnxMapSpec) -> crate::Result<OnnxMap> {
+    check_files(spec)?;
+    Ok(OnnxMap::load(spec, madiff_vision::Provider::Cpu, 1)?)
+}
+
+/// The (C, 7, 12) map of one frame given as the prepared clips hold it
+/// ([`crate::prepare::frame_values`]: (3, h, w) in [−0.5, 0.5] at `size` = `[w, h]`), as the
+/// training source computes it; a non-finite value is an error.
+pub fn frame_map(net: &mut OnnxMap, frame: &[f32], [w, h]: [usize; 2]) -> crate::Result<Vec<f32>> {
+    let shifted: Vec<f32> = frame.iter().map(|v| v + 0.5).collect();
+    let map = net.map(&shifted, w, h)?;
+    if let Some(i) = map.iter().position(|v| !v.is_finite()) {
+        return Err(crate::TrainError::input(net.path(), format!("[{i}]"), "non-finite value in the map"));
+    }
+    Ok(map)
 }
 
 impl FeatureSource for OnnxFeatures {
@@ -53,14 +90,11 @@ impl FeatureSource for OnnxFeatures {
         let mut net = self.net.lock().map_err(|_| candle_core::Error::Msg("the ONNX model's lock".into()))?;
         let per = net.channels() * 84;
         for p in items.iter_mut().filter(|p| p.glip.as_ref().is_none_or(|g| g.len() != per)) {
-            let frame: Vec<f32> = match &p.image {
-                Some(img) if img.len() == 3 * w * h => img.iter().map(|v| v + 0.5).collect(),
+            let map = match &p.image {
+                Some(img) if img.len() == 3 * w * h => frame_map(&mut net, img, self.size)
+                    .map_err(|e| candle_core::Error::Msg(format!("clip {}: {e}", p.index)))?,
                 _ => candle_core::bail!("clip {} has no {w}×{h} frame for the onnx source", p.index),
             };
-            let map = net.map(&frame, w, h).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-            if let Some(i) = map.iter().position(|v| !v.is_finite()) {
-                candle_core::bail!("clip {}: the onnx source's map has a non-finite value at {i}", p.index);
-            }
             p.glip = Some(map);
             p.image = None;
         }

@@ -145,6 +145,11 @@ impl OnnxMap {
         self.spec.channels
     }
 
+    /// The model file.
+    pub fn path(&self) -> &Path {
+        self.model.path()
+    }
+
     /// The (C, 7, 12) map, channel-major, of a (3, h, w) RGB frame with values in [0, 1].
     pub fn map(&mut self, chw: &[f32], w: usize, h: usize) -> Result<Vec<f32>> {
         let path = self.model.path().to_path_buf();
