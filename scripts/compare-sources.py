@@ -7,11 +7,13 @@ Usage (after `cargo build -p madiff-cli`, or with MADIFF_BIN naming a madiff bin
        python3 scripts/compare-sources.py --table OUT_DIR/compare.json
 DEMO_OUT is a `madiff demo --out` folder (its data-train/, data-test/ and goal/goal.safetensors,
 the goal detector the demo trained, reused by the "+ goal" rows). Prints a markdown table and
-writes OUT_DIR/compare.json; runs already in OUT_DIR are reused.
+writes OUT_DIR/compare.json (keeping the results of earlier invocations); runs already in OUT_DIR
+with both evaluations are reused, interrupted ones start again.
 """
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -90,7 +92,9 @@ def main():
     base = merge(base, {"features": {"goal": {"enabled": False}}})
     goal = os.path.join(demo, "goal", "goal.safetensors")
     os.makedirs(out, exist_ok=True)
-    results = {}
+    # Results of earlier invocations stay in compare.json beside this one's.
+    saved = os.path.join(out, "compare.json")
+    results = json.load(open(saved)) if os.path.exists(saved) else {}
     for seed in seeds:
         for source in sources:
             for method, m_over in METHODS.items():
@@ -103,11 +107,21 @@ def main():
                 path = os.path.join(out, tag + ".toml")
                 with open(path, "w") as f:
                     f.write(dump(cfg))
-                if not os.path.exists(os.path.join(run_dir, "best.safetensors")):
+                # A run is done once both evaluations are written (`madiff eval` writes
+                # eval-<split>.json into the run folder); a folder without them is an interrupted
+                # run and starts again.
+                evals = {split: os.path.join(run_dir, f"eval-{split}.json") for split in ["test", "test_unseen"]}
+                done = all(os.path.exists(e) for e in evals.values())
+                if not done:
+                    if os.path.exists(run_dir):
+                        shutil.rmtree(run_dir)
                     print(f"training {tag}", file=sys.stderr, flush=True)
                     run([BIN, "train", "--config", path, "--data", os.path.join(demo, "data-train"), "--out", run_dir])
                 scores = {}
                 for split in ["test", "test_unseen"]:
+                    if done:
+                        scores[split] = json.load(open(evals[split]))
+                        continue
                     ev = json.loads(run([BIN, "eval", "--checkpoint", run_dir, "--data", os.path.join(demo, "data-test"),
                                          "--split", split, "--samples", "10", "--json"]))
                     scores[split] = ev

@@ -348,55 +348,39 @@ fn build(mut conv: impl FnMut(ConvSpec) -> Result<Conv>) -> Result<(Conv, Vec<Bl
             let stride = if rep == 0 { s } else { 1 };
             let p = format!("features.{index}.conv");
             let hidden = channels * t;
-            let block = if t == 1 {
-                Block {
-                    expand: None,
-                    depthwise: conv(spec(
-                        &format!("{p}.0.0"),
-                        &format!("{p}.0.1"),
-                        (hidden, hidden),
-                        stride,
-                        Kind::Depthwise3,
-                        true,
-                    ))?,
-                    project: conv(spec(
-                        &format!("{p}.1"),
-                        &format!("{p}.2"),
-                        (hidden, c),
-                        1,
-                        Kind::Pointwise,
-                        false,
-                    ))?,
-                    residual: false,
-                }
-            } else {
-                Block {
-                    expand: Some(conv(spec(
-                        &format!("{p}.0.0"),
-                        &format!("{p}.0.1"),
-                        (channels, hidden),
-                        1,
-                        Kind::Pointwise,
-                        true,
-                    ))?),
-                    depthwise: conv(spec(
-                        &format!("{p}.1.0"),
-                        &format!("{p}.1.1"),
-                        (hidden, hidden),
-                        stride,
-                        Kind::Depthwise3,
-                        true,
-                    ))?,
-                    project: conv(spec(
-                        &format!("{p}.2"),
-                        &format!("{p}.3"),
-                        (hidden, c),
-                        1,
-                        Kind::Pointwise,
-                        false,
-                    ))?,
-                    residual: stride == 1 && channels == c,
-                }
+            // Blocks of expansion 1 have no expanding convolution: their layers start one
+            // index earlier (`conv.0` is the depthwise one, `conv.1`/`conv.2` the projection).
+            let o = usize::from(t != 1);
+            let expand = match t {
+                1 => None,
+                _ => Some(conv(spec(
+                    &format!("{p}.0.0"),
+                    &format!("{p}.0.1"),
+                    (channels, hidden),
+                    1,
+                    Kind::Pointwise,
+                    true,
+                ))?),
+            };
+            let block = Block {
+                expand,
+                depthwise: conv(spec(
+                    &format!("{p}.{o}.0"),
+                    &format!("{p}.{o}.1"),
+                    (hidden, hidden),
+                    stride,
+                    Kind::Depthwise3,
+                    true,
+                ))?,
+                project: conv(spec(
+                    &format!("{p}.{}", o + 1),
+                    &format!("{p}.{}", o + 2),
+                    (hidden, c),
+                    1,
+                    Kind::Pointwise,
+                    false,
+                ))?,
+                residual: stride == 1 && channels == c,
             };
             blocks.push(block);
             channels = c;
