@@ -185,17 +185,16 @@ impl MambaBlock {
     }
 
     /// Whether [`MambaBlock::apply_concat`] runs as one node: fused kernels, one causal scan, f32
-    /// on the CPU, and (when the weights are trainable) an input that records the graph, so that
-    /// the node's backward runs and hands the weight gradients over.
+    /// on the CPU, and an input that records the graph (training: the node's gain is its
+    /// backward, and only a recorded graph gets the weights' gradients handed over).
     fn whole_node(&self, h: &Tensor, mu: &Tensor) -> bool {
-        let w = &self.mixer.in_proj;
         self.kernels == Kernels::Fused
             && self.mixer.branches.len() == 1
             && !self.mixer.branches[0].reverse
             && h.device().is_cpu()
             && h.dtype() == candle_core::DType::F32
             && mu.dtype() == candle_core::DType::F32
-            && (!w.weight().is_variable() || h.track_op() || mu.track_op())
+            && (h.track_op() || mu.track_op())
     }
 
     /// The block's weights for [`ops::concat_block`] (the forward scan branch).
