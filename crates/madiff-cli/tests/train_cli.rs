@@ -92,6 +92,20 @@ fn train_eval_predict_report_chain() {
     // Resuming a finished run is a no-op that keeps the metrics.
     run(train(&cfg, &data, &run_dir).arg("--resume"));
     assert_eq!(std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap().lines().count(), 2);
+    // Resuming with another feature source is refused, naming both.
+    let other = dir.join("other-source.toml");
+    std::fs::write(
+        &other,
+        CONFIG.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", "source = \"none\""),
+    )
+    .unwrap();
+    let out = train(&other, &data, &run_dir).arg("--resume").output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("features.source") && err.contains("\"backbone\"") && err.contains("\"none\""),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -17,6 +17,7 @@ pub mod state;
 pub use state::{EmaState, TrainState};
 
 use crate::augment;
+use crate::config::FeatureKind;
 use crate::ema::Ema;
 use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
@@ -165,6 +166,18 @@ pub fn train(
                 files.last(),
                 "epoch",
                 "does not match state.safetensors (interrupted write?)",
+            ));
+        }
+        if ck.cfg.features.source != cfg.features.source {
+            let name = |k: FeatureKind| serde_json::to_string(&k).unwrap_or_else(|_| format!("{k:?}"));
+            return Err(TrainError::input(
+                files.last(),
+                "features.source",
+                format!(
+                    "the run was trained with {}; the configuration asks for {}",
+                    name(ck.cfg.features.source),
+                    name(cfg.features.source)
+                ),
             ));
         }
         if ck.cfg != cfg {
