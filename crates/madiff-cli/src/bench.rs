@@ -395,10 +395,17 @@ fn denoiser(
     let mut per_op = None;
     let secs = if train {
         let mut opt = AdamW::official(store.vars(), AdamWConfig::default());
-        // The baseline of the same run: every kernel its own graph node (no whole-block node).
-        let base_store = ParamStore::new(dev, 1, true).with_kernels(Kernels::PerOp);
-        let base = madiff_model::denoiser::HoiMamba::new(cfg, &base_store.root().pp("model_denoise"))?;
-        let mut base_opt = AdamW::official(base_store.vars(), AdamWConfig::default());
+        // The baseline of the same run, on the CPU (where the whole-block node runs): every
+        // kernel its own graph node.
+        let mut baseline = match dev.is_cpu() {
+            true => {
+                let base_store = ParamStore::new(dev, 1, true).with_kernels(Kernels::PerOp);
+                let base =
+                    madiff_model::denoiser::HoiMamba::new(cfg, &base_store.root().pp("model_denoise"))?;
+                Some((base, AdamW::official(base_store.vars(), AdamWConfig::default())))
+            }
+            false => None,
+        };
         let phases = std::cell::RefCell::new(Vec::new());
         let step = case_mut(|| {
             let t0 = Instant::now();
@@ -414,12 +421,14 @@ fn denoiser(
             phases.borrow_mut().push([t1 - t0, t2 - t1, t3 - t2].map(|d| d.as_secs_f64()));
             Ok(())
         });
-        let base_step = case_mut(|| {
-            let out = base.forward(&x, &t, &m)?;
-            base_opt.step(&madiff_model::autograd::backward(&out.mul(&probe)?.sum_all()?)?)?;
-            Ok(())
-        });
-        let mut cases = if dev.is_cpu() { vec![step, base_step] } else { vec![step] };
+        let mut cases = vec![step];
+        if let Some((base, base_opt)) = baseline.as_mut() {
+            cases.push(case_mut(|| {
+                let out = base.forward(&x, &t, &m)?;
+                base_opt.step(&madiff_model::autograd::backward(&out.mul(&probe)?.sum_all()?)?)?;
+                Ok(())
+            }));
+        }
         let timings = time_each(dev, iters, &mut cases)?;
         drop(cases);
         phase_split = Some(phase_medians(&phases.into_inner()[1..], batch));

@@ -16,7 +16,7 @@
 use super::conv::Conv;
 use super::gate::{gate_rows, gate_rows_backward};
 use super::kernel::{with_data, Unfilled};
-use super::linear::{gemm_nt, gemm_strided, Operand};
+use super::linear::{gemm_strided, Operand};
 use super::norm::{rms_rows, rms_rows_backward};
 use super::scan::{scan_rows, scan_rows_backward, Dims};
 use candle_core::{bail, CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
@@ -193,17 +193,9 @@ fn product(m: usize, n: usize, k: usize, a: Operand, b: Operand) -> Vec<f32> {
     }
 }
 
-/// x (rows × k) · Wᵀ for W (n × k) row-major, as the crate's linear layer computes it.
+/// x (rows × k) · Wᵀ for W (n × k) row-major: the product of the crate's linear layer.
 fn linear_rows(x: &[f32], w: &[f32], rows: usize, n: usize, k: usize) -> Vec<f32> {
-    if k == 0 {
-        return vec![0f32; rows * n];
-    }
-    let mut out = Unfilled::new(rows * n);
-    // SAFETY: x holds rows × k, w holds n × k values; the product writes all rows·n values.
-    unsafe {
-        gemm_nt(rows, n, k, out.ptr().0, false, (x.as_ptr(), k), (w.as_ptr(), k));
-        out.assume_written()
-    }
+    product(rows, n, k, Operand::rows(x.as_ptr(), k), Operand::cols(w.as_ptr(), k))
 }
 
 impl ConcatBlock {
