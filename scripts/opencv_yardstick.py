@@ -14,6 +14,9 @@ Reports (JSON on stdout and in --out):
   warps:     per-warp corner errors on random warps of scikit-image photos (rotation <= 15 deg,
              scale 0.8-1.25, perspective <= 1e-4, noise, JPEG), medians, ratio madiff/OpenCV
   downscale: the same warps at 960x540 with --downscale 2 (the accuracy it costs)
+  online:    warps at 456x256 (the service's frames): native SIFT on the 2x upsampled frame
+             (predict's setting), --no-upsample (the service's default) and --downscale 2,
+             median corner error and time per pair
   speed:     per pair at 960x540 and 456x256 (both detections + matching + homography), medians
              of wall time and of process CPU time (less sensitive to other load), ratios
              madiff/OpenCV, and madiff's online figure (one new frame + estimate)
@@ -111,6 +114,15 @@ def photos(assets):
     return out
 
 
+def write_pair(rng, img, size, stem):
+    """A warped pair of `img` at `size` written as STEM_a.png / STEM_b.png: the paths and the truth."""
+    a, b, truth = make_pair(rng, img, size)
+    pa, pb = f"{stem}_a.png", f"{stem}_b.png"
+    cv2.imwrite(pa, a)
+    cv2.imwrite(pb, b)
+    return pa, pb, truth
+
+
 def make_pair(rng, img, size=None):
     if size is not None:
         img = cv2.resize(img, size, interpolation=cv2.INTER_AREA if img.shape[1] > size[0] else cv2.INTER_CUBIC)
@@ -129,7 +141,7 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--skip", default="", help="comma list of sections to skip: graf,warps,downscale,speed")
+    ap.add_argument("--skip", default="", help="comma list of sections to skip: graf,warps,downscale,online,speed")
     ap.add_argument("--out")
     args = ap.parse_args()
     if not os.path.exists(args.madiff):
@@ -198,10 +210,7 @@ def main():
         rows = []
         for i in range(min(args.warps, 20)):
             name, img = pics[i % len(pics)]
-            a, b, truth = make_pair(rng, img, (960, 540))
-            pa, pb = os.path.join(tmp, f"d{i}_a.png"), os.path.join(tmp, f"d{i}_b.png")
-            cv2.imwrite(pa, a)
-            cv2.imwrite(pb, b)
+            pa, pb, truth = write_pair(rng, img, (960, 540), os.path.join(tmp, f"d{i}"))
             full = madiff_pair(args.madiff, pa, pb, args.threads)
             half = madiff_pair(args.madiff, pa, pb, args.threads, ["--downscale", "2"])
             rows.append({"photo": name, "full": corner_error(full["H"], truth, 960, 540), "full_ms": full["total_ms"],
@@ -215,6 +224,24 @@ def main():
             "rows": rows,
         }
         print(json.dumps({k: v for k, v in report["downscale"].items() if k != "rows"}), file=sys.stderr)
+
+    if "online" not in skip:
+        settings = {"upsampled": [], "no_upsample": ["--no-upsample"], "downscale2": ["--downscale", "2"]}
+        rows = []
+        for i in range(min(args.warps, 20)):
+            name, img = pics[i % len(pics)]
+            pa, pb, truth = write_pair(rng, img, (456, 256), os.path.join(tmp, f"o{i}"))
+            row = {"photo": name}
+            for key, extra in settings.items():
+                r = madiff_pair(args.madiff, pa, pb, args.threads, extra, repeat=args.repeat)
+                row[key] = corner_error(r["H"], truth, 456, 256)
+                row[key + "_ms"] = r["total_ms"]
+            rows.append(row)
+        report["online"] = {"size": [456, 256], "n": len(rows), "rows": rows}
+        for key in settings:
+            report["online"]["median_error_" + key] = statistics.median(r[key] for r in rows)
+            report["online"]["median_ms_" + key] = statistics.median(r[key + "_ms"] for r in rows)
+        print(json.dumps({k: v for k, v in report["online"].items() if k != "rows"}), file=sys.stderr)
 
     if "speed" not in skip:
         speed = {}

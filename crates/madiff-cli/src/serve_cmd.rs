@@ -26,6 +26,10 @@ pub struct ServeArgs {
     /// Frames processed at once over all streams (0: one per core).
     #[arg(long, default_value_t = 0)]
     workers: usize,
+    /// Threads of each worker's own pool for the parallel kernels of its frame (SIFT, the
+    /// network), so that workers never wait on one another's kernels (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    worker_threads: usize,
     /// Streams open at once.
     #[arg(long, default_value_t = 64)]
     max_streams: usize,
@@ -41,19 +45,31 @@ pub struct ServeArgs {
     /// HTTP requests per second over the whole service.
     #[arg(long, default_value_t = 500.0)]
     global_rps: f64,
+    /// Samples one forecast may ask for.
+    #[arg(long, default_value_t = 64)]
+    max_samples: usize,
     /// Frames waiting per stream before the oldest is dropped.
     #[arg(long, default_value_t = 2)]
     queue_depth: usize,
     /// Seconds a created stream may wait for its WebSocket.
     #[arg(long, default_value_t = 60.0)]
     idle_timeout: f64,
-    /// Detect the egomotion keypoints on frames shrunk by this factor (1: native, as `madiff
-    /// predict --video`; 2 is about three times faster).
+    /// Detect the egomotion keypoints on frames shrunk by this factor (1: native).
     #[arg(long, default_value_t = 1.0)]
     egomotion_downscale: f64,
-    /// Most hands followed at once per stream (the palm detector runs while fewer are followed).
+    /// Start SIFT's scale space on the frame upsampled 2× (OpenCV's `firstOctave = -1`), as
+    /// `madiff predict --video` does. Off by default here: the first octave then holds the
+    /// frame itself, about 3× faster at 456×256 (docs/serve.md gives the accuracy it costs).
+    #[arg(long)]
+    egomotion_upsample: bool,
+    /// Most hands followed at once per stream.
     #[arg(long, default_value_t = 2)]
     max_hands: usize,
+    /// While a hand is followed and fewer than --max-hands, the palm detector looks for more
+    /// hands on one frame in this many (1: every frame, as `madiff predict --video`). With no
+    /// hand followed it runs on every frame.
+    #[arg(long, default_value_t = 4)]
+    palm_every: usize,
     /// Seconds given to open streams to finish on SIGTERM.
     #[arg(long, default_value_t = 30.0)]
     grace: f64,
@@ -76,7 +92,12 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         a.egomotion_downscale >= 1.0 && a.egomotion_downscale.is_finite(),
         "--egomotion-downscale must be at least 1"
     );
-    let pair = madiff_geometry::PairParams { downscale: a.egomotion_downscale, ..Default::default() };
+    anyhow::ensure!(a.palm_every >= 1, "--palm-every must be at least 1");
+    let pair = madiff_geometry::PairParams {
+        downscale: a.egomotion_downscale,
+        sift: madiff_geometry::SiftParams { upsample: a.egomotion_upsample, ..Default::default() },
+        ..Default::default()
+    };
     let workers = if a.workers == 0 { rayon::current_num_threads().max(1) } else { a.workers };
     let limits = madiff_serve::Limits {
         max_streams: a.max_streams,
@@ -85,6 +106,7 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         stream_fps: a.stream_fps,
         global_rps: a.global_rps,
         queue_depth: a.queue_depth,
+        max_samples: a.max_samples,
         idle_timeout_s: a.idle_timeout,
         ..Default::default()
     };
@@ -96,12 +118,18 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
             pair,
             tracker: madiff_vision::hands::TrackerConfig {
                 max_hands: a.max_hands.max(1),
+                search_every: a.palm_every,
                 ..Default::default()
             },
         },
         checkpoint: file.clone(),
         limits,
         workers,
+        worker_threads: if a.worker_threads == 0 {
+            rayon::current_num_threads().max(1)
+        } else {
+            a.worker_threads
+        },
         scratch: scratch.clone(),
     };
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;

@@ -127,6 +127,12 @@ fn frame(no: u64, hands: Option<Vec<ClientHand>>, image: &[u8]) -> Message {
     Message::Binary(encode_frame(&FrameHeader { frame: no, timestamp: 0.0, hands }, image).into())
 }
 
+/// The value of the metric line starting with `name` in a Prometheus text page.
+fn metric(text: &str, name: &str) -> f64 {
+    let line = text.lines().find(|l| l.starts_with(name)).unwrap_or_else(|| panic!("{name} in {text}"));
+    line.rsplit(' ').next().unwrap().parse().unwrap()
+}
+
 fn errors(msgs: &[ServerMessage]) -> Vec<(Option<u64>, String, String)> {
     msgs.iter()
         .filter_map(|m| match m {
@@ -242,6 +248,8 @@ fn a_stream_forecasts_its_keyframes_and_bad_input_harms_no_other_stream() {
         assert_eq!(st, 400, "{}", String::from_utf8_lossy(&body));
         let (st, body) = c.request("POST", "/v1/streams", Some(br#"{"samples": 0}"#)).await.unwrap();
         assert_eq!((st, json(&body)["field"].as_str()), (400, Some("options")));
+        let (st, body) = c.request("POST", "/v1/streams", Some(br#"{"samples": 100000}"#)).await.unwrap();
+        assert_eq!((st, json(&body)["field"].as_str()), (400, Some("samples")));
         let (st, body) = c.request("DELETE", "/v1/streams/nope", None).await.unwrap();
         assert_eq!((st, json(&body)["field"].as_str()), (404, Some("id")));
         let (st, body) = c.request("GET", "/v1/streams/nope/ws", None).await.unwrap();
@@ -306,11 +314,7 @@ fn a_stream_forecasts_its_keyframes_and_bad_input_harms_no_other_stream() {
         assert_eq!((st, json(&body)["status"].as_str()), (200, Some("ok")));
         let (_, body) = c.request("GET", "/metrics", None).await.unwrap();
         let text = String::from_utf8(body).unwrap();
-        let value = |name: &str| -> f64 {
-            let line =
-                text.lines().find(|l| l.starts_with(name)).unwrap_or_else(|| panic!("{name} in {text}"));
-            line.rsplit(' ').next().unwrap().parse().unwrap()
-        };
+        let value = |name: &str| metric(&text, name);
         assert!(value("madiff_forecasts_total ") >= 8.0, "{text}");
         assert!(value("madiff_frames_rejected_total ") >= 9.0, "{text}");
         assert!(value("madiff_frames_processed_total ") >= 21.0, "{text}");
@@ -384,6 +388,98 @@ fn no_stream_loses_or_mixes_frames_under_load_and_limits_are_enforced() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A client that sends frames but never reads its socket stalls neither the service nor other
+/// streams: once its socket and reply buffer are full, its frames are still processed and the
+/// answers it does not take are dropped and counted, and another stream meanwhile gets every
+/// forecast.
+#[test]
+fn a_client_that_never_reads_stalls_no_other_stream() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let dir = scratch("slow");
+    let run_dir = tiny_run(&dir, CONFIG);
+    let server = Server::start(&run_dir, &["--stream-fps", "100000"]);
+    let video = panning(24, (96, 54));
+    let rt = runtime();
+    rt.block_on(async {
+        let c = ServiceClient::new(&server.url);
+        let metrics = || async {
+            let (_, body) = c.request("GET", "/metrics", None).await.unwrap();
+            let text = String::from_utf8(body).unwrap();
+            let value = |name: &str| metric(&text, name);
+            let v = (
+                value("madiff_frames_processed_total "),
+                value("madiff_frames_dropped_total "),
+                value("madiff_replies_dropped_total "),
+            );
+            (v, text)
+        };
+        // The slow client: a small receive buffer, large answers (64 samples), frames sent
+        // until told to stop, nothing read.
+        let created = c.create_stream(&opts(64, 1)).await.unwrap();
+        let ws = format!("{}{}", server.url.replacen("http", "ws", 1), created.ws);
+        let tcp = tokio::net::TcpSocket::new_v4().unwrap();
+        tcp.set_recv_buffer_size(4096).unwrap();
+        let tcp = tcp.connect(server.url.trim_start_matches("http://").parse().unwrap()).await.unwrap();
+        let (slow, _) = tokio_tungstenite::client_async(&ws, tcp).await.unwrap();
+        let (mut slow_sink, slow_source) = slow.split();
+        let stop = Arc::new(AtomicBool::new(false));
+        let frames = video.clone();
+        let stop_sending = stop.clone();
+        let slow_sender = tokio::spawn(async move {
+            let mut sent = 0u64;
+            while !stop_sending.load(Ordering::SeqCst) && sent < 20_000 {
+                let image = &frames.frames[sent as usize % frames.frames.len()];
+                slow_sink.send(frame(sent, Some(hand(7, sent as usize)), image)).await.unwrap();
+                sent += 1;
+                // Paced so that most of its frames are processed and answered, not dropped.
+                tokio::time::sleep(Duration::from_millis(3)).await;
+            }
+            (sent, slow_sink)
+        });
+        // Wait until the slow client's answers overflow.
+        let deadline = Instant::now() + Duration::from_secs(90);
+        let processed_at_overflow = loop {
+            let ((processed, _, replies_dropped), text) = metrics().await;
+            if replies_dropped > 0.0 {
+                break processed;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no answer was dropped for the client that does not read: {text}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        // Now another stream sends its frames at 20 per second and gets every forecast.
+        let hands = |i: usize| hand(0, i);
+        let fast = tokio::time::timeout(
+            Duration::from_secs(60),
+            c.stream(&opts(2, 1), &video, 20.0, Some(&hands), &mut |_| {}),
+        )
+        .await
+        .expect("the other stream stalled")
+        .unwrap();
+        check_forecasts(&fast, 0, 2, 24 - 6);
+        stop.store(true, Ordering::SeqCst);
+        let (sent, slow_sink) = slow_sender.await.unwrap();
+        // Every frame of both streams is processed or dropped, and the slow stream's frames kept
+        // being processed after its answers began to be dropped.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let ((processed, dropped, _), text) = loop {
+            let (v, text) = metrics().await;
+            if v.0 + v.1 >= (sent + 24) as f64 || Instant::now() > deadline {
+                break (v, text);
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        assert_eq!(processed + dropped, (sent + 24) as f64, "{text}");
+        assert!(processed >= processed_at_overflow + 24.0 + 20.0, "{processed_at_overflow} then {text}");
+        drop((slow_sink, slow_source));
+    });
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn sigterm_lets_open_streams_finish_and_stops_the_service() {
     let dir = scratch("sigterm");
@@ -452,7 +548,9 @@ fn served_run(dir: &Path) -> PathBuf {
 }
 
 /// The service's forecasts on a video's frames (sent losslessly, one at a time, with its own
-/// hand tracker) are those of `madiff predict --video` on the same video.
+/// hand tracker) are those of `madiff predict --video` on the same video, with the service's
+/// tracking and egomotion set as predict's (palm search on every frame, SIFT on the upsampled
+/// frame).
 #[test]
 #[ignore = "needs scripts/setup-assets.sh"]
 fn the_service_forecasts_what_predict_video_forecasts() {
@@ -471,7 +569,7 @@ fn the_service_forecasts_what_predict_video_forecasts() {
     let want = want["keyframes"].as_array().unwrap().clone();
     assert!(!want.is_empty());
 
-    let server = Server::start(&run_dir, &[]);
+    let server = Server::start(&run_dir, &["--egomotion-upsample", "--palm-every", "1"]);
     let frames =
         madiff_serve::client::encode_video(&video, None, madiff_serve::client::Encoding::Png, None).unwrap();
     let opts = StreamOptions { samples: 3, every: 5, seed: 4, ..Default::default() };

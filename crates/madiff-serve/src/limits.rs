@@ -25,6 +25,24 @@ pub struct Limits {
     pub idle_timeout_s: f64,
     /// Frames of one `POST /v1/predict` request.
     pub max_predict_frames: usize,
+    /// Samples one forecast may ask for (a stream's or a predict request's `samples`).
+    pub max_samples: usize,
+}
+
+impl Limits {
+    /// Refuses options over these limits, naming the option.
+    pub fn check_options(&self, opts: &crate::protocol::StreamOptions) -> Result<(), (String, String)> {
+        if opts.samples > self.max_samples {
+            return Err((
+                "samples".into(),
+                format!(
+                    "{} samples asked; this service draws at most {} per forecast",
+                    opts.samples, self.max_samples
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for Limits {
@@ -39,6 +57,7 @@ impl Default for Limits {
             reply_buffer: 256,
             idle_timeout_s: 60.0,
             max_predict_frames: 256,
+            max_samples: 64,
         }
     }
 }

@@ -1,6 +1,9 @@
 //! The threads that do the service's heavy work (decoding, tracking, homographies, forecasts):
 //! a fixed set, long-lived, so that each keeps its allocator's memory and its caches warm from
-//! one frame to the next, taking jobs first come, first served.
+//! one frame to the next, taking jobs first come, first served. Each worker runs its jobs in its
+//! own rayon pool of `inner` threads, so the data-parallel kernels inside a job (SIFT's row bands,
+//! the model's products and scans) stay on that worker's threads instead of contending with the
+//! other workers for one shared pool.
 
 use std::sync::{mpsc, Arc, Mutex};
 
@@ -13,21 +16,38 @@ pub struct ComputePool {
 }
 
 impl ComputePool {
-    /// `threads` workers (at least one).
-    pub fn new(threads: usize) -> Self {
+    /// `threads` workers (at least one), each with `inner` threads (at least one) for the
+    /// parallel kernels of its jobs.
+    pub fn new(threads: usize, inner: usize) -> Self {
         let (tx, rx) = mpsc::channel::<Job>();
         let rx = Arc::new(Mutex::new(rx));
         let threads = threads.max(1);
         for i in 0..threads {
             let rx = rx.clone();
-            let spawned = std::thread::Builder::new().name(format!("madiff-work-{i}")).spawn(move || loop {
-                let job = match rx.lock() {
-                    Ok(r) => r.recv(),
-                    Err(_) => return,
+            let spawned = std::thread::Builder::new().name(format!("madiff-work-{i}")).spawn(move || {
+                let serve = || loop {
+                    let job = match rx.lock() {
+                        Ok(r) => r.recv(),
+                        Err(_) => return,
+                    };
+                    match job {
+                        Ok(job) => job(),
+                        Err(_) => return,
+                    }
                 };
-                match job {
-                    Ok(job) => job(),
-                    Err(_) => return,
+                // This thread is the pool's first thread: jobs run here, and their parallel
+                // kernels on it and the pool's other `inner - 1` threads.
+                let built = rayon::ThreadPoolBuilder::new()
+                    .num_threads(inner.max(1))
+                    .use_current_thread()
+                    .thread_name(move |j| format!("madiff-work-{i}.{j}"))
+                    .build();
+                match built {
+                    Ok(pool) => pool.install(serve),
+                    Err(e) => {
+                        tracing::warn!("worker {i}: no pool of {inner} threads ({e}); using the shared pool");
+                        serve()
+                    }
                 }
             });
             if let Err(e) = spawned {
@@ -64,10 +84,12 @@ mod tests {
     #[test]
     fn jobs_run_on_the_pool_and_a_panic_stays_in_its_job() {
         let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
-        let pool = ComputePool::new(2);
+        let pool = ComputePool::new(2, 1);
         rt.block_on(async {
             let name = pool.run(|| std::thread::current().name().map(String::from)).await.unwrap();
             assert!(name.unwrap().starts_with("madiff-work-"));
+            // A job's parallel kernels see the worker's own pool.
+            assert_eq!(pool.run(rayon::current_num_threads).await, Some(1));
             assert_eq!(pool.run(|| 6 * 7).await, Some(42));
             let boom: Option<()> = pool.run(|| panic!("a bad job")).await;
             assert!(boom.is_none());

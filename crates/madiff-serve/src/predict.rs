@@ -82,6 +82,7 @@ pub fn predict(
     scratch: PathBuf,
 ) -> Result<PredictAnswer, FrameError> {
     let err = |f: &str, m: String| FrameError { field: f.into(), message: m };
+    limits.check_options(&req.options).map_err(|(f, m)| err(&format!("options.{f}"), m))?;
     match (req.frames.is_empty(), req.clip) {
         (false, Some(_)) => Err(err("clip", "give frames or clip, not both".into())),
         (true, None) => Err(err("frames", "give frames or clip".into())),

@@ -43,6 +43,8 @@ pub struct ServeConfig {
     pub limits: Limits,
     /// Frames processed at once over all streams (at least 1).
     pub workers: usize,
+    /// Threads of each worker's own pool for the parallel kernels of its frames (at least 1).
+    pub worker_threads: usize,
     /// Where streams keep their keyframe images while a forecast reads them.
     pub scratch: PathBuf,
 }
@@ -133,7 +135,7 @@ impl Service {
             scratch: cfg.scratch,
             streams: Mutex::new(HashMap::new()),
             metrics: Metrics::default(),
-            compute: ComputePool::new(cfg.workers),
+            compute: ComputePool::new(cfg.workers, cfg.worker_threads),
             global_rate: Mutex::new(TokenBucket::new(rps, rps.max(1.0))),
             next_id: AtomicU64::new(1),
             sessions: AtomicUsize::new(0),
@@ -335,6 +337,7 @@ async fn create_stream(
         return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"));
     }
     let opts: StreamOptions = parse_body(body)?;
+    svc.limits.check_options(&opts).map_err(|(f, m)| ApiError::new(StatusCode::BAD_REQUEST, &f, m))?;
     let n = svc.next_id.fetch_add(1, Ordering::SeqCst);
     let id = format!("s{n}");
     let shared = svc.shared.clone();

@@ -281,7 +281,8 @@ impl StreamState {
         let needs_frames = shared.exp.cfg.features.source != madiff_train::config::FeatureKind::None;
         let t = Instant::now();
         if needs_frames {
-            madiff_viz::write_png_atomic(&png, rgb).map_err(|e| FrameError::new("scratch", e.to_string()))?;
+            madiff_viz::write_png_scratch(&png, rgb)
+                .map_err(|e| FrameError::new("scratch", e.to_string()))?;
         }
         let write_ms = ms(t);
         let result = forecast::forecast_keyframe(

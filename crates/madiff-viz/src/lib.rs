@@ -28,6 +28,6 @@ pub use hands::{draw_hands, HandDrawing};
 pub use hotspot::{hotspot_map, hotspot_size};
 pub use loss::{loss_curves, loss_curves_with, LossPlot};
 pub use overlay::{overlay_size, render_overlay, trajectory_overlay, OverlayLayers};
-pub use png::write_png_atomic;
+pub use png::{write_png_atomic, write_png_scratch};
 pub use sheet::{sheet_size, track_over_frames};
 pub use video::VideoWriter;

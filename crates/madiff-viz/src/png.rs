@@ -6,8 +6,29 @@ use image::RgbImage;
 use std::io::Write;
 use std::path::Path;
 
-/// Writes `img` as a PNG at `path` atomically (temporary sibling + rename).
+/// Writes `img` as a PNG at `path` atomically (temporary sibling + rename), flushed to disk.
 pub fn write_png_atomic(path: &Path, img: &RgbImage) -> Result<()> {
+    write_png(path, img, Durability::Synced)
+}
+
+/// Writes `img` as a PNG at `path` atomically for the same process to read back at once: the
+/// fastest compression and no flush to disk (a crash leaves a temporary at most). The pixels
+/// read back are the same as with [`write_png_atomic`].
+pub fn write_png_scratch(path: &Path, img: &RgbImage) -> Result<()> {
+    write_png(path, img, Durability::Scratch)
+}
+
+/// How [`write_png`] trades size and safety for time.
+#[derive(Clone, Copy, PartialEq)]
+enum Durability {
+    /// Default compression, synced before the rename.
+    Synced,
+    /// Fast compression, not synced.
+    Scratch,
+}
+
+fn write_png(path: &Path, img: &RgbImage, how: Durability) -> Result<()> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     let io = |source| VizError::Io { path: path.to_path_buf(), source };
     if path.file_name().is_none() {
         return Err(VizError::BadInput {
@@ -18,10 +39,19 @@ pub fn write_png_atomic(path: &Path, img: &RgbImage) -> Result<()> {
     }
     let file = madiff_data::AtomicFile::new(path).map_err(io)?;
     let mut w = std::io::BufWriter::new(file.create().map_err(io)?);
-    img.write_to(&mut w, image::ImageFormat::Png)
-        .map_err(|e| VizError::Encode { path: path.to_path_buf(), message: e.to_string() })?;
+    let encoded = match how {
+        Durability::Synced => img.write_to(&mut w, image::ImageFormat::Png),
+        Durability::Scratch => img.write_with_encoder(PngEncoder::new_with_quality(
+            &mut w,
+            CompressionType::Fast,
+            FilterType::Sub,
+        )),
+    };
+    encoded.map_err(|e| VizError::Encode { path: path.to_path_buf(), message: e.to_string() })?;
     w.flush().map_err(io)?;
-    w.get_ref().sync_all().map_err(io)?;
+    if how == Durability::Synced {
+        w.get_ref().sync_all().map_err(io)?;
+    }
     drop(w);
     file.commit(false).map_err(io)
 }
@@ -38,6 +68,17 @@ mod tests {
         write_png_atomic(&p, &img).unwrap();
         let back = image::open(&p).unwrap().to_rgb8();
         assert_eq!(back, img);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_scratch_png_reads_back_as_the_same_pixels() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.png");
+        let img =
+            RgbImage::from_fn(37, 11, |x, y| image::Rgb([(x * 7) as u8, (y * 23) as u8, (x * y) as u8]));
+        write_png_scratch(&p, &img).unwrap();
+        assert_eq!(image::open(&p).unwrap().to_rgb8(), img);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 

@@ -23,6 +23,10 @@ pub struct TrackerConfig {
     pub static_images: bool,
     /// IoU above which a new palm is taken for an already followed hand.
     pub association_iou: f32,
+    /// While at least one hand is followed (and fewer than `max_hands`), the palm detector
+    /// looks for more hands on one frame in this many (1: on every frame, as MediaPipe does).
+    /// With no hand followed it runs on every frame whatever this is.
+    pub search_every: usize,
 }
 
 impl Default for TrackerConfig {
@@ -33,6 +37,7 @@ impl Default for TrackerConfig {
             min_presence: 0.5,
             static_images: false,
             association_iou: 0.5,
+            search_every: 1,
         }
     }
 }
@@ -60,6 +65,12 @@ pub struct StageTimes {
     pub landmarks_ms: f64,
 }
 
+/// Whether the palm detector runs on this frame, with `followed` hands from the last frame and
+/// `since_search` frames since it last ran.
+fn search_now(followed: usize, since_search: usize, config: &TrackerConfig) -> bool {
+    followed == 0 || (followed < config.max_hands && since_search + 1 >= config.search_every.max(1))
+}
+
 /// The tracker: both models and the hands followed from the last frame.
 pub struct HandTracker {
     palm: PalmDetector,
@@ -67,13 +78,15 @@ pub struct HandTracker {
     config: TrackerConfig,
     followed: Vec<(u32, Roi)>,
     next_id: u32,
+    /// Frames since the palm detector last ran.
+    since_search: usize,
 }
 
 impl HandTracker {
     /// A tracker over loaded models.
     pub fn new(mut palm: PalmDetector, landmarks: LandmarkModel, config: TrackerConfig) -> Self {
         palm.min_score = config.min_detection;
-        Self { palm, landmarks, config, followed: Vec::new(), next_id: 0 }
+        Self { palm, landmarks, config, followed: Vec::new(), next_id: 0, since_search: 0 }
     }
 
     /// Forgets the followed hands (the next frame starts with a detection).
@@ -88,8 +101,9 @@ impl HandTracker {
         if self.config.static_images {
             self.followed.clear();
         }
-        let Self { palm, landmarks, config, followed, .. } = self;
-        let need_palm = followed.len() < config.max_hands;
+        let Self { palm, landmarks, config, followed, since_search, .. } = self;
+        let need_palm = search_now(followed.len(), *since_search, config);
+        *since_search = if need_palm { 0 } else { *since_search + 1 };
         let (palms, tracked, tracked_ms) = std::thread::scope(|s| {
             let job = need_palm.then(|| {
                 s.spawn(|| {
@@ -162,5 +176,43 @@ impl HandTracker {
         kept.sort_by_key(|(h, _)| h.id);
         self.followed = kept.iter().map(|(h, r)| (h.id, *r)).collect();
         Ok((kept.into_iter().map(|(h, _)| h).collect(), times))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(max_hands: usize, search_every: usize) -> TrackerConfig {
+        TrackerConfig { max_hands, search_every, ..TrackerConfig::default() }
+    }
+
+    /// Runs `frames` frames with `followed` hands each and gives the frames the detector ran on.
+    fn searched(followed: usize, frames: usize, c: &TrackerConfig) -> Vec<usize> {
+        let mut since = 0;
+        (0..frames)
+            .filter(|_| {
+                let run = search_now(followed, since, c);
+                since = if run { 0 } else { since + 1 };
+                run
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_palm_detector_runs_on_every_frame_by_default_while_a_hand_is_missing() {
+        assert_eq!(searched(0, 5, &config(2, 1)), [0, 1, 2, 3, 4]);
+        assert_eq!(searched(1, 5, &config(2, 1)), [0, 1, 2, 3, 4]);
+        assert!(searched(2, 5, &config(2, 1)).is_empty());
+        assert!(searched(1, 5, &config(1, 1)).is_empty());
+    }
+
+    #[test]
+    fn with_search_every_it_looks_for_more_hands_on_one_frame_in_n() {
+        assert_eq!(searched(1, 9, &config(2, 4)), [3, 7]);
+        // No hand followed: every frame, whatever the interval.
+        assert_eq!(searched(0, 4, &config(2, 4)), [0, 1, 2, 3]);
+        // 0 is taken as 1.
+        assert_eq!(searched(1, 3, &config(2, 0)), [0, 1, 2]);
     }
 }
