@@ -82,10 +82,10 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
     let (exp, _) = madiff_train::Experiment::load(&file, &device, false)
         .with_context(|| format!("loading {}", file.display()))?;
     if exp.cfg.features.source == madiff_train::config::FeatureKind::Npy {
-        anyhow::bail!(
-            "{}: features.source \"npy\" (precomputed maps) cannot be computed from frames; serve a run with one of: {}",
+        eprintln!(
+            "madiff serve: {} reads precomputed maps (features.source \"npy\"): every frame must carry its [{}, 7, 12] map (`madiff client --maps`)",
             file.display(),
-            madiff_train::video::video_sources()
+            exp.cfg.model.glip_channels
         );
     }
     anyhow::ensure!(
@@ -188,6 +188,10 @@ pub struct ClientArgs {
     /// Send at most this many frames.
     #[arg(long)]
     max_frames: Option<usize>,
+    /// Send each frame's feature map from this (F, C, 7, 12) float `.npy` file (a row per frame),
+    /// for a run on precomputed maps (`features.source = "npy"`).
+    #[arg(long)]
+    maps: Option<PathBuf>,
     /// Concurrent streams of the same frames (more than one: a load test).
     #[arg(long, default_value_t = 1)]
     streams: usize,
@@ -203,7 +207,10 @@ pub struct ClientArgs {
 pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(a.streams >= 1, "--streams must be at least 1");
     let encoding = if a.png { Encoding::Png } else { Encoding::Jpeg(85) };
-    let video = encode_video(&a.video, a.width, encoding, a.max_frames)?;
+    let mut video = encode_video(&a.video, a.width, encoding, a.max_frames)?;
+    if let Some(maps) = &a.maps {
+        video = video.with_maps(maps)?;
+    }
     let opts = StreamOptions {
         samples: a.samples,
         every: a.every,

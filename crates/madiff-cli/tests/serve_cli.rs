@@ -9,7 +9,9 @@ use futures_util::{SinkExt, StreamExt};
 use madiff_serve::client::{EncodedVideo, ServiceClient, StreamReport};
 use madiff_serve::load::frames_accounted;
 use madiff_serve::predict::encode_base64;
-use madiff_serve::protocol::{encode_frame, ClientHand, FrameHeader, ServerMessage, StreamOptions};
+use madiff_serve::protocol::{
+    encode_frame, encode_frame_with_features, ClientHand, FrameHeader, ServerMessage, StreamOptions,
+};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -66,7 +68,7 @@ fn panning(n: usize, (w, h): (u32, u32)) -> EncodedVideo {
             madiff_serve::client::encode_image(&f, madiff_serve::client::Encoding::Png).unwrap()
         })
         .collect();
-    EncodedVideo { size: (w, h), frames }
+    EncodedVideo { size: (w, h), frames, maps: Vec::new() }
 }
 
 /// The hand of stream `s` at frame `i`.
@@ -124,7 +126,9 @@ async fn raw_stream(url: &str, messages: Vec<Message>, end: bool) -> Vec<ServerM
 }
 
 fn frame(no: u64, hands: Option<Vec<ClientHand>>, image: &[u8]) -> Message {
-    Message::Binary(encode_frame(&FrameHeader { frame: no, timestamp: 0.0, hands }, image).into())
+    Message::Binary(
+        encode_frame(&FrameHeader { frame: no, timestamp: 0.0, hands, features: None }, image).into(),
+    )
 }
 
 /// The value of the metric line starting with `name` in a Prometheus text page.
@@ -318,7 +322,7 @@ fn a_stream_forecasts_its_keyframes_and_bad_input_harms_no_other_stream() {
         assert!(value("madiff_forecasts_total ") >= 8.0, "{text}");
         assert!(value("madiff_frames_rejected_total ") >= 9.0, "{text}");
         assert!(value("madiff_frames_processed_total ") >= 21.0, "{text}");
-        assert!(text.contains("madiff_requests_total{route=\"/v1/streams\",status=\"400\"} 3"), "{text}");
+        assert!(text.contains("madiff_requests_total{route=\"/v1/streams\",status=\"400\"} 4"), "{text}");
         assert!(text.contains("madiff_keyframe_stage_seconds_count{stage=\"forecast\"}"), "{text}");
     });
     drop(server);
@@ -477,6 +481,164 @@ fn a_client_that_never_reads_stalls_no_other_stream() {
         drop((slow_sink, slow_source));
     });
     drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A run trained on precomputed maps (`features.source = "npy"`) is served with the client's
+/// maps: zero maps give the forecasts of the same weights without visual input (`none`, whose
+/// maps are zeros), other maps change them, and frames without a map, or with a map of the
+/// wrong shape or with a NaN, are refused, naming `features`, without harming the stream.
+#[test]
+fn client_maps_feed_a_run_on_precomputed_maps() {
+    let dir = scratch("maps");
+    let none =
+        CONFIG.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", "source = \"none\"");
+    let run_dir = tiny_run(&dir, &none);
+    // The same weights as a run on precomputed maps.
+    let npy_ck = dir.join("npy.safetensors");
+    as_npy_run(&run_dir.join("best.safetensors"), &npy_ck);
+    let plain = Server::start(&run_dir, &[]);
+    let maps_server = Server::start(&npy_ck, &[]);
+    let video = panning(12, (96, 54));
+    let zeros = EncodedVideo { maps: vec![vec![0.0; 12 * 84]; 12], ..video.clone() };
+    let mut state = 7u32;
+    let noisy = EncodedVideo {
+        maps: (0..12)
+            .map(|_| {
+                (0..12 * 84)
+                    .map(|_| {
+                        state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+                        (state >> 8) as f32 / (1u32 << 24) as f32 * 4.0 - 2.0
+                    })
+                    .collect()
+            })
+            .collect(),
+        ..video.clone()
+    };
+    let rt = runtime();
+    rt.block_on(async {
+        let hands = |i: usize| hand(0, i);
+        let o = opts(3, 1);
+        let want =
+            ServiceClient::new(&plain.url).stream(&o, &video, 20.0, Some(&hands), &mut |_| {}).await.unwrap();
+        let c = ServiceClient::new(&maps_server.url);
+        let got = c.stream(&o, &zeros, 20.0, Some(&hands), &mut |_| {}).await.unwrap();
+        let other = c.stream(&o, &noisy, 20.0, Some(&hands), &mut |_| {}).await.unwrap();
+        for r in [&want, &got, &other] {
+            check_forecasts(r, 0, 3, 12 - 6);
+        }
+        let (mut same, mut moved) = (0f32, 0f32);
+        for ((w, g), n) in want.forecasts.iter().zip(&got.forecasts).zip(&other.forecasts) {
+            let pts = |f: &madiff_serve::protocol::Forecast| -> Vec<f32> {
+                f.hands[0].samples.iter().flatten().flat_map(|p| [p[0], p[1]]).collect()
+            };
+            for ((a, b), c) in pts(w).iter().zip(pts(g)).zip(pts(n)) {
+                same = same.max((a - b).abs());
+                moved = moved.max((a - c).abs());
+            }
+        }
+        assert_eq!(same, 0.0, "zero maps against no visual input: bit for bit");
+        assert!(moved > 1e-2, "the maps do not reach the model: {moved} px");
+
+        // Bad maps: each refused with its field, and the stream still forecasts.
+        let image = &video.frames[0];
+        let with_map = |no: u64, shape: [usize; 3], map: &[f32]| {
+            let h = FrameHeader {
+                frame: no,
+                timestamp: 0.0,
+                hands: Some(hand(0, no as usize)),
+                features: Some(shape),
+            };
+            Message::Binary(encode_frame_with_features(&h, map, image).into())
+        };
+        let good = vec![0.5f32; 12 * 84];
+        let mut nan = good.clone();
+        nan[3] = f32::NAN;
+        let mut msgs = vec![
+            frame(0, Some(hand(0, 0)), image),
+            with_map(1, [3, 7, 12], &good[..3 * 84]),
+            with_map(2, [12, 7, 12], &nan),
+        ];
+        msgs.extend((3..12).map(|i| with_map(i, [12, 7, 12], &good)));
+        let answers = raw_stream(&maps_server.url, msgs, true).await;
+        let errs = errors(&answers);
+        assert_eq!(errs.len(), 3, "{errs:?}");
+        assert!(errs[0].1 == "features" && errs[0].2.contains("[12, 7, 12]"), "{errs:?}");
+        assert!(errs[1].1 == "features" && errs[1].2.contains("3 channels"), "{errs:?}");
+        assert!(errs[2].1 == "features" && errs[2].2.contains("not finite"), "{errs:?}");
+        let forecasts = answers.iter().filter(|m| matches!(m, ServerMessage::Forecast(_))).count();
+        assert_eq!(forecasts, 3, "frames 3..12 with maps: keyframes 8..12");
+        // One request to POST /v1/predict, each frame with its map in base64.
+        let b64 = |m: &[f32]| encode_base64(&m.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>());
+        let frames: Vec<serde_json::Value> = (0..8)
+            .map(|i| serde_json::json!({"image": encode_base64(&video.frames[i]), "hands": hand(0, i), "features": b64(&noisy.maps[i])}))
+            .collect();
+        let req = serde_json::json!({"options": {"samples": 2}, "frames": frames});
+        let (st, body) = c.request("POST", "/v1/predict", Some(&serde_json::to_vec(&req).unwrap())).await.unwrap();
+        assert_eq!(st, 200, "{}", String::from_utf8_lossy(&body));
+        assert_eq!(json(&body)["hands"][0]["samples"].as_array().map(Vec::len), Some(2));
+        let mut frames = frames;
+        frames[2]["features"] = serde_json::json!(b64(&[1.0; 5]));
+        let req = serde_json::json!({"options": {"samples": 2}, "frames": frames});
+        let (st, body) = c.request("POST", "/v1/predict", Some(&serde_json::to_vec(&req).unwrap())).await.unwrap();
+        assert_eq!((st, json(&body)["field"].as_str()), (422, Some("frames[2].features")), "{}", String::from_utf8_lossy(&body));
+        // A map sent to a run that computes its features itself.
+        let answers = raw_stream(&plain.url, vec![with_map(0, [12, 7, 12], &good)], true).await;
+        let errs = errors(&answers);
+        assert!(errs.len() == 1 && errs[0].1 == "features" && errs[0].2.contains("send no map"), "{errs:?}");
+    });
+
+    // `madiff client --maps`: a folder of frames and a (F, C, 7, 12) file of their maps.
+    let frames_dir = dir.join("frames");
+    std::fs::create_dir_all(&frames_dir).unwrap();
+    for (i, f) in video.frames.iter().enumerate() {
+        std::fs::write(frames_dir.join(format!("{i:04}.png")), f).unwrap();
+    }
+    let maps_file = dir.join("maps.npy");
+    let values: Vec<f32> = noisy.maps.iter().flatten().copied().collect();
+    let arr = madiff_data::npy::NdArray::from_f32(vec![12, 12, 7, 12], values).unwrap();
+    madiff_data::npy::write(&maps_file, &arr).unwrap();
+    let answers = dir.join("answers.jsonl");
+    let client = |maps: &Path| {
+        madiff()
+            .args([
+                "client",
+                "--server",
+                &maps_server.url,
+                "--png",
+                "--every",
+                "1",
+                "--samples",
+                "2",
+                "--fps",
+                "20",
+            ])
+            .arg(&frames_dir)
+            .arg("--maps")
+            .arg(maps)
+            .arg("--out")
+            .arg(&answers)
+            .output()
+            .unwrap()
+    };
+    let out = client(&maps_file);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&answers).unwrap();
+    // The synthetic frames show no hand for the service's tracker, so there is no forecast, but
+    // every frame is taken with its map: a frame without one would be refused.
+    assert_eq!(text.lines().filter(|l| l.contains("\"type\":\"observed\"")).count(), 12, "{text}");
+    assert!(!text.contains("\"type\":\"error\""), "{text}");
+    // Maps of the wrong layout: refused, naming the file, before anything is sent.
+    let bad = dir.join("bad.npy");
+    madiff_data::npy::write(
+        &bad,
+        &madiff_data::npy::NdArray::from_f32(vec![12, 84], vec![0.0; 12 * 84]).unwrap(),
+    )
+    .unwrap();
+    let out = client(&bad);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("bad.npy") && e.contains("(F, C, 7, 12)"), "{e}");
+    drop((plain, maps_server));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

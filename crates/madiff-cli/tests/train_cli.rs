@@ -170,16 +170,9 @@ fn predict_video_refuses_npy_checkpoints_and_missing_videos() {
     assert!(!out.status.success());
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(e.contains("/no/such/clip.mp4") && e.contains("no such file"), "{e}");
-    // A run trained on precomputed maps cannot take a video: the message names what can. The
-    // checkpoint embeds its configuration as JSON; swap the source for "npy" in place.
-    let ck = run_dir.join("last.safetensors");
-    let bytes = std::fs::read(&ck).unwrap();
-    let needle = br#"\"source\":\"none\""#;
-    let at = bytes.windows(needle.len()).position(|w| w == needle).expect("the checkpoint embeds its config");
-    let mut patched = bytes.clone();
-    patched[at..at + needle.len()].copy_from_slice(br#"\"source\":\"npy\" "#);
+    // A run trained on precomputed maps cannot take a video: the message names what can.
     let npy_ck = dir.join("npy.safetensors");
-    std::fs::write(&npy_ck, patched).unwrap();
+    as_npy_run(&run_dir.join("last.safetensors"), &npy_ck);
     let frame = dir.join("clip.png");
     image::RgbImage::new(32, 24).save(&frame).unwrap();
     let out = madiff()

@@ -2,7 +2,8 @@
 //! frames as JPEG (or PNG) at a set pace, and collects every answer.
 
 use crate::protocol::{
-    encode_frame, ClientHand, Forecast, FrameHeader, ServerMessage, StreamCreated, StreamOptions,
+    encode_frame_with_features, ClientHand, Forecast, FrameHeader, ServerMessage, StreamCreated,
+    StreamOptions,
 };
 use futures_util::{SinkExt, StreamExt};
 use http_body_util::{BodyExt, Full};
@@ -50,6 +51,28 @@ pub struct EncodedVideo {
     pub size: (u32, u32),
     /// Every frame's image bytes.
     pub frames: Vec<Vec<u8>>,
+    /// Every frame's (C, 7, 12) feature map, for a run on precomputed maps (`features.source =
+    /// "npy"`); empty: no maps are sent.
+    pub maps: Vec<Vec<f32>>,
+}
+
+impl EncodedVideo {
+    /// Attaches the frames' feature maps from a (F, C, 7, 12) float `.npy` file with a row for
+    /// every frame (extra rows are ignored).
+    pub fn with_maps(mut self, path: &Path) -> Result<Self, ClientError> {
+        let err = |m: String| ClientError::Video { path: path.display().to_string(), message: m };
+        let arr = madiff_data::npy::read(path).map_err(|e| err(e.to_string()))?;
+        if arr.shape.len() != 4 || arr.shape[2..] != [7, 12] || arr.shape[1] == 0 {
+            return Err(err(format!("shape {:?}: the maps must be (F, C, 7, 12)", arr.shape)));
+        }
+        if arr.shape[0] < self.frames.len() {
+            return Err(err(format!("{} maps for {} frames", arr.shape[0], self.frames.len())));
+        }
+        let per = arr.shape[1] * 84;
+        let values = arr.to_f32();
+        self.maps = values.chunks_exact(per).take(self.frames.len()).map(|m| m.to_vec()).collect();
+        Ok(self)
+    }
 }
 
 /// Decodes `video` (any ffmpeg input, a folder of frames or an image), resized to `width` pixels
@@ -75,7 +98,7 @@ pub fn encode_video(
         frames.push(encode_image(&rgb, encoding).map_err(err)?);
     }
     let size = size.ok_or_else(|| err("no frames".into()))?;
-    Ok(EncodedVideo { size, frames })
+    Ok(EncodedVideo { size, frames, maps: Vec::new() })
 }
 
 /// Encodes one frame.
@@ -191,12 +214,14 @@ impl ServiceClient {
             .iter()
             .enumerate()
             .map(|(i, img)| {
+                let map = video.maps.get(i).map_or(&[][..], |m| m.as_slice());
                 let header = FrameHeader {
                     frame: i as u64,
                     timestamp: if fps > 0.0 { i as f64 / fps } else { 0.0 },
                     hands: hands.map(|h| h(i)),
+                    features: (!map.is_empty()).then_some([map.len() / 84, 7, 12]),
                 };
-                encode_frame(&header, img)
+                encode_frame_with_features(&header, map, img)
             })
             .collect();
         let times = sent_at.clone();

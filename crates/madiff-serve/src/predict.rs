@@ -43,6 +43,10 @@ pub struct PredictFrame {
     /// The hands in the frame where the client tracks them; `None`: the service's tracker.
     #[serde(default)]
     pub hands: Option<Vec<ClientHand>>,
+    /// The frame's (C, 7, 12) feature map for a run on precomputed maps (`features.source =
+    /// "npy"`): C·7·12 little-endian f32 values, channel-major, in base64.
+    #[serde(default)]
+    pub features: Option<String>,
 }
 
 /// A clip as its model inputs: one hand's waypoints, each in its own frame's pixels, and each
@@ -74,6 +78,20 @@ pub struct PredictAnswer {
     pub latency: StageLatency,
 }
 
+/// A base64 feature map: whole (C, 7, 12) maps of finite little-endian f32 values.
+fn decode_map(b64: &str) -> Result<Vec<f32>, String> {
+    let bytes = decode_base64(b64)?;
+    if bytes.is_empty() || bytes.len() % (84 * 4) != 0 {
+        return Err(format!("{} bytes: a map is C·7·12 f32 values (a multiple of 336 bytes)", bytes.len()));
+    }
+    let values: Vec<f32> =
+        bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(format!("value {i} of the map is not finite ({})", values[i])),
+        None => Ok(values),
+    }
+}
+
 /// Runs one predict request (blocking).
 pub fn predict(
     shared: &Shared,
@@ -93,9 +111,19 @@ pub fn predict(
             let mut state = StreamState::new(shared, opts, scratch, false)?;
             for (i, f) in req.frames.iter().enumerate() {
                 let bytes = decode_base64(&f.image).map_err(|m| err(&format!("frames[{i}].image"), m))?;
-                let header = FrameHeader { frame: i as u64, timestamp: 0.0, hands: f.hands.clone() };
+                let map = f
+                    .features
+                    .as_deref()
+                    .map(|b| decode_map(b).map_err(|m| err(&format!("frames[{i}].features"), m)))
+                    .transpose()?;
+                let header = FrameHeader {
+                    frame: i as u64,
+                    timestamp: 0.0,
+                    hands: f.hands.clone(),
+                    features: map.as_ref().map(|m| [m.len() / 84, 7, 12]),
+                };
                 state
-                    .process(shared, &header, &bytes, limits.max_frame_pixels)
+                    .process(shared, &header, map, &bytes, limits.max_frame_pixels)
                     .map_err(|e| err(&format!("frames[{i}].{}", e.field), e.message))?;
             }
             let (fc, skipped) = state.forecast_latest(shared, 0)?;

@@ -85,6 +85,11 @@ pub struct FrameHeader {
     /// The hands in the frame where the client tracks them itself; `None`: the service's tracker.
     #[serde(default)]
     pub hands: Option<Vec<ClientHand>>,
+    /// The shape `[C, 7, 12]` of the frame's own visual feature map, for a run trained on
+    /// precomputed maps (`features.source = "npy"`): its C·7·12 values follow the header as
+    /// little-endian f32, before the image.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub features: Option<[usize; 3]>,
 }
 
 /// Client control messages (WebSocket text).
@@ -188,16 +193,37 @@ pub enum ServerMessage {
 
 /// Builds a frame message from its header and image bytes.
 pub fn encode_frame(header: &FrameHeader, image: &[u8]) -> Vec<u8> {
+    encode_frame_with_features(header, &[], image)
+}
+
+/// Builds a frame message from its header, its feature map's values (the header's `features`
+/// gives their shape; empty without one) and its image bytes.
+pub fn encode_frame_with_features(header: &FrameHeader, features: &[f32], image: &[u8]) -> Vec<u8> {
     let json = serde_json::to_vec(header).unwrap_or_default();
-    let mut out = Vec::with_capacity(4 + json.len() + image.len());
+    let mut out = Vec::with_capacity(4 + json.len() + 4 * features.len() + image.len());
     out.extend_from_slice(&(json.len() as u32).to_le_bytes());
     out.extend_from_slice(&json);
+    for v in features {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
     out.extend_from_slice(image);
     out
 }
 
-/// Splits a frame message into its header and image bytes; the error says which part is wrong.
-pub fn decode_frame(msg: &[u8]) -> Result<(FrameHeader, &[u8]), (String, String)> {
+/// A frame message's parts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameParts<'a> {
+    /// The JSON header.
+    pub header: FrameHeader,
+    /// The feature map's values (C·7·12, channel-major) where the header announces one.
+    pub features: Option<Vec<f32>>,
+    /// The JPEG or PNG bytes.
+    pub image: &'a [u8],
+}
+
+/// Splits a frame message into its header, feature map and image bytes; the error says which
+/// part is wrong (a feature map must be (C, 7, 12) with C ≥ 1 and finite values).
+pub fn decode_frame(msg: &[u8]) -> Result<FrameParts<'_>, (String, String)> {
     let err = |f: &str, m: String| (f.to_string(), m);
     if msg.len() < 4 {
         return Err(err("header", format!("a frame message of {} bytes has no header length", msg.len())));
@@ -211,11 +237,36 @@ pub fn decode_frame(msg: &[u8]) -> Result<(FrameHeader, &[u8]), (String, String)
     }
     let header: FrameHeader =
         serde_json::from_slice(&msg[4..4 + n]).map_err(|e| err("header", format!("invalid JSON: {e}")))?;
-    let image = &msg[4 + n..];
-    if image.is_empty() {
+    let mut rest = &msg[4 + n..];
+    let features = match header.features {
+        None => None,
+        Some(shape) => {
+            if shape[0] == 0 || shape[1..] != [7, 12] {
+                return Err(err("features", format!("shape {shape:?}: a map is [C, 7, 12] with C ≥ 1")));
+            }
+            let bytes = shape[0].checked_mul(84 * 4).filter(|&b| b <= rest.len()).ok_or_else(|| {
+                err(
+                    "features",
+                    format!(
+                        "a {shape:?} map needs {} bytes after the header; {} follow",
+                        shape[0].saturating_mul(336),
+                        rest.len()
+                    ),
+                )
+            })?;
+            let values: Vec<f32> =
+                rest[..bytes].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(err("features", format!("value {i} of the map is not finite ({})", values[i])));
+            }
+            rest = &rest[bytes..];
+            Some(values)
+        }
+    };
+    if rest.is_empty() {
         return Err(err("image", "no image bytes after the header".into()));
     }
-    Ok((header, image))
+    Ok(FrameParts { header, features, image: rest })
 }
 
 /// The JSON body of an error answer.
@@ -233,17 +284,44 @@ mod tests {
 
     #[test]
     fn a_frame_message_round_trips_and_bad_ones_name_their_part() {
-        let h = FrameHeader { frame: 7, timestamp: 0.25, hands: None };
+        let h = FrameHeader { frame: 7, timestamp: 0.25, hands: None, features: None };
         let msg = encode_frame(&h, b"\xff\xd8jpeg");
-        let (back, img) = decode_frame(&msg).unwrap();
-        assert_eq!((back, img), (h, &b"\xff\xd8jpeg"[..]));
+        let parts = decode_frame(&msg).unwrap();
+        assert_eq!((parts.header, parts.features, parts.image), (h, None, &b"\xff\xd8jpeg"[..]));
         assert_eq!(decode_frame(b"ab").unwrap_err().0, "header");
         assert_eq!(decode_frame(&[200, 0, 0, 0, b'{']).unwrap_err().0, "header");
-        let bad = encode_frame(&FrameHeader { frame: 1, timestamp: 0.0, hands: None }, b"");
+        let bad = encode_frame(&FrameHeader { frame: 1, timestamp: 0.0, hands: None, features: None }, b"");
         assert_eq!(decode_frame(&bad).unwrap_err().0, "image");
         let mut junk = vec![2, 0, 0, 0];
         junk.extend_from_slice(b"{]xx");
         assert!(decode_frame(&junk).unwrap_err().1.contains("invalid JSON"));
+    }
+
+    #[test]
+    fn a_feature_map_travels_between_header_and_image_and_bad_ones_are_refused() {
+        let map: Vec<f32> = (0..2 * 84).map(|i| i as f32 * 0.5 - 3.0).collect();
+        let h = FrameHeader { frame: 3, timestamp: 0.0, hands: None, features: Some([2, 7, 12]) };
+        let msg = encode_frame_with_features(&h, &map, b"png!");
+        let parts = decode_frame(&msg).unwrap();
+        assert_eq!((parts.features.as_deref(), parts.image), (Some(&map[..]), &b"png!"[..]));
+        // Too few values, a wrong shape, a NaN, and a map with no image after it.
+        let short = encode_frame_with_features(&h, &map[..100], b"");
+        assert_eq!(decode_frame(&short).unwrap_err().0, "features");
+        let shaped = FrameHeader { features: Some([2, 12, 7]), ..h.clone() };
+        assert_eq!(
+            decode_frame(&encode_frame_with_features(&shaped, &map, b"png!")).unwrap_err().0,
+            "features"
+        );
+        let mut nan = map.clone();
+        nan[5] = f32::NAN;
+        let e = decode_frame(&encode_frame_with_features(&h, &nan, b"png!")).unwrap_err();
+        assert!(e.0 == "features" && e.1.contains("value 5"), "{e:?}");
+        assert_eq!(decode_frame(&encode_frame_with_features(&h, &map, b"")).unwrap_err().0, "image");
+        let huge = FrameHeader { features: Some([usize::MAX, 7, 12]), ..h };
+        assert_eq!(
+            decode_frame(&encode_frame_with_features(&huge, &map, b"png!")).unwrap_err().0,
+            "features"
+        );
     }
 
     #[test]

@@ -52,8 +52,10 @@ pub struct ServeConfig {
 /// A frame waiting in a stream's queue.
 struct Pending {
     header: FrameHeader,
-    /// The image bytes (the message after its header).
+    /// The image bytes (the message after its header and feature map).
     image: Bytes,
+    /// The client's feature map of the frame, where it sent one.
+    features: Option<Vec<f32>>,
     arrived: Instant,
 }
 
@@ -525,8 +527,8 @@ fn accept_frame(svc: &Service, handle: &StreamHandle, data: Bytes, tx: &mpsc::Se
             svc.metrics.replies_dropped.fetch_add(1, Ordering::Relaxed);
         }
     };
-    let (header, image) = match decode_frame(&data) {
-        Ok((h, image)) => (h, data.slice(data.len() - image.len()..)),
+    let (header, features, image) = match decode_frame(&data) {
+        Ok(p) => (p.header, p.features, data.slice(data.len() - p.image.len()..)),
         Err((field, message)) => {
             svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
             return reply(ServerMessage::Error { frame: None, field, message });
@@ -542,7 +544,7 @@ fn accept_frame(svc: &Service, handle: &StreamHandle, data: Bytes, tx: &mpsc::Se
     }
     let dropped: Vec<u64> = {
         let Ok(mut q) = handle.queue.lock() else { return };
-        q.push_back(Pending { header, image, arrived: Instant::now() });
+        q.push_back(Pending { header, image, features, arrived: Instant::now() });
         let mut out = Vec::new();
         while q.len() > svc.limits.queue_depth.max(1) {
             if let Some(p) = q.pop_front() {
@@ -586,7 +588,7 @@ async fn work(svc: Arc<Service>, handle: Arc<StreamHandle>, tx: mpsc::Sender<Ser
             .compute
             .run(move || {
                 let queue_ms = job.arrived.elapsed().as_secs_f64() * 1e3;
-                let out = state.process(&shared, &job.header, &job.image, max_pixels);
+                let out = state.process(&shared, &job.header, job.features, &job.image, max_pixels);
                 (state, job.header, out, queue_ms)
             })
             .await;

@@ -5,6 +5,7 @@
 
 use crate::protocol::{ClientHand, FrameHeader, SeenHand, StageLatency, StreamOptions};
 use madiff_geometry::{estimate_pair, frame_features, Features, GreyImage, MaskBox, PairParams, IDENTITY};
+use madiff_train::config::FeatureKind;
 use madiff_train::experiment::Experiment;
 use madiff_train::video::forecast::{self, is_keyframe, observed_length, ForecastOptions, Latency};
 use madiff_train::video::observe::{FrameObservation, Observation};
@@ -86,6 +87,8 @@ pub struct StreamState {
     /// reads, and their client numbers.
     ring: Observation,
     numbers: VecDeque<u64>,
+    /// The client's feature maps of the ring's frames (a run on precomputed maps only).
+    maps: VecDeque<Vec<f32>>,
     /// Frames processed (the stream's timeline length).
     processed: usize,
     keyframes: usize,
@@ -130,6 +133,7 @@ impl StreamState {
             last_frame: None,
             ring: Observation { size: (0, 0), fps: None, frames: Vec::new(), images: Vec::new() },
             numbers: VecDeque::new(),
+            maps: VecDeque::new(),
             processed: 0,
             keyframes: 0,
             latest: None,
@@ -163,15 +167,19 @@ impl StreamState {
         }
     }
 
-    /// Processes one frame: the image bytes (JPEG or PNG) and its header. A refused frame
-    /// leaves the state as it was.
+    /// Processes one frame: the image bytes (JPEG or PNG), its header and, for a run on
+    /// precomputed maps (`features.source = "npy"`), the client's (C, 7, 12) map of it (which
+    /// every frame of such a run needs, and no other run takes). A refused frame leaves the
+    /// state as it was.
     pub fn process(
         &mut self,
         shared: &Shared,
         header: &FrameHeader,
+        map: Option<Vec<f32>>,
         image: &[u8],
         max_pixels: u64,
     ) -> Result<FrameOutcome, FrameError> {
+        let map = check_map(shared, map)?;
         if let Some(last) = self.last_frame {
             if header.frame <= last {
                 return Err(FrameError::new(
@@ -193,7 +201,7 @@ impl StreamState {
             None => self.track(shared, &rgb)?,
         };
         let tracking_ms = ms(t);
-        self.observe(shared, header.frame, rgb, &grey, hands, decode_ms, tracking_ms)
+        self.observe(shared, header.frame, rgb, &grey, hands, map, decode_ms, tracking_ms)
     }
 
     /// Appends a decoded frame with its hands to the timeline and forecasts it if it is a keyframe.
@@ -205,6 +213,7 @@ impl StreamState {
         rgb: image::RgbImage,
         grey: &GreyImage,
         hands: Vec<HandRecord>,
+        map: Option<Vec<f32>>,
         decode_ms: f64,
         tracking_ms: f64,
     ) -> Result<FrameOutcome, FrameError> {
@@ -237,9 +246,15 @@ impl StreamState {
             homography_ms,
         });
         self.numbers.push_back(frame);
+        if let Some(m) = map {
+            self.maps.push_back(m);
+        }
         if self.ring.frames.len() > self.keep {
             self.ring.frames.remove(0);
             self.numbers.pop_front();
+            if self.maps.len() > self.keep {
+                self.maps.pop_front();
+            }
         }
         let index = self.processed;
         self.processed += 1;
@@ -276,13 +291,27 @@ impl StreamState {
                 ),
             ));
         }
-        // The feature source reads the keyframe's image only.
+        // The feature source reads the keyframe's image only; a run on precomputed maps reads
+        // the window's maps, the client's.
         let png = self.scratch.join(format!("frame_{k:06}.png"));
-        let needs_frames = shared.exp.cfg.features.source != madiff_train::config::FeatureKind::None;
+        let maps = forecast::window_maps_path(&self.scratch, k);
         let t = Instant::now();
-        if needs_frames {
-            madiff_viz::write_png_scratch(&png, rgb)
+        match shared.exp.cfg.features.source {
+            FeatureKind::None => {}
+            FeatureKind::Npy => {
+                let window: Vec<&[f32]> = (0..self.window)
+                    .map(|j| self.maps[k - (self.window - 1 - j) * self.opts.stride].as_slice())
+                    .collect();
+                forecast::write_window_maps(
+                    &maps,
+                    &window,
+                    shared.exp.cfg.model.glip_channels,
+                    shared.exp.cfg.run.max_len,
+                )
                 .map_err(|e| FrameError::new("scratch", e.to_string()))?;
+            }
+            _ => madiff_viz::write_png_scratch(&png, rgb)
+                .map_err(|e| FrameError::new("scratch", e.to_string()))?,
         }
         let write_ms = ms(t);
         let result = forecast::forecast_keyframe(
@@ -294,6 +323,7 @@ impl StreamState {
             &self.scratch,
         );
         let _ = std::fs::remove_file(&png);
+        let _ = std::fs::remove_file(&maps);
         let (fc, skipped) = result.map_err(|e| FrameError::new("forecast", e.to_string()))?;
         let skipped = skipped.into_iter().map(|s| s.reason).collect();
         let frame_of = |i: usize| self.numbers.get(i).copied().unwrap_or(0);
@@ -350,6 +380,32 @@ impl StreamState {
 impl Drop for StreamState {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.scratch);
+    }
+}
+
+/// The frame's map as the run needs it: required (C, 7, 12) for a run on precomputed maps,
+/// refused for any other run.
+fn check_map(shared: &Shared, map: Option<Vec<f32>>) -> Result<Option<Vec<f32>>, FrameError> {
+    let cfg = &shared.exp.cfg;
+    let c = cfg.model.glip_channels;
+    match (cfg.features.source, map) {
+        (FeatureKind::Npy, None) => Err(FrameError::new(
+            "features",
+            format!("this run reads precomputed maps (features.source \"npy\"): every frame needs its [{c}, 7, 12] map"),
+        )),
+        (FeatureKind::Npy, Some(m)) if m.len() != c * 84 => Err(FrameError::new(
+            "features",
+            format!("a map of {} channels; this run's maps have {c} ([{c}, 7, 12])", m.len() / 84),
+        )),
+        (FeatureKind::Npy, Some(m)) => Ok(Some(m)),
+        (_, None) => Ok(None),
+        (source, Some(_)) => Err(FrameError::new(
+            "features",
+            format!(
+                "this run computes its features from the frames (features.source {}); send no map",
+                serde_json::to_string(&source).unwrap_or_default()
+            ),
+        )),
     }
 }
 

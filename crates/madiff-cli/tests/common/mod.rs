@@ -69,6 +69,18 @@ pub fn tiny_run(dir: &Path, config: &str) -> PathBuf {
     run_dir
 }
 
+/// Writes `checkpoint` (a run with `features.source = "none"`) as a run on precomputed maps
+/// (`"npy"`) at `out`, with the same weights: the checkpoint embeds its configuration as JSON, and
+/// the source is swapped in place.
+pub fn as_npy_run(checkpoint: &Path, out: &Path) {
+    let bytes = std::fs::read(checkpoint).unwrap();
+    let needle = br#"\"source\":\"none\""#;
+    let at = bytes.windows(needle.len()).position(|w| w == needle).expect("the checkpoint embeds its config");
+    let mut patched = bytes;
+    patched[at..at + needle.len()].copy_from_slice(br#"\"source\":\"npy\" "#);
+    std::fs::write(out, patched).unwrap();
+}
+
 pub fn asset(rel: &str) -> PathBuf {
     let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../.assets")).join(rel);
     assert!(p.exists(), "{} missing: run scripts/setup-assets.sh", p.display());

@@ -14,7 +14,7 @@ use madiff_data::homography::{apply, compose, invert, IDENTITY};
 use madiff_data::{Canvas, Clip, FrameSource, Hand, Homography};
 use madiff_vision::hands::Side;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// How keyframes and windows are laid out.
@@ -148,9 +148,43 @@ fn track_points(
     Some((out, seen.len() - known.len()))
 }
 
+/// Where [`forecast_keyframe`] reads the maps of keyframe `k`'s window for a run on precomputed
+/// maps (`features.source = "npy"`): written by the caller with [`write_window_maps`].
+pub fn window_maps_path(frame_dir: &Path, k: usize) -> PathBuf {
+    frame_dir.join(format!("maps_{k:06}.npy"))
+}
+
+/// Writes the maps of a keyframe's window, one (C·7·12) map per waypoint in window order, as
+/// the (max_len, C, 7, 12) file [`forecast_keyframe`] reads at `path`: the window's maps, then
+/// the keyframe's map held over the future slots (no future frame exists online, as for the
+/// egomotion, which is held too). Written for the same process to read back: no flush to disk.
+pub fn write_window_maps(path: &Path, maps: &[&[f32]], channels: usize, max_len: usize) -> Result<()> {
+    let per = channels * 84;
+    let Some(last) = maps.last() else {
+        return Err(TrainError::input(path, "features", "a window needs at least one map"));
+    };
+    if let Some(i) = maps.iter().position(|m| m.len() != per) {
+        return Err(TrainError::input(
+            path,
+            "features",
+            format!("map {i} has {} values, expected {channels}×7×12 = {per}", maps[i].len()),
+        ));
+    }
+    let rows = max_len.max(maps.len());
+    let mut values = Vec::with_capacity(rows * per);
+    for j in 0..rows {
+        values.extend_from_slice(maps.get(j).unwrap_or(last));
+    }
+    let arr = madiff_data::npy::NdArray::from_f32(vec![rows, channels, 7, 12], values)
+        .map_err(|m| TrainError::input(path, "features", m))?;
+    madiff_data::atomic::write_atomic_io(path, &madiff_data::npy::to_bytes(&arr), false)
+        .map_err(|e| TrainError::input(path, "features", e.to_string()))
+}
+
 /// The clip of hand `id` over `frames` (ending at the keyframe): waypoints and homographies in
 /// the window's first frame. Only the keyframe's image exists on disk (the feature source reads
-/// the last observed frame only).
+/// the last observed frame only); with `maps`, the window's maps file ([`window_maps_path`])
+/// and its rows.
 fn window_clip(
     obs: &Observation,
     frames: &[usize],
@@ -158,6 +192,7 @@ fn window_clip(
     side: Side,
     points_px: &[[f64; 2]],
     frame_dir: &Path,
+    maps: Option<(&Path, usize)>,
 ) -> Clip {
     let (w, h) = obs.size;
     let mut stack = vec![IDENTITY];
@@ -186,7 +221,7 @@ fn window_clip(
         frame_ids: frames.iter().map(|&f| f as u32).collect(),
         canvas: Canvas::First,
         homographies: Some(stack),
-        features: None,
+        features: maps.map(|(p, rows)| madiff_data::FeatureRef { path: p.to_path_buf(), frames: 0..rows }),
         frames: Some(FrameSource::Files(
             frames.iter().map(|f| frame_dir.join(format!("frame_{f:06}.png"))).collect(),
         )),
@@ -230,7 +265,8 @@ pub fn forecast_keyframes(
 /// Forecasts keyframe `k` of `obs`, the `ordinal`-th keyframe (it samples with seed
 /// `opts.seed + ordinal`): one forecast per hand seen there with a full enough window, and the
 /// hands (or the keyframe) without one. The frame `k` needs a full window behind it
-/// ([`is_keyframe`]) and its image in `frame_dir` where the feature source reads frames.
+/// ([`is_keyframe`]) and its image in `frame_dir` where the feature source reads frames; a run
+/// on precomputed maps (`npy`) reads the window's maps from [`window_maps_path`] instead.
 pub fn forecast_keyframe(
     exp: &Experiment,
     obs: &Observation,
@@ -261,13 +297,16 @@ pub fn forecast_keyframe(
         homography_ms: stage(&|f| f.homography_ms),
         ..Latency::default()
     };
+    let maps_file = window_maps_path(frame_dir, k);
+    let maps = (exp.cfg.features.source == crate::config::FeatureKind::Npy)
+        .then_some((maps_file.as_path(), exp.cfg.run.max_len.max(window)));
     let mut clips = Vec::new();
     let mut meta = Vec::new();
     for hand in &obs.frames[k].hands {
         match track_points(obs, &frames, hand.id, opts.min_coverage) {
             Some((pts, filled)) => {
                 clips.push(with_future_slots(
-                    &window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir),
+                    &window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir, maps),
                     exp.cfg.run.max_len,
                 ));
                 meta.push((hand.id, hand.handedness, filled));
@@ -398,10 +437,29 @@ mod tests {
         // Each frame is the previous one shifted: x in frame f is x + 2 in frame f − 1.
         let o = obs(&[Some([10.0, 10.0]); 5]);
         assert_eq!(between(&o, 1, 4)[0][2], 6.0);
-        let c = window_clip(&o, &[1, 3], 7, Side::Right, &[[10.0, 10.0], [10.0, 10.0]], Path::new("/tmp"));
+        let c =
+            window_clip(&o, &[1, 3], 7, Side::Right, &[[10.0, 10.0], [10.0, 10.0]], Path::new("/tmp"), None);
         assert_eq!(c.points[0], [0.1, 0.2]);
         assert!((c.points[1][0] - 0.14).abs() < 1e-6);
         assert_eq!(c.canvas, Canvas::First);
         assert_eq!(c.frame_ids, vec![1, 3]);
+    }
+
+    #[test]
+    fn window_maps_hold_the_keyframe_map_over_the_future_slots() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = window_maps_path(dir.path(), 42);
+        let (a, b): (Vec<f32>, Vec<f32>) = ((0..168).map(|i| i as f32).collect(), vec![-1.5; 168]);
+        write_window_maps(&path, &[&a, &b], 2, 5).unwrap();
+        let arr = madiff_data::npy::read(&path).unwrap();
+        assert_eq!(arr.shape, vec![5, 2, 7, 12]);
+        let v = arr.to_f32();
+        assert_eq!(&v[..168], &a[..]);
+        for row in 1..5 {
+            assert_eq!(&v[row * 168..(row + 1) * 168], &b[..], "row {row}");
+        }
+        let e = write_window_maps(&path, &[&a, &b[..10]], 2, 5).unwrap_err().to_string();
+        assert!(e.contains("map 1 has 10 values"), "{e}");
+        assert!(write_window_maps(&path, &[], 2, 5).is_err());
     }
 }
