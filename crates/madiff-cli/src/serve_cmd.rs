@@ -70,6 +70,10 @@ pub struct ServeArgs {
     /// hand followed it runs on every frame.
     #[arg(long, default_value_t = 4)]
     palm_every: usize,
+    /// Run the denoiser's large products in bf16 on AMX tiles (f32 sums): faster forecasts on a
+    /// CPU with AMX, with relative errors of about 1e-3 in those products. Refused elsewhere.
+    #[arg(long)]
+    bf16: bool,
     /// Seconds given to open streams to finish on SIGTERM.
     #[arg(long, default_value_t = 30.0)]
     grace: f64,
@@ -79,8 +83,15 @@ pub struct ServeArgs {
 pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
     let device = madiff_model::parse_device(&a.device)?;
     let file = madiff_train::commands::resolve_checkpoint(&a.checkpoint)?;
-    let (exp, _) = madiff_train::Experiment::load(&file, &device, false)
+    let (mut exp, _) = madiff_train::Experiment::load(&file, &device, false)
         .with_context(|| format!("loading {}", file.display()))?;
+    if a.bf16 {
+        anyhow::ensure!(
+            device.is_cpu() && madiff_model::ops::bf16_available(),
+            "--bf16 needs a CPU with AMX (amx-bf16, amx-tile) and Linux's permission for its tiles"
+        );
+        exp.precision = madiff_model::diffusion::Precision::Bf16;
+    }
     if exp.cfg.features.source == madiff_train::config::FeatureKind::Npy {
         eprintln!(
             "madiff serve: {} reads precomputed maps (features.source \"npy\"): every frame must carry its [{}, 7, 12] map (`madiff client --maps`)",

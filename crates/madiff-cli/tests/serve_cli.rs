@@ -642,6 +642,60 @@ fn client_maps_feed_a_run_on_precomputed_maps() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `--bf16`: on a CPU with AMX the forecasts stay within bf16 rounding of the f32 service's;
+/// elsewhere the service refuses to start, saying what it needs.
+#[test]
+fn bf16_forecasts_stay_close_to_f32_or_the_flag_is_refused() {
+    let dir = scratch("bf16");
+    let run_dir = tiny_run(&dir, CONFIG);
+    if !madiff_model::ops::bf16_available() {
+        let out = madiff()
+            .args(["serve", "--bf16", "--listen", "127.0.0.1:0", "--checkpoint"])
+            .arg(&run_dir)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && e.contains("--bf16 needs a CPU with AMX"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
+    }
+    let (f32_server, bf16_server) = (Server::start(&run_dir, &[]), Server::start(&run_dir, &["--bf16"]));
+    let video = panning(12, (96, 54));
+    let rt = runtime();
+    let (want, got) = rt.block_on(async {
+        let hands = |i: usize| hand(0, i);
+        let run = |url: String| {
+            let v = video.clone();
+            async move {
+                ServiceClient::new(&url)
+                    .stream(&opts(3, 1), &v, 20.0, Some(&hands), &mut |_| {})
+                    .await
+                    .unwrap()
+            }
+        };
+        (run(f32_server.url.clone()).await, run(bf16_server.url.clone()).await)
+    });
+    check_forecasts(&want, 0, 3, 6);
+    check_forecasts(&got, 0, 3, 6);
+    let (mut worst, mut spread) = (0f32, 0f32);
+    for (w, g) in want.forecasts.iter().zip(&got.forecasts) {
+        for (ws, gs) in w.hands[0].samples.iter().zip(&g.hands[0].samples) {
+            for (p, q) in ws.iter().zip(gs) {
+                worst = worst.max((p[0] - q[0]).abs().max((p[1] - q[1]).abs()));
+            }
+        }
+        let s = &w.hands[0].samples;
+        spread = spread.max((s[0].last().unwrap()[0] - s[1].last().unwrap()[0]).abs());
+    }
+    assert!(worst > 0.0, "bf16 gave the f32 forecasts bit for bit: the flag did nothing");
+    assert!(
+        worst < 0.01 * spread.max(1.0),
+        "bf16 moved a waypoint by {worst} px (samples spread {spread} px)"
+    );
+    drop((f32_server, bf16_server));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn sigterm_lets_open_streams_finish_and_stops_the_service() {
     let dir = scratch("sigterm");

@@ -10,7 +10,9 @@ use crate::goal::GoalDetector;
 use crate::prepare::{PrepareOptions, Prepared};
 use crate::seeds::Seeds;
 use candle_core::{Device, Tensor};
-use madiff_model::diffusion::{sample_many, training_losses, NoiseSchedule, SeededNoise, TimestepDraw};
+use madiff_model::diffusion::{
+    training_losses, NoiseSchedule, Precision, SamplingPipeline, SeededNoise, TimestepDraw,
+};
 use madiff_model::madiff::hold_future_motion;
 use madiff_model::{Batch, Madiff, Masks, ParamStore};
 use std::collections::{BTreeMap, HashMap};
@@ -61,6 +63,10 @@ pub struct Experiment {
     pub features: Box<dyn FeatureSource + Send + Sync>,
     /// The sqrt noise schedule (1000 steps).
     pub schedule: NoiseSchedule,
+    /// The arithmetic of the denoiser's large products when sampling ([`Experiment::predict`]):
+    /// f32 (the default), or bf16 on AMX tiles where the CPU has them (an inference mode; see
+    /// [`madiff_model::diffusion::Precision`]).
+    pub precision: Precision,
     goal: Option<GoalDetector>,
     device: Device,
 }
@@ -130,6 +136,7 @@ impl Experiment {
             net,
             features,
             schedule: NoiseSchedule::sqrt(1000),
+            precision: Precision::F32,
             goal,
             device: device.clone(),
         })
@@ -235,7 +242,11 @@ impl Experiment {
             Net::Madiff(m) => {
                 let enc = m.encode(&held, &masks)?;
                 let opts = self.cfg.sample_options(frame_size);
-                let w = sample_many(m, &enc, &masks, &self.schedule, &opts, &mut SeededNoise::new(seed), k)?;
+                let pipe = SamplingPipeline {
+                    precision: self.precision,
+                    ..SamplingPipeline::from_options(m, &self.schedule, &opts)
+                };
+                let w = pipe.run_many(&enc, &masks, &mut SeededNoise::new(seed), k)?;
                 (k, w.flatten_all()?.to_vec1::<f32>()?)
             }
             Net::Seq2seq(s) => (1, s.predict(&held, &masks)?.flatten_all()?.to_vec1::<f32>()?),

@@ -136,9 +136,9 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
         Ok(a)
     })?;
     // C (mp × np), one task per (chunk of ROWS rows, block of 32 columns): a task's rows of A
-    // and columns of B stay in cache.
-    let mut c = vec![0f32; mp * np];
-    let cp = super::kernel::SharedMut(c.as_mut_ptr());
+    // and columns of B stay in cache. The tasks write every value of C, so it is not zeroed.
+    let mut c = super::kernel::Unfilled::new(mp * np);
+    let cp = c.ptr();
     let (chunks, blocks) = (mp.div_ceil(ROWS), np / BLOCK);
     (0..chunks * blocks).into_par_iter().for_each(|t| {
         let (i0, j0) = ((t / blocks) * ROWS, (t % blocks) * BLOCK);
@@ -146,9 +146,18 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
         // rows i0..i0 + ROWS (within mp) of the columns j0..j0 + 32 of C (mp × np values).
         unsafe { tile_block(np, kp, a.as_ptr(), w.data.as_ptr(), cp, i0..(i0 + ROWS).min(mp), j0) }
     });
+    // SAFETY: the tasks cover every row block of mp and every column block of np.
+    let mut c = unsafe { c.assume_written() };
     let n = w.n;
-    let mut y = vec![0f32; m * n];
-    y.par_chunks_mut(n.max(1)).zip(c.par_chunks(np)).for_each(|(yr, cr)| yr.copy_from_slice(&cr[..n]));
+    // Where n needs no padding, C's first m rows are y as they lie.
+    let mut y = if n == np {
+        c.truncate(m * n);
+        c
+    } else {
+        let mut y = vec![0f32; m * n];
+        y.par_chunks_mut(n.max(1)).zip(c.par_chunks(np)).for_each(|(yr, cr)| yr.copy_from_slice(&cr[..n]));
+        y
+    };
     if let Some(add) = add {
         with_data(add, "bf16 addend", |av| {
             y.par_iter_mut().zip(av.par_iter()).for_each(|(o, &v)| *o += v);
