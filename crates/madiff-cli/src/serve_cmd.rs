@@ -109,7 +109,9 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         sift: madiff_geometry::SiftParams { upsample: a.egomotion_upsample, ..Default::default() },
         ..Default::default()
     };
-    let workers = if a.workers == 0 { rayon::current_num_threads().max(1) } else { a.workers };
+    // 0 in a thread count: one per core.
+    let per_core = |n: usize| if n == 0 { rayon::current_num_threads().max(1) } else { n };
+    let workers = per_core(a.workers);
     let limits = madiff_serve::Limits {
         max_streams: a.max_streams,
         max_frame_pixels: a.max_frame_pixels,
@@ -136,11 +138,7 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         checkpoint: file.clone(),
         limits,
         workers,
-        worker_threads: if a.worker_threads == 0 {
-            rayon::current_num_threads().max(1)
-        } else {
-            a.worker_threads
-        },
+        worker_threads: per_core(a.worker_threads),
         scratch: scratch.clone(),
     };
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;

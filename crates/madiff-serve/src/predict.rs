@@ -84,12 +84,7 @@ fn decode_map(b64: &str) -> Result<Vec<f32>, String> {
     if bytes.is_empty() || bytes.len() % (84 * 4) != 0 {
         return Err(format!("{} bytes: a map is C·7·12 f32 values (a multiple of 336 bytes)", bytes.len()));
     }
-    let values: Vec<f32> =
-        bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-    match values.iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(format!("value {i} of the map is not finite ({})", values[i])),
-        None => Ok(values),
-    }
+    crate::protocol::map_values(&bytes)
 }
 
 /// Runs one predict request (blocking).
@@ -212,8 +207,9 @@ fn predict_clip(
         min_coverage: 0.0,
     };
     let t = Instant::now();
-    let (fc, skipped) = forecast_keyframe(&shared.exp, &obs, n - 1, 0, &fopts, std::path::Path::new("."))
-        .map_err(|e| err("forecast", e.to_string()))?;
+    let (fc, skipped) =
+        forecast_keyframe(&shared.exp, &obs, n - 1, 0, &fopts, std::path::Path::new("."), None)
+            .map_err(|e| err("forecast", e.to_string()))?;
     let total = t.elapsed().as_secs_f64() * 1e3;
     let skipped = skipped.into_iter().map(|s| s.reason).collect();
     Ok(match fc {

@@ -254,11 +254,7 @@ pub fn decode_frame(msg: &[u8]) -> Result<FrameParts<'_>, (String, String)> {
                     ),
                 )
             })?;
-            let values: Vec<f32> =
-                rest[..bytes].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-                return Err(err("features", format!("value {i} of the map is not finite ({})", values[i])));
-            }
+            let values = map_values(&rest[..bytes]).map_err(|m| err("features", m))?;
             rest = &rest[bytes..];
             Some(values)
         }
@@ -267,6 +263,17 @@ pub fn decode_frame(msg: &[u8]) -> Result<FrameParts<'_>, (String, String)> {
         return Err(err("image", "no image bytes after the header".into()));
     }
     Ok(FrameParts { header, features, image: rest })
+}
+
+/// A feature map's values from their little-endian f32 bytes; an error names the first value
+/// that is not finite.
+pub fn map_values(bytes: &[u8]) -> Result<Vec<f32>, String> {
+    let values: Vec<f32> =
+        bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(format!("value {i} of the map is not finite ({})", values[i])),
+        None => Ok(values),
+    }
 }
 
 /// The JSON body of an error answer.

@@ -291,28 +291,21 @@ impl StreamState {
                 ),
             ));
         }
-        // The feature source reads the keyframe's image only; a run on precomputed maps reads
+        // The feature source reads the keyframe's image only; a run on precomputed maps takes
         // the window's maps, the client's.
         let png = self.scratch.join(format!("frame_{k:06}.png"));
-        let maps = forecast::window_maps_path(&self.scratch, k);
         let t = Instant::now();
-        match shared.exp.cfg.features.source {
-            FeatureKind::None => {}
-            FeatureKind::Npy => {
-                let window: Vec<&[f32]> = (0..self.window)
-                    .map(|j| self.maps[k - (self.window - 1 - j) * self.opts.stride].as_slice())
-                    .collect();
-                forecast::write_window_maps(
-                    &maps,
-                    &window,
-                    shared.exp.cfg.model.glip_channels,
-                    shared.exp.cfg.run.max_len,
-                )
-                .map_err(|e| FrameError::new("scratch", e.to_string()))?;
+        let window: Vec<&[f32]> = match shared.exp.cfg.features.source {
+            FeatureKind::None => Vec::new(),
+            FeatureKind::Npy => (0..self.window)
+                .map(|j| self.maps[k - (self.window - 1 - j) * self.opts.stride].as_slice())
+                .collect(),
+            _ => {
+                madiff_viz::write_png_scratch(&png, rgb)
+                    .map_err(|e| FrameError::new("scratch", e.to_string()))?;
+                Vec::new()
             }
-            _ => madiff_viz::write_png_scratch(&png, rgb)
-                .map_err(|e| FrameError::new("scratch", e.to_string()))?,
-        }
+        };
         let write_ms = ms(t);
         let result = forecast::forecast_keyframe(
             &shared.exp,
@@ -321,9 +314,9 @@ impl StreamState {
             ordinal,
             &self.forecast_options(),
             &self.scratch,
+            Some(&window),
         );
         let _ = std::fs::remove_file(&png);
-        let _ = std::fs::remove_file(&maps);
         let (fc, skipped) = result.map_err(|e| FrameError::new("forecast", e.to_string()))?;
         let skipped = skipped.into_iter().map(|s| s.reason).collect();
         let frame_of = |i: usize| self.numbers.get(i).copied().unwrap_or(0);

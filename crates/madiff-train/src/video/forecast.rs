@@ -9,12 +9,12 @@ use crate::error::{Result, TrainError};
 use crate::evaluate::{clip_prediction, predict_prepared};
 use crate::experiment::Experiment;
 use crate::figures::sample_hotspot;
-use crate::prepare::{prepare, with_future_slots};
+use crate::prepare::{prepare, with_future_slots, Prepared};
 use madiff_data::homography::{apply, compose, invert, IDENTITY};
 use madiff_data::{Canvas, Clip, FrameSource, Hand, Homography};
 use madiff_vision::hands::Side;
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// How keyframes and windows are laid out.
@@ -148,43 +148,33 @@ fn track_points(
     Some((out, seen.len() - known.len()))
 }
 
-/// Where [`forecast_keyframe`] reads the maps of keyframe `k`'s window for a run on precomputed
-/// maps (`features.source = "npy"`): written by the caller with [`write_window_maps`].
-pub fn window_maps_path(frame_dir: &Path, k: usize) -> PathBuf {
-    frame_dir.join(format!("maps_{k:06}.npy"))
-}
-
-/// Writes the maps of a keyframe's window, one (C·7·12) map per waypoint in window order, as
-/// the (max_len, C, 7, 12) file [`forecast_keyframe`] reads at `path`: the window's maps, then
-/// the keyframe's map held over the future slots (no future frame exists online, as for the
-/// egomotion, which is held too). Written for the same process to read back: no flush to disk.
-pub fn write_window_maps(path: &Path, maps: &[&[f32]], channels: usize, max_len: usize) -> Result<()> {
+/// The features of a keyframe clip of `slots` waypoints (the window, then the future slots) on a
+/// run on precomputed maps, laid out as a `.npy` clip's are prepared (`max_len` maps of C·7·12):
+/// the window's `maps` (one per waypoint, in order), the keyframe's map held over the future
+/// slots (no future frame exists online, as for the egomotion, which is held too), zeros after.
+fn window_maps(maps: &[&[f32]], channels: usize, slots: usize, max_len: usize) -> Result<Vec<f32>> {
     let per = channels * 84;
+    let src = Path::new("keyframe");
     let Some(last) = maps.last() else {
-        return Err(TrainError::input(path, "features", "a window needs at least one map"));
+        return Err(TrainError::input(src, "features", "a window needs at least one map"));
     };
     if let Some(i) = maps.iter().position(|m| m.len() != per) {
         return Err(TrainError::input(
-            path,
+            src,
             "features",
             format!("map {i} has {} values, expected {channels}×7×12 = {per}", maps[i].len()),
         ));
     }
-    let rows = max_len.max(maps.len());
-    let mut values = Vec::with_capacity(rows * per);
-    for j in 0..rows {
-        values.extend_from_slice(maps.get(j).unwrap_or(last));
+    let mut values = vec![0f32; max_len * per];
+    for (j, row) in values.chunks_exact_mut(per).take(slots).enumerate() {
+        row.copy_from_slice(maps.get(j).unwrap_or(last));
     }
-    let arr = madiff_data::npy::NdArray::from_f32(vec![rows, channels, 7, 12], values)
-        .map_err(|m| TrainError::input(path, "features", m))?;
-    madiff_data::atomic::write_atomic_io(path, &madiff_data::npy::to_bytes(&arr), false)
-        .map_err(|e| TrainError::input(path, "features", e.to_string()))
+    Ok(values)
 }
 
 /// The clip of hand `id` over `frames` (ending at the keyframe): waypoints and homographies in
 /// the window's first frame. Only the keyframe's image exists on disk (the feature source reads
-/// the last observed frame only); with `maps`, the window's maps file ([`window_maps_path`])
-/// and its rows.
+/// the last observed frame only).
 fn window_clip(
     obs: &Observation,
     frames: &[usize],
@@ -192,7 +182,6 @@ fn window_clip(
     side: Side,
     points_px: &[[f64; 2]],
     frame_dir: &Path,
-    maps: Option<(&Path, usize)>,
 ) -> Clip {
     let (w, h) = obs.size;
     let mut stack = vec![IDENTITY];
@@ -221,13 +210,34 @@ fn window_clip(
         frame_ids: frames.iter().map(|&f| f as u32).collect(),
         canvas: Canvas::First,
         homographies: Some(stack),
-        features: maps.map(|(p, rows)| madiff_data::FeatureRef { path: p.to_path_buf(), frames: 0..rows }),
+        features: None,
         frames: Some(FrameSource::Files(
             frames.iter().map(|f| frame_dir.join(format!("frame_{f:06}.png"))).collect(),
         )),
         affordance: Vec::new(),
         verb: None,
     }
+}
+
+/// The keyframe clips prepared for `exp`; a run on precomputed maps takes the window's `maps`
+/// (in memory: the clips carry no feature files).
+fn prepare_window(exp: &Experiment, clips: &[Clip], maps: Option<&[&[f32]]>) -> Result<Vec<Prepared>> {
+    let mut popts = exp.prepare_options();
+    let Some(channels) = popts.npy_channels.take() else {
+        return prepare(clips, &popts);
+    };
+    let maps = maps.ok_or_else(|| {
+        TrainError::input(
+            Path::new("keyframe"),
+            "features",
+            "a run on precomputed maps needs the window's maps",
+        )
+    })?;
+    let mut prepared = prepare(clips, &popts)?;
+    for p in &mut prepared {
+        p.glip = Some(window_maps(maps, channels, p.n_valid, popts.max_len)?);
+    }
+    Ok(prepared)
 }
 
 /// The keyframes of a video of `n` frames: every `every`-th frame from the first with a full window.
@@ -254,7 +264,7 @@ pub fn forecast_keyframes(
     let mut skipped = Vec::new();
     let keys = keyframes(obs.frames.len(), window, opts);
     for (ki, &k) in keys.iter().enumerate() {
-        let (forecast, skips) = forecast_keyframe(exp, obs, k, ki, opts, frame_dir)?;
+        let (forecast, skips) = forecast_keyframe(exp, obs, k, ki, opts, frame_dir, None)?;
         done.extend(forecast);
         skipped.extend(skips);
         progress();
@@ -266,7 +276,8 @@ pub fn forecast_keyframes(
 /// `opts.seed + ordinal`): one forecast per hand seen there with a full enough window, and the
 /// hands (or the keyframe) without one. The frame `k` needs a full window behind it
 /// ([`is_keyframe`]) and its image in `frame_dir` where the feature source reads frames; a run
-/// on precomputed maps (`npy`) reads the window's maps from [`window_maps_path`] instead.
+/// on precomputed maps (`npy`) takes the window's `maps` instead (one C·7·12 map per waypoint,
+/// in order), the keyframe's held over the future slots.
 pub fn forecast_keyframe(
     exp: &Experiment,
     obs: &Observation,
@@ -274,6 +285,7 @@ pub fn forecast_keyframe(
     ordinal: usize,
     opts: &ForecastOptions,
     frame_dir: &Path,
+    maps: Option<&[&[f32]]>,
 ) -> Result<(Option<KeyframeForecast>, Vec<Skipped>)> {
     let window = observed_length(exp.cfg.run.max_len);
     let (w, h) = (obs.size.0 as f64, obs.size.1 as f64);
@@ -297,16 +309,13 @@ pub fn forecast_keyframe(
         homography_ms: stage(&|f| f.homography_ms),
         ..Latency::default()
     };
-    let maps_file = window_maps_path(frame_dir, k);
-    let maps = (exp.cfg.features.source == crate::config::FeatureKind::Npy)
-        .then_some((maps_file.as_path(), exp.cfg.run.max_len.max(window)));
     let mut clips = Vec::new();
     let mut meta = Vec::new();
     for hand in &obs.frames[k].hands {
         match track_points(obs, &frames, hand.id, opts.min_coverage) {
             Some((pts, filled)) => {
                 clips.push(with_future_slots(
-                    &window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir, maps),
+                    &window_clip(obs, &frames, hand.id, hand.handedness, &pts, frame_dir),
                     exp.cfg.run.max_len,
                 ));
                 meta.push((hand.id, hand.handedness, filled));
@@ -328,7 +337,7 @@ pub fn forecast_keyframe(
         return Ok((None, skipped));
     }
     let t = Instant::now();
-    let prepared = prepare(&clips, &exp.prepare_options())?;
+    let prepared = prepare_window(exp, &clips, maps)?;
     latency.features_ms = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
     let preds = predict_prepared(
@@ -437,8 +446,7 @@ mod tests {
         // Each frame is the previous one shifted: x in frame f is x + 2 in frame f − 1.
         let o = obs(&[Some([10.0, 10.0]); 5]);
         assert_eq!(between(&o, 1, 4)[0][2], 6.0);
-        let c =
-            window_clip(&o, &[1, 3], 7, Side::Right, &[[10.0, 10.0], [10.0, 10.0]], Path::new("/tmp"), None);
+        let c = window_clip(&o, &[1, 3], 7, Side::Right, &[[10.0, 10.0], [10.0, 10.0]], Path::new("/tmp"));
         assert_eq!(c.points[0], [0.1, 0.2]);
         assert!((c.points[1][0] - 0.14).abs() < 1e-6);
         assert_eq!(c.canvas, Canvas::First);
@@ -447,19 +455,17 @@ mod tests {
 
     #[test]
     fn window_maps_hold_the_keyframe_map_over_the_future_slots() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = window_maps_path(dir.path(), 42);
         let (a, b): (Vec<f32>, Vec<f32>) = ((0..168).map(|i| i as f32).collect(), vec![-1.5; 168]);
-        write_window_maps(&path, &[&a, &b], 2, 5).unwrap();
-        let arr = madiff_data::npy::read(&path).unwrap();
-        assert_eq!(arr.shape, vec![5, 2, 7, 12]);
-        let v = arr.to_f32();
+        // Two waypoints, two future slots, padded to six.
+        let v = window_maps(&[&a, &b], 2, 4, 6).unwrap();
+        assert_eq!(v.len(), 6 * 168);
         assert_eq!(&v[..168], &a[..]);
-        for row in 1..5 {
+        for row in 1..4 {
             assert_eq!(&v[row * 168..(row + 1) * 168], &b[..], "row {row}");
         }
-        let e = write_window_maps(&path, &[&a, &b[..10]], 2, 5).unwrap_err().to_string();
+        assert!(v[4 * 168..].iter().all(|&x| x == 0.0));
+        let e = window_maps(&[&a, &b[..10]], 2, 4, 6).unwrap_err().to_string();
         assert!(e.contains("map 1 has 10 values"), "{e}");
-        assert!(write_window_maps(&path, &[], 2, 5).is_err());
+        assert!(window_maps(&[], 2, 4, 6).is_err());
     }
 }
