@@ -48,8 +48,8 @@ pub enum BenchCommand {
         /// `batch / samples` clips with `samples` copies each.
         #[arg(long, default_value_t = 1)]
         samples: usize,
-        /// Inference: also time the call inside sampling with its large products in bf16 on AMX
-        /// tiles.
+        /// Inference: also time the call inside sampling in bf16 (products on AMX tiles, scans in
+        /// fused arithmetic).
         #[arg(long)]
         bf16: bool,
         /// Timed repetitions (after one warm-up).
@@ -104,7 +104,7 @@ pub struct ClipBench {
     /// Timed repetitions of each path (after one warm-up).
     #[arg(long, default_value_t = 5)]
     iters: usize,
-    /// Also time the reusing paths with their large products in bf16 on AMX tiles.
+    /// Also time the reusing paths in bf16 (products on AMX tiles, scans in fused arithmetic).
     #[arg(long)]
     bf16: bool,
 }
@@ -202,6 +202,23 @@ fn scan(batch: usize, len: usize, iters: usize, dev: &Device) -> anyhow::Result<
         "iters": iters,
     });
     merge(&mut out, figures(Timing::best), figures(Timing::median));
+    if dev.is_cpu() {
+        // The inference scan (from given states, as sampling runs it) in its two arithmetics,
+        // alternated in one run.
+        use madiff_model::ops::{selective_scan_carry, ScanArith};
+        let (xt, dt, pt) = (x.as_detached_tensor(), dbc.as_detached_tensor(), p.as_detached_tensor());
+        let run = |arith| selective_scan_carry(&xt, &dt, &pt, None, arith);
+        let diff = ((&run(ScanArith::Fused)?.0 - &run(ScanArith::Exact)?.0)?.abs()?.max_all()?)
+            .to_scalar::<f32>()?;
+        let t = time_each(dev, iters, &mut [case(|| run(ScanArith::Exact)), case(|| run(ScanArith::Fused))])?;
+        let fig = |e: f64, f: f64| {
+            json!({"exact_ms": e * 1e3, "fused_ms": f * 1e3, "fused_speedup": e / f,
+                   "fused_ns_per_state_update": f * 1e9 / updates})
+        };
+        let mut inf = json!({"fused_max_abs_difference": diff});
+        merge(&mut inf, fig(t[0].best, t[1].best), fig(t[0].median, t[1].median));
+        out.as_object_mut().expect("an object").insert("inference".into(), inf);
+    }
     Ok(out)
 }
 

@@ -70,8 +70,9 @@ pub struct ServeArgs {
     /// hand followed it runs on every frame.
     #[arg(long, default_value_t = 4)]
     palm_every: usize,
-    /// Run the denoiser's large products in bf16 on AMX tiles (f32 sums): faster forecasts on a
-    /// CPU with AMX, with relative errors of about 1e-3 in those products. Refused elsewhere.
+    /// Fast inference: the denoiser's products in bf16 on AMX tiles (f32 sums) and its scans in
+    /// fused arithmetic. Forecasts about 2.5× faster on a CPU with AMX, with relative errors of
+    /// about 1e-3 in those products. Refused elsewhere.
     #[arg(long)]
     bf16: bool,
     /// Seconds given to open streams to finish on SIGTERM.

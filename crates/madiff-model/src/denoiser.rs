@@ -7,6 +7,7 @@ use crate::mamba::{BlockBf16, MambaBlock, SharedRows};
 use crate::ops::FixedHalf;
 use crate::params::Scope;
 use candle_core::{DType, Tensor};
+use std::sync::Arc;
 
 pub use crate::denoisers::embedding::timestep_embedding;
 pub use crate::denoisers::Denoiser;
@@ -42,14 +43,15 @@ impl DenoiserBlock for MambaBlock {
 /// runs the shared prefix once per clip and the other frames once per copy
 /// ([`MambaBlock::apply_shared`]). Equal to [`BlockStack::forward`] on the tiled batch up to
 /// the order of floating-point sums (the prefix's outputs are those of the first copy); with
-/// bf16 the two large products of every block run in bf16 on AMX tiles instead (inputs rounded
-/// to 8 significant bits).
+/// bf16 every block's products run in bf16 on AMX tiles instead (inputs rounded to 8
+/// significant bits) and its scan in fused arithmetic
+/// ([`crate::diffusion::Precision::Bf16`]).
 #[derive(Debug)]
 pub struct SharedHoiMamba<'a> {
     model: &'a HoiMamba,
     fixed: Vec<FixedHalf>,
     /// Packed weights per block where the products run in bf16; empty for f32.
-    bf16: Vec<BlockBf16>,
+    bf16: Vec<Arc<BlockBf16>>,
     rows: SharedRows,
 }
 
@@ -60,7 +62,7 @@ impl<'a> SharedHoiMamba<'a> {
     }
 
     /// Binds `model` to the encoded egomotion m (clips, L, H) of `samples` copies sharing their
-    /// first `prefix` frames (fewer than L), its large products in bf16 on AMX tiles with `bf16`.
+    /// first `prefix` frames (fewer than L), in the fast inference of bf16 products with `bf16`.
     /// Needs f32 tensors on the CPU, a model that [`SharedHoiMamba::supports`] sharing and, for
     /// bf16, a CPU with AMX ([`crate::ops::bf16_available`]).
     pub fn new(model: &'a HoiMamba, m: &Tensor, samples: usize, prefix: usize, bf16: bool) -> Result<Self> {
@@ -76,11 +78,10 @@ impl<'a> SharedHoiMamba<'a> {
         let (clips, len, _) = m.dims3()?;
         model.embedding().check(m, &vec![0.0; clips], m)?;
         let mu = model.embedding().motion(m)?;
-        let fixed = model.blocks().iter().map(|b| b.fixed_half(&mu)).collect::<candle_core::Result<_>>()?;
         if bf16 && !crate::ops::bf16_available() {
             return Err(Error::input("precision", "bf16 needs a CPU with AMX (amx-bf16, amx-tile)"));
         }
-        let bf16 = match bf16 {
+        let bf16: Vec<Arc<BlockBf16>> = match bf16 {
             true => model
                 .blocks()
                 .iter()
@@ -88,6 +89,10 @@ impl<'a> SharedHoiMamba<'a> {
                 .collect::<candle_core::Result<_>>()?,
             false => Vec::new(),
         };
+        let blocks = model.blocks().iter().enumerate();
+        let fixed = blocks
+            .map(|(i, b)| b.fixed_half(&mu, bf16.get(i).map(Arc::as_ref)))
+            .collect::<candle_core::Result<_>>()?;
         Ok(Self { model, fixed, bf16, rows: SharedRows::new(clips, samples, len, prefix)? })
     }
 
@@ -98,7 +103,7 @@ impl<'a> SharedHoiMamba<'a> {
         let items = x_t.dim(0)?;
         let mut h = self.rows.gather(&emb.latents(x_t, &vec![t; items])?)?;
         for (i, (blk, fixed)) in self.model.blocks().iter().zip(&self.fixed).enumerate() {
-            h = blk.apply_shared(&h, fixed, &self.rows, self.bf16.get(i))?;
+            h = blk.apply_shared(&h, fixed, &self.rows, self.bf16.get(i).map(Arc::as_ref))?;
         }
         Ok(self.rows.scatter(&emb.output(&h)?)?)
     }

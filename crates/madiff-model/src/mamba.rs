@@ -7,11 +7,12 @@ use crate::ops::{self, reference};
 use crate::params::{Init, Kernels, Scope};
 use candle_core::Tensor;
 use rand::Rng;
+use std::sync::{Arc, Mutex};
 
 mod prefix;
 mod shared;
 pub use prefix::{CacheStats, PrefixCache};
-pub use shared::{BlockBf16, SharedRows};
+pub use shared::{BlockBf16, BranchBf16, SharedRows};
 
 /// One scan branch: causal conv → x_proj → Δ/B/C → selective scan (forward or reversed).
 #[derive(Debug, Clone)]
@@ -133,6 +134,8 @@ pub struct MambaBlock {
     mixer: MambaMixer,
     eps: f64,
     kernels: Kernels,
+    /// The last bf16 packing of the weights ([`MambaBlock::bf16_weights`]), shared by clones.
+    bf16_packed: Arc<Mutex<Option<shared::PackedBlock>>>,
 }
 
 impl MambaBlock {
@@ -144,6 +147,7 @@ impl MambaBlock {
             mixer: MambaMixer::new(cfg, &s.pp("mixer"))?,
             eps: cfg.rms_eps,
             kernels: s.kernels(),
+            bf16_packed: Arc::default(),
         })
     }
 

@@ -176,6 +176,21 @@ impl ParamStore {
     }
 }
 
+/// A strided sample of `per_tensor` of every tensor's values (and its last value), as bits: what tells weights
+/// overwritten in place apart from the ones a computation was made from.
+pub(crate) fn value_sample(tensors: &[&Tensor], per_tensor: usize) -> candle_core::Result<Vec<u32>> {
+    let mut sample = Vec::with_capacity(tensors.len() * (per_tensor + 1));
+    for t in tensors {
+        crate::ops::with_data(t, "weight sample", |v| {
+            let step = v.len().div_ceil(per_tensor).max(1);
+            sample.extend(v.iter().step_by(step).map(|x| x.to_bits()));
+            sample.extend(v.last().map(|x| x.to_bits()));
+            Ok(())
+        })?;
+    }
+    Ok(sample)
+}
+
 /// A standard normal draw (Box-Muller).
 pub fn standard_normal(rng: &mut impl Rng) -> f32 {
     let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);

@@ -2,7 +2,7 @@
 //! directions, channel counts that do and do not fill a parallel chunk.
 
 use candle_core::{Device, Tensor, Var};
-use madiff_model::ops::{self, reference};
+use madiff_model::ops::{self, reference, ScanArith};
 
 fn randn(shape: &[usize], seed: u64, scale: f32) -> Tensor {
     let mut noise = madiff_model::diffusion::SeededNoise::new(seed);
@@ -143,13 +143,21 @@ fn scan_carried_over_a_split_equals_one_scan() {
     let (b, l, d, n, p) = (2, 9, 80, 4, 4);
     let [xc, dtbc, params]: [Tensor; 3] = scan_inputs(b, l, d, n, 21).try_into().unwrap();
     let whole = ops::selective_scan(&xc, &dtbc, &params, false).unwrap();
-    let (y0, s0) = ops::selective_scan_carry(&xc, &dtbc, &params, None).unwrap();
+    let (y0, s0) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Exact).unwrap();
     assert_eq!(max_rel(&y0, &whole), 0.0);
     assert_eq!(s0.dims(), [b, n, d]);
     let part = |t: &Tensor, a: usize, len: usize| t.narrow(1, a, len).unwrap().contiguous().unwrap();
-    let (ya, sa) = ops::selective_scan_carry(&part(&xc, 0, p), &part(&dtbc, 0, p), &params, None).unwrap();
-    let (yb, sb) =
-        ops::selective_scan_carry(&part(&xc, p, l - p), &part(&dtbc, p, l - p), &params, Some(&sa)).unwrap();
+    let (ya, sa) =
+        ops::selective_scan_carry(&part(&xc, 0, p), &part(&dtbc, 0, p), &params, None, ScanArith::Exact)
+            .unwrap();
+    let (yb, sb) = ops::selective_scan_carry(
+        &part(&xc, p, l - p),
+        &part(&dtbc, p, l - p),
+        &params,
+        Some(&sa),
+        ScanArith::Exact,
+    )
+    .unwrap();
     assert_eq!(max_rel(&Tensor::cat(&[&ya, &yb], 1).unwrap(), &whole), 0.0);
     assert_eq!(max_rel(&sb, &s0), 0.0);
     // Three sample-major copies of the rest start from their clip's state.
@@ -159,13 +167,124 @@ fn scan_carried_over_a_split_equals_one_scan() {
         &tile(&part(&dtbc, p, l - p)),
         &params,
         Some(&sa),
+        ScanArith::Exact,
     )
     .unwrap();
     assert_eq!(max_rel(&yt, &tile(&yb)), 0.0);
     // Start states that do not tile the batch are an error.
     let three = Tensor::cat(&[&sa, &sa.narrow(0, 0, 1).unwrap()], 0).unwrap();
-    assert!(ops::selective_scan_carry(&part(&xc, p, l - p), &part(&dtbc, p, l - p), &params, Some(&three))
-        .is_err());
+    assert!(ops::selective_scan_carry(
+        &part(&xc, p, l - p),
+        &part(&dtbc, p, l - p),
+        &params,
+        Some(&three),
+        ScanArith::Exact
+    )
+    .is_err());
+}
+
+#[test]
+fn the_fused_scan_arithmetic_stays_within_f32_rounding_of_the_exact_kernel() {
+    // d = 80: five 16-channel groups over a full and a partial task chunk; n = 16 states.
+    let (b, l, d, n, p) = (3, 24, 80, 16, 9);
+    let [xc, dtbc, params]: [Tensor; 3] = scan_inputs(b, l, d, n, 41).try_into().unwrap();
+    let (ye, se) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Exact).unwrap();
+    let (yf, sf) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Fused).unwrap();
+    let (ey, es) = (max_rel(&yf, &ye), max_rel(&sf, &se));
+    assert!(ey < 2e-5 && es < 2e-5, "fused scan: y {ey}, states {es}");
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        assert!(ey > 0.0, "the fused kernel ran the exact arithmetic");
+    }
+    // Carried over a split and tiled, as the shared sampling path runs it.
+    let part = |t: &Tensor, a: usize, len: usize| t.narrow(1, a, len).unwrap().contiguous().unwrap();
+    let fused = |x: &Tensor, d: &Tensor, s: Option<&Tensor>| {
+        ops::selective_scan_carry(x, d, &params, s, ScanArith::Fused).unwrap()
+    };
+    let (ya, sa) = fused(&part(&xc, 0, p), &part(&dtbc, 0, p), None);
+    let tile = |t: &Tensor| Tensor::cat(&[t, t], 0).unwrap();
+    let (yb, sb) = fused(&tile(&part(&xc, p, l - p)), &tile(&part(&dtbc, p, l - p)), Some(&sa));
+    assert_eq!(max_rel(&Tensor::cat(&[&ya, &yb.narrow(0, 0, b).unwrap()], 1).unwrap(), &yf), 0.0);
+    assert_eq!(max_rel(&yb.narrow(0, b, b).unwrap(), &yb.narrow(0, 0, b).unwrap()), 0.0);
+    assert_eq!(max_rel(&sb.narrow(0, 0, b).unwrap(), &sf), 0.0);
+    // d = 48: one chunk of three groups.
+    let [xc, dtbc, params]: [Tensor; 3] = scan_inputs(2, 7, 48, n, 42).try_into().unwrap();
+    let (ye, _) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Exact).unwrap();
+    let (yf, _) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Fused).unwrap();
+    assert!(max_rel(&yf, &ye) < 2e-5);
+    // Sizes the fused kernel does not take (n = 5, d = 70) run the exact one, bit for bit.
+    for (d, n) in [(64, 5), (70, 16)] {
+        let [xc, dtbc, params]: [Tensor; 3] = scan_inputs(2, 6, d, n, 43).try_into().unwrap();
+        let (ye, _) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Exact).unwrap();
+        let (yf, _) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Fused).unwrap();
+        assert_eq!(max_rel(&yf, &ye), 0.0, "d {d}, n {n}");
+    }
+}
+
+#[test]
+fn the_gated_prefix_scan_equals_the_separate_kernels_within_f32_rounding() {
+    // Two clips' prefixes of 5 rows, then three copies of each clip's 4 further rows.
+    let (clips, prefix, copies, rest, d, n, r) = (2, 5, 3, 4, 48, 16, 3);
+    let runs = ops::PrefixRuns { clips, prefix, items: copies * clips, rest };
+    let rows = clips * prefix + copies * clips * rest;
+    let xc = randn(&[rows, d], 51, 1.0);
+    let dt = randn(&[rows, d], 52, 0.7);
+    let xdbl = randn(&[rows, r + 2 * n], 53, 0.7);
+    let xz = randn(&[rows, 2 * d], 54, 1.0);
+    let params = scan_inputs(1, 1, d, n, 55).pop().unwrap();
+    let Some(got) = ops::selective_scan_prefix_gated(&xc, &dt, &xdbl, &params, &xz, runs).unwrap() else {
+        #[cfg(target_arch = "x86_64")]
+        assert!(!std::arch::is_x86_feature_detected!("avx512f"), "an AVX-512 CPU refused the fused scan");
+        return;
+    };
+    // The same with the exact kernels: the prefixes, then every continuation from its clip's
+    // state, then the gate.
+    let dtbc = Tensor::cat(&[&dt, &xdbl.narrow(1, r, 2 * n).unwrap()], 1).unwrap();
+    let seq = |t: &Tensor, first: usize, items: usize, len: usize| {
+        t.narrow(0, first, items * len).unwrap().reshape((items, len, t.dim(1).unwrap())).unwrap()
+    };
+    let past = clips * prefix;
+    let (yp, sp) = ops::selective_scan_carry(
+        &seq(&xc, 0, clips, prefix),
+        &seq(&dtbc, 0, clips, prefix),
+        &params,
+        None,
+        ScanArith::Exact,
+    )
+    .unwrap();
+    let (yr, _) = ops::selective_scan_carry(
+        &seq(&xc, past, copies * clips, rest),
+        &seq(&dtbc, past, copies * clips, rest),
+        &params,
+        Some(&sp),
+        ScanArith::Exact,
+    )
+    .unwrap();
+    let y =
+        Tensor::cat(&[&yp.reshape((past, d)).unwrap(), &yr.reshape((rows - past, d)).unwrap()], 0).unwrap();
+    let want =
+        ops::silu_gate(&y.unsqueeze(0).unwrap(), &xz.unsqueeze(0).unwrap()).unwrap().squeeze(0).unwrap();
+    let err = max_rel(&got, &want);
+    assert!(err > 0.0 && err < 2e-5, "gated fused scan: max relative error {err}");
+    // Without prefixes every continuation starts from zero states.
+    let none = ops::PrefixRuns { clips, prefix: 0, items: rows / 2, rest: 2 };
+    let got = ops::selective_scan_prefix_gated(&xc, &dt, &xdbl, &params, &xz, none).unwrap().unwrap();
+    let (y, _) = ops::selective_scan_carry(
+        &seq(&xc, 0, rows / 2, 2),
+        &seq(&dtbc, 0, rows / 2, 2),
+        &params,
+        None,
+        ScanArith::Exact,
+    )
+    .unwrap();
+    let want = ops::silu_gate(&y.reshape((1, rows, d)).unwrap(), &xz.unsqueeze(0).unwrap())
+        .unwrap()
+        .squeeze(0)
+        .unwrap();
+    assert!(max_rel(&got, &want) < 2e-5);
+    // Runs that do not cover the rows are an error.
+    let short = ops::PrefixRuns { rest: rest - 1, ..runs };
+    assert!(ops::selective_scan_prefix_gated(&xc, &dt, &xdbl, &params, &xz, short).is_err());
 }
 
 #[test]

@@ -63,8 +63,8 @@ pub struct Experiment {
     pub features: Box<dyn FeatureSource + Send + Sync>,
     /// The sqrt noise schedule (1000 steps).
     pub schedule: NoiseSchedule,
-    /// The arithmetic of the denoiser's large products when sampling ([`Experiment::predict`]):
-    /// f32 (the default), or bf16 on AMX tiles where the CPU has them (an inference mode; see
+    /// The arithmetic of the denoiser when sampling ([`Experiment::predict`]): f32 (the
+    /// default), or the fast inference of bf16 products on AMX tiles where the CPU has them (see
     /// [`madiff_model::diffusion::Precision`]).
     pub precision: Precision,
     goal: Option<GoalDetector>,

@@ -10,6 +10,7 @@ use crate::error::{Error, Result};
 use crate::linear::Linear;
 use crate::params::{Init, Scope};
 use candle_core::{Device, Tensor};
+use std::sync::{Arc, Mutex};
 
 /// Sinusoidal timestep embedding, cosines first then sines (DiffuSeq's `timestep_embedding`,
 /// which the official code uses).
@@ -38,7 +39,22 @@ pub struct FrameEmbedding {
     positions: Tensor,
     norm: LayerNorm,
     hidden: usize,
+    /// Time embeddings kept for their next call ([`FrameEmbedding::time`]), shared by clones.
+    times: Arc<Mutex<TimeCache>>,
 }
+
+/// The last few time embeddings of a [`FrameEmbedding`] whose MLP is not trainable: a sampler
+/// asks for the same few timesteps, each repeated over its batch, in every run.
+#[derive(Debug, Default)]
+struct TimeCache {
+    /// [`crate::params::value_sample`] of the MLP's weights the entries were computed with.
+    sample: Vec<u32>,
+    /// (the bits of t, its embedding), oldest first.
+    entries: Vec<(Vec<u32>, Tensor)>,
+}
+
+/// Time embeddings a [`TimeCache`] keeps.
+const KEPT_TIMES: usize = 8;
 
 impl FrameEmbedding {
     /// Creates the parameters under `s` (a `model_denoise` scope), in the official order.
@@ -49,7 +65,7 @@ impl FrameEmbedding {
         let positions =
             s.pp("position_embeddings").param("weight", &[cfg.max_positions, h], Init::Normal(1.0))?;
         let norm = LayerNorm::new(&s.pp("LayerNorm"), h, cfg.ln_eps)?;
-        Ok(Self { time_in, time_out, positions, norm, hidden: h })
+        Ok(Self { time_in, time_out, positions, norm, hidden: h, times: Arc::default() })
     }
 
     /// Checks the shapes of a denoiser call: x_t and m (B, L, H), t (B,), L within the table.
@@ -70,8 +86,32 @@ impl FrameEmbedding {
 
     /// The 2-layer SiLU MLP on the sinusoidal embedding of `t` (B,) → (B, H).
     pub fn time(&self, t: &[f32], device: &Device) -> candle_core::Result<Tensor> {
-        let e = timestep_embedding(t, self.hidden, device)?;
-        self.time_out.forward(&self.time_in.forward(&e)?.silu()?)
+        let compute = || {
+            let e = timestep_embedding(t, self.hidden, device)?;
+            self.time_out.forward(&self.time_in.forward(&e)?.silu()?)
+        };
+        let mut weights = self.time_in.tensors();
+        weights.extend(self.time_out.tensors());
+        if weights.iter().any(|w| w.is_variable()) {
+            return compute();
+        }
+        // The same computation as before for the same t and weights: reused bit for bit.
+        let sample = crate::params::value_sample(&weights, 16)?;
+        let key: Vec<u32> = t.iter().map(|v| v.to_bits()).collect();
+        let mut cache = self.times.lock().unwrap_or_else(|e| e.into_inner());
+        if cache.sample != sample {
+            *cache = TimeCache { sample, entries: Vec::new() };
+        }
+        if let Some((_, e)) = cache.entries.iter().find(|(k, e)| *k == key && e.device().same_device(device))
+        {
+            return Ok(e.clone());
+        }
+        let e = compute()?;
+        if cache.entries.len() == KEPT_TIMES {
+            cache.entries.remove(0);
+        }
+        cache.entries.push((key, e.clone()));
+        Ok(e)
     }
 
     /// Rows 0…L−1 of the position table as (1, L, H).
@@ -216,5 +256,34 @@ impl<B: DenoiserBlock> BlockStack<B> {
             h = blk.apply(&h, motion)?;
         }
         Ok(self.embed.output(&h)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::ParamStore;
+
+    #[test]
+    fn time_embeddings_are_kept_until_the_weights_change() {
+        let cfg = ModelConfig::small();
+        let dev = Device::Cpu;
+        let store = ParamStore::new(&dev, 5, false);
+        let emb = FrameEmbedding::new(&cfg, &store.root().pp("model_denoise")).unwrap();
+        let a = emb.time(&[666.0; 3], &dev).unwrap();
+        assert_eq!(a.id(), emb.time(&[666.0; 3], &dev).unwrap().id(), "computed again");
+        assert_eq!(a.id(), emb.clone().time(&[666.0; 3], &dev).unwrap().id(), "a clone computed again");
+        assert_ne!(a.id(), emb.time(&[666.0; 2], &dev).unwrap().id());
+        assert_ne!(a.id(), emb.time(&[333.0; 3], &dev).unwrap().id());
+        // Weights loaded in place: the embedding is computed with the new ones.
+        let (_, var) = store.vars().into_iter().find(|(n, _)| n.ends_with("time_embed.2.bias")).unwrap();
+        var.set(&(var.as_tensor() + 1.0).unwrap()).unwrap();
+        let b = emb.time(&[666.0; 3], &dev).unwrap();
+        let diff = (&b - &a).unwrap().abs().unwrap().min_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!((diff - 1.0).abs() < 1e-5, "the bias moved every value by {diff}, not 1");
+        // A trainable MLP is computed on every call.
+        let train = ParamStore::new(&dev, 5, true);
+        let emb = FrameEmbedding::new(&cfg, &train.root().pp("model_denoise")).unwrap();
+        assert_ne!(emb.time(&[666.0], &dev).unwrap().id(), emb.time(&[666.0], &dev).unwrap().id());
     }
 }

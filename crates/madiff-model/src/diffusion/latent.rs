@@ -62,14 +62,16 @@ pub trait LatentDenoiser {
 /// statistics for the run, or `None` for the ordinary path.
 pub type PreparedCached<'a> = Result<Option<(Box<dyn PreparedDenoiser + 'a>, CacheStats)>>;
 
-/// The arithmetic of a prepared denoiser's large matrix products.
+/// The arithmetic of a prepared denoiser.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Precision {
     /// f32 throughout (the default): equal to the plain path up to the order of sums.
     #[default]
     F32,
-    /// Inputs of the large products rounded to bf16, sums in f32, on AMX tiles: faster, with
-    /// relative errors of about 1e-3 in those products.
+    /// Fast inference on a CPU with AMX: the inputs of every Mamba block's products (both
+    /// halves of in_proj, x_proj, dt_proj, out_proj) rounded to bf16 with f32 sums on AMX
+    /// tiles, and its scan in fused arithmetic with the gate applied as it writes
+    /// ([`crate::ops::ScanArith::Fused`]). Relative errors of about 1e-3 in those products.
     Bf16,
 }
 

@@ -211,7 +211,10 @@ impl<'a> SamplingPipeline<'a> {
         let obs3 = masks.obs.unsqueeze(2)?.broadcast_as(f.shape())?;
         let fut3 = masks.future.unsqueeze(2)?.broadcast_as(f.shape())?;
         let tau = self.temperature;
-        let start = fut3.where_cond_f32(&noise.draw(f.dims(), dev)?.affine(tau, 0.0)?, f)?;
+        // The observed rows of a draw are never read (they are anchored to f): only the others
+        // (future and padding) are drawn.
+        let used: Vec<bool> = masks.obs.flatten_all()?.to_vec1::<f32>()?.iter().map(|&v| v == 0.0).collect();
+        let start = fut3.where_cond_f32(&noise.draw_rows(f.dims(), &used, dev)?.affine(tau, 0.0)?, f)?;
         let steps = self.scheduler.timesteps().to_vec();
         let mut x = start.clone();
         let mut states = Vec::with_capacity(steps.len());
@@ -222,7 +225,14 @@ impl<'a> SamplingPipeline<'a> {
                 let px = grid.round(&self.denoiser.decode(&x0)?)?;
                 x0 = fut3.where_cond_f32(&self.denoiser.reencode(&px, cond)?, &x0)?;
             }
-            let z = noise.draw(f.dims(), dev)?.affine(tau, 0.0)?;
+            let z = match self.scheduler.uses_noise(t)? {
+                true => noise.draw_rows(f.dims(), &used, dev)?.affine(tau, 0.0)?,
+                // An update that reads no noise: its draw is skipped, not computed.
+                false => {
+                    noise.skip(f.dims(), dev)?;
+                    x.zeros_like()?
+                }
+            };
             x = self.scheduler.step(&x0, t, &x, &z)?;
             x = obs3.where_cond_f32(&start, &x)?;
             states.push(x.clone());

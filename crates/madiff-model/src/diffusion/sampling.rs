@@ -7,7 +7,9 @@ use super::scheduler::{Ddim, Scheduler, SkippedDdpm};
 use crate::error::Result;
 use crate::params::standard_normal;
 use candle_core::{Device, Tensor};
-use rand::{rngs::StdRng, SeedableRng};
+use rand::SeedableRng;
+use rand_chacha::ChaCha12Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Which reverse update is applied at each listed timestep (`ddpm` or `ddim` by name).
@@ -99,27 +101,95 @@ impl SampleOptions {
 }
 
 /// Where the Gaussian draws of a sampling run come from: one draw for the start state, then
-/// one per listed timestep (also at t = 0, where it is unused, so sources stay aligned).
+/// one per listed timestep (also where the scheduler uses none, as at DDPM's t = 0: that draw
+/// is skipped, [`NoiseSource::skip`], so sources stay aligned).
 pub trait NoiseSource {
     /// A standard-normal tensor of `shape`.
     fn draw(&mut self, shape: &[usize], device: &Device) -> Result<Tensor>;
+
+    /// Moves past a draw of `shape` that nothing reads, as [`NoiseSource::draw`] would.
+    fn skip(&mut self, shape: &[usize], device: &Device) -> Result<()> {
+        self.draw(shape, device).map(drop)
+    }
+
+    /// A draw of `shape` of which only the rows (runs of the last dimension) flagged in `used`
+    /// are read: those rows are [`NoiseSource::draw`]'s, the others may hold anything (a
+    /// source may leave them zero instead of computing them), and the source moves past the
+    /// whole draw.
+    fn draw_rows(&mut self, shape: &[usize], used: &[bool], device: &Device) -> Result<Tensor> {
+        let _ = used;
+        self.draw(shape, device)
+    }
 }
 
-/// Standard-normal draws from a seeded generator: the same seed gives the same samples.
-pub struct SeededNoise(StdRng);
+/// Standard-normal draws from a seeded generator (rand's `StdRng`, ChaCha12): the same seed
+/// gives the same samples. Large draws are split over the threads, each part from its own
+/// position in the generator's stream, so they equal the sequential draws bit for bit.
+pub struct SeededNoise(ChaCha12Rng);
+
+/// Generator words per standard-normal value: two u64 draws ([`standard_normal`]).
+const WORDS_PER_NORMAL: u128 = 4;
+
+/// Values per parallel part of a draw.
+const PART: usize = 16_384;
 
 impl SeededNoise {
     /// A source seeded with `seed`.
     pub fn new(seed: u64) -> Self {
-        Self(StdRng::seed_from_u64(seed))
+        Self(ChaCha12Rng::seed_from_u64(seed))
+    }
+
+    /// The next `n` standard-normal values of the sequence, in rows of `row` values; with
+    /// `used` (one flag per row) only the flagged rows are computed and the others left zero.
+    fn values(&mut self, n: usize, row: usize, used: Option<&[bool]>) -> Vec<f32> {
+        let start = self.0.get_word_pos();
+        let mut v = vec![0f32; n];
+        let from = &self.0;
+        let rows_per_part = (PART / row.max(1)).max(1);
+        v.par_chunks_mut(rows_per_part * row.max(1)).enumerate().for_each(|(i, part)| {
+            let mut rng = from.clone();
+            let first = i * rows_per_part;
+            let mut at = None;
+            for (r, vals) in part.chunks_mut(row.max(1)).enumerate() {
+                if used.is_some_and(|u| !u.get(first + r).copied().unwrap_or(true)) {
+                    continue;
+                }
+                let index = (first + r) * row;
+                if at != Some(index) {
+                    rng.set_word_pos(start + WORDS_PER_NORMAL * index as u128);
+                }
+                for x in vals.iter_mut() {
+                    *x = standard_normal(&mut rng);
+                }
+                at = Some(index + vals.len());
+            }
+        });
+        self.0.set_word_pos(start + WORDS_PER_NORMAL * n as u128);
+        v
     }
 }
 
 impl NoiseSource for SeededNoise {
     fn draw(&mut self, shape: &[usize], device: &Device) -> Result<Tensor> {
+        let n = shape.iter().product();
+        Ok(Tensor::from_vec(self.values(n, shape.last().copied().unwrap_or(1), None), shape, device)?)
+    }
+
+    fn draw_rows(&mut self, shape: &[usize], used: &[bool], device: &Device) -> Result<Tensor> {
+        let (n, row) = (shape.iter().product::<usize>(), shape.last().copied().unwrap_or(1));
+        if used.len() * row != n {
+            return Err(crate::Error::input(
+                "noise",
+                format!("{} row flags for a draw of {shape:?}", used.len()),
+            ));
+        }
+        Ok(Tensor::from_vec(self.values(n, row, Some(used)), shape, device)?)
+    }
+
+    fn skip(&mut self, shape: &[usize], _device: &Device) -> Result<()> {
         let n: usize = shape.iter().product();
-        let v: Vec<f32> = (0..n).map(|_| standard_normal(&mut self.0)).collect();
-        Ok(Tensor::from_vec(v, shape, device)?)
+        self.0.set_word_pos(self.0.get_word_pos() + WORDS_PER_NORMAL * n as u128);
+        Ok(())
     }
 }
 
@@ -148,4 +218,40 @@ pub struct Trajectory {
     pub states: Vec<Tensor>,
     /// Decoded waypoints of the final state (B, L, 2), centred coordinates.
     pub waypoints: Tensor,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+
+    #[test]
+    fn parallel_draws_equal_the_sequential_stream_bit_for_bit() {
+        let dev = Device::Cpu;
+        let mut reference = StdRng::seed_from_u64(9);
+        let mut next =
+            |n: usize| -> Vec<u32> { (0..n).map(|_| standard_normal(&mut reference).to_bits()).collect() };
+        let mut noise = SeededNoise::new(9);
+        for n in [1, 5, PART - 1, PART + 3, 3 * PART + 7, 2] {
+            let got = noise.draw(&[n], &dev).unwrap().to_vec1::<f32>().unwrap();
+            let got: Vec<u32> = got.iter().map(|x| x.to_bits()).collect();
+            assert_eq!(got, next(n), "a draw of {n}");
+        }
+        // Drawn rows equal the draw's rows; the others are zero, and the stream moves past all.
+        let used = [true, false, false, true, true, false, true];
+        let got = noise.draw_rows(&[7, 2 * PART / 5], &used, &dev).unwrap().to_vec2::<f32>().unwrap();
+        for (r, row) in got.iter().enumerate() {
+            let want = next(row.len());
+            match used[r] {
+                true => assert_eq!(row.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), want, "row {r}"),
+                false => assert!(row.iter().all(|&x| x == 0.0), "row {r}"),
+            }
+        }
+        assert!(noise.draw_rows(&[7, 3], &used[..6], &dev).is_err());
+        // A skipped draw moves past exactly the values a draw would have taken.
+        noise.skip(&[3, PART], &dev).unwrap();
+        next(3 * PART);
+        let got = noise.draw(&[4], &dev).unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(got.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), next(4));
+    }
 }

@@ -28,8 +28,15 @@ pub trait Scheduler: Send + Sync {
     /// One reverse update: from the state `x_t` (B, L, H) at the listed timestep `t` and the
     /// model's clean-latent prediction `model_output` = x̂0, the state the next listed timestep
     /// starts from. `noise` is the (already tempered) Gaussian draw of this step, of the shape of
-    /// `x_t`; an update may leave it unused.
+    /// `x_t`; an update may leave it unused ([`Scheduler::uses_noise`]).
     fn step(&self, model_output: &Tensor, t: usize, x_t: &Tensor, noise: &Tensor) -> Result<Tensor>;
+
+    /// Whether [`Scheduler::step`] at `t` reads its noise (where it does not, any tensor of the
+    /// state's shape gives the same update).
+    fn uses_noise(&self, t: usize) -> Result<bool> {
+        let _ = t;
+        Ok(true)
+    }
 }
 
 /// Errors unless every timestep of `t` lies in the schedule.
@@ -85,6 +92,10 @@ impl Scheduler for SkippedDdpm {
         }
         Ok((mean + noise.affine((0.5 * s.model_log_variance[t]).exp(), 0.0)?)?)
     }
+
+    fn uses_noise(&self, t: usize) -> Result<bool> {
+        Ok(t != 0)
+    }
 }
 
 /// DDIM between consecutive listed timesteps t → s (after the last one, s is the clean data,
@@ -113,6 +124,12 @@ impl Ddim {
         })?;
         Ok(self.timesteps.get(k + 1).map_or(1.0, |&p| self.schedule.alphas_cumprod[p]))
     }
+
+    /// The step's noise scale σ at the listed timestep `t`.
+    fn sigma(&self, t: usize) -> Result<f64> {
+        let (a_prev, a_t) = (self.alpha_prev(t)?, self.schedule.alphas_cumprod[t]);
+        Ok(self.eta * ((1.0 - a_prev) / (1.0 - a_t)).sqrt() * (1.0 - a_t / a_prev).max(0.0).sqrt())
+    }
 }
 
 impl Scheduler for Ddim {
@@ -124,12 +141,16 @@ impl Scheduler for Ddim {
         &self.timesteps
     }
 
+    fn uses_noise(&self, t: usize) -> Result<bool> {
+        Ok(self.sigma(t)? > 0.0)
+    }
+
     fn step(&self, model_output: &Tensor, t: usize, x_t: &Tensor, noise: &Tensor) -> Result<Tensor> {
         let a_prev = self.alpha_prev(t)?;
         let a_t = self.schedule.alphas_cumprod[t];
         let x0 = model_output;
         let eps = ((x_t - x0.affine(a_t.sqrt(), 0.0)?)? / (1.0 - a_t).sqrt())?;
-        let sigma = self.eta * ((1.0 - a_prev) / (1.0 - a_t)).sqrt() * (1.0 - a_t / a_prev).max(0.0).sqrt();
+        let sigma = self.sigma(t)?;
         let dir = (1.0 - a_prev - sigma * sigma).max(0.0).sqrt();
         let mut next = (x0.affine(a_prev.sqrt(), 0.0)? + eps.affine(dir, 0.0)?)?;
         if sigma > 0.0 {
@@ -172,5 +193,29 @@ mod tests {
         let xt = Tensor::new(&[[[3.0f32, 2.0]]], &Device::Cpu).unwrap();
         let out = ddim.step(&x0, 49, &xt, &xt).unwrap();
         assert_eq!(out.flatten_all().unwrap().to_vec1::<f32>().unwrap(), vec![0.25, -1.0]);
+    }
+
+    #[test]
+    fn a_step_reads_its_noise_exactly_where_it_says_it_does() {
+        let s = NoiseSchedule::sqrt(100);
+        let dev = Device::Cpu;
+        let x0 = Tensor::new(&[[[0.25f32, -1.0]]], &dev).unwrap();
+        let xt = Tensor::new(&[[[3.0f32, 2.0]]], &dev).unwrap();
+        let (z1, z2) =
+            (Tensor::new(&[[[0.5f32, 0.1]]], &dev).unwrap(), Tensor::new(&[[[-2.0f32, 4.0]]], &dev).unwrap());
+        let schedulers: [Box<dyn Scheduler>; 3] = [
+            Box::new(SkippedDdpm::new(&s, 33)),
+            Box::new(Ddim::new(&s, 33, 0.0)),
+            Box::new(Ddim::new(&s, 33, 1.0)),
+        ];
+        for sch in &schedulers {
+            for &t in sch.timesteps() {
+                let a = sch.step(&x0, t, &xt, &z1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let b = sch.step(&x0, t, &xt, &z2).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                assert_eq!(sch.uses_noise(t).unwrap(), a != b, "timestep {t}");
+            }
+        }
+        assert!(!SkippedDdpm::new(&s, 33).uses_noise(0).unwrap());
+        assert!(SkippedDdpm::new(&s, 33).uses_noise(33).unwrap());
     }
 }

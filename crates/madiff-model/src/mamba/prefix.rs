@@ -13,7 +13,8 @@
 //! sampling run then computes only the future tokens of its samples, from the cached states
 //! ([`crate::diffusion::SamplingPipeline::run_many_cached`]).
 
-use super::{BlockBf16, MambaBlock, ScanBranch};
+use super::shared::arith;
+use super::{BlockBf16, BranchBf16, MambaBlock, ScanBranch};
 use crate::denoiser::{HoiMamba, SharedHoiMamba};
 use crate::diffusion::PreparedDenoiser;
 use crate::error::{Error, Result};
@@ -22,6 +23,7 @@ use crate::madiff::Encoded;
 use crate::ops::{self, FixedHalf};
 use candle_core::{DType, Tensor, TensorId};
 use std::cell::RefCell;
+use std::sync::Arc;
 
 /// What one sync of a [`PrefixCache`] did with the past tokens of a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -57,11 +59,6 @@ impl BranchState {
 }
 
 impl ScanBranch {
-    /// `[A_log | D | dt_bias]` (D_inner, N + 2), the scan kernels' parameter layout.
-    fn scan_params(&self) -> candle_core::Result<Tensor> {
-        Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)
-    }
-
     /// y (items, len, D_inner) of a causal branch for the in_proj output xz (items, len,
     /// 2·D_inner) of tokens that follow `state` (item b continues state item b mod its count),
     /// and with `keep` the state after them (then xz and the state have the same item count).
@@ -70,6 +67,7 @@ impl ScanBranch {
         xz: &Tensor,
         state: &BranchState,
         keep: bool,
+        fast: Option<&BranchBf16>,
     ) -> candle_core::Result<(Tensor, Option<BranchState>)> {
         if self.reverse {
             candle_core::bail!("a prefix cache needs causal scans");
@@ -78,11 +76,9 @@ impl ScanBranch {
             Some(h) => ops::causal_conv1d_silu_after(xz, h, &self.conv_w, &self.conv_b)?,
             None => ops::causal_conv1d_silu(xz, &self.conv_w, &self.conv_b, false)?,
         };
-        let xdbl = self.x_proj.forward(&xc)?;
-        let dt = Linear::from_parts(self.dt_w.clone(), None)
-            .forward(&xdbl.narrow(2, 0, self.dt_rank)?.contiguous()?)?;
-        let dtbc = Tensor::cat(&[&dt, &xdbl.narrow(2, self.dt_rank, 2 * self.d_state)?], 2)?;
-        let (y, fin) = ops::selective_scan_carry(&xc, &dtbc, &self.scan_params()?, state.scan.as_ref())?;
+        let dtbc = self.dtbc(&xc, fast)?;
+        let (y, fin) =
+            ops::selective_scan_carry(&xc, &dtbc, &self.scan_params()?, state.scan.as_ref(), arith(fast))?;
         if !keep {
             return Ok((y, None));
         }
@@ -137,9 +133,10 @@ impl MambaBlock {
     /// then `future` tokens that follow the past tokens' new states (or `states` without past
     /// tokens; every future item continues state item 0 of one item). μ's share comes from
     /// `fixed` ([`MambaBlock::fixed_half`]) at the rows the [`Tokens`] say. The two large
-    /// products run once over the rows of both, in bf16 with `bf16` (the conv and the scans run
-    /// per run). Returns the updated past and future tokens and the states after the past
-    /// tokens (`states` again without them).
+    /// products run once over the rows of both (the conv and the scans run per run); with
+    /// `bf16` the products run in bf16 and the scans in fused arithmetic. Returns the updated
+    /// past and future tokens and the states after the past tokens (`states` again without
+    /// them).
     fn continue_split(
         &self,
         past: Option<Tokens<'_>>,
@@ -182,7 +179,7 @@ impl MambaBlock {
             let keep = past.is_some() && i == 0;
             let mut y: Option<Tensor> = None;
             for (j, b) in self.mixer.branches.iter().enumerate() {
-                let (yb, st) = b.continue_from(&xz_r, &start[j], keep)?;
+                let (yb, st) = b.continue_from(&xz_r, &start[j], keep, bf16.map(|w| &w.branches[j]))?;
                 y = Some(match y {
                     Some(y) => (y + yb)?,
                     None => yb,
@@ -214,7 +211,7 @@ impl MambaBlock {
     }
 
     /// The block's parameter tensors.
-    fn tensors(&self) -> Vec<&Tensor> {
+    pub(super) fn tensors(&self) -> Vec<&Tensor> {
         let mut v = vec![&self.norm];
         v.extend(self.mixer.in_proj.tensors());
         v.extend(self.mixer.out_proj.tensors());
@@ -248,19 +245,10 @@ impl ModelKey {
         if tensors.iter().any(|t| t.is_variable()) {
             return Ok(None);
         }
-        let mut sample = Vec::with_capacity(tensors.len() * KEY_SAMPLES);
-        for t in &tensors {
-            ops::with_data(t, "prefix cache key", |v| {
-                let step = v.len().div_ceil(KEY_SAMPLES).max(1);
-                sample.extend(v.iter().step_by(step).map(|x| x.to_bits()));
-                sample.extend(v.last().map(|x| x.to_bits()));
-                Ok(())
-            })?;
-        }
         Ok(Some(Self {
             ids: tensors.iter().map(|t| t.id()).collect(),
             dims: tensors.iter().map(|t| t.dims().to_vec()).collect(),
-            sample,
+            sample: crate::params::value_sample(&tensors, KEY_SAMPLES)?,
         }))
     }
 }
@@ -449,7 +437,8 @@ impl PrefixCache {
         let mut h = emb.latents_at(&Tensor::cat(&vec![f_new; steps], 0)?, &t, first)?;
         for (blk, states) in model.blocks().iter().zip(&mut self.states) {
             let past = Tokens { tokens: &h, first: 0 };
-            let (next, _, st) = blk.continue_split(Some(past), None, &blk.fixed_half(&mu)?, states, None)?;
+            let (next, _, st) =
+                blk.continue_split(Some(past), None, &blk.fixed_half(&mu, None)?, states, None)?;
             h = next.ok_or_else(|| Error::input("prefix cache", "a block without output"))?;
             *states = st;
         }
@@ -469,8 +458,9 @@ impl PrefixCache {
     /// A sampling run of one clip (`cond`, batch 1) continuing the cache: reconciles the cache
     /// with the clip's first `n_obs` tokens at `timesteps` and binds it to the run, which
     /// computes the past tokens after the reused ones inside its denoising steps and adds them
-    /// to the cache once every timestep has run. With `bf16` the future tokens' two large
-    /// products run in bf16 on AMX tiles and the new past tokens are synced first, in f32.
+    /// to the cache once every timestep has run. With `bf16` the future tokens' products run in
+    /// bf16 on AMX tiles and their scans in fused arithmetic, and the new past tokens are synced
+    /// first, in f32.
     pub(crate) fn start<'a>(
         &'a mut self,
         model: &'a HoiMamba,
@@ -494,11 +484,18 @@ impl PrefixCache {
         };
         let (l, h, first) = (cond.motion.dim(1)?, self.hidden, self.len);
         // The share of μ of the tokens the run computes: the new past tokens, then the future.
+        let bf16: Vec<Arc<BlockBf16>> = match bf16 && l > n_obs {
+            true => model.blocks().iter().map(|b| b.bf16_weights(h)).collect::<candle_core::Result<_>>()?,
+            false => Vec::new(),
+        };
         let fixed = match l - first {
             0 => Vec::new(),
             n => {
                 let mu = model.embedding().motion_at(&cond.motion.narrow(1, first, n)?, first)?;
-                model.blocks().iter().map(|b| b.fixed_half(&mu)).collect::<candle_core::Result<_>>()?
+                let blocks = model.blocks().iter().enumerate();
+                blocks
+                    .map(|(j, b)| b.fixed_half(&mu, bf16.get(j).map(Arc::as_ref)))
+                    .collect::<candle_core::Result<_>>()?
             }
         };
         let pending = match n_obs - first {
@@ -508,10 +505,6 @@ impl PrefixCache {
                 rows: new.clone(),
                 staged: vec![None; self.timesteps.len()],
             }),
-        };
-        let bf16 = match bf16 && l > n_obs {
-            true => model.blocks().iter().map(|b| b.bf16_weights(h)).collect::<candle_core::Result<_>>()?,
-            false => Vec::new(),
         };
         let run = CachedRun {
             model,
@@ -596,7 +589,7 @@ pub(crate) struct CachedRun<'a> {
     /// Slots of the clip.
     len: usize,
     /// Packed weights per block where the future tokens' products run in bf16; empty for f32.
-    bf16: Vec<BlockBf16>,
+    bf16: Vec<Arc<BlockBf16>>,
 }
 
 impl CachedRun<'_> {
@@ -654,7 +647,7 @@ impl CachedRun<'_> {
             let past = hp.as_ref().map(|tokens| Tokens { tokens, first: 0 });
             let future = z.as_ref().map(|tokens| Tokens { tokens, first: p - first });
             let (hp_next, z_next, next) =
-                blk.continue_split(past, future, fixed(j)?, &base, self.bf16.get(j))?;
+                blk.continue_split(past, future, fixed(j)?, &base, self.bf16.get(j).map(Arc::as_ref))?;
             (hp, z) = (hp_next, z_next);
             new_states.push(next);
         }

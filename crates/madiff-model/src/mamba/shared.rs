@@ -13,6 +13,7 @@ use super::{MambaBlock, MambaMixer, ScanBranch};
 use crate::linear::Linear;
 use crate::ops::{self, FixedHalf, PackedBf16};
 use candle_core::{bail, Result, Tensor};
+use std::sync::Arc;
 
 /// The row layout of a shared sampling batch: `clips · prefix` prefix rows (clip, frame), then
 /// `samples · clips · (len − prefix)` rows (copy k·clips + clip, frame − prefix).
@@ -112,15 +113,45 @@ impl SharedRows {
 }
 
 impl ScanBranch {
-    /// y (rows, D_inner) of a causal branch from the in_proj output xz (rows, 2·D_inner).
-    fn forward_shared(&self, xz: &Tensor, rows: &SharedRows) -> Result<Tensor> {
+    /// x_proj's output xdbl (…, dt_rank + 2N) and Δ = dt_proj(xdbl[..dt_rank]) (…, D_inner)
+    /// from the convolved input xc (…, D_inner); both in bf16 with `fast`.
+    fn projections(&self, xc: &Tensor, fast: Option<&BranchBf16>) -> Result<(Tensor, Tensor)> {
+        let last = xc.rank() - 1;
+        let xdbl = match fast {
+            Some(w) => ops::linear_bf16(xc, &w.x_proj, None)?,
+            None => self.x_proj.forward(xc)?,
+        };
+        let dt_in = xdbl.narrow(last, 0, self.dt_rank)?.contiguous()?;
+        let dt = match fast {
+            Some(w) => ops::linear_bf16(&dt_in, &w.dt_proj, None)?,
+            None => Linear::from_parts(self.dt_w.clone(), None).forward(&dt_in)?,
+        };
+        Ok((xdbl, dt))
+    }
+
+    /// The scan's Δ/B/C input dtbc `[dt (D_inner) | B (N) | C (N)]` from the convolved input xc
+    /// (…, D_inner): x_proj, then dt_proj on its first dt_rank columns; both in bf16 with `fast`.
+    pub(super) fn dtbc(&self, xc: &Tensor, fast: Option<&BranchBf16>) -> Result<Tensor> {
+        let last = xc.rank() - 1;
+        let (xdbl, dt) = self.projections(xc, fast)?;
+        Tensor::cat(&[&dt, &xdbl.narrow(last, self.dt_rank, 2 * self.d_state)?], last)
+    }
+
+    /// `[A_log | D | dt_bias]` (D_inner, N + 2), the scan kernels' parameter layout.
+    pub(super) fn scan_params(&self) -> Result<Tensor> {
+        Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)
+    }
+
+    /// The convolved input of shared rows from the in_proj output xz (rows, 2·D_inner): the
+    /// prefix's (clips, prefix, D_inner), if any, and the rest's (items, len − prefix, D_inner),
+    /// whose first outputs see the prefix's last d_conv − 1 inputs.
+    fn conv_shared(&self, xz: &Tensor, rows: &SharedRows) -> Result<(Option<Tensor>, Tensor)> {
         if self.reverse {
             bail!("shared rows need a causal scan");
         }
         let (past, rest) = rows.split(xz)?;
         let conv = |x: &Tensor| ops::causal_conv1d_silu(x, &self.conv_w, &self.conv_b, false);
         let xc_past = past.as_ref().map(conv).transpose()?;
-        // The rest's first outputs see the prefix's last d_conv − 1 inputs.
         let taps = rows.prefix().min(self.conv_w.dim(2)? - 1);
         let xc_rest = match &past {
             Some(p) if taps > 0 => {
@@ -129,77 +160,170 @@ impl ScanBranch {
             }
             _ => conv(&rest)?,
         };
+        Ok((xc_past, xc_rest))
+    }
+
+    /// y (rows, D_inner) of a causal branch from the in_proj output xz (rows, 2·D_inner); with
+    /// `fast` its projections in bf16 and its scan in fused arithmetic ([`ops::ScanArith`]).
+    fn forward_shared(&self, xz: &Tensor, rows: &SharedRows, fast: Option<&BranchBf16>) -> Result<Tensor> {
+        let arith = arith(fast);
+        let (xc_past, xc_rest) = self.conv_shared(xz, rows)?;
         let xc = rows.join(xc_past.as_ref(), &xc_rest)?;
-        let xdbl = self.x_proj.forward(&xc)?;
-        let dt = Linear::from_parts(self.dt_w.clone(), None)
-            .forward(&xdbl.narrow(1, 0, self.dt_rank)?.contiguous()?)?;
-        let dtbc = Tensor::cat(&[&dt, &xdbl.narrow(1, self.dt_rank, 2 * self.d_state)?], 1)?;
+        let dtbc = self.dtbc(&xc, fast)?;
         let (dtbc_past, dtbc_rest) = rows.split(&dtbc)?;
-        let params = Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)?;
+        let params = self.scan_params()?;
         let (y_past, state) = match (&xc_past, &dtbc_past) {
             (Some(x), Some(d)) => {
-                let (y, s) = ops::selective_scan_carry(x, d, &params, None)?;
+                let (y, s) = ops::selective_scan_carry(x, d, &params, None, arith)?;
                 (Some(y), Some(s))
             }
             _ => (None, None),
         };
         let (y_rest, _) =
-            ops::selective_scan_carry(&xc_rest.contiguous()?, &dtbc_rest, &params, state.as_ref())?;
+            ops::selective_scan_carry(&xc_rest.contiguous()?, &dtbc_rest, &params, state.as_ref(), arith)?;
         rows.join(y_past.as_ref(), &y_rest)
+    }
+
+    /// The gated output y ⊙ SiLU(z) (rows, D_inner) of the mixer's only branch, its projections in
+    /// bf16 and its scan fused with the gate in one pass over the shared rows
+    /// ([`ops::selective_scan_prefix_gated`]); `None` where the fused kernel does not run here.
+    fn gated_fused(&self, xz: &Tensor, rows: &SharedRows, fast: &BranchBf16) -> Result<Option<Tensor>> {
+        let (xc_past, xc_rest) = self.conv_shared(xz, rows)?;
+        let xc = rows.join(xc_past.as_ref(), &xc_rest)?;
+        let (xdbl, dt) = self.projections(&xc, Some(fast))?;
+        let runs = ops::PrefixRuns {
+            clips: rows.clips,
+            prefix: rows.prefix,
+            items: rows.items(),
+            rest: rows.rest_len(),
+        };
+        ops::selective_scan_prefix_gated(&xc, &dt, &xdbl, &self.scan_params()?, xz, runs)
+    }
+}
+
+/// The scan arithmetic that goes with a branch's bf16 weights: fused with them, exact without.
+pub(super) fn arith(fast: Option<&BranchBf16>) -> ops::ScanArith {
+    match fast {
+        Some(_) => ops::ScanArith::Fused,
+        None => ops::ScanArith::Exact,
     }
 }
 
 impl MambaMixer {
-    /// The first `out_rows` output channels from the in_proj output xz (rows, 2·D_inner), with
-    /// the bf16 head of out_proj where one is given.
+    /// The first `out_rows` output channels from the in_proj output xz (rows, 2·D_inner); with
+    /// `bf16` the block's fast inference (bf16 products, fused scan arithmetic).
     fn forward_shared(
         &self,
         xz: &Tensor,
         rows: &SharedRows,
         out_rows: usize,
-        bf16: Option<&PackedBf16>,
+        bf16: Option<&BlockBf16>,
     ) -> Result<Tensor> {
-        let mut y = self.branches[0].forward_shared(xz, rows)?;
-        for b in &self.branches[1..] {
-            y = (y + b.forward_shared(xz, rows)?)?;
+        let fast = |i: usize| bf16.map(|w| &w.branches[i]);
+        // One branch in fast inference: its scan writes the gated output itself.
+        let gated = match (&self.branches[..], fast(0)) {
+            ([only], Some(f)) => only.gated_fused(xz, rows, f)?,
+            _ => None,
+        };
+        if let Some(g) = gated {
+            return match bf16 {
+                Some(w) => ops::linear_bf16(&g, &w.out_head, None),
+                None => bail!("gated fused scan without bf16 weights"),
+            };
+        }
+        let mut y = self.branches[0].forward_shared(xz, rows, fast(0))?;
+        for (i, b) in self.branches.iter().enumerate().skip(1) {
+            y = (y + b.forward_shared(xz, rows, fast(i))?)?;
         }
         let gated = ops::silu_gate(&y.unsqueeze(0)?, &xz.unsqueeze(0)?)?.squeeze(0)?;
         match bf16 {
-            Some(w) => ops::linear_bf16(&gated, w, None),
+            Some(w) => ops::linear_bf16(&gated, &w.out_head, None),
             None => Linear::from_parts(self.out_proj.weight().narrow(0, 0, out_rows)?, None).forward(&gated),
         }
     }
 }
 
-/// A block's two large products packed for bf16 on AMX tiles ([`MambaBlock::bf16_weights`]).
+/// A block's products packed for bf16 on AMX tiles ([`MambaBlock::bf16_weights`]): the fast
+/// inference of [`crate::diffusion::Precision::Bf16`], which also runs the scans in fused
+/// arithmetic ([`ops::ScanArith::Fused`]).
 #[derive(Debug, Clone)]
 pub struct BlockBf16 {
     /// The latent columns W_h of in_proj (2·D_inner, H).
     pub(super) in_latent: PackedBf16,
+    /// The motion columns W_μ of in_proj (2·D_inner, H_μ).
+    pub(super) in_motion: PackedBf16,
     /// The latent rows of out_proj (H, D_inner).
     pub(super) out_head: PackedBf16,
+    /// Every scan branch's x_proj and dt_proj.
+    pub(super) branches: Vec<BranchBf16>,
+}
+
+/// A block's bf16 packing kept for its next call ([`MambaBlock::bf16_weights`]).
+#[derive(Debug)]
+pub(super) struct PackedBlock {
+    hidden: usize,
+    /// [`crate::params::value_sample`] of the block's weights when they were packed.
+    sample: Vec<u32>,
+    weights: Arc<BlockBf16>,
+}
+
+/// A scan branch's x_proj (dt_rank + 2N, D_inner) and dt_proj (D_inner, dt_rank) packed for
+/// bf16 products.
+#[derive(Debug, Clone)]
+pub struct BranchBf16 {
+    x_proj: PackedBf16,
+    dt_proj: PackedBf16,
 }
 
 impl MambaBlock {
-    /// The latent half of in_proj and the latent rows of out_proj packed for bf16 products, for
-    /// latents of width `hidden`.
-    pub fn bf16_weights(&self, hidden: usize) -> Result<BlockBf16> {
-        let (inp, out) = (self.mixer.in_proj.weight(), self.mixer.out_proj.weight());
-        Ok(BlockBf16 {
-            in_latent: PackedBf16::new(&inp.narrow(1, 0, hidden)?.contiguous()?)?,
-            out_head: PackedBf16::new(&out.narrow(0, 0, hidden)?.contiguous()?)?,
-        })
+    /// Both halves of in_proj, the latent rows of out_proj and every branch's projections
+    /// packed for bf16 products, for latents of width `hidden`. Kept for the next call where no
+    /// weight is trainable, and packed again where the width or a sample of the weights' values
+    /// changed (weights loaded in place).
+    pub fn bf16_weights(&self, hidden: usize) -> Result<Arc<BlockBf16>> {
+        let pack = || -> Result<Arc<BlockBf16>> {
+            let (inp, out) = (self.mixer.in_proj.weight(), self.mixer.out_proj.weight());
+            let branches = self
+                .mixer
+                .branches
+                .iter()
+                .map(|b| {
+                    Ok(BranchBf16 {
+                        x_proj: PackedBf16::new(b.x_proj.weight())?,
+                        dt_proj: PackedBf16::new(&b.dt_w)?,
+                    })
+                })
+                .collect::<Result<_>>()?;
+            Ok(Arc::new(BlockBf16 {
+                in_latent: PackedBf16::new(&inp.narrow(1, 0, hidden)?.contiguous()?)?,
+                in_motion: PackedBf16::new(&inp.narrow(1, hidden, inp.dim(1)? - hidden)?.contiguous()?)?,
+                out_head: PackedBf16::new(&out.narrow(0, 0, hidden)?.contiguous()?)?,
+                branches,
+            }))
+        };
+        let tensors = self.tensors();
+        if tensors.iter().any(|t| t.is_variable()) {
+            return pack();
+        }
+        let sample = crate::params::value_sample(&tensors, 64)?;
+        let mut slot = self.bf16_packed.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = slot.as_ref().filter(|p| p.hidden == hidden && p.sample == sample) {
+            return Ok(p.weights.clone());
+        }
+        let weights = pack()?;
+        *slot = Some(PackedBlock { hidden, sample, weights: weights.clone() });
+        Ok(weights)
     }
 
     /// The share of the motion half μ (clips, len, H_μ) in RMSNorm → in_proj, where μ is the last
-    /// H_μ channels of the block's input [h, μ].
-    pub fn fixed_half(&self, mu: &Tensor) -> Result<FixedHalf> {
-        ops::fixed_half_proj(mu, &self.norm, self.mixer.in_proj.weight())
+    /// H_μ channels of the block's input [h, μ]; in bf16 with `bf16`.
+    pub fn fixed_half(&self, mu: &Tensor, bf16: Option<&BlockBf16>) -> Result<FixedHalf> {
+        ops::fixed_half_proj(mu, &self.norm, self.mixer.in_proj.weight(), bf16.map(|w| &w.in_motion))
     }
 
     /// h + Mixer(RMSNorm([h, μ]))[..H] for latent rows h (rows, H) laid out as `rows`, with μ's
     /// share `fixed` ([`MambaBlock::fixed_half`] of the clips' motion half); with `bf16`
-    /// ([`MambaBlock::bf16_weights`]) the two large products run in bf16.
+    /// ([`MambaBlock::bf16_weights`]) the products run in bf16 and the scans in fused arithmetic.
     pub fn apply_shared(
         &self,
         h: &Tensor,
@@ -224,7 +348,7 @@ impl MambaBlock {
             self.eps,
             bf16.map(|w| &w.in_latent),
         )?;
-        h + self.mixer.forward_shared(&xz, rows, h.dim(1)?, bf16.map(|w| &w.out_head))?
+        h + self.mixer.forward_shared(&xz, rows, h.dim(1)?, bf16)?
     }
 }
 
@@ -254,6 +378,27 @@ mod tests {
     }
 
     #[test]
+    fn bf16_packings_are_kept_until_the_weights_change() {
+        let cfg = ModelConfig { hidden: 16, dt_rank: Some(3), ..ModelConfig::small() };
+        let store = ParamStore::new(&Device::Cpu, 7, false);
+        let blk = MambaBlock::new(&cfg, &store.root().pp("b")).unwrap();
+        let a = blk.bf16_weights(16).unwrap();
+        assert!(Arc::ptr_eq(&a, &blk.bf16_weights(16).unwrap()), "packed again for the same weights");
+        assert!(Arc::ptr_eq(&a, &blk.clone().bf16_weights(16).unwrap()), "a clone packed again");
+        assert!(!Arc::ptr_eq(&a, &blk.bf16_weights(8).unwrap()), "another width reused the packing");
+        // Weights loaded in place into the store the block was built from.
+        let (name, var) = store.vars().into_iter().find(|(n, _)| n.ends_with("out_proj.weight")).unwrap();
+        var.set(&(var.as_tensor() * 2.0).unwrap()).unwrap();
+        let b = blk.bf16_weights(16).unwrap();
+        assert!(!Arc::ptr_eq(&a, &b), "{name} changed but its stale packing was reused");
+        assert!(Arc::ptr_eq(&b, &blk.bf16_weights(16).unwrap()));
+        // Trainable weights are packed on every call.
+        let train = ParamStore::new(&Device::Cpu, 7, true);
+        let blk = MambaBlock::new(&cfg, &train.root().pp("b")).unwrap();
+        assert!(!Arc::ptr_eq(&blk.bf16_weights(16).unwrap(), &blk.bf16_weights(16).unwrap()));
+    }
+
+    #[test]
     fn a_shared_block_equals_the_plain_block() {
         let cfg = ModelConfig { hidden: 16, dt_rank: Some(3), ..ModelConfig::small() };
         let store = ParamStore::new(&Device::Cpu, 7, false);
@@ -270,7 +415,7 @@ mod tests {
             };
             let mu_k = Tensor::cat(&vec![&mu; samples], 0).unwrap();
             let want = (&x + blk.mix_head(&Tensor::cat(&[&x, &mu_k], 2).unwrap(), Some(h)).unwrap()).unwrap();
-            let fixed = blk.fixed_half(&mu).unwrap();
+            let fixed = blk.fixed_half(&mu, None).unwrap();
             let got = rows
                 .scatter(&blk.apply_shared(&rows.gather(&x).unwrap(), &fixed, &rows, None).unwrap())
                 .unwrap();

@@ -126,9 +126,12 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
         );
     }
     let (mp, np, kp) = (m.next_multiple_of(BLOCK), w.n.next_multiple_of(BLOCK), w.k.next_multiple_of(BLOCK));
+    // A's rows one cache line longer than kp: at kp = 2048 a plain stride of 4 KiB puts the 16
+    // rows of a tile load in one L1 set.
+    let lda = kp + BLOCK;
     let a = with_data(x, "bf16 input", |xv| {
-        let mut a = vec![0u16; mp * kp];
-        a.par_chunks_mut(kp).zip(xv.par_chunks(k.max(1))).for_each(|(ar, xr)| {
+        let mut a = vec![0u16; mp * lda];
+        a.par_chunks_mut(lda).zip(xv.par_chunks(k.max(1))).for_each(|(ar, xr)| {
             for (o, &v) in ar.iter_mut().zip(xr) {
                 *o = bf16(v);
             }
@@ -139,12 +142,18 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
     // and columns of B stay in cache. The tasks write every value of C, so it is not zeroed.
     let mut c = super::kernel::Unfilled::new(mp * np);
     let cp = c.ptr();
-    let (chunks, blocks) = (mp.div_ceil(ROWS), np / BLOCK);
+    // Few column blocks (a narrow product such as x_proj's 96 columns) split the rows finer,
+    // so that every thread gets tasks.
+    let blocks = np / BLOCK;
+    let want = (4 * rayon::current_num_threads()).div_ceil(blocks);
+    let rows = mp.div_ceil(want).next_multiple_of(BLOCK).clamp(BLOCK, ROWS);
+    let chunks = mp.div_ceil(rows);
     (0..chunks * blocks).into_par_iter().for_each(|t| {
-        let (i0, j0) = ((t / blocks) * ROWS, (t % blocks) * BLOCK);
-        // SAFETY: `a` holds mp × kp and the packed weight np × kp values; the task writes only
-        // rows i0..i0 + ROWS (within mp) of the columns j0..j0 + 32 of C (mp × np values).
-        unsafe { tile_block(np, kp, a.as_ptr(), w.data.as_ptr(), cp, i0..(i0 + ROWS).min(mp), j0) }
+        let (i0, j0) = ((t / blocks) * rows, (t % blocks) * BLOCK);
+        // SAFETY: `a` holds mp rows of lda ≥ kp values and the packed weight np × kp values; the
+        // task writes only rows i0..i0 + rows (within mp) of the columns j0..j0 + 32 of C (mp × np
+        // values).
+        unsafe { tile_block(np, kp, (a.as_ptr(), lda), w.data.as_ptr(), cp, i0..(i0 + rows).min(mp), j0) }
     });
     // SAFETY: the tasks cover every row block of mp and every column block of np.
     let mut c = unsafe { c.assume_written() };
@@ -175,13 +184,13 @@ struct TileConfig([u8; 64]);
 ///
 /// # Safety
 /// AMX must be available and enabled ([`bf16_available`]); `a` must hold the rows of bf16
-/// values (kp each), `b` the packed np × kp, `c` room for those rows of np f32 values; the row
+/// values (kp each, `a.1` ≥ kp apart), `b` the packed np × kp, `c` room for those rows of np f32 values; the row
 /// bounds, np and kp multiples of 32.
 #[cfg(target_arch = "x86_64")]
 unsafe fn tile_block(
     np: usize,
     kp: usize,
-    a: *const u16,
+    (a, a_stride): (*const u16, usize),
     b: *const u16,
     c: super::kernel::SharedMut,
     rows: std::ops::Range<usize>,
@@ -195,7 +204,7 @@ unsafe fn tile_block(
         cfg.0[48 + t] = 16;
     }
     asm!("ldtilecfg [{}]", in(reg) cfg.0.as_ptr(), options(nostack));
-    let (lda, ldc, s64) = ((kp * 2) as isize, (np * 4) as isize, 64isize);
+    let (lda, ldc, s64) = ((a_stride * 2) as isize, (np * 4) as isize, 64isize);
     let pairs = kp / 2;
     let (b0, b1) = (b.add((j0 / 16) * pairs * 32), b.add((j0 / 16 + 1) * pairs * 32));
     for i0 in rows.step_by(BLOCK) {
@@ -210,8 +219,8 @@ unsafe fn tile_block(
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
-                a0 = in(reg) a.add(i0 * kp + kb * BLOCK),
-                a1 = in(reg) a.add((i0 + 16) * kp + kb * BLOCK),
+                a0 = in(reg) a.add(i0 * a_stride + kb * BLOCK),
+                a1 = in(reg) a.add((i0 + 16) * a_stride + kb * BLOCK),
                 b0 = in(reg) b0.add(16 * kb * 32),
                 b1 = in(reg) b1.add(16 * kb * 32),
                 lda = in(reg) lda,
@@ -240,7 +249,7 @@ unsafe fn tile_block(
 unsafe fn tile_block(
     _: usize,
     _: usize,
-    _: *const u16,
+    _: (*const u16, usize),
     _: *const u16,
     _: super::kernel::SharedMut,
     _: std::ops::Range<usize>,

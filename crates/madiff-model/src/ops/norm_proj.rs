@@ -45,8 +45,14 @@ fn weight_dims(norm_w: &Tensor, weight: &Tensor) -> Result<(usize, usize)> {
 }
 
 /// Precomputes the fixed half μ (…, d_μ), the last d_μ channels of the input of RMSNorm with
-/// weight `norm_w` (d) followed by the linear layer `weight` (out, d).
-pub fn fixed_half_proj(mu: &Tensor, norm_w: &Tensor, weight: &Tensor) -> Result<FixedHalf> {
+/// weight `norm_w` (d) followed by the linear layer `weight` (out, d). With `bf16` (W_μ, the
+/// last d_μ columns of `weight`, packed: (out, d_μ)) the μ product runs in bf16 on AMX tiles.
+pub fn fixed_half_proj(
+    mu: &Tensor,
+    norm_w: &Tensor,
+    weight: &Tensor,
+    bf16: Option<&PackedBf16>,
+) -> Result<FixedHalf> {
     let (out, d) = weight_dims(norm_w, weight)?;
     let dm = mu.dim(candle_core::D::Minus1)?;
     if dm == 0 || dm >= d {
@@ -66,6 +72,18 @@ pub fn fixed_half_proj(mu: &Tensor, norm_w: &Tensor, weight: &Tensor) -> Result<
                         }
                     },
                 );
+                if let Some(wp) = bf16 {
+                    if (wp.out(), wp.depth()) != (out, dm) {
+                        bail!(
+                            "norm_proj: a bf16 weight ({}, {}) for a fixed half ({out}, {dm})",
+                            wp.out(),
+                            wp.depth()
+                        );
+                    }
+                    let x = Tensor::from_vec(scaled, (rows, dm), mu.device())?;
+                    let proj = super::linear_bf16(&x, wp, None)?.flatten_all()?.to_vec1::<f32>()?;
+                    return Ok((proj, sq));
+                }
                 let mut proj = Unfilled::new(rows * out);
                 // SAFETY: `proj` has room for rows·out values; `scaled` holds rows rows of dm values
                 // and the weight out rows of d values, of which columns dh.. are read.
@@ -189,7 +207,7 @@ mod tests {
         let (dh, dm, out, tokens) = (24, 40, 48, 6);
         let (w, nw) = (randn(&[out, dh + dm], 1), randn(&[dh + dm], 2).affine(0.3, 1.0).unwrap());
         let mu = (randn(&[tokens, dm], 3) * 2.0).unwrap();
-        let fixed = fixed_half_proj(&mu, &nw, &w).unwrap();
+        let fixed = fixed_half_proj(&mu, &nw, &w, None).unwrap();
         // Rows 0..9 use the tokens in a shuffled order, some twice.
         let src = [3, 0, 5, 5, 1, 2, 4, 0, 3];
         let h = randn(&[src.len(), dh], 4);
@@ -200,13 +218,25 @@ mod tests {
         let err = max_abs_diff(&got, &want);
         let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
         assert!(scale > 1.0 && err <= 2e-6 * scale, "max error {err} at scale {scale}");
+        if crate::ops::bf16_available() {
+            // Both halves in bf16: errors of the order of 2⁻⁸ of the products.
+            let pack = |a: usize, n: usize| {
+                PackedBf16::new(&w.narrow(1, a, n).unwrap().contiguous().unwrap()).unwrap()
+            };
+            let (wh, wm) = (pack(0, dh), pack(dh, dm));
+            let fixed = fixed_half_proj(&mu, &nw, &w, Some(&wm)).unwrap();
+            let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Some(&wh)).unwrap();
+            let err = max_abs_diff(&got, &want);
+            assert!(err > 0.0 && err <= 1e-2 * scale, "bf16: max error {err} at scale {scale}");
+            assert!(fixed_half_proj(&mu, &nw, &w, Some(&wh)).is_err(), "the latent half's packing");
+        }
     }
 
     #[test]
     fn bad_shapes_are_errors() {
         let (w, nw) = (randn(&[8, 6], 1), randn(&[6], 2));
-        assert!(fixed_half_proj(&randn(&[3, 6], 3), &nw, &w).is_err());
-        let fixed = fixed_half_proj(&randn(&[3, 2], 3), &nw, &w).unwrap();
+        assert!(fixed_half_proj(&randn(&[3, 6], 3), &nw, &w, None).is_err());
+        let fixed = fixed_half_proj(&randn(&[3, 2], 3), &nw, &w, None).unwrap();
         assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 3], &nw, &w, 1e-5, None).is_err());
         assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0], &nw, &w, 1e-5, None).is_err());
         assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 2], &nw, &w, 1e-5, None).is_ok());

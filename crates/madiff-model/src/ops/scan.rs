@@ -10,8 +10,23 @@ use super::kernel::{exp, reduce_partials, sigmoid, slice, softplus_into, with_da
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+mod fused;
+
 /// Channels per parallel task: small enough that a task's state history stays in cache.
 const CHUNK: usize = 64;
+
+/// The arithmetic of an inference scan ([`selective_scan_carry`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum ScanArith {
+    /// The training kernel's operations in its order: equal to [`selective_scan`] bit for bit.
+    #[default]
+    Exact,
+    /// Fused multiply-adds on 16-channel AVX-512 vectors, four groups side by side, and
+    /// exp(Δ·A) as 2^(Δ·A·log₂e) on `vscalefps`: about twice as fast, with relative differences
+    /// of the order of 1e-7 per update. It needs AVX-512F, N = 16 and D a multiple of 16; other
+    /// scans run the exact kernel.
+    Fused,
+}
 
 /// Runs the fused selective scan.
 ///
@@ -49,6 +64,7 @@ pub fn selective_scan_carry(
     dtbc: &Tensor,
     params: &Tensor,
     init: Option<&Tensor>,
+    arith: ScanArith,
 ) -> Result<(Tensor, Tensor)> {
     let (b, l, d) = xc.dims3()?;
     let (d2, p) = params.dims2()?;
@@ -70,6 +86,31 @@ pub fn selective_scan_carry(
     let (y, fin) = with_data(xc, "scan x", |x| {
         with_data(dtbc, "scan dtbc", |dbc| {
             with_data(params, "scan params", |pv| {
+                if arith == ScanArith::Fused && fused::available(d, dm.n) {
+                    let run = |init: Option<(&[f32], usize)>| -> Result<(Vec<f32>, Vec<f32>)> {
+                        let mut fin = Unfilled::new(b * dm.n * d);
+                        let fp = fin.ptr();
+                        let seqs: Vec<fused::Sequence> = (0..b)
+                            .map(|i| fused::Sequence {
+                                first: i * l,
+                                len: l,
+                                init: init.map(|(s, items)| &s[(i % items) * dm.n * d..][..dm.n * d]),
+                                fin: Some(SharedMut(fp.at(i * dm.n * d))),
+                            })
+                            .collect();
+                        let fp = FusedParams::new(pv, dm);
+                        let inp = FusedInputs { dt: (dbc, dm.w(), 0), bc: (dbc, dm.w(), d), gate: None };
+                        let mut y = FusedOutput::new(b * l, d);
+                        y.run(&fp.streams(x, d, inp), d, &seqs)?;
+                        let y = y.finish()?;
+                        // SAFETY: every item's sequence wrote its final states.
+                        Ok((y, unsafe { fin.assume_written() }))
+                    };
+                    return match init {
+                        Some(s) => with_data(s, "scan start states", |sv| run(Some((sv, s.dim(0)?)))),
+                        None => run(None),
+                    };
+                }
                 let run = |init: Option<(&[f32], usize)>| {
                     let lay = Layouts::new(pv, dm);
                     let inp = lay.inputs(x, dbc);
@@ -92,6 +133,182 @@ pub fn selective_scan_carry(
     })?;
     let dev = xc.device();
     Ok((Tensor::from_vec(y, (b, l, d), dev)?, Tensor::from_vec(fin, (b, dm.n, d), dev)?))
+}
+
+/// What the fused kernel reads besides x: Δ, B/C and the optional gate z, each as (data, row
+/// stride, column offset).
+struct FusedInputs<'a> {
+    dt: (&'a [f32], usize, usize),
+    bc: (&'a [f32], usize, usize),
+    gate: Option<(&'a [f32], usize, usize)>,
+}
+
+/// The per-channel parameters of `[A_log | D | dt_bias]` laid out for the fused kernel.
+struct FusedParams {
+    a2: Vec<f32>,
+    bias: Vec<f32>,
+    skip: Vec<f32>,
+}
+
+impl FusedParams {
+    fn new(params: &[f32], dm: Dims) -> Self {
+        let skip = (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n]).collect();
+        Self { a2: fused::decay_log2(params, dm), bias: dt_bias(params, dm), skip }
+    }
+
+    /// The kernel's view of x (rows, D) and `inp`.
+    fn streams<'a>(&'a self, x: &'a [f32], d: usize, inp: FusedInputs<'a>) -> fused::Streams<'a> {
+        let cols =
+            |(data, stride, offset): (&'a [f32], usize, usize)| fused::Columns::new(data, stride, offset);
+        fused::Streams {
+            x: cols((x, d, 0)),
+            dt: cols(inp.dt),
+            bc: cols(inp.bc),
+            gate: inp.gate.map(cols),
+            a2: &self.a2,
+            bias: &self.bias,
+            skip: &self.skip,
+        }
+    }
+}
+
+/// A fused scan's output buffer, filled by phases of sequences ([`fused::scan`]) that together
+/// cover every row once.
+struct FusedOutput {
+    y: Unfilled,
+    rows: usize,
+    covered: usize,
+}
+
+impl FusedOutput {
+    fn new(rows: usize, d: usize) -> Self {
+        Self { y: Unfilled::new(rows * d), rows, covered: 0 }
+    }
+
+    /// Runs the sequences `seqs` (after the phases before, so they may start from states those
+    /// wrote). The caller lays every phase's sequences over rows no other sequence has.
+    fn run(&mut self, s: &fused::Streams, d: usize, seqs: &[fused::Sequence]) -> Result<()> {
+        fused::scan(s, d, seqs, self.y.ptr(), self.rows).map_err(candle_core::Error::msg)?;
+        self.covered += seqs.iter().map(|q| q.len).sum::<usize>();
+        Ok(())
+    }
+
+    fn finish(self) -> Result<Vec<f32>> {
+        if self.covered != self.rows {
+            bail!("fused scan: sequences of {} rows for {} rows", self.covered, self.rows);
+        }
+        // SAFETY: the sequences lie over distinct rows (the callers' layouts) and their lengths
+        // sum to the rows, so every row was written, each with all D channels.
+        Ok(unsafe { self.y.assume_written() })
+    }
+}
+
+/// The sequences of a sampling batch that shares each clip's first frames, held as rows:
+/// `clips` prefixes of `prefix` rows, then `items` continuations of `rest` rows, continuation i
+/// following prefix i mod `clips`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PrefixRuns {
+    /// Clips (and prefixes).
+    pub clips: usize,
+    /// Rows per prefix (0: the continuations start from zero states).
+    pub prefix: usize,
+    /// Continuations (copies × clips).
+    pub items: usize,
+    /// Rows per continuation.
+    pub rest: usize,
+}
+
+/// The causal selective scan of shared sampling rows laid out as `runs` say, with the mixer's
+/// gate applied: y ⊙ SiLU(z) (rows, D), in the fused arithmetic ([`ScanArith::Fused`]).
+///
+/// * `xc`: (rows, D) convolved input; `dt`: (rows, D) Δ before bias and softplus;
+/// * `xdbl`: x_proj's output (rows, dt_rank + 2N), whose last 2N columns are B and C;
+/// * `params`: (D, N + 2) `[A_log | D | dt_bias]`; `xz`: in_proj's output (rows, 2D), whose
+///   columns D.. are the gate z.
+///
+/// Returns `None` where the fused kernel does not run these sizes on this CPU; the caller then
+/// takes the separate kernels.
+pub fn selective_scan_prefix_gated(
+    xc: &Tensor,
+    dt: &Tensor,
+    xdbl: &Tensor,
+    params: &Tensor,
+    xz: &Tensor,
+    runs: PrefixRuns,
+) -> Result<Option<Tensor>> {
+    let (rows, d) = xc.dims2()?;
+    let (d2, p) = params.dims2()?;
+    let n = p.saturating_sub(2);
+    let (xr, xw) = xdbl.dims2()?;
+    let PrefixRuns { clips, prefix, items, rest } = runs;
+    if dt.dims() != [rows, d]
+        || xz.dims() != [rows, 2 * d]
+        || xr != rows
+        || d2 != d
+        || xw < 2 * n
+        || clips * prefix + items * rest != rows
+        || (prefix > 0 && (clips == 0 || items % clips != 0))
+    {
+        bail!(
+            "selective_scan_prefix_gated: xc {:?}, dt {:?}, xdbl {:?}, params {:?}, xz {:?} for {runs:?}",
+            xc.dims(),
+            dt.dims(),
+            xdbl.dims(),
+            params.dims(),
+            xz.dims()
+        );
+    }
+    if !fused::available(d, n) {
+        return Ok(None);
+    }
+    let dm = Dims { b: items, l: rest, d, n };
+    let prefixes = match prefix {
+        0 => 0,
+        _ => clips,
+    };
+    let y = with_data(xc, "scan x", |x| {
+        with_data(dt, "scan dt", |dtv| {
+            with_data(xdbl, "scan B/C", |bc| {
+                with_data(xz, "scan gate", |z| {
+                    with_data(params, "scan params", |pv| {
+                        let fp = FusedParams::new(pv, dm);
+                        let inp = FusedInputs {
+                            dt: (dtv, d, 0),
+                            bc: (bc, xw, xw - 2 * n),
+                            gate: Some((z, 2 * d, d)),
+                        };
+                        let streams = fp.streams(x, d, inp);
+                        let mut y = FusedOutput::new(rows, d);
+                        // The prefixes first, keeping their last states; then the continuations
+                        // from them.
+                        let mut states = vec![0f32; prefixes * n * d];
+                        let sp = SharedMut(states.as_mut_ptr());
+                        let past: Vec<fused::Sequence> = (0..prefixes)
+                            .map(|c| fused::Sequence {
+                                first: c * prefix,
+                                len: prefix,
+                                init: None,
+                                fin: Some(SharedMut(sp.at(c * n * d))),
+                            })
+                            .collect();
+                        y.run(&streams, d, &past)?;
+                        let st = &states;
+                        let cont: Vec<fused::Sequence> = (0..items)
+                            .map(|i| fused::Sequence {
+                                first: prefixes * prefix + i * rest,
+                                len: rest,
+                                init: (prefixes > 0).then(|| &st[(i % clips) * n * d..][..n * d]),
+                                fin: None,
+                            })
+                            .collect();
+                        y.run(&streams, d, &cont)?;
+                        y.finish()
+                    })
+                })
+            })
+        })
+    })?;
+    Ok(Some(Tensor::from_vec(y, (rows, d), xc.device())?))
 }
 
 /// The sizes of a scan: batch items, positions, channels and states.
@@ -135,11 +352,11 @@ impl Scan {
 /// A = −exp(A_log), transposed to (N, D) so the kernels vectorise across channels.
 fn decay_t(params: &[f32], dm: Dims) -> Vec<f32> {
     let mut a = vec![0f32; dm.n * dm.d];
-    for d in 0..dm.d {
-        for n in 0..dm.n {
-            a[n * dm.d + d] = -params[d * (dm.n + 2) + n].exp();
+    a.par_chunks_mut(dm.d.max(1)).enumerate().for_each(|(n, row)| {
+        for (d, v) in row.iter_mut().enumerate() {
+            *v = -params[d * (dm.n + 2) + n].exp();
         }
-    }
+    });
     a
 }
 
