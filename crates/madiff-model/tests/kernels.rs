@@ -288,6 +288,41 @@ fn the_gated_prefix_scan_equals_the_separate_kernels_within_f32_rounding() {
 }
 
 #[test]
+fn the_conv_of_prefix_rows_equals_the_prefix_and_continuation_convs_bit_for_bit() {
+    let (clips, copies, rest, d, k) = (2, 3, 4, 20, 4);
+    let w = randn(&[d, 1, k], 37, 0.5);
+    let bias = randn(&[d], 38, 0.2);
+    // Prefixes shorter and longer than the d_conv − 1 taps, and none.
+    for prefix in [0, 2, 5] {
+        let runs = ops::PrefixRuns { clips, prefix, items: copies * clips, rest };
+        let rows = runs.rows();
+        let xz = randn(&[rows, 2 * d], 39 + prefix as u64, 1.0);
+        let got = ops::causal_conv1d_silu_prefix_rows(&xz, &w, &bias, runs).unwrap();
+        let past = clips * prefix;
+        let cont = xz.narrow(0, past, rows - past).unwrap().reshape((copies * clips, rest, 2 * d)).unwrap();
+        let want_rest = match prefix {
+            0 => ops::causal_conv1d_silu(&cont, &w, &bias, false).unwrap(),
+            p => {
+                let pre = xz.narrow(0, 0, past).unwrap().reshape((clips, p, 2 * d)).unwrap();
+                let taps = p.min(k - 1);
+                let hist = pre.narrow(1, p - taps, taps).unwrap();
+                ops::causal_conv1d_silu_after(&cont, &hist, &w, &bias).unwrap()
+            }
+        };
+        let mut parts = Vec::new();
+        if prefix > 0 {
+            let pre = xz.narrow(0, 0, past).unwrap().reshape((clips, prefix, 2 * d)).unwrap();
+            parts.push(ops::causal_conv1d_silu(&pre, &w, &bias, false).unwrap().reshape((past, d)).unwrap());
+        }
+        parts.push(want_rest.reshape((rows - past, d)).unwrap());
+        let want = Tensor::cat(&parts, 0).unwrap();
+        assert_eq!(max_rel(&got, &want), 0.0, "prefix of {prefix}");
+        let short = ops::PrefixRuns { rest: rest + 1, ..runs };
+        assert!(ops::causal_conv1d_silu_prefix_rows(&xz, &w, &bias, short).is_err());
+    }
+}
+
+#[test]
 fn conv_after_a_history_equals_the_joined_conv() {
     let (b, l, d, k) = (2, 6, 20, 4);
     let w = randn(&[d, 1, k], 31, 0.5);

@@ -53,6 +53,11 @@ impl SharedRows {
         self.clips * self.prefix
     }
 
+    /// The layout as the kernels take it.
+    fn runs(&self) -> ops::PrefixRuns {
+        ops::PrefixRuns { clips: self.clips, prefix: self.prefix, items: self.items(), rest: self.rest_len() }
+    }
+
     fn items(&self) -> usize {
         self.samples * self.clips
     }
@@ -142,33 +147,21 @@ impl ScanBranch {
         Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)
     }
 
-    /// The convolved input of shared rows from the in_proj output xz (rows, 2·D_inner): the
-    /// prefix's (clips, prefix, D_inner), if any, and the rest's (items, len − prefix, D_inner),
-    /// whose first outputs see the prefix's last d_conv − 1 inputs.
-    fn conv_shared(&self, xz: &Tensor, rows: &SharedRows) -> Result<(Option<Tensor>, Tensor)> {
+    /// The convolved input xc (rows, D_inner) of shared rows from the in_proj output xz
+    /// (rows, 2·D_inner): the prefixes from their start, the rest after their clip's prefix.
+    fn conv_shared(&self, xz: &Tensor, rows: &SharedRows) -> Result<Tensor> {
         if self.reverse {
             bail!("shared rows need a causal scan");
         }
-        let (past, rest) = rows.split(xz)?;
-        let conv = |x: &Tensor| ops::causal_conv1d_silu(x, &self.conv_w, &self.conv_b, false);
-        let xc_past = past.as_ref().map(conv).transpose()?;
-        let taps = rows.prefix().min(self.conv_w.dim(2)? - 1);
-        let xc_rest = match &past {
-            Some(p) if taps > 0 => {
-                let hist = p.narrow(1, rows.prefix() - taps, taps)?;
-                ops::causal_conv1d_silu_after(&rest, &hist, &self.conv_w, &self.conv_b)?
-            }
-            _ => conv(&rest)?,
-        };
-        Ok((xc_past, xc_rest))
+        ops::causal_conv1d_silu_prefix_rows(xz, &self.conv_w, &self.conv_b, rows.runs())
     }
 
     /// y (rows, D_inner) of a causal branch from the in_proj output xz (rows, 2·D_inner); with
     /// `fast` its projections in bf16 and its scan in fused arithmetic ([`ops::ScanArith`]).
     fn forward_shared(&self, xz: &Tensor, rows: &SharedRows, fast: Option<&BranchBf16>) -> Result<Tensor> {
         let arith = arith(fast);
-        let (xc_past, xc_rest) = self.conv_shared(xz, rows)?;
-        let xc = rows.join(xc_past.as_ref(), &xc_rest)?;
+        let xc = self.conv_shared(xz, rows)?;
+        let (xc_past, xc_rest) = rows.split(&xc)?;
         let dtbc = self.dtbc(&xc, fast)?;
         let (dtbc_past, dtbc_rest) = rows.split(&dtbc)?;
         let params = self.scan_params()?;
@@ -179,8 +172,7 @@ impl ScanBranch {
             }
             _ => (None, None),
         };
-        let (y_rest, _) =
-            ops::selective_scan_carry(&xc_rest.contiguous()?, &dtbc_rest, &params, state.as_ref(), arith)?;
+        let (y_rest, _) = ops::selective_scan_carry(&xc_rest, &dtbc_rest, &params, state.as_ref(), arith)?;
         rows.join(y_past.as_ref(), &y_rest)
     }
 
@@ -188,16 +180,9 @@ impl ScanBranch {
     /// bf16 and its scan fused with the gate in one pass over the shared rows
     /// ([`ops::selective_scan_prefix_gated`]); `None` where the fused kernel does not run here.
     fn gated_fused(&self, xz: &Tensor, rows: &SharedRows, fast: &BranchBf16) -> Result<Option<Tensor>> {
-        let (xc_past, xc_rest) = self.conv_shared(xz, rows)?;
-        let xc = rows.join(xc_past.as_ref(), &xc_rest)?;
+        let xc = self.conv_shared(xz, rows)?;
         let (xdbl, dt) = self.projections(&xc, Some(fast))?;
-        let runs = ops::PrefixRuns {
-            clips: rows.clips,
-            prefix: rows.prefix,
-            items: rows.items(),
-            rest: rows.rest_len(),
-        };
-        ops::selective_scan_prefix_gated(&xc, &dt, &xdbl, &self.scan_params()?, xz, runs)
+        ops::selective_scan_prefix_gated(&xc, &dt, &xdbl, &self.scan_params()?, xz, rows.runs())
     }
 }
 

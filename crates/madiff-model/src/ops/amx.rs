@@ -125,48 +125,7 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
             add.map(|a| a.dims().to_vec())
         );
     }
-    let (mp, np, kp) = (m.next_multiple_of(BLOCK), w.n.next_multiple_of(BLOCK), w.k.next_multiple_of(BLOCK));
-    // A's rows one cache line longer than kp: at kp = 2048 a plain stride of 4 KiB puts the 16
-    // rows of a tile load in one L1 set.
-    let lda = kp + BLOCK;
-    let a = with_data(x, "bf16 input", |xv| {
-        let mut a = vec![0u16; mp * lda];
-        a.par_chunks_mut(lda).zip(xv.par_chunks(k.max(1))).for_each(|(ar, xr)| {
-            for (o, &v) in ar.iter_mut().zip(xr) {
-                *o = bf16(v);
-            }
-        });
-        Ok(a)
-    })?;
-    // C (mp × np), one task per (chunk of ROWS rows, block of 32 columns): a task's rows of A
-    // and columns of B stay in cache. The tasks write every value of C, so it is not zeroed.
-    let mut c = super::kernel::Unfilled::new(mp * np);
-    let cp = c.ptr();
-    // Few column blocks (a narrow product such as x_proj's 96 columns) split the rows finer,
-    // so that every thread gets tasks.
-    let blocks = np / BLOCK;
-    let want = (4 * rayon::current_num_threads()).div_ceil(blocks);
-    let rows = mp.div_ceil(want).next_multiple_of(BLOCK).clamp(BLOCK, ROWS);
-    let chunks = mp.div_ceil(rows);
-    (0..chunks * blocks).into_par_iter().for_each(|t| {
-        let (i0, j0) = ((t / blocks) * rows, (t % blocks) * BLOCK);
-        // SAFETY: `a` holds mp rows of lda ≥ kp values and the packed weight np × kp values; the
-        // task writes only rows i0..i0 + rows (within mp) of the columns j0..j0 + 32 of C (mp × np
-        // values).
-        unsafe { tile_block(np, kp, (a.as_ptr(), lda), w.data.as_ptr(), cp, i0..(i0 + rows).min(mp), j0) }
-    });
-    // SAFETY: the tasks cover every row block of mp and every column block of np.
-    let mut c = unsafe { c.assume_written() };
-    let n = w.n;
-    // Where n needs no padding, C's first m rows are y as they lie.
-    let mut y = if n == np {
-        c.truncate(m * n);
-        c
-    } else {
-        let mut y = vec![0f32; m * n];
-        y.par_chunks_mut(n.max(1)).zip(c.par_chunks(np)).for_each(|(yr, cr)| yr.copy_from_slice(&cr[..n]));
-        y
-    };
+    let mut y = with_data(x, "bf16 input", |xv| Ok(product(xv, m, w, None)))?;
     if let Some(add) = add {
         with_data(add, "bf16 addend", |av| {
             y.par_iter_mut().zip(av.par_iter()).for_each(|(o, &v)| *o += v);
@@ -176,15 +135,90 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
     Tensor::from_vec(y, dims, x.device())
 }
 
+/// `c + x·Wᵀ` for x (m rows of k values) and c (m rows of n values), the products summed onto
+/// c's values in the tiles where n needs no padding (no separate pass over c). The caller checks
+/// [`bf16_available`] and the shapes.
+pub(crate) fn linear_bf16_onto(xv: &[f32], m: usize, w: &PackedBf16, c: Vec<f32>) -> Vec<f32> {
+    product(xv, m, w, Some(c))
+}
+
+/// x·Wᵀ (m rows of n values) for x (m rows of k values), onto `onto` where given.
+fn product(xv: &[f32], m: usize, w: &PackedBf16, onto: Option<Vec<f32>>) -> Vec<f32> {
+    let (n, k) = (w.n, w.k);
+    let (mp, np, kp) = (m.next_multiple_of(BLOCK), n.next_multiple_of(BLOCK), k.next_multiple_of(BLOCK));
+    // A's rows one cache line longer than kp: at kp = 2048 a plain stride of 4 KiB puts the 16
+    // rows of a tile load in one L1 set. Only the columns k..kp and the rows m..mp that the
+    // tiles read past x are zeroed.
+    let lda = kp + BLOCK;
+    let mut a: Vec<u16> = Vec::with_capacity(mp * lda);
+    // SAFETY: u16 has no invalid values; every value the tiles read is written below (x's
+    // values, the zero padding), and the lda − kp values past each row are never read.
+    #[allow(clippy::uninit_vec)]
+    unsafe {
+        a.set_len(mp * lda)
+    };
+    a.par_chunks_mut(lda).enumerate().for_each(|(i, ar)| match i < m {
+        true => {
+            for (o, &v) in ar.iter_mut().zip(&xv[i * k..(i + 1) * k]) {
+                *o = bf16(v);
+            }
+            ar[k..kp].fill(0);
+        }
+        false => ar[..kp].fill(0),
+    });
+    // C (mp × np): the values to sum onto where n = np (the pad rows zero), else written whole
+    // and the values added after.
+    let (mut c, later, acc) = match onto {
+        Some(mut c) if n == np => {
+            c.resize(mp * np, 0.0);
+            (c, None, true)
+        }
+        other => (Vec::with_capacity(mp * np), other, false),
+    };
+    let cp = super::kernel::SharedMut(c.as_mut_ptr());
+    // One task per (chunk of rows, block of 32 columns): a task's rows of A and columns of B
+    // stay in cache. Few column blocks (a narrow product such as x_proj's 96 columns) split the
+    // rows finer, so that every thread gets tasks.
+    let blocks = np / BLOCK;
+    let want = (4 * rayon::current_num_threads()).div_ceil(blocks);
+    let rows = mp.div_ceil(want).next_multiple_of(BLOCK).clamp(BLOCK, ROWS);
+    let chunks = mp.div_ceil(rows);
+    (0..chunks * blocks).into_par_iter().for_each(|t| {
+        let (i0, j0) = ((t / blocks) * rows, (t % blocks) * BLOCK);
+        // SAFETY: `a` holds mp rows of lda ≥ kp values and the packed weight np × kp values; c
+        // has room for mp × np values (initialised where `acc`); the task writes only rows
+        // i0..i0 + rows (within mp) of the columns j0..j0 + 32 of C.
+        unsafe {
+            tile_block(np, kp, (a.as_ptr(), lda), w.data.as_ptr(), cp, i0..(i0 + rows).min(mp), j0, acc)
+        }
+    });
+    // SAFETY: the tasks cover every row block of mp and every column block of np.
+    unsafe { c.set_len(mp * np) };
+    let mut y = if n == np {
+        // Where n needs no padding, C's first m rows are y as they lie.
+        c.truncate(m * n);
+        c
+    } else {
+        let mut y = vec![0f32; m * n];
+        y.par_chunks_mut(n.max(1)).zip(c.par_chunks(np)).for_each(|(yr, cr)| yr.copy_from_slice(&cr[..n]));
+        y
+    };
+    if let Some(base) = later {
+        y.par_iter_mut().zip(base.par_iter()).for_each(|(o, &v)| *o += v);
+    }
+    y
+}
+
 /// 64-byte tile configuration: palette 1, eight tiles of 16 rows × 64 bytes.
 #[repr(C, align(64))]
 struct TileConfig([u8; 64]);
 
-/// Rows `rows` and columns j0..j0 + 32 of C = A·B, 32 × 32 blocks of four accumulators.
+/// Rows `rows` and columns j0..j0 + 32 of C = A·B (with `acc`, C += A·B: the accumulators start
+/// from C's values), 32 × 32 blocks of four accumulators.
 ///
 /// # Safety
 /// AMX must be available and enabled ([`bf16_available`]); `a` must hold the rows of bf16
-/// values (kp each, `a.1` ≥ kp apart), `b` the packed np × kp, `c` room for those rows of np f32 values; the row
+/// values (kp each, `a.1` ≥ kp apart), `b` the packed np × kp, `c` room for those rows of np f32 values (initialised with `acc`); the row
 /// bounds, np and kp multiples of 32.
 #[cfg(target_arch = "x86_64")]
 unsafe fn tile_block(
@@ -195,6 +229,7 @@ unsafe fn tile_block(
     c: super::kernel::SharedMut,
     rows: std::ops::Range<usize>,
     j0: usize,
+    acc: bool,
 ) {
     use std::arch::asm;
     let mut cfg = TileConfig([0; 64]);
@@ -208,7 +243,32 @@ unsafe fn tile_block(
     let pairs = kp / 2;
     let (b0, b1) = (b.add((j0 / 16) * pairs * 32), b.add((j0 / 16 + 1) * pairs * 32));
     for i0 in rows.step_by(BLOCK) {
-        asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack));
+        let c00 = c.0.add(i0 * np + j0);
+        // The four accumulator tiles of the block at c00, moved by the four instructions given.
+        macro_rules! c_tiles {
+            ($($insn:literal),+) => {
+                asm!(
+                    $($insn),+,
+                    c00 = in(reg) c00,
+                    c01 = in(reg) c00.add(16),
+                    c10 = in(reg) c00.add(16 * np),
+                    c11 = in(reg) c00.add(16 * np + 16),
+                    ldc = in(reg) ldc,
+                    options(nostack)
+                )
+            };
+        }
+        match acc {
+            true => c_tiles!(
+                "tileloadd tmm0, [{c00} + {ldc}*1]",
+                "tileloadd tmm1, [{c01} + {ldc}*1]",
+                "tileloadd tmm2, [{c10} + {ldc}*1]",
+                "tileloadd tmm3, [{c11} + {ldc}*1]"
+            ),
+            false => {
+                asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack))
+            }
+        }
         for kb in 0..kp / BLOCK {
             asm!(
                 "tileloadd tmm4, [{a0} + {lda}*1]",
@@ -228,18 +288,11 @@ unsafe fn tile_block(
                 options(nostack)
             );
         }
-        let c00 = c.0.add(i0 * np + j0);
-        asm!(
+        c_tiles!(
             "tilestored [{c00} + {ldc}*1], tmm0",
             "tilestored [{c01} + {ldc}*1], tmm1",
             "tilestored [{c10} + {ldc}*1], tmm2",
-            "tilestored [{c11} + {ldc}*1], tmm3",
-            c00 = in(reg) c00,
-            c01 = in(reg) c00.add(16),
-            c10 = in(reg) c00.add(16 * np),
-            c11 = in(reg) c00.add(16 * np + 16),
-            ldc = in(reg) ldc,
-            options(nostack)
+            "tilestored [{c11} + {ldc}*1], tmm3"
         );
     }
     asm!("tilerelease", options(nostack));
@@ -254,6 +307,7 @@ unsafe fn tile_block(
     _: super::kernel::SharedMut,
     _: std::ops::Range<usize>,
     _: usize,
+    _: bool,
 ) {
     unreachable!("bf16_available is false off x86-64")
 }

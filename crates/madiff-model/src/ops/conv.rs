@@ -167,6 +167,47 @@ impl Conv {
     }
 }
 
+/// [`causal_conv1d_silu`] (causal direction) of the rows of a shared sampling batch laid out as
+/// `runs` say, from its in_proj output xz (rows, 2D): every prefix from its start, every
+/// continuation after its clip's prefix. Equal, row for row and bit for bit, to the causal
+/// convolution of the prefixes and [`causal_conv1d_silu_after`] of the continuations; inference
+/// only, no gradient. Returns (rows, D).
+pub fn causal_conv1d_silu_prefix_rows(
+    xz: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    runs: super::PrefixRuns,
+) -> Result<Tensor> {
+    let (rows, w2) = xz.dims2()?;
+    let (d, one, k) = weight.dims3()?;
+    if one != 1 || w2 != 2 * d || bias.dims() != [d] || !runs.valid(rows) {
+        bail!(
+            "causal_conv1d_silu_prefix_rows: xz {:?}, weight {:?}, bias {:?} for {runs:?}",
+            xz.dims(),
+            weight.dims(),
+            bias.dims()
+        );
+    }
+    let conv = Conv { b: 1, l: rows, d, k, reverse: false };
+    let y = with_data(xz, "conv xz", |x| {
+        with_data(weight, "conv weight", |w| {
+            with_data(bias, "conv bias", |bs| {
+                let taps = conv.taps(w);
+                let mut y = vec![0f32; rows * d];
+                y.par_chunks_mut(d).enumerate().with_min_len(16).for_each(|(r, out)| {
+                    let row = |j: usize| runs.before(r, k - 1 - j).map(|s| &x[s * 2 * d..][..d]);
+                    conv.pre_from(row, &taps, bs, out);
+                    for v in out.iter_mut() {
+                        *v = silu(*v);
+                    }
+                });
+                Ok(y)
+            })
+        })
+    })?;
+    Tensor::from_vec(y, (rows, d), xz.device())
+}
+
 /// [`causal_conv1d_silu`] (causal direction) of a sequence that continues `hist` (B₀, H, 2D): the
 /// H positions before xz's first, item b continuing history item b mod B₀ (a sample-major tiling
 /// of B₀ clips). Equal to the convolution of the history and xz joined, without its first H

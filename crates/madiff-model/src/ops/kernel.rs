@@ -37,6 +37,15 @@ impl SharedMut {
         *self.0.add(i) = v;
     }
 
+    /// Elements `i..i + n` as not yet written values, for a task that fills its own range.
+    ///
+    /// # Safety
+    /// The range must lie inside the buffer, and no other task may touch it meanwhile.
+    #[inline(always)]
+    pub(crate) unsafe fn uninit_row<'a>(self, i: usize, n: usize) -> &'a mut [std::mem::MaybeUninit<f32>] {
+        std::slice::from_raw_parts_mut(self.0.add(i).cast(), n)
+    }
+
     /// The address of element `i`, for a task's copy into its own range.
     #[inline(always)]
     pub(crate) fn at(self, i: usize) -> *mut f32 {
@@ -56,6 +65,12 @@ impl Unfilled {
     /// Room for `n` values, none written yet.
     pub(crate) fn new(n: usize) -> Self {
         Self { buf: Vec::with_capacity(n), n }
+    }
+
+    /// Room for `n` values, and capacity for `room` ≥ n (the filled vector can grow to `room`
+    /// values without moving).
+    pub(crate) fn with_room(n: usize, room: usize) -> Self {
+        Self { buf: Vec::with_capacity(room.max(n)), n }
     }
 
     /// The start of the buffer, for disjoint writes.

@@ -142,32 +142,42 @@ pub fn norm_proj_with_fixed(
     if bf16.is_some_and(|p| p.out() != out || p.depth() != dh) {
         bail!("norm_proj: a packed weight that is not W_h ({out}, {dh})");
     }
+    if bf16.is_some() && !super::bf16_available() {
+        bail!("bf16 products need a CPU with AMX (amx-bf16, amx-tile) and Linux's permission for its tiles");
+    }
     let eps = eps as f32;
-    let (scaled, y) = with_data(h, "norm_proj h", |hv| {
+    let y = with_data(h, "norm_proj h", |hv| {
         with_data(&fixed.proj, "norm_proj fixed", |pv| {
             with_data(&fixed.sq, "norm_proj fixed squares", |qv| {
                 with_data(norm_w, "norm_proj norm weight", |nw| {
                     with_data(weight, "norm_proj weight", |w| {
                         let mut scaled = vec![0f32; rows * dh];
-                        let mut y = vec![0f32; rows * out];
+                        // Room for the bf16 product's padded rows, so that it sums onto y in place.
+                        let mut y = Unfilled::with_room(rows * out, rows.next_multiple_of(32) * out);
+                        let yp = y.ptr();
                         // Per row: the scale s, the scaled h half and s times the fixed product.
                         scaled
                             .par_chunks_mut(dh)
-                            .zip(y.par_chunks_mut(out.max(1)))
                             .zip(hv.par_chunks(dh))
                             .zip(src.par_iter())
-                            .for_each(|(((a, yr), hr), &j)| {
+                            .enumerate()
+                            .for_each(|(r, ((a, hr), &j))| {
                                 let sh: f32 = hr.iter().map(|v| v * v).sum();
                                 let s = 1.0 / ((sh + qv[j]) / d as f32 + eps).sqrt();
                                 for i in 0..dh {
                                     a[i] = hr[i] * s * nw[i];
                                 }
+                                // SAFETY: row r's out values of the buffer's room, written by
+                                // this task only.
+                                let yr = unsafe { yp.uninit_row(r * out, out) };
                                 for (o, &p) in yr.iter_mut().zip(&pv[j * out..(j + 1) * out]) {
-                                    *o = p * s;
+                                    o.write(p * s);
                                 }
                             });
-                        if bf16.is_some() {
-                            return Ok((scaled, y));
+                        // SAFETY: every row wrote its out values.
+                        let mut y = unsafe { y.assume_written() };
+                        if let Some(p) = bf16 {
+                            return Ok(super::amx::linear_bf16_onto(&scaled, rows, p, y));
                         }
                         // SAFETY: `y` holds rows·out initialised values, `scaled` rows rows of dh
                         // values and the weight out rows of d values, of which columns ..dh are read.
@@ -182,17 +192,13 @@ pub fn norm_proj_with_fixed(
                                 (w.as_ptr(), d),
                             )
                         };
-                        Ok((Vec::new(), y))
+                        Ok(y)
                     })
                 })
             })
         })
     })?;
-    let y = Tensor::from_vec(y, (rows, out), h.device())?;
-    match bf16 {
-        Some(p) => super::linear_bf16(&Tensor::from_vec(scaled, (rows, dh), h.device())?, p, Some(&y)),
-        None => Ok(y),
-    }
+    Tensor::from_vec(y, (rows, out), h.device())
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 //! task's states and decays (L × N × 64 values, in cache), so no B×L×D×N tensor is allocated.
 
 use super::kernel::{exp, reduce_partials, sigmoid, slice, softplus_into, with_data, SharedMut, Unfilled};
+use super::PrefixRuns;
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -152,8 +153,7 @@ struct FusedParams {
 
 impl FusedParams {
     fn new(params: &[f32], dm: Dims) -> Self {
-        let skip = (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n]).collect();
-        Self { a2: fused::decay_log2(params, dm), bias: dt_bias(params, dm), skip }
+        Self { a2: fused::decay_log2(params, dm), bias: dt_bias(params, dm), skip: skip_weights(params, dm) }
     }
 
     /// The kernel's view of x (rows, D) and `inp`.
@@ -203,21 +203,6 @@ impl FusedOutput {
     }
 }
 
-/// The sequences of a sampling batch that shares each clip's first frames, held as rows:
-/// `clips` prefixes of `prefix` rows, then `items` continuations of `rest` rows, continuation i
-/// following prefix i mod `clips`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct PrefixRuns {
-    /// Clips (and prefixes).
-    pub clips: usize,
-    /// Rows per prefix (0: the continuations start from zero states).
-    pub prefix: usize,
-    /// Continuations (copies × clips).
-    pub items: usize,
-    /// Rows per continuation.
-    pub rest: usize,
-}
-
 /// The causal selective scan of shared sampling rows laid out as `runs` say, with the mixer's
 /// gate applied: y ⊙ SiLU(z) (rows, D), in the fused arithmetic ([`ScanArith::Fused`]).
 ///
@@ -246,8 +231,7 @@ pub fn selective_scan_prefix_gated(
         || xr != rows
         || d2 != d
         || xw < 2 * n
-        || clips * prefix + items * rest != rows
-        || (prefix > 0 && (clips == 0 || items % clips != 0))
+        || !runs.valid(rows)
     {
         bail!(
             "selective_scan_prefix_gated: xc {:?}, dt {:?}, xdbl {:?}, params {:?}, xz {:?} for {runs:?}",
@@ -365,6 +349,11 @@ fn dt_bias(params: &[f32], dm: Dims) -> Vec<f32> {
     (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n + 1]).collect()
 }
 
+/// The skip weights D as a contiguous (D) vector.
+fn skip_weights(params: &[f32], dm: Dims) -> Vec<f32> {
+    (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n]).collect()
+}
+
 /// The per-channel parameters laid out for the kernels.
 struct Layouts {
     a_t: Vec<f32>,
@@ -375,8 +364,7 @@ struct Layouts {
 impl Layouts {
     /// A transposed ([`decay_t`]), dt_bias and the skip weights D, each contiguous.
     fn new(params: &[f32], dm: Dims) -> Self {
-        let skip = (0..dm.d).map(|d| params[d * (dm.n + 2) + dm.n]).collect();
-        Self { a_t: decay_t(params, dm), bias: dt_bias(params, dm), skip }
+        Self { a_t: decay_t(params, dm), bias: dt_bias(params, dm), skip: skip_weights(params, dm) }
     }
 
     /// The kernels' view of x, dtbc and params.
