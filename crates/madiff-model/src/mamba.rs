@@ -4,10 +4,10 @@ use crate::config::{ModelConfig, ScanDirection};
 use crate::error::Result;
 use crate::linear::Linear;
 use crate::ops::{self, reference};
-use crate::params::{Init, Kernels, Scope};
+use crate::params::{Init, Kernels, Scope, WeightCache};
 use candle_core::Tensor;
 use rand::Rng;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 mod prefix;
 mod shared;
@@ -134,8 +134,9 @@ pub struct MambaBlock {
     mixer: MambaMixer,
     eps: f64,
     kernels: Kernels,
-    /// The last bf16 packing of the weights ([`MambaBlock::bf16_weights`]), shared by clones.
-    bf16_packed: Arc<Mutex<Option<shared::PackedBlock>>>,
+    /// The bf16 packing of the weights for the last latent width asked
+    /// ([`MambaBlock::bf16_weights`]), shared by clones.
+    bf16_packed: WeightCache<usize, Arc<BlockBf16>>,
 }
 
 impl MambaBlock {
@@ -147,7 +148,7 @@ impl MambaBlock {
             mixer: MambaMixer::new(cfg, &s.pp("mixer"))?,
             eps: cfg.rms_eps,
             kernels: s.kernels(),
-            bf16_packed: Arc::default(),
+            bf16_packed: WeightCache::new(1),
         })
     }
 

@@ -191,6 +191,61 @@ pub(crate) fn value_sample(tensors: &[&Tensor], per_tensor: usize) -> candle_cor
     Ok(sample)
 }
 
+/// Values per weight tensor a [`WeightCache`] samples.
+const CACHE_SAMPLES: usize = 64;
+
+/// Values computed from a module's weights and kept for later calls (for up to `capacity` keys,
+/// oldest dropped first) while the weights hold the values they were computed from: a strided
+/// [`value_sample`] of them, which also catches weights loaded in place. Where a weight is a
+/// trainable variable nothing is kept. Clones share the kept values.
+#[derive(Debug, Clone)]
+pub(crate) struct WeightCache<K, V> {
+    kept: Arc<Mutex<Kept<K, V>>>,
+    capacity: usize,
+}
+
+#[derive(Debug)]
+struct Kept<K, V> {
+    /// The sample of the weights the entries were computed from.
+    sample: Vec<u32>,
+    /// (key, value), oldest first.
+    entries: Vec<(K, V)>,
+}
+
+impl<K: PartialEq, V: Clone> WeightCache<K, V> {
+    /// A cache keeping the values of up to `capacity` keys.
+    pub(crate) fn new(capacity: usize) -> Self {
+        Self { kept: Arc::new(Mutex::new(Kept { sample: Vec::new(), entries: Vec::new() })), capacity }
+    }
+
+    /// The value kept for `key` from `weights` as they are now, or `compute()` (kept for the
+    /// next call unless a weight is trainable).
+    pub(crate) fn get_or(
+        &self,
+        weights: &[&Tensor],
+        key: K,
+        compute: impl FnOnce() -> candle_core::Result<V>,
+    ) -> candle_core::Result<V> {
+        if weights.iter().any(|w| w.is_variable()) {
+            return compute();
+        }
+        let sample = value_sample(weights, CACHE_SAMPLES)?;
+        let mut kept = self.kept.lock().unwrap_or_else(|e| e.into_inner());
+        if kept.sample != sample {
+            *kept = Kept { sample, entries: Vec::new() };
+        }
+        if let Some((_, v)) = kept.entries.iter().find(|(k, _)| *k == key) {
+            return Ok(v.clone());
+        }
+        let v = compute()?;
+        if kept.entries.len() >= self.capacity.max(1) {
+            kept.entries.remove(0);
+        }
+        kept.entries.push((key, v.clone()));
+        Ok(v)
+    }
+}
+
 /// A standard normal draw (Box-Muller).
 pub fn standard_normal(rng: &mut impl Rng) -> f32 {
     let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);

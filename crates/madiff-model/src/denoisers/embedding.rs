@@ -8,9 +8,8 @@ use super::layers::LayerNorm;
 use crate::config::{ModelConfig, MotionFusion};
 use crate::error::{Error, Result};
 use crate::linear::Linear;
-use crate::params::{Init, Scope};
-use candle_core::{Device, Tensor};
-use std::sync::{Arc, Mutex};
+use crate::params::{Init, Scope, WeightCache};
+use candle_core::{Device, DeviceLocation, Tensor};
 
 /// Sinusoidal timestep embedding, cosines first then sines (DiffuSeq's `timestep_embedding`,
 /// which the official code uses).
@@ -39,21 +38,13 @@ pub struct FrameEmbedding {
     positions: Tensor,
     norm: LayerNorm,
     hidden: usize,
-    /// Time embeddings kept for their next call ([`FrameEmbedding::time`]), shared by clones.
-    times: Arc<Mutex<TimeCache>>,
+    /// Time embeddings kept for their next call, by the bits of t and the device
+    /// ([`FrameEmbedding::time`]): a sampler asks for the same few timesteps, each repeated over
+    /// its batch, in every run.
+    times: WeightCache<(Vec<u32>, DeviceLocation), Tensor>,
 }
 
-/// The last few time embeddings of a [`FrameEmbedding`] whose MLP is not trainable: a sampler
-/// asks for the same few timesteps, each repeated over its batch, in every run.
-#[derive(Debug, Default)]
-struct TimeCache {
-    /// [`crate::params::value_sample`] of the MLP's weights the entries were computed with.
-    sample: Vec<u32>,
-    /// (the bits of t, its embedding), oldest first.
-    entries: Vec<(Vec<u32>, Tensor)>,
-}
-
-/// Time embeddings a [`TimeCache`] keeps.
+/// Time embeddings a [`FrameEmbedding`] keeps.
 const KEPT_TIMES: usize = 8;
 
 impl FrameEmbedding {
@@ -65,7 +56,7 @@ impl FrameEmbedding {
         let positions =
             s.pp("position_embeddings").param("weight", &[cfg.max_positions, h], Init::Normal(1.0))?;
         let norm = LayerNorm::new(&s.pp("LayerNorm"), h, cfg.ln_eps)?;
-        Ok(Self { time_in, time_out, positions, norm, hidden: h, times: Arc::default() })
+        Ok(Self { time_in, time_out, positions, norm, hidden: h, times: WeightCache::new(KEPT_TIMES) })
     }
 
     /// Checks the shapes of a denoiser call: x_t and m (B, L, H), t (B,), L within the table.
@@ -92,26 +83,9 @@ impl FrameEmbedding {
         };
         let mut weights = self.time_in.tensors();
         weights.extend(self.time_out.tensors());
-        if weights.iter().any(|w| w.is_variable()) {
-            return compute();
-        }
         // The same computation as before for the same t and weights: reused bit for bit.
-        let sample = crate::params::value_sample(&weights, 16)?;
-        let key: Vec<u32> = t.iter().map(|v| v.to_bits()).collect();
-        let mut cache = self.times.lock().unwrap_or_else(|e| e.into_inner());
-        if cache.sample != sample {
-            *cache = TimeCache { sample, entries: Vec::new() };
-        }
-        if let Some((_, e)) = cache.entries.iter().find(|(k, e)| *k == key && e.device().same_device(device))
-        {
-            return Ok(e.clone());
-        }
-        let e = compute()?;
-        if cache.entries.len() == KEPT_TIMES {
-            cache.entries.remove(0);
-        }
-        cache.entries.push((key, e.clone()));
-        Ok(e)
+        let key = (t.iter().map(|v| v.to_bits()).collect(), device.location());
+        self.times.get_or(&weights, key, compute)
     }
 
     /// Rows 0…L−1 of the position table as (1, L, H).

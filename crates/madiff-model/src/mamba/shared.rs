@@ -204,18 +204,13 @@ impl MambaMixer {
         out_rows: usize,
         bf16: Option<&BlockBf16>,
     ) -> Result<Tensor> {
-        let fast = |i: usize| bf16.map(|w| &w.branches[i]);
         // One branch in fast inference: its scan writes the gated output itself.
-        let gated = match (&self.branches[..], fast(0)) {
-            ([only], Some(f)) => only.gated_fused(xz, rows, f)?,
-            _ => None,
-        };
-        if let Some(g) = gated {
-            return match bf16 {
-                Some(w) => ops::linear_bf16(&g, &w.out_head, None),
-                None => bail!("gated fused scan without bf16 weights"),
-            };
+        if let ([only], Some(w)) = (&self.branches[..], bf16) {
+            if let Some(g) = only.gated_fused(xz, rows, &w.branches[0])? {
+                return ops::linear_bf16(&g, &w.out_head, None);
+            }
         }
+        let fast = |i: usize| bf16.map(|w| &w.branches[i]);
         let mut y = self.branches[0].forward_shared(xz, rows, fast(0))?;
         for (i, b) in self.branches.iter().enumerate().skip(1) {
             y = (y + b.forward_shared(xz, rows, fast(i))?)?;
@@ -241,15 +236,6 @@ pub struct BlockBf16 {
     pub(super) out_head: PackedBf16,
     /// Every scan branch's x_proj and dt_proj.
     pub(super) branches: Vec<BranchBf16>,
-}
-
-/// A block's bf16 packing kept for its next call ([`MambaBlock::bf16_weights`]).
-#[derive(Debug)]
-pub(super) struct PackedBlock {
-    hidden: usize,
-    /// [`crate::params::value_sample`] of the block's weights when they were packed.
-    sample: Vec<u32>,
-    weights: Arc<BlockBf16>,
 }
 
 /// A scan branch's x_proj (dt_rank + 2N, D_inner) and dt_proj (D_inner, dt_rank) packed for
@@ -286,18 +272,7 @@ impl MambaBlock {
                 branches,
             }))
         };
-        let tensors = self.tensors();
-        if tensors.iter().any(|t| t.is_variable()) {
-            return pack();
-        }
-        let sample = crate::params::value_sample(&tensors, 64)?;
-        let mut slot = self.bf16_packed.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(p) = slot.as_ref().filter(|p| p.hidden == hidden && p.sample == sample) {
-            return Ok(p.weights.clone());
-        }
-        let weights = pack()?;
-        *slot = Some(PackedBlock { hidden, sample, weights: weights.clone() });
-        Ok(weights)
+        self.bf16_packed.get_or(&self.tensors(), hidden, pack)
     }
 
     /// The share of the motion half μ (clips, len, H_μ) in RMSNorm → in_proj, where μ is the last

@@ -109,9 +109,7 @@ impl PackedBf16 {
 /// y = x·Wᵀ for x (…, k) and a packed weight W (n, k) in bf16 on AMX tiles, giving (…, n); with
 /// `add` (…, n), y = add + x·Wᵀ. Errors where AMX is unavailable ([`bf16_available`]).
 pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<Tensor> {
-    if !bf16_available() {
-        bail!("bf16 products need a CPU with AMX (amx-bf16, amx-tile) and Linux's permission for its tiles");
-    }
+    require_bf16()?;
     let k = x.dim(candle_core::D::Minus1)?;
     let m = x.elem_count() / k.max(1);
     let mut dims = x.dims().to_vec();
@@ -125,25 +123,23 @@ pub fn linear_bf16(x: &Tensor, w: &PackedBf16, add: Option<&Tensor>) -> Result<T
             add.map(|a| a.dims().to_vec())
         );
     }
-    let mut y = with_data(x, "bf16 input", |xv| Ok(product(xv, m, w, None)))?;
-    if let Some(add) = add {
-        with_data(add, "bf16 addend", |av| {
-            y.par_iter_mut().zip(av.par_iter()).for_each(|(o, &v)| *o += v);
-            Ok(())
-        })?;
-    }
+    let onto = add.map(|a| a.flatten_all()?.to_vec1::<f32>()).transpose()?;
+    let y = with_data(x, "bf16 input", |xv| Ok(linear_bf16_rows(xv, m, w, onto)))?;
     Tensor::from_vec(y, dims, x.device())
 }
 
-/// `c + x·Wᵀ` for x (m rows of k values) and c (m rows of n values), the products summed onto
-/// c's values in the tiles where n needs no padding (no separate pass over c). The caller checks
-/// [`bf16_available`] and the shapes.
-pub(crate) fn linear_bf16_onto(xv: &[f32], m: usize, w: &PackedBf16, c: Vec<f32>) -> Vec<f32> {
-    product(xv, m, w, Some(c))
+/// An error unless this CPU and OS run AMX bf16 products ([`bf16_available`]).
+pub(crate) fn require_bf16() -> Result<()> {
+    if !bf16_available() {
+        bail!("bf16 products need a CPU with AMX (amx-bf16, amx-tile) and Linux's permission for its tiles");
+    }
+    Ok(())
 }
 
-/// x·Wᵀ (m rows of n values) for x (m rows of k values), onto `onto` where given.
-fn product(xv: &[f32], m: usize, w: &PackedBf16, onto: Option<Vec<f32>>) -> Vec<f32> {
+/// x·Wᵀ (m rows of n values) for x (m rows of k values); with `onto` (m rows of n values),
+/// onto + x·Wᵀ, the products summed onto its values in the tiles where n needs no padding (no
+/// separate pass). The caller checks [`require_bf16`] and the shapes.
+pub(crate) fn linear_bf16_rows(xv: &[f32], m: usize, w: &PackedBf16, onto: Option<Vec<f32>>) -> Vec<f32> {
     let (n, k) = (w.n, w.k);
     let (mp, np, kp) = (m.next_multiple_of(BLOCK), n.next_multiple_of(BLOCK), k.next_multiple_of(BLOCK));
     // A's rows one cache line longer than kp: at kp = 2048 a plain stride of 4 KiB puts the 16

@@ -80,8 +80,8 @@ pub fn fixed_half_proj(
                             wp.depth()
                         );
                     }
-                    let x = Tensor::from_vec(scaled, (rows, dm), mu.device())?;
-                    let proj = super::linear_bf16(&x, wp, None)?.flatten_all()?.to_vec1::<f32>()?;
+                    super::amx::require_bf16()?;
+                    let proj = super::amx::linear_bf16_rows(&scaled, rows, wp, None);
                     return Ok((proj, sq));
                 }
                 let mut proj = Unfilled::new(rows * out);
@@ -142,8 +142,8 @@ pub fn norm_proj_with_fixed(
     if bf16.is_some_and(|p| p.out() != out || p.depth() != dh) {
         bail!("norm_proj: a packed weight that is not W_h ({out}, {dh})");
     }
-    if bf16.is_some() && !super::bf16_available() {
-        bail!("bf16 products need a CPU with AMX (amx-bf16, amx-tile) and Linux's permission for its tiles");
+    if bf16.is_some() {
+        super::amx::require_bf16()?;
     }
     let eps = eps as f32;
     let y = with_data(h, "norm_proj h", |hv| {
@@ -177,7 +177,7 @@ pub fn norm_proj_with_fixed(
                         // SAFETY: every row wrote its out values.
                         let mut y = unsafe { y.assume_written() };
                         if let Some(p) = bf16 {
-                            return Ok(super::amx::linear_bf16_onto(&scaled, rows, p, y));
+                            return Ok(super::amx::linear_bf16_rows(&scaled, rows, p, Some(y)));
                         }
                         // SAFETY: `y` holds rows·out initialised values, `scaled` rows rows of dh
                         // values and the weight out rows of d values, of which columns ..dh are read.

@@ -90,19 +90,19 @@ pub fn selective_scan_carry(
                 if arith == ScanArith::Fused && fused::available(d, dm.n) {
                     let run = |init: Option<(&[f32], usize)>| -> Result<(Vec<f32>, Vec<f32>)> {
                         let mut fin = Unfilled::new(b * dm.n * d);
-                        let fp = fin.ptr();
+                        let fin_at = fin.ptr();
                         let seqs: Vec<fused::Sequence> = (0..b)
                             .map(|i| fused::Sequence {
                                 first: i * l,
                                 len: l,
                                 init: init.map(|(s, items)| &s[(i % items) * dm.n * d..][..dm.n * d]),
-                                fin: Some(SharedMut(fp.at(i * dm.n * d))),
+                                fin: Some(SharedMut(fin_at.at(i * dm.n * d))),
                             })
                             .collect();
                         let fp = FusedParams::new(pv, dm);
-                        let inp = FusedInputs { dt: (dbc, dm.w(), 0), bc: (dbc, dm.w(), d), gate: None };
+                        let cols = |offset| fused::Columns::new(dbc, dm.w(), offset);
                         let mut y = FusedOutput::new(b * l, d);
-                        y.run(&fp.streams(x, d, inp), d, &seqs)?;
+                        y.run(&fp.streams(x, d, cols(0), cols(d), None), d, &seqs)?;
                         let y = y.finish()?;
                         // SAFETY: every item's sequence wrote its final states.
                         Ok((y, unsafe { fin.assume_written() }))
@@ -136,14 +136,6 @@ pub fn selective_scan_carry(
     Ok((Tensor::from_vec(y, (b, l, d), dev)?, Tensor::from_vec(fin, (b, dm.n, d), dev)?))
 }
 
-/// What the fused kernel reads besides x: Δ, B/C and the optional gate z, each as (data, row
-/// stride, column offset).
-struct FusedInputs<'a> {
-    dt: (&'a [f32], usize, usize),
-    bc: (&'a [f32], usize, usize),
-    gate: Option<(&'a [f32], usize, usize)>,
-}
-
 /// The per-channel parameters of `[A_log | D | dt_bias]` laid out for the fused kernel.
 struct FusedParams {
     a2: Vec<f32>,
@@ -156,19 +148,17 @@ impl FusedParams {
         Self { a2: fused::decay_log2(params, dm), bias: dt_bias(params, dm), skip: skip_weights(params, dm) }
     }
 
-    /// The kernel's view of x (rows, D) and `inp`.
-    fn streams<'a>(&'a self, x: &'a [f32], d: usize, inp: FusedInputs<'a>) -> fused::Streams<'a> {
-        let cols =
-            |(data, stride, offset): (&'a [f32], usize, usize)| fused::Columns::new(data, stride, offset);
-        fused::Streams {
-            x: cols((x, d, 0)),
-            dt: cols(inp.dt),
-            bc: cols(inp.bc),
-            gate: inp.gate.map(cols),
-            a2: &self.a2,
-            bias: &self.bias,
-            skip: &self.skip,
-        }
+    /// The kernel's view of x (rows, D), Δ, B/C and the optional gate z.
+    fn streams<'a>(
+        &'a self,
+        x: &'a [f32],
+        d: usize,
+        dt: fused::Columns<'a>,
+        bc: fused::Columns<'a>,
+        gate: Option<fused::Columns<'a>>,
+    ) -> fused::Streams<'a> {
+        let (a2, bias, skip) = (&self.a2[..], &self.bias[..], &self.skip[..]);
+        fused::Streams { x: fused::Columns::new(x, d, 0), dt, bc, gate, a2, bias, skip }
     }
 }
 
@@ -256,12 +246,13 @@ pub fn selective_scan_prefix_gated(
                 with_data(xz, "scan gate", |z| {
                     with_data(params, "scan params", |pv| {
                         let fp = FusedParams::new(pv, dm);
-                        let inp = FusedInputs {
-                            dt: (dtv, d, 0),
-                            bc: (bc, xw, xw - 2 * n),
-                            gate: Some((z, 2 * d, d)),
-                        };
-                        let streams = fp.streams(x, d, inp);
+                        let streams = fp.streams(
+                            x,
+                            d,
+                            fused::Columns::new(dtv, d, 0),
+                            fused::Columns::new(bc, xw, xw - 2 * n),
+                            Some(fused::Columns::new(z, 2 * d, d)),
+                        );
                         let mut y = FusedOutput::new(rows, d);
                         // The prefixes first, keeping their last states; then the continuations
                         // from them.
