@@ -352,13 +352,15 @@ fn device_name(dev: &Device) -> String {
 /// to time and its FLOPs.
 type Sgemm = (Case<'static>, f64);
 
+/// The yardstick's right operand is a contiguous (k, 2·d_inner) matrix, the layout the gemm
+/// kernels read fastest (PyTorch's (out, in) weight, transposed, is repacked on every call).
 fn sgemm_case(cfg: &ModelConfig, rows: usize, k: usize, dev: &Device) -> anyhow::Result<Sgemm> {
     let a = Tensor::randn(0f32, 1.0, (rows, k), &Device::Cpu)?.to_device(dev)?;
-    let b = Tensor::randn(0f32, 1.0, (2 * cfg.d_inner(), k), &Device::Cpu)?.to_device(dev)?;
+    let b = Tensor::randn(0f32, 1.0, (k, 2 * cfg.d_inner()), &Device::Cpu)?.to_device(dev)?;
     let flops = 2.0 * rows as f64 * k as f64 * 2.0 * cfg.d_inner() as f64;
     Ok((
         Box::new(move || {
-            a.matmul(&b.t()?)?;
+            a.matmul(&b)?;
             Ok(())
         }),
         flops,

@@ -498,7 +498,9 @@ fn client_maps_feed_a_run_on_precomputed_maps() {
     let npy_ck = dir.join("npy.safetensors");
     as_npy_run(&run_dir.join("best.safetensors"), &npy_ck);
     let plain = Server::start(&run_dir, &[]);
-    let maps_server = Server::start(&npy_ck, &[]);
+    // Room for every frame of a stream, so that no frame is dropped while a busy machine runs
+    // the first ones: every frame here must be taken with its map.
+    let maps_server = Server::start(&npy_ck, &["--queue-depth", "16"]);
     let video = panning(12, (96, 54));
     let zeros = EncodedVideo { maps: vec![vec![0.0; 12 * 84]; 12], ..video.clone() };
     let mut state = 7u32;

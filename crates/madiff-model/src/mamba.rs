@@ -20,7 +20,8 @@ struct ScanBranch {
     conv_w: Tensor,
     conv_b: Tensor,
     x_proj: Linear,
-    dt_w: Tensor,
+    /// dt_proj's weight (D_inner, dt_rank); its bias is the scan's `dt_b`.
+    dt_proj: Linear,
     dt_b: Tensor,
     a_log: Tensor,
     d: Tensor,
@@ -56,7 +57,8 @@ impl ScanBranch {
         let a: Vec<f32> = (0..di).flat_map(|_| (1..=n).map(|v| (v as f32).ln())).collect();
         let a_log = s.param(&format!("A{sfx}_log"), &[di, n], Init::Values(a))?;
         let d = s.param(&format!("D{sfx}"), &[di], Init::Const(1.0))?;
-        Ok(Self { conv_w, conv_b, x_proj, dt_w, dt_b, a_log, d, dt_rank: r, d_state: n, reverse })
+        let dt_proj = Linear::from_params(dt_w, None);
+        Ok(Self { conv_w, conv_b, x_proj, dt_proj, dt_b, a_log, d, dt_rank: r, d_state: n, reverse })
     }
 
     /// y (B, L, D_inner) from the in_proj output xz (B, L, 2·D_inner).
@@ -71,7 +73,7 @@ impl ScanBranch {
         };
         let xdbl = self.x_proj.forward(&xc)?;
         let dt_in = xdbl.narrow(2, 0, self.dt_rank)?.contiguous()?;
-        let dt = Linear::from_parts(self.dt_w.clone(), None).forward(&dt_in)?;
+        let dt = self.dt_proj.forward(&dt_in)?;
         let dtbc = Tensor::cat(&[&dt, &xdbl.narrow(2, self.dt_rank, 2 * self.d_state)?], 2)?;
         let params = Tensor::cat(&[&self.a_log, &self.d.unsqueeze(1)?, &self.dt_b.unsqueeze(1)?], 1)?;
         match kernels {
@@ -121,7 +123,7 @@ impl MambaMixer {
             Kernels::Reference => reference::silu_gate(&y, &xz)?,
         };
         match rows {
-            Some(r) => Linear::from_parts(self.out_proj.weight().narrow(0, 0, r)?, None).forward(&gated),
+            Some(r) => self.out_proj.forward_first(&gated, r),
             None => self.out_proj.forward(&gated),
         }
     }
@@ -211,7 +213,7 @@ impl MambaBlock {
             conv_w: br.conv_w.clone(),
             conv_b: br.conv_b.clone(),
             x_proj: br.x_proj.weight().clone(),
-            dt_w: br.dt_w.clone(),
+            dt_w: br.dt_proj.weight().clone(),
             dt_b: br.dt_b.clone(),
             a_log: br.a_log.clone(),
             d: br.d.clone(),

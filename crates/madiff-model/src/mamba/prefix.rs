@@ -18,7 +18,6 @@ use super::{BlockBf16, BranchBf16, MambaBlock, ScanBranch};
 use crate::denoiser::{HoiMamba, SharedHoiMamba};
 use crate::diffusion::PreparedDenoiser;
 use crate::error::{Error, Result};
-use crate::linear::Linear;
 use crate::madiff::Encoded;
 use crate::ops::{self, FixedHalf};
 use candle_core::{DType, Tensor, TensorId};
@@ -99,7 +98,7 @@ impl ScanBranch {
     fn tensors(&self) -> Vec<&Tensor> {
         let mut v = vec![&self.conv_w, &self.conv_b];
         v.extend(self.x_proj.tensors());
-        v.extend([&self.dt_w, &self.dt_b, &self.a_log, &self.d]);
+        v.extend([self.dt_proj.weight(), &self.dt_b, &self.a_log, &self.d]);
         v
     }
 }
@@ -161,6 +160,10 @@ impl MambaBlock {
             rows.push(t);
             src.extend(s);
         }
+        let t = match bf16 {
+            Some(_) => None,
+            None => self.in_proj_inputs(0, hd)?,
+        };
         let xz = ops::norm_proj_with_fixed(
             &Tensor::cat(&rows, 0)?,
             fixed,
@@ -168,7 +171,7 @@ impl MambaBlock {
             &self.norm,
             self.mixer.in_proj.weight(),
             self.eps,
-            bf16.map(|w| &w.in_latent),
+            Self::latent_proj(bf16, t.as_ref()),
         )?;
         // Per run: the branches' outputs from its start states, and the states after it.
         let mut gated = Vec::with_capacity(runs.len());
@@ -196,9 +199,7 @@ impl MambaBlock {
         let gated = Tensor::cat(&gated, 0)?;
         let out = match bf16 {
             Some(w) => ops::linear_bf16(&gated, &w.out_head, None)?,
-            None => {
-                Linear::from_parts(self.mixer.out_proj.weight().narrow(0, 0, hd)?, None).forward(&gated)?
-            }
+            None => self.mixer.out_proj.forward_first(&gated, hd)?,
         };
         let (mut first, mut outs) = (0, Vec::with_capacity(2));
         for r in &runs {

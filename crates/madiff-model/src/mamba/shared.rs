@@ -10,8 +10,7 @@
 //! clips' prefix frames, then every copy's remaining frames.
 
 use super::{MambaBlock, MambaMixer, ScanBranch};
-use crate::linear::Linear;
-use crate::ops::{self, FixedHalf, PackedBf16};
+use crate::ops::{self, FixedHalf, PackedBf16, Transposed};
 use candle_core::{bail, Result, Tensor};
 use std::sync::Arc;
 
@@ -129,7 +128,7 @@ impl ScanBranch {
         let dt_in = xdbl.narrow(last, 0, self.dt_rank)?.contiguous()?;
         let dt = match fast {
             Some(w) => ops::linear_bf16(&dt_in, &w.dt_proj, None)?,
-            None => Linear::from_parts(self.dt_w.clone(), None).forward(&dt_in)?,
+            None => self.dt_proj.forward(&dt_in)?,
         };
         Ok((xdbl, dt))
     }
@@ -195,19 +194,21 @@ pub(super) fn arith(fast: Option<&BranchBf16>) -> ops::ScanArith {
 }
 
 impl MambaMixer {
-    /// The first `out_rows` output channels from the in_proj output xz (rows, 2·D_inner); with
-    /// `bf16` the block's fast inference (bf16 products, fused scan arithmetic).
+    /// h + the first H output channels from the in_proj output xz (rows, 2·D_inner), for the
+    /// block input's latent rows h (rows, H); with `bf16` the block's fast inference (bf16
+    /// products summing onto h in the tiles, fused scan arithmetic).
     fn forward_shared(
         &self,
         xz: &Tensor,
         rows: &SharedRows,
-        out_rows: usize,
+        h: &Tensor,
         bf16: Option<&BlockBf16>,
     ) -> Result<Tensor> {
+        let out_rows = h.dim(1)?;
         // One branch in fast inference: its scan writes the gated output itself.
         if let ([only], Some(w)) = (&self.branches[..], bf16) {
             if let Some(g) = only.gated_fused(xz, rows, &w.branches[0])? {
-                return ops::linear_bf16(&g, &w.out_head, None);
+                return ops::linear_bf16(&g, &w.out_head, Some(h));
             }
         }
         let fast = |i: usize| bf16.map(|w| &w.branches[i]);
@@ -217,8 +218,8 @@ impl MambaMixer {
         }
         let gated = ops::silu_gate(&y.unsqueeze(0)?, &xz.unsqueeze(0)?)?.squeeze(0)?;
         match bf16 {
-            Some(w) => ops::linear_bf16(&gated, &w.out_head, None),
-            None => Linear::from_parts(self.out_proj.weight().narrow(0, 0, out_rows)?, None).forward(&gated),
+            Some(w) => ops::linear_bf16(&gated, &w.out_head, Some(h)),
+            None => h + self.out_proj.forward_first(&gated, out_rows)?,
         }
     }
 }
@@ -261,7 +262,7 @@ impl MambaBlock {
                 .map(|b| {
                     Ok(BranchBf16 {
                         x_proj: PackedBf16::new(b.x_proj.weight())?,
-                        dt_proj: PackedBf16::new(&b.dt_w)?,
+                        dt_proj: PackedBf16::new(b.dt_proj.weight())?,
                     })
                 })
                 .collect::<Result<_>>()?;
@@ -278,7 +279,34 @@ impl MambaBlock {
     /// The share of the motion half μ (clips, len, H_μ) in RMSNorm → in_proj, where μ is the last
     /// H_μ channels of the block's input [h, μ]; in bf16 with `bf16`.
     pub fn fixed_half(&self, mu: &Tensor, bf16: Option<&BlockBf16>) -> Result<FixedHalf> {
-        ops::fixed_half_proj(mu, &self.norm, self.mixer.in_proj.weight(), bf16.map(|w| &w.in_motion))
+        let w = self.mixer.in_proj.weight();
+        let (d, dm) = (w.dim(1)?, mu.dim(candle_core::D::Minus1)?);
+        // A μ at least as wide as the input is an error that fixed_half_proj reports.
+        let t = match bf16 {
+            None if dm < d => self.in_proj_inputs(d - dm, dm)?,
+            _ => None,
+        };
+        let proj = match bf16 {
+            Some(b) => ops::Proj::Bf16(&b.in_motion),
+            None => ops::Proj::F32(t.as_ref()),
+        };
+        ops::fixed_half_proj(mu, &self.norm, w, proj)
+    }
+
+    /// The view of in_proj's kept transpose ([`crate::linear::Linear::transposed`]) for its in columns
+    /// `first..first + n`, where one is kept.
+    pub(super) fn in_proj_inputs(&self, first: usize, n: usize) -> Result<Option<Transposed>> {
+        self.mixer.in_proj.transposed()?.map(|t| t.inputs(first, n)).transpose()
+    }
+
+    /// How RMSNorm → in_proj runs for latents of width `hidden` (in_proj's first in columns):
+    /// in bf16 with `bf16`, else in f32 through the kept transpose `t`
+    /// ([`MambaBlock::in_proj_inputs`]).
+    pub(super) fn latent_proj<'a>(bf16: Option<&'a BlockBf16>, t: Option<&'a Transposed>) -> ops::Proj<'a> {
+        match bf16 {
+            Some(b) => ops::Proj::Bf16(&b.in_latent),
+            None => ops::Proj::F32(t),
+        }
     }
 
     /// h + Mixer(RMSNorm([h, μ]))[..H] for latent rows h (rows, H) laid out as `rows`, with μ's
@@ -299,6 +327,10 @@ impl MambaBlock {
                 rows.len
             );
         }
+        let t = match bf16 {
+            Some(_) => None,
+            None => self.in_proj_inputs(0, h.dim(1)?)?,
+        };
         let xz = ops::norm_proj_with_fixed(
             h,
             fixed,
@@ -306,9 +338,9 @@ impl MambaBlock {
             &self.norm,
             self.mixer.in_proj.weight(),
             self.eps,
-            bf16.map(|w| &w.in_latent),
+            Self::latent_proj(bf16, t.as_ref()),
         )?;
-        h + self.mixer.forward_shared(&xz, rows, h.dim(1)?, bf16)?
+        self.mixer.forward_shared(&xz, rows, h, bf16)
     }
 }
 

@@ -7,7 +7,7 @@
 //! rounded and padded on every call. A C block of 32×32 uses four accumulator tiles, two A and
 //! two B tiles; the column blocks are shared among the threads.
 
-use super::kernel::with_data;
+use super::kernel::{multiversion, with_data};
 use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
 use std::sync::OnceLock;
@@ -24,6 +24,18 @@ fn bf16(x: f32) -> u16 {
     let b = x.to_bits();
     (b.wrapping_add(0x7FFF + ((b >> 16) & 1)) >> 16) as u16
 }
+
+#[inline(always)]
+fn to_bf16_generic(out: &mut [u16], x: &[f32]) {
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = bf16(v);
+    }
+}
+
+multiversion!(
+    /// out = x rounded to bf16 ([`bf16`]).
+    fn to_bf16 = to_bf16_generic(out: &mut [u16], x: &[f32])
+);
 
 /// Whether this CPU and OS run AMX bf16 products (asks the kernel for the tile state once).
 pub fn bf16_available() -> bool {
@@ -155,9 +167,7 @@ pub(crate) fn linear_bf16_rows(xv: &[f32], m: usize, w: &PackedBf16, onto: Optio
     };
     a.par_chunks_mut(lda).enumerate().for_each(|(i, ar)| match i < m {
         true => {
-            for (o, &v) in ar.iter_mut().zip(&xv[i * k..(i + 1) * k]) {
-                *o = bf16(v);
-            }
+            to_bf16(&mut ar[..k], &xv[i * k..(i + 1) * k]);
             ar[k..kp].fill(0);
         }
         false => ar[..kp].fill(0),

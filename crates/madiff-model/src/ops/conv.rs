@@ -1,6 +1,6 @@
 //! Causal depthwise Conv1d (left padding d_conv − 1) fused with its bias and SiLU.
 
-use super::kernel::{reduce_partials, silu, silu_grad, slice, with_data, SharedMut};
+use super::kernel::{add_product, reduce_partials, silu_grad, silu_in_place, slice, with_data, SharedMut};
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -85,10 +85,7 @@ impl Conv {
         out.copy_from_slice(bias);
         for j in 0..self.k {
             if let Some(xr) = row(j) {
-                let wj = &taps[j * self.d..][..self.d];
-                for ((o, &w), &x) in out.iter_mut().zip(wj).zip(xr) {
-                    *o += w * x;
-                }
+                add_product(out, &taps[j * self.d..][..self.d], xr);
             }
         }
     }
@@ -99,9 +96,7 @@ impl Conv {
         let mut y = vec![0f32; self.b * self.l * self.d];
         y.par_chunks_mut(self.d).enumerate().with_min_len(16).for_each(|(row, out)| {
             self.pre(xz, &taps, bias, row / self.l, row % self.l, out);
-            for v in out.iter_mut() {
-                *v = silu(*v);
-            }
+            silu_in_place(out);
         });
         y
     }
@@ -197,9 +192,7 @@ pub fn causal_conv1d_silu_prefix_rows(
                 y.par_chunks_mut(d).enumerate().with_min_len(16).for_each(|(r, out)| {
                     let row = |j: usize| runs.before(r, k - 1 - j).map(|s| &x[s * 2 * d..][..d]);
                     conv.pre_from(row, &taps, bs, out);
-                    for v in out.iter_mut() {
-                        *v = silu(*v);
-                    }
+                    silu_in_place(out);
                 });
                 Ok(y)
             })
@@ -250,9 +243,7 @@ pub fn causal_conv1d_silu_after(
                             }
                         };
                         conv.pre_from(row, &taps, bs, out);
-                        for v in out.iter_mut() {
-                            *v = silu(*v);
-                        }
+                        silu_in_place(out);
                     });
                     Ok(y)
                 })

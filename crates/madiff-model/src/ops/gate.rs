@@ -1,6 +1,6 @@
 //! The output gate of the Mamba mixer: y ⊙ SiLU(z), with z the second half of in_proj's output.
 
-use super::kernel::{silu, silu_grad, slice, with_data};
+use super::kernel::{gate_into, silu, silu_grad, slice, with_data};
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -20,13 +20,11 @@ struct Gate {
 /// y ⊙ SiLU(z) for every row, with z the second half of the rows of `xz` (rows of 2d values).
 pub(crate) fn gate_rows(y: &[f32], xz: &[f32], d: usize) -> Vec<f32> {
     let mut out = vec![0f32; y.len()];
-    out.par_chunks_mut(d).zip(y.par_chunks(d)).zip(xz.par_chunks(2 * d)).with_min_len(16).for_each(
-        |((o, yr), xr)| {
-            for ((o, &yv), &z) in o.iter_mut().zip(yr).zip(&xr[d..]) {
-                *o = yv * silu(z);
-            }
-        },
-    );
+    out.par_chunks_mut(d)
+        .zip(y.par_chunks(d))
+        .zip(xz.par_chunks(2 * d))
+        .with_min_len(16)
+        .for_each(|((o, yr), xr)| gate_into(o, yr, &xr[d..]));
     out
 }
 

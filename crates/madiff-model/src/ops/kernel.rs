@@ -188,3 +188,80 @@ pub(crate) fn softplus_into(x: &[f32], bias: &[f32], out: &mut [f32]) {
         *o = v.max(0.0) + ln_1p_unit(exp(-v.abs()));
     }
 }
+
+/// `$vis fn $name(args)`: `$generic(args)` compiled for AVX-512 and for AVX2 + FMA as well,
+/// the widest this CPU runs picked at run time. The arithmetic is the generic function's, so
+/// the values are the same on every path (Rust never fuses a multiply and an add by itself).
+macro_rules! multiversion {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident = $generic:ident($($arg:ident : $ty:ty),*)) => {
+        $(#[$doc])*
+        $vis fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn wide($($arg: $ty),*) { $generic($($arg),*) }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn mid($($arg: $ty),*) { $generic($($arg),*) }
+                if is_x86_feature_detected!("avx512f") {
+                    return unsafe { wide($($arg),*) };
+                }
+                if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                    return unsafe { mid($($arg),*) };
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+pub(crate) use multiversion;
+
+#[inline(always)]
+fn add_product_generic(out: &mut [f32], w: &[f32], x: &[f32]) {
+    for ((o, &w), &x) in out.iter_mut().zip(w).zip(x) {
+        *o += w * x;
+    }
+}
+
+#[inline(always)]
+fn silu_in_place_generic(v: &mut [f32]) {
+    for v in v.iter_mut() {
+        *v = silu(*v);
+    }
+}
+
+#[inline(always)]
+fn gate_into_generic(out: &mut [f32], y: &[f32], z: &[f32]) {
+    for ((o, &yv), &z) in out.iter_mut().zip(y).zip(z) {
+        *o = yv * silu(z);
+    }
+}
+
+#[inline(always)]
+fn scale_by_generic(out: &mut [f32], x: &[f32], s: f32, w: &[f32]) {
+    for ((o, &x), &w) in out.iter_mut().zip(x).zip(w) {
+        *o = x * s * w;
+    }
+}
+
+#[inline(always)]
+fn scaled_into_generic(out: &mut [std::mem::MaybeUninit<f32>], x: &[f32], s: f32) {
+    for (o, &x) in out.iter_mut().zip(x) {
+        o.write(x * s);
+    }
+}
+
+multiversion!(
+    /// out += w ⊙ x.
+    pub(crate) fn add_product = add_product_generic(out: &mut [f32], w: &[f32], x: &[f32]));
+multiversion!(
+    /// v = SiLU(v) ([`silu`]).
+    pub(crate) fn silu_in_place = silu_in_place_generic(v: &mut [f32]));
+multiversion!(
+    /// out = y ⊙ SiLU(z).
+    pub(crate) fn gate_into = gate_into_generic(out: &mut [f32], y: &[f32], z: &[f32]));
+multiversion!(
+    /// out = x · s ⊙ w, multiplied in that order.
+    pub(crate) fn scale_by = scale_by_generic(out: &mut [f32], x: &[f32], s: f32, w: &[f32]));
+multiversion!(
+    /// out = x · s, into values not yet written.
+    pub(crate) fn scaled_into = scaled_into_generic(out: &mut [std::mem::MaybeUninit<f32>], x: &[f32], s: f32));

@@ -3,7 +3,7 @@
 //! candle's fast norms have no backward and a Mamba step built from small tensor ops is slow, so
 //! the hot path of the denoiser is written here: the selective scan (no B×L×D×N tensor is ever
 //! materialised), the causal depthwise convolution with SiLU, the SiLU gate, RMSNorm,
-//! LayerNorm, the linear layer as a single graph node, RMSNorm → linear with a fixed input half (inference), bf16 products on AMX tiles and the scan in fused arithmetic, gated as it writes (inference, opt-in), and the 3×3 im2col and ReLU of a small CNN. [`reference`](mod@reference) keeps plain tensor-op versions as the test oracle.
+//! LayerNorm, the linear layer as a single graph node (reading a kept weight transpose at inference, [`Transposed`]), RMSNorm → linear with a fixed input half (inference), bf16 products on AMX tiles and the scan in fused arithmetic, gated as it writes (inference, opt-in), and the 3×3 im2col and ReLU of a small CNN. [`reference`](mod@reference) keeps plain tensor-op versions as the test oracle.
 
 mod amx;
 mod block;
@@ -34,9 +34,9 @@ pub use conv::{causal_conv1d_silu, causal_conv1d_silu_after, causal_conv1d_silu_
 pub use gate::silu_gate;
 pub use im2col::im2col3;
 pub(crate) use kernel::with_data;
-pub use linear::linear;
+pub use linear::{linear, linear_with, Transposed};
 pub use norm::{layer_norm, rms_norm};
-pub use norm_proj::{fixed_half_proj, norm_proj_with_fixed, FixedHalf};
+pub use norm_proj::{fixed_half_proj, norm_proj_with_fixed, FixedHalf, Proj};
 pub use prefix_runs::PrefixRuns;
 pub use relu::relu;
 pub use scan::{selective_scan, selective_scan_carry, selective_scan_prefix_gated, ScanArith};

@@ -8,8 +8,8 @@
 //! equals `linear(rms_norm(u))` up to the order of the floating-point sums.
 
 use super::amx::PackedBf16;
-use super::kernel::{with_data, Unfilled};
-use super::linear::gemm_nt;
+use super::kernel::{scale_by, scaled_into, with_data, Unfilled};
+use super::linear::{gemm_nt_with, Transposed};
 use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
 
@@ -31,6 +31,43 @@ impl FixedHalf {
     }
 }
 
+/// How the product of one half of RMSNorm → linear runs.
+#[derive(Debug, Clone, Copy)]
+pub enum Proj<'a> {
+    /// In f32, reading the given view of the linear weight's transpose (the half's in columns)
+    /// where there is one: the same values as without.
+    F32(Option<&'a Transposed>),
+    /// In bf16 on AMX tiles, with the half's columns of the linear weight packed, (out, width).
+    Bf16(&'a PackedBf16),
+}
+
+impl<'a> Proj<'a> {
+    /// The bf16 packing, if any, checked against the half's (out, width).
+    fn bf16(self, out: usize, width: usize) -> Result<Option<&'a PackedBf16>> {
+        match self {
+            Proj::Bf16(p) if (p.out(), p.depth()) != (out, width) => {
+                bail!("norm_proj: a bf16 weight ({}, {}) for a half of ({out}, {width})", p.out(), p.depth())
+            }
+            Proj::Bf16(p) => {
+                super::amx::require_bf16()?;
+                Ok(Some(p))
+            }
+            Proj::F32(_) => Ok(None),
+        }
+    }
+
+    /// The transposed view, if any, checked against the half's (out, width).
+    fn transposed(self, out: usize, width: usize) -> Result<Option<&'a Transposed>> {
+        match self {
+            Proj::F32(Some(t)) if t.dims() != (out, width) => {
+                bail!("norm_proj: a transposed weight {:?} for a half of ({out}, {width})", t.dims())
+            }
+            Proj::F32(t) => Ok(t),
+            Proj::Bf16(_) => Ok(None),
+        }
+    }
+}
+
 /// Checks a norm weight (d) against a linear weight (out, d) and returns (out, d).
 fn weight_dims(norm_w: &Tensor, weight: &Tensor) -> Result<(usize, usize)> {
     let (out, d) = weight.dims2()?;
@@ -45,20 +82,16 @@ fn weight_dims(norm_w: &Tensor, weight: &Tensor) -> Result<(usize, usize)> {
 }
 
 /// Precomputes the fixed half μ (…, d_μ), the last d_μ channels of the input of RMSNorm with
-/// weight `norm_w` (d) followed by the linear layer `weight` (out, d). With `bf16` (W_μ, the
-/// last d_μ columns of `weight`, packed: (out, d_μ)) the μ product runs in bf16 on AMX tiles.
-pub fn fixed_half_proj(
-    mu: &Tensor,
-    norm_w: &Tensor,
-    weight: &Tensor,
-    bf16: Option<&PackedBf16>,
-) -> Result<FixedHalf> {
+/// weight `norm_w` (d) followed by the linear layer `weight` (out, d); the μ product W_μ (the
+/// last d_μ columns of `weight`) runs as `proj` says.
+pub fn fixed_half_proj(mu: &Tensor, norm_w: &Tensor, weight: &Tensor, proj: Proj<'_>) -> Result<FixedHalf> {
     let (out, d) = weight_dims(norm_w, weight)?;
     let dm = mu.dim(candle_core::D::Minus1)?;
     if dm == 0 || dm >= d {
         bail!("norm_proj: fixed half of width {dm} for an input of width {d}");
     }
     let (dh, rows) = (d - dm, mu.elem_count() / dm);
+    let (bf16, wt) = (proj.bf16(out, dm)?, proj.transposed(out, dm)?);
     let (proj, sq) = with_data(mu, "norm_proj mu", |m| {
         with_data(norm_w, "norm_proj norm weight", |nw| {
             with_data(weight, "norm_proj weight", |w| {
@@ -73,14 +106,6 @@ pub fn fixed_half_proj(
                     },
                 );
                 if let Some(wp) = bf16 {
-                    if (wp.out(), wp.depth()) != (out, dm) {
-                        bail!(
-                            "norm_proj: a bf16 weight ({}, {}) for a fixed half ({out}, {dm})",
-                            wp.out(),
-                            wp.depth()
-                        );
-                    }
-                    super::amx::require_bf16()?;
                     let proj = super::amx::linear_bf16_rows(&scaled, rows, wp, None);
                     return Ok((proj, sq));
                 }
@@ -88,7 +113,7 @@ pub fn fixed_half_proj(
                 // SAFETY: `proj` has room for rows·out values; `scaled` holds rows rows of dm values
                 // and the weight out rows of d values, of which columns dh.. are read.
                 let proj = unsafe {
-                    gemm_nt(
+                    gemm_nt_with(
                         rows,
                         out,
                         dm,
@@ -96,6 +121,7 @@ pub fn fixed_half_proj(
                         false,
                         (scaled.as_ptr(), dm),
                         (w.as_ptr().add(dh), d),
+                        wt,
                     );
                     proj.assume_written()
                 };
@@ -113,8 +139,7 @@ pub fn fixed_half_proj(
 
 /// linear(rms_norm([h, μ])) for rows `h` (R, d_h) whose fixed half is token `src[r]` of `fixed`:
 /// `out[r] = s_r·(W_h (w_h ⊙ h_r) + fixed.proj[src[r]])` with `s_r = rsqrt((Σh_r² + Σμ²)/d + eps)`.
-/// Returns (R, out). With `bf16` (W_h packed, (out, d_h)) the h product runs in bf16 on AMX
-/// tiles ([`super::linear_bf16`]).
+/// Returns (R, out). The h product W_h (the first d_h columns of `weight`) runs as `proj` says.
 pub fn norm_proj_with_fixed(
     h: &Tensor,
     fixed: &FixedHalf,
@@ -122,7 +147,7 @@ pub fn norm_proj_with_fixed(
     norm_w: &Tensor,
     weight: &Tensor,
     eps: f64,
-    bf16: Option<&PackedBf16>,
+    proj: Proj<'_>,
 ) -> Result<Tensor> {
     let (out, d) = weight_dims(norm_w, weight)?;
     let (rows, dh) = h.dims2()?;
@@ -139,12 +164,7 @@ pub fn norm_proj_with_fixed(
             weight.dims()
         );
     }
-    if bf16.is_some_and(|p| p.out() != out || p.depth() != dh) {
-        bail!("norm_proj: a packed weight that is not W_h ({out}, {dh})");
-    }
-    if bf16.is_some() {
-        super::amx::require_bf16()?;
-    }
+    let (bf16, wt) = (proj.bf16(out, dh)?, proj.transposed(out, dh)?);
     let eps = eps as f32;
     let y = with_data(h, "norm_proj h", |hv| {
         with_data(&fixed.proj, "norm_proj fixed", |pv| {
@@ -164,15 +184,11 @@ pub fn norm_proj_with_fixed(
                             .for_each(|(r, ((a, hr), &j))| {
                                 let sh: f32 = hr.iter().map(|v| v * v).sum();
                                 let s = 1.0 / ((sh + qv[j]) / d as f32 + eps).sqrt();
-                                for i in 0..dh {
-                                    a[i] = hr[i] * s * nw[i];
-                                }
+                                scale_by(a, hr, s, &nw[..dh]);
                                 // SAFETY: row r's out values of the buffer's room, written by
                                 // this task only.
                                 let yr = unsafe { yp.uninit_row(r * out, out) };
-                                for (o, &p) in yr.iter_mut().zip(&pv[j * out..(j + 1) * out]) {
-                                    o.write(p * s);
-                                }
+                                scaled_into(yr, &pv[j * out..(j + 1) * out], s);
                             });
                         // SAFETY: every row wrote its out values.
                         let mut y = unsafe { y.assume_written() };
@@ -182,7 +198,7 @@ pub fn norm_proj_with_fixed(
                         // SAFETY: `y` holds rows·out initialised values, `scaled` rows rows of dh
                         // values and the weight out rows of d values, of which columns ..dh are read.
                         unsafe {
-                            gemm_nt(
+                            gemm_nt_with(
                                 rows,
                                 out,
                                 dh,
@@ -190,6 +206,7 @@ pub fn norm_proj_with_fixed(
                                 true,
                                 (scaled.as_ptr(), dh),
                                 (w.as_ptr(), d),
+                                wt,
                             )
                         };
                         Ok(y)
@@ -213,11 +230,11 @@ mod tests {
         let (dh, dm, out, tokens) = (24, 40, 48, 6);
         let (w, nw) = (randn(&[out, dh + dm], 1), randn(&[dh + dm], 2).affine(0.3, 1.0).unwrap());
         let mu = (randn(&[tokens, dm], 3) * 2.0).unwrap();
-        let fixed = fixed_half_proj(&mu, &nw, &w, None).unwrap();
+        let fixed = fixed_half_proj(&mu, &nw, &w, Proj::F32(None)).unwrap();
         // Rows 0..9 use the tokens in a shuffled order, some twice.
         let src = [3, 0, 5, 5, 1, 2, 4, 0, 3];
         let h = randn(&[src.len(), dh], 4);
-        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, None).unwrap();
+        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Proj::F32(None)).unwrap();
         let idx = Tensor::new(&src.map(|v| v as u32), &Device::Cpu).unwrap();
         let u = Tensor::cat(&[&h, &mu.index_select(&idx, 0).unwrap()], 1).unwrap();
         let want = linear(&rms_norm(&u, &nw, 1e-5).unwrap(), &w, None).unwrap();
@@ -230,21 +247,26 @@ mod tests {
                 PackedBf16::new(&w.narrow(1, a, n).unwrap().contiguous().unwrap()).unwrap()
             };
             let (wh, wm) = (pack(0, dh), pack(dh, dm));
-            let fixed = fixed_half_proj(&mu, &nw, &w, Some(&wm)).unwrap();
-            let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Some(&wh)).unwrap();
+            let fixed = fixed_half_proj(&mu, &nw, &w, Proj::Bf16(&wm)).unwrap();
+            let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Proj::Bf16(&wh)).unwrap();
             let err = max_abs_diff(&got, &want);
             assert!(err > 0.0 && err <= 1e-2 * scale, "bf16: max error {err} at scale {scale}");
-            assert!(fixed_half_proj(&mu, &nw, &w, Some(&wh)).is_err(), "the latent half's packing");
+            assert!(fixed_half_proj(&mu, &nw, &w, Proj::Bf16(&wh)).is_err(), "the latent half's packing");
         }
     }
 
     #[test]
     fn bad_shapes_are_errors() {
         let (w, nw) = (randn(&[8, 6], 1), randn(&[6], 2));
-        assert!(fixed_half_proj(&randn(&[3, 6], 3), &nw, &w, None).is_err());
-        let fixed = fixed_half_proj(&randn(&[3, 2], 3), &nw, &w, None).unwrap();
-        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 3], &nw, &w, 1e-5, None).is_err());
-        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0], &nw, &w, 1e-5, None).is_err());
-        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 2], &nw, &w, 1e-5, None).is_ok());
+        assert!(fixed_half_proj(&randn(&[3, 6], 3), &nw, &w, Proj::F32(None)).is_err());
+        let fixed = fixed_half_proj(&randn(&[3, 2], 3), &nw, &w, Proj::F32(None)).unwrap();
+        assert!(norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 3], &nw, &w, 1e-5, Proj::F32(None))
+            .is_err());
+        assert!(
+            norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0], &nw, &w, 1e-5, Proj::F32(None)).is_err()
+        );
+        assert!(
+            norm_proj_with_fixed(&randn(&[2, 4], 4), &fixed, &[0, 2], &nw, &w, 1e-5, Proj::F32(None)).is_ok()
+        );
     }
 }

@@ -6,7 +6,9 @@
 //! backward pass recomputes it one (batch item, channel chunk) task at a time, keeping that
 //! task's states and decays (L × N × 64 values, in cache), so no B×L×D×N tensor is allocated.
 
-use super::kernel::{exp, reduce_partials, sigmoid, slice, softplus_into, with_data, SharedMut, Unfilled};
+use super::kernel::{
+    exp, multiversion, reduce_partials, sigmoid, slice, softplus_into, with_data, SharedMut, Unfilled,
+};
 use super::PrefixRuns;
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
@@ -701,29 +703,8 @@ fn channel_terms(
     }
 }
 
-macro_rules! multiversion {
-    ($name:ident, $generic:ident, ($($arg:ident : $ty:ty),*)) => {
-        fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx2,fma")]
-                unsafe fn wide($($arg: $ty),*) { $generic($($arg),*) }
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn mid($($arg: $ty),*) { $generic($($arg),*) }
-                if is_x86_feature_detected!("avx512f") {
-                    return unsafe { wide($($arg),*) };
-                }
-                if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                    return unsafe { mid($($arg),*) };
-                }
-            }
-            $generic($($arg),*)
-        }
-    };
-}
-
-multiversion!(fwd_dispatch, forward_task, (inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, carry: Carry));
-multiversion!(bwd_dispatch, backward_task, (inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads, hs: &mut History));
+multiversion!(fn fwd_dispatch = forward_task(inp: &Inputs, dm: Dims, rev: bool, task: Task, y: SharedMut, carry: Carry));
+multiversion!(fn bwd_dispatch = backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &Grads, hs: &mut History));
 
 /// The fused selective scan of [`selective_scan`] on slices: y (B·L·D) from x (B·L·D), dtbc
 /// (B·L·(D + 2N)) and params (D·(N + 2)).

@@ -1,11 +1,11 @@
 //! The forward scan's fused-arithmetic kernel for inference ([`super::ScanArith::Fused`]):
 //! AVX-512, 16-channel groups side by side with their 16 states each, every update a fused
-//! multiply-add and exp(Δ·A) computed as 2^(Δ·A·log₂e) with a degree-6 polynomial and
+//! multiply-add and exp(Δ·A) computed as 2^(Δ·A·log₂e) with a degree-5 polynomial and
 //! `vscalefps` (no range clamp, no integer bit work). It reads its inputs where they lie (Δ,
 //! B and C as columns of wider rows) and can apply the mixer's gate y ⊙ SiLU(z) as it writes.
 
 use super::Dims;
-use crate::ops::kernel::{softplus_into, SharedMut};
+use crate::ops::kernel::{multiversion, softplus_into, SharedMut};
 
 /// States per channel this kernel holds.
 pub(super) const STATES: usize = 16;
@@ -14,12 +14,15 @@ const LANES: usize = 16;
 /// Channels per task (four groups side by side, so that their updates overlap).
 const TASK_CHANNELS: usize = 4 * LANES;
 
-/// Whether the fused kernel runs scans of `d` channels and `n` states on this CPU: AVX-512F,
+/// Whether the fused kernel runs scans of `d` channels and `n` states on this CPU: AVX-512F and DQ,
 /// n = 16 and d a multiple of 16.
 pub(crate) fn available(d: usize, n: usize) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        n == STATES && d % LANES == 0 && std::arch::is_x86_feature_detected!("avx512f")
+        n == STATES
+            && d % LANES == 0
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512dq")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -86,11 +89,24 @@ pub(super) fn decay_log2(params: &[f32], dm: Dims) -> Vec<f32> {
     let mut a = vec![0f32; dm.n * dm.d];
     for (n, row) in a.chunks_mut(dm.d.max(1)).enumerate() {
         for (d, v) in row.iter_mut().enumerate() {
-            *v = -crate::ops::kernel::exp(params[d * (dm.n + 2) + n]) * std::f32::consts::LOG2_E;
+            *v = params[d * (dm.n + 2) + n];
         }
     }
+    neg_exp_log2(&mut a);
     a
 }
+
+#[inline(always)]
+fn neg_exp_log2_generic(v: &mut [f32]) {
+    for v in v.iter_mut() {
+        *v = -crate::ops::kernel::exp(*v) * std::f32::consts::LOG2_E;
+    }
+}
+
+multiversion!(
+    /// v = −exp(v)·log₂(e): A·log₂(e) from A_log.
+    fn neg_exp_log2 = neg_exp_log2_generic(v: &mut [f32])
+);
 
 /// Scans every sequence of `seqs` over `d` channels, in parallel over (sequence, 64-channel
 /// chunk), writing y (or the gated y) at the sequences' rows of `y` (rows of `d` values).
@@ -123,7 +139,7 @@ pub(crate) fn scan(
         let (q, c) = (&seqs[t / chunks], t % chunks);
         let (d0, d1) = (c * TASK_CHANNELS, ((c + 1) * TASK_CHANNELS).min(d));
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: `available` checked AVX-512F; the rows, states and channels were checked to
+        // SAFETY: `available` checked AVX-512F and DQ; the rows, states and channels were checked to
         // lie inside the data above; each task writes its own rows × channels of y and of the
         // final states.
         unsafe {
@@ -145,29 +161,28 @@ mod x86 {
     use super::*;
     use std::arch::x86_64::*;
 
-    /// ln(2)^i / i!, the Taylor coefficients of 2^r on [−½, ½] (relative error below 1.2e-7).
-    const C: [f32; 6] =
-        [0.693_147_2, 0.240_226_5, 0.055_504_11, 0.009_618_129, 0.001_333_355_8, 0.000_154_035_3];
+    /// 2^r ≈ 1 + Σ C[i−1]·r^i on [0, 1), a degree-5 fit of the relative error (below 1.7e-7
+    /// in f32 arithmetic).
+    const C: [f32; 5] = [0.693_151_3, 0.240_164_44, 0.055_799_913, 0.009_017_029, 0.001_867_130_5];
 
-    /// 2^t for every lane: t = n + r with n the nearest integer, 2^r by the polynomial, scaled
-    /// by 2^n with `vscalefps` (which underflows to 0 for very negative t and overflows to ∞).
+    /// 2^t for every lane: r = t − ⌊t⌋ in one `vreduceps`, 2^r by the polynomial, and the
+    /// product scaled by 2^⌊t⌋ with `vscalefps` (which floors its exponent operand itself;
+    /// it underflows to 0 for very negative t and overflows to ∞).
     #[inline(always)]
-    unsafe fn exp2(t: __m512, c: &[__m512; 6]) -> __m512 {
-        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(t);
-        let r = _mm512_sub_ps(t, n);
-        let mut p = c[5];
-        p = _mm512_fmadd_ps(p, r, c[4]);
+    unsafe fn exp2(t: __m512, c: &[__m512; 5]) -> __m512 {
+        let r = _mm512_reduce_ps::<{ _MM_FROUND_TO_NEG_INF }>(t);
+        let mut p = c[4];
         p = _mm512_fmadd_ps(p, r, c[3]);
         p = _mm512_fmadd_ps(p, r, c[2]);
         p = _mm512_fmadd_ps(p, r, c[1]);
         p = _mm512_fmadd_ps(p, r, c[0]);
         p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0));
-        _mm512_scalef_ps(p, n)
+        _mm512_scalef_ps(p, t)
     }
 
     /// SiLU(z) = z / (1 + e^(−z)) for every lane.
     #[inline(always)]
-    unsafe fn silu(z: __m512, c: &[__m512; 6]) -> __m512 {
+    unsafe fn silu(z: __m512, c: &[__m512; 5]) -> __m512 {
         let e = exp2(_mm512_mul_ps(z, _mm512_set1_ps(-std::f32::consts::LOG2_E)), c);
         _mm512_div_ps(z, _mm512_add_ps(_mm512_set1_ps(1.0), e))
     }
@@ -178,7 +193,7 @@ mod x86 {
     /// # Safety
     /// AVX-512F; the sequence's rows of every stream, its states and the channels must lie
     /// inside the data ([`super::scan`] checks them).
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,avx512dq")]
     pub(super) unsafe fn groups<const G: usize>(s: &Streams, d: usize, q: &Sequence, g: usize, y: SharedMut) {
         let n = STATES;
         let c = C.map(|v| _mm512_set1_ps(v));
