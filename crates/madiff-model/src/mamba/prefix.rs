@@ -160,10 +160,6 @@ impl MambaBlock {
             rows.push(t);
             src.extend(s);
         }
-        let t = match bf16 {
-            Some(_) => None,
-            None => self.in_proj_inputs(0, hd)?,
-        };
         let xz = ops::norm_proj_with_fixed(
             &Tensor::cat(&rows, 0)?,
             fixed,
@@ -171,7 +167,7 @@ impl MambaBlock {
             &self.norm,
             self.mixer.in_proj.weight(),
             self.eps,
-            Self::latent_proj(bf16, t.as_ref()),
+            self.in_proj_half(0, hd, bf16.map(|b| &b.in_latent))?,
         )?;
         // Per run: the branches' outputs from its start states, and the states after it.
         let mut gated = Vec::with_capacity(runs.len());

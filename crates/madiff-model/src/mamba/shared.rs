@@ -10,7 +10,7 @@
 //! clips' prefix frames, then every copy's remaining frames.
 
 use super::{MambaBlock, MambaMixer, ScanBranch};
-use crate::ops::{self, FixedHalf, PackedBf16, Transposed};
+use crate::ops::{self, FixedHalf, PackedBf16};
 use candle_core::{bail, Result, Tensor};
 use std::sync::Arc;
 
@@ -281,32 +281,25 @@ impl MambaBlock {
     pub fn fixed_half(&self, mu: &Tensor, bf16: Option<&BlockBf16>) -> Result<FixedHalf> {
         let w = self.mixer.in_proj.weight();
         let (d, dm) = (w.dim(1)?, mu.dim(candle_core::D::Minus1)?);
-        // A μ at least as wide as the input is an error that fixed_half_proj reports.
-        let t = match bf16 {
-            None if dm < d => self.in_proj_inputs(d - dm, dm)?,
-            _ => None,
-        };
-        let proj = match bf16 {
-            Some(b) => ops::Proj::Bf16(&b.in_motion),
-            None => ops::Proj::F32(t.as_ref()),
-        };
+        let proj = self.in_proj_half(d.saturating_sub(dm), dm, bf16.map(|b| &b.in_motion))?;
         ops::fixed_half_proj(mu, &self.norm, w, proj)
     }
 
-    /// The view of in_proj's kept transpose ([`crate::linear::Linear::transposed`]) for its in columns
-    /// `first..first + n`, where one is kept.
-    pub(super) fn in_proj_inputs(&self, first: usize, n: usize) -> Result<Option<Transposed>> {
-        self.mixer.in_proj.transposed()?.map(|t| t.inputs(first, n)).transpose()
-    }
-
-    /// How RMSNorm → in_proj runs for latents of width `hidden` (in_proj's first in columns):
-    /// in bf16 with `bf16`, else in f32 through the kept transpose `t`
-    /// ([`MambaBlock::in_proj_inputs`]).
-    pub(super) fn latent_proj<'a>(bf16: Option<&'a BlockBf16>, t: Option<&'a Transposed>) -> ops::Proj<'a> {
-        match bf16 {
-            Some(b) => ops::Proj::Bf16(&b.in_latent),
-            None => ops::Proj::F32(t),
+    /// How RMSNorm → in_proj runs for the half of in_proj's in columns `first..first + n`: in
+    /// bf16 with its `packed` columns, else in f32 through the view of in_proj's kept transpose
+    /// ([`crate::linear::Linear::transposed`]) where one is kept. A range outside the weight
+    /// gets no view; the product reports the misfit.
+    pub(super) fn in_proj_half<'a>(
+        &self,
+        first: usize,
+        n: usize,
+        packed: Option<&'a PackedBf16>,
+    ) -> Result<ops::Proj<'a>> {
+        if let Some(p) = packed {
+            return Ok(ops::Proj::Bf16(p));
         }
+        let view = self.mixer.in_proj.transposed()?.and_then(|t| t.inputs(first, n).ok());
+        Ok(ops::Proj::F32(view))
     }
 
     /// h + Mixer(RMSNorm([h, μ]))[..H] for latent rows h (rows, H) laid out as `rows`, with μ's
@@ -327,10 +320,6 @@ impl MambaBlock {
                 rows.len
             );
         }
-        let t = match bf16 {
-            Some(_) => None,
-            None => self.in_proj_inputs(0, h.dim(1)?)?,
-        };
         let xz = ops::norm_proj_with_fixed(
             h,
             fixed,
@@ -338,7 +327,7 @@ impl MambaBlock {
             &self.norm,
             self.mixer.in_proj.weight(),
             self.eps,
-            Self::latent_proj(bf16, t.as_ref()),
+            self.in_proj_half(0, h.dim(1)?, bf16.map(|b| &b.in_latent))?,
         )?;
         self.mixer.forward_shared(&xz, rows, h, bf16)
     }

@@ -32,23 +32,23 @@ impl FixedHalf {
 }
 
 /// How the product of one half of RMSNorm → linear runs.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub enum Proj<'a> {
     /// In f32, reading the given view of the linear weight's transpose (the half's in columns)
     /// where there is one: the same values as without.
-    F32(Option<&'a Transposed>),
+    F32(Option<Transposed>),
     /// In bf16 on AMX tiles, with the half's columns of the linear weight packed, (out, width).
     Bf16(&'a PackedBf16),
 }
 
 impl<'a> Proj<'a> {
     /// The bf16 packing, if any, checked against the half's (out, width).
-    fn bf16(self, out: usize, width: usize) -> Result<Option<&'a PackedBf16>> {
+    fn bf16(&self, out: usize, width: usize) -> Result<Option<&'a PackedBf16>> {
         match self {
-            Proj::Bf16(p) if (p.out(), p.depth()) != (out, width) => {
+            &Proj::Bf16(p) if (p.out(), p.depth()) != (out, width) => {
                 bail!("norm_proj: a bf16 weight ({}, {}) for a half of ({out}, {width})", p.out(), p.depth())
             }
-            Proj::Bf16(p) => {
+            &Proj::Bf16(p) => {
                 super::amx::require_bf16()?;
                 Ok(Some(p))
             }
@@ -57,12 +57,12 @@ impl<'a> Proj<'a> {
     }
 
     /// The transposed view, if any, checked against the half's (out, width).
-    fn transposed(self, out: usize, width: usize) -> Result<Option<&'a Transposed>> {
+    fn transposed(&self, out: usize, width: usize) -> Result<Option<&Transposed>> {
         match self {
             Proj::F32(Some(t)) if t.dims() != (out, width) => {
                 bail!("norm_proj: a transposed weight {:?} for a half of ({out}, {width})", t.dims())
             }
-            Proj::F32(t) => Ok(t),
+            Proj::F32(t) => Ok(t.as_ref()),
             Proj::Bf16(_) => Ok(None),
         }
     }
