@@ -246,9 +246,15 @@ impl ConcatBlock {
         let g_gated =
             product(rows, di, s.h, Operand::rows(g.as_ptr(), s.h), Operand::rows(out_proj.as_ptr(), di));
         // The gate: ∂y, and ∂z into the second half of ∂xz.
-        let mut gy = vec![0f32; rows * di];
-        let mut gxz = vec![0f32; rows * 2 * di];
-        gate_rows_backward(&sv.y, &sv.xz, &g_gated, di, &mut gy, &mut gxz);
+        // Every value of ∂y and of the gate half of ∂xz is written here, and the conv below
+        // writes the other half: neither is zero-filled first.
+        let (mut gy, mut gxz) = (Unfilled::new(rows * di), Unfilled::new(rows * 2 * di));
+        // SAFETY: the buffers hold rows·D and rows·2D values; only this call touches them.
+        let (gy_out, gxz_out) =
+            unsafe { (gy.ptr().uninit_row(0, rows * di), gxz.ptr().uninit_row(0, rows * 2 * di)) };
+        gate_rows_backward(&sv.y, &sv.xz, &g_gated, di, gy_out, gxz_out);
+        // SAFETY: ∂y was written whole.
+        let gy = unsafe { gy.assume_written() };
         drop(g_gated);
         // The scan.
         let dims = Dims { b: s.b, l: s.l, d: di, n: s.n };
@@ -282,8 +288,12 @@ impl ConcatBlock {
             .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, &b)| *a += b));
         drop(g_xc2);
         // The conv: ∂x into the first half of ∂xz.
+        // SAFETY: as above; the gate half written, the conv writes the x half of every row.
+        let gxz_out = unsafe { gxz.ptr().uninit_row(0, rows * 2 * di) };
         let (g_conv_w, g_conv_b) =
-            Conv::causal(s.b, s.l, di, s.k).backward_rows(&sv.xz, conv_w, conv_b, &g_xc, &mut gxz);
+            Conv::causal(s.b, s.l, di, s.k).backward_rows(&sv.xz, conv_w, conv_b, &g_xc, gxz_out);
+        // SAFETY: both halves of every row are written.
+        let gxz = unsafe { gxz.assume_written() };
         drop(g_xc);
         // in_proj: ∂nrm = ∂xz·W_in, ∂W_in = ∂xzᵀ·nrm.
         let g_nrm = product(

@@ -1,8 +1,11 @@
 //! Causal depthwise Conv1d (left padding d_conv − 1) fused with its bias and SiLU.
 
-use super::kernel::{add_product, reduce_partials, silu_grad, silu_in_place, slice, with_data, SharedMut};
+use super::kernel::{
+    add_product, as_uninit, reduce_partials, silu_grad, silu_in_place, slice, with_data, SharedMut,
+};
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// `xc[b,l,d] = SiLU(bias[d] + Σ_k w[d,k]·x[b, l − (K−1) + k, d])`, with x the first D channels of
 /// `xz` (B, L, 2D) — the in_proj output, whose second half (the gate z) is not read.
@@ -110,12 +113,12 @@ impl Conv {
         w: &[f32],
         bs: &[f32],
         g: &[f32],
-        gxz: &mut [f32],
+        gxz: &mut [MaybeUninit<f32>],
     ) -> (Vec<f32>, Vec<f32>) {
         let (bn, ln, dn, kn) = (self.b, self.l, self.d, self.k);
         assert_eq!(gxz.len(), bn * ln * 2 * dn, "conv backward: gxz of the wrong size");
         let mut gpart = vec![0f32; bn * dn * (kn + 1)];
-        let gxp = SharedMut(gxz.as_mut_ptr());
+        let gxp = SharedMut(gxz.as_mut_ptr().cast());
         let taps = self.taps(w);
         // Per batch item: the tap gradients laid out (K, D), then the bias gradient (D).
         gpart.par_chunks_mut(dn * (kn + 1)).enumerate().for_each(|(b, gp)| {
@@ -303,7 +306,7 @@ impl CustomOp3 for Conv {
         let (gw, gb) = with_data(xz, "conv xz", |x| {
             with_data(weight, "conv weight", |w| {
                 with_data(bias, "conv bias", |bs| {
-                    with_data(grad, "conv grad", |g| Ok(self.backward_rows(x, w, bs, g, &mut gxz)))
+                    with_data(grad, "conv grad", |g| Ok(self.backward_rows(x, w, bs, g, as_uninit(&mut gxz))))
                 })
             })
         })?;

@@ -1,8 +1,9 @@
 //! The output gate of the Mamba mixer: y ⊙ SiLU(z), with z the second half of in_proj's output.
 
-use super::kernel::{gate_into, silu, silu_grad, slice, with_data};
+use super::kernel::{as_uninit, gate_into, silu, silu_grad, slice, with_data, Unfilled};
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// out = y ⊙ SiLU(z) where `y` is (B, L, D) and z is the last D channels of `xz` (B, L, 2D).
 pub fn silu_gate(y: &Tensor, xz: &Tensor) -> Result<Tensor> {
@@ -35,16 +36,16 @@ pub(crate) fn gate_rows_backward(
     xv: &[f32],
     g: &[f32],
     d: usize,
-    gy: &mut [f32],
-    gxz: &mut [f32],
+    gy: &mut [MaybeUninit<f32>],
+    gxz: &mut [MaybeUninit<f32>],
 ) {
     gy.par_chunks_mut(d).zip(gxz.par_chunks_mut(2 * d)).enumerate().with_min_len(16).for_each(
         |(r, (gyr, gxr))| {
             let (yr, zr, gr) = (&yv[r * d..][..d], &xv[r * 2 * d + d..][..d], &g[r * d..][..d]);
             let outs = gyr.iter_mut().zip(&mut gxr[d..]);
             for ((gyo, gzo), ((&z, &yv), &gv)) in outs.zip(zr.iter().zip(yr).zip(gr)) {
-                *gyo = gv * silu(z);
-                *gzo = gv * yv * silu_grad(z);
+                gyo.write(gv * silu(z));
+                gzo.write(gv * yv * silu_grad(z));
             }
         },
     );
@@ -93,10 +94,15 @@ impl CustomOp2 for Gate {
         let (gy, gxz) = with_data(y, "gate y", |yv| {
             with_data(xz, "gate xz", |xv| {
                 with_data(grad, "gate grad", |g| {
-                    let mut gy = vec![0f32; yv.len()];
+                    let mut gy = Unfilled::new(yv.len());
+                    // The x half of ∂xz stays zero: the gate reads only z.
                     let mut gxz = vec![0f32; xv.len()];
-                    gate_rows_backward(yv, xv, g, d, &mut gy, &mut gxz);
-                    Ok((gy, gxz))
+                    // SAFETY: the buffers hold yv.len() and xv.len() values; this task alone
+                    // touches them.
+                    let (gyw, gxzw) = unsafe { (gy.ptr().uninit_row(0, yv.len()), as_uninit(&mut gxz)) };
+                    gate_rows_backward(yv, xv, g, d, gyw, gxzw);
+                    // SAFETY: every value of ∂y was written.
+                    Ok((unsafe { gy.assume_written() }, gxz))
                 })
             })
         })?;

@@ -53,6 +53,12 @@ impl SharedMut {
     }
 }
 
+/// Filled values as a buffer to write over (every value stays initialised).
+pub(crate) fn as_uninit(v: &mut [f32]) -> &mut [std::mem::MaybeUninit<f32>] {
+    // SAFETY: MaybeUninit<f32> has f32's layout, and writes through it keep values initialised.
+    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast(), v.len()) }
+}
+
 /// An f32 buffer of `n` values that the caller fills completely through [`Unfilled::ptr`]
 /// before [`Unfilled::assume_written`]: skips the zero-fill of `vec![0.0; n]` for outputs that
 /// every element of is written anyway.

@@ -13,6 +13,8 @@ use super::PrefixRuns;
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+mod adjoint;
 mod fused;
 
 /// Channels per parallel task: small enough that a task's state history stays in cache.
@@ -472,11 +474,14 @@ struct History {
     dx: Vec<f32>,
     h: Vec<f32>,
     decay: Vec<f32>,
+    /// The adjoint's sixteen lanes of every ∂B and ∂C term, (L, 2N, 16) ([`lanes16`], or the
+    /// AVX-512 row that sums them in registers).
+    lanes: Vec<f32>,
 }
 
 impl History {
     const fn new() -> Self {
-        Self { delta: Vec::new(), dx: Vec::new(), h: Vec::new(), decay: Vec::new() }
+        Self { delta: Vec::new(), dx: Vec::new(), h: Vec::new(), decay: Vec::new(), lanes: Vec::new() }
     }
 
     /// Sizes the buffers to `per_step` values of Δ and Δ·x and `states` of h and exp(ΔA),
@@ -610,14 +615,19 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
     let zeros = vec![0f32; sw];
     let mut gh = vec![0f32; sw];
     let mut gbc = vec![0f32; dm.l * 2 * n];
-    // The lanes of every term vector of ∂B and ∂C, added up once the recurrence is done.
-    let mut lanes = vec![0f32; dm.l * 2 * n * 16];
+    // The lanes of every term vector of ∂B and ∂C, added up once the recurrence is done. Every
+    // step sets all its lanes (`lanes16` or `adjoint::row` overwrite them) before they are read,
+    // so the thread's buffer is reused as it is, without a zero-fill per task.
+    hs.lanes.resize(dm.l * 2 * n * 16, 0.0);
     // Σ_l q·Δ per (N, chunk); times A at the end gives ∂A_log (∂A/∂A_log = A).
     let mut gqd = vec![0f32; sw];
     let (mut gd, mut gbias) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut gdelta, mut ghb) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut tc, mut tb) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut gx_row, mut gdt_row) = (vec![0f32; cw], vec![0f32; cw]);
+    // Rows in AVX-512 registers where the CPU has them (the same bits as the portable rows).
+    #[cfg(target_arch = "x86_64")]
+    let wide = adjoint::available();
     for step in (0..dm.l).rev() {
         let l = dm.pos(step, rev);
         let row = task.b * dm.l + l;
@@ -631,10 +641,30 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
         let (delta, dx) = (&hs.delta[step * cw..(step + 1) * cw], &hs.dx[step * cw..(step + 1) * cw]);
         gdelta.fill(0.0);
         ghb.fill(0.0);
-        let (lb, lc) = lanes[l * 2 * n * 16..(l + 1) * 2 * n * 16].split_at_mut(n * 16);
+        let (lb, lc) = hs.lanes[l * 2 * n * 16..(l + 1) * 2 * n * 16].split_at_mut(n * 16);
         for k in 0..n {
             let r = k * cw..(k + 1) * cw;
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
+            #[cfg(target_arch = "x86_64")]
+            if wide {
+                let row = adjoint::Row {
+                    gh: &mut gh[r.clone()],
+                    gqd: &mut gqd[r.clone()],
+                    gdelta: &mut gdelta,
+                    ghb: &mut ghb,
+                    gy: gyr,
+                    hc: &hcur[r.clone()],
+                    hp: &hprev[r.clone()],
+                    ab: &decay[r],
+                    delta,
+                    dx,
+                    a: ak,
+                };
+                let (lck, lbk) = (&mut lc[k * 16..(k + 1) * 16], &mut lb[k * 16..(k + 1) * 16]);
+                // SAFETY: `wide` says the CPU has AVX-512F.
+                unsafe { adjoint::row(row, (bl[k], cl[k]), lck, lbk) };
+                continue;
+            }
             adjoint_row(
                 &mut gh[r.clone()],
                 &mut gqd[r.clone()],
@@ -660,7 +690,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
             std::ptr::copy_nonoverlapping(gdt_row.as_ptr(), g.gdbc.at(row * w + d0), cw);
         }
     }
-    for (g, l) in gbc.iter_mut().zip(lanes.chunks_exact(16)) {
+    for (g, l) in gbc.iter_mut().zip(hs.lanes.chunks_exact(16)) {
         *g += lane_total(l);
     }
     let t = task.b * dm.chunks() + d0 / CHUNK;
@@ -834,5 +864,64 @@ impl CustomOp3 for Scan {
             Some(Tensor::from_vec(gdbc, (dm.b, dm.l, w), dev)?),
             Some(Tensor::from_vec(gp, (dm.d, n + 2), dev)?),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        crate::testing::randn(&[n], seed).to_vec1::<f32>().unwrap()
+    }
+
+    /// The AVX-512 adjoint row gives the bits of the portable row and its lane sums, for full
+    /// blocks of sixteen channels and for the masked rest.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn wide_adjoint_row_matches_the_portable_one_bit_for_bit() {
+        if !adjoint::available() {
+            return;
+        }
+        for m in [1, 5, 15, 16, 17, 31, 48, 64, 70] {
+            let s = m as u64 * 20;
+            let ins: Vec<Vec<f32>> = (0..7).map(|j| values(m, s + j)).collect();
+            let (gy, hc, hp, ab, delta, dx, a) =
+                (&ins[0], &ins[1], &ins[2], &ins[3], &ins[4], &ins[5], &ins[6]);
+            let state: Vec<Vec<f32>> = (7..11).map(|j| values(m, s + j)).collect();
+            let (bk, ck) = (0.37, -1.25);
+            let mut p = state.clone();
+            let (mut tc, mut tb) = (vec![0f32; m], vec![0f32; m]);
+            let (mut lc, mut lb) = ([0f32; 16], [0f32; 16]);
+            {
+                let [gh, gqd, gdelta, ghb] = &mut p[..] else { unreachable!() };
+                adjoint_row(
+                    gh,
+                    gqd,
+                    gdelta,
+                    ghb,
+                    (&mut tc, &mut tb),
+                    (gy, hc, hp, ab),
+                    (delta, dx, a),
+                    (bk, ck),
+                );
+            }
+            lanes16(&tc, &mut lc);
+            lanes16(&tb, &mut lb);
+            let mut w = state.clone();
+            let (mut wc, mut wb) = ([9f32; 16], [9f32; 16]);
+            {
+                let [gh, gqd, gdelta, ghb] = &mut w[..] else { unreachable!() };
+                let row = adjoint::Row { gh, gqd, gdelta, ghb, gy, hc, hp, ab, delta, dx, a };
+                // SAFETY: checked above.
+                unsafe { adjoint::row(row, (bk, ck), &mut wc, &mut wb) };
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            for (x, y) in p.iter().zip(&w) {
+                assert_eq!(bits(x), bits(y), "m = {m}");
+            }
+            assert_eq!(bits(&lc), bits(&wc), "∂C lanes, m = {m}");
+            assert_eq!(bits(&lb), bits(&wb), "∂B lanes, m = {m}");
+        }
     }
 }
