@@ -5,7 +5,9 @@
     python3 scripts/demo-tables.py --check    # exit 1 if README.md is not what the files give
 
 Inputs: docs/demo/report.json and docs/demo/timings.json, as `madiff demo --out DIR` writes
-them (copy DIR/report.json, DIR/timings.json and DIR/report.md into docs/demo/ to update).
+them on a CPU with AVX-512 (copy DIR/report.json, DIR/timings.json and DIR/report.md into
+docs/demo/ to update), and the same three files from a CPU with AVX2 but no AVX-512 in
+docs/demo/avx2/.
 Reports of other seeds, `docs/demo/seeds/seed-<S>.json` (the report.json of `madiff demo --seed
 S`), make docs/demo-seeds.md: every seed's ADE / FDE / unseen ADE side by side, and their mean.
 Only the standard library is used.
@@ -45,7 +47,29 @@ def value(m, where, key):
     return v if isinstance(v, (int, float)) else None
 
 
-def section(report, timings):
+def other_cpu(report, timings):
+    """The paragraph on the run of docs/demo/avx2/ (a CPU without AVX-512), or None."""
+    m, c = report["methods"].get("madiff"), report["methods"].get("cvh")
+    if not (m and c):
+        return None
+    methods = report["methods"]
+    order = sorted(methods, key=lambda n: value(methods[n], "seen", "ADE") or float("inf"))
+    total_min = timings["seconds"].get("total", 0.0) / 60.0
+    return (
+        f"Without AVX-512 the matrix products run AVX2 kernels that sum in another order, training "
+        f"drifts to other weights: the methods that see the backbone map score differently "
+        f"(trajectory-only and CVH the same). The same command on "
+        f"a 2-core CPU with AVX2 only ({total_min:.1f} min, "
+        f"[docs/demo/avx2/report.md](docs/demo/avx2/report.md)): MADiff's ADE "
+        f"{value(m, 'seen', 'ADE'):.4f} and FDE {value(m, 'seen', 'FDE'):.4f} on the seen scenes, "
+        f"rank {order.index('madiff') + 1} of {len(order)} by ADE, against CVH's "
+        f"{value(c, 'seen', 'ADE'):.4f} and {value(c, 'seen', 'FDE'):.4f}; the best, "
+        f"{NAMES.get(order[0], order[0])}, {value(methods[order[0]], 'seen', 'ADE'):.4f}. "
+        f"`cargo test -- --ignored` compares a demo run with the report of its CPU's kind."
+    )
+
+
+def section(report, timings, avx2=None):
     methods = report["methods"]
     order = sorted(methods, key=lambda n: value(methods[n], "seen", "ADE") or float("inf"))
     best = {}
@@ -71,7 +95,7 @@ def section(report, timings):
     seen, unseen = clips.get("test_seen", 0), clips.get("test_unseen", 0)
     total_min = timings["seconds"].get("total", 0.0) / 60.0
     out = [
-        f"`cargo run -p madiff-cli -- demo`, seed {report['seed']}, on this 2-core machine: "
+        f"`cargo run -p madiff-cli -- demo`, seed {report['seed']}, on a 2-core CPU with AVX-512: "
         f"{total_min:.1f} min into an empty folder ([docs/demo/timings.json](docs/demo/timings.json)).",
         "",
         f"A training world of {clips.get('train', 0) + clips.get('val', 0)} clips and a held-out world of "
@@ -120,6 +144,9 @@ def section(report, timings):
             f"madiff {cps['madiff']:.0f}; {others}."
         )
         out.append("")
+    if avx2 is not None and other_cpu(*avx2):
+        out.append(other_cpu(*avx2))
+        out.append("")
     if (ROOT / "docs" / "demo" / "prediction_0.png").exists():
         out.append("![MADiff on a held-out clip: past (red), samples and their mean (white), truth (blue), hotspot](docs/demo/prediction_0.png)")
         out.append("")
@@ -164,6 +191,10 @@ def main():
     demo = ROOT / "docs" / "demo"
     report = json.loads((demo / "report.json").read_text())
     timings = json.loads((demo / "timings.json").read_text())
+    avx2_dir = demo / "avx2"
+    avx2 = None
+    if (avx2_dir / "report.json").exists():
+        avx2 = (json.loads((avx2_dir / "report.json").read_text()), json.loads((avx2_dir / "timings.json").read_text()))
     seeds = seeds_page(report)
     seeds_path = ROOT / "docs" / "demo-seeds.md"
     if seeds is not None and "--check" not in sys.argv[1:]:
@@ -174,7 +205,7 @@ def main():
         sys.exit(f"{readme_path}: missing the {BEGIN} / {END} markers")
     head, rest = readme.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    new = f"{head}{BEGIN}\n{section(report, timings)}\n{END}{tail}"
+    new = f"{head}{BEGIN}\n{section(report, timings, avx2)}\n{END}{tail}"
     if "--check" in sys.argv[1:]:
         if new != readme:
             sys.exit("README.md's demo section differs from docs/demo/report.json: run python3 scripts/demo-tables.py")

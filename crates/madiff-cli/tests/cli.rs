@@ -161,13 +161,23 @@ fn bench_rejects_an_unknown_config_key_naming_it() {
 
 /// The committed `report.json` of the embedded default, from which the README's tables are
 /// generated (`scripts/demo-tables.py`).
-fn committed_demo_report() -> serde_json::Value {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo/report.json");
-    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+/// The committed demo report made on a CPU of this one's kind, and its path: AVX-512 and AVX2
+/// run different gemm kernels, whose sums differ in order, so training ends at other weights.
+fn committed_demo_report() -> (serde_json::Value, &'static str) {
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx512 = false;
+    let rel = match avx512 {
+        true => "docs/demo/report.json",
+        false => "docs/demo/avx2/report.json",
+    };
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel);
+    (serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap(), rel)
 }
 
 /// End to end: the README's main command trains, samples, beats constant velocity and
-/// reproduces the committed report (MADiff's ADE within 5 %).
+/// reproduces the committed report of this CPU's kind (MADiff's ADE within 5 %).
 #[test]
 #[ignore = "heavy: the README's main command, about 10-15 minutes on 2 cores"]
 fn demo_runs_end_to_end_and_reproduces_the_committed_report() {
@@ -188,11 +198,12 @@ fn demo_runs_end_to_end_and_reproduces_the_committed_report() {
         let (ours, cvh) = (m["madiff"][metric].as_f64().unwrap(), m["cvh"][metric].as_f64().unwrap());
         assert!(ours < cvh, "{metric}: madiff {ours} vs cvh {cvh}");
     }
-    let committed = committed_demo_report()["methods"]["madiff"]["ADE"].as_f64().unwrap();
+    let (report, rel) = committed_demo_report();
+    let committed = report["methods"]["madiff"]["ADE"].as_f64().unwrap();
     let ade = m["madiff"]["ADE"].as_f64().unwrap();
     assert!(
         (ade - committed).abs() <= 0.05 * committed,
-        "MADiff ADE {ade} is more than 5 % from the committed docs/demo/report.json ({committed})"
+        "MADiff ADE {ade} is more than 5 % from the committed {rel} ({committed})"
     );
     for f in ["loss_curves.png", "prediction_0.png", "runs/madiff/best.safetensors", "timings.json"] {
         assert!(dir.join(f).exists(), "{f} missing");
