@@ -625,7 +625,8 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
     let (mut gdelta, mut ghb) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut tc, mut tb) = (vec![0f32; cw], vec![0f32; cw]);
     let (mut gx_row, mut gdt_row) = (vec![0f32; cw], vec![0f32; cw]);
-    // Rows in AVX-512 registers where the CPU has them (the same bits as the portable rows).
+    // Rows in AVX-512 or AVX2 registers where the CPU has them (the same bits as the portable
+    // rows).
     #[cfg(target_arch = "x86_64")]
     let wide = adjoint::available();
     for step in (0..dm.l).rev() {
@@ -646,7 +647,7 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
             let r = k * cw..(k + 1) * cw;
             let ak = &inp.a_t[k * dm.d + d0..k * dm.d + d1];
             #[cfg(target_arch = "x86_64")]
-            if wide {
+            if let Some(regs) = wide {
                 let row = adjoint::Row {
                     gh: &mut gh[r.clone()],
                     gqd: &mut gqd[r.clone()],
@@ -661,8 +662,8 @@ fn backward_task(inp: &Inputs, gy: &[f32], dm: Dims, rev: bool, task: Task, g: &
                     a: ak,
                 };
                 let (lck, lbk) = (&mut lc[k * 16..(k + 1) * 16], &mut lb[k * 16..(k + 1) * 16]);
-                // SAFETY: `wide` says the CPU has AVX-512F.
-                unsafe { adjoint::row(row, (bl[k], cl[k]), lck, lbk) };
+                // SAFETY: `available` found these registers on this CPU.
+                unsafe { adjoint::row(regs, row, (bl[k], cl[k]), lck, lbk) };
                 continue;
             }
             adjoint_row(
@@ -875,15 +876,19 @@ mod tests {
         crate::testing::randn(&[n], seed).to_vec1::<f32>().unwrap()
     }
 
-    /// The AVX-512 adjoint row gives the bits of the portable row and its lane sums, for full
-    /// blocks of sixteen channels and for the masked rest.
+    /// The adjoint rows in AVX-512 and AVX2 registers (those this CPU has) give the bits of the
+    /// portable row and its lane sums, for full blocks of sixteen channels and for the rest.
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn wide_adjoint_row_matches_the_portable_one_bit_for_bit() {
-        if !adjoint::available() {
-            return;
-        }
-        for m in [1, 5, 15, 16, 17, 31, 48, 64, 70] {
+    fn wide_adjoint_rows_match_the_portable_one_bit_for_bit() {
+        let regs = match adjoint::available() {
+            Some(adjoint::Regs::Avx512) => vec![adjoint::Regs::Avx512, adjoint::Regs::Avx2],
+            Some(adjoint::Regs::Avx2) => vec![adjoint::Regs::Avx2],
+            None => return,
+        };
+        for (m, regs) in
+            [1, 5, 15, 16, 17, 31, 48, 64, 70].into_iter().flat_map(|m| regs.iter().map(move |&r| (m, r)))
+        {
             let s = m as u64 * 20;
             let ins: Vec<Vec<f32>> = (0..7).map(|j| values(m, s + j)).collect();
             let (gy, hc, hp, ab, delta, dx, a) =
@@ -913,15 +918,15 @@ mod tests {
             {
                 let [gh, gqd, gdelta, ghb] = &mut w[..] else { unreachable!() };
                 let row = adjoint::Row { gh, gqd, gdelta, ghb, gy, hc, hp, ab, delta, dx, a };
-                // SAFETY: checked above.
-                unsafe { adjoint::row(row, (bk, ck), &mut wc, &mut wb) };
+                // SAFETY: `available` found these registers or wider ones.
+                unsafe { adjoint::row(regs, row, (bk, ck), &mut wc, &mut wb) };
             }
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             for (x, y) in p.iter().zip(&w) {
-                assert_eq!(bits(x), bits(y), "m = {m}");
+                assert_eq!(bits(x), bits(y), "{regs:?}, m = {m}");
             }
-            assert_eq!(bits(&lc), bits(&wc), "∂C lanes, m = {m}");
-            assert_eq!(bits(&lb), bits(&wb), "∂B lanes, m = {m}");
+            assert_eq!(bits(&lc), bits(&wc), "{regs:?}: ∂C lanes, m = {m}");
+            assert_eq!(bits(&lb), bits(&wb), "{regs:?}: ∂B lanes, m = {m}");
         }
     }
 }
