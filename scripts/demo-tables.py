@@ -47,13 +47,18 @@ def value(m, where, key):
     return v if isinstance(v, (int, float)) else None
 
 
+def by_ade(methods):
+    """Method names by seen ADE, best first (methods without one last)."""
+    return sorted(methods, key=lambda n: value(methods[n], "seen", "ADE") or float("inf"))
+
+
 def other_cpu(report, timings):
     """The paragraph on the run of docs/demo/avx2/ (a CPU without AVX-512), or None."""
     m, c = report["methods"].get("madiff"), report["methods"].get("cvh")
     if not (m and c):
         return None
     methods = report["methods"]
-    order = sorted(methods, key=lambda n: value(methods[n], "seen", "ADE") or float("inf"))
+    order = by_ade(methods)
     total_min = timings["seconds"].get("total", 0.0) / 60.0
     return (
         f"Without AVX-512 the matrix products run AVX2 kernels that sum in another order, training "
@@ -71,7 +76,7 @@ def other_cpu(report, timings):
 
 def section(report, timings, avx2=None):
     methods = report["methods"]
-    order = sorted(methods, key=lambda n: value(methods[n], "seen", "ADE") or float("inf"))
+    order = by_ade(methods)
     best = {}
     for title, where, key, low in COLUMNS:
         vals = [value(methods[n], where, key) for n in order]
@@ -144,8 +149,9 @@ def section(report, timings, avx2=None):
             f"madiff {cps['madiff']:.0f}; {others}."
         )
         out.append("")
-    if avx2 is not None and other_cpu(*avx2):
-        out.append(other_cpu(*avx2))
+    para = other_cpu(*avx2) if avx2 is not None else None
+    if para:
+        out.append(para)
         out.append("")
     if (ROOT / "docs" / "demo" / "prediction_0.png").exists():
         out.append("![MADiff on a held-out clip: past (red), samples and their mean (white), truth (blue), hotspot](docs/demo/prediction_0.png)")
@@ -162,7 +168,7 @@ def seeds_page(first):
         return None
     reports = [first] + [json.loads(f.read_text()) for f in files]
     seeds = [r["seed"] for r in reports]
-    methods = sorted(first["methods"], key=lambda n: value(first["methods"][n], "seen", "ADE") or float("inf"))
+    methods = by_ade(first["methods"])
     out = [
         "# The demo over seeds",
         "",

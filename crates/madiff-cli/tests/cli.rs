@@ -159,10 +159,10 @@ fn bench_rejects_an_unknown_config_key_naming_it() {
     assert!(err.contains("model.json"), "{err}");
 }
 
-/// The committed `report.json` of the embedded default, from which the README's tables are
-/// generated (`scripts/demo-tables.py`).
-/// The committed demo report made on a CPU of this one's kind, and its path: AVX-512 and AVX2
-/// run different gemm kernels, whose sums differ in order, so training ends at other weights.
+/// The committed `report.json` of the embedded default made on a CPU of this one's kind, and its
+/// path: AVX-512 and AVX2 run different gemm kernels, whose sums differ in order, so training
+/// ends at other weights. The README's tables are generated from the AVX-512 one
+/// (`scripts/demo-tables.py`).
 fn committed_demo_report() -> (serde_json::Value, &'static str) {
     #[cfg(target_arch = "x86_64")]
     let avx512 = std::arch::is_x86_feature_detected!("avx512f");

@@ -140,15 +140,21 @@ unsafe fn row256(r: Row, (bk, ck): (f32, f32), lc: &mut [f32], lb: &mut [f32]) {
     _mm256_storeu_ps(lc.as_mut_ptr().add(8), t[1]);
     _mm256_storeu_ps(lb.as_mut_ptr(), t[2]);
     _mm256_storeu_ps(lb.as_mut_ptr().add(8), t[3]);
-    // The rest: channel full + j into lane j, the same operations one channel at a time.
-    for (j, c) in (full..m).enumerate() {
-        let g = r.gh[c] + r.gy[c] * ck;
-        lc[j] += r.gy[c] * r.hc[c];
-        let q = g * r.hp[c] * r.ab[c];
-        r.gdelta[c] += q * r.a[c];
-        r.gqd[c] += q * r.delta[c];
-        lb[j] += g * r.dx[c];
-        r.ghb[c] += g * bk;
-        r.gh[c] = g * r.ab[c];
+    // The rest (fewer than sixteen channels): the portable row, channel full + j into lane j.
+    let rest = m - full;
+    let (mut tc, mut tb) = ([0f32; 16], [0f32; 16]);
+    super::adjoint_row(
+        &mut r.gh[full..m],
+        &mut r.gqd[full..m],
+        &mut r.gdelta[full..m],
+        &mut r.ghb[full..m],
+        (&mut tc[..rest], &mut tb[..rest]),
+        (&r.gy[full..m], &r.hc[full..m], &r.hp[full..m], &r.ab[full..m]),
+        (&r.delta[full..m], &r.dx[full..m], &r.a[full..m]),
+        (bk, ck),
+    );
+    for j in 0..rest {
+        lc[j] += tc[j];
+        lb[j] += tb[j];
     }
 }
