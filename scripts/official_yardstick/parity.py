@@ -1,0 +1,379 @@
+#!/usr/bin/env python3
+"""madiff against the official MADiff code on the same prepared data: one command from the two
+synthetic worlds to the table and the figure of docs/official-parity.md.
+
+    .yardstick/venv/bin/python scripts/official_yardstick/parity.py all \\
+        --official .yardstick/MADiff --madiff target/debug/madiff --work .yardstick/parity
+
+Stages (each also a subcommand; `all` runs them in order and skips what is already done):
+
+* ``data``: the demo's two worlds with ``madiff synth`` (training world: seed S, 400 clips,
+  85 % train / 15 % val; held-out world: seed S + 1, 320 clips, 70 % seen / 30 % unseen
+  families; 320x180, 24 frames), then ``madiff prepare --homographies`` (SIFT + RANSAC
+  egomotion into motion_feats/) and ``madiff prepare --features handfeat`` (256x7x12 maps into
+  glip_feats/) on every split.
+* ``train``: the official TrainLoop (official_side.py) and ``madiff train`` with the same
+  recipe and sizes (configs/official.toml, or configs/official-h64.toml at --width 64), side by
+  side, one thread each.
+* ``eval``: each side's own test loop on the held-out world's seen and unseen splits, one
+  sample per clip, repeated over --eval-seeds sampling seeds; then the cross-evaluation: the
+  official checkpoint scored by ``madiff eval`` and madiff's checkpoint by the official test
+  loop.
+* ``report``: docs/official-parity/<tag>.json (every number), docs/official-parity/<tag>.png
+  (per-epoch loss terms and validation ADE, both sides) and the table between the markers of
+  docs/official-parity.md.
+"""
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(os.path.dirname(HERE))
+SPLITS_TRAIN = ["train", "val"]
+SPLITS_TEST = ["test", "test_unseen"]
+# The sizes of configs/official-h64.toml (and of the official code at the official width).
+WIDTHS = {
+    512: dict(hidden=512, layers=6, loc_mid=256, post_h1=256, post_h2=64, config="configs/official.toml"),
+    64: dict(hidden=64, layers=2, loc_mid=32, post_h1=64, post_h2=32, config="configs/official-h64.toml"),
+}
+TERMS = ["latent", "prior", "decoded", "reg", "angle"]
+WEIGHTS = {"latent": 1.0, "prior": 1.0, "decoded": 1.0, "reg": 0.2, "angle": 0.01}
+
+
+def log(msg):
+    sys.stderr.write(f"parity: {msg}\n")
+    sys.stderr.flush()
+
+
+def run(cmd, env=None, quiet_to=None):
+    log("$ " + " ".join(cmd))
+    e = dict(os.environ, **(env or {}))
+    if quiet_to:
+        with open(quiet_to, "a") as f:
+            r = subprocess.run(cmd, env=e, stdout=f, stderr=subprocess.STDOUT)
+    else:
+        r = subprocess.run(cmd, env=e)
+    if r.returncode != 0:
+        sys.exit(f"parity: {cmd[0]} failed with status {r.returncode}" + (f" (log: {quiet_to})" if quiet_to else ""))
+
+
+def nice(cmd):
+    return ["nice", "-n", "10"] + cmd
+
+
+ONE_THREAD = {"RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def worlds(a):
+    return os.path.join(a.work, "data-train"), os.path.join(a.work, "data-test")
+
+
+def cmd_data(a):
+    train_root, test_root = worlds(a)
+    for root, clips, seed, mix, splits in [
+        (train_root, 400, a.seed, "0.85,0.15,0,0", SPLITS_TRAIN),
+        (test_root, 320, a.seed + 1, "0,0,0.7,0.3", SPLITS_TEST),
+    ]:
+        if not os.path.isfile(os.path.join(root, "synth_manifest.json")):
+            run(nice([a.madiff, "synth", "--out", root, "--clips", str(clips), "--seed", str(seed),
+                      "--size", "320x180", "--frames", "24", "--split-mix", mix]))
+        for split in splits:
+            done = os.path.join(root, f".prepared-{split}")
+            if os.path.isfile(done):
+                continue
+            base = [a.madiff, "prepare", "--format", "synth", "--root", root, "--split", split, "--quiet",
+                    "--jobs", str(a.jobs)]
+            run(nice(base + ["--homographies"]))
+            run(nice(base + ["--features", "handfeat"]))
+            open(done, "w").close()
+
+
+def sizes(a):
+    return WIDTHS[a.width]
+
+
+def side_args(a):
+    s = sizes(a)
+    return ["--hidden", str(s["hidden"]), "--layers", str(s["layers"]), "--loc-mid", str(s["loc_mid"]),
+            "--post-h1", str(s["post_h1"]), "--post-h2", str(s["post_h2"]), "--threads", "1"]
+
+
+def dirs(a):
+    tag = f"h{a.width}-e{a.epochs}-s{a.seed}"
+    return tag, os.path.join(a.work, f"official-{tag}"), os.path.join(a.work, f"madiff-{tag}")
+
+
+def madiff_config(a, run_dir):
+    """The experiment file of this width with the run's epochs, seed and checkpoint cadence."""
+    src = os.path.join(REPO, sizes(a)["config"])
+    text = open(src).read()
+    out = []
+    section = ""
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith("["):
+            section = s
+        if section == "" and s.startswith("seed ="):
+            line = f"seed = {a.seed}"
+        if section == "[optim]" and s.startswith("epochs ="):
+            line = f"epochs = {a.epochs}"
+        if section == "[run]" and s.startswith("checkpoint_every ="):
+            line = f"checkpoint_every = {a.epochs}"
+        if section == "[run]" and s.startswith("validate_every ="):
+            line = f"validate_every = {a.validate_every}"
+        out.append(line)
+    path = os.path.join(run_dir, "experiment.toml")
+    os.makedirs(run_dir, exist_ok=True)
+    with open(path, "w") as f:
+        f.write("\n".join(out) + "\n")
+    return path
+
+
+def cmd_train(a):
+    train_root, _ = worlds(a)
+    tag, off_dir, mad_dir = dirs(a)
+    procs = []
+    if not os.path.isfile(os.path.join(off_dir, "done")):
+        cmd = nice([sys.executable, os.path.join(HERE, "official_side.py"), "train", "--official", a.official,
+                    "--work", off_dir, "--train-root", train_root, "--epochs", str(a.epochs), "--seed", str(a.seed),
+                    "--validate-every", str(a.validate_every), "--checkpoint-every", str(a.epochs)] + side_args(a))
+        os.makedirs(off_dir, exist_ok=True)
+        procs.append(("official", off_dir, cmd))
+    if not os.path.isfile(os.path.join(mad_dir, "done")):
+        cfg = madiff_config(a, mad_dir + "-config")
+        if os.path.isdir(mad_dir):
+            shutil.rmtree(mad_dir)
+        cmd = nice([a.madiff, "train", "--config", cfg, "--data", train_root, "--out", mad_dir])
+        procs.append(("madiff", mad_dir, cmd))
+    running = []
+    for name, d, cmd in procs:
+        log("$ " + " ".join(cmd))
+        logf = open(d.rstrip("/") + ".log", "w")
+        running.append((name, d, subprocess.Popen(cmd, env=dict(os.environ, **ONE_THREAD), stdout=logf, stderr=subprocess.STDOUT)))
+    t0 = time.time()
+    for name, d, p in running:
+        rc = p.wait()
+        if rc != 0:
+            sys.exit(f"parity: the {name} side failed with status {rc} (log: {d}.log)")
+        open(os.path.join(d, "done"), "w").close()
+        log(f"{name} side trained ({time.time() - t0:.0f} s since start)")
+
+
+def madiff_eval(a, checkpoint, root, split, seed, out):
+    if os.path.isfile(out):
+        return json.load(open(out))
+    cmd = nice([a.madiff, "eval", "--checkpoint", checkpoint, "--data", root, "--split", split,
+                "--samples", "1", "--seed", str(seed), "--json"])
+    log("$ " + " ".join(cmd))
+    r = subprocess.run(cmd, env=dict(os.environ, **ONE_THREAD), capture_output=True, text=True)
+    if r.returncode != 0:
+        sys.exit(f"parity: madiff eval failed: {r.stderr[-2000:]}")
+    rep = json.loads(r.stdout)["methods"]["madiff"]
+    row = {"ade": rep["overall"]["ADE"], "fde": rep["overall"]["FDE"], "clips": rep["n_clips"]}
+    json.dump(row, open(out, "w"))
+    return row
+
+
+def summarise(runs):
+    import statistics as st
+
+    ades, fdes = [r["ade"] for r in runs], [r["fde"] for r in runs]
+    sd = lambda v: st.stdev(v) if len(v) > 1 else 0.0
+    return {"clips": runs[0]["clips"], "seeds": len(runs), "ade_mean": st.mean(ades), "ade_std": sd(ades),
+            "fde_mean": st.mean(fdes), "fde_std": sd(fdes), "runs": runs}
+
+
+def madiff_evals(a, checkpoint, out_dir):
+    _, test_root = worlds(a)
+    os.makedirs(out_dir, exist_ok=True)
+    res = {}
+    for split in SPLITS_TEST:
+        runs = [madiff_eval(a, checkpoint, test_root, split, s, os.path.join(out_dir, f"{split}-seed{s}.json"))
+                for s in range(a.eval_seeds)]
+        res[split] = summarise(runs)
+    return res
+
+
+def official_eval(a, checkpoint, work, out):
+    if not os.path.isfile(out):
+        _, test_root = worlds(a)
+        run(nice([sys.executable, os.path.join(HERE, "official_side.py"), "eval", "--official", a.official,
+                  "--work", work, "--test-root", test_root, "--checkpoint", checkpoint,
+                  "--eval-seeds", str(a.eval_seeds), "--out", out] + side_args(a)),
+            env=ONE_THREAD, quiet_to=out + ".log")
+    return json.load(open(out))["splits"]
+
+
+def cmd_eval(a):
+    sys.path.insert(0, HERE)
+    import checkpoints
+
+    tag, off_dir, mad_dir = dirs(a)
+    off_ck = os.path.join(off_dir, "diffip_weights", f"checkpoint_{a.epochs}.pth.tar")
+    mad_ck = os.path.join(mad_dir, "last.safetensors")
+    ev = os.path.join(a.work, f"eval-{tag}")
+    os.makedirs(ev, exist_ok=True)
+    # The official checkpoint in madiff's format (the madiff run's experiment as the template),
+    # and madiff's in the official one.
+    off_as_madiff = os.path.join(ev, "official-checkpoint.safetensors")
+    if not os.path.isfile(off_as_madiff):
+        checkpoints.official_to_madiff(off_ck, mad_ck, off_as_madiff)
+    mad_as_official = os.path.join(ev, "madiff-checkpoint.pth.tar")
+    if not os.path.isfile(mad_as_official):
+        checkpoints.madiff_to_official(mad_ck, mad_as_official)
+    out = {
+        "official_by_official": official_eval(a, off_ck, os.path.join(ev, "official-work"), os.path.join(ev, "official_by_official.json")),
+        "madiff_by_madiff": madiff_evals(a, mad_ck, os.path.join(ev, "madiff_by_madiff")),
+        "official_by_madiff": madiff_evals(a, off_as_madiff, os.path.join(ev, "official_by_madiff")),
+        "madiff_by_official": official_eval(a, mad_as_official, os.path.join(ev, "official-work"), os.path.join(ev, "madiff_by_official.json")),
+    }
+    json.dump(out, open(os.path.join(ev, "eval.json"), "w"), indent=1)
+
+
+def madiff_rows(mad_dir):
+    rows = []
+    for line in open(os.path.join(mad_dir, "metrics.jsonl")):
+        if line.strip():
+            m = json.loads(line)
+            rows.append({"epoch": m["epoch"], "loss": m["loss"], "val_ade": m.get("val_ade"), "val_fde": m.get("val_fde"),
+                         "clips_per_second": m["clips_per_second"], **m.get("terms", {})})
+    return rows
+
+
+def cmd_report(a):
+    tag, off_dir, mad_dir = dirs(a)
+    official = json.load(open(os.path.join(off_dir, "official.json")))
+    mad = madiff_rows(mad_dir)
+    for r in mad:
+        r["seconds"] = official["train_clips"] / r["clips_per_second"] if r["clips_per_second"] else None
+    ev_path = os.path.join(a.work, f"eval-{tag}", "eval.json")
+    ev = json.load(open(ev_path)) if os.path.isfile(ev_path) else None
+    summary = {"tag": tag, "width": sizes(a), "epochs": a.epochs, "seed": a.seed,
+               "official": official, "madiff": {"rows": mad}, "eval": ev}
+    out_dir = os.path.join(REPO, "docs", "official-parity")
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, f"{tag}.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    png = os.path.join(out_dir, f"{tag}.png")
+    plot(official["rows"], mad, png, tag)
+    table = markdown(summary)
+    with open(os.path.join(out_dir, f"{tag}.md"), "w") as f:
+        f.write(table)
+    doc = os.path.join(REPO, "docs", "official-parity.md")
+    begin, end = f"<!-- parity:{tag}:begin -->", f"<!-- parity:{tag}:end -->"
+    if os.path.isfile(doc):
+        text = open(doc).read()
+        if begin in text and end in text:
+            pre, rest = text.split(begin, 1)
+            _, post = rest.split(end, 1)
+            open(doc, "w").write(pre + begin + "\n" + table + end + post)
+            log(f"{doc}: table {tag} replaced")
+        else:
+            log(f"{doc}: no {begin} … {end} markers; table written to docs/official-parity/{tag}.md")
+    log(f"wrote docs/official-parity/{tag}.json, .png, .md")
+
+
+def fmt(v, digits=4):
+    if v is None:
+        return "–"
+    if abs(v) < 1e-3 and v != 0:
+        return f"{v:.2e}"
+    return f"{v:.{digits}f}"
+
+
+def markdown(s):
+    off, mad = s["official"]["rows"], s["madiff"]["rows"]
+    w = s["width"]
+    lines = [
+        f"Sizes: H = {w['hidden']}, {w['layers']} Mamba blocks, LocEncoder {w['loc_mid']}, PostEncoder "
+        f"{w['post_h1']} → {w['post_h2']}; {s['epochs']} epochs, seed {s['seed']}, batch "
+        f"{s['official']['batch_size']}, {s['official']['train_clips']} training clips, "
+        f"{s['official']['val_clips']} validation clips; one thread each, side by side. Loss terms are "
+        "unweighted per-clip means (the loss weighs them 1, 1, 1, 0.2, 0.01).",
+        "",
+        "| epoch | side | loss | latent | prior | decoded | reg | angle | val ADE | val FDE | s/epoch |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    n = max(len(off), len(mad))
+    pick = sorted(set([1, 2, 3, 5] + list(range(10, n + 1, max(1, n // 8))) + [n]))
+    for e in pick:
+        for side, rows in [("official", off), ("madiff", mad)]:
+            r = next((r for r in rows if r["epoch"] == e), None)
+            if r is None:
+                continue
+            cells = [str(e), side, fmt(r["loss"])] + [fmt(r.get(t)) for t in TERMS] + [
+                fmt(r.get("val_ade")), fmt(r.get("val_fde")), fmt(r.get("seconds"), 2)]
+            lines.append("| " + " | ".join(cells) + " |")
+    ev = s.get("eval")
+    if ev:
+        lines += ["", "Test ADE / FDE (normalised; one sample per clip, mean ± std over "
+                  f"{ev['official_by_official']['test']['seeds']} sampling seeds):", "",
+                  "| checkpoint | scored by | seen ADE | seen FDE | unseen ADE | unseen FDE |", "|---|---|---|---|---|---|"]
+        for key, ck, by in [("official_by_official", "official", "official test loop"),
+                            ("official_by_madiff", "official", "`madiff eval`"),
+                            ("madiff_by_madiff", "madiff", "`madiff eval`"),
+                            ("madiff_by_official", "madiff", "official test loop")]:
+            e = ev[key]
+            cell = lambda sp, m: f"{e[sp][m + '_mean']:.4f} ± {e[sp][m + '_std']:.4f}"
+            lines.append(f"| {ck} | {by} | {cell('test', 'ade')} | {cell('test', 'fde')} | "
+                         f"{cell('test_unseen', 'ade')} | {cell('test_unseen', 'fde')} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(off, mad, png, tag):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("loss", "loss (weighted)")] + [(t, t) for t in ["latent", "decoded", "reg", "angle"]] + [("val_ade", "validation ADE")]
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
+    for ax, (key, title) in zip(axes.flat, panels):
+        for rows, name, style in [(off, "official", "-"), (mad, "madiff", "--")]:
+            pts = [(r["epoch"], r[key]) for r in rows if r.get(key) is not None]
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], style, label=name)
+        ax.set_title(title)
+        ax.set_xlabel("epoch")
+        if key not in ("val_ade",):
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle(f"official MADiff code vs madiff, same data and recipe ({tag})")
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("stage", choices=["all", "data", "train", "eval", "report"])
+    p.add_argument("--official", default=os.path.join(REPO, ".yardstick", "MADiff"), help="checkout of the MADiff code release")
+    p.add_argument("--madiff", default=os.path.join(REPO, "target", "debug", "madiff"), help="the madiff binary")
+    p.add_argument("--work", default=os.path.join(REPO, ".yardstick", "parity"), help="worlds, runs and evaluations")
+    p.add_argument("--width", type=int, choices=sorted(WIDTHS), default=64, help="64 (configs/official-h64.toml) or 512 (configs/official.toml)")
+    p.add_argument("--epochs", type=int, default=800)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--validate-every", type=int, default=1)
+    p.add_argument("--eval-seeds", type=int, default=10)
+    p.add_argument("--jobs", type=int, default=1, help="madiff prepare's parallel clips")
+    a = p.parse_args(argv)
+    a.official, a.madiff, a.work = os.path.abspath(a.official), os.path.abspath(a.madiff), os.path.abspath(a.work)
+    os.makedirs(a.work, exist_ok=True)
+    if a.stage in ("all", "data"):
+        cmd_data(a)
+    if a.stage in ("all", "train"):
+        cmd_train(a)
+    if a.stage in ("all", "eval"):
+        cmd_eval(a)
+    if a.stage in ("all", "report"):
+        cmd_report(a)
+
+
+if __name__ == "__main__":
+    main()
