@@ -1,6 +1,9 @@
 //! Compiles the fused CUDA kernels (`kernels/*.cu`) to PTX when the `cuda` feature is on.
 //!
-//! The default (CPU) build does nothing here and needs no CUDA toolkit. With `--features cuda`
+//! It also tells the tests which CPU kernels the build machine runs (`cfg(madiff_build_cpu_amx)`,
+//! `cfg(madiff_build_cpu_avx512)`, see `build_cpu_cfgs`).
+//!
+//! The default (CPU) build compiles no kernels and needs no CUDA toolkit. With `--features cuda`
 //! it runs `nvcc --ptx -arch=compute_$CUDA_COMPUTE_CAP` (default 90, H100/H200) on every kernel
 //! file into `$OUT_DIR/<name>.ptx`, which `src/ops/cuda/` embeds with `include_str!` and loads
 //! through candle's `CudaDevice::get_or_load_custom_func`. nvcc is `$NVCC`, else `nvcc` on the
@@ -12,8 +15,13 @@ use std::process::Command;
 /// The kernel files, one PTX module each (the names `src/ops/cuda/mod.rs` loads).
 const KERNELS: &[&str] = &["scan", "conv", "gate", "norm", "adamw"];
 
+/// The AMX check of the crate itself, run here on the build machine.
+#[path = "src/ops/amx/detect.rs"]
+mod amx_detect;
+
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
+    build_cpu_cfgs();
     if std::env::var_os("CARGO_FEATURE_CUDA").is_none() {
         return;
     }
@@ -23,6 +31,28 @@ fn main() {
     if let Err(e) = compile_all() {
         eprintln!("madiff-model build: {e}");
         std::process::exit(1);
+    }
+}
+
+/// `cfg(madiff_build_cpu_amx)` and `cfg(madiff_build_cpu_avx512)` when the machine building the
+/// crate for itself has AMX bf16 (with the OS's permission) or AVX-512 F and DQ: the tests of
+/// those kernels are ignored elsewhere, so that `cargo test` lists them as not run instead of
+/// passing them without running them.
+fn build_cpu_cfgs() {
+    println!("cargo:rerun-if-changed=src/ops/amx/detect.rs");
+    println!("cargo:rustc-check-cfg=cfg(madiff_build_cpu_amx)");
+    println!("cargo:rustc-check-cfg=cfg(madiff_build_cpu_avx512)");
+    if std::env::var("HOST").ok() != std::env::var("TARGET").ok() {
+        return;
+    }
+    if amx_detect::detect() {
+        println!("cargo:rustc-cfg=madiff_build_cpu_amx");
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq") {
+            println!("cargo:rustc-cfg=madiff_build_cpu_avx512");
+        }
     }
 }
 

@@ -192,10 +192,6 @@ fn the_fused_scan_arithmetic_stays_within_f32_rounding_of_the_exact_kernel() {
     let (yf, sf) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Fused).unwrap();
     let (ey, es) = (max_rel(&yf, &ye), max_rel(&sf, &se));
     assert!(ey < 2e-5 && es < 2e-5, "fused scan: y {ey}, states {es}");
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        assert!(ey > 0.0, "the fused kernel ran the exact arithmetic");
-    }
     // Carried over a split and tiled, as the shared sampling path runs it.
     let part = |t: &Tensor, a: usize, len: usize| t.narrow(1, a, len).unwrap().contiguous().unwrap();
     let fused = |x: &Tensor, d: &Tensor, s: Option<&Tensor>| {
@@ -221,7 +217,53 @@ fn the_fused_scan_arithmetic_stays_within_f32_rounding_of_the_exact_kernel() {
     }
 }
 
+/// The fused arithmetic is its own kernel where the CPU has AVX-512 F and DQ (elsewhere the
+/// fused scan runs the exact arithmetic, bit for bit, as the test above checks).
 #[test]
+#[cfg_attr(not(madiff_build_cpu_avx512), ignore = "needs a CPU with AVX-512 F and DQ")]
+fn the_fused_scan_arithmetic_runs_its_own_kernel_on_avx512() {
+    if !avx512() {
+        // Run with --ignored on a CPU without AVX-512.
+        println!("skipped: no AVX-512 on this CPU, the fused kernel did not run");
+        return;
+    }
+    let [xc, dtbc, params]: [Tensor; 3] = scan_inputs(3, 24, 80, 16, 41).try_into().unwrap();
+    let (ye, _) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Exact).unwrap();
+    let (yf, _) = ops::selective_scan_carry(&xc, &dtbc, &params, None, ScanArith::Fused).unwrap();
+    assert!(max_rel(&yf, &ye) > 0.0, "the fused kernel ran the exact arithmetic");
+}
+
+/// Whether this CPU runs the AVX-512 scan kernels (F and DQ).
+fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// Without AVX-512 the gated prefix scan declines (`None`), and the caller runs the separate
+/// kernels; with it, it runs (every CPU).
+#[test]
+fn the_gated_prefix_scan_declines_exactly_without_avx512() {
+    let (clips, prefix, copies, rest, d, n, r) = (2, 5, 3, 4, 48, 16, 3);
+    let runs = ops::PrefixRuns { clips, prefix, items: copies * clips, rest };
+    let rows = clips * prefix + copies * clips * rest;
+    let xdbl = randn(&[rows, r + 2 * n], 53, 0.7);
+    let params = scan_inputs(1, 1, d, n, 55).pop().unwrap();
+    let got = ops::selective_scan_prefix_gated(
+        &randn(&[rows, d], 51, 1.0),
+        &randn(&[rows, d], 52, 0.7),
+        &xdbl,
+        &params,
+        &randn(&[rows, 2 * d], 54, 1.0),
+        runs,
+    )
+    .unwrap();
+    assert_eq!(got.is_some(), avx512(), "the gated prefix scan ran: {}", got.is_some());
+}
+
+#[test]
+#[cfg_attr(not(madiff_build_cpu_avx512), ignore = "needs a CPU with AVX-512 F and DQ")]
 fn the_gated_prefix_scan_equals_the_separate_kernels_within_f32_rounding() {
     // Two clips' prefixes of 5 rows, then three copies of each clip's 4 further rows.
     let (clips, prefix, copies, rest, d, n, r) = (2, 5, 3, 4, 48, 16, 3);
@@ -233,8 +275,9 @@ fn the_gated_prefix_scan_equals_the_separate_kernels_within_f32_rounding() {
     let xz = randn(&[rows, 2 * d], 54, 1.0);
     let params = scan_inputs(1, 1, d, n, 55).pop().unwrap();
     let Some(got) = ops::selective_scan_prefix_gated(&xc, &dt, &xdbl, &params, &xz, runs).unwrap() else {
-        #[cfg(target_arch = "x86_64")]
-        assert!(!std::arch::is_x86_feature_detected!("avx512f"), "an AVX-512 CPU refused the fused scan");
+        // Run with --ignored on a CPU without AVX-512.
+        assert!(!avx512(), "an AVX-512 CPU refused the fused scan");
+        println!("skipped: no AVX-512 on this CPU, the gated prefix scan did not run");
         return;
     };
     // The same with the exact kernels: the prefixes, then every continuation from its clip's

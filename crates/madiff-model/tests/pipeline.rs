@@ -212,7 +212,13 @@ fn reuse_across_steps_and_samples_equals_the_plain_path() {
 }
 
 #[test]
-fn bf16_sampling_stays_near_the_plain_path_or_says_why_not() {
+#[cfg_attr(not(madiff_build_cpu_amx), ignore = "needs a CPU with AMX bf16")]
+fn bf16_sampling_stays_near_the_plain_path() {
+    if !madiff_model::ops::bf16_available() {
+        // Run with --ignored on a CPU without AMX.
+        println!("skipped: no AMX bf16 on this CPU, bf16 sampling did not run");
+        return;
+    }
     let sched = NoiseSchedule::sqrt(1000);
     let opts = SampleOptions::official();
     let (model, _, masks, enc) = encoded(&ModelConfig::small());
@@ -220,12 +226,23 @@ fn bf16_sampling_stays_near_the_plain_path_or_says_why_not() {
         precision: Precision::Bf16,
         ..SamplingPipeline::from_options(&model, &sched, &opts)
     };
-    let got = bf16.run_many(&enc, &masks, &mut SeededNoise::new(9), 3);
-    if madiff_model::ops::bf16_available() {
-        let want = plain(&model, &sched, &opts).run_many(&enc, &masks, &mut SeededNoise::new(9), 3).unwrap();
-        let d = max_diff(&got.unwrap(), &want);
-        assert!(d > 0.0 && d < 2e-2, "bf16 waypoints differ by {d}");
-    } else {
+    let got = bf16.run_many(&enc, &masks, &mut SeededNoise::new(9), 3).unwrap();
+    let want = plain(&model, &sched, &opts).run_many(&enc, &masks, &mut SeededNoise::new(9), 3).unwrap();
+    let d = max_diff(&got, &want);
+    assert!(d > 0.0 && d < 2e-2, "bf16 waypoints differ by {d}");
+}
+
+#[test]
+fn bf16_sampling_is_refused_where_it_cannot_run() {
+    let sched = NoiseSchedule::sqrt(1000);
+    let opts = SampleOptions::official();
+    let (model, _, masks, enc) = encoded(&ModelConfig::small());
+    let bf16 = SamplingPipeline {
+        precision: Precision::Bf16,
+        ..SamplingPipeline::from_options(&model, &sched, &opts)
+    };
+    if !madiff_model::ops::bf16_available() {
+        let got = bf16.run_many(&enc, &masks, &mut SeededNoise::new(9), 3);
         assert!(got.unwrap_err().to_string().contains("AMX"));
     }
     // Without reuse, or for a denoiser without a bf16 path, bf16 is an error.

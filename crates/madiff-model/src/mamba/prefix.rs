@@ -967,9 +967,32 @@ mod tests {
         assert!(run.forward(&x.narrow(1, 0, L - 1).unwrap(), 999).is_err());
     }
 
+    /// Without AMX a bf16 run from the cache is an error that says what it needs (every CPU).
     #[test]
+    fn bf16_from_the_cache_is_refused_without_amx() {
+        let cfg = ModelConfig::small();
+        let m = model(&cfg, 8);
+        let half = Sampler { precision: crate::diffusion::Precision::Bf16, ..sampler(&m, 333, false) };
+        let cond = clip(&cfg, 8);
+        let got = half.pipe(true).run_many_cached(
+            &cond,
+            &masks(6),
+            &mut SeededNoise::new(5),
+            3,
+            &mut PrefixCache::new(),
+        );
+        match ops::bf16_available() {
+            true => assert!(got.is_ok()),
+            false => assert!(got.unwrap_err().to_string().contains("AMX")),
+        }
+    }
+
+    #[test]
+    #[cfg_attr(not(madiff_build_cpu_amx), ignore = "needs a CPU with AMX bf16")]
     fn bf16_future_tokens_stay_close_to_f32() {
         if !ops::bf16_available() {
+            // Run with --ignored on a CPU without AMX.
+            println!("skipped: no AMX bf16 on this CPU, the bf16 path did not run");
             return;
         }
         let cfg = ModelConfig::small();

@@ -379,8 +379,9 @@ mod tests {
         assert!(!Arc::ptr_eq(&blk.bf16_weights(16).unwrap(), &blk.bf16_weights(16).unwrap()));
     }
 
-    #[test]
-    fn a_shared_block_equals_the_plain_block() {
+    /// A shared block against the plain block over prefixes of 0, 1 and 4 frames: in f32 to
+    /// within f32 rounding, and with `bf16` also its bf16 products to within bf16 rounding.
+    fn shared_block_matches_the_plain_block(bf16: bool) {
         let cfg = ModelConfig { hidden: 16, dt_rank: Some(3), ..ModelConfig::small() };
         let store = ParamStore::new(&Device::Cpu, 7, false);
         let blk = MambaBlock::new(&cfg, &store.root().pp("b")).unwrap();
@@ -402,7 +403,7 @@ mod tests {
                 .unwrap();
             let err = max_abs_diff(&got, &want);
             assert!(err < 1e-5, "prefix {prefix}: max error {err}");
-            if ops::bf16_available() {
+            if bf16 {
                 // bf16 products: errors of the order of 2⁻⁸ of the mixer's output.
                 let w = blk.bf16_weights(h).unwrap();
                 let got = rows
@@ -415,5 +416,21 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_shared_block_equals_the_plain_block() {
+        shared_block_matches_the_plain_block(false);
+    }
+
+    #[test]
+    #[cfg_attr(not(madiff_build_cpu_amx), ignore = "needs a CPU with AMX bf16")]
+    fn a_shared_block_in_bf16_stays_near_the_plain_block() {
+        if !ops::bf16_available() {
+            // Run with --ignored on a CPU without AMX.
+            println!("skipped: no AMX bf16 on this CPU, the bf16 products did not run");
+            return;
+        }
+        shared_block_matches_the_plain_block(true);
     }
 }

@@ -12,6 +12,8 @@ use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
+mod detect;
+
 /// Rows, columns and depth of one tile product, and of the blocks the kernel pads to.
 const BLOCK: usize = 32;
 
@@ -40,37 +42,7 @@ multiversion!(
 /// Whether this CPU and OS run AMX bf16 products (asks the kernel for the tile state once).
 pub fn bf16_available() -> bool {
     static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    *AVAILABLE.get_or_init(detect)
-}
-
-#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
-fn detect() -> bool {
-    // CPUID.(7,0).EDX: bit 22 AMX-BF16, bit 24 AMX-TILE.
-    let edx = std::arch::x86_64::__cpuid_count(7, 0).edx;
-    if edx & (1 << 22) == 0 || edx & (1 << 24) == 0 {
-        return false;
-    }
-    // arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA): Linux enables the tile state per
-    // process on request.
-    let ret: i64;
-    // SAFETY: the arch_prctl system call (158) reads two integer arguments and touches no memory.
-    unsafe {
-        std::arch::asm!(
-            "syscall",
-            inlateout("rax") 158i64 => ret,
-            in("rdi") 0x1023i64,
-            in("rsi") 18i64,
-            lateout("rcx") _,
-            lateout("r11") _,
-            options(nostack)
-        );
-    }
-    ret == 0
-}
-
-#[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
-fn detect() -> bool {
-    false
+    *AVAILABLE.get_or_init(detect::detect)
 }
 
 /// A weight (n × k, PyTorch's (out, in)) rounded to bf16 and laid out for the tiles: for every
@@ -332,10 +304,23 @@ mod tests {
         assert_eq!(bf16(-2.0), 0xC000);
     }
 
+    /// Without AMX the tile product is an error that says what it needs (every CPU).
     #[test]
+    fn tile_products_are_refused_without_amx() {
+        let packed = PackedBf16::new(&randn(&[40, 64], 4)).unwrap();
+        let got = linear_bf16(&randn(&[3, 64], 5), &packed, None);
+        match bf16_available() {
+            true => assert!(got.is_ok()),
+            false => assert!(got.unwrap_err().to_string().contains("AMX")),
+        }
+    }
+
+    #[test]
+    #[cfg_attr(not(madiff_build_cpu_amx), ignore = "needs a CPU with AMX bf16")]
     fn tile_products_match_f32_within_bf16_rounding() {
         if !bf16_available() {
-            eprintln!("no AMX bf16 on this machine: the tile kernel is not exercised");
+            // Run with --ignored on a CPU without AMX.
+            println!("skipped: no AMX bf16 on this CPU, the tile kernel did not run");
             return;
         }
         // Shapes that pad m, n and k; 300 rows span two row chunks.

@@ -225,34 +225,61 @@ mod tests {
     use crate::testing::{max_abs_diff, randn};
     use candle_core::Device;
 
-    #[test]
-    fn equals_norm_then_linear_on_the_whole_input() {
-        let (dh, dm, out, tokens) = (24, 40, 48, 6);
-        let (w, nw) = (randn(&[out, dh + dm], 1), randn(&[dh + dm], 2).affine(0.3, 1.0).unwrap());
-        let mu = (randn(&[tokens, dm], 3) * 2.0).unwrap();
-        let fixed = fixed_half_proj(&mu, &nw, &w, Proj::F32(None)).unwrap();
-        // Rows 0..9 use the tokens in a shuffled order, some twice.
+    /// A projection of 48 outputs from 24 latent and 40 fixed channels over rows that use 6
+    /// tokens in a shuffled order, some twice: the pieces and the whole-input result.
+    struct Case {
+        w: Tensor,
+        nw: Tensor,
+        mu: Tensor,
+        src: [usize; 9],
+        h: Tensor,
+        want: Tensor,
+        scale: f32,
+    }
+
+    const DH: usize = 24;
+    const DM: usize = 40;
+
+    fn case() -> Case {
+        let (out, tokens) = (48, 6);
+        let (w, nw) = (randn(&[out, DH + DM], 1), randn(&[DH + DM], 2).affine(0.3, 1.0).unwrap());
+        let mu = (randn(&[tokens, DM], 3) * 2.0).unwrap();
         let src = [3, 0, 5, 5, 1, 2, 4, 0, 3];
-        let h = randn(&[src.len(), dh], 4);
-        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Proj::F32(None)).unwrap();
+        let h = randn(&[src.len(), DH], 4);
         let idx = Tensor::new(&src.map(|v| v as u32), &Device::Cpu).unwrap();
         let u = Tensor::cat(&[&h, &mu.index_select(&idx, 0).unwrap()], 1).unwrap();
         let want = linear(&rms_norm(&u, &nw, 1e-5).unwrap(), &w, None).unwrap();
-        let err = max_abs_diff(&got, &want);
         let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        Case { w, nw, mu, src, h, want, scale }
+    }
+
+    #[test]
+    fn equals_norm_then_linear_on_the_whole_input() {
+        let Case { w, nw, mu, src, h, want, scale } = case();
+        let fixed = fixed_half_proj(&mu, &nw, &w, Proj::F32(None)).unwrap();
+        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Proj::F32(None)).unwrap();
+        let err = max_abs_diff(&got, &want);
         assert!(scale > 1.0 && err <= 2e-6 * scale, "max error {err} at scale {scale}");
-        if crate::ops::bf16_available() {
-            // Both halves in bf16: errors of the order of 2⁻⁸ of the products.
-            let pack = |a: usize, n: usize| {
-                PackedBf16::new(&w.narrow(1, a, n).unwrap().contiguous().unwrap()).unwrap()
-            };
-            let (wh, wm) = (pack(0, dh), pack(dh, dm));
-            let fixed = fixed_half_proj(&mu, &nw, &w, Proj::Bf16(&wm)).unwrap();
-            let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Proj::Bf16(&wh)).unwrap();
-            let err = max_abs_diff(&got, &want);
-            assert!(err > 0.0 && err <= 1e-2 * scale, "bf16: max error {err} at scale {scale}");
-            assert!(fixed_half_proj(&mu, &nw, &w, Proj::Bf16(&wh)).is_err(), "the latent half's packing");
+    }
+
+    #[test]
+    #[cfg_attr(not(madiff_build_cpu_amx), ignore = "needs a CPU with AMX bf16")]
+    fn bf16_halves_stay_within_bf16_rounding_of_norm_then_linear() {
+        if !crate::ops::bf16_available() {
+            // Run with --ignored on a CPU without AMX.
+            println!("skipped: no AMX bf16 on this CPU, the bf16 projection did not run");
+            return;
         }
+        let Case { w, nw, mu, src, h, want, scale } = case();
+        // Both halves in bf16: errors of the order of 2⁻⁸ of the products.
+        let pack =
+            |a: usize, n: usize| PackedBf16::new(&w.narrow(1, a, n).unwrap().contiguous().unwrap()).unwrap();
+        let (wh, wm) = (pack(0, DH), pack(DH, DM));
+        let fixed = fixed_half_proj(&mu, &nw, &w, Proj::Bf16(&wm)).unwrap();
+        let got = norm_proj_with_fixed(&h, &fixed, &src, &nw, &w, 1e-5, Proj::Bf16(&wh)).unwrap();
+        let err = max_abs_diff(&got, &want);
+        assert!(err > 0.0 && err <= 1e-2 * scale, "bf16: max error {err} at scale {scale}");
+        assert!(fixed_half_proj(&mu, &nw, &w, Proj::Bf16(&wh)).is_err(), "the latent half's packing");
     }
 
     #[test]
