@@ -49,6 +49,9 @@ pub struct StepLoss {
     pub loss: Tensor,
     /// Per-sample weighted totals (for the loss-aware sampler; empty for Seq2Seq).
     pub totals: Vec<f64>,
+    /// Batch means of each unweighted per-sample loss term, by name (`latent`, `prior`,
+    /// `decoded`, `reg`, `angle`, `length`; empty for Seq2Seq).
+    pub terms: Vec<(&'static str, f64)>,
 }
 
 /// Network + features + schedule over one parameter store, and the goal detector.
@@ -220,9 +223,22 @@ impl Experiment {
                 let l =
                     training_losses(m, &batch, &masks, &self.schedule, draw, &self.cfg.losses, &mut noise)?;
                 let totals = l.total.to_vec1::<f32>()?.iter().map(|&v| v as f64).collect();
-                Ok(StepLoss { loss: l.loss, totals })
+                let mut terms = Vec::with_capacity(6);
+                for (name, t) in [
+                    ("latent", &l.mse),
+                    ("prior", &l.prior),
+                    ("decoded", &l.decoded),
+                    ("reg", &l.reg),
+                    ("angle", &l.angle),
+                    ("length", &l.length),
+                ] {
+                    terms.push((name, t.mean_all()?.to_scalar::<f32>()? as f64));
+                }
+                Ok(StepLoss { loss: l.loss, totals, terms })
             }
-            Net::Seq2seq(s) => Ok(StepLoss { loss: s.loss(&batch, &masks)?, totals: Vec::new() }),
+            Net::Seq2seq(s) => {
+                Ok(StepLoss { loss: s.loss(&batch, &masks)?, totals: Vec::new(), terms: Vec::new() })
+            }
         }
     }
 

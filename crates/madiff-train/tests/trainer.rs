@@ -361,3 +361,36 @@ fn detector(path: &Path) -> Vec<(String, Vec<f32>)> {
         .map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
         .collect()
 }
+
+#[test]
+fn every_epoch_logs_its_loss_terms_and_their_weighted_sum_is_the_loss() {
+    // 24 clips, 3 steps an epoch: the loss-aware sampler is still in its uniform warm-up (it
+    // needs 10 losses at each of the 1000 timesteps), so every importance weight is 1 and each
+    // step's loss is exactly the weighted sum of the terms' batch means.
+    let mut cfg = TrainConfig::from_toml(TINY, Path::new("tiny.toml")).unwrap();
+    cfg.losses.length = 0.5;
+    let dir = tempfile::tempdir().unwrap();
+    setup(dir.path(), false, None, &cfg).unwrap();
+    let rows = read_metrics(&dir.path().join("metrics.jsonl")).unwrap();
+    assert_eq!(rows.len(), 4);
+    let w = &cfg.losses;
+    for m in &rows {
+        let names: Vec<&str> = m.terms.keys().map(String::as_str).collect();
+        assert_eq!(names, ["angle", "decoded", "latent", "length", "prior", "reg"], "epoch {}", m.epoch);
+        let t = |k: &str| m.terms[k];
+        assert!(m.terms.values().all(|v| v.is_finite() && *v >= 0.0), "{:?}", m.terms);
+        assert!(t("latent") > 0.0 && t("decoded") > 0.0 && t("length") > 0.0, "{:?}", m.terms);
+        let sum = w.latent * t("latent")
+            + w.prior * t("prior")
+            + w.decoded * t("decoded")
+            + w.reg * t("reg")
+            + w.angle * t("angle")
+            + w.length * t("length");
+        assert!(
+            (sum - m.loss).abs() <= 1e-5 * m.loss.abs().max(1e-3),
+            "epoch {}: {sum} vs {}",
+            m.epoch,
+            m.loss
+        );
+    }
+}

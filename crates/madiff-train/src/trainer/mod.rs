@@ -51,6 +51,12 @@ pub struct EpochMetrics {
     pub val_ade: Option<f64>,
     /// Validation FDE (normalised), when validated this epoch.
     pub val_fde: Option<f64>,
+    /// Mean over the epoch's steps of each unweighted loss term's batch mean (MADiff: `latent`,
+    /// `prior`, `decoded`, `reg`, `angle`, `length`). A step's loss is the batch mean of each
+    /// clip's loss-weighted sum of its terms times its importance weight, so while the sampler
+    /// is uniform (every weight 1) `loss` is the loss-weighted sum of these means.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub terms: BTreeMap<String, f64>,
 }
 
 /// What a finished run reports.
@@ -241,6 +247,7 @@ pub fn train(
         let mut order: Vec<usize> = (0..train.len()).collect();
         order.shuffle(&mut StdRng::seed_from_u64(seeds.indexed("shuffle", epoch as u64)));
         let mut sum = 0.0;
+        let mut term_sums: BTreeMap<String, f64> = BTreeMap::new();
         let mut lr = o.lr;
         for (k, chunk) in order.chunks(bs).enumerate() {
             let step = epoch * steps_per_epoch + k;
@@ -284,6 +291,9 @@ pub fn train(
                 sampler.update(&draw.t, &l.totals);
             }
             sum += v;
+            for (name, t) in &l.terms {
+                *term_sums.entry((*name).to_string()).or_insert(0.0) += t;
+            }
             bar.set_message(format!("epoch {} loss {v:.4}", epoch + 1));
             bar.inc(1);
         }
@@ -299,6 +309,7 @@ pub fn train(
             clips_per_second: train.len() as f64 / dt,
             val_ade: None,
             val_fde: None,
+            terms: term_sums.into_iter().map(|(k, t)| (k, t / steps_per_epoch as f64)).collect(),
         };
         let validate = cfg.run.validate_every > 0
             && !val.is_empty()
