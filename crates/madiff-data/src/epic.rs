@@ -35,7 +35,11 @@ pub struct EpicAction {
 /// one (EK55), otherwise `uid_base + row index` (EK100's assignment: train rows 0…N_train−1,
 /// validation rows N_train + row, test rows N_train + N_val + row; `dataset_utils.py`).
 pub fn read_actions(path: &Path, uid_base: u64) -> Result<Vec<EpicAction>, DataError> {
-    let t = Table::read(path, true)?;
+    actions_in(&Table::read(path, true)?, uid_base)
+}
+
+/// The action segments of a parsed EPIC annotation csv (see [`read_actions`]).
+pub fn actions_in(t: &Table, uid_base: u64) -> Result<Vec<EpicAction>, DataError> {
     let uid_col = t.column("uid").ok();
     let part = t.column("participant_id")?;
     let video = t.column("video_id")?;
@@ -91,7 +95,11 @@ pub struct RulstmRow {
 
 /// Read a RULSTM split csv.
 pub fn read_rulstm_split(path: &Path) -> Result<Vec<RulstmRow>, DataError> {
-    let t = Table::read(path, false)?;
+    rulstm_rows_in(&Table::read(path, false)?)
+}
+
+/// The rows of a parsed RULSTM split csv (read without a header).
+pub fn rulstm_rows_in(t: &Table) -> Result<Vec<RulstmRow>, DataError> {
     let names = ["uid", "video_id", "start_frame", "stop_frame", "verb_class", "noun_class", "action_class"];
     t.rows
         .iter()
@@ -123,7 +131,12 @@ pub struct VideoInfo {
 
 /// Read a video-info csv into `video_id → info`.
 pub fn read_video_info_csv(path: &Path) -> Result<HashMap<String, VideoInfo>, DataError> {
-    let t = Table::read(path, true)?;
+    video_info_in(&Table::read(path, true)?)
+}
+
+/// `video_id → info` of a parsed video-info csv (see [`read_video_info_csv`]).
+pub fn video_info_in(t: &Table) -> Result<HashMap<String, VideoInfo>, DataError> {
+    let path = t.path.as_path();
     let id = t.column("video_id").or_else(|_| t.column("video"))?;
     let (dur, fps, res) = (t.column("duration")?, t.column("fps")?, t.column("resolution")?);
     let mut out = HashMap::new();
@@ -150,9 +163,13 @@ pub fn read_video_info_csv(path: &Path) -> Result<HashMap<String, VideoInfo>, Da
 
 /// Read OCT's `video_info.json`: a JSON list of the uids that have labels.
 pub fn read_labelled_uids(path: &Path) -> Result<Vec<u64>, DataError> {
-    let bytes = read_bytes(path)?;
+    labelled_uids_in(path, &read_bytes(path)?)
+}
+
+/// The uids of the bytes of a `video_info.json`; `path` names it in errors.
+pub fn labelled_uids_in(path: &Path, bytes: &[u8]) -> Result<Vec<u64>, DataError> {
     let v: serde_json::Value =
-        serde_json::from_slice(&bytes).map_err(|source| DataError::Json { path: path.into(), source })?;
+        serde_json::from_slice(bytes).map_err(|source| DataError::Json { path: path.into(), source })?;
     let items = match &v {
         serde_json::Value::Array(a) => a.as_slice(),
         serde_json::Value::Object(m) => {

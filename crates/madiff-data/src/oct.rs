@@ -122,7 +122,11 @@ pub struct EvalLabel {
 
 /// Read `ek*_eval_labels.pkl`: a dict uid (int) → label.
 pub fn read_eval_labels(path: &Path) -> Result<BTreeMap<u64, EvalLabel>, DataError> {
-    let v = pickle::read(path)?;
+    parse_eval_labels(&pickle::read(path)?, path)
+}
+
+/// Interpret a parsed `ek*_eval_labels.pkl`; `path` names it in errors.
+pub fn parse_eval_labels(v: &Value, path: &Path) -> Result<BTreeMap<u64, EvalLabel>, DataError> {
     let items = v
         .as_dict()
         .ok_or_else(|| DataError::field(path, "(top level)", format!("expected a dict, found {v}")))?;

@@ -222,7 +222,7 @@ impl Drop for Inst {
     fn drop(&mut self) {
         let mut rest = std::mem::take(&mut self.args);
         rest.extend(self.state.take());
-        teardown(rest);
+        teardown(rest, false);
     }
 }
 
@@ -252,7 +252,7 @@ impl<T: IntoObjs> Drop for Guarded<T> {
             for x in std::mem::take(&mut self.0) {
                 x.into_objs(&mut objs);
             }
-            teardown(objs);
+            teardown(objs, false);
         }
     }
 }
@@ -299,11 +299,45 @@ struct Machine<'a> {
     stack: Vec<Obj>,
     marks: Vec<usize>,
     memo: HashMap<u64, Obj>,
+    /// Bytes still allowed to be copied by opcodes that duplicate values (`DUP`, memo gets,
+    /// `list(…)` and other modelled calls): a short pickle could otherwise copy one large
+    /// string or list thousands of times.
+    copy_budget: usize,
+}
+
+/// The bytes a pickle of `len` bytes may copy or expand to beyond its own size: 16 times its
+/// length plus 16 MiB (far more than any real file needs, far less than a hostile one asks).
+fn expansion_budget(len: usize) -> usize {
+    len.saturating_mul(16).saturating_add(16 << 20)
+}
+
+/// What copying `o` costs: a word for the value, plus its text or bytes (containers are shared).
+fn copy_cost(o: &Obj) -> usize {
+    8 + match o {
+        Obj::Str(s) => s.len(),
+        Obj::Str8(b) | Obj::Bytes(b) => b.len(),
+        _ => 0,
+    }
 }
 
 impl<'a> Machine<'a> {
     fn err(&self, msg: impl Into<String>) -> PickleError {
         perr(self.op_at, msg)
+    }
+
+    /// Charges the copy of `items` against the copy budget.
+    fn charge<'o>(&mut self, items: impl IntoIterator<Item = &'o Obj>) -> Result<(), PickleError> {
+        let cost = items.into_iter().fold(0usize, |a, o| a.saturating_add(copy_cost(o)));
+        self.copy_budget = self.copy_budget.checked_sub(cost).ok_or_else(|| {
+            perr(self.op_at, "shared values copied beyond the limit (16 times the pickle's size plus 16 MiB)")
+        })?;
+        Ok(())
+    }
+
+    /// A copy of a sequence's items, charged against the copy budget.
+    fn copy_items(&mut self, items: &[Obj]) -> Result<Vec<Obj>, PickleError> {
+        self.charge(items)?;
+        Ok(items.to_vec())
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], PickleError> {
@@ -397,6 +431,7 @@ impl<'a> Machine<'a> {
     }
     fn memo_get(&mut self, key: u64) -> Result<(), PickleError> {
         let o = self.memo.get(&key).cloned().ok_or_else(|| self.err(format!("memo key {key} unset")))?;
+        self.charge([&o])?;
         self.push(o)
     }
 
@@ -434,6 +469,7 @@ impl<'a> Machine<'a> {
                 }
                 b'2' => {
                     let t = self.top()?.clone();
+                    self.charge([&t])?;
                     self.push(t)?;
                 }
                 b'N' => self.push(Obj::None)?,
@@ -601,7 +637,7 @@ impl<'a> Machine<'a> {
                     let args = self.pop()?;
                     let callable = self.pop()?;
                     let args = match args {
-                        Obj::Tuple(t) => t.to_vec(),
+                        Obj::Tuple(t) => self.copy_items(&t)?,
                         _ => return Err(self.err("REDUCE arguments are not a tuple")),
                     };
                     let o = self.call(callable, args)?;
@@ -611,7 +647,7 @@ impl<'a> Machine<'a> {
                     let args = self.pop()?;
                     let cls = self.pop()?;
                     let args = match args {
-                        Obj::Tuple(t) => t.to_vec(),
+                        Obj::Tuple(t) => self.copy_items(&t)?,
                         _ => return Err(self.err("NEWOBJ arguments are not a tuple")),
                     };
                     let o = self.call(cls, args)?;
@@ -622,7 +658,7 @@ impl<'a> Machine<'a> {
                     let args = self.pop()?;
                     let cls = self.pop()?;
                     let args = match args {
-                        Obj::Tuple(t) => t.to_vec(),
+                        Obj::Tuple(t) => self.copy_items(&t)?,
                         _ => return Err(self.err("NEWOBJ_EX arguments are not a tuple")),
                     };
                     let o = self.call(cls, args)?;
@@ -729,28 +765,37 @@ impl<'a> Machine<'a> {
             (Some("set" | "frozenset" | "list"), _) => {
                 let items = match args.first() {
                     None => Vec::new(),
-                    Some(Obj::List(l)) => l.borrow().to_vec(),
-                    Some(Obj::Tuple(t)) => t.to_vec(),
+                    Some(Obj::List(l)) => self.copy_items(&l.borrow())?,
+                    Some(Obj::Tuple(t)) => self.copy_items(t)?,
                     Some(_) => return Err(self.err(format!("{name}: argument is not a sequence"))),
                 };
                 Ok(list(items))
             }
             (Some("tuple"), _) => match args.first() {
                 None => Ok(tuple(Vec::new())),
-                Some(Obj::List(l)) => Ok(tuple(l.borrow().to_vec())),
+                Some(Obj::List(l)) => Ok(tuple(self.copy_items(&l.borrow())?)),
                 Some(Obj::Tuple(t)) => Ok(Obj::Tuple(t.clone())),
                 Some(_) => Err(self.err("tuple: argument is not a sequence")),
             },
             (Some("dict"), _) | (_, "collections.OrderedDict") => match args.first() {
                 None => Ok(dict(Vec::new())),
-                Some(Obj::Dict(d)) => Ok(dict(d.borrow().to_vec())),
+                Some(Obj::Dict(d)) => {
+                    let d = d.borrow();
+                    self.charge(d.iter().flat_map(|(k, v)| [k, v]))?;
+                    Ok(dict(d.to_vec()))
+                }
                 Some(Obj::List(l)) => {
+                    let l = l.borrow();
                     let mut out = Vec::new();
-                    for item in l.borrow().iter() {
+                    for item in l.iter() {
                         match item {
-                            Obj::Tuple(t) if t.len() == 2 => out.push((t[0].clone(), t[1].clone())),
+                            Obj::Tuple(t) if t.len() == 2 => {
+                                self.charge([&t[0], &t[1]])?;
+                                out.push((t[0].clone(), t[1].clone()))
+                            }
                             Obj::List(p) if p.borrow().len() == 2 => {
                                 let p = p.borrow();
+                                self.charge([&p[0], &p[1]])?;
                                 out.push((p[0].clone(), p[1].clone()))
                             }
                             _ => return Err(self.err("dict: items are not pairs")),
@@ -955,11 +1000,23 @@ struct Converter {
     /// Values still allowed to be produced (shared references are expanded, so a small pickle
     /// could otherwise describe an exponentially large tree).
     budget: std::cell::Cell<usize>,
+    /// Bytes of text, bytes and array data still allowed to be produced ([`expansion_budget`]):
+    /// each reference to a shared string or array becomes its own copy in the tree.
+    bytes: std::cell::Cell<usize>,
 }
 
 impl Converter {
     fn err(&self, msg: impl Into<String>) -> PickleError {
         perr(self.offset, msg)
+    }
+
+    /// Charges `n` bytes of produced text, bytes or array data.
+    fn spend(&self, n: usize) -> Result<(), PickleError> {
+        let left = self.bytes.get().checked_sub(n).ok_or_else(|| {
+            self.err("shared values expand beyond the limit (16 times the pickle's size plus 16 MiB)")
+        })?;
+        self.bytes.set(left);
+        Ok(())
     }
 
     fn value(&self, o: &Obj, depth: usize) -> Result<Value, PickleError> {
@@ -977,12 +1034,21 @@ impl Converter {
             Obj::Int(i) => Value::Int(*i),
             Obj::BigInt => Value::Unknown("builtins.int (beyond 64 bits)".into()),
             Obj::Float(f) => Value::Float(*f),
-            Obj::Str(s) => Value::Str(s.clone()),
-            Obj::Str8(b) => match String::from_utf8(b.clone()) {
-                Ok(s) => Value::Str(s),
-                Err(_) => Value::Bytes(b.clone()),
-            },
-            Obj::Bytes(b) => Value::Bytes(b.clone()),
+            Obj::Str(s) => {
+                self.spend(s.len())?;
+                Value::Str(s.clone())
+            }
+            Obj::Str8(b) => {
+                self.spend(b.len())?;
+                match String::from_utf8(b.clone()) {
+                    Ok(s) => Value::Str(s),
+                    Err(_) => Value::Bytes(b.clone()),
+                }
+            }
+            Obj::Bytes(b) => {
+                self.spend(b.len())?;
+                Value::Bytes(b.clone())
+            }
             Obj::List(l) => {
                 let l = l.try_borrow().map_err(|_| self.err("self-referencing list"))?;
                 Value::List(l.iter().map(|x| self.value(x, depth + 1)).collect::<Result<_, _>>()?)
@@ -1136,6 +1202,12 @@ impl Converter {
         let shape = self.shape(shape)?;
         let descr = self.dtype(dtype)?;
         let fortran = matches!(fortran, Obj::Bool(true) | Obj::Int(1));
+        // The raw bytes are copied and then decoded: both count against the expansion budget.
+        match raw {
+            Obj::Bytes(b) | Obj::Str8(b) => self.spend(b.len().saturating_mul(2))?,
+            Obj::Str(t) => self.spend(t.len().saturating_mul(2))?,
+            _ => {}
+        }
         let raw: Vec<u8> = match raw {
             Obj::Bytes(b) | Obj::Str8(b) => b.clone(),
             Obj::Str(s) => {
@@ -1168,6 +1240,7 @@ impl Converter {
             Obj::Bytes(b) => b,
             _ => return Err(self.err("numpy _frombuffer: buffer is not bytes")),
         };
+        self.spend(raw.len())?;
         let descr = self.dtype(dtype)?;
         let shape = self.shape(shape)?;
         let fortran = text_of(order).as_deref() == Some("F");
@@ -1186,12 +1259,24 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Value, PickleError> {
 /// number of bytes it took: files such as legacy torch checkpoints hold several pickles and
 /// raw data one after another.
 pub fn from_prefix(bytes: &[u8]) -> Result<(Value, usize), PickleError> {
-    let mut m =
-        Machine { data: bytes, pos: 0, op_at: 0, stack: Vec::new(), marks: Vec::new(), memo: HashMap::new() };
+    let mut m = Machine {
+        data: bytes,
+        pos: 0,
+        op_at: 0,
+        stack: Vec::new(),
+        marks: Vec::new(),
+        memo: HashMap::new(),
+        copy_budget: expansion_budget(bytes.len()),
+    };
     let result = m.run();
     let used = m.pos;
     let converted = match &result {
-        Ok(obj) => Converter { offset: bytes.len(), budget: std::cell::Cell::new(MAX_VALUES) }.value(obj, 0),
+        Ok(obj) => Converter {
+            offset: bytes.len(),
+            budget: std::cell::Cell::new(MAX_VALUES),
+            bytes: std::cell::Cell::new(expansion_budget(bytes.len())),
+        }
+        .value(obj, 0),
         Err(e) => Err(e.clone()),
     };
     let mut rest: Vec<Obj> = std::mem::take(&mut m.stack);
@@ -1199,7 +1284,7 @@ pub fn from_prefix(bytes: &[u8]) -> Result<(Value, usize), PickleError> {
     if let Ok(obj) = result {
         rest.push(obj);
     }
-    teardown(rest);
+    teardown(rest, true);
     converted.map(|v| (v, used))
 }
 
@@ -1209,16 +1294,20 @@ const PERSISTENT: &str = "__persistent_id__";
 /// The most values one pickle may expand to.
 const MAX_VALUES: usize = 2_000_000;
 
-/// Drop an object graph without recursion (see [`Guarded`]).
-fn teardown(mut work: Vec<Obj>) {
+/// Drop an object graph without recursion (see [`Guarded`]). A container's items are taken
+/// out only when this is its last reference, so that dropping one copy of a shared value (a
+/// tuple's items copied into a call's arguments, a memoised list) leaves the other copies whole;
+/// with `all`, at the end of a parse when nothing is needed any more, every container reached
+/// is emptied, which also breaks the reference cycles a pickle can build.
+fn teardown(mut work: Vec<Obj>, all: bool) {
     while let Some(o) = work.pop() {
         match o {
-            Obj::List(l) => {
+            Obj::List(l) if all || Rc::strong_count(&l) == 1 => {
                 if let Ok(mut v) = l.try_borrow_mut() {
                     work.append(&mut v.0);
                 }
             }
-            Obj::Dict(d) => {
+            Obj::Dict(d) if all || Rc::strong_count(&d) == 1 => {
                 if let Ok(mut v) = d.try_borrow_mut() {
                     for (k, x) in v.0.drain(..) {
                         work.push(k);
@@ -1231,7 +1320,7 @@ fn teardown(mut work: Vec<Obj>) {
                     work.append(&mut v.0);
                 }
             }
-            Obj::Inst(i) => {
+            Obj::Inst(i) if all || Rc::strong_count(&i) == 1 => {
                 if let Ok(mut i) = i.try_borrow_mut() {
                     work.append(&mut i.args);
                     work.extend(i.state.take());
@@ -1450,6 +1539,61 @@ mod tests {
         p.extend_from_slice(&[0x86, b'R', 0x8a, 2, 0x00, 0x80, 0x86, b'.']);
         let v = from_bytes(&p).unwrap();
         assert_eq!(v, Value::Tuple(vec![Value::Bytes(vec![0xff, 0x80]), Value::Int(-32768)]));
+    }
+
+    /// `]( B<64 KiB> q0 h0×1000 e.`: one string memoised once and fetched a thousand times.
+    fn repeated_memo_gets(shared_list: bool) -> Vec<u8> {
+        let mut p = vec![0x80, 2, b']', b'('];
+        if shared_list {
+            p.push(b']');
+        }
+        p.push(b'B');
+        p.extend_from_slice(&(64u32 << 10).to_le_bytes());
+        p.extend(std::iter::repeat_n(7u8, 64 << 10));
+        if shared_list {
+            p.push(b'a');
+        }
+        p.extend_from_slice(b"q\x00");
+        for _ in 0..1000 {
+            p.extend_from_slice(b"h\x00");
+        }
+        p.extend_from_slice(b"e.");
+        p
+    }
+
+    #[test]
+    fn copies_of_shared_values_are_bounded_by_the_input() {
+        // 66 KB of pickle asking for 64 MB of copies of one string: refused while copying.
+        let e = from_bytes(&repeated_memo_gets(false)).unwrap_err();
+        assert!(e.msg.contains("copied beyond the limit"), "{e}");
+        // A shared list is cheap to copy, but each reference expands in the value tree.
+        let e = from_bytes(&repeated_memo_gets(true)).unwrap_err();
+        assert!(e.msg.contains("expand beyond the limit"), "{e}");
+        // Sharing within the budget still works.
+        let mut small = vec![0x80, 2, b']', b'(', b'X', 3, 0, 0, 0, b'a', b'b', b'c', b'q', 0];
+        small.extend_from_slice(b"h\x00h\x00e.");
+        let abc = Value::Str("abc".into());
+        assert_eq!(from_bytes(&small).unwrap(), Value::List(vec![abc.clone(), abc.clone(), abc]));
+    }
+
+    #[test]
+    fn values_shared_with_a_dropped_tuple_stay_whole() {
+        // REDUCE copies its argument tuple's items and drops the tuple: the persistent id inside
+        // (not memoised, as hand-written and protocol 0 pickles leave it) must keep its value.
+        let mut p = b"\x80\x02ctorch._utils\n_rebuild_tensor_v2\n((X\x07\x00\x00\x00storage".to_vec();
+        p.extend_from_slice(b"ctorch\nFloatStorage\nX\x01\x00\x00\x000X\x03\x00\x00\x00cpuK\x02tQ");
+        p.extend_from_slice(b"K\x00K\x02\x85K\x01\x85\x89tR.");
+        match from_bytes(&p).unwrap() {
+            Value::TorchTensor { storage, offset: 0, size, stride } => {
+                assert_eq!((size, stride), (vec![2], vec![1]));
+                let Value::Persistent(id) = *storage else { panic!("{storage:?}") };
+                assert_eq!(id.as_list().map(<[Value]>::len), Some(5));
+            }
+            v => panic!("{v:?}"),
+        }
+        // A list held by the memo and dropped from the stack keeps its items.
+        let p = b"\x80\x02](K\x01K\x02eq\x000h\x00.";
+        assert_eq!(from_bytes(p).unwrap(), Value::List(vec![Value::Int(1), Value::Int(2)]));
     }
 
     #[test]

@@ -40,7 +40,8 @@ impl Element {
     }
 }
 
-/// A legacy checkpoint read into memory: the saved object and its storages.
+/// A torch checkpoint read into memory: the saved object and its storages (of a legacy file, or
+/// of a zip archive's parts through [`LegacyCheckpoint::from_parts`]).
 pub struct LegacyCheckpoint {
     path: PathBuf,
     /// The saved object (a state dict, or a dict holding one), tensors as [`Value::TorchTensor`].
@@ -54,7 +55,11 @@ fn invalid(path: &Path, msg: impl Into<String>) -> DataError {
 
 /// Reads a legacy `torch.save` file. A zip-format file (PyTorch ≥ 1.6) is an error that says so.
 pub fn read_legacy(path: &Path) -> Result<LegacyCheckpoint, DataError> {
-    let bytes = read_bytes(path)?;
+    from_bytes(path, &read_bytes(path)?)
+}
+
+/// Parses the bytes of a legacy `torch.save` file; `path` names it in errors.
+pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<LegacyCheckpoint, DataError> {
     if bytes.starts_with(b"PK\x03\x04") {
         return Err(invalid(path, "a zip-format torch checkpoint (PyTorch ≥ 1.6), not the legacy format"));
     }
@@ -97,18 +102,32 @@ pub fn read_legacy(path: &Path) -> Result<LegacyCheckpoint, DataError> {
             .get(at..at + 8)
             .ok_or_else(|| invalid(path, format!("storage {key}: file ends before its size (truncated?)")))?;
         let n = i64::from_le_bytes(head.try_into().unwrap_or([0; 8]));
+        at += 8;
+        // The element count is believed only as far as the file holds the bytes.
+        let left = bytes.len() - at;
         let len = usize::try_from(n)
             .ok()
             .and_then(|n| n.checked_mul(elem.size))
             .ok_or_else(|| invalid(path, format!("storage {key}: bad element count {n}")))?;
-        at += 8;
-        let data = bytes.get(at..at + len).ok_or_else(|| {
-            invalid(path, format!("storage {key}: file ends inside its {len} bytes (truncated?)"))
-        })?;
-        storages.insert(key, (elem, data.to_vec()));
+        if len > left {
+            return Err(invalid(
+                path,
+                format!("storage {key}: file ends inside its {len} bytes ({left} left; truncated?)"),
+            ));
+        }
+        storages.insert(key, (elem, bytes[at..at + len].to_vec()));
         at += len;
     }
     Ok(LegacyCheckpoint { path: path.to_path_buf(), object, storages })
+}
+
+/// The storage keys of every persistent id below `v` (tensors' storages), in first-use order.
+pub fn storage_keys(v: &Value) -> Vec<String> {
+    let mut types = HashMap::new();
+    collect_storages(v, &mut types);
+    let mut keys: Vec<String> = types.into_keys().collect();
+    keys.sort();
+    keys
 }
 
 /// Storage key → element type of every persistent id below `v`.
@@ -134,6 +153,36 @@ fn collect_storages(v: &Value, out: &mut HashMap<String, Element>) {
 }
 
 impl LegacyCheckpoint {
+    /// A checkpoint from a saved object and the raw bytes of its storages by key, as a
+    /// zip-format `torch.save` archive holds them (`data.pkl` and `data/<key>`): each storage's
+    /// element type comes from the persistent ids of `object`. A storage no tensor uses, or one
+    /// whose length is not a whole number of elements, is an error naming it.
+    pub fn from_parts(
+        path: &Path,
+        object: Value,
+        storages: impl IntoIterator<Item = (String, Vec<u8>)>,
+    ) -> Result<Self, DataError> {
+        let mut types = HashMap::new();
+        collect_storages(&object, &mut types);
+        let mut out = HashMap::new();
+        for (key, raw) in storages {
+            let elem =
+                *types.get(&key).ok_or_else(|| invalid(path, format!("storage {key}: no tensor uses it")))?;
+            if raw.len() % elem.size != 0 {
+                return Err(invalid(
+                    path,
+                    format!(
+                        "storage {key}: {} bytes is not a whole number of {}-byte elements",
+                        raw.len(),
+                        elem.size
+                    ),
+                ));
+            }
+            out.insert(key, (elem, raw));
+        }
+        Ok(LegacyCheckpoint { path: path.to_path_buf(), object, storages: out })
+    }
+
     /// The file it was read from.
     pub fn path(&self) -> &Path {
         &self.path
@@ -157,18 +206,38 @@ impl LegacyCheckpoint {
             .get(key)
             .ok_or_else(|| invalid(&self.path, format!("storage {key} is not in the file")))?;
         let (w, count) = (elem.size, raw.len() / elem.size);
+        let past = || {
+            invalid(
+                &self.path,
+                format!("a tensor of size {size:?} reads past storage {key} ({count} elements)"),
+            )
+        };
+        if size.len() != stride.len() {
+            return Err(invalid(
+                &self.path,
+                format!("a tensor's size {size:?} and stride {stride:?} differ in rank"),
+            ));
+        }
+        // Checked before anything is allocated: the element count, and the last element the view
+        // reaches (offset + Σ (size − 1) · stride), which must lie inside the storage. A view of
+        // more elements than its storage holds (a broadcast) is refused, so that a tensor never
+        // needs more memory than the file gave its storage.
+        let n = size.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).ok_or_else(past)?;
+        if n > 0 {
+            let last = size
+                .iter()
+                .zip(stride)
+                .try_fold(*offset, |a, (&d, &s)| (d - 1).checked_mul(s).and_then(|x| a.checked_add(x)))
+                .ok_or_else(past)?;
+            if last >= count || n > count {
+                return Err(past());
+            }
+        }
         // The view's elements gathered in row-major order over `size`, then decoded as npy data.
-        let n: usize = size.iter().product();
         let mut gathered = Vec::with_capacity(n * w);
         let mut pos = vec![0usize; size.len()];
         for _ in 0..n {
             let i = offset + pos.iter().zip(stride).map(|(p, s)| p * s).sum::<usize>();
-            if i >= count {
-                return Err(invalid(
-                    &self.path,
-                    format!("a tensor of size {size:?} reads past storage {key} ({count} elements)"),
-                ));
-            }
             gathered.extend_from_slice(&raw[i * w..(i + 1) * w]);
             for d in (0..pos.len()).rev() {
                 pos[d] += 1;

@@ -46,6 +46,54 @@ fn truncated_and_foreign_files_are_errors_naming_the_file() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A legacy file whose one tensor `w` has `size` and `stride` over a float storage of `count`
+/// elements, of which the file holds `held` bytes.
+fn hostile(size: u64, stride: u64, count: i64, held: usize) -> Vec<u8> {
+    let x = |s: &str| [&[b'X'][..], &(s.len() as u32).to_le_bytes(), s.as_bytes()].concat();
+    let long = |v: u64| [&[0x8a, 8][..], &v.to_le_bytes()].concat();
+    let mut f =
+        b"\x80\x02\x8a\x0a\x6c\xfc\x9c\x46\xf9\x20\x6a\xa8\x50\x19.\x80\x02M\xe9\x03.\x80\x02}.".to_vec();
+    f.extend_from_slice(b"\x80\x02}(");
+    f.extend(x("w"));
+    f.extend_from_slice(b"ctorch._utils\n_rebuild_tensor_v2\n((");
+    f.extend(x("storage"));
+    f.extend_from_slice(b"ctorch\nFloatStorage\n");
+    f.extend(x("0"));
+    f.extend(x("cpu"));
+    f.extend_from_slice(b"K\x01tQK\x00(");
+    f.extend(long(size));
+    f.extend_from_slice(b"t(");
+    f.extend(long(stride));
+    f.extend_from_slice(b"t\x89ccollections\nOrderedDict\n)RtRu.\x80\x02](");
+    f.extend(x("0"));
+    f.extend_from_slice(b"e.");
+    f.extend_from_slice(&count.to_le_bytes());
+    f.extend(std::iter::repeat_n(0u8, held));
+    f
+}
+
+#[test]
+fn hostile_sizes_are_errors_before_any_allocation() {
+    use madiff_data::torch_legacy::from_bytes;
+    let path = std::path::Path::new("hostile.pth");
+    // The honest form of the file reads.
+    let sd = from_bytes(path, &hostile(1, 1, 1, 4)).unwrap().state_dict().unwrap();
+    assert_eq!(sd[0].1.shape, [1]);
+    // A 4-byte storage viewed as 2^40 elements (4 TiB): refused, not allocated.
+    let e = from_bytes(path, &hostile(1 << 40, 1, 1, 4)).unwrap().state_dict().unwrap_err().to_string();
+    assert!(e.contains("hostile.pth") && e.contains("reads past storage 0"), "{e}");
+    // Sizes whose product or reach overflows.
+    for (size, stride) in [(u64::MAX / 2, 1), (2, u64::MAX / 2)] {
+        let e = from_bytes(path, &hostile(size, stride, 1, 4)).unwrap().state_dict().unwrap_err().to_string();
+        assert!(e.contains("reads past storage 0"), "{e}");
+    }
+    // An element count claiming more bytes than the file holds, or overflowing with the size.
+    for count in [1 << 40, 1 << 62, -1] {
+        let e = from_bytes(path, &hostile(1, 1, count, 4)).err().unwrap().to_string();
+        assert!(e.contains("hostile.pth") && e.contains("storage 0"), "{count}: {e}");
+    }
+}
+
 /// torchvision's ImageNet MobileNetV2 weights (`scripts/setup-assets.sh`): 314 tensors.
 #[test]
 #[ignore = "needs scripts/setup-assets.sh"]

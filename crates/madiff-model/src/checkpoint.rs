@@ -10,7 +10,6 @@ use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
-use candle_core::pickle::PthTensors;
 use candle_core::{DType, Device, Tensor};
 use safetensors::tensor::{Dtype, SafeTensors, View};
 
@@ -43,29 +42,75 @@ const DROPPED_BUFFERS: [&str; 1] = ["model_denoise.position_ids"];
 /// tensor at fault if it is not a readable PyTorch zip checkpoint (wrong format, truncated), if
 /// a state-dict key is missing or holds no tensors, or if a tensor cannot be read.
 pub fn read_official(path: &Path) -> Result<Vec<(String, Tensor)>> {
-    std::fs::File::open(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    // Parse the archive and its pickle once without a key, so that a damaged file is reported
-    // as such rather than as a missing state dict.
-    candle_core::pickle::read_pth_tensor_info(path, false, None).map_err(|e| {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    official_from_bytes(&bytes, path)
+}
+
+/// [`read_official`] on the bytes of a checkpoint; `path` names it in errors.
+///
+/// The archive is read by this crate: its `…/data.pkl` through `madiff_data`'s pickle machine
+/// (which bounds nesting, values and lengths by the input) and the storages `…/data/<key>` the
+/// six state dicts use, each tensor checked against its storage before it is materialised.
+///
+/// # Errors
+/// As [`read_official`].
+pub fn official_from_bytes(bytes: &[u8], path: &Path) -> Result<Vec<(String, Tensor)>> {
+    let not_pth = |e: String| {
         Error::format(
             path,
             "archive",
             format!("not a readable PyTorch checkpoint (zip archive with a pickled dict): {e}"),
         )
-    })?;
+    };
+    let mut zip = zip::ZipArchive::new(std::io::Cursor::new(bytes)).map_err(|e| not_pth(e.to_string()))?;
+    let names: Vec<String> = zip
+        .file_names()
+        .map(|n| n.map(|n| n.into_owned()))
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| not_pth(e.to_string()))?;
+    let pickle_name = names
+        .into_iter()
+        .find(|n| n.ends_with("data.pkl"))
+        .ok_or_else(|| not_pth("no `data.pkl` in the archive".into()))?;
+    let prefix = pickle_name.strip_suffix("data.pkl").unwrap_or_default().to_owned();
+    let pickle = read_entry(&mut zip, &pickle_name, bytes.len()).map_err(not_pth)?;
+    let object =
+        madiff_data::pickle::from_bytes(&pickle).map_err(|e| not_pth(format!("{pickle_name}: {e}")))?;
 
+    // The six state dicts in order, each with the storages it uses (not the optimizer's).
     let mut out: Vec<(String, Tensor)> = Vec::new();
     let mut seen: HashSet<String> = HashSet::new();
     for module in OFFICIAL_MODULES {
         let key = format!("{module}_state_dict");
-        let pth = PthTensors::new(path, Some(&key))
-            .map_err(|e| Error::format(path, &key, format!("state dict missing or unreadable: {e}")))?;
-        let mut names: Vec<&String> = pth.tensor_infos().keys().collect();
-        if names.is_empty() {
+        let dict = object.get(&key).ok_or_else(|| {
+            Error::format(path, &key, "state dict missing or unreadable: key not in the checkpoint")
+        })?;
+        let items = dict.as_dict().ok_or_else(|| {
+            Error::format(
+                path,
+                &key,
+                format!("state dict missing or unreadable: a {}, not a dict", dict.type_name()),
+            )
+        })?;
+        let mut tensors: Vec<(&str, &madiff_data::Value)> = items
+            .iter()
+            .filter(|(_, v)| matches!(v, madiff_data::Value::TorchTensor { .. }))
+            .filter_map(|(k, v)| Some((k.as_str()?, v)))
+            .collect();
+        if tensors.is_empty() {
             return Err(Error::format(path, &key, "state dict holds no tensors"));
         }
-        names.sort();
-        for name in names {
+        tensors.sort_by(|a, b| a.0.cmp(b.0));
+        let mut storages = Vec::new();
+        for k in madiff_data::torch_legacy::storage_keys(dict) {
+            let name = format!("{prefix}data/{k}");
+            let raw = read_entry(&mut zip, &name, bytes.len())
+                .map_err(|e| Error::format(path, &key, format!("a tensor's storage: {e}")))?;
+            storages.push((k, raw));
+        }
+        let ck = madiff_data::torch_legacy::LegacyCheckpoint::from_parts(path, dict.clone(), storages)
+            .map_err(|e| Error::format(path, &key, e.to_string()))?;
+        for (name, value) in tensors {
             let local = name.strip_prefix("module.").unwrap_or(name);
             let full = format!("{module}.{local}");
             if DROPPED_BUFFERS.contains(&full.as_str()) {
@@ -78,18 +123,34 @@ pub fn read_official(path: &Path) -> Result<Vec<(String, Tensor)>> {
                     format!("present twice in `{key}` (with and without the `module.` prefix)"),
                 ));
             }
-            let cannot = |e: candle_core::Error| {
+            let cannot = |e: String| {
                 Error::format(path, &full, format!("cannot read tensor `{name}` of `{key}`: {e}"))
             };
-            let tensor = pth
-                .get(name)
-                .map_err(cannot)?
-                .ok_or_else(|| cannot(candle_core::Error::Msg("not in the archive".into())))?;
-            let tensor = tensor.to_dtype(DType::F32).map_err(cannot)?;
+            let array = ck.tensor(value).map_err(|e| cannot(e.to_string()))?;
+            let tensor = Tensor::from_vec(array.to_f32(), array.shape.clone(), &Device::Cpu)
+                .map_err(|e| cannot(e.to_string()))?;
             out.push((full, tensor));
         }
     }
     out.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(out)
+}
+
+/// The bytes of one archive entry. `torch.save` stores its entries uncompressed, so an entry
+/// never holds more bytes than the archive, whatever its header claims.
+fn read_entry(
+    zip: &mut zip::ZipArchive<std::io::Cursor<&[u8]>>,
+    name: &str,
+    limit: usize,
+) -> std::result::Result<Vec<u8>, String> {
+    use std::io::Read;
+    let limit = limit as u64;
+    let mut entry = zip.by_name(name).map_err(|e| format!("entry `{name}`: {e}"))?;
+    let mut out = Vec::new();
+    entry.by_ref().take(limit + 1).read_to_end(&mut out).map_err(|e| format!("entry `{name}`: {e}"))?;
+    if out.len() as u64 > limit {
+        return Err(format!("entry `{name}` holds more bytes than the archive"));
+    }
     Ok(out)
 }
 
@@ -329,9 +390,17 @@ pub type Loaded = (ModelConfig, Vec<(String, Tensor)>, BTreeMap<String, String>)
 /// configuration metadata, or the tensor's name for a tensor that is not f32.
 pub fn load(path: &Path) -> Result<Loaded> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    let (_, header) = SafeTensors::read_metadata(&bytes)
+    load_bytes(&bytes, path)
+}
+
+/// [`load`] on the bytes of a checkpoint; `path` names it in errors.
+///
+/// # Errors
+/// As [`load`], less the I/O error.
+pub fn load_bytes(bytes: &[u8], path: &Path) -> Result<Loaded> {
+    let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| Error::format(path, "safetensors", format!("not a complete safetensors file: {e}")))?;
-    let st = SafeTensors::deserialize(&bytes)
+    let st = SafeTensors::deserialize(bytes)
         .map_err(|e| Error::format(path, "safetensors", format!("not a complete safetensors file: {e}")))?;
 
     let mut extra: BTreeMap<String, String> =

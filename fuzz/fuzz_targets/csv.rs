@@ -1,0 +1,6 @@
+//! libFuzzer entry for `madiff_fuzz::targets::csv`.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    madiff_fuzz::targets::csv(data);
+});
