@@ -332,6 +332,8 @@ def evaluate(off, mods, loader, seed, resume=None, log=None):
             loc_encoder=mods["loc_encoder"], glip_encoder=mods["glip_encoder"],
             schedule_sampler=None, resume=resume,
         )
+        if resume is not None:
+            check_loaded(torch, loop, resume[0])
         loop._set_model_mode(train=False)
         t0 = time.time()
         loop.epoch_pass(epoch=0, phase="traj", train=False)
@@ -341,6 +343,19 @@ def evaluate(off, mods, loader, seed, resume=None, log=None):
         h.close()
     ade, fde = np.array(loop.ade_list, dtype=np.float64), np.array(loop.fde_list, dtype=np.float64)
     return {"ade": float(ade.mean()), "fde": float(fde.mean()), "clips": int(len(ade)), "seconds": secs}
+
+
+def check_loaded(torch, loop, path):
+    """The release loads checkpoints with strict=False; make sure every tensor did arrive."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    for m in ["pre_encoder", "model_denoise", "post_encoder", "motion_encoder", "loc_encoder", "glip_encoder"]:
+        have = getattr(loop, m).state_dict()
+        want = {k if k.startswith("module.") else "module." + k: v for k, v in ck[f"{m}_state_dict"].items()}
+        if set(have) != set(want):
+            fail(f"{path}: {m}: tensors {sorted(set(have) ^ set(want))[:5]} are in only one of the checkpoint and the network")
+        bad = [k for k in have if not torch.equal(have[k].cpu(), want[k].to(have[k].dtype))]
+        if bad:
+            fail(f"{path}: {m}: {bad[:5]} were not loaded")
 
 
 def train(args):
@@ -486,10 +501,10 @@ def eval_cmd(args):
     seen, unseen = off.loaders(test_path, frame_size, "test")
     log = open(os.path.join(args.work, "official-stdout.log"), "a")
     out = {"side": "official", "checkpoint": args.checkpoint, "samples_per_clip": 1, "splits": {}}
+    mods = off.modules(args)
     for name, loader in [("test", seen), ("test_unseen", unseen)]:
         runs = []
         for s in range(args.eval_seeds):
-            mods = off.modules(args)
             runs.append(evaluate(off, mods, loader, seed=s, resume=[os.path.abspath(args.checkpoint)], log=log))
         ades, fdes = [r["ade"] for r in runs], [r["fde"] for r in runs]
         out["splits"][name] = {

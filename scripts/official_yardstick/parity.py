@@ -82,15 +82,21 @@ def cmd_data(a):
         if not os.path.isfile(os.path.join(root, "synth_manifest.json")):
             run(nice([a.madiff, "synth", "--out", root, "--clips", str(clips), "--seed", str(seed),
                       "--size", "320x180", "--frames", "24", "--split-mix", mix]))
+        # `madiff synth` writes the true homographies where `prepare --homographies` writes its
+        # estimates, and prepare keeps files that exist: the true ones go first.
+        # (With --true-homographies the synthesiser's true ones stay, as `madiff demo
+        # --true-homographies` keeps them.)
+        estimated = os.path.join(root, ".homographies-estimated")
+        if not a.true_homographies and not os.path.isfile(estimated):
+            shutil.rmtree(os.path.join(root, "motion_feats"), ignore_errors=True)
         for split in splits:
-            done = os.path.join(root, f".prepared-{split}")
-            if os.path.isfile(done):
-                continue
             base = [a.madiff, "prepare", "--format", "synth", "--root", root, "--split", split, "--quiet",
                     "--jobs", str(a.jobs)]
-            run(nice(base + ["--homographies"]))
+            if not a.true_homographies:
+                run(nice(base + ["--homographies"]))
             run(nice(base + ["--features", "handfeat"]))
-            open(done, "w").close()
+        if not a.true_homographies:
+            open(estimated, "w").close()
 
 
 def sizes(a):
@@ -104,7 +110,7 @@ def side_args(a):
 
 
 def dirs(a):
-    tag = f"h{a.width}-e{a.epochs}-s{a.seed}"
+    tag = f"h{a.width}-e{a.epochs}-s{a.seed}" + ("-true-homographies" if a.true_homographies else "")
     return tag, os.path.join(a.work, f"official-{tag}"), os.path.join(a.work, f"madiff-{tag}")
 
 
@@ -258,12 +264,11 @@ def cmd_report(a):
     out_dir = os.path.join(REPO, "docs", "official-parity")
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, f"{tag}.json"), "w") as f:
-        json.dump(summary, f, indent=1)
+        # Paths relative to the repository.
+        f.write(json.dumps(summary, indent=1).replace(REPO + "/", ""))
     png = os.path.join(out_dir, f"{tag}.png")
     plot(official["rows"], mad, png, tag)
     table = markdown(summary)
-    with open(os.path.join(out_dir, f"{tag}.md"), "w") as f:
-        f.write(table)
     doc = os.path.join(REPO, "docs", "official-parity.md")
     begin, end = f"<!-- parity:{tag}:begin -->", f"<!-- parity:{tag}:end -->"
     if os.path.isfile(doc):
@@ -274,8 +279,10 @@ def cmd_report(a):
             open(doc, "w").write(pre + begin + "\n" + table + end + post)
             log(f"{doc}: table {tag} replaced")
         else:
+            with open(os.path.join(out_dir, f"{tag}.md"), "w") as f:
+                f.write(table)
             log(f"{doc}: no {begin} … {end} markers; table written to docs/official-parity/{tag}.md")
-    log(f"wrote docs/official-parity/{tag}.json, .png, .md")
+    log(f"wrote docs/official-parity/{tag}.json and .png")
 
 
 def fmt(v, digits=4):
@@ -337,7 +344,8 @@ def plot(off, mad, png, tag):
         for rows, name, style in [(off, "official", "-"), (mad, "madiff", "--")]:
             pts = [(r["epoch"], r[key]) for r in rows if r.get(key) is not None]
             if pts:
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], style, label=name)
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], style, marker="o" if key == "val_ade" else None,
+                        markersize=3, label=name)
         ax.set_title(title)
         ax.set_xlabel("epoch")
         if key not in ("val_ade",):
@@ -362,6 +370,8 @@ def main(argv=None):
     p.add_argument("--validate-every", type=int, default=1)
     p.add_argument("--eval-seeds", type=int, default=10)
     p.add_argument("--jobs", type=int, default=1, help="madiff prepare's parallel clips")
+    p.add_argument("--true-homographies", action="store_true",
+                   help="keep the synthesiser's true homographies instead of SIFT + RANSAC estimates")
     a = p.parse_args(argv)
     a.official, a.madiff, a.work = os.path.abspath(a.official), os.path.abspath(a.madiff), os.path.abspath(a.work)
     os.makedirs(a.work, exist_ok=True)
