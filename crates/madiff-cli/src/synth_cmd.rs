@@ -35,6 +35,10 @@ pub struct SynthArgs {
     /// scripts/setup-assets.sh); without it, procedural textures only.
     #[arg(long)]
     pub photos: Option<PathBuf>,
+    /// A low-texture world: plain tables (few keypoints off the objects and hands) and a head
+    /// that never turns fast, to test egomotion where SIFT finds little to match.
+    #[arg(long)]
+    pub low_texture: bool,
 }
 
 /// Run `madiff synth`.
@@ -53,6 +57,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<ExitCode> {
         frames: args.frames,
         split_mix: SplitMix::parse(&args.split_mix)?,
         photo_dir: photo_dir.clone(),
+        low_texture: args.low_texture,
     };
     cfg.validate()?;
     let bar = indicatif::ProgressBar::new(cfg.clips as u64);

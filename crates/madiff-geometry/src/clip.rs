@@ -4,6 +4,7 @@
 
 use crate::chain::{chain_to_canvas, CanvasChoice};
 use crate::error::{GeometryError, Result};
+use crate::gates::{fill_pairs, guard_chain, Gate};
 use crate::homography::Mat3;
 use crate::image::GreyImage;
 use crate::masks::FrameMasks;
@@ -25,26 +26,92 @@ pub struct PairReport {
     pub inliers: usize,
     /// False if the pair got the identity.
     pub ok: bool,
-    /// Why it failed.
+    /// Why it failed (a gate's rejection included).
     pub failure: Option<PairFailure>,
+    /// True if the failed pair's stand-in in the chain is the interpolation of its accepted
+    /// neighbours ([`crate::Fill::Interpolate`]); false for the identity (and for accepted pairs).
+    #[serde(default)]
+    pub interpolated: bool,
 }
 
-fn report(frame: usize, later: &Features, r: &PairResult) -> PairReport {
-    PairReport {
-        frame,
-        keypoints: later.len(),
-        matches: r.matches,
-        inliers: r.inliers,
-        ok: r.ok,
-        failure: r.failure,
+impl PairReport {
+    /// The report of the pair ending at `frame` whose later frame had `keypoints`.
+    pub fn new(frame: usize, keypoints: usize, r: &PairResult) -> Self {
+        PairReport {
+            frame,
+            keypoints,
+            matches: r.matches,
+            inliers: r.inliers,
+            ok: r.ok,
+            failure: r.failure,
+            interpolated: false,
+        }
     }
+
+    /// True if a gate rejected the pair's estimate.
+    pub fn rejected(&self) -> bool {
+        self.failure.is_some_and(|f| f.is_rejection())
+    }
+}
+
+/// Counts of a clip's pair reports.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PairCounts {
+    /// Pairs estimated.
+    pub pairs: usize,
+    /// Pairs without an estimate (too few keypoints or matches, no model, singular).
+    pub failed: usize,
+    /// Pairs whose estimate a gate rejected.
+    pub rejected: usize,
+    /// Failed or rejected pairs filled by interpolation (the others got the identity).
+    pub interpolated: usize,
+}
+
+impl PairCounts {
+    /// The counts of `reports`.
+    pub fn of(reports: &[PairReport]) -> Self {
+        PairCounts {
+            pairs: reports.len(),
+            failed: reports.iter().filter(|r| !r.ok && !r.rejected()).count(),
+            rejected: reports.iter().filter(|r| r.rejected()).count(),
+            interpolated: reports.iter().filter(|r| r.interpolated).count(),
+        }
+    }
+}
+
+/// Chains pair results into the frame → canvas stack, failed and rejected pairs filled as
+/// `params.fill` says (their reports marked), for frames of `size`; with the gates on, a pair
+/// through which the chain would become degenerate is replaced by the identity and reported
+/// as rejected ([`Gate::Chain`]).
+fn chain(
+    results: &[PairResult],
+    reports: &mut [PairReport],
+    canvas: CanvasChoice,
+    params: &PairParams,
+    size: (usize, usize),
+) -> Vec<Mat3> {
+    let pairs: Vec<Mat3> = results.iter().map(|r| r.h).collect();
+    let ok: Vec<bool> = results.iter().map(|r| r.ok).collect();
+    let (mut filled, interpolated) = fill_pairs(&pairs, &ok, params.fill, &params.gates, size);
+    for (r, i) in reports.iter_mut().zip(interpolated) {
+        r.interpolated = i;
+    }
+    if params.gates.enabled {
+        for k in guard_chain(&mut filled, size) {
+            let r = &mut reports[k];
+            r.ok = false;
+            r.interpolated = false;
+            r.failure = Some(PairFailure::Rejected(Gate::Chain));
+        }
+    }
+    chain_to_canvas(&filled, canvas)
 }
 
 /// Frames detected per parallel batch when streaming (bounds memory for long videos).
 const BATCH: usize = 8;
 
 /// Homographies of a clip held in memory: returns one matrix per frame (frame → canvas) and one
-/// report per pair. An empty slice gives empty results; one frame gives `[I]` and no pairs.
+/// report per pair. Failed and rejected pairs enter the chain as `params.fill` says. An empty slice gives empty results; one frame gives `[I]` and no pairs.
 pub fn clip_homographies(
     frames: &[GreyImage],
     canvas: CanvasChoice,
@@ -53,12 +120,13 @@ pub fn clip_homographies(
     let feats: Vec<Features> = frames.par_iter().map(|f| frame_features(f, params, &[])).collect();
     let results: Vec<PairResult> =
         (1..feats.len()).into_par_iter().map(|k| estimate_pair(&feats[k - 1], &feats[k], params)).collect();
-    let reports = results.iter().enumerate().map(|(i, r)| report(i + 1, &feats[i + 1], r)).collect();
+    let mut reports: Vec<PairReport> =
+        results.iter().enumerate().map(|(i, r)| PairReport::new(i + 1, feats[i + 1].len(), r)).collect();
     if frames.is_empty() {
         return (Vec::new(), reports);
     }
-    let pairs: Vec<Mat3> = results.iter().map(|r| r.h).collect();
-    (chain_to_canvas(&pairs, canvas), reports)
+    let size = (frames[0].width(), frames[0].height());
+    (chain(&results, &mut reports, canvas, params, size), reports)
 }
 
 /// As [`clip_homographies`] over a stream of frames (a [`crate::frames::FrameReader`]), keeping
@@ -88,7 +156,7 @@ where
 {
     let mut frames = frames.peekable();
     let mut online = OnlineEstimator::new(params.clone());
-    let mut pairs = Vec::new();
+    let mut results = Vec::new();
     let mut reports = Vec::new();
     let mut size: Option<(usize, usize)> = None;
     let mut index = 0usize;
@@ -127,15 +195,8 @@ where
             .collect();
         for f in feats {
             if let Some((r, kp)) = online.push_features(f) {
-                reports.push(PairReport {
-                    frame: index,
-                    keypoints: kp,
-                    matches: r.matches,
-                    inliers: r.inliers,
-                    ok: r.ok,
-                    failure: r.failure,
-                });
-                pairs.push(r.h);
+                reports.push(PairReport::new(index, kp, &r));
+                results.push(r);
             }
             index += 1;
         }
@@ -146,7 +207,8 @@ where
             message: "the input produced no frames".into(),
         });
     }
-    Ok((chain_to_canvas(&pairs, canvas), reports))
+    let size = size.unwrap_or((0, 0));
+    Ok((chain(&results, &mut reports, canvas, params, size), reports))
 }
 
 /// Online use: push frames one at a time; each push detects the new frame's keypoints once and

@@ -2,6 +2,7 @@
 //! Follows the reference pipelines: frame k's descriptors are the queries, frame k−1's the train
 //! set, more than 4 ratio-test matches are required, and `H` maps frame-k pixels into frame k−1.
 
+use crate::gates::{Fill, Gate, PairGates, Support};
 use crate::homography::{self, Mat3, IDENTITY};
 use crate::image::GreyImage;
 use crate::matching::match_features;
@@ -28,6 +29,12 @@ pub struct PairParams {
     /// Detect on the frame shrunk by this factor (1 = native); keypoints are mapped back to
     /// native pixels, so homographies are always in native pixel coordinates.
     pub downscale: f64,
+    /// Plausibility gates every estimate must pass (see [`crate::gates`]).
+    #[serde(default)]
+    pub gates: PairGates,
+    /// The stand-in of failed and rejected pairs when a clip is chained.
+    #[serde(default)]
+    pub fill: Fill,
 }
 
 impl Default for PairParams {
@@ -40,6 +47,8 @@ impl Default for PairParams {
             ransac: RansacParams::default(),
             sigma_exponent: 1.0,
             downscale: 1.0,
+            gates: PairGates::default(),
+            fill: Fill::Identity,
         }
     }
 }
@@ -56,6 +65,15 @@ pub enum PairFailure {
     NoModel,
     /// The estimate was singular or not finite.
     Singular,
+    /// RANSAC gave a model, but it failed a plausibility gate ([`PairGates`]).
+    Rejected(Gate),
+}
+
+impl PairFailure {
+    /// True for an estimate that a gate rejected (as opposed to no estimate at all).
+    pub fn is_rejection(&self) -> bool {
+        matches!(self, PairFailure::Rejected(_))
+    }
 }
 
 /// The homography of one pair (`h` maps pixels of the second/later frame into the first/earlier)
@@ -72,12 +90,27 @@ pub struct PairResult {
     pub ok: bool,
     /// The reason of a failure.
     pub failure: Option<PairFailure>,
+    /// The model a gate rejected (`failure` is [`PairFailure::Rejected`]), for inspection.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejected: Option<Mat3>,
+    /// Area of the inliers' bounding box in the later frame as a fraction of the frame (0 when
+    /// there is no model).
+    #[serde(default)]
+    pub inlier_spread: f64,
 }
 
 impl PairResult {
     /// The identity with a failure flag.
     pub fn failed(failure: PairFailure, matches: usize) -> Self {
-        Self { h: IDENTITY, inliers: 0, matches, ok: false, failure: Some(failure) }
+        Self {
+            h: IDENTITY,
+            inliers: 0,
+            matches,
+            ok: false,
+            failure: Some(failure),
+            rejected: None,
+            inlier_spread: 0.0,
+        }
     }
 }
 
@@ -112,7 +145,9 @@ pub fn frame_features(img: &GreyImage, params: &PairParams, masks: &[MaskBox]) -
     feats
 }
 
-/// Estimates the homography mapping `later`'s pixels into `earlier`'s (`later` = queries).
+/// Estimates the homography mapping `later`'s pixels into `earlier`'s (`later` = queries); a
+/// model that fails one of `params.gates` is returned as a failure
+/// ([`PairFailure::Rejected`]) with the identity, the model kept in [`PairResult::rejected`].
 pub fn estimate_pair(earlier: &Features, later: &Features, params: &PairParams) -> PairResult {
     if earlier.len() < 4 || later.len() < 4 {
         return PairResult::failed(PairFailure::TooFewKeypoints, 0);
@@ -135,11 +170,49 @@ pub fn estimate_pair(earlier: &Features, later: &Features, params: &PairParams) 
             if fit.h.iter().flatten().any(|v| !v.is_finite()) || homography::invert(&fit.h).is_none() {
                 return PairResult::failed(PairFailure::Singular, m);
             }
-            PairResult { h: fit.h, inliers: fit.n_inliers, matches: m, ok: true, failure: None }
+            let spread = spread(&src, &fit.inliers, later.width, later.height);
+            let support = Support { inliers: fit.n_inliers, matches: m, spread };
+            if let Some(gate) = params.gates.check(&fit.h, &support, later.width, later.height) {
+                return PairResult {
+                    h: IDENTITY,
+                    inliers: fit.n_inliers,
+                    matches: m,
+                    ok: false,
+                    failure: Some(PairFailure::Rejected(gate)),
+                    rejected: Some(fit.h),
+                    inlier_spread: spread,
+                };
+            }
+            PairResult {
+                h: fit.h,
+                inliers: fit.n_inliers,
+                matches: m,
+                ok: true,
+                failure: None,
+                rejected: None,
+                inlier_spread: spread,
+            }
         }
         Err(FitFailure::TooFewPoints) => PairResult::failed(PairFailure::TooFewMatches, m),
         Err(FitFailure::NoModel) => PairResult::failed(PairFailure::NoModel, m),
     }
+}
+
+/// Area of the bounding box of the flagged points as a fraction of a `w × h` frame (0 without
+/// a frame size or points).
+fn spread(pts: &[[f64; 2]], flags: &[bool], w: usize, h: usize) -> f64 {
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    for (p, _) in pts.iter().zip(flags).filter(|(_, &f)| f) {
+        for i in 0..2 {
+            lo[i] = lo[i].min(p[i]);
+            hi[i] = hi[i].max(p[i]);
+        }
+    }
+    if w == 0 || h == 0 || !(hi[0] >= lo[0]) {
+        return 0.0;
+    }
+    ((hi[0] - lo[0]) * (hi[1] - lo[1]) / (w as f64 * h as f64)).clamp(0.0, 1.0)
 }
 
 /// Convenience: features of both images, then [`estimate_pair`] (`h` maps `b` into `a`).

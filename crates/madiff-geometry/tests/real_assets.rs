@@ -1,10 +1,17 @@
 //! Accuracy on real images against OpenCV and known homographies. Needs `scripts/setup-assets.sh`; run with
 //! `cargo test -p madiff-geometry --test real_assets -- --ignored`.
 
+use madiff_geometry::gates::Support;
 use madiff_geometry::homography::{apply, invert, mean_corner_error, mul, Mat3};
 use madiff_geometry::{
-    clip_homographies_stream, estimate_images, frames, CanvasChoice, GreyImage, PairParams,
+    clip_homographies_stream, estimate_images, frames, CanvasChoice, GreyImage, PairGates, PairParams,
 };
+
+/// The estimator alone: these tests measure accuracy on wide-baseline pairs (a 40° viewpoint
+/// change, warps up to 15° and 1.25×), which the consecutive-frame gates are not meant for.
+fn ungated() -> PairParams {
+    PairParams { gates: PairGates::off(), ..PairParams::default() }
+}
 use std::path::PathBuf;
 
 /// `<repo>/.assets` (or `$MADIFF_ASSETS`); panics with the fix if a file is missing.
@@ -38,7 +45,7 @@ fn graf() -> (GreyImage, GreyImage, Mat3) {
 fn graf_40_degree_viewpoint_within_2px() {
     let (g1, g3, truth) = graf();
     // H maps B = graf1 into A = graf3, i.e. it estimates H1to3p directly.
-    let r = estimate_images(&g3, &g1, &PairParams::default());
+    let r = estimate_images(&g3, &g1, &ungated());
     assert!(r.ok, "{r:?}");
     let err = mean_corner_error(&r.h, &truth, 800.0, 640.0);
     eprintln!("graf1->graf3: mean corner error {err:.3} px, {} inliers of {} matches", r.inliers, r.matches);
@@ -53,8 +60,8 @@ fn graf_40_degree_viewpoint_within_2px() {
 #[ignore = "needs .assets (scripts/setup-assets.sh)"]
 fn graf_both_directions_within_2px() {
     let (g1, g3, truth) = graf();
-    let to1 = estimate_images(&g1, &g3, &PairParams::default()); // graf3 -> graf1
-    let to3 = estimate_images(&g3, &g1, &PairParams::default()); // graf1 -> graf3
+    let to1 = estimate_images(&g1, &g3, &ungated()); // graf3 -> graf1
+    let to3 = estimate_images(&g3, &g1, &ungated()); // graf1 -> graf3
     assert!(to1.ok && to3.ok, "{to1:?} {to3:?}");
     let e1 = mean_corner_error(&mul(&to1.h, &truth), &madiff_geometry::IDENTITY, 800.0, 640.0);
     let e3 = mean_corner_error(&to3.h, &truth, 800.0, 640.0);
@@ -129,26 +136,9 @@ fn degrade(rng: &mut Rng, img: &GreyImage) -> GreyImage {
 #[test]
 #[ignore = "needs .assets (scripts/setup-assets.sh)"]
 fn synthetic_warps_of_real_photos_median_below_1px() {
-    let dir = asset("skimage");
-    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "png" || e == "jpg"))
-        .collect();
-    names.sort();
-    let photos: Vec<GreyImage> = names
-        .iter()
-        .filter_map(|p| GreyImage::load(p).ok())
-        .filter(|g| {
-            let n = g.data().len() as f64;
-            let mean = g.data().iter().map(|&v| v as f64).sum::<f64>() / n;
-            let sd = (g.data().iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
-            g.width().min(g.height()) >= 256 && sd > 20.0
-        })
-        .collect();
-    assert!(photos.len() >= 5, "only {} usable photos in {}", photos.len(), dir.display());
+    let photos = photos();
     let mut rng = Rng(2);
-    let params = PairParams::default();
+    let params = ungated();
     let mut errors = Vec::new();
     for i in 0..50 {
         let a0 = &photos[i % photos.len()];
@@ -169,6 +159,88 @@ fn synthetic_warps_of_real_photos_median_below_1px() {
     assert!(median <= 1.0, "median corner error {median:.3} px > 1 px: {errors:?}");
 }
 
+/// The textured scikit-image photos of the yardstick's warps.
+fn photos() -> Vec<GreyImage> {
+    let dir = asset("skimage");
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png" || e == "jpg"))
+        .collect();
+    names.sort();
+    let photos: Vec<GreyImage> = names
+        .iter()
+        .filter_map(|p| GreyImage::load(p).ok())
+        .filter(|g| {
+            let n = g.data().len() as f64;
+            let mean = g.data().iter().map(|&v| v as f64).sum::<f64>() / n;
+            let sd = (g.data().iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
+            g.width().min(g.height()) >= 256 && sd > 20.0
+        })
+        .collect();
+    assert!(photos.len() >= 5, "only {} usable photos in {}", photos.len(), dir.display());
+    photos
+}
+
+/// The plausibility gates on the yardstick's real images: how many right estimates (within
+/// 4 px mean corner error of the truth) the default gates reject and how many wrong ones they
+/// stop, on the 50 warps (seed 2) and graf1/graf3 in both orders; and how many pairs of
+/// tree.avi (a hand-held video, no ground truth) they reject. Prints the rows of
+/// docs/geometry.md's table.
+#[test]
+#[ignore = "needs .assets (scripts/setup-assets.sh)"]
+fn gates_on_the_yardstick_images() {
+    let gates = PairGates::default();
+    let photos = photos();
+    let mut rng = Rng(2);
+    let mut cases: Vec<(madiff_geometry::PairResult, Mat3, usize, usize)> = Vec::new();
+    for i in 0..50 {
+        let a0 = &photos[i % photos.len()];
+        let (w, h) = (a0.width() as f64, a0.height() as f64);
+        let g = random_warp(&mut rng, w, h);
+        let b = degrade(&mut rng, &warp(a0, &g));
+        let a = degrade(&mut rng, a0);
+        cases.push((estimate_images(&a, &b, &ungated()), invert(&g).unwrap(), a0.width(), a0.height()));
+    }
+    let (g1, g3, truth) = graf();
+    let graf_cases = vec![
+        (estimate_images(&g3, &g1, &ungated()), truth, g1.width(), g1.height()),
+        (estimate_images(&g1, &g3, &ungated()), invert(&truth).unwrap(), g3.width(), g3.height()),
+    ];
+    for (name, set) in [("warps", &cases), ("graf", &graf_cases)] {
+        let (mut right, mut wrong, mut rej_right, mut rej_wrong, mut truth_rejected) = (0, 0, 0, 0, 0);
+        for (r, t, w, h) in set.iter() {
+            let is_right = r.ok && mean_corner_error(&r.h, t, *w as f64, *h as f64) <= 4.0;
+            let rejected = !r.ok
+                || gates
+                    .check(
+                        &r.h,
+                        &Support { inliers: r.inliers, matches: r.matches, spread: r.inlier_spread },
+                        *w,
+                        *h,
+                    )
+                    .is_some();
+            truth_rejected += usize::from(gates.check_geometry(t, *w, *h).is_some());
+            match (is_right, rejected) {
+                (true, false) => right += 1,
+                (false, false) => wrong += 1,
+                (true, true) => rej_right += 1,
+                (false, true) => rej_wrong += 1,
+            }
+        }
+        eprintln!(
+            "{name}: {} pairs: {right} right accepted, {wrong} wrong accepted, {rej_right} right rejected, \
+             {rej_wrong} wrong rejected; the true homography itself fails a geometric gate on {truth_rejected}",
+            set.len()
+        );
+    }
+    let reader = frames::open(&asset("opencv-doc/tree.avi")).unwrap();
+    let (_, pairs) = clip_homographies_stream(reader, CanvasChoice::First, &PairParams::default()).unwrap();
+    let rejected = pairs.iter().filter(|p| p.rejected()).count();
+    let failed = pairs.iter().filter(|p| !p.ok && !p.rejected()).count();
+    eprintln!("tree.avi: {} pairs: {rejected} rejected, {failed} without a model", pairs.len());
+}
+
 #[test]
 #[ignore = "needs .assets (scripts/setup-assets.sh)"]
 fn tree_avi_decodes_and_chains() {
@@ -178,6 +250,7 @@ fn tree_avi_decodes_and_chains() {
     let reader = frames::open(&path).unwrap();
     let (stack, pairs) =
         clip_homographies_stream(reader.take(40), CanvasChoice::First, &PairParams::default()).unwrap();
+    assert!(pairs.iter().all(|p| !p.rejected()), "a gate rejected a pair of the hand-held video: {pairs:?}");
     assert_eq!((stack.len(), pairs.len()), (40, 39));
     let ok = pairs.iter().filter(|p| p.ok).count();
     assert!(ok >= 35, "only {ok} of 39 pairs estimated: {pairs:?}");

@@ -79,10 +79,16 @@ pub struct SynthConfig {
     /// Folder of real photos used as extra table textures (`<repo>/.assets/skimage`); missing or
     /// `None` means procedural textures only.
     pub photo_dir: Option<PathBuf>,
+    /// Low-texture world: every scene's table is plain (a near-uniform colour with faint,
+    /// smooth shading, so few keypoints lie off the objects and hands) and the head never turns
+    /// fast (40 % still, 60 % moderate). Off by default; the default world does not depend on it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub low_texture: bool,
 }
 
 impl Default for SynthConfig {
-    /// 100 clips of 40 frames, 320×180 at 30 fps, seed 0, default split mix, no photos.
+    /// 100 clips of 40 frames, 320×180 at 30 fps, seed 0, default split mix, no photos,
+    /// textured tables.
     fn default() -> Self {
         Self {
             clips: 100,
@@ -93,6 +99,7 @@ impl Default for SynthConfig {
             frames: 40,
             split_mix: SplitMix::default(),
             photo_dir: None,
+            low_texture: false,
         }
     }
 }

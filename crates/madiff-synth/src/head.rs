@@ -56,7 +56,15 @@ impl HeadMotion {
     /// Draw a head motion: camera 0.45–0.62 m above the table, looking down 50–66°,
     /// speed class 20 % still, 50 % moderate, 30 % fast-turning.
     pub fn draw(rng: &mut impl Rng) -> Self {
+        Self::draw_with(rng, false)
+    }
+
+    /// As [`HeadMotion::draw`]; with `slow` the class is 40 % still, 60 % moderate (never
+    /// fast-turning), drawn from the same first number.
+    pub fn draw_with(rng: &mut impl Rng, slow: bool) -> Self {
         let speed = match rng.random_range(0.0..1.0) {
+            u if slow && u < 0.4 => HeadSpeed::Still,
+            _ if slow => HeadSpeed::Moderate,
             u if u < 0.2 => HeadSpeed::Still,
             u if u < 0.7 => HeadSpeed::Moderate,
             _ => HeadSpeed::FastTurn,

@@ -35,6 +35,9 @@ pub struct Manifest {
     pub fps: f64,
     /// The generating seed.
     pub seed: u64,
+    /// True for a low-texture world ([`crate::SynthConfig::low_texture`]); absent when false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub low_texture: bool,
     /// Clips in clip-id order.
     pub clips: Vec<ManifestClip>,
 }

@@ -20,6 +20,8 @@ pub enum TableKind {
     Marble,
     /// A real photo tiled across the table (index into the sorted photo list).
     Photo(usize),
+    /// A plain table: one colour with faint, smooth shading (the low-texture world).
+    Plain,
 }
 
 /// Plane region covered by the base level (metres): wide enough for every head pose drawn by
@@ -118,6 +120,7 @@ impl PlaneTexture {
                     (TableKind::Wood, _) => wood(px, py, seed, &palette),
                     (TableKind::Tiles, _) => tiles(px, py, seed, &palette),
                     (TableKind::Marble, _) => marble(px, py, seed, &palette),
+                    (TableKind::Plain, _) => plain(px, py, seed, &palette),
                     _ => cloth(px, py, seed, &palette),
                 };
                 *out = [
@@ -214,6 +217,10 @@ impl Palette {
                 let base = [200.0 + 40.0 * r(1), 200.0 + 40.0 * r(2), 195.0 + 40.0 * r(3)];
                 (base, [60.0 + 50.0 * r(4), 60.0 + 50.0 * r(5), 70.0 + 50.0 * r(6)])
             }
+            TableKind::Plain => {
+                let base = [110.0 + 100.0 * r(1), 110.0 + 100.0 * r(2), 105.0 + 100.0 * r(3)];
+                (base, mix(base, [60.0, 60.0, 60.0], 0.06))
+            }
             TableKind::Photo(_) => {
                 let tint = [0.75 + 0.35 * r(1), 0.75 + 0.35 * r(2), 0.75 + 0.35 * r(3)];
                 (tint, tint)
@@ -266,6 +273,12 @@ fn cloth(x: f32, y: f32, seed: u64, p: &Palette) -> [f32; 3] {
     let base = lerp3(p.a, p.b, t);
     let dark = lerp3(base, [p.b[0] * 0.45, p.b[1] * 0.45, p.b[2] * 0.45], spots);
     lerp3(dark, [235.0, 232.0, 225.0], flecks * 0.8)
+}
+
+fn plain(x: f32, y: f32, seed: u64, p: &Palette) -> [f32; 3] {
+    // Broad, low-contrast shading only (a few grey levels over tens of centimetres): no spot,
+    // edge or grain a detector could lock onto.
+    lerp3(p.a, p.b, noise::fbm(x * 2.5, y * 2.5, 2, seed ^ 0x91))
 }
 
 fn tiles(x: f32, y: f32, seed: u64, p: &Palette) -> [f32; 3] {

@@ -121,7 +121,11 @@ impl World {
         let textures = scenes
             .par_iter()
             .map(|&scene| {
-                let kind = table_kind(scene, cfg.seed, photos.len());
+                let kind = if cfg.low_texture {
+                    TableKind::Plain
+                } else {
+                    table_kind(scene, cfg.seed, photos.len())
+                };
                 let photo = match kind {
                     TableKind::Photo(i) => photos.get(i),
                     _ => None,
@@ -329,7 +333,7 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
     let size = (cfg.width, cfg.height);
     let mut rng = StdRng::seed_from_u64(hash3(slot.index as i64, 1, cfg.seed ^ 0xC11F));
     let clip_s = cfg.clip_seconds();
-    let head = HeadMotion::draw(&mut rng);
+    let head = HeadMotion::draw_with(&mut rng, cfg.low_texture);
     let pose0 = head.pose(0.0);
     let unseen = slot.split == Split::TestUnseen;
     let hand = if rng.random_bool(0.6) { Hand::Right } else { Hand::Left };

@@ -39,7 +39,13 @@ pub fn write_dataset_with_progress(
             Ok(ManifestClip::of(&clip))
         })
         .collect::<Result<Vec<_>, SynthError>>()?;
-    let manifest = Manifest { frame_size: [cfg.width, cfg.height], fps: cfg.fps, seed: cfg.seed, clips };
+    let manifest = Manifest {
+        frame_size: [cfg.width, cfg.height],
+        fps: cfg.fps,
+        seed: cfg.seed,
+        low_texture: cfg.low_texture,
+        clips,
+    };
     manifest.write(&dir.join("synth_manifest.json"))?;
     Ok(manifest)
 }
