@@ -43,14 +43,16 @@ pub enum BenchCommand {
         /// Benchmark a training step instead of inference.
         #[arg(long)]
         train: bool,
-        /// Inference: also time the call inside sampling (the motion half computed once, the
-        /// past of the first floor(0.6·len) frames once per clip) on `batch` items made of
-        /// `batch / samples` clips with `samples` copies each.
-        #[arg(long, default_value_t = 1)]
-        samples: usize,
-        /// Inference: also time the call inside sampling in bf16 (products on AMX tiles, scans in
-        /// fused arithmetic).
-        #[arg(long)]
+        /// Inference on the CPU: the call inside sampling (timed beside the plain call, the
+        /// motion half computed once, the past of the first floor(0.6·len) frames once per clip)
+        /// on `batch` items made of `batch / samples` clips with `samples` copies each (default
+        /// 1). Refused with --train, off the CPU and for a model without the shared path.
+        #[arg(long, conflicts_with = "train")]
+        samples: Option<usize>,
+        /// Inference on the CPU: also time the call inside sampling in bf16 (products on AMX
+        /// tiles, scans in fused arithmetic). Refused with --train, off the CPU and for a model
+        /// without the shared path.
+        #[arg(long, conflicts_with = "train")]
         bf16: bool,
         /// Timed repetitions (after one warm-up).
         #[arg(long, default_value_t = 3)]
@@ -130,11 +132,23 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
                 "--batch must be positive and --len in 1..={}",
                 cfg.max_positions
             );
+            let asked = match (samples, bf16) {
+                (Some(_), _) => Some("--samples"),
+                (None, true) => Some("--bf16"),
+                (None, false) => None,
+            };
+            if let Some(flag) = asked {
+                anyhow::ensure!(
+                    dev.is_cpu(),
+                    "{flag}: the call inside sampling runs on the CPU only; drop {flag} with --device {device}"
+                );
+            }
+            let samples = samples.unwrap_or(1);
             anyhow::ensure!(
                 samples > 0 && batch % samples == 0,
                 "--samples must be positive and divide --batch ({batch})"
             );
-            let shape = Shape { batch, len, samples, bf16 };
+            let shape = Shape { batch, len, samples, bf16, asked };
             let out = denoiser(&cfg, preset, shape, train, iters.max(1), &dev)?;
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(ExitCode::SUCCESS)
@@ -381,13 +395,15 @@ fn peak_rss_mib() -> Option<f64> {
 }
 
 /// The batch of a denoiser benchmark: `batch` items of `len` frames, `samples` copies per clip;
-/// and whether the call inside sampling is timed in bf16 too.
+/// whether the call inside sampling is timed in bf16 too; and the flag, if any, that asked for
+/// the call inside sampling (`--samples` or `--bf16`).
 #[derive(Debug, Clone, Copy)]
 struct Shape {
     batch: usize,
     len: usize,
     samples: usize,
     bf16: bool,
+    asked: Option<&'static str>,
 }
 
 fn denoiser(
@@ -401,6 +417,14 @@ fn denoiser(
     let Shape { batch, len, .. } = shape;
     let store = ParamStore::new(dev, 1, train);
     let model = madiff_model::denoiser::HoiMamba::new(cfg, &store.root().pp("model_denoise"))?;
+    if let Some(flag) = shape.asked {
+        anyhow::ensure!(
+            SharedHoiMamba::supports(&model),
+            "{flag}: the call inside sampling needs concatenated egomotion and causal scans; this model has motion_fusion {:?} and scan {:?}",
+            cfg.motion_fusion,
+            cfg.scan
+        );
+    }
     let mut noise = SeededNoise::new(2);
     let dims = [batch, len, cfg.hidden];
     let x = noise.draw(&dims, dev)?;
@@ -511,7 +535,7 @@ fn denoiser(
 fn sampling_call(
     cfg: &ModelConfig,
     model: &madiff_model::denoiser::HoiMamba,
-    Shape { batch, len, samples, bf16 }: Shape,
+    Shape { batch, len, samples, bf16, .. }: Shape,
     iters: usize,
     x: &Tensor,
     m: &Tensor,

@@ -24,7 +24,7 @@ pub struct DemoArgs {
     #[arg(long)]
     epochs: Option<usize>,
     /// Only these methods (comma-separated names from the report); CVH always runs.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = clap::builder::PossibleValuesParser::new(madiff_demo::methods::known_methods()))]
     methods: Vec<String>,
     /// Use the synthetic world's true homographies instead of estimating them.
     #[arg(long)]

@@ -2,6 +2,7 @@
 //! prints results, and turns errors into one message and a non-zero exit.
 
 mod bench;
+mod cpu_stages;
 mod data_cmd;
 mod demo;
 mod golden_cmd;
@@ -12,7 +13,7 @@ mod serve_cmd;
 mod synth_cmd;
 mod train_cmd;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -86,7 +87,11 @@ fn main() -> ExitCode {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    if let Some(note) = cpu_stages::note(&matches) {
+        eprintln!("{note}");
+    }
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let result = match cli.cmd {
         Command::Golden(args) => golden_cmd::run(args),
         Command::Bench { what } => bench::run(what),

@@ -41,10 +41,10 @@ pub struct PrepareArgs {
     /// the current folder).
     #[arg(long, value_name = "EXPERIMENT.toml")]
     config: Option<PathBuf>,
-    /// With --features mobilenet_v2: the map, `stride32` (1280 channels) or `stride16` (96, pooled
-    /// to 7×12).
-    #[arg(long, default_value = "stride32")]
-    tap: String,
+    /// With --features mobilenet_v2: the map, `stride32` (1280 channels, the default) or
+    /// `stride16` (96, pooled to 7×12).
+    #[arg(long)]
+    tap: Option<String>,
     /// With --features mobilenet_v2 or handfeat: the weight file or the palm model; default: the
     /// installed asset from scripts/setup-assets.sh.
     #[arg(long)]
@@ -63,10 +63,12 @@ pub struct PrepareArgs {
     /// Failure report (default `<root>/prepare-report[-shard-I-of-N].json`).
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Folder of the hand tracker's ONNX models (default: the assets folder).
+    /// With --hands: folder of the hand tracker's ONNX models (default: the assets folder).
     #[arg(long)]
     models: Option<PathBuf>,
-    /// Hand tracker device: cpu, cuda or cuda:N.
+    /// Where the networks run: cpu, cuda or cuda:N. The hand tracker and `--features handfeat`
+    /// on ONNX Runtime's provider for it, `--features mobilenet_v2` on candle's device (a
+    /// `cuda` build); `--features onnx` and the homographies (SIFT + RANSAC) stay on the CPU.
     #[arg(long, default_value = "cpu")]
     device: String,
     /// EK: sample frames at the reference's hard-coded 60 fps.
@@ -106,6 +108,44 @@ fn onnx_settings(path: &std::path::Path) -> anyhow::Result<FeatureSettings> {
     Ok(FeatureSettings::Onnx { spec: Box::new(spec), input_size: f.input_size })
 }
 
+/// Where each asked stage of `opts` runs (`cpu`, `cuda:N`), for the summary.
+fn stage_devices(opts: &PrepareOptions) -> serde_json::Value {
+    let provider = |p: Provider| match p {
+        Provider::Cpu => "cpu".to_string(),
+        Provider::Cuda(n) => format!("cuda:{n}"),
+    };
+    let mut d = serde_json::Map::new();
+    if opts.homographies {
+        d.insert("homographies".into(), json!("cpu"));
+    }
+    if opts.hands {
+        d.insert("hands".into(), json!(provider(opts.tracker.provider)));
+    }
+    match &opts.features {
+        Some(FeatureSettings::MobileNetV2 { device, .. }) => {
+            let name = match device.location() {
+                candle_core::DeviceLocation::Cpu => "cpu".to_string(),
+                candle_core::DeviceLocation::Cuda { gpu_id } => format!("cuda:{gpu_id}"),
+                other => format!("{other:?}"),
+            };
+            d.insert("features".into(), json!(name));
+        }
+        Some(FeatureSettings::Handfeat { provider: p, .. }) => {
+            d.insert("features".into(), json!(provider(*p)));
+        }
+        Some(FeatureSettings::Onnx { .. }) => {
+            d.insert("features".into(), json!("cpu"));
+        }
+        None => {}
+    }
+    serde_json::Value::Object(d)
+}
+
+/// `--features SOURCE`, or `no --features`, for a message.
+fn given(source: Option<&str>) -> String {
+    source.map_or_else(|| "no --features".to_string(), |s| format!("--features {s}"))
+}
+
 /// Runs `madiff prepare`; exit 1 when a clip failed (listed in the report), 0 otherwise.
 pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
     let format: Format = args.format.parse().map_err(anyhow::Error::msg)?;
@@ -116,6 +156,16 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
     if !args.homographies && !args.hands && args.features.is_none() {
         bail!("nothing to prepare: pass --homographies, --hands and/or --features");
     }
+    let source = args.features.as_deref();
+    if args.tap.is_some() && source != Some("mobilenet_v2") {
+        bail!("--tap is read with --features mobilenet_v2 only (here {}): drop --tap", given(source));
+    }
+    if args.weights.is_some() && !matches!(source, Some("mobilenet_v2" | "handfeat")) {
+        bail!("--weights is read with --features mobilenet_v2 or handfeat only (here {})", given(source));
+    }
+    if args.models.is_some() && !args.hands {
+        bail!("--models is the hand tracker's, read with --hands only");
+    }
     let features = match args.features.as_deref() {
         None => None,
         Some("mobilenet_v2") => {
@@ -125,7 +175,10 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
                     args.format
                 );
             }
-            let tap = match args.tap.as_str() {
+            // Before the weights are looked for: a device this build cannot use is the first
+            // thing to say.
+            let device = madiff_model::parse_device(&args.device)?;
+            let tap = match args.tap.as_deref().unwrap_or("stride32") {
                 "stride32" => madiff_vision::backbones::Tap::Stride32,
                 "stride16" => madiff_vision::backbones::Tap::Stride16,
                 t => bail!("--tap {t:?}: expected stride32 or stride16"),
@@ -136,7 +189,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
             if !weights.is_file() {
                 bail!("--features mobilenet_v2: weight file {} not found: run scripts/setup-assets.sh or pass --weights", weights.display());
             }
-            Some(FeatureSettings::MobileNetV2 { tap, weights })
+            Some(FeatureSettings::MobileNetV2 { tap, weights, device })
         }
         Some("handfeat") => {
             if matches!(format, Format::Ek100 | Format::Ek55) {
@@ -151,7 +204,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
             if !model.is_file() {
                 bail!("--features handfeat: palm model {} not found: run scripts/setup-assets.sh or pass --weights", model.display());
             }
-            Some(FeatureSettings::Handfeat { model })
+            Some(FeatureSettings::Handfeat { model, provider: Provider::parse(&args.device)? })
         }
         Some("onnx") => {
             if matches!(format, Format::Ek100 | Format::Ek55) {
@@ -160,9 +213,6 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
                     args.format
                 );
             }
-            if args.weights.is_some() {
-                bail!("--weights: --features onnx takes its model from [features.onnx] of --config");
-            }
             let Some(path) = args.config.as_deref() else {
                 bail!("--features onnx needs --config EXPERIMENT.toml: the experiment whose [features.onnx] names the model");
             };
@@ -170,7 +220,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         }
         Some(other) => bail!("--features {other:?}: the frozen sources are: mobilenet_v2, handfeat, onnx"),
     };
-    if args.config.is_some() && args.features.as_deref() != Some("onnx") {
+    if args.config.is_some() && source != Some("onnx") {
         bail!("--config is read with --features onnx only");
     }
     if args.shard_count == Some(0) {
@@ -206,6 +256,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         report: args.report,
         progress: !args.quiet,
     };
+    let devices = stage_devices(&opts);
     let s = prepare(&opts)?;
     let rate = (s.written + s.skipped) as f64 / s.seconds.max(1e-9);
     eprintln!(
@@ -235,6 +286,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         "seconds": s.seconds,
         "clips_per_s": rate,
         "report": s.report,
+        "devices": devices,
     });
     println!("{summary}");
     Ok(if s.failed.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })

@@ -89,25 +89,25 @@ pub struct PredictArgs {
     #[arg(long)]
     video: Option<PathBuf>,
     /// With --video: a keyframe every N frames.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, conflicts_with = "clip")]
     every: usize,
     /// With --video: frames between two observed waypoints.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, conflicts_with = "clip")]
     stride: usize,
     /// With --video: the overlay as an animated GIF instead of MP4.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "clip")]
     gif: bool,
     /// With --video: folder of the hand models (default: $MADIFF_HAND_MODELS, then .assets/hands/).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "clip")]
     models: Option<PathBuf>,
     /// Clip id inside a dataset root (with --format and --split).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "video")]
     id: Option<String>,
     /// Dataset format of --clip (user for a single clip folder).
-    #[arg(long, default_value = "user")]
+    #[arg(long, default_value = "user", conflicts_with = "video")]
     format: String,
     /// Split holding --id.
-    #[arg(long, default_value = "test")]
+    #[arg(long, default_value = "test", conflicts_with = "video")]
     split: String,
     /// Samples.
     #[arg(long, default_value_t = 10)]

@@ -95,21 +95,30 @@ fn bench_forecast_times_both_paths_and_they_agree() {
         assert!(v["median"][key].as_f64().is_some_and(|x| x > 0.0), "median {key} in {v}");
     }
     assert!(v["max_abs_difference"].as_f64().is_some_and(|d| d < 1e-4), "{v}");
-    // bf16 on AMX tiles: timed beside f32 where the CPU has AMX, an error that says so elsewhere.
-    let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
-    if out.status.success() {
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        assert!(v["bf16"]["ms"].as_f64().is_some_and(|x| x > 0.0), "{v}");
-        assert!(
-            v["bf16"]["max_abs_difference_to_plain"].as_f64().is_some_and(|d| d > 0.0 && d < 2e-2),
-            "{v}"
-        );
-    } else {
-        assert!(String::from_utf8_lossy(&out.stderr).contains("AMX"));
+    if !madiff_model::ops::bf16_available() {
+        // bf16 on AMX tiles (bench_forecast_in_bf16_stays_near_f32): elsewhere an error that says so.
+        let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
+        assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("AMX"));
     }
     let bad = madiff().args(["bench", "forecast", "--preset", "small", "--steps", "600"]).output().unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--steps 600"));
+}
+
+#[test]
+#[cfg_attr(not(madiff_build_cpu_amx), ignore = "needs a CPU with AMX bf16")]
+fn bench_forecast_in_bf16_stays_near_f32() {
+    if !madiff_model::ops::bf16_available() {
+        // Run with --ignored on a CPU without AMX.
+        println!("skipped: no AMX bf16 on this CPU, the bf16 forecast did not run");
+        return;
+    }
+    let args = ["bench", "forecast", "--preset", "small", "--samples", "3", "--steps", "4", "--len", "10"];
+    let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["bf16"]["ms"].as_f64().is_some_and(|x| x > 0.0), "{v}");
+    assert!(v["bf16"]["max_abs_difference_to_plain"].as_f64().is_some_and(|d| d > 0.0 && d < 2e-2), "{v}");
 }
 
 #[test]
@@ -133,20 +142,69 @@ fn bench_prefix_times_the_cache_beside_both_full_paths_and_they_agree() {
     for key in ["max_abs_difference_to_shared", "max_abs_difference_to_plain"] {
         assert!(v[key].as_f64().is_some_and(|d| d < 1e-4), "{key} in {v}");
     }
-    // bf16 on AMX tiles: timed where the CPU has AMX, an error that says so elsewhere.
-    let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
-    if out.status.success() {
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        assert!(v["bf16"]["cached_ms"].as_f64().is_some_and(|x| x > 0.0), "{v}");
-        assert!(
-            v["bf16"]["max_abs_difference_to_plain"].as_f64().is_some_and(|d| d > 0.0 && d < 2e-2),
-            "{v}"
-        );
-    } else {
-        assert!(String::from_utf8_lossy(&out.stderr).contains("AMX"));
+    if !madiff_model::ops::bf16_available() {
+        // bf16 on AMX tiles (bench_prefix_in_bf16_stays_near_f32): elsewhere an error that says so.
+        let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
+        assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("AMX"));
     }
     let bad = madiff().args(["bench", "prefix", "--preset", "small", "--len", "1"]).output().unwrap();
     assert!(!bad.status.success());
+}
+
+#[test]
+#[cfg_attr(not(madiff_build_cpu_amx), ignore = "needs a CPU with AMX bf16")]
+fn bench_prefix_in_bf16_stays_near_f32() {
+    if !madiff_model::ops::bf16_available() {
+        // Run with --ignored on a CPU without AMX.
+        println!("skipped: no AMX bf16 on this CPU, the bf16 prefix path did not run");
+        return;
+    }
+    let args = ["bench", "prefix", "--preset", "small", "--samples", "3", "--steps", "4", "--len", "10"];
+    let out = madiff().args(args).args(["--iters", "1", "--bf16"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["bf16"]["cached_ms"].as_f64().is_some_and(|x| x > 0.0), "{v}");
+    assert!(v["bf16"]["max_abs_difference_to_plain"].as_f64().is_some_and(|d| d > 0.0 && d < 2e-2), "{v}");
+}
+
+/// `bench denoiser`'s options of the call inside sampling are refused where that call does not
+/// run (a training step, a GPU, a model without the shared path), never dropped.
+#[test]
+fn bench_denoiser_refuses_sampling_options_it_would_drop() {
+    let base = ["bench", "denoiser", "--preset", "small", "--batch", "2", "--len", "8", "--iters", "1"];
+    for (extra, needle) in
+        [(&["--train", "--bf16"][..], "--bf16"), (&["--train", "--samples", "2"][..], "--samples")]
+    {
+        let out = madiff().args(base).args(extra).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(
+            err.contains(needle) && err.contains("--train") && err.contains("cannot be used with"),
+            "{extra:?}: {err}"
+        );
+    }
+    let path = scratch("bidirectional").join("model.json");
+    let mut cfg = serde_json::to_value(madiff_model::ModelConfig::small()).unwrap();
+    cfg["scan"] = serde_json::json!("bidirectional");
+    std::fs::write(&path, cfg.to_string()).unwrap();
+    for flag in [&["--samples", "2"][..], &["--bf16"][..]] {
+        let out = madiff()
+            .args(["bench", "denoiser", "--batch", "2", "--len", "8", "--iters", "1", "--config"])
+            .arg(&path)
+            .args(flag)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag:?}: {err}");
+        assert!(err.contains(flag[0]) && err.contains("causal scans"), "{flag:?}: {err}");
+    }
+    // Without them a training step and a bidirectional model still run.
+    let out = madiff()
+        .args(["bench", "denoiser", "--batch", "2", "--len", "8", "--iters", "1", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 #[test]
@@ -252,4 +310,21 @@ fn official_training_step_fits_in_memory() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rss = v["peak_rss_mib"].as_f64().unwrap();
     assert!(rss < 8192.0, "peak RSS {rss} MiB");
+}
+
+/// An unknown `--methods` name is refused before anything runs, naming the known methods (it
+/// once trained nothing and wrote a CVH-only report).
+#[test]
+fn demo_refuses_an_unknown_method_naming_the_known_ones() {
+    let dir = scratch("demo-methods");
+    let out =
+        madiff().args(["demo", "--methods", "madiff,madif", "--out"]).arg(dir.join("demo")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("'madif'"), "{err}");
+    for known in ["v4_bidirectional", "madiff", "seq2seq", "trajectory_only", "cvh"] {
+        assert!(err.contains(known), "{known} not named: {err}");
+    }
+    assert!(!dir.join("demo").exists(), "the refused demo wrote its folder");
+    let _ = std::fs::remove_dir_all(&dir);
 }

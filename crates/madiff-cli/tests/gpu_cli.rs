@@ -1,5 +1,6 @@
-//! `--device` on `madiff golden` and `madiff bench` (docs/gpu.md). The CUDA paths themselves need
-//! a GPU and run in scripts/gpu-check.sh; here the device choice and its errors are checked.
+//! `--device` on `madiff golden`, `madiff bench` and the stages it reaches (docs/gpu.md). The CUDA
+//! paths themselves need a GPU and run in scripts/gpu-check.sh; here the device choice, where it
+//! goes and its errors are checked.
 
 use std::process::Command;
 
@@ -59,4 +60,42 @@ fn a_cpu_build_refuses_cuda_pointing_to_the_gpu_build() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains("built without CUDA support") && err.contains("build-cuda.sh"), "{err}");
     }
+}
+
+/// `prepare --features mobilenet_v2` runs its maps on `--device` (they ran on the CPU whatever it
+/// said): a build without CUDA refuses `cuda` for them, before it looks for the weights.
+#[cfg(not(feature = "cuda"))]
+#[test]
+fn prepare_takes_the_device_to_its_mobilenet_maps() {
+    let root = std::env::temp_dir().join(format!("madiff-gpu-cli-{}-prepare", std::process::id()));
+    let out = madiff()
+        .args(["prepare", "--format", "synth", "--split", "train", "--features", "mobilenet_v2"])
+        .args(["--weights", "/no/such/mobilenet.pth", "--device", "cuda", "--root"])
+        .arg(&root)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("built without CUDA support") && !err.contains("not found"), "{err}");
+}
+
+/// A GPU `--device` names, before the command runs, the stages that stay on the CPU.
+#[test]
+fn a_gpu_device_names_the_stages_that_stay_on_the_cpu() {
+    let out = madiff()
+        .args(["train", "--config", "/no/such/experiment.toml", "--data", "/no/data", "--out", "/no/run"])
+        .args(["--device", "cuda"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.starts_with("madiff train: --device cuda: on the CPU whatever --device says: the handfeat and onnx feature sources' maps"),
+        "{err}"
+    );
+    let out = madiff()
+        .args(["train", "--config", "/no/such/experiment.toml", "--data", "/no/data", "--out", "/no/run"])
+        .output()
+        .unwrap();
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("on the CPU whatever"), "a note on the CPU");
 }

@@ -281,9 +281,24 @@ fn ek100_writes_the_homography_cache_the_loader_reads() {
 #[test]
 fn bad_shards_and_unsupported_formats_are_clear_errors() {
     let d = scratch("bad");
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 11] = [
         (&["--features", "glip"], "mobilenet_v2, handfeat"),
         (&["--features", "mobilenet_v2", "--tap", "stride8"], "stride32 or stride16"),
+        // Options of another source or stage are refused, not dropped.
+        (
+            &["--features", "handfeat", "--tap", "stride16"],
+            "--tap is read with --features mobilenet_v2 only (here --features handfeat)",
+        ),
+        (&["--tap", "stride16"], "--tap is read with --features mobilenet_v2 only (here no --features)"),
+        (
+            &["--weights", "w.pth"],
+            "--weights is read with --features mobilenet_v2 or handfeat only (here no --features)",
+        ),
+        (
+            &["--features", "onnx", "--weights", "w.pth"],
+            "--weights is read with --features mobilenet_v2 or handfeat only (here --features onnx)",
+        ),
+        (&["--models", "hands-models"], "--models is the hand tracker's, read with --hands only"),
         (&["--shard", "2/2"], "0-based"),
         (&["--shard", "0/0"], "at least 1"),
         (&["--shard", "one/two"], "I/N"),

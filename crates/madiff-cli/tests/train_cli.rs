@@ -143,6 +143,40 @@ fn bad_config_and_missing_data_name_the_culprit() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The options of `predict --video` are refused with `--clip`, and those of `--clip` with
+/// `--video`, naming both (they were dropped without a word).
+#[test]
+fn predict_refuses_the_options_of_the_other_input() {
+    let dir = scratch("predict-options");
+    let base = |input: &str| {
+        let mut c = madiff();
+        c.args(["predict", "--checkpoint"]).arg(dir.join("run")).arg(input).arg(dir.join("in"));
+        c.arg("--out").arg(dir.join("out"));
+        c
+    };
+    for (input, extra, other) in [
+        ("--clip", &["--every", "2"][..], "--video"),
+        ("--clip", &["--stride", "3"][..], "--video"),
+        ("--clip", &["--gif"][..], "--video"),
+        ("--clip", &["--models", "hands"][..], "--video"),
+        ("--video", &["--id", "c0"][..], "--clip"),
+        ("--video", &["--format", "synth"][..], "--clip"),
+        ("--video", &["--split", "train"][..], "--clip"),
+    ] {
+        let out = base(input).args(extra).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{input} {extra:?}: {err}");
+        assert!(
+            err.contains(&format!("'{}", extra[0]))
+                && err.contains(&format!("'{input} "))
+                && err.contains("cannot be used with"),
+            "{input} {extra:?} ({other} only): {err}"
+        );
+    }
+    assert!(!dir.join("out").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// `madiff predict --video VIDEO --checkpoint RUN --out OUT`.
 fn predict_video(run_dir: &Path, video: &Path, out: &Path) -> Command {
     let mut c = madiff();

@@ -31,8 +31,29 @@ pub const METHODS: &[(&str, &str)] = &[
     ("seq2seq", "method = \"seq2seq\"\n"),
 ];
 
-/// The experiment configurations of the methods `o` asks for, in [`METHODS`] order.
+/// The names [`DemoOptions::methods`] takes: those of [`METHODS`], and `cvh` (the baseline,
+/// which always runs).
+pub fn known_methods() -> Vec<&'static str> {
+    METHODS.iter().map(|(n, _)| *n).chain(["cvh"]).collect()
+}
+
+/// Refuses a method name that is not one of [`known_methods`], naming it and the known ones.
+pub fn check_methods(o: &DemoOptions) -> Result<()> {
+    let known = known_methods();
+    match o.methods.iter().find(|m| !known.contains(&m.as_str())) {
+        Some(bad) => Err(madiff_train::TrainError::input(
+            "madiff demo",
+            "methods",
+            format!("unknown method {bad:?}: the demo's methods are {}", known.join(", ")),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// The experiment configurations of the methods `o` asks for, in [`METHODS`] order; an error
+/// for an unknown name ([`check_methods`]).
 pub fn configs(o: &DemoOptions) -> Result<Vec<(String, TrainConfig)>> {
+    check_methods(o)?;
     let wanted = |name: &str| o.methods.is_empty() || o.methods.iter().any(|m| m == name);
     METHODS
         .iter()
@@ -129,4 +150,31 @@ fn train_and_predict(cfg: &TrainConfig, name: &str, o: &DemoOptions, w: &Worlds)
     let seen = predict_prepared(&exp, &w.seen, &sp, k, seeds.stream("demo.test_seen"), false)?;
     let unseen = predict_prepared(&exp, &w.unseen, &up, k, seeds.stream("demo.test_unseen"), false)?;
     Ok(Trained { summary, seen, unseen, params: exp.store.num_params() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unknown_method_is_refused_naming_the_known_ones() {
+        let o = DemoOptions { methods: vec!["madiff".into(), "madif".into()], ..DemoOptions::default() };
+        let e = configs(&o).err().expect("an unknown method is an error").to_string();
+        assert!(e.contains("\"madif\""), "{e}");
+        for (name, _) in METHODS {
+            assert!(e.contains(name), "{e} does not name {name}");
+        }
+        assert!(e.contains("cvh"), "{e}");
+    }
+
+    #[test]
+    fn known_methods_select_their_configs_in_list_order() {
+        let o = DemoOptions {
+            methods: vec!["seq2seq".into(), "cvh".into(), "madiff".into()],
+            ..DemoOptions::default()
+        };
+        let names: Vec<String> = configs(&o).unwrap().into_iter().map(|(n, _)| n).collect();
+        assert_eq!(names, ["madiff", "seq2seq"]);
+        assert_eq!(configs(&DemoOptions::default()).unwrap().len(), METHODS.len());
+    }
 }

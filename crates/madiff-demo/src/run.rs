@@ -18,6 +18,7 @@ use std::time::Instant;
 pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let t_all = Instant::now();
     let mut timings = Timings::default();
+    crate::methods::check_methods(o)?;
     std::fs::create_dir_all(&o.out).map_err(|e| TrainError::io(&o.out, e))?;
 
     // 1. Two synthetic worlds: one to learn on, one (another seed) to test on.

@@ -54,14 +54,19 @@ pub enum FeatureSettings {
         tap: madiff_vision::backbones::Tap,
         /// The weight file.
         weights: PathBuf,
+        /// Where the network runs (candle's CPU, or a GPU in a `cuda` build).
+        device: candle_core::Device,
     },
     /// The palm detector's hand-aware map (256×7×12).
     Handfeat {
         /// The palm model.
         model: PathBuf,
+        /// ONNX Runtime's execution provider for it.
+        provider: madiff_vision::Provider,
     },
     /// A user's ONNX model as an experiment's `[features.onnx]` sets it up (C×7×12, C =
-    /// `spec.channels`), run as the training source `onnx` runs it.
+    /// `spec.channels`), run as the training source `onnx` runs it (on ONNX Runtime's CPU
+    /// provider).
     Onnx {
         /// The model, its tap and optional text prompt (relative paths from the current folder).
         spec: Box<madiff_vision::backbones::onnx_map::OnnxMapSpec>,

@@ -90,8 +90,8 @@ const FEATURE_BATCH: usize = 16;
 
 /// A loaded frozen feature network.
 pub enum FrameNet {
-    /// MobileNetV2 and its map.
-    MobileNetV2(madiff_vision::backbones::MobileNetV2, madiff_vision::backbones::Tap),
+    /// MobileNetV2, its map and the device it runs on.
+    MobileNetV2(madiff_vision::backbones::MobileNetV2, madiff_vision::backbones::Tap, candle_core::Device),
     /// The palm detector's map.
     Palm(madiff_vision::backbones::palm_map::PalmMap),
     /// A user's ONNX model and the frame size `[w, h]` it sees.
@@ -99,17 +99,18 @@ pub enum FrameNet {
 }
 
 impl FrameNet {
-    /// Loads the network `f` names (MobileNetV2 on the CPU device, the palm model and a user's
-    /// ONNX model on ONNX Runtime's CPU provider).
+    /// Loads the network `f` names (MobileNetV2 on its device, the palm model on its ONNX
+    /// Runtime provider, a user's ONNX model on ONNX Runtime's CPU provider).
     pub fn load(f: &super::FeatureSettings) -> Result<Self> {
         Ok(match f {
-            super::FeatureSettings::MobileNetV2 { tap, weights } => Self::MobileNetV2(
-                madiff_vision::backbones::MobileNetV2::load(weights, &candle_core::Device::Cpu)?,
+            super::FeatureSettings::MobileNetV2 { tap, weights, device } => Self::MobileNetV2(
+                madiff_vision::backbones::MobileNetV2::load(weights, device)?,
                 *tap,
+                device.clone(),
             ),
-            super::FeatureSettings::Handfeat { model } => Self::Palm(
-                madiff_vision::backbones::palm_map::PalmMap::load(model, madiff_vision::Provider::Cpu, 1)?,
-            ),
+            super::FeatureSettings::Handfeat { model, provider } => {
+                Self::Palm(madiff_vision::backbones::palm_map::PalmMap::load(model, *provider, 1)?)
+            }
             super::FeatureSettings::Onnx { spec, input_size } => {
                 Self::Onnx(Box::new(crate::features::onnx::load(spec)?), *input_size)
             }
@@ -119,7 +120,7 @@ impl FrameNet {
     /// Channels of its maps.
     pub fn channels(&self) -> usize {
         match self {
-            Self::MobileNetV2(_, tap) => madiff_vision::backbones::MobileNetV2::channels(*tap),
+            Self::MobileNetV2(_, tap, _) => madiff_vision::backbones::MobileNetV2::channels(*tap),
             Self::Palm(_) => madiff_vision::backbones::palm_map::CHANNELS,
             Self::Onnx(net, _) => net.channels(),
         }
@@ -128,11 +129,10 @@ impl FrameNet {
     /// The (C, 7, 12) maps of frames, concatenated.
     fn maps(&mut self, frames: &[image::RgbImage]) -> Result<Vec<f32>> {
         match self {
-            Self::MobileNetV2(net, tap) => {
-                let device = candle_core::Device::Cpu;
+            Self::MobileNetV2(net, tap, device) => {
                 let xs = frames
                     .iter()
-                    .map(|f| madiff_vision::backbones::imagenet_input(f, 384, 224, &device))
+                    .map(|f| madiff_vision::backbones::imagenet_input(f, 384, 224, device))
                     .collect::<std::result::Result<Vec<_>, _>>()?;
                 let map = net.grid_features(&candle_core::Tensor::stack(&xs, 0)?, *tap)?;
                 Ok(map.flatten_all()?.to_vec1::<f32>()?)
