@@ -75,7 +75,10 @@ class OpenCV:
 
 def madiff_pair(binary, a_path, b_path, threads, extra=(), repeat=1):
     env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
-    cmd = [binary, "homography", "pair", a_path, b_path, "--json", "--timing", "--repeat", str(repeat), *extra]
+    # The yardstick compares estimators on wide-baseline pairs (graf's 40 degree viewpoint, warps up
+    # to 15 degrees and 1.25x), which the consecutive-frame plausibility gates are not meant for.
+    cmd = [binary, "homography", "pair", a_path, b_path, "--json", "--timing", "--repeat", str(repeat),
+           "--no-gates", *extra]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if out.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {out.stderr.strip()}")
