@@ -1,12 +1,12 @@
 //! The experiment-level operations behind `madiff train | eval | predict | report`, as library
 //! functions (the CLI only parses arguments and prints).
 
+use crate::bad_clips::{prepare_checked, BadClip};
 use crate::config::{SamplerKind, TrainConfig};
 use crate::dataset::load_split;
 use crate::error::{Result, TrainError};
-use crate::evaluate::{clip_prediction, predict_clips, predict_cvh, score, ClipPrediction};
+use crate::evaluate::{clip_prediction, predict_clips, predict_cvh, predict_prepared, score, ClipPrediction};
 use crate::experiment::Experiment;
-use crate::prepare::prepare;
 use crate::trainer::{train, TrainOptions, TrainSummary};
 use candle_core::Device;
 use madiff_data::{Clip, Format, Split};
@@ -16,7 +16,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// `madiff train`: trains the experiment of `config` on `root`'s train split, validating on its
-/// val split, into the run folder `out`, on `device`.
+/// val split, into the run folder `out`, on `device`. Every clip that cannot be used is
+/// reported in one error ([`train_run_checked`] can leave them out instead).
 pub fn train_run(
     config: &Path,
     format: Format,
@@ -26,18 +27,56 @@ pub fn train_run(
     progress: bool,
     device: &Device,
 ) -> Result<TrainSummary> {
+    train_run_checked(config, format, root, out, resume, progress, device, false).map(|(s, _)| s)
+}
+
+/// [`train_run`], where `skip_bad_clips` trains and validates on the usable clips only; returns
+/// the clips left out (train split first, then val) with the summary. Without it, the clips
+/// that cannot be used (homographies not invertible, non-finite waypoints, missing frames …)
+/// are all named in one error before anything is written.
+#[allow(clippy::too_many_arguments)]
+pub fn train_run_checked(
+    config: &Path,
+    format: Format,
+    root: &Path,
+    out: &Path,
+    resume: bool,
+    progress: bool,
+    device: &Device,
+    skip_bad_clips: bool,
+) -> Result<(TrainSummary, Vec<BadClip>)> {
     let cfg = TrainConfig::load(config)?;
     let train_clips = load_split(format, root, Split::Train)?;
     let val_clips = load_split(format, root, Split::Val).unwrap_or_default();
     let mut exp = Experiment::new(&cfg, device, true)?;
     let opts = exp.prepare_options();
-    let train_p = prepare(&train_clips, &opts)?;
-    let val_p = prepare(&val_clips, &opts)?;
+    // Both splits are checked before either error is raised, so one run names every bad clip.
+    let train_c = prepare_checked(train_clips, &opts, root, "train", skip_bad_clips);
+    let val_c = prepare_checked(val_clips, &opts, root, "val", skip_bad_clips);
+    let (train_c, val_c) = match (train_c, val_c) {
+        (Ok(t), Ok(v)) => (t, v),
+        (Err(TrainError::Input { path, msg: a, .. }), Err(TrainError::Input { msg: b, .. })) => {
+            return Err(TrainError::input(path, "train and val", format!("train: {a}\nval: {b}")));
+        }
+        (Err(e), _) | (_, Err(e)) => return Err(e),
+    };
+    if train_c.clips.is_empty() {
+        return Err(TrainError::input(root, "train", "no usable clip to train on"));
+    }
     std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
     let text = std::fs::read(config).map_err(|e| TrainError::io(config, e))?;
     madiff_data::write_atomic(&out.join("config.toml"), &text)?;
-    let frame_size = train_clips.first().map_or((960, 540), |c| c.frame_size);
-    train(&mut exp, &train_p, &val_p, out, &TrainOptions { resume, progress, stop_after: None, frame_size })
+    let frame_size = train_c.clips.first().map_or((960, 540), |c| c.frame_size);
+    let summary = train(
+        &mut exp,
+        &train_c.prepared,
+        &val_c.prepared,
+        out,
+        &TrainOptions { resume, progress, stop_after: None, frame_size },
+    )?;
+    let mut left_out = train_c.left_out;
+    left_out.extend(val_c.left_out);
+    Ok((summary, left_out))
 }
 
 /// The checkpoint file a run folder (or file path) designates: `best.safetensors` when it
@@ -64,6 +103,9 @@ pub struct EvalOutput {
     pub checkpoint: String,
     /// Reports by method (`madiff` or the run's method, and the baselines).
     pub methods: BTreeMap<String, EvalReport>,
+    /// Clips of the split that were not scored (`--skip-bad-clips`), with the reason.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub left_out: Vec<BadClip>,
 }
 
 /// Options of [`eval_run`].
@@ -87,7 +129,8 @@ pub struct EvalRunOptions {
     pub temperature: Option<f64>,
 }
 
-/// `madiff eval`: scores a checkpoint (and CVH) on one split, on `device`.
+/// `madiff eval`: scores a checkpoint (and CVH) on one split, on `device`. Every clip that
+/// cannot be used is reported in one error ([`eval_run_checked`] can leave them out instead).
 pub fn eval_run(
     checkpoint: &Path,
     format: Format,
@@ -96,6 +139,22 @@ pub fn eval_run(
     split_name: &str,
     o: &EvalRunOptions,
     device: &Device,
+) -> Result<EvalOutput> {
+    eval_run_checked(checkpoint, format, root, split, split_name, o, device, false)
+}
+
+/// [`eval_run`], where `skip_bad_clips` scores every method on the usable clips only and lists
+/// the others in [`EvalOutput::left_out`].
+#[allow(clippy::too_many_arguments)]
+pub fn eval_run_checked(
+    checkpoint: &Path,
+    format: Format,
+    root: &Path,
+    split: Split,
+    split_name: &str,
+    o: &EvalRunOptions,
+    device: &Device,
+    skip_bad_clips: bool,
 ) -> Result<EvalOutput> {
     let file = resolve_checkpoint(checkpoint)?;
     let (mut exp, _) = Experiment::load(&file, device, false)?;
@@ -113,13 +172,23 @@ pub fn eval_run(
     if clips.is_empty() {
         return Err(TrainError::input(root, split_name, "the split has no clips"));
     }
+    let checked = prepare_checked(clips, &exp.prepare_options(), root, split_name, skip_bad_clips)?;
+    let clips = checked.clips;
+    if clips.is_empty() {
+        return Err(TrainError::input(root, split_name, "no usable clip to evaluate"));
+    }
     let mut methods = BTreeMap::new();
-    let preds = predict_clips(&exp, &clips, o.samples, o.seed, o.progress)?;
+    let preds = predict_prepared(&exp, &clips, &checked.prepared, o.samples, o.seed, o.progress)?;
     methods.insert(exp.cfg.method.as_str().to_string(), score(&clips, &preds, &o.metrics)?);
     if o.cvh {
         methods.insert("cvh".to_string(), score(&clips, &predict_cvh(&clips)?, &o.metrics)?);
     }
-    let out = EvalOutput { split: split_name.to_string(), checkpoint: file.display().to_string(), methods };
+    let out = EvalOutput {
+        split: split_name.to_string(),
+        checkpoint: file.display().to_string(),
+        methods,
+        left_out: checked.left_out,
+    };
     if checkpoint.is_dir() {
         let json = serde_json::to_string_pretty(&out)
             .map_err(|e| TrainError::input_from(checkpoint, "eval", "cannot be written", e))?;

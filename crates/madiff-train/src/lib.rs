@@ -29,6 +29,7 @@
 #![warn(missing_docs)]
 
 pub mod augment;
+pub mod bad_clips;
 pub mod commands;
 pub mod config;
 pub mod dataprep;
