@@ -6,16 +6,30 @@ use common::*;
 use std::path::Path;
 use std::process::Command;
 
+/// Epochs of the chain's run: with the demo's recipe (lr 4e-3, the trajectory terms ×10,
+/// waypoints from the last observed point, deterministic DDIM at half-scale noise) enough for
+/// the tiny model to beat CVH on its training clips (ADE about 0.10 against CVH's 0.128, in
+/// about 3 s of training on 2 cores).
+const CHAIN_EPOCHS: usize = 30;
+
+/// The tiny experiment trained [`CHAIN_EPOCHS`] epochs with the demo's recipe.
+fn chain_config() -> String {
+    CONFIG.replace("lr = 2e-3\nbatch_size = 8\nepochs = 2", &format!("lr = 4e-3\nbatch_size = 8\nepochs = {CHAIN_EPOCHS}"))
+        + "origin = \"last_observed\"\n[losses]\ndecoded = 10.0\nreg = 2.0\n[sampling]\nkind = \"ddim\"\neta = 0.0\ntemperature = 0.5\n"
+}
+
 #[test]
 fn train_eval_predict_report_chain() {
     let dir = scratch("chain");
     let data = world(&dir);
     let cfg = dir.join("tiny.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
+    let config = chain_config();
+    assert!(config.contains(&format!("epochs = {CHAIN_EPOCHS}")));
+    std::fs::write(&cfg, &config).unwrap();
     let run_dir = dir.join("run");
     let summary = run(&mut train(&cfg, &data, &run_dir));
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
-    assert_eq!(s["epochs"].as_array().unwrap().len(), 2);
+    assert_eq!(s["epochs"].as_array().unwrap().len(), CHAIN_EPOCHS);
     for f in ["last.safetensors", "state.safetensors", "metrics.jsonl", "loss.png", "config.toml"] {
         assert!(run_dir.join(f).exists(), "{f} missing");
     }
@@ -25,10 +39,12 @@ fn train_eval_predict_report_chain() {
         .arg("--data")
         .arg(&data));
     let e: serde_json::Value = serde_json::from_str(&eval).unwrap();
+    let ade = |m: &str| e["methods"][m]["overall"]["ADE"].as_f64().unwrap();
     for m in ["madiff", "cvh"] {
-        let ade = e["methods"][m]["overall"]["ADE"].as_f64().unwrap();
-        assert!(ade.is_finite() && ade > 0.0, "{m}: {ade}");
+        assert!(ade(m).is_finite() && ade(m) > 0.0, "{m}: {}", ade(m));
     }
+    // A trained run forecasts its own clips better than extrapolating the last velocity.
+    assert!(ade("madiff") < ade("cvh"), "ADE: madiff {} is not below CVH's {}", ade("madiff"), ade("cvh"));
     assert!(run_dir.join("eval-train.json").exists());
     let table = run(madiff().args(["report", "--split", "train"]).arg(&run_dir));
     assert!(table.contains("| run/madiff |") && table.contains("| run/cvh |"), "{table}");
@@ -91,12 +107,12 @@ fn train_eval_predict_report_chain() {
     assert!(dir.join("user-pred/user.png").exists());
     // Resuming a finished run is a no-op that keeps the metrics.
     run(train(&cfg, &data, &run_dir).arg("--resume"));
-    assert_eq!(std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap().lines().count(), 2);
+    assert_eq!(std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap().lines().count(), CHAIN_EPOCHS);
     // Resuming with another feature source is refused, naming both.
     let other = dir.join("other-source.toml");
     std::fs::write(
         &other,
-        CONFIG.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", "source = \"none\""),
+        config.replace("source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1", "source = \"none\""),
     )
     .unwrap();
     let out = train(&other, &data, &run_dir).arg("--resume").output().unwrap();
