@@ -3,7 +3,8 @@
 use anyhow::Context;
 use clap::Args;
 use madiff_serve::client::{encode_video, Encoding, ServiceClient};
-use madiff_serve::protocol::{CanvasMode, ServerMessage, StreamOptions};
+use madiff_serve::limits::{parse_fps, parse_rate, parse_seconds, parse_seconds_or_zero};
+use madiff_serve::protocol::{CanvasMode, ClientHand, ServerMessage, StreamOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -20,7 +21,9 @@ pub struct ServeArgs {
     /// Folder of the hand models (default: installed by scripts/setup-assets.sh).
     #[arg(long)]
     models: Option<PathBuf>,
-    /// Device of the network: cpu, cuda or cuda:N.
+    /// Device of the network, its feature source and the hand tracker (ONNX Runtime's CUDA
+    /// provider; the GPU build of onnxruntime): cpu, cuda or cuda:N. Decoding, the egomotion
+    /// (SIFT and the homographies) and the keyframe image stay on the CPU.
     #[arg(long, default_value = "cpu")]
     device: String,
     /// Frames processed at once over all streams (0: one per core).
@@ -31,29 +34,43 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 0)]
     worker_threads: usize,
     /// Streams open at once.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     max_streams: usize,
     /// Pixels of one frame (width × height).
-    #[arg(long, default_value_t = 1920 * 1080)]
+    #[arg(long, default_value_t = 1920 * 1080, value_parser = clap::value_parser!(u64).range(1..))]
     max_frame_pixels: u64,
     /// Bytes of one WebSocket message or request body.
-    #[arg(long, default_value_t = 8 << 20)]
+    #[arg(long, default_value_t = 8 << 20, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     max_message_bytes: usize,
     /// Frames per second one stream may send.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, value_parser = parse_rate)]
     stream_fps: f64,
     /// HTTP requests per second over the whole service.
-    #[arg(long, default_value_t = 500.0)]
+    #[arg(long, default_value_t = 500.0, value_parser = parse_rate)]
     global_rps: f64,
     /// Samples one forecast may ask for.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     max_samples: usize,
     /// Frames waiting per stream before the oldest is dropped.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     queue_depth: usize,
-    /// Seconds a created stream may wait for its WebSocket.
-    #[arg(long, default_value_t = 60.0)]
+    /// Seconds a created stream may wait for its WebSocket, and seconds a connected client may
+    /// send nothing (no frame, no control message) before its stream ends (reason `idle`).
+    #[arg(long, default_value_t = 60.0, value_parser = parse_seconds)]
     idle_timeout: f64,
+    /// Seconds between two WebSocket pings to a connected client.
+    #[arg(long, default_value_t = 15.0, value_parser = parse_seconds)]
+    ping_interval: f64,
+    /// Seconds a client has to answer a ping before its stream ends (reason `pong timeout`).
+    #[arg(long, default_value_t = 10.0, value_parser = parse_seconds)]
+    pong_timeout: f64,
+    /// Seconds one message to a client may take to be sent before its stream ends (reason
+    /// `send timeout`: a client that stops reading).
+    #[arg(long, default_value_t = 10.0, value_parser = parse_seconds)]
+    send_timeout: f64,
+    /// `POST /v1/predict` requests waiting or running at once; beyond, 503 with Retry-After.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
+    predict_queue: usize,
     /// Detect the egomotion keypoints on frames shrunk by this factor (1: native).
     #[arg(long, default_value_t = 1.0)]
     egomotion_downscale: f64,
@@ -62,27 +79,29 @@ pub struct ServeArgs {
     /// frame itself, about 3× faster at 456×256 (docs/serve.md gives the accuracy it costs).
     #[arg(long)]
     egomotion_upsample: bool,
-    /// Most hands followed at once per stream.
-    #[arg(long, default_value_t = 2)]
+    /// Most hands followed at once per stream, and given by a client in one frame.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     max_hands: usize,
     /// While a hand is followed and fewer than --max-hands, the palm detector looks for more
     /// hands on one frame in this many (1: every frame, as `madiff predict --video`). With no
     /// hand followed it runs on every frame.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     palm_every: usize,
     /// Fast inference: the denoiser's products in bf16 on AMX tiles (f32 sums) and its scans in
     /// fused arithmetic. Forecasts about 2.5× faster on a CPU with AMX, with relative errors of
     /// about 1e-3 in those products. Refused elsewhere.
     #[arg(long)]
     bf16: bool,
-    /// Seconds given to open streams to finish on SIGTERM.
-    #[arg(long, default_value_t = 30.0)]
+    /// Seconds given to open streams and requests in flight to finish on SIGTERM or Ctrl-C (a
+    /// second signal stops at once).
+    #[arg(long, default_value_t = 30.0, value_parser = parse_seconds_or_zero)]
     grace: f64,
 }
 
 /// Runs `madiff serve` until SIGTERM or Ctrl-C.
 pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
     let device = madiff_model::parse_device(&a.device)?;
+    let provider = madiff_vision::Provider::parse(&a.device)?;
     let file = madiff_train::commands::resolve_checkpoint(&a.checkpoint)?;
     let (mut exp, _) = madiff_train::Experiment::load(&file, &device, false)
         .with_context(|| format!("loading {}", file.display()))?;
@@ -104,7 +123,6 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         a.egomotion_downscale >= 1.0 && a.egomotion_downscale.is_finite(),
         "--egomotion-downscale must be at least 1"
     );
-    anyhow::ensure!(a.palm_every >= 1, "--palm-every must be at least 1");
     let pair = madiff_geometry::PairParams {
         downscale: a.egomotion_downscale,
         sift: madiff_geometry::SiftParams { upsample: a.egomotion_upsample, ..Default::default() },
@@ -122,48 +140,83 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         queue_depth: a.queue_depth,
         max_samples: a.max_samples,
         idle_timeout_s: a.idle_timeout,
+        ping_interval_s: a.ping_interval,
+        pong_timeout_s: a.pong_timeout,
+        send_timeout_s: a.send_timeout,
+        predict_queue: a.predict_queue,
+        max_hands: a.max_hands,
         ..Default::default()
     };
+    let trackers = madiff_serve::trackers::Trackers::new(
+        a.models.clone(),
+        provider,
+        madiff_vision::hands::TrackerConfig {
+            max_hands: a.max_hands,
+            search_every: a.palm_every,
+            ..Default::default()
+        },
+        workers,
+    );
+    // Every tracker is loaded now, so that no stream's first frame waits for one. Without the
+    // models the service still serves clients that give their hands.
+    match trackers.preload() {
+        Ok(n) => eprintln!(
+            "madiff serve: hand tracker: {n} sessions in {}, shared by every stream",
+            where_(provider)
+        ),
+        Err(e) => eprintln!("madiff serve: hand tracker not available ({e}): frames must give their hands"),
+    }
+    eprintln!(
+        "madiff serve: device {} for the network, its feature source and the hand tracker; the CPU for decoding, the egomotion (SIFT, homographies) and the keyframe image",
+        a.device
+    );
     let scratch = std::env::temp_dir().join(format!("madiff-serve-{}", std::process::id()));
     let cfg = madiff_serve::ServeConfig {
-        shared: madiff_serve::Shared {
-            exp,
-            models: a.models.clone(),
-            pair,
-            tracker: madiff_vision::hands::TrackerConfig {
-                max_hands: a.max_hands.max(1),
-                search_every: a.palm_every,
-                ..Default::default()
-            },
-        },
+        shared: madiff_serve::Shared { exp, pair, trackers },
         checkpoint: file.clone(),
         limits,
         workers,
         worker_threads: per_core(a.worker_threads),
         scratch: scratch.clone(),
     };
+    let service = madiff_serve::Service::new(cfg).map_err(anyhow::Error::msg)?;
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let result = rt.block_on(async {
         let listener = tokio::net::TcpListener::bind(&a.listen)
             .await
             .with_context(|| format!("cannot listen on {}", a.listen))?;
         let addr = listener.local_addr()?;
+        let signals = madiff_serve::signals();
         eprintln!("madiff serve: {} on http://{addr} (live page at /, {workers} workers)", file.display());
-        let service = madiff_serve::Service::new(cfg);
-        madiff_serve::serve(
-            service,
-            listener,
-            madiff_serve::termination(),
-            Duration::from_secs_f64(a.grace.max(0.0)),
-        )
-        .await
-        .context("serving")?;
-        anyhow::Ok(())
+        madiff_serve::serve(service, listener, signals, Duration::from_secs_f64(a.grace))
+            .await
+            .context("serving")
     });
+    // Requests cut off at the deadline are not waited for.
+    rt.shutdown_timeout(Duration::from_millis(200));
     let _ = std::fs::remove_dir_all(&scratch);
-    result?;
-    eprintln!("madiff serve: stopped");
+    match result? {
+        madiff_serve::Stopped::Drained => eprintln!("madiff serve: stopped"),
+        madiff_serve::Stopped::Deadline => {
+            eprintln!(
+                "madiff serve: stopped at the end of the grace period ({} s), cutting off what was in flight",
+                a.grace
+            )
+        }
+        madiff_serve::Stopped::Forced => {
+            eprintln!("madiff serve: stopped at once on a second signal");
+            return Ok(ExitCode::from(1));
+        }
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Where ONNX models run, in words.
+fn where_(p: madiff_vision::Provider) -> String {
+    match p {
+        madiff_vision::Provider::Cpu => "cpu".into(),
+        madiff_vision::Provider::Cuda(n) => format!("cuda:{n}"),
+    }
 }
 
 /// `madiff client` options.
@@ -186,11 +239,11 @@ pub struct ClientArgs {
     /// Sampling seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Frames sent per second (0: as fast as the connection takes them).
-    #[arg(long, default_value_t = 8.0)]
+    /// Frames sent per second (0: as fast as the connection takes them; else 0.001 or more).
+    #[arg(long, default_value_t = 8.0, value_parser = parse_fps)]
     fps: f64,
     /// Resize frames to this width before sending.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     width: Option<u32>,
     /// Send lossless PNG instead of JPEG.
     #[arg(long)]
@@ -202,8 +255,12 @@ pub struct ClientArgs {
     /// for a run on precomputed maps (`features.source = "npy"`).
     #[arg(long)]
     maps: Option<PathBuf>,
+    /// Send each frame's hands from this file (what `madiff hands` writes, a frame per video
+    /// frame) in place of the service's tracker.
+    #[arg(long)]
+    hands: Option<PathBuf>,
     /// Concurrent streams of the same frames (more than one: a load test).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     streams: usize,
     /// Print (and with --out write) the load report instead of the answers, whatever --streams.
     #[arg(long)]
@@ -215,7 +272,6 @@ pub struct ClientArgs {
 
 /// Runs `madiff client`.
 pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
-    anyhow::ensure!(a.streams >= 1, "--streams must be at least 1");
     let encoding = if a.png { Encoding::Png } else { Encoding::Jpeg(85) };
     let mut video = encode_video(&a.video, a.width, encoding, a.max_frames)?;
     if let Some(maps) = &a.maps {
@@ -240,9 +296,16 @@ pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
         println!("{json}");
         return Ok(if report.frames_accounted { ExitCode::SUCCESS } else { ExitCode::from(1) });
     }
+    let given = match &a.hands {
+        Some(path) => Some(client_hands(path, video.frames.len())?),
+        None => None,
+    };
+    let hands_of = |i: usize| given.as_ref().map(|g| g[i].clone()).unwrap_or_default();
+    let hands: Option<&(dyn Fn(usize) -> Vec<ClientHand> + Sync)> =
+        if given.is_some() { Some(&hands_of) } else { None };
     let mut lines = String::new();
     let client = ServiceClient::new(&a.server);
-    let report = rt.block_on(client.stream(&opts, &video, a.fps, None, &mut |m| {
+    let report = rt.block_on(client.stream(&opts, &video, a.fps, hands, &mut |m| {
         let line = serde_json::to_string(m).unwrap_or_default();
         match m {
             ServerMessage::Forecast(f) => {
@@ -283,4 +346,35 @@ pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
     });
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(ExitCode::SUCCESS)
+}
+
+/// Every frame's hands from a `madiff hands` file, as a client gives them (`frames` frames; the
+/// file must cover them).
+fn client_hands(path: &std::path::Path, frames: usize) -> anyhow::Result<Vec<Vec<ClientHand>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let file: madiff_vision::hands::HandsFile = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a hands file (madiff hands)", path.display()))?;
+    anyhow::ensure!(
+        file.frames.len() >= frames,
+        "{}: frames: {} frames of hands for {frames} video frames",
+        path.display(),
+        file.frames.len()
+    );
+    Ok(file.frames[..frames]
+        .iter()
+        .map(|f| {
+            f.hands
+                .iter()
+                .map(|h| ClientHand {
+                    id: h.id,
+                    position: h.box_centre,
+                    side: Some(match h.handedness {
+                        madiff_vision::hands::Side::Left => "left".into(),
+                        madiff_vision::hands::Side::Right => "right".into(),
+                    }),
+                    bbox: Some(h.bbox),
+                })
+                .collect()
+        })
+        .collect())
 }

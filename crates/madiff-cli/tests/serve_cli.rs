@@ -37,7 +37,7 @@ impl Server {
         let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
         let url = loop {
             let line = lines.next().expect("madiff serve ended before listening").unwrap();
-            if let Some(rest) = line.split(" on ").nth(1) {
+            if let Some(rest) = line.split(" on ").nth(1).filter(|_| line.contains("http://")) {
                 break rest.split_whitespace().next().unwrap().to_string();
             }
         };
@@ -402,7 +402,21 @@ fn a_client_that_never_reads_stalls_no_other_stream() {
     use std::sync::Arc;
     let dir = scratch("slow");
     let run_dir = tiny_run(&dir, CONFIG);
-    let server = Server::start(&run_dir, &["--stream-fps", "100000"]);
+    // Its pings and sends would end the stream of a client that never reads (see the in-process
+    // tests of madiff-serve); here they are set long so that it stays for the whole test.
+    let server = Server::start(
+        &run_dir,
+        &[
+            "--stream-fps",
+            "100000",
+            "--ping-interval",
+            "600",
+            "--pong-timeout",
+            "600",
+            "--send-timeout",
+            "600",
+        ],
+    );
     let video = panning(24, (96, 54));
     let rt = runtime();
     rt.block_on(async {
@@ -601,6 +615,18 @@ fn client_maps_feed_a_run_on_precomputed_maps() {
     let arr = madiff_data::npy::NdArray::from_f32(vec![12, 12, 7, 12], values).unwrap();
     madiff_data::npy::write(&maps_file, &arr).unwrap();
     let answers = dir.join("answers.jsonl");
+    // The frames' hands as `madiff hands` writes them, so that no hand tracker is needed.
+    let hands_file = dir.join("hands.json");
+    let records: Vec<serde_json::Value> = (0..12)
+        .map(|i| {
+            let [x, y] = hand(0, i)[0].position;
+            serde_json::json!({"frame": i, "hands": [{"id": 1, "handedness": "right", "handedness_score": 1.0,
+                "score": 1.0, "palm_score": null, "box": [x - 5.0, y - 3.0, x + 5.0, y + 3.0],
+                "box_centre": [x, y], "centroid": [x, y], "landmarks": []}]})
+        })
+        .collect();
+    let file = serde_json::json!({"source": "frames", "frame_size": [96, 54], "frames": records});
+    std::fs::write(&hands_file, serde_json::to_vec(&file).unwrap()).unwrap();
     let client = |maps: &Path| {
         madiff()
             .args([
@@ -618,6 +644,8 @@ fn client_maps_feed_a_run_on_precomputed_maps() {
             .arg(&frames_dir)
             .arg("--maps")
             .arg(maps)
+            .arg("--hands")
+            .arg(&hands_file)
             .arg("--out")
             .arg(&answers)
             .output()
@@ -626,9 +654,10 @@ fn client_maps_feed_a_run_on_precomputed_maps() {
     let out = client(&maps_file);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = std::fs::read_to_string(&answers).unwrap();
-    // The synthetic frames show no hand for the service's tracker, so there is no forecast, but
-    // every frame is taken with its map: a frame without one would be refused.
+    // Every frame is taken with its map (a frame without one would be refused) and its hand, and
+    // every keyframe from the first full window on is forecast.
     assert_eq!(text.lines().filter(|l| l.contains("\"type\":\"observed\"")).count(), 12, "{text}");
+    assert_eq!(text.lines().filter(|l| l.contains("\"type\":\"forecast\"")).count(), 12 - 6, "{text}");
     assert!(!text.contains("\"type\":\"error\""), "{text}");
     // Maps of the wrong layout: refused, naming the file, before anything is sent.
     let bad = dir.join("bad.npy");
@@ -931,6 +960,126 @@ fn the_live_page_streams_a_clip_and_draws_forecasts() {
     assert!(forecasts >= 1, "no forecast drawn: {text}");
     assert!(text.contains("stream ended"), "{text}");
     assert!(drawn > 20, "the forecast is not on the canvas ({drawn} pixels): {text}");
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every duration, rate and count of `serve` and `client` is checked when the command line is
+/// read: a value that would panic, or silently refuse everything, or be taken as another, is
+/// refused naming the flag, before any checkpoint is read.
+#[test]
+fn unusable_durations_rates_and_counts_are_refused_at_parse_time() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["serve", "--grace", "inf"], "--grace"),
+        (&["serve", "--grace", "-1"], "--grace"),
+        (&["serve", "--idle-timeout", "inf"], "--idle-timeout"),
+        (&["serve", "--idle-timeout", "0"], "--idle-timeout"),
+        (&["serve", "--ping-interval", "NaN"], "--ping-interval"),
+        (&["serve", "--pong-timeout", "1e300"], "--pong-timeout"),
+        (&["serve", "--send-timeout", "-3"], "--send-timeout"),
+        (&["serve", "--stream-fps", "-5"], "--stream-fps"),
+        (&["serve", "--stream-fps", "NaN"], "--stream-fps"),
+        (&["serve", "--global-rps", "NaN"], "--global-rps"),
+        (&["serve", "--global-rps", "0"], "--global-rps"),
+        (&["serve", "--queue-depth", "0"], "--queue-depth"),
+        (&["serve", "--max-hands", "0"], "--max-hands"),
+        (&["serve", "--max-streams", "0"], "--max-streams"),
+        (&["serve", "--predict-queue", "0"], "--predict-queue"),
+        (&["serve", "--palm-every", "0"], "--palm-every"),
+        (&["client", "--fps", "1e-300", "clip.mp4"], "--fps"),
+        (&["client", "--fps", "-1", "clip.mp4"], "--fps"),
+        (&["client", "--fps", "inf", "clip.mp4"], "--fps"),
+        (&["client", "--streams", "0", "clip.mp4"], "--streams"),
+        (&["client", "--width", "0", "clip.mp4"], "--width"),
+    ];
+    for (args, flag) in cases {
+        let mut cmd = madiff();
+        cmd.args(*args);
+        if args[0] == "serve" {
+            cmd.args(["--checkpoint", "no-such-run"]);
+        }
+        let out = cmd.output().unwrap();
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(flag) && !e.contains("no-such-run") && !e.contains("panicked"), "{args:?}: {e}");
+    }
+    let out = madiff().args(["serve", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    assert!(help.contains("stay on the CPU"), "{help}");
+}
+
+/// A request still in flight (a body that never completes) holds the drain only until the end of
+/// the grace period; a second SIGTERM stops the service at once (exit status 1).
+#[test]
+fn a_hung_request_holds_shutdown_only_for_the_grace_period_and_a_second_sigterm_ends_it() {
+    use std::io::Write;
+    let dir = scratch("hung");
+    let run_dir = tiny_run(&dir, CONFIG);
+    let hang = |url: &str| {
+        let mut s = std::net::TcpStream::connect(url.trim_start_matches("http://")).unwrap();
+        s.write_all(b"POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Length: 5000\r\n\r\n{\"frames\"")
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        s
+    };
+    let term = |pid: u32| {
+        assert!(Command::new("kill").args(["-TERM", &pid.to_string()]).status().unwrap().success())
+    };
+    let wait = |server: &mut Server, limit: Duration| {
+        let t = Instant::now();
+        loop {
+            if let Some(s) = server.child.try_wait().unwrap() {
+                return (s, t.elapsed());
+            }
+            assert!(t.elapsed() < limit, "madiff serve did not stop within {limit:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // One signal: the grace period of 1 s, then the request is cut off.
+    let mut server = Server::start(&run_dir, &["--grace", "1"]);
+    let held = hang(&server.url);
+    term(server.child.id());
+    let (status, took) = wait(&mut server, Duration::from_secs(10));
+    assert!(status.success() && took >= Duration::from_millis(900), "{status:?} after {took:?}");
+    drop(held);
+    // Two signals: at once, whatever the grace period.
+    let mut server = Server::start(&run_dir, &["--grace", "600"]);
+    let held = hang(&server.url);
+    term(server.child.id());
+    std::thread::sleep(Duration::from_millis(300));
+    term(server.child.id());
+    let (status, took) = wait(&mut server, Duration::from_secs(5));
+    assert!(status.code() == Some(1) && took < Duration::from_secs(2), "{status:?} after {took:?}");
+    drop(held);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The service's hand trackers are one pool of as many sessions as workers, loaded at start,
+/// however many streams track hands.
+#[test]
+#[ignore = "needs scripts/setup-assets.sh"]
+fn streams_share_one_pool_of_hand_trackers() {
+    let dir = scratch("trackers");
+    let run_dir = tiny_run(&dir, CONFIG);
+    let server = Server::start(&run_dir, &["--workers", "2"]);
+    let video = panning(8, (96, 54));
+    let rt = runtime();
+    let sessions = rt.block_on(async {
+        let c = ServiceClient::new(&server.url);
+        let tasks: Vec<_> = (0..6)
+            .map(|_| {
+                let (c, v) = (c.clone(), video.clone());
+                tokio::spawn(async move { c.stream(&opts(1, 1), &v, 20.0, None, &mut |_| {}).await.unwrap() })
+            })
+            .collect();
+        for t in tasks {
+            let r = t.await.unwrap();
+            assert!(frames_accounted(&r) && r.errors.is_empty(), "{r:?}");
+        }
+        let (_, body) = c.request("GET", "/metrics", None).await.unwrap();
+        metric(&String::from_utf8(body).unwrap(), "madiff_tracker_sessions ")
+    });
+    assert_eq!(sessions, 2.0, "6 streams, 2 workers");
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -202,6 +202,12 @@ impl ServiceClient {
         hands: Option<&(dyn Fn(usize) -> Vec<ClientHand> + Sync)>,
         on_message: &mut (dyn FnMut(&ServerMessage) + Send),
     ) -> Result<StreamReport, ClientError> {
+        if !(fps == 0.0 || (fps.is_finite() && fps >= 1e-3)) {
+            return Err(ClientError::Service {
+                url: self.base.clone(),
+                message: format!("{fps} frames per second: 0 (as fast as possible) or at least 0.001"),
+            });
+        }
         let created = self.create_stream(opts).await?;
         let ws_url = format!("{}{}", self.base.replacen("http", "ws", 1), created.ws);
         let err = |m: String| ClientError::Service { url: ws_url.clone(), message: m };
@@ -228,7 +234,8 @@ impl ServiceClient {
         let sender = tokio::spawn(async move {
             for (i, msg) in frames.into_iter().enumerate() {
                 if fps > 0.0 {
-                    let due = started + Duration::from_secs_f64(i as f64 / fps);
+                    let due =
+                        started + Duration::try_from_secs_f64(i as f64 / fps).unwrap_or(Duration::MAX / 4);
                     tokio::time::sleep_until(due.into()).await;
                 }
                 if let Ok(mut t) = times.lock() {

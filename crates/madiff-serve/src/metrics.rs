@@ -71,6 +71,16 @@ pub struct Metrics {
     pub active_streams: AtomicU64,
     /// Streams opened since start.
     pub streams_opened: AtomicU64,
+    /// Streams ended since start, by the reason of their `end` message.
+    streams_ended: Mutex<BTreeMap<String, u64>>,
+    /// `POST /v1/predict` requests waiting or running now.
+    pub predict_queued: AtomicU64,
+    /// `POST /v1/predict` requests refused because the queue was full.
+    pub predict_refused: AtomicU64,
+    /// `POST /v1/predict` requests whose work was dropped because their client left.
+    pub predict_abandoned: AtomicU64,
+    /// Hand tracker sessions loaded.
+    pub tracker_sessions: AtomicU64,
 }
 
 impl Metrics {
@@ -82,6 +92,18 @@ impl Metrics {
         if let Ok(mut m) = self.request_latency.lock() {
             m.entry(route.to_string()).or_default().observe(secs);
         }
+    }
+
+    /// Counts one stream ended for `reason`.
+    pub fn stream_ended(&self, reason: &str) {
+        if let Ok(mut m) = self.streams_ended.lock() {
+            *m.entry(reason.to_string()).or_default() += 1;
+        }
+    }
+
+    /// Streams ended for `reason` so far.
+    pub fn streams_ended(&self, reason: &str) -> u64 {
+        self.streams_ended.lock().map(|m| m.get(reason).copied().unwrap_or(0)).unwrap_or(0)
     }
 
     /// Records the stages of one keyframe.
@@ -168,6 +190,41 @@ impl Metrics {
         );
         counter(&mut out, "madiff_streams_opened_total", "Streams opened.", &self.streams_opened, "counter");
         counter(&mut out, "madiff_active_streams", "Streams open now.", &self.active_streams, "gauge");
+        let _ = writeln!(out, "# HELP madiff_streams_ended_total Streams ended, by reason.");
+        let _ = writeln!(out, "# TYPE madiff_streams_ended_total counter");
+        if let Ok(m) = self.streams_ended.lock() {
+            for (reason, n) in m.iter() {
+                let _ = writeln!(out, "madiff_streams_ended_total{{reason=\"{reason}\"}} {n}");
+            }
+        }
+        counter(
+            &mut out,
+            "madiff_predict_queued",
+            "POST /v1/predict requests waiting or running.",
+            &self.predict_queued,
+            "gauge",
+        );
+        counter(
+            &mut out,
+            "madiff_predict_refused_total",
+            "POST /v1/predict requests refused with 503: the queue was full.",
+            &self.predict_refused,
+            "counter",
+        );
+        counter(
+            &mut out,
+            "madiff_predict_abandoned_total",
+            "POST /v1/predict requests whose work was dropped: their client left.",
+            &self.predict_abandoned,
+            "counter",
+        );
+        counter(
+            &mut out,
+            "madiff_tracker_sessions",
+            "Hand tracker sessions loaded (shared by every stream).",
+            &self.tracker_sessions,
+            "gauge",
+        );
         out
     }
 }

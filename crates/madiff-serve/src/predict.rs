@@ -87,15 +87,26 @@ fn decode_map(b64: &str) -> Result<Vec<f32>, String> {
     crate::protocol::map_values(&bytes)
 }
 
-/// Runs one predict request (blocking).
+/// Runs one predict request (blocking). `cancelled` is asked before every frame: once it says
+/// the client has left, the request stops there (field `request`).
 pub fn predict(
     shared: &Shared,
     req: PredictRequest,
     limits: &Limits,
     scratch: PathBuf,
+    cancelled: &dyn Fn() -> bool,
 ) -> Result<PredictAnswer, FrameError> {
     let err = |f: &str, m: String| FrameError { field: f.into(), message: m };
     limits.check_options(&req.options).map_err(|(f, m)| err(&format!("options.{f}"), m))?;
+    if req.frame_count() > limits.max_predict_frames {
+        return Err(err(
+            "frames",
+            format!("{} frames: the limit is {}", req.frame_count(), limits.max_predict_frames),
+        ));
+    }
+    for (i, f) in req.frames.iter().enumerate() {
+        crate::stream::check_hand_count(f.hands.as_deref(), limits.max_hands, &format!("frames[{i}].hands"))?;
+    }
     match (req.frames.is_empty(), req.clip) {
         (false, Some(_)) => Err(err("clip", "give frames or clip, not both".into())),
         (true, None) => Err(err("frames", "give frames or clip".into())),
@@ -105,6 +116,9 @@ pub fn predict(
             opts.every = 1;
             let mut state = StreamState::new(shared, opts, scratch, false)?;
             for (i, f) in req.frames.iter().enumerate() {
+                if cancelled() {
+                    return Err(err("request", "the client left".into()));
+                }
                 let bytes = decode_base64(&f.image).map_err(|m| err(&format!("frames[{i}].image"), m))?;
                 let map = f
                     .features

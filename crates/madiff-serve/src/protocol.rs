@@ -276,6 +276,23 @@ pub fn map_values(bytes: &[u8]) -> Result<Vec<f32>, String> {
     }
 }
 
+/// Parses a JSON body (an empty or blank body is `{}`); the error names the field at fault where
+/// serde names one (else `body`) and says what is wrong.
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, (String, String)> {
+    let body = if body.iter().all(u8::is_ascii_whitespace) { &b"{}"[..] } else { body };
+    serde_json::from_slice(body).map_err(|e| {
+        let msg = e.to_string();
+        // An empty key (`{"": 1}`) names no field: the body is at fault.
+        let field = msg
+            .split('`')
+            .nth(1)
+            .filter(|f| !f.is_empty() && msg.contains("field"))
+            .unwrap_or("body")
+            .to_string();
+        (field, format!("invalid request body: {msg}"))
+    })
+}
+
 /// The JSON body of an error answer.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ErrorBody {

@@ -7,6 +7,14 @@
 //! oldest one, counted and reported) and a bounded buffer of answers (a client that does not
 //! read loses answers, counted, and never holds up the service). Frames are processed on a fixed
 //! pool of `workers` threads ([`ComputePool`]), one at a time per stream.
+//!
+//! Nothing a client does holds a slot for ever: a stream whose WebSocket never connects (or whose
+//! upgrade fails) is removed after the idle timeout; a connected stream ends when its client
+//! sends nothing for the idle timeout (`idle`), leaves a ping unanswered past the pong timeout
+//! (`pong timeout`) or does not take a message within the send timeout (`send timeout`).
+//! `POST /v1/predict` requests wait in a bounded queue (`503` with `Retry-After` beyond), and a
+//! request whose client has left is dropped before or between its frames. On shutdown, streams
+//! and requests in flight share one grace period; a second signal ends the service at once.
 
 use crate::limits::{Limits, TokenBucket};
 use crate::metrics::Metrics;
@@ -27,11 +35,12 @@ use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use futures_util::{SinkExt, StreamExt};
 use std::collections::{HashMap, VecDeque};
+use std::future::IntoFuture;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tokio::sync::{mpsc, Notify};
+use tokio::sync::{mpsc, oneshot, Notify};
 
 /// What the service is started with.
 pub struct ServeConfig {
@@ -59,6 +68,18 @@ struct Pending {
     arrived: Instant,
 }
 
+/// Where a stream's WebSocket stands. Changed only under the lock of the service's stream map, so
+/// that the reaper and an upgrade never race (see [`Service::claim_socket`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Socket {
+    /// No socket since this instant: none yet, or its upgrade failed.
+    Waiting(Instant),
+    /// An upgrade was answered and has not completed yet.
+    Upgrading,
+    /// Connected.
+    Connected,
+}
+
 /// A stream's handle, shared by its WebSocket session, its worker and the routes.
 struct StreamHandle {
     id: String,
@@ -67,8 +88,9 @@ struct StreamHandle {
     /// Set when the stream must stop: the reason given in its last message.
     stop: Mutex<Option<String>>,
     stopped: Notify,
-    connected: AtomicBool,
-    created: Instant,
+    socket: Mutex<Socket>,
+    /// When the oldest unanswered ping was sent.
+    ping_sent: Mutex<Option<Instant>>,
     rate: Mutex<TokenBucket>,
     processed: AtomicU64,
     dropped: AtomicU64,
@@ -101,6 +123,8 @@ pub struct Service {
     compute: ComputePool,
     global_rate: Mutex<TokenBucket>,
     next_id: AtomicU64,
+    /// `POST /v1/predict` requests holding a place in the queue.
+    predict_slots: AtomicUsize,
     sessions: AtomicUsize,
     sessions_done: Notify,
     draining: AtomicBool,
@@ -112,26 +136,58 @@ pub struct Service {
 pub struct ApiError {
     status: StatusCode,
     body: ErrorBody,
+    /// Seconds after which the client may try again (the `Retry-After` header).
+    retry_after: Option<u64>,
 }
 
 impl ApiError {
     /// An error with `status` about `field`.
     pub fn new(status: StatusCode, field: &str, error: impl Into<String>) -> Self {
-        Self { status, body: ErrorBody { error: error.into(), field: field.into() } }
+        Self { status, body: ErrorBody { error: error.into(), field: field.into() }, retry_after: None }
+    }
+
+    /// The same error, telling the client to try again after `secs` seconds.
+    pub fn retry_after(mut self, secs: u64) -> Self {
+        self.retry_after = Some(secs);
+        self
     }
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.status, Json(self.body)).into_response()
+        let mut resp = (self.status, Json(self.body)).into_response();
+        if let Some(s) = self.retry_after {
+            resp.headers_mut().insert(header::RETRY_AFTER, header::HeaderValue::from(s));
+        }
+        resp
     }
 }
 
+/// How [`serve`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stopped {
+    /// Every stream and request finished within the grace period.
+    Drained,
+    /// The grace period ran out with streams or requests still in flight; they were cut off.
+    Deadline,
+    /// A second signal came during the drain: everything was cut off at once.
+    Forced,
+}
+
+/// How often the idle and pong deadlines are checked: a quarter of the shortest, between 10 ms
+/// and 1 s.
+fn check_period(l: &Limits) -> Duration {
+    let shortest = l.idle_timeout_s.min(l.pong_timeout_s);
+    Limits::duration(shortest / 4.0).clamp(Duration::from_millis(10), Duration::from_secs(1))
+}
+
 impl Service {
-    /// A service over `cfg` (nothing listens yet: see [`Service::router`] and [`serve`]).
-    pub fn new(cfg: ServeConfig) -> Arc<Self> {
+    /// A service over `cfg` (nothing listens yet: see [`Service::router`] and [`serve`]); the
+    /// error names a limit that cannot be used ([`Limits::validate`]).
+    pub fn new(cfg: ServeConfig) -> Result<Arc<Self>, String> {
+        cfg.limits.validate().map_err(|(field, m)| format!("limit {field}: {m}"))?;
         let rps = cfg.limits.global_rps;
-        Arc::new(Self {
+        Ok(Arc::new(Self {
             shared: Arc::new(cfg.shared),
             checkpoint: cfg.checkpoint,
             scratch: cfg.scratch,
@@ -140,12 +196,18 @@ impl Service {
             compute: ComputePool::new(cfg.workers, cfg.worker_threads),
             global_rate: Mutex::new(TokenBucket::new(rps, rps.max(1.0))),
             next_id: AtomicU64::new(1),
+            predict_slots: AtomicUsize::new(0),
             sessions: AtomicUsize::new(0),
             sessions_done: Notify::new(),
             draining: AtomicBool::new(false),
             started: Instant::now(),
             limits: cfg.limits,
-        })
+        }))
+    }
+
+    /// What every stream shares (the model, the trackers).
+    pub fn shared(&self) -> &Shared {
+        &self.shared
     }
 
     /// The service's metrics.
@@ -172,12 +234,15 @@ impl Service {
     /// Stops taking frames and streams, lets every stream finish the frame it is processing,
     /// and waits (at most `grace`) until every stream has said its last message.
     pub async fn drain(&self, grace: Duration) {
+        self.drain_until(tokio::time::Instant::now() + grace).await
+    }
+
+    async fn drain_until(&self, deadline: tokio::time::Instant) {
         self.draining.store(true, Ordering::SeqCst);
         let handles: Vec<_> = self.streams.lock().map(|m| m.values().cloned().collect()).unwrap_or_default();
         for h in &handles {
             h.stop_with("shutdown");
         }
-        let deadline = tokio::time::Instant::now() + grace;
         while self.sessions.load(Ordering::SeqCst) > 0 {
             let wait = self.sessions_done.notified();
             if self.sessions.load(Ordering::SeqCst) == 0 {
@@ -193,82 +258,187 @@ impl Service {
         }
     }
 
-    /// Removes streams that have had no WebSocket for longer than the idle timeout.
+    /// Removes streams that have had no WebSocket for the idle timeout: never connected, or
+    /// whose upgrade failed that long ago.
     fn reap_idle(&self) {
-        let timeout = Duration::from_secs_f64(self.limits.idle_timeout_s.max(0.0));
-        if let Ok(mut m) = self.streams.lock() {
-            let before = m.len();
-            m.retain(|_, h| h.connected.load(Ordering::SeqCst) || h.created.elapsed() < timeout);
-            let removed = before - m.len();
-            if removed > 0 {
-                self.metrics.active_streams.fetch_sub(removed as u64, Ordering::SeqCst);
-                tracing::info!("removed {removed} streams never connected within {:?}", timeout);
+        let timeout = Limits::duration(self.limits.idle_timeout_s);
+        let removed: Vec<Arc<StreamHandle>> = match self.streams.lock() {
+            Ok(mut m) => {
+                let idle: Vec<String> = m
+                    .iter()
+                    .filter(|(_, h)| {
+                        matches!(h.socket.lock().map(|s| *s), Ok(Socket::Waiting(since)) if since.elapsed() >= timeout)
+                    })
+                    .map(|(id, _)| id.clone())
+                    .collect();
+                idle.iter().filter_map(|id| m.remove(id)).collect()
             }
+            Err(_) => Vec::new(),
+        };
+        for h in &removed {
+            h.stop_with("no socket");
+            self.metrics.active_streams.fetch_sub(1, Ordering::SeqCst);
+            self.metrics.stream_ended("no socket");
+        }
+        if !removed.is_empty() {
+            tracing::info!("removed {} streams without a WebSocket for {:?}", removed.len(), timeout);
         }
     }
 
-    fn remove(&self, id: &str) -> Option<Arc<StreamHandle>> {
+    /// Takes stream `id`'s socket for an upgrade: under the map's lock, so that the reaper
+    /// cannot remove the stream between the look-up and the claim.
+    fn claim_socket(&self, id: &str) -> Result<Arc<StreamHandle>, ApiError> {
+        let m = self
+            .streams
+            .lock()
+            .map_err(|_| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "streams", "lock"))?;
+        let h = m
+            .get(id)
+            .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, "id", format!("no stream {id:?}")))?;
+        let mut socket = h
+            .socket
+            .lock()
+            .map_err(|_| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "socket", "lock"))?;
+        match *socket {
+            Socket::Waiting(_) => {
+                *socket = Socket::Upgrading;
+                Ok(h.clone())
+            }
+            _ => Err(ApiError::new(
+                StatusCode::CONFLICT,
+                "id",
+                format!("stream {id:?} already has a WebSocket"),
+            )),
+        }
+    }
+
+    /// Sets a claimed socket's state (connected, or waiting again after a failed upgrade).
+    fn set_socket(&self, h: &StreamHandle, to: Socket) {
+        let _map = self.streams.lock();
+        if let Ok(mut s) = h.socket.lock() {
+            *s = to;
+        }
+    }
+
+    /// Removes stream `id` from the map, counting it as ended for `reason`.
+    fn remove(&self, id: &str, reason: &str) -> Option<Arc<StreamHandle>> {
         let h = self.streams.lock().ok()?.remove(id);
         if h.is_some() {
             self.metrics.active_streams.fetch_sub(1, Ordering::SeqCst);
+            self.metrics.stream_ended(reason);
         }
         h
     }
 }
 
-/// Serves `service` on `listener` until `shutdown` resolves, then drains the streams (at most
-/// `grace`) and returns.
+/// Serves `service` on `listener`. The first message on `signals` starts the shutdown: streams
+/// end (reason `shutdown`), then requests in flight finish, all within `grace` of the signal; a
+/// second message ends everything at once. Returns how it ended.
 pub async fn serve(
     service: Arc<Service>,
     listener: tokio::net::TcpListener,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    mut signals: mpsc::UnboundedReceiver<()>,
     grace: Duration,
-) -> std::io::Result<()> {
+) -> std::io::Result<Stopped> {
     let reaper = {
         let s = service.clone();
+        let every = check_period(&s.limits);
         tokio::spawn(async move {
             loop {
-                tokio::time::sleep(Duration::from_secs(1)).await;
+                tokio::time::sleep(every).await;
                 s.reap_idle();
             }
         })
     };
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let svc = service.clone();
-    let signal = async move {
-        shutdown.await;
-        tracing::info!("shutting down: draining the open streams");
-        // Streams end first (their sockets are upgraded connections the server does not wait for).
-        svc.drain(grace).await;
-        let _ = tx.send(());
-    };
-    let app = service.router();
-    let server = axum::serve(listener, app).with_graceful_shutdown(async move {
-        signal.await;
-    });
-    let result = server.await;
-    let _ = rx.await;
-    reaper.abort();
-    result
-}
-
-/// Resolves on SIGTERM or Ctrl-C.
-pub async fn termination() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
-    #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
+    let (first_tx, first_rx) = oneshot::channel::<()>();
+    let (force_tx, force_rx) = oneshot::channel::<()>();
+    let listen = tokio::spawn(async move {
+        if signals.recv().await.is_some() {
+            let _ = first_tx.send(());
+            if signals.recv().await.is_some() {
+                let _ = force_tx.send(());
             }
-            Err(_) => std::future::pending::<()>().await,
+        }
+        // No more signals can come: never resolve.
+        std::future::pending::<()>().await
+    });
+    let (drained_tx, drained_rx) = oneshot::channel::<tokio::time::Instant>();
+    let svc = service.clone();
+    let graceful = async move {
+        if first_rx.await.is_err() {
+            std::future::pending::<()>().await;
+        }
+        let deadline = tokio::time::Instant::now() + grace;
+        tracing::info!("shutting down: draining the open streams (a second signal stops at once)");
+        // Streams end first (their sockets are upgraded connections the server does not wait for).
+        svc.drain_until(deadline).await;
+        let _ = drained_tx.send(deadline);
+    };
+    let server = axum::serve(listener, service.router()).with_graceful_shutdown(graceful).into_future();
+    let cut_off = async move {
+        match drained_rx.await {
+            Ok(deadline) => tokio::time::sleep_until(deadline).await,
+            Err(_) => std::future::pending().await,
         }
     };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+    let forced = async move {
+        if force_rx.await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    let outcome = tokio::select! {
+        r = server => r.map(|_| Stopped::Drained),
+        _ = cut_off => {
+            tracing::warn!(
+                "requests or streams still in flight after the grace period of {:?}: cut off",
+                grace
+            );
+            Ok(Stopped::Deadline)
+        }
+        _ = forced => {
+            tracing::warn!("a second signal: stopping at once");
+            Ok(Stopped::Forced)
+        }
+    };
+    reaper.abort();
+    listen.abort();
+    outcome
+}
+
+/// Every SIGTERM and Ctrl-C (SIGINT) from now on, one message each (for [`serve`]). Must be
+/// called inside a tokio runtime.
+pub fn signals() -> mpsc::UnboundedReceiver<()> {
+    let (tx, rx) = mpsc::unbounded_channel();
+    tokio::spawn(async move {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, Signal, SignalKind};
+            async fn next(s: &mut Option<Signal>) {
+                let got = match s {
+                    Some(s) => s.recv().await.is_some(),
+                    None => false,
+                };
+                if !got {
+                    std::future::pending::<()>().await;
+                }
+            }
+            let mut term = signal(SignalKind::terminate()).ok();
+            let mut int = signal(SignalKind::interrupt()).ok();
+            loop {
+                tokio::select! { _ = next(&mut term) => {}, _ = next(&mut int) => {} }
+                if tx.send(()).is_err() {
+                    break;
+                }
+            }
+        }
+        #[cfg(not(unix))]
+        loop {
+            if tokio::signal::ctrl_c().await.is_err() || tx.send(()).is_err() {
+                break;
+            }
+        }
+    });
+    rx
 }
 
 async fn count_requests(State(svc): State<Arc<Service>>, req: Request, next: Next) -> Response {
@@ -314,6 +484,7 @@ async fn healthz(State(svc): State<Arc<Service>>) -> Json<serde_json::Value> {
 }
 
 async fn metrics(State(svc): State<Arc<Service>>) -> impl IntoResponse {
+    svc.metrics.tracker_sessions.store(svc.shared.trackers.sessions() as u64, Ordering::Relaxed);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], svc.metrics.render())
 }
 
@@ -323,12 +494,7 @@ fn parse_body<T: serde::de::DeserializeOwned>(
     body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> Result<T, ApiError> {
     let body = body.map_err(|e| ApiError::new(e.status(), "body", e.body_text()))?;
-    let body = if body.iter().all(u8::is_ascii_whitespace) { &b"{}"[..] } else { &body[..] };
-    serde_json::from_slice(body).map_err(|e| {
-        let msg = e.to_string();
-        let field = msg.split('`').nth(1).filter(|_| msg.contains("field")).unwrap_or("body").to_string();
-        ApiError::new(StatusCode::BAD_REQUEST, &field, format!("invalid request body: {msg}"))
-    })
+    crate::protocol::parse_json(&body).map_err(|(field, m)| ApiError::new(StatusCode::BAD_REQUEST, &field, m))
 }
 
 async fn create_stream(
@@ -363,8 +529,8 @@ async fn create_stream(
         wake: Notify::new(),
         stop: Mutex::new(None),
         stopped: Notify::new(),
-        connected: AtomicBool::new(false),
-        created: Instant::now(),
+        socket: Mutex::new(Socket::Waiting(Instant::now())),
+        ping_sent: Mutex::new(None),
         processed: AtomicU64::new(0),
         dropped: AtomicU64::new(0),
         forecasts: AtomicU64::new(0),
@@ -394,7 +560,7 @@ async fn delete_stream(
     State(svc): State<Arc<Service>>,
     UrlPath(id): UrlPath<String>,
 ) -> Result<StatusCode, ApiError> {
-    match svc.remove(&id) {
+    match svc.remove(&id, "deleted") {
         Some(h) => {
             h.stop_with("deleted");
             Ok(StatusCode::NO_CONTENT)
@@ -408,33 +574,30 @@ async fn open_ws(
     UrlPath(id): UrlPath<String>,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
-    let handle = svc
-        .streams
-        .lock()
-        .ok()
-        .and_then(|m| m.get(&id).cloned())
-        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, "id", format!("no stream {id:?}")))?;
+    if !svc.streams.lock().is_ok_and(|m| m.contains_key(&id)) {
+        return Err(ApiError::new(StatusCode::NOT_FOUND, "id", format!("no stream {id:?}")));
+    }
     if svc.draining.load(Ordering::SeqCst) {
         return Err(ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "service", "shutting down"));
     }
     let ws = ws.map_err(|e| ApiError::new(e.status(), "upgrade", format!("not a WebSocket request: {e}")))?;
-    if handle.connected.swap(true, Ordering::SeqCst) {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
-            "id",
-            format!("stream {id:?} already has a WebSocket"),
-        ));
-    }
+    let handle = svc.claim_socket(&id)?;
     svc.sessions.fetch_add(1, Ordering::SeqCst);
     let max = svc.limits.max_message_bytes;
     Ok(ws
         .max_message_size(max)
         .max_frame_size(max)
         .on_failed_upgrade({
-            let svc = svc.clone();
-            move |_| end_session(&svc)
+            let (svc, handle) = (svc.clone(), handle.clone());
+            move |e| {
+                // The stream waits for a socket again, and is reaped after the idle timeout.
+                tracing::info!(stream = %handle.id, "WebSocket upgrade failed: {e}");
+                svc.set_socket(&handle, Socket::Waiting(Instant::now()));
+                end_session(&svc);
+            }
         })
         .on_upgrade(move |socket| async move {
+            svc.set_socket(&handle, Socket::Connected);
             session(svc.clone(), handle, socket).await;
             end_session(&svc);
         }))
@@ -445,21 +608,58 @@ fn end_session(svc: &Service) {
     svc.sessions_done.notify_waiters();
 }
 
-/// One stream's WebSocket: a reader that queues frames, a worker that processes them, a
-/// writer that sends the answers.
+/// One stream's WebSocket: a reader that queues frames and watches the idle and pong
+/// deadlines, a worker that processes them, a writer that sends the answers and the pings, each
+/// within the send timeout.
 async fn session(svc: Arc<Service>, handle: Arc<StreamHandle>, socket: WebSocket) {
     let (mut sink, mut source) = socket.split();
     let (tx, mut rx) = mpsc::channel::<ServerMessage>(svc.limits.reply_buffer.max(1));
-    let writer = tokio::spawn(async move {
-        while let Some(msg) = rx.recv().await {
-            let text = serde_json::to_string(&msg).unwrap_or_default();
-            if sink.send(Message::Text(text.into())).await.is_err() {
-                break;
+    let send_timeout = Limits::duration(svc.limits.send_timeout_s);
+    let ping_every = Limits::duration(svc.limits.ping_interval_s);
+    let writer = {
+        let handle = handle.clone();
+        tokio::spawn(async move {
+            let mut ping = tokio::time::interval_at(tokio::time::Instant::now() + ping_every, ping_every);
+            ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            let mut open = true;
+            loop {
+                let msg = tokio::select! {
+                    m = rx.recv() => match m {
+                        Some(m) => Message::Text(serde_json::to_string(&m).unwrap_or_default().into()),
+                        None => break,
+                    },
+                    _ = ping.tick() => {
+                        if let Ok(mut p) = handle.ping_sent.lock() {
+                            p.get_or_insert_with(Instant::now);
+                        }
+                        Message::Ping(Bytes::new())
+                    }
+                };
+                match tokio::time::timeout(send_timeout, sink.send(msg)).await {
+                    Ok(Ok(())) => {}
+                    Ok(Err(_)) => {
+                        handle.stop_with("client closed");
+                        open = false;
+                        break;
+                    }
+                    Err(_) => {
+                        handle.stop_with("send timeout");
+                        open = false;
+                        break;
+                    }
+                }
             }
-        }
-        let _ = sink.send(Message::Close(None)).await;
-    });
+            if open {
+                let _ = tokio::time::timeout(send_timeout, sink.send(Message::Close(None))).await;
+            }
+        })
+    };
     let worker = tokio::spawn(work(svc.clone(), handle.clone(), tx.clone()));
+    let idle = Limits::duration(svc.limits.idle_timeout_s);
+    let pong_timeout = Limits::duration(svc.limits.pong_timeout_s);
+    let mut check = tokio::time::interval(check_period(&svc.limits));
+    check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut heard = Instant::now();
     loop {
         let stopped = handle.stopped.notified();
         tokio::pin!(stopped);
@@ -470,7 +670,23 @@ async fn session(svc: Arc<Service>, handle: Arc<StreamHandle>, socket: WebSocket
         let msg = tokio::select! {
             m = source.next() => m,
             _ = &mut stopped => break,
+            _ = check.tick() => {
+                let unanswered = handle.ping_sent.lock().ok().and_then(|p| *p);
+                if heard.elapsed() >= idle {
+                    handle.stop_with("idle");
+                    break;
+                }
+                if unanswered.is_some_and(|t| t.elapsed() >= pong_timeout) {
+                    handle.stop_with("pong timeout");
+                    break;
+                }
+                continue;
+            }
         };
+        // Pings and pongs show the connection is alive, not that the client uses it.
+        if !matches!(msg, Some(Ok(Message::Pong(_) | Message::Ping(_)))) {
+            heard = Instant::now();
+        }
         match msg {
             None | Some(Ok(Message::Close(_))) => {
                 handle.stop_with("client closed");
@@ -488,6 +704,11 @@ async fn session(svc: Arc<Service>, handle: Arc<StreamHandle>, socket: WebSocket
                 });
                 handle.stop_with("unreadable message");
                 break;
+            }
+            Some(Ok(Message::Pong(_))) => {
+                if let Ok(mut p) = handle.ping_sent.lock() {
+                    *p = None;
+                }
             }
             Some(Ok(Message::Binary(data))) => accept_frame(&svc, &handle, data, &tx),
             Some(Ok(Message::Text(text))) => match serde_json::from_str::<ClientControl>(&text) {
@@ -510,14 +731,15 @@ async fn session(svc: Arc<Service>, handle: Arc<StreamHandle>, socket: WebSocket
     let _ = worker.await;
     drop(tx);
     let _ = writer.await;
-    if handle.stop_reason().as_deref() == Some("unreadable message") {
+    let reason = handle.stop_reason().unwrap_or_default();
+    if reason == "unreadable message" {
         // The rest of that message is still unread: closing now would reset the connection
         // and could discard the answers just sent before the client reads them.
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
     drop(source);
-    svc.remove(&handle.id);
-    tracing::info!(stream = %handle.id, reason = handle.stop_reason().unwrap_or_default(), "stream ended");
+    svc.remove(&handle.id, &reason);
+    tracing::info!(stream = %handle.id, reason, "stream ended");
 }
 
 /// Queues a frame message, or answers why it is refused.
@@ -534,6 +756,10 @@ fn accept_frame(svc: &Service, handle: &StreamHandle, data: Bytes, tx: &mpsc::Se
             return reply(ServerMessage::Error { frame: None, field, message });
         }
     };
+    if let Err(e) = crate::stream::check_hand_count(header.hands.as_deref(), svc.limits.max_hands, "hands") {
+        svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
+        return reply(ServerMessage::Error { frame: Some(header.frame), field: e.field, message: e.message });
+    }
     if !handle.rate.lock().map_or(false, |mut b| b.take()) {
         svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
         return reply(ServerMessage::Error {
@@ -647,7 +873,49 @@ async fn work(svc: Arc<Service>, handle: Arc<StreamHandle>, tx: mpsc::Sender<Ser
         forecasts: handle.forecasts.load(Ordering::Relaxed),
         reason: handle.stop_reason().unwrap_or_else(|| "client".into()),
     };
-    let _ = tokio::time::timeout(Duration::from_secs(5), tx.send(end)).await;
+    let wait = Limits::duration(svc.limits.send_timeout_s).min(Duration::from_secs(5));
+    let _ = tokio::time::timeout(wait, tx.send(end)).await;
+}
+
+/// A place in the predict queue, given back on drop.
+struct PredictSlot<'a>(&'a Service);
+
+impl<'a> PredictSlot<'a> {
+    fn take(svc: &'a Service) -> Option<Self> {
+        let limit = svc.limits.predict_queue;
+        svc.predict_slots
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| (n < limit).then_some(n + 1))
+            .ok()?;
+        svc.metrics.predict_queued.fetch_add(1, Ordering::Relaxed);
+        Some(Self(svc))
+    }
+}
+
+impl Drop for PredictSlot<'_> {
+    fn drop(&mut self) {
+        self.0.predict_slots.fetch_sub(1, Ordering::SeqCst);
+        self.0.metrics.predict_queued.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// A predict request's work as its handler sees it: dropped with the handler (the client has
+/// left) before the work is done, it marks the work cancelled and frees the request's body, so
+/// that a worker never starts it and stops it between frames.
+struct PredictWork {
+    cancelled: Arc<AtomicBool>,
+    request: Arc<Mutex<Option<PredictRequest>>>,
+    done: bool,
+}
+
+impl Drop for PredictWork {
+    fn drop(&mut self) {
+        if !self.done {
+            self.cancelled.store(true, Ordering::SeqCst);
+            if let Ok(mut r) = self.request.lock() {
+                r.take();
+            }
+        }
+    }
 }
 
 async fn predict_route(
@@ -665,10 +933,43 @@ async fn predict_route(
             format!("{} frames: the limit is {}", req.frame_count(), svc.limits.max_predict_frames),
         ));
     }
-    let shared = svc.shared.clone();
-    let limits = svc.limits.clone();
-    let dir = scratch_dir(&svc.scratch, &format!("predict-{}", svc.next_id.fetch_add(1, Ordering::SeqCst)));
-    let out = svc.compute.run(move || predict(&shared, req, &limits, dir)).await.ok_or_else(|| {
+    let Some(slot) = PredictSlot::take(&svc) else {
+        svc.metrics.predict_refused.fetch_add(1, Ordering::Relaxed);
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "queue",
+            format!(
+                "{} predict requests waiting or running: the limit is {} (--predict-queue)",
+                svc.limits.predict_queue, svc.limits.predict_queue
+            ),
+        )
+        .retry_after(1));
+    };
+    let mut work = PredictWork {
+        cancelled: Arc::new(AtomicBool::new(false)),
+        request: Arc::new(Mutex::new(Some(req))),
+        done: false,
+    };
+    let job = {
+        let (svc, cancelled, request) = (svc.clone(), work.cancelled.clone(), work.request.clone());
+        let dir =
+            scratch_dir(&svc.scratch, &format!("predict-{}", svc.next_id.fetch_add(1, Ordering::SeqCst)));
+        move || {
+            let Some(req) = request.lock().ok().and_then(|mut r| r.take()) else {
+                svc.metrics.predict_abandoned.fetch_add(1, Ordering::Relaxed);
+                return None;
+            };
+            let out = predict(&svc.shared, req, &svc.limits, dir, &|| cancelled.load(Ordering::SeqCst));
+            if cancelled.load(Ordering::SeqCst) {
+                svc.metrics.predict_abandoned.fetch_add(1, Ordering::Relaxed);
+            }
+            Some(out)
+        }
+    };
+    let out = svc.compute.run(job).await;
+    work.done = true;
+    drop(slot);
+    let out = out.flatten().ok_or_else(|| {
         ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "predict", "the request's work failed")
     })?;
     match out {

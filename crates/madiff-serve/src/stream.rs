@@ -9,7 +9,7 @@ use madiff_train::config::FeatureKind;
 use madiff_train::experiment::Experiment;
 use madiff_train::video::forecast::{self, is_keyframe, observed_length, ForecastOptions, Latency};
 use madiff_train::video::observe::{FrameObservation, Observation};
-use madiff_vision::hands::{HandRecord, HandTracker, Side};
+use madiff_vision::hands::{HandRecord, Side, TrackState};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -24,7 +24,8 @@ pub struct FrameError {
 }
 
 impl FrameError {
-    fn new(field: &str, message: impl Into<String>) -> Self {
+    /// A refusal of `field`.
+    pub fn new(field: &str, message: impl Into<String>) -> Self {
         Self { field: field.into(), message: message.into() }
     }
 }
@@ -53,24 +54,15 @@ pub struct KeyframeOutcome {
     pub latency: StageLatency,
 }
 
-/// Where a stream's hands come from.
-enum Hands {
-    /// Not needed yet: the tracker is loaded at the first frame without client positions.
-    Unloaded,
-    /// MediaPipe's tracker.
-    Tracker(Box<HandTracker>),
-}
-
-/// What the service shares with every stream: the model and how to load a tracker.
+/// What the service shares with every stream: the model, the egomotion settings and the pool of
+/// hand trackers.
 pub struct Shared {
     /// The checkpoint's experiment.
     pub exp: Experiment,
-    /// Folder of the hand models (`None`: the default places).
-    pub models: Option<PathBuf>,
     /// Egomotion settings.
     pub pair: PairParams,
-    /// Hand tracker settings.
-    pub tracker: madiff_vision::hands::TrackerConfig,
+    /// The hand trackers every stream's frames without client positions go through.
+    pub trackers: crate::trackers::Trackers,
 }
 
 /// One stream's state.
@@ -79,7 +71,8 @@ pub struct StreamState {
     window: usize,
     /// Frames of the ring: enough for a window and for the latency of a keyframe's span.
     keep: usize,
-    hands: Hands,
+    /// The stream's own hand tracks, lent to a shared tracker for each of its frames.
+    tracks: TrackState,
     size: Option<(u32, u32)>,
     previous: Option<Features>,
     last_frame: Option<u64>,
@@ -120,14 +113,32 @@ impl StreamState {
             ));
         }
         let window = observed_length(shared.exp.cfg.run.max_len);
-        let span = (window - 1) * opts.stride;
+        let span = (window - 1)
+            .checked_mul(opts.stride)
+            .filter(|s| *s < crate::limits::MAX_WINDOW_SPAN)
+            .ok_or_else(|| {
+                FrameError::new(
+                    "stride",
+                    format!(
+                        "a window of {window} waypoints one every {} frames: a window spans at most {} frames",
+                        opts.stride,
+                        crate::limits::MAX_WINDOW_SPAN
+                    ),
+                )
+            })?;
+        if opts.every > crate::limits::MAX_EVERY {
+            return Err(FrameError::new(
+                "every",
+                format!("a keyframe every {} frames: at most every {}", opts.every, crate::limits::MAX_EVERY),
+            ));
+        }
         std::fs::create_dir_all(&scratch)
             .map_err(|e| FrameError::new("scratch", format!("{}: {e}", scratch.display())))?;
         Ok(Self {
             keep: span.max(opts.every - 1) + 1,
             opts,
             window,
-            hands: Hands::Unloaded,
+            tracks: TrackState::default(),
             size: None,
             previous: None,
             last_frame: None,
@@ -198,7 +209,7 @@ impl StreamState {
         let t = Instant::now();
         let hands = match &header.hands {
             Some(given) => client_hands(given, dims)?,
-            None => self.track(shared, &rgb)?,
+            None => shared.trackers.track(&mut self.tracks, &rgb)?,
         };
         let tracking_ms = ms(t);
         self.observe(shared, header.frame, rgb, &grey, hands, map, decode_ms, tracking_ms)
@@ -346,28 +357,6 @@ impl StreamState {
         });
         Ok((fc, skipped))
     }
-
-    fn track(&mut self, shared: &Shared, rgb: &image::RgbImage) -> Result<Vec<HandRecord>, FrameError> {
-        if matches!(self.hands, Hands::Unloaded) {
-            let t = madiff_vision::hands::load_tracker(
-                shared.models.as_deref(),
-                madiff_vision::Provider::Cpu,
-                1,
-                shared.tracker.clone(),
-            )
-            .map_err(|e| {
-                FrameError::new(
-                    "hands",
-                    format!("the frame gives no hand positions and the hand tracker cannot load: {e}"),
-                )
-            })?;
-            self.hands = Hands::Tracker(Box::new(t));
-        }
-        let Hands::Tracker(t) = &mut self.hands else { unreachable!("loaded above") };
-        madiff_vision::hands::track(t, rgb)
-            .map(|(h, _)| h)
-            .map_err(|e| FrameError::new("hands", e.to_string()))
-    }
 }
 
 impl Drop for StreamState {
@@ -439,6 +428,17 @@ pub fn decode_image(
     let img = image::load_from_memory_with_format(bytes, format)
         .map_err(|e| FrameError::new("image", format!("corrupt {format:?}: {e}")))?;
     Ok(img.to_rgb8())
+}
+
+/// Refuses more than `max` client hands in one frame (named `field`): each would be forecast.
+pub fn check_hand_count(given: Option<&[ClientHand]>, max: usize, field: &str) -> Result<(), FrameError> {
+    match given {
+        Some(h) if h.len() > max => Err(FrameError::new(
+            field,
+            format!("{} hands given: this service takes at most {max} per frame (--max-hands)", h.len()),
+        )),
+        _ => Ok(()),
+    }
 }
 
 /// The tracker's records for hand positions a client sends.

@@ -14,7 +14,7 @@ use crate::runtime::Provider;
 use std::path::{Path, PathBuf};
 
 pub use record::{FrameRecord, HandRecord, HandsFile, Side};
-pub use tracker::{HandTracker, StageTimes, TrackedHand, TrackerConfig};
+pub use tracker::{HandTracker, StageTimes, TrackState, TrackedHand, TrackerConfig};
 
 /// File names of the two models in the assets folder (`.assets/hands/`).
 pub const PALM_MODEL: &str = "palm_detection_full.onnx";

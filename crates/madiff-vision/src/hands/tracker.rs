@@ -71,6 +71,16 @@ fn search_now(followed: usize, since_search: usize, config: &TrackerConfig) -> b
     followed == 0 || (followed < config.max_hands && since_search + 1 >= config.search_every.max(1))
 }
 
+/// What a tracker carries from one frame of a video to the next: the hands it follows, its next
+/// track id and its palm search count. Swapping it in and out ([`HandTracker::swap_state`]) lets
+/// one tracker's models serve several videos in turn, each keeping its own tracks.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrackState {
+    followed: Vec<(u32, Roi)>,
+    next_id: u32,
+    since_search: usize,
+}
+
 /// The tracker: both models and the hands followed from the last frame.
 pub struct HandTracker {
     palm: PalmDetector,
@@ -87,6 +97,14 @@ impl HandTracker {
     pub fn new(mut palm: PalmDetector, landmarks: LandmarkModel, config: TrackerConfig) -> Self {
         palm.min_score = config.min_detection;
         Self { palm, landmarks, config, followed: Vec::new(), next_id: 0, since_search: 0 }
+    }
+
+    /// Exchanges the tracker's frame-to-frame state with `state`: the next frame continues the
+    /// tracks of the video `state` came from.
+    pub fn swap_state(&mut self, state: &mut TrackState) {
+        std::mem::swap(&mut self.followed, &mut state.followed);
+        std::mem::swap(&mut self.next_id, &mut state.next_id);
+        std::mem::swap(&mut self.since_search, &mut state.since_search);
     }
 
     /// Forgets the followed hands (the next frame starts with a detection).
