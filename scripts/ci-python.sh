@@ -19,7 +19,7 @@ python -m pip install --quiet "maturin>=1.9.4,<2" numpy pytest matplotlib
 
 rm -f target/wheels/madiff-*.whl
 maturin build --release
-pip install --force-reinstall target/wheels/madiff-*.whl
+pip install target/wheels/madiff-*.whl
 built=$(date +%s)
 
 python -m pytest -q python/tests
