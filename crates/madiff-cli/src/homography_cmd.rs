@@ -4,6 +4,12 @@
 //!   B's pixel coordinates into A (as the official motion files do: B = frame k, A = frame k−1).
 //! * `clip INPUT --canvas first|last --out motion.npy` writes the (F, 3, 3) float64 stack of
 //!   frame → canvas homographies (the layout of the official motion files), atomically.
+//! * Every estimate passes plausibility gates (inliers, inlier ratio, determinant, perspective,
+//!   corner shift, a convex warped frame; `madiff_geometry::gates`) unless `--no-gates`. A pair
+//!   that fails or is rejected is written as `--fill` says (the identity, or the interpolation
+//!   of its accepted neighbours), counted in the summary, and the command still exits 0 — the
+//!   behaviour of `madiff prepare --homographies` (docs/prepare.md). Exit 1: the input could
+//!   not be read or the output not written (nothing is written then).
 //! * `--mask-boxes FILE.json` ignores keypoints inside boxes (hands, moving objects, as OCT's
 //!   pipeline masks them): `{"a": [[x0,y0,x1,y1],…], "b": […]}` for `pair`, `{"<frame index>": [[…]], …}` or
 //!   a list per frame for `clip` (layouts in `madiff_geometry::masks`).
@@ -13,7 +19,7 @@ use clap::{Subcommand, ValueEnum};
 use madiff_data::npy::{self, NdArray};
 use madiff_geometry::{
     clip_homographies_stream_masked, estimate_pair, frame_features, frames, load_clip_masks, load_pair_masks,
-    CanvasChoice, FrameMasks, GreyImage, PairMasks, PairParams,
+    CanvasChoice, Fill, FrameMasks, GreyImage, PairCounts, PairFailure, PairGates, PairMasks, PairParams,
 };
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -29,7 +35,16 @@ pub enum Canvas {
     Last,
 }
 
-/// Options shared by both subcommands.
+/// The stand-in of a failed or rejected pair in a chain.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum FillArg {
+    /// The identity (no camera motion on that pair).
+    Identity,
+    /// The interpolation of the nearest accepted pairs before and after.
+    Interpolate,
+}
+
+/// Options shared by both subcommands (and `madiff prepare`).
 #[derive(clap::Args, Clone, Debug)]
 pub struct EstimateOpts {
     /// Detect keypoints on frames shrunk by this factor (1 = native; H stays in native pixels).
@@ -47,6 +62,32 @@ pub struct EstimateOpts {
     /// RANSAC seed.
     #[arg(long, default_value_t = 0x5eed)]
     seed: u64,
+    /// Accept every RANSAC model (no plausibility gate), as the reference pipelines do.
+    #[arg(long)]
+    no_gates: bool,
+    /// Gate: fewest RANSAC inliers of an accepted estimate [default: 12].
+    #[arg(long, value_name = "N")]
+    min_inliers: Option<usize>,
+    /// Gate: lowest inliers / ratio-test matches [default: 0.2].
+    #[arg(long, value_name = "R")]
+    min_inlier_ratio: Option<f64>,
+    /// Gate: smallest area of the inliers' bounding box, as a fraction of the frame
+    /// [default: 0.1].
+    #[arg(long, value_name = "F")]
+    min_inlier_spread: Option<f64>,
+    /// Gate: range of the determinant of H's upper-left 2×2 block [default: 0.5,2].
+    #[arg(long, value_name = "LO,HI")]
+    det_range: Option<String>,
+    /// Gate: largest |H[2][0]|·width + |H[2][1]|·height [default: 0.2].
+    #[arg(long, value_name = "P")]
+    max_perspective: Option<f64>,
+    /// Gate: largest frame-corner displacement, as a fraction of the frame's longer side
+    /// [default: 0.25].
+    #[arg(long, value_name = "F")]
+    max_corner_shift: Option<f64>,
+    /// Stand-in of a failed or rejected pair in a clip's chain.
+    #[arg(long, value_enum, default_value = "identity")]
+    fill: FillArg,
 }
 
 impl EstimateOpts {
@@ -62,7 +103,51 @@ impl EstimateOpts {
         p.sift.upsample = !self.no_upsample;
         p.ransac.threshold = self.threshold;
         p.ransac.seed = self.seed;
+        p.gates = self.gates()?;
+        p.fill = match self.fill {
+            FillArg::Identity => Fill::Identity,
+            FillArg::Interpolate => Fill::Interpolate,
+        };
         Ok(p)
+    }
+
+    /// The plausibility gates these options select (checked).
+    fn gates(&self) -> anyhow::Result<PairGates> {
+        let given = self.min_inliers.is_some()
+            || self.min_inlier_ratio.is_some()
+            || self.min_inlier_spread.is_some()
+            || self.det_range.is_some()
+            || self.max_perspective.is_some()
+            || self.max_corner_shift.is_some();
+        if self.no_gates {
+            if given {
+                bail!("--no-gates turns every gate off: drop the gate options (--min-inliers, --min-inlier-ratio, --min-inlier-spread, --det-range, --max-perspective, --max-corner-shift)");
+            }
+            return Ok(PairGates::off());
+        }
+        let mut g = PairGates::default();
+        if let Some(n) = self.min_inliers {
+            g.min_inliers = n;
+        }
+        if let Some(r) = self.min_inlier_ratio {
+            g.min_inlier_ratio = r;
+        }
+        if let Some(f) = self.min_inlier_spread {
+            g.min_inlier_spread = f;
+        }
+        if let Some(text) = &self.det_range {
+            let bad = || anyhow::anyhow!("--det-range {text:?}: expected LO,HI, e.g. 0.5,2");
+            let (lo, hi) = text.split_once(',').ok_or_else(bad)?;
+            g.det_range = [lo.trim().parse().map_err(|_| bad())?, hi.trim().parse().map_err(|_| bad())?];
+        }
+        if let Some(p) = self.max_perspective {
+            g.max_perspective = p;
+        }
+        if let Some(f) = self.max_corner_shift {
+            g.max_corner_shift = f;
+        }
+        g.validate().map_err(|e| anyhow::anyhow!("gate option: {e}"))?;
+        Ok(g)
     }
 }
 
@@ -189,6 +274,9 @@ fn pair(
         "failure": r.failure,
         "keypoints": [counts.0, counts.1],
     });
+    if let Some(h) = r.rejected {
+        v["rejected_H"] = json!(h);
+    }
     if timing {
         let (d, e) = (median(det_ms), median(est_ms));
         v["detect_ms"] = json!(d);
@@ -207,8 +295,12 @@ fn pair(
             println!("  [{:>14.8e} {:>14.8e} {:>14.8e}]", row[0], row[1], row[2]);
         }
         println!("inliers {} of {} matches (keypoints {} / {})", r.inliers, r.matches, counts.0, counts.1);
-        if let Some(f) = r.failure {
-            println!("estimate failed ({f:?}): H is the identity");
+        match r.failure {
+            Some(PairFailure::Rejected(gate)) => {
+                println!("estimate rejected by the {gate:?} gate (--no-gates accepts it): H is the identity")
+            }
+            Some(f) => println!("estimate failed ({f:?}): H is the identity"),
+            None => {}
         }
         if timing {
             println!("detect {:.1} ms, estimate {:.1} ms", v["detect_ms"], v["estimate_ms"]);
@@ -238,19 +330,40 @@ fn clip(
     let data: Vec<f64> = stack.iter().flat_map(|m| m.iter().flatten().copied()).collect();
     let arr = NdArray::from_f64(vec![stack.len(), 3, 3], data).map_err(anyhow::Error::msg)?;
     npy::write(out, &arr)?;
-    let failed: Vec<usize> = pairs.iter().filter(|p| !p.ok).map(|p| p.frame).collect();
+    let failed: Vec<usize> = pairs.iter().filter(|p| !p.ok && !p.rejected()).map(|p| p.frame).collect();
+    let rejected: Vec<usize> = pairs.iter().filter(|p| p.rejected()).map(|p| p.frame).collect();
+    let counts = PairCounts::of(&pairs);
     if let Some(path) = report {
-        let text = serde_json::to_string_pretty(&json!({ "input": input, "pairs": pairs }))?;
+        let text =
+            serde_json::to_string_pretty(&json!({ "input": input, "counts": counts, "pairs": pairs }))?;
         madiff_data::write_atomic(path, text.as_bytes())?;
     }
+    let fill = match params.fill {
+        Fill::Identity => "identity",
+        Fill::Interpolate => "interpolate",
+    };
     let summary = json!({
         "frames": stack.len(),
         "pairs": pairs.len(),
         "failed_pairs": failed,
+        "rejected_pairs": rejected,
+        "interpolated_pairs": counts.interpolated,
+        "fill": fill,
         "out": out,
         "seconds": secs,
     });
     println!("{}", serde_json::to_string(&summary)?);
+    if counts.failed + counts.rejected > 0 {
+        eprintln!(
+            "madiff: {} of {} pairs failed, {} rejected by the gates: {} interpolated from their \
+             neighbours, {} written as the identity; the stack is complete (exit status 0)",
+            counts.failed,
+            counts.pairs,
+            counts.rejected,
+            counts.interpolated,
+            counts.failed + counts.rejected - counts.interpolated,
+        );
+    }
     if stack.len() == 1 {
         eprintln!("madiff: warning: {} has one frame: the stack is the identity", input.display());
     }

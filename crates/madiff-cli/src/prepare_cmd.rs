@@ -276,6 +276,17 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
     for f in &s.failed {
         eprintln!("madiff prepare: failed: {}: {}", f.clip, f.reason);
     }
+    if s.pairs.failed + s.pairs.rejected > 0 {
+        eprintln!(
+            "madiff prepare: {} of {} pairs failed, {} rejected by the gates, in {} clips: {} interpolated from their neighbours, {} written as the identity; those clips are complete and not failures (listed in the report under \"pairs\")",
+            s.pairs.failed,
+            s.pairs.pairs,
+            s.pairs.rejected,
+            s.pairs.clips.len(),
+            s.pairs.interpolated,
+            s.pairs.failed + s.pairs.rejected - s.pairs.interpolated,
+        );
+    }
     let summary = json!({
         "shard": shard.to_string(),
         "split_clips": s.split_jobs,
@@ -286,6 +297,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         "seconds": s.seconds,
         "clips_per_s": rate,
         "report": s.report,
+        "pairs": {"pairs": s.pairs.pairs, "failed": s.pairs.failed, "rejected": s.pairs.rejected, "interpolated": s.pairs.interpolated},
         "devices": devices,
     });
     println!("{summary}");

@@ -28,6 +28,11 @@ pub struct TrainArgs {
     /// Where the model runs: cpu, cuda or cuda:N (a build with the `cuda` feature).
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Train and validate on the usable clips when some cannot be used (homographies not
+    /// invertible, non-finite waypoints, missing frames …), naming those left out; without it,
+    /// such clips stop the run before it starts, all named in one error.
+    #[arg(long)]
+    skip_bad_clips: bool,
 }
 
 /// `madiff eval`.
@@ -73,6 +78,11 @@ pub struct EvalArgs {
     /// Where the model runs: cpu, cuda or cuda:N (a build with the `cuda` feature).
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Score the usable clips when some cannot be used, naming those left out (also in
+    /// `eval-<split>.json`'s `left_out`); without it, such clips stop the evaluation, all
+    /// named in one error.
+    #[arg(long)]
+    skip_bad_clips: bool,
 }
 
 /// `madiff predict`.
@@ -136,7 +146,7 @@ pub struct ReportArgs {
 /// Runs `madiff train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let format = parse_format(&a.format, &a.data)?;
-    let s = commands::train_run(
+    let (s, left_out) = commands::train_run_checked(
         &a.config,
         format,
         &a.data,
@@ -144,9 +154,21 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         a.resume,
         true,
         &madiff_model::parse_device(&a.device)?,
+        a.skip_bad_clips,
     )?;
+    report_left_out("train", &left_out);
     println!("{}", serde_json::to_string_pretty(&s)?);
     Ok(ExitCode::SUCCESS)
+}
+
+/// Names the clips `--skip-bad-clips` left out, and how many, on stderr.
+fn report_left_out(command: &str, left_out: &[madiff_train::bad_clips::BadClip]) {
+    for b in left_out {
+        eprintln!("madiff {command}: left out {}: {}", b.id, b.reason);
+    }
+    if !left_out.is_empty() {
+        eprintln!("madiff {command}: --skip-bad-clips left out {} clips", left_out.len());
+    }
 }
 
 /// Runs `madiff eval`.
@@ -174,7 +196,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         gap: a.gap,
         temperature: a.temperature,
     };
-    let out = commands::eval_run(
+    let out = commands::eval_run_checked(
         &a.checkpoint,
         format,
         &a.data,
@@ -182,7 +204,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         &a.split,
         &o,
         &madiff_model::parse_device(&a.device)?,
+        a.skip_bad_clips,
     )?;
+    report_left_out("eval", &out.left_out);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {

@@ -19,7 +19,7 @@ pub mod shard;
 pub mod work;
 
 pub use jobs::{split_jobs, FrameInput, Job, JobInput};
-pub use run::{prepare, Failure};
+pub use run::{prepare, BadPairs, Failure};
 pub use shard::Shard;
 
 use madiff_data::{Format, LoadOptions, Split};
@@ -108,6 +108,23 @@ pub struct PrepareOptions {
     pub progress: bool,
 }
 
+/// The pairs of the homography stacks a run wrote: failed (no estimate) and rejected (a
+/// plausibility gate) pairs are written as [`PairParams::fill`] says and do not fail their
+/// clip; they are counted here and listed per clip.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct PairTotals {
+    /// Pairs estimated.
+    pub pairs: usize,
+    /// Pairs without an estimate.
+    pub failed: usize,
+    /// Pairs whose estimate a gate rejected.
+    pub rejected: usize,
+    /// Failed or rejected pairs filled by interpolation (the others got the identity).
+    pub interpolated: usize,
+    /// The clips with failed or rejected pairs, in job order.
+    pub clips: Vec<BadPairs>,
+}
+
 /// What a run did.
 #[derive(Debug, Clone)]
 pub struct PrepareSummary {
@@ -121,6 +138,8 @@ pub struct PrepareSummary {
     pub skipped: usize,
     /// Jobs that failed, in job order.
     pub failed: Vec<Failure>,
+    /// Pairs of the homography stacks written by this run.
+    pub pairs: PairTotals,
     /// Wall time of the run.
     pub seconds: f64,
     /// The report written.

@@ -4,8 +4,9 @@
 
 use super::jobs::{split_jobs, Job, JobInput};
 use super::work::{hand_masks, homographies, track_hands};
-use super::{PrepareOptions, PrepareSummary};
+use super::{PairTotals, PrepareOptions, PrepareSummary};
 use crate::error::{Result, TrainError};
+use madiff_geometry::PairCounts;
 use madiff_vision::hands::{load_tracker, HandTracker};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -25,8 +26,18 @@ pub struct Failure {
 enum Outcome {
     /// Every requested output already existed.
     Skipped,
-    /// At least one output was written.
-    Written,
+    /// At least one output was written (with the pair counts of a homography stack written).
+    Written(Option<PairCounts>),
+}
+
+/// A clip whose homography stack has failed or rejected pairs (written as their stand-ins).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BadPairs {
+    /// The job's [`Job::clip`].
+    pub clip: String,
+    /// Its pair counts.
+    #[serde(flatten)]
+    pub counts: PairCounts,
 }
 
 /// The report file: this shard's counts and failures (no timings, so reruns compare equal).
@@ -39,6 +50,7 @@ struct Report<'a> {
     written: usize,
     skipped: usize,
     failed: &'a [Failure],
+    pairs: &'a PairTotals,
 }
 
 fn ensure_parent(path: &Path) -> Result<()> {
@@ -57,6 +69,7 @@ struct Slot {
 
 fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<Outcome> {
     let mut wrote = false;
+    let mut counts = None;
     if opts.hands && !input.hands.is_file() {
         if slot.tracker.is_none() {
             let t = &opts.tracker;
@@ -86,10 +99,23 @@ fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<O
     if opts.homographies && !input.homographies.is_file() {
         let masks = if input.hands.is_file() { hand_masks(&input.hands)? } else { Default::default() };
         ensure_parent(&input.homographies)?;
-        homographies(input, &opts.pair, &masks)?;
+        counts = Some(homographies(input, &opts.pair, &masks)?);
         wrote = true;
     }
-    Ok(if wrote { Outcome::Written } else { Outcome::Skipped })
+    Ok(if wrote { Outcome::Written(counts) } else { Outcome::Skipped })
+}
+
+impl PairTotals {
+    /// Adds one written stack's counts.
+    fn add(&mut self, clip: &str, c: PairCounts) {
+        self.pairs += c.pairs;
+        self.failed += c.failed;
+        self.rejected += c.rejected;
+        self.interpolated += c.interpolated;
+        if c.failed + c.rejected > 0 {
+            self.clips.push(BadPairs { clip: clip.to_string(), counts: c });
+        }
+    }
 }
 
 /// Runs one job, turning an error or a panic into a failure.
@@ -149,9 +175,15 @@ pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
     });
     bar.finish_and_clear();
     let (mut written, mut skipped, mut failed) = (0, 0, Vec::new());
-    for o in outcomes {
+    let mut pairs = PairTotals::default();
+    for (o, job) in outcomes.into_iter().zip(&mine) {
         match o {
-            Ok(Outcome::Written) => written += 1,
+            Ok(Outcome::Written(counts)) => {
+                written += 1;
+                if let Some(c) = counts {
+                    pairs.add(&job.clip, c);
+                }
+            }
             Ok(Outcome::Skipped) => skipped += 1,
             Err(f) => failed.push(f),
         }
@@ -168,6 +200,7 @@ pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
         written,
         skipped,
         failed: &failed,
+        pairs: &pairs,
     };
     let json = serde_json::to_vec_pretty(&report)
         .map_err(|e| TrainError::input_from(&report_path, "(json)", "cannot serialise the report", e))?;
@@ -179,6 +212,7 @@ pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
         written,
         skipped,
         failed,
+        pairs,
         seconds: started.elapsed().as_secs_f64(),
         report: report_path,
     })

@@ -8,7 +8,7 @@ use crate::error::{Result, TrainError};
 use crate::video::observe::{hand_mask, HAND_MASK_MARGIN};
 use madiff_data::npy::{self, NdArray};
 use madiff_geometry::{
-    clip_homographies_stream_masked, frames, CanvasChoice, FrameMasks, FrameReader, PairParams,
+    clip_homographies_stream_masked, frames, CanvasChoice, FrameMasks, FrameReader, PairCounts, PairParams,
 };
 use madiff_vision::hands::{FrameRecord, HandTracker, HandsFile};
 use std::path::Path;
@@ -67,10 +67,11 @@ pub fn hand_masks(path: &Path) -> Result<FrameMasks> {
 }
 
 /// Estimates the frame → first-frame homographies of `job` (keypoints inside `masks` ignored) and
-/// writes them to `job.homographies` as an (F, 3, 3) float64 `.npy`.
-pub fn homographies(job: &JobInput, params: &PairParams, masks: &FrameMasks) -> Result<()> {
+/// writes them to `job.homographies` as an (F, 3, 3) float64 `.npy`; failed and rejected pairs
+/// are written as `params.fill` says, and counted in the result.
+pub fn homographies(job: &JobInput, params: &PairParams, masks: &FrameMasks) -> Result<PairCounts> {
     let reader = open(&job.frames)?;
-    let (stack, _) = clip_homographies_stream_masked(reader, CanvasChoice::First, params, masks)?;
+    let (stack, reports) = clip_homographies_stream_masked(reader, CanvasChoice::First, params, masks)?;
     if let Some(bad) = stack.iter().position(|m| m.iter().flatten().any(|v| !v.is_finite())) {
         return Err(TrainError::input(
             &job.homographies,
@@ -82,7 +83,7 @@ pub fn homographies(job: &JobInput, params: &PairParams, masks: &FrameMasks) -> 
     let arr = NdArray::from_f64(vec![stack.len(), 3, 3], data)
         .map_err(|e| TrainError::input(&job.homographies, "(array)", e.to_string()))?;
     npy::write(&job.homographies, &arr)?;
-    Ok(())
+    Ok(PairCounts::of(&reports))
 }
 
 /// Frames per feature batch.
