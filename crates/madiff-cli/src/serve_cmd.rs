@@ -1,6 +1,7 @@
 //! `madiff serve` (the streaming service) and `madiff client` (its reference client and load test).
 
 use anyhow::Context;
+use clap::builder::TypedValueParser;
 use clap::Args;
 use madiff_serve::client::{encode_video, Encoding, ServiceClient};
 use madiff_serve::limits::{parse_fps, parse_rate, parse_seconds, parse_seconds_or_zero};
