@@ -33,7 +33,9 @@ struct ClipCase {
 fn cases(cfg: &SynthConfig) -> (Vec<ClipCase>, f64) {
     let clips = generate(cfg).unwrap();
     let (w, h) = (cfg.width as usize, cfg.height as usize);
-    let raw_params = PairParams { gates: PairGates::off(), ..PairParams::default() };
+    // `MADIFF_GATES_DOWNSCALE=2` detects on half-size frames (the demo's setting).
+    let downscale = std::env::var("MADIFF_GATES_DOWNSCALE").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
+    let raw_params = PairParams { gates: PairGates::off(), downscale, ..PairParams::default() };
     let mut keypoints = Vec::new();
     let out = clips
         .iter()
@@ -239,7 +241,8 @@ fn gates_table_low_texture_world() {
 #[test]
 #[ignore = "long: the table of docs/geometry.md (run with --release --nocapture)"]
 fn gates_table_default_world() {
-    let cfg = SynthConfig { clips: clip_count(), seed: 7, ..Default::default() };
+    let frames = std::env::var("MADIFF_GATES_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(40);
+    let cfg = SynthConfig { clips: clip_count(), seed: 7, frames, ..Default::default() };
     let (cases, kp) = cases(&cfg);
     let t = table(&cases, &PairGates::default());
     print("default", &cfg, kp, &t);
