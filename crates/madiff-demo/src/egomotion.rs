@@ -63,9 +63,9 @@ pub fn estimate_in_place(clips: &mut [&mut Clip], downscale: f64, progress: bool
         "{bar:30} {pos}/{len} clips {msg} {elapsed}",
     );
     bar.set_message("homographies");
-    // The reference pipeline's estimates, ungated: at the demo's settings (320×180, detection
-    // at half size) the default gates reject 4 of 1380 pairs of the default world, which would
-    // change the committed report (docs/geometry.md has the gates' measurements).
+    // The reference pipeline's estimates, ungated: at the demo's settings (320×180, 24 frames,
+    // detection at half size) the default gates reject a few pairs of the default world (4 of
+    // 1380 on 60 clips of seed 7, docs/geometry.md), which would change the committed report.
     let params = PairParams { downscale, gates: madiff_geometry::PairGates::off(), ..PairParams::default() };
     let results: Vec<Result<(f64, usize, usize)>> = clips
         .par_iter_mut()
