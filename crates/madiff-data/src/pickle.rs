@@ -218,8 +218,16 @@ struct Inst {
     state: Option<Obj>,
 }
 
+#[cfg(test)]
+thread_local! {
+    /// Instances alive on this thread (tests check that cycles are freed).
+    static LIVE_INSTS: std::cell::Cell<isize> = const { std::cell::Cell::new(0) };
+}
+
 impl Drop for Inst {
     fn drop(&mut self) {
+        #[cfg(test)]
+        LIVE_INSTS.with(|n| n.set(n.get() - 1));
         let mut rest = std::mem::take(&mut self.args);
         rest.extend(self.state.take());
         teardown(rest, false);
@@ -303,6 +311,27 @@ struct Machine<'a> {
     /// `list(…)` and other modelled calls): a short pickle could otherwise copy one large
     /// string or list thousands of times.
     copy_budget: usize,
+    /// Every mutable container the machine made, weakly: at the end of the parse the live ones
+    /// are emptied, which frees the reference cycles (`DUP BUILD`, a list appended to itself)
+    /// that no longer hang from the stack or the memo.
+    made: Vec<Made>,
+}
+
+/// A weak reference to a container a pickle can make part of a cycle.
+enum Made {
+    List(std::rc::Weak<RefCell<Guarded<Obj>>>),
+    Dict(std::rc::Weak<RefCell<Guarded<(Obj, Obj)>>>),
+    Inst(std::rc::Weak<RefCell<Inst>>),
+}
+
+impl Made {
+    fn upgrade(&self) -> Option<Obj> {
+        match self {
+            Made::List(w) => w.upgrade().map(Obj::List),
+            Made::Dict(w) => w.upgrade().map(Obj::Dict),
+            Made::Inst(w) => w.upgrade().map(Obj::Inst),
+        }
+    }
 }
 
 /// The bytes a pickle of `len` bytes may copy or expand to beyond its own size: 16 times its
@@ -387,6 +416,13 @@ impl<'a> Machine<'a> {
     fn push(&mut self, o: Obj) -> Result<(), PickleError> {
         if self.stack.len() > 1_000_000 {
             return Err(self.err("stack too deep"));
+        }
+        // Containers are pushed when made: the first push of each is recorded (see `made`).
+        match &o {
+            Obj::List(l) if Rc::weak_count(l) == 0 => self.made.push(Made::List(Rc::downgrade(l))),
+            Obj::Dict(d) if Rc::weak_count(d) == 0 => self.made.push(Made::Dict(Rc::downgrade(d))),
+            Obj::Inst(i) if Rc::weak_count(i) == 0 => self.made.push(Made::Inst(Rc::downgrade(i))),
+            _ => {}
         }
         self.stack.push(o);
         Ok(())
@@ -857,6 +893,8 @@ impl<'a> Machine<'a> {
     }
 
     fn inst(&self, class: &str, args: Vec<Obj>) -> Obj {
+        #[cfg(test)]
+        LIVE_INSTS.with(|n| n.set(n.get() + 1));
         Obj::Inst(Rc::new(RefCell::new(Inst { class: class.into(), args, state: None })))
     }
 
@@ -1267,6 +1305,7 @@ pub fn from_prefix(bytes: &[u8]) -> Result<(Value, usize), PickleError> {
         marks: Vec::new(),
         memo: HashMap::new(),
         copy_budget: expansion_budget(bytes.len()),
+        made: Vec::new(),
     };
     let result = m.run();
     let used = m.pos;
@@ -1285,6 +1324,8 @@ pub fn from_prefix(bytes: &[u8]) -> Result<(Value, usize), PickleError> {
         rest.push(obj);
     }
     teardown(rest, true);
+    let orphans: Vec<Obj> = m.made.iter().filter_map(Made::upgrade).collect();
+    teardown(orphans, true);
     converted.map(|v| (v, used))
 }
 
@@ -1594,6 +1635,17 @@ mod tests {
         // A list held by the memo and dropped from the stack keeps its items.
         let p = b"\x80\x02](K\x01K\x02eq\x000h\x00.";
         assert_eq!(from_bytes(p).unwrap(), Value::List(vec![Value::Int(1), Value::Int(2)]));
+    }
+
+    #[test]
+    fn reference_cycles_left_behind_are_freed() {
+        // An object made its own state (`DUP BUILD`), then popped: a cycle no longer reachable
+        // from the stack or the memo; likewise a list appended to itself.
+        for p in [&b"\x80\x02cm\nC\n)R2b0N."[..], b"\x80\x02cm\nC\n)R]2aq\x00b0N.", b"\x80\x02cm\nC\n)R2b."] {
+            let before = LIVE_INSTS.with(|n| n.get());
+            let _ = from_bytes(p);
+            assert_eq!(LIVE_INSTS.with(|n| n.get()), before, "{p:?}");
+        }
     }
 
     #[test]
