@@ -7,9 +7,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LrSchedule {
-    /// Constant after warm-up.
+    /// Constant after warm-up (what the official release trains with: it builds a cosine
+    /// schedule but never steps it).
     Constant,
-    /// Cosine decay to zero over the run after warm-up (the official choice).
+    /// Cosine decay to zero over the run after warm-up.
     Cosine,
 }
 
