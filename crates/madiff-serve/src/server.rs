@@ -692,6 +692,10 @@ async fn session(svc: Arc<Service>, handle: Arc<StreamHandle>, socket: WebSocket
                 handle.stop_with("client closed");
                 break;
             }
+            Some(Err(e)) if connection_lost(&e) => {
+                handle.stop_with("client closed");
+                break;
+            }
             Some(Err(e)) => {
                 svc.metrics.frames_rejected.fetch_add(1, Ordering::Relaxed);
                 let _ = tx.try_send(ServerMessage::Error {
@@ -740,6 +744,29 @@ async fn session(svc: Arc<Service>, handle: Arc<StreamHandle>, socket: WebSocket
     drop(source);
     svc.remove(&handle.id, &reason);
     tracing::info!(stream = %handle.id, reason, "stream ended");
+}
+
+/// Whether a WebSocket read error is the connection going away (a reset, an end without the
+/// closing handshake) rather than a message the service cannot read.
+fn connection_lost(e: &axum::Error) -> bool {
+    use tokio_tungstenite::tungstenite::{error::ProtocolError, Error};
+    let mut cause = std::error::Error::source(e);
+    while let Some(c) = cause {
+        if let Some(t) = c.downcast_ref::<Error>() {
+            return matches!(
+                t,
+                Error::Io(_)
+                    | Error::ConnectionClosed
+                    | Error::AlreadyClosed
+                    | Error::Protocol(ProtocolError::ResetWithoutClosingHandshake)
+            );
+        }
+        if c.is::<std::io::Error>() {
+            return true;
+        }
+        cause = c.source();
+    }
+    false
 }
 
 /// Queues a frame message, or answers why it is refused.

@@ -22,41 +22,64 @@ fn ws_url(url: &str, id: &str) -> String {
 
 /// Clients that ask for a WebSocket and reset the connection before the upgrade completes:
 /// their streams must go back to waiting for a socket and be reaped, so that `--max-streams`
-/// such clients do not leave every new stream answered 503.
+/// such clients do not leave every new stream answered 503. A reset that arrives after the
+/// server completed the upgrade ends its stream as `client closed` instead; which one happens
+/// is a race, so rounds of resets run until one upgrade has failed.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_failed_upgrade_gives_its_slot_back() {
     let limits = Limits { max_streams: 2, idle_timeout_s: 0.3, ..Default::default() };
     let s = start(limits, 1, Duration::from_secs(1)).await;
-    for _ in 0..2 {
-        let id = create(&s.url, &opts()).await.unwrap();
-        // The upgrade request, then a reset (linger 0) before reading the answer.
-        let tcp = tokio::net::TcpSocket::new_v4().unwrap();
-        let mut c = tcp.connect(s.addr).await.unwrap();
-        c.write_all(upgrade_request(&id).as_bytes()).await.unwrap();
-        // Linger 0: the drop resets the connection at once (it cannot block).
-        #[allow(deprecated)]
-        c.set_linger(Some(Duration::ZERO)).unwrap();
-        drop(c);
-    }
-    assert!(create(&s.url, &opts()).await.unwrap_err().contains("503"), "the limit holds meanwhile");
-    // After the idle timeout both slots are free again.
-    let t = Instant::now();
-    let created = loop {
-        match create(&s.url, &opts()).await {
-            Ok(id) => break id,
-            Err(e) => assert!(
-                t.elapsed() < Duration::from_secs(5),
-                "the failed upgrades still hold their slots: {e}"
-            ),
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
+    let ended = |reason: &'static str| {
+        let url = s.url.clone();
+        async move { metric(&url, &format!("madiff_streams_ended_total{{reason=\"{reason}\"}}")).await }
     };
-    // The resets made the upgrades fail (a completed upgrade would have ended `client closed`):
-    // those streams waited for a socket again and were reaped.
-    let reaped = metric(&s.url, "madiff_streams_ended_total{reason=\"no socket\"}").await;
-    let closed = metric(&s.url, "madiff_streams_ended_total{reason=\"client closed\"}").await;
-    assert!(reaped >= 1.0 && reaped + closed >= 1.0, "reaped {reaped}, closed {closed}");
+    let mut resets = 0.0;
+    let mut created = None;
+    for _round in 0..12 {
+        if let Some(id) = created.take() {
+            let c = madiff_serve::client::ServiceClient::new(&s.url);
+            c.request("DELETE", &format!("/v1/streams/{id}"), None).await.unwrap();
+        }
+        for _ in 0..2 {
+            let id = create(&s.url, &opts()).await.unwrap();
+            // The upgrade request, then a reset (linger 0) before reading the answer.
+            let tcp = tokio::net::TcpSocket::new_v4().unwrap();
+            let mut c = tcp.connect(s.addr).await.unwrap();
+            c.write_all(upgrade_request(&id).as_bytes()).await.unwrap();
+            // Linger 0: the drop resets the connection at once (it cannot block).
+            #[allow(deprecated)]
+            c.set_linger(Some(Duration::ZERO)).unwrap();
+            drop(c);
+            resets += 1.0;
+        }
+        assert!(create(&s.url, &opts()).await.unwrap_err().contains("503"), "the limit holds meanwhile");
+        // After the idle timeout both slots are free again.
+        let t = Instant::now();
+        created = Some(loop {
+            match create(&s.url, &opts()).await {
+                Ok(id) => break id,
+                Err(e) => assert!(
+                    t.elapsed() < Duration::from_secs(5),
+                    "the failed upgrades still hold their slots: {e}"
+                ),
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        });
+        // Every reset stream ended as a failed upgrade (`no socket`) or a closed connection,
+        // never as a message the service could not read.
+        let t = Instant::now();
+        while ended("no socket").await + ended("client closed").await < resets {
+            assert!(t.elapsed() < Duration::from_secs(5), "a reset stream was not counted");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        assert_eq!(ended("unreadable message").await, 0.0, "a reset read as an unreadable message");
+        if ended("no socket").await >= 1.0 {
+            break;
+        }
+    }
+    assert!(ended("no socket").await >= 1.0, "no upgrade failed in {resets} resets");
     // And the new stream still connects and works.
+    let created = created.unwrap();
     let (mut ws, _) = tokio_tungstenite::connect_async(ws_url(&s.url, &created)).await.unwrap();
     ws.send(Message::Text(r#"{"type":"end"}"#.into())).await.unwrap();
     let mut reason = None;
