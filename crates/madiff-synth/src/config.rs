@@ -1,5 +1,7 @@
-//! Knobs of the synthetic world: clip count, seed, frame size and rate, clip length, split mix.
+//! Knobs of the synthetic world: clip count, seed, frame size and rate, clip length, split mix,
+//! the world preset.
 
+use crate::ego::{EgoBehaviour, WorldPreset};
 use crate::error::SynthError;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -84,6 +86,11 @@ pub struct SynthConfig {
     /// fast (40 % still, 60 % moderate). Off by default; the default world does not depend on it.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub low_texture: bool,
+    /// The egocentric world's behaviours ([`crate::ego::EgoBehaviour`]); `None` is the classic
+    /// world (the default), which does not depend on this field. Set it with
+    /// [`SynthConfig::with_world`] or property by property.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego: Option<EgoBehaviour>,
 }
 
 impl Default for SynthConfig {
@@ -100,6 +107,7 @@ impl Default for SynthConfig {
             split_mix: SplitMix::default(),
             photo_dir: None,
             low_texture: false,
+            ego: None,
         }
     }
 }
@@ -123,7 +131,25 @@ impl SynthConfig {
         if self.clips > 1_000_000 {
             return bad(format!("clips {}: at most 1000000", self.clips));
         }
-        self.split_mix.validate().map_err(|e| SynthError::Config(format!("split mix: {e}")))
+        self.split_mix.validate().map_err(|e| SynthError::Config(format!("split mix: {e}")))?;
+        match &self.ego {
+            Some(ego) => ego.validate(),
+            None => Ok(()),
+        }
+    }
+
+    /// This config with the behaviours of `preset` (the classic world clears them).
+    pub fn with_world(self, preset: WorldPreset) -> Self {
+        Self { ego: preset.behaviour(), ..self }
+    }
+
+    /// The world this config describes: egocentric when any behaviours are set.
+    pub fn world(&self) -> WorldPreset {
+        if self.ego.is_some() {
+            WorldPreset::Egocentric
+        } else {
+            WorldPreset::Classic
+        }
     }
 
     /// Duration of one clip in seconds.

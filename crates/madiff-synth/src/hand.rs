@@ -162,6 +162,22 @@ fn for_each_pixel(c: &Projected, w: usize, h: usize, grow: f64, mut f: impl FnMu
     }
 }
 
+/// Whether the capsules, drawn as [`draw_capsules`] draws them, cover the image point `px`
+/// (its distance to a projected capsule's axis is below the capsule's radius there: the pixel
+/// there would be more than half covered).
+pub fn covers(pose: &CameraPose, k: &Intrinsics, capsules: &[Capsule], px: [f64; 2]) -> bool {
+    capsules.iter().any(|c| {
+        project_capsule(pose, k, c.a, c.b, c.ra, c.rb).is_some_and(|pc| {
+            let d = [pc.b[0] - pc.a[0], pc.b[1] - pc.a[1]];
+            let len2 = (d[0] * d[0] + d[1] * d[1]).max(1e-12);
+            let q = [px[0] - pc.a[0], px[1] - pc.a[1]];
+            let t = ((q[0] * d[0] + q[1] * d[1]) / len2).clamp(0.0, 1.0);
+            let off = [q[0] - d[0] * t, q[1] - d[1] * t];
+            (off[0] * off[0] + off[1] * off[1]).sqrt() < pc.ra + (pc.rb - pc.ra) * t
+        })
+    })
+}
+
 /// Darken the plane under the hands: soft shadows of every capsule cast along the light.
 pub fn draw_shadows(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, capsules: &[Capsule]) {
     let mut mask = vec![0f32; canvas.w * canvas.h];

@@ -2,6 +2,7 @@
 //! slow drift, with speeds drawn per clip (nearly still, moderate, fast-turning).
 
 use crate::camera::CameraPose;
+use crate::ego::HeadTurn;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +51,10 @@ pub struct HeadMotion {
     pub speed: HeadSpeed,
     base: [f64; 6],
     waves: [Wave; 6],
+    /// Egocentric head turns (toward the target, glances) added to yaw and pitch.
+    turns: Vec<HeadTurn>,
+    /// Egocentric walking velocity of the head on the plane (m/s).
+    walk: [f64; 2],
 }
 
 impl HeadMotion {
@@ -96,18 +101,50 @@ impl HeadMotion {
             Wave::draw(rng, ra, fmax, drift * 0.5),
             Wave::draw(rng, ra * 0.6, fmax, drift * 0.3),
         ];
-        Self { speed, base, waves }
+        Self { speed, base, waves, turns: Vec::new(), walk: [0.0, 0.0] }
     }
 
     /// Camera pose at time `t` seconds.
     pub fn pose(&self, t: f64) -> CameraPose {
-        let v: Vec<f64> = (0..6).map(|i| self.base[i] + self.waves[i].at(t)).collect();
+        let mut v: Vec<f64> = (0..6).map(|i| self.base[i] + self.waves[i].at(t)).collect();
+        // The egocentric additions (absent in the classic world, which stays bit-identical).
+        if self.walk != [0.0, 0.0] {
+            v[0] += self.walk[0] * t;
+            v[1] += self.walk[1] * t;
+        }
+        for turn in &self.turns {
+            let (dy, dp) = turn.offset(t);
+            v[3] += dy;
+            v[4] += dp;
+        }
         // Keep the gaze on the table: pitch stays between 42° and 75° below the horizon.
         let pitch = v[4].clamp(42f64.to_radians(), 75f64.to_radians());
         CameraPose::from_head([v[0], v[1], v[2].max(0.3)], v[3], pitch, v[5])
     }
 
-    /// The head (camera centre) at time `t`, and its yaw, for placing the shoulders.
+    /// Yaw and pitch (rad) at time `t` without the egocentric head turns (and before the
+    /// pitch is kept on the table).
+    pub fn free_yaw_pitch(&self, t: f64) -> (f64, f64) {
+        (self.base[3] + self.waves[3].at(t), self.base[4] + self.waves[4].at(t))
+    }
+
+    /// Add a head turn (egocentric world): its yaw and pitch offsets add to the motion.
+    pub fn add_turn(&mut self, turn: HeadTurn) {
+        self.turns.push(turn);
+    }
+
+    /// Set the walking velocity of the head on the plane (m/s; egocentric world).
+    pub fn set_walk(&mut self, velocity: [f64; 2]) {
+        self.walk = velocity;
+    }
+
+    /// The head turns added to this motion.
+    pub fn turns(&self) -> &[HeadTurn] {
+        &self.turns
+    }
+
+    /// The head (camera centre) at time `t`, and its yaw, for placing the shoulders (the
+    /// body's yaw: the egocentric head turns do not move the shoulders).
     pub fn centre_and_yaw(&self, t: f64) -> ([f64; 3], f64) {
         let p = self.pose(t);
         (p.centre, self.base[3] + self.waves[3].at(t))

@@ -18,6 +18,7 @@
 
 pub mod camera;
 pub mod config;
+pub mod ego;
 pub mod error;
 pub mod hand;
 pub mod head;
@@ -34,10 +35,12 @@ pub mod writer;
 
 pub use camera::{CameraPose, Intrinsics};
 pub use config::{parse_size, SplitMix, SynthConfig};
+pub use ego::{EgoBehaviour, EgoTruth, WorldPreset};
 pub use error::SynthError;
 pub use head::HeadSpeed;
 pub use layout::Split;
 pub use manifest::{Manifest, ManifestClip};
+pub use objects::Object;
 pub use reach::Verb;
 pub use world::World;
 pub use writer::{write_dataset, write_dataset_with_progress};
@@ -93,6 +96,13 @@ pub struct SynthClip {
     pub target_plane: [f64; 2],
     /// The distractors' centres on the plane (m).
     pub distractors_plane: Vec<[f64; 2]>,
+    /// The flat objects at the clip start, the target first.
+    pub objects: Vec<Object>,
+    /// Per frame: the tracked point is inside the image and not hidden by an occluder or the
+    /// other hand (egocentric world; `None` in the classic world).
+    pub visible: Option<Vec<bool>>,
+    /// What the egocentric behaviours did (`None` in the classic world).
+    pub ego: Option<EgoTruth>,
 }
 
 /// Generate every clip of `cfg` in memory (rayon over clips). Deterministic for a config.

@@ -1,6 +1,8 @@
 //! `synth_manifest.json`: the dataset-wide ground truth file, written last and atomically.
 
+use crate::ego::{EgoBehaviour, EgoTruth, WorldPreset};
 use crate::error::SynthError;
+use crate::objects::Object;
 use crate::SynthClip;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -24,6 +26,16 @@ pub struct ManifestClip {
     pub hands_local: Vec<[f64; 2]>,
     /// Palm centre per frame in first-frame pixels.
     pub hands_canvas: Vec<[f64; 2]>,
+    /// Per frame: the palm point is inside the image and not hidden by an occluder or the
+    /// other hand (egocentric world only; absent in the classic world).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub visible: Option<Vec<bool>>,
+    /// The flat objects on the plane, the target first (egocentric world only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub objects: Option<Vec<Object>>,
+    /// What the egocentric behaviours did in this clip (egocentric world only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego: Option<EgoTruth>,
 }
 
 /// The whole manifest.
@@ -38,6 +50,12 @@ pub struct Manifest {
     /// True for a low-texture world ([`crate::SynthConfig::low_texture`]); absent when false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub low_texture: bool,
+    /// The world preset (`egocentric`); absent for the classic world.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub world: Option<WorldPreset>,
+    /// The egocentric switches the clips were made with; absent for the classic world.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego: Option<EgoBehaviour>,
     /// Clips in clip-id order.
     pub clips: Vec<ManifestClip>,
 }
@@ -58,6 +76,9 @@ impl ManifestClip {
             n_frames: clip.frames.len(),
             hands_local: clip.hands_local.clone(),
             hands_canvas: clip.hands_canvas.clone(),
+            visible: clip.visible.clone(),
+            objects: clip.ego.as_ref().map(|_| clip.objects.clone()),
+            ego: clip.ego.clone(),
         }
     }
 }

@@ -65,6 +65,27 @@ impl Shape {
         }
     }
 
+    /// The same outline scaled by `f`.
+    pub fn scaled(&self, f: f64) -> Shape {
+        match *self {
+            Shape::Disc { r } => Shape::Disc { r: r * f },
+            Shape::Box { hx, hy } => Shape::Box { hx: hx * f, hy: hy * f },
+            Shape::Triangle { r } => Shape::Triangle { r: r * f },
+            Shape::Cross { half, arm } => Shape::Cross { half: half * f, arm: arm * f },
+        }
+    }
+
+    /// The shape family (`disc`, `box`, `triangle`, `cross`): outlines of one family differ
+    /// only in size and proportions.
+    pub fn family(&self) -> &'static str {
+        match self {
+            Shape::Disc { .. } => "disc",
+            Shape::Box { .. } => "box",
+            Shape::Triangle { .. } => "triangle",
+            Shape::Cross { .. } => "cross",
+        }
+    }
+
     /// Radius of the largest disc around the centre inside the shape (marker size).
     pub fn inner_radius(&self) -> f64 {
         match *self {

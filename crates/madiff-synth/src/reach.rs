@@ -80,6 +80,8 @@ pub struct ReachPlan {
     sub2: (f64, f64),
     /// `(start, width, depth)` of a slow-down of the movement clock.
     hesitation: Option<(f64, f64, f64)>,
+    /// `(start, ramp, hold)` of a full stop of the movement clock (egocentric world).
+    pause: Option<(f64, f64, f64)>,
     noise: [Vec<(f64, f64, f64)>; 2],
     manip: Manipulation,
     moves_object: bool,
@@ -180,6 +182,7 @@ impl ReachPlan {
             sub1: (t1, (end1 - t1).max(0.2 * t)),
             sub2: (t2, (contact - t2).max(0.1 * t)),
             hesitation,
+            pause: None,
             noise,
             manip,
             moves_object: matches!(verb, Verb::Put | Verb::Pull | Verb::Shake),
@@ -198,6 +201,10 @@ impl ReachPlan {
     /// The movement clock: real time slowed inside the hesitation window,
     /// `τ(t) = t − a·W·s((t − t_h)/W)`, whose rate `1 − a·s'(·)` stays positive for `a ≤ 0.5`.
     fn clock(&self, t: f64) -> f64 {
+        let t = match self.pause {
+            Some((start, ramp, hold)) => crate::ego::pause_clock(t, start, ramp, hold),
+            None => t,
+        };
         match self.hesitation {
             Some((th, w, a)) => t - a * w * min_jerk((t - th) / w),
             None => t,
@@ -207,6 +214,71 @@ impl ReachPlan {
     /// Time of contact with the target (end of the corrective sub-movement), in clock time.
     pub fn contact_clock(&self) -> f64 {
         self.sub2.0 + self.sub2.1
+    }
+
+    /// Onset of the reach (s): the start of the first sub-movement (the clock runs at real
+    /// time until then).
+    pub fn onset(&self) -> f64 {
+        self.sub1.0
+    }
+
+    /// Contact time in real time (s): when the clock reaches [`Self::contact_clock`].
+    pub fn contact_time(&self) -> f64 {
+        let mut t = self.contact_clock();
+        if let Some((_, ramp, hold)) = self.pause {
+            t += ramp + hold;
+        }
+        // The hesitation slows the clock; find its real time by bisection (the clock is
+        // monotone).
+        let (mut lo, mut hi) = (0.0, t + 10.0);
+        for _ in 0..80 {
+            let mid = 0.5 * (lo + hi);
+            if self.clock(mid) < self.contact_clock() {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        hi
+    }
+
+    /// Move the reach to start at `onset` (s) with every duration scaled by `factor`
+    /// (> 1 slower): times `t` of the plan become `onset + (t − t₁)·factor`.
+    pub fn retime(&mut self, onset: f64, factor: f64) {
+        let t1 = self.sub1.0;
+        let map = |t: f64| onset + (t - t1) * factor;
+        self.sub1 = (onset, self.sub1.1 * factor);
+        self.sub2 = (map(self.sub2.0), self.sub2.1 * factor);
+        if let Some((th, w, a)) = self.hesitation {
+            self.hesitation = Some((map(th), w * factor, a));
+        }
+    }
+
+    /// Stop the hand: the clock slows to a halt over `ramp` s from `start`, stands for `hold`
+    /// s and speeds back up over `ramp` s (see [`crate::ego::pause_clock`]).
+    pub fn set_pause(&mut self, start: f64, ramp: f64, hold: f64) {
+        self.pause = Some((start, ramp, hold));
+    }
+
+    /// Head first for `first` (the whole way), then correct to the goal once `share` of the
+    /// first sub-movement is done: a target switch (the double-step reach of Flash & Henis
+    /// 1991). The correction keeps its end (contact) time unless that would leave it shorter
+    /// than half the first sub-movement.
+    pub fn retarget(&mut self, first: [f64; 2], share: f64) {
+        let contact = self.contact_clock();
+        self.aim = first;
+        let start2 = self.sub1.0 + share * self.sub1.1;
+        self.sub2 = (start2, (contact - start2).max(0.5 * self.sub1.1));
+    }
+
+    /// Where the first sub-movement heads (a decoy point, or the first target of a switch).
+    pub fn aim(&self) -> [f64; 2] {
+        self.aim
+    }
+
+    /// Start of the corrective sub-movement, in clock time (s).
+    pub fn correction_clock(&self) -> f64 {
+        self.sub2.0
     }
 
     /// The grasp point on the target.
@@ -323,6 +395,62 @@ mod tests {
                 prev = c;
             }
         }
+    }
+
+    #[test]
+    fn retiming_scales_the_reach_and_a_pause_stops_the_clock() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let p = ReachPlan::draw(&mut rng, Verb::Reach, [0.0, 0.0], [0.1, 0.2], [0.0, 0.3], 2.0);
+        let mut q = p.clone();
+        q.retime(0.5, 1.5);
+        assert_eq!(q.onset(), 0.5);
+        let (a, b) = (p.contact_clock() - p.onset(), q.contact_clock() - q.onset());
+        assert!((b - 1.5 * a).abs() < 1e-12);
+        // The retimed plan at its own time is the original plan at the mapped time (up to the
+        // tremor, which runs in real time).
+        let mut r = q.clone();
+        r.noise = [Vec::new(), Vec::new()];
+        let mut o = p.clone();
+        o.noise = [Vec::new(), Vec::new()];
+        o.hesitation = None;
+        r.hesitation = None;
+        for i in 0..50 {
+            let t = i as f64 * 0.04;
+            if t >= p.contact_clock() {
+                break;
+            }
+            let (x, y) = (o.state(t).palm, r.state(0.5 + (t - p.onset()) * 1.5).palm);
+            assert!((x[0] - y[0]).abs() < 1e-12 && (x[1] - y[1]).abs() < 1e-12);
+        }
+        let mut s = r.clone();
+        s.set_pause(0.8, 0.05, 0.2);
+        let hold = [0.86, 0.9, 0.95, 1.0];
+        let first = s.state(hold[0]).palm;
+        for t in hold {
+            let q = s.state(t).palm;
+            assert!(
+                (q[0] - first[0]).abs() + (q[1] - first[1]).abs() < 1e-12,
+                "the hand moves during the pause"
+            );
+        }
+        assert!((s.contact_time() - r.contact_time() - 0.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_switched_reach_heads_for_the_first_target() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let mut p = ReachPlan::draw(&mut rng, Verb::Reach, [0.0, 0.0], [0.1, 0.2], [-0.1, 0.3], 1.5);
+        p.hesitation = None;
+        p.noise = [Vec::new(), Vec::new()];
+        p.retarget([0.15, 0.25], 0.6);
+        assert_eq!(p.aim(), [0.15, 0.25]);
+        assert!(p.correction_clock() > p.onset());
+        // Before the correction the palm lies on the segment start → first target.
+        let t = 0.5 * (p.onset() + p.correction_clock());
+        let q = p.state(t).palm;
+        assert!((q[0] * 0.25 - q[1] * 0.15).abs() < 1e-12 && q[0] > 0.0);
+        let end = p.state(p.contact_time() + 1e-3).palm;
+        assert!((end[0] + 0.1).abs() < 1e-3 && (end[1] - 0.3).abs() < 1e-3);
     }
 
     #[test]

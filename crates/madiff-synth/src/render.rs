@@ -1,8 +1,9 @@
 //! Rendering one frame: inverse-warp the table texture and the flat objects through the
 //! frame's plane homography (bilinear / trilinear sampling), then cast the hands' shadows and
-//! draw the hands on top.
+//! draw the hands on top (and, in the egocentric world, a standing occluder over them).
 
 use crate::camera::{CameraPose, Intrinsics};
+use crate::ego::Cylinder;
 use crate::hand::{self, Canvas, Capsule};
 use crate::linalg;
 use crate::objects::Object;
@@ -51,6 +52,46 @@ pub struct FrameScene<'a> {
     pub target_motion: ([f64; 2], f64),
     /// Hand capsules, in drawing order (farther hand first).
     pub hands: Vec<Vec<Capsule>>,
+    /// A standing object drawn over the hands (egocentric world).
+    pub occluder: Option<Cylinder>,
+}
+
+/// Draw a standing cylinder by casting the ray of every pixel centre in its image box: a pixel
+/// shows it exactly when [`Cylinder::hit`] finds it (no anti-aliasing, so the visibility
+/// ground truth and the pixels agree).
+fn draw_cylinder(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, c: &Cylinder) {
+    let (w, h) = (canvas.w, canvas.h);
+    let mut b = [f64::MAX, f64::MIN, f64::MAX, f64::MIN];
+    for i in 0..16 {
+        let a = i as f64 * std::f64::consts::TAU / 16.0;
+        // A circumscribed 16-gon (radius r / cos(π/16)) at the bottom and the top.
+        let r = c.radius / (std::f64::consts::PI / 16.0).cos();
+        for z in [0.0, c.height] {
+            match crate::camera::project(pose, k, [c.base[0] + r * a.cos(), c.base[1] + r * a.sin(), z]) {
+                Some(q) => b = [b[0].min(q[0]), b[1].max(q[0]), b[2].min(q[1]), b[3].max(q[1])],
+                None => b = [0.0, w as f64, 0.0, h as f64],
+            }
+        }
+    }
+    let x0 = (b[0] - 1.0).floor().max(0.0) as usize;
+    let y0 = (b[2] - 1.0).floor().max(0.0) as usize;
+    let x1 = ((b[1] + 1.0).ceil().min(w as f64 - 1.0)).max(-1.0) as i64;
+    let y1 = ((b[3] + 1.0).ceil().min(h as f64 - 1.0)).max(-1.0) as i64;
+    let cam_to_world = linalg::transpose(&pose.world_to_cam);
+    let light = linalg::normalize([-0.35, 0.25, 1.0]);
+    for y in y0 as i64..=y1 {
+        for x in x0 as i64..=x1 {
+            let ray_cam = [(x as f64 - k.cx) / k.fx, (y as f64 - k.cy) / k.fy, 1.0];
+            let d = linalg::matvec(&cam_to_world, ray_cam);
+            let Some(hit) = c.hit(pose.centre, d) else { continue };
+            let diffuse = linalg::dot(hit.normal, light).max(0.0);
+            let shade = (0.45 + 0.6 * diffuse) as f32;
+            let p = &mut canvas.px[y as usize * w + x as usize];
+            for ch in 0..3 {
+                p[ch] = (c.colour[ch] * shade).min(255.0);
+            }
+        }
+    }
 }
 
 /// Image-space box `[x0, x1, y0, y1]` containing the projection of the plane disc of
@@ -143,6 +184,9 @@ pub fn render(scene: &FrameScene, pose: &CameraPose, k: &Intrinsics, w: u32, h: 
     hand::draw_shadows(&mut canvas, pose, k, &all);
     for caps in &scene.hands {
         hand::draw_capsules(&mut canvas, pose, k, caps);
+    }
+    if let Some(c) = &scene.occluder {
+        draw_cylinder(&mut canvas, pose, k, c);
     }
     let mut img = RgbImage::new(w as u32, h as u32);
     for (dst, src) in img.pixels_mut().zip(px.iter()) {

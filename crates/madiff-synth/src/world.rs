@@ -3,6 +3,7 @@
 
 use crate::camera::{self, CameraPose, Intrinsics};
 use crate::config::SynthConfig;
+use crate::ego::{Cylinder, EgoTruth, GazeTruth, GlanceTruth, HeadTurn};
 use crate::error::SynthError;
 use crate::hand::{self, HandLook};
 use crate::head::HeadMotion;
@@ -327,20 +328,168 @@ fn record_light(seed: u64, scene: u32, record: u32) -> TableLight {
 const IDENTITY4: [[f64; 4]; 4] =
     [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
 
+/// Uniform draw in `[r[0], r[1]]` from `u ∈ [0, 1)`.
+fn lerp_range(r: [f64; 2], u: f64) -> f64 {
+    r[0] + (r[1] - r[0]) * u
+}
+
+/// Angle difference `a − b` wrapped into `(−π, π]`.
+fn wrap(a: f64) -> f64 {
+    let tau = std::f64::consts::TAU;
+    let w = a.rem_euclid(tau);
+    if w > std::f64::consts::PI {
+        w - tau
+    } else {
+        w
+    }
+}
+
+/// The egocentric behaviours' own random streams: one per property, all drawn from the clip's
+/// egocentric stream whether the property is on or not, so properties do not shift each
+/// other's draws (and none shifts the classic stream).
+struct EgoStreams([u64; 10]);
+
+impl EgoStreams {
+    const CANDIDATES: usize = 0;
+    const GAZE: usize = 1;
+    const GLANCE: usize = 2;
+    const WALK: usize = 3;
+    const ENTER: usize = 4;
+    const OCCLUDER: usize = 5;
+    const SPEED: usize = 7;
+    const PAUSE: usize = 8;
+    const RETARGET: usize = 9;
+
+    fn new(seed: u64, index: usize) -> Self {
+        let mut rng = StdRng::seed_from_u64(hash3(index as i64, 2, seed ^ 0xE60_C1F));
+        Self(std::array::from_fn(|_| rng.random()))
+    }
+
+    fn get(&self, i: usize) -> StdRng {
+        StdRng::seed_from_u64(self.0[i])
+    }
+}
+
+/// Make the look-alike candidates: the target (0), then the similar-direction distractors,
+/// then the others, up to `count`; each takes the target's shape (scaled by `1 − jitter·u`,
+/// shrunk further until it keeps clear of its neighbours) and colour, and no marker. Returns
+/// their indices.
+fn make_candidates(
+    rng: &mut impl Rng,
+    objects: &mut [Object],
+    similar: &[usize],
+    c: &crate::ego::Candidates,
+) -> Vec<usize> {
+    let mut pool: Vec<usize> = similar.to_vec();
+    pool.extend((1..objects.len()).filter(|i| !similar.contains(i)));
+    let mut chosen = vec![0];
+    chosen.extend(pool.into_iter().take(c.count.saturating_sub(1)));
+    let proto = objects[0].clone();
+    objects[0].marker = Marker::None;
+    for &i in &chosen[1..] {
+        let mut f = 1.0 - c.size_jitter * rng.random_range(0.0..1.0);
+        let clear = |objects: &[Object], shape: &Shape| {
+            objects.iter().enumerate().all(|(j, o)| {
+                j == i
+                    || dist(o.centre, objects[i].centre)
+                        > o.shape.bounding_radius() + shape.bounding_radius() + 0.01
+            })
+        };
+        while !clear(objects, &proto.shape.scaled(f)) && f > 0.3 {
+            f *= 0.9;
+        }
+        objects[i].shape = proto.shape.scaled(f);
+        objects[i].colour = proto.colour;
+        objects[i].marker = Marker::None;
+    }
+    chosen
+}
+
+/// Try to place a standing occluder that hides the palm's plane point for some frames of the
+/// reach without standing in its path; `None` when no placement is found.
+#[allow(clippy::too_many_arguments)]
+fn place_occluder(
+    rng: &mut impl Rng,
+    o: &crate::ego::Occluder,
+    palms: &[[f64; 2]],
+    eyes: &[[f64; 3]],
+    reach_frames: &[usize],
+    objects: &[Object],
+    pose0: &CameraPose,
+    k: &Intrinsics,
+    size: (u32, u32),
+) -> Option<Cylinder> {
+    if reach_frames.is_empty() {
+        return None;
+    }
+    let n = palms.len();
+    let target = objects[0].centre;
+    for _ in 0..80 {
+        let j = reach_frames[rng.random_range(0..reach_frames.len())];
+        let radius = lerp_range(o.radius_m, rng.random_range(0.0..1.0));
+        let height = lerp_range(o.height_m, rng.random_range(0.0..1.0));
+        let back = rng.random_range(radius + 0.07..radius + 0.2);
+        let lateral = rng.random_range(-1.0..1.0) * radius;
+        let colour =
+            [rng.random_range(30.0..230.0), rng.random_range(30.0..230.0), rng.random_range(30.0..230.0)];
+        let (p, e) = (palms[j], eyes[j]);
+        let g = [p[0] - e[0], p[1] - e[1]];
+        let gn = g[0].hypot(g[1]).max(1e-9);
+        let g = [g[0] / gn, g[1] / gn];
+        let base = [p[0] - g[0] * back - g[1] * lateral, p[1] - g[1] * back + g[0] * lateral];
+        let cyl = Cylinder { base, radius, height, colour };
+        if palms.iter().any(|q| dist(*q, base) < radius + 0.06)
+            || objects.iter().any(|ob| dist(ob.centre, base) < ob.shape.bounding_radius() + radius + 0.01)
+            || cyl.hides(eyes[0], [target[0], target[1], 0.0])
+            || !visible(pose0, k, base, size, (0.02, 0.98), (0.02, 0.98))
+        {
+            continue;
+        }
+        let hidden = (0..n).filter(|&i| cyl.hides(eyes[i], [palms[i][0], palms[i][1], 0.0])).count();
+        if hidden >= 1 && hidden <= n / 2 {
+            return Some(cyl);
+        }
+    }
+    None
+}
+
 fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
     let cfg = &world.cfg;
     let k = world.k;
     let size = (cfg.width, cfg.height);
     let mut rng = StdRng::seed_from_u64(hash3(slot.index as i64, 1, cfg.seed ^ 0xC11F));
     let clip_s = cfg.clip_seconds();
-    let head = HeadMotion::draw_with(&mut rng, cfg.low_texture);
+    let ego = cfg.ego.as_ref();
+    let streams = EgoStreams::new(cfg.seed, slot.index);
+    let mut truth = EgoTruth { time_factor: 1.0, ..Default::default() };
+    let mut head = HeadMotion::draw_with(&mut rng, cfg.low_texture);
     let pose0 = head.pose(0.0);
     let unseen = slot.split == Split::TestUnseen;
     let hand = if rng.random_bool(0.6) { Hand::Right } else { Hand::Left };
     let side = if hand == Hand::Right { 1.0 } else { -1.0 };
     let start_x = |s: f64| if s > 0.0 { (0.55, 0.85) } else { (0.15, 0.45) };
-    let start = plane_point_in_view(&mut rng, &pose0, &k, size, start_x(side), (0.84, 0.96));
-    let (objects, similar) = place_objects(&mut rng, &pose0, &k, size, start, unseen);
+    let mut start = plane_point_in_view(&mut rng, &pose0, &k, size, start_x(side), (0.84, 0.96));
+    if let Some(e) = ego.and_then(|e| e.enter) {
+        // The palm starts below the lower border, under the same image column.
+        let mut r = streams.get(EgoStreams::ENTER);
+        let (on, u) = (r.random_bool(e.probability), r.random_range(0.0..1.0));
+        let column = camera::project(&pose0, &k, [start[0], start[1], 0.0]).map(|q| q[0]);
+        let below = size.1 as f64 * (1.0 + lerp_range(e.below, u));
+        if let (true, Some(x)) = (on, column) {
+            if let Some(p) = camera::backproject_to_plane(&pose0, &k, [x, below]) {
+                start = p;
+                truth.entered = true;
+            }
+        }
+    }
+    let (mut objects, similar) = place_objects(&mut rng, &pose0, &k, size, start, unseen);
+    if let Some(c) = ego.and_then(|e| e.candidates) {
+        let mut r = streams.get(EgoStreams::CANDIDATES);
+        truth.candidates = make_candidates(&mut r, &mut objects, &similar, &c);
+        // The target is one of the look-alikes at random.
+        let j = truth.candidates[r.random_range(0..truth.candidates.len())];
+        objects.swap(0, j);
+    }
     let target = &objects[0];
     let ir = target.shape.inner_radius();
     let grasp = {
@@ -351,9 +500,78 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
     let decoy = similar.first().map(|&i| objects[i].centre);
     let aim = decoy_aim(&mut rng, start, grasp, decoy);
     let verb = Verb::ALL[rng.random_range(0..Verb::ALL.len())];
-    let plan = ReachPlan::draw(&mut rng, verb, start, aim, grasp, clip_s);
-    // A second, untracked hand in 30 % of clips: reaching for another object or resting.
-    let other = if rng.random_bool(0.3) {
+    let mut plan = ReachPlan::draw(&mut rng, verb, start, aim, grasp, clip_s);
+    let mut first_target: Option<usize> = None;
+    if let Some(rt) = ego.and_then(|e| e.retarget) {
+        let mut r = streams.get(EgoStreams::RETARGET);
+        let (on, share, pick) = (
+            r.random_bool(rt.probability),
+            lerp_range(rt.switch_at, r.random_range(0.0..1.0)),
+            r.random::<u32>(),
+        );
+        let heading = |p: [f64; 2]| (p[1] - start[1]).atan2(p[0] - start[0]);
+        let final_dir = heading(grasp);
+        // The first target: another object at least 10° off the final direction, a look-alike
+        // when one qualifies.
+        let qualifies = |i: &usize| {
+            let c = objects[*i].centre;
+            wrap(heading(c) - final_dir).abs() >= 10f64.to_radians() && dist(c, start) > 0.1
+        };
+        let looks: Vec<usize> =
+            truth.candidates.iter().copied().filter(|&i| i != 0).filter(qualifies).collect();
+        let any: Vec<usize> = (1..objects.len()).filter(qualifies).collect();
+        let from = if looks.is_empty() { any } else { looks };
+        if on && !from.is_empty() {
+            let i = from[pick as usize % from.len()];
+            plan.retarget(objects[i].centre, share);
+            first_target = Some(i);
+            truth.first_target = Some(objects[i].centre);
+        }
+    }
+    // Timing: a gaze-led onset, a movement-time factor and a pause.
+    let gaze = ego.and_then(|e| e.gaze).map(|g| {
+        let mut r = streams.get(EgoStreams::GAZE);
+        let onset = clip_s * (0.03 + 0.09 * r.random_range(0.0..1.0));
+        let lead = lerp_range(g.lead_s, r.random_range(0.0..1.0)).min(0.45 * clip_s);
+        let fraction = lerp_range(g.fraction, r.random_range(0.0..1.0));
+        (GazeTruth { onset_s: onset, lead_s: lead, fraction }, g.turn_s)
+    });
+    let factor = ego.and_then(|e| e.speed).map(|s| {
+        let mut r = streams.get(EgoStreams::SPEED);
+        let (a, b) = (s.time_factor[0].ln(), s.time_factor[1].ln());
+        (a + (b - a) * r.random_range(0.0..1.0)).exp()
+    });
+    let mut pause = ego.and_then(|e| e.pause).and_then(|p| {
+        let mut r = streams.get(EgoStreams::PAUSE);
+        let (on, hold, at) = (
+            r.random_bool(p.probability),
+            lerp_range(p.hold_s, r.random_range(0.0..1.0)),
+            r.random_range(0.2..0.6),
+        );
+        on.then_some((p.ramp_s, hold, at))
+    });
+    if gaze.is_some() || factor.is_some() || pause.is_some() {
+        let onset = gaze.map_or(plan.onset(), |(g, _)| g.onset_s + g.lead_s);
+        let span = (plan.contact_clock() - plan.onset()).max(1e-6);
+        let room = |delay: f64| (0.9 * clip_s - delay - onset) / span;
+        if pause.is_some_and(|(ramp, hold, _)| room(ramp + hold) < 0.5) {
+            pause = None;
+        }
+        let delay = pause.map_or(0.0, |(ramp, hold, _)| ramp + hold);
+        let f = factor.unwrap_or(1.0).min(room(delay)).max(0.2);
+        plan.retime(onset, f);
+        truth.time_factor = f;
+        if let Some((ramp, hold, at)) = pause {
+            let start = onset + (plan.contact_clock() - onset) * at;
+            plan.set_pause(start, ramp, hold);
+            truth.pause = Some([start, ramp + hold]);
+        }
+    }
+    truth.hand_onset_s = plan.onset();
+    // A second, untracked hand in 30 % of clips (the egocentric world's share when set):
+    // reaching for another object or resting.
+    let p_other = ego.and_then(|e| e.two_hands).unwrap_or(0.3);
+    let other = if rng.random_bool(p_other) {
         let s2 = plane_point_in_view(&mut rng, &pose0, &k, size, start_x(-side), (0.86, 0.98));
         let free: Vec<usize> = (1..objects.len()).filter(|i| !similar.contains(i)).collect();
         let p = match free.first() {
@@ -368,6 +586,7 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
     } else {
         None
     };
+    truth.second_hand = other.is_some();
     let skin = lerp([241.0, 194.0, 160.0], [112.0, 72.0, 48.0], rng.random_range(0.0..1.0));
     let sleeve = rng.random_bool(0.5).then(|| {
         [rng.random_range(20.0..200.0), rng.random_range(20.0..200.0), rng.random_range(20.0..200.0)]
@@ -376,7 +595,93 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
     let light = record_light(cfg.seed, slot.scene, slot.record);
     let texture = &world.textures[&slot.scene];
 
+    // The egocentric head: walking, the gaze-led turn(s), a glance.
+    if let Some(w) = ego.and_then(|e| e.walk) {
+        let mut r = streams.get(EgoStreams::WALK);
+        let (on, u, sideways, a) = (
+            r.random_bool(w.probability),
+            r.random_range(0.0..1.0),
+            r.random_bool(0.5),
+            r.random_range(-0.5..0.5),
+        );
+        if on {
+            let v = lerp_range(w.speed_mps, u);
+            let dir = if sideways { a } else { std::f64::consts::PI + a };
+            let vel = [v * dir.cos(), v * dir.sin()];
+            head.set_walk(vel);
+            truth.walk_mps = Some(vel);
+        }
+    }
+    let look_from = |head: &HeadMotion, t: f64, p: [f64; 2]| {
+        let (y, pt) = head.free_yaw_pitch(t);
+        let (ty, tp) = crate::ego::look_at(head.pose(t).centre, p);
+        (wrap(ty - y), tp - pt)
+    };
+    if let Some((g, turn_s)) = gaze {
+        let first = first_target.map_or(objects[0].centre, |i| objects[i].centre);
+        let (dy, dp) = look_from(&head, g.onset_s, first);
+        head.add_turn(HeadTurn {
+            start: g.onset_s,
+            turn: turn_s,
+            d_yaw: g.fraction * dy,
+            d_pitch: g.fraction * dp,
+            back: None,
+        });
+        if first_target.is_some() {
+            // Then toward the final target, leading the correction when there is room.
+            let t2 = (plan.correction_clock() - g.lead_s).max(g.onset_s + turn_s);
+            let (ay, ap) = look_from(&head, t2, first);
+            let (by, bp) = look_from(&head, t2, objects[0].centre);
+            head.add_turn(HeadTurn {
+                start: t2,
+                turn: turn_s,
+                d_yaw: g.fraction * wrap(by - ay),
+                d_pitch: g.fraction * (bp - ap),
+                back: None,
+            });
+        }
+        truth.gaze = Some(g);
+    }
+    if let Some(gl) = ego.and_then(|e| e.glance) {
+        let mut r = streams.get(EgoStreams::GLANCE);
+        let (on, u_dwell, u_start, pick) = (
+            r.random_bool(gl.probability),
+            r.random_range(0.0..1.0),
+            r.random_range(0.0..1.0),
+            r.random::<u32>(),
+        );
+        let others: Vec<usize> = (1..objects.len()).filter(|&i| Some(i) != first_target).collect();
+        if on && !others.is_empty() {
+            let i = others[pick as usize % others.len()];
+            let dwell = lerp_range(gl.dwell_s, u_dwell);
+            let start = (clip_s - 2.0 * gl.turn_s - dwell).max(0.0) * u_start;
+            let (dy, dp) = look_from(&head, start, objects[i].centre);
+            head.add_turn(HeadTurn {
+                start,
+                turn: gl.turn_s,
+                d_yaw: gl.fraction * dy,
+                d_pitch: gl.fraction * dp,
+                back: Some(gl.turn_s + dwell),
+            });
+            truth.glance = Some(GlanceTruth { onset_s: start, object: i, object_plane: objects[i].centre });
+        }
+    }
     let n = cfg.frames;
+    let times: Vec<f64> = (0..n).map(|i| i as f64 / cfg.fps).collect();
+    let occluder = ego.and_then(|e| e.occluder).and_then(|o| {
+        let mut r = streams.get(EgoStreams::OCCLUDER);
+        if !r.random_bool(o.probability) {
+            return None;
+        }
+        let palms: Vec<[f64; 2]> = times.iter().map(|&t| plan.state(t).palm).collect();
+        let eyes: Vec<[f64; 3]> = times.iter().map(|&t| head.pose(t).centre).collect();
+        let (on, off) = (plan.onset(), plan.contact_time());
+        let reach: Vec<usize> = (0..n).filter(|&i| times[i] >= on && times[i] <= off).collect();
+        place_occluder(&mut r, &o, &palms, &eyes, &reach, &objects, &pose0, &k, size)
+    });
+    truth.occluder = occluder;
+    let target = &objects[0];
+
     let mut clip = SynthClip {
         id: String::new(),
         scene: slot.scene,
@@ -400,22 +705,30 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
         palm_plane: Vec::with_capacity(n),
         target_plane: target.centre,
         distractors_plane: objects[1..].iter().map(|o| o.centre).collect(),
+        objects: objects.clone(),
+        visible: None,
+        ego: None,
     };
+    let mut visible = Vec::with_capacity(n);
     let mut prev_pose = pose0;
-    for i in 0..n {
-        let t = i as f64 / cfg.fps;
+    for (i, &t) in times.iter().enumerate() {
         let pose = head.pose(t);
         let state = plan.state(t);
         let palm = [state.palm[0], state.palm[1], 0.0];
         let (head_c, yaw) = head.centre_and_yaw(t);
-        let mut hands = vec![(
-            pose.to_camera(palm)[2],
-            hand::skeleton(&state, hand::shoulder(head_c, yaw, side), side, &look),
-        )];
+        let tracked = hand::skeleton(&state, hand::shoulder(head_c, yaw, side), side, &look);
+        let tracked_depth = pose.to_camera(palm)[2];
+        let mut hands = vec![(tracked_depth, tracked)];
+        let mut on_top: Option<Vec<hand::Capsule>> = None;
         if let Some(p) = &other {
             let s = p.state(t);
             let depth = pose.to_camera([s.palm[0], s.palm[1], 0.0])[2];
-            hands.push((depth, hand::skeleton(&s, hand::shoulder(head_c, yaw, -side), -side, &look)));
+            let caps = hand::skeleton(&s, hand::shoulder(head_c, yaw, -side), -side, &look);
+            // Drawn farther first (a stable sort: at equal depth the other hand goes on top).
+            if ego.is_some() && tracked_depth >= depth {
+                on_top = Some(caps.clone());
+            }
+            hands.push((depth, caps));
         }
         hands.sort_by(|a, b| b.0.total_cmp(&a.0));
         let scene = FrameScene {
@@ -425,12 +738,22 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
             target: 0,
             target_motion: (state.object_shift, state.object_turn),
             hands: hands.into_iter().map(|h| h.1).collect(),
+            occluder,
         };
         clip.frames.push(render::render(&scene, &pose, &k, cfg.width, cfg.height));
         // Ground truth: the tracked point lies on the plane, so its canvas position is both its
         // projection in frame 0 and H_{i→0} applied to its local position.
         let nan = [f64::NAN, f64::NAN];
-        clip.hands_local.push(camera::project(&pose, &k, palm).unwrap_or(nan));
+        let local = camera::project(&pose, &k, palm).unwrap_or(nan);
+        if ego.is_some() {
+            let (w, h) = (size.0 as f64 - 1.0, size.1 as f64 - 1.0);
+            let inside = (0.0..=w).contains(&local[0]) && (0.0..=h).contains(&local[1]);
+            let hidden = occluder.is_some_and(|c| c.hides(pose.centre, palm))
+                || on_top.as_ref().is_some_and(|caps| hand::covers(&pose, &k, caps, local));
+            truth.occluded.push(inside && hidden);
+            visible.push(inside && !hidden);
+        }
+        clip.hands_local.push(local);
         clip.hands_canvas.push(camera::project(&pose0, &k, palm).unwrap_or(nan));
         clip.traj3d.push(pose.to_camera(palm));
         // Frame 0 is the canvas: exact identities, as the formats specify.
@@ -445,6 +768,10 @@ fn generate_clip(world: &World, slot: &ClipSlot) -> SynthClip {
         clip.poses.push(pose);
         clip.palm_plane.push(state.palm);
         prev_pose = pose;
+    }
+    if ego.is_some() {
+        clip.visible = Some(visible);
+        clip.ego = Some(truth);
     }
     // Contact points: the grasp point and four points around it inside the target, in the
     // canvas (frame 0, where the target has not moved yet), normalised by the frame size.

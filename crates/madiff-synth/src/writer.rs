@@ -44,6 +44,8 @@ pub fn write_dataset_with_progress(
         fps: cfg.fps,
         seed: cfg.seed,
         low_texture: cfg.low_texture,
+        world: cfg.ego.map(|_| crate::WorldPreset::Egocentric),
+        ego: cfg.ego,
         clips,
     };
     manifest.write(&dir.join("synth_manifest.json"))?;
