@@ -2,7 +2,9 @@
 //! progress bar and a closing speed line.
 
 use anyhow::Context;
-use madiff_synth::{parse_size, write_dataset_with_progress, SplitMix, SynthConfig};
+use madiff_synth::{
+    parse_size, write_dataset_with_progress, EgoBehaviour, SplitMix, SynthConfig, WorldPreset,
+};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -39,6 +41,16 @@ pub struct SynthArgs {
     /// that never turns fast, to test egomotion where SIFT finds little to match.
     #[arg(long)]
     pub low_texture: bool,
+    /// World preset: classic (one marked target on a table) or egocentric (look-alike
+    /// candidates, gaze-led head turns, glances, walking, hands entering and occluded, two
+    /// hands, varied speeds, pauses, target switches; see docs/synth.md).
+    /// [default: classic]
+    #[arg(long)]
+    pub world: Option<String>,
+    /// Only these egocentric properties, comma-separated (candidates, gaze, glance, walk,
+    /// enter, occluder, two_hands, speed, pause, retarget); implies the egocentric world.
+    #[arg(long)]
+    pub ego: Option<String>,
 }
 
 /// Run `madiff synth`.
@@ -58,6 +70,13 @@ pub fn run(args: SynthArgs) -> anyhow::Result<ExitCode> {
         split_mix: SplitMix::parse(&args.split_mix)?,
         photo_dir: photo_dir.clone(),
         low_texture: args.low_texture,
+        ego: match (args.world.as_deref().map(WorldPreset::parse).transpose()?, &args.ego) {
+            (Some(WorldPreset::Classic), Some(_)) => {
+                anyhow::bail!("--ego selects egocentric properties: it does not go with --world classic")
+            }
+            (_, Some(names)) => Some(EgoBehaviour::only(names)?),
+            (world, None) => world.unwrap_or_default().behaviour(),
+        },
     };
     cfg.validate()?;
     let bar = indicatif::ProgressBar::new(cfg.clips as u64);
