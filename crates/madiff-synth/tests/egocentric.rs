@@ -404,22 +404,15 @@ fn the_egocentric_world_is_deterministic_and_its_manifest_records_it() {
     assert!(write_dataset(a.path(), &bad).is_err());
 }
 
-#[test]
-#[ignore = "writes docs/synth/egocentric_contact_sheet.png"]
-fn egocentric_contact_sheet() {
-    let (w, h) = (224u32, 126u32);
-    let c = SynthConfig { clips: 5, seed: 3, width: w, height: h, frames: 45, ..Default::default() }
-        .with_world(WorldPreset::Egocentric);
-    let set = generate(&c).unwrap();
-    let picks = [0usize, 12, 22, 32, 44];
+/// The contact sheet at `mask` (the low bits of each channel dropped), as PNG bytes.
+fn sheet_png(set: &[SynthClip], picks: &[usize], (w, h): (u32, u32), mask: u8) -> Vec<u8> {
+    use image::ImageEncoder;
     let mut sheet = image::RgbImage::new(w * picks.len() as u32, h * set.len() as u32);
     for (r, clip) in set.iter().enumerate() {
         let vis = clip.visible.as_ref().unwrap();
         for (col, &f) in picks.iter().enumerate() {
             for (x, y, p) in clip.frames[f].enumerate_pixels() {
-                // A few grey levels fewer keep the PNG small.
-                let q = p.0.map(|v| v & 0xF8);
-                sheet.put_pixel(col as u32 * w + x, r as u32 * h + y, image::Rgb(q));
+                sheet.put_pixel(col as u32 * w + x, r as u32 * h + y, image::Rgb(p.0.map(|v| v & mask)));
             }
             // The ground-truth palm point: green when visible, red when hidden or outside.
             let colour = if vis[f] { [0, 255, 0] } else { [255, 0, 0] };
@@ -438,9 +431,47 @@ fn egocentric_contact_sheet() {
             }
         }
     }
+    let mut bytes = Vec::new();
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut bytes,
+        image::codecs::png::CompressionType::Best,
+        image::codecs::png::FilterType::Adaptive,
+    )
+    .write_image(sheet.as_raw(), sheet.width(), sheet.height(), image::ExtendedColorType::Rgb8)
+    .unwrap();
+    bytes
+}
+
+#[test]
+#[ignore = "writes docs/synth/egocentric_contact_sheet.png"]
+fn egocentric_contact_sheet() {
+    let (w, h) = (200u32, 112u32);
+    let c = SynthConfig { clips: 4, seed: 3, width: w, height: h, frames: 45, ..Default::default() }
+        .with_world(WorldPreset::Egocentric);
+    let set = generate(&c).unwrap();
+    let picks = [0usize, 15, 28, 44];
+    // The coarsest colour step that keeps the file under 290 KB, starting from 8 levels lost.
+    let bytes = [0xF8u8, 0xF0, 0xE0, 0xC0]
+        .iter()
+        .map(|&m| sheet_png(&set, &picks, (w, h), m))
+        .find(|b| b.len() < 290_000)
+        .unwrap();
+    for (r, clip) in set.iter().enumerate() {
+        let e = clip.ego.as_ref().unwrap();
+        println!(
+            "row {r}: {} hidden frames {}, entered {}, occluder {}, second hand {}, switch {}, glance {}",
+            clip.id,
+            e.occluded.iter().filter(|&&o| o).count(),
+            e.entered,
+            e.occluder.is_some(),
+            e.second_hand,
+            e.first_target.is_some(),
+            e.glance.is_some()
+        );
+    }
     let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../docs/synth/egocentric_contact_sheet.png");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    sheet.save(&out).unwrap();
-    println!("wrote {} ({} bytes)", out.display(), std::fs::metadata(&out).unwrap().len());
+    std::fs::write(&out, &bytes).unwrap();
+    println!("wrote {} ({} bytes)", out.display(), bytes.len());
 }
