@@ -6,7 +6,7 @@
 //! turns all of them on with defaults from the literature on egocentric hand–object
 //! interaction (see `docs/synth.md`); [`EgoBehaviour::none`] turns all off, so tests can turn
 //! one on at a time. Every draw of the egocentric world comes from a second per-clip stream,
-//! each property drawing a fixed amount of numbers whether it is on or off, so turning one
+//! split into one sub-stream per property whether the property is on or off, so turning one
 //! property on or off leaves the draws of the others (and all of the classic world's) alone.
 
 use crate::error::SynthError;
@@ -59,7 +59,7 @@ pub struct Candidates {
     /// fewer objects).
     pub count: usize,
     /// Relative size spread of the candidates (each is the target's shape scaled by a factor
-    /// in `[1 − size_jitter, 1]`, and never larger than its own slot allows), 0–0.5.
+    /// in `[1 − size_jitter, 1]`, shrunk further only to keep clear of its neighbours), 0–0.5.
     pub size_jitter: f64,
 }
 
