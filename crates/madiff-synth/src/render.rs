@@ -87,8 +87,8 @@ fn draw_cylinder(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, c: &Cyl
             let diffuse = linalg::dot(hit.normal, light).max(0.0);
             let shade = (0.45 + 0.6 * diffuse) as f32;
             let p = &mut canvas.px[y as usize * w + x as usize];
-            for ch in 0..3 {
-                p[ch] = (c.colour[ch] * shade).min(255.0);
+            for (v, colour) in p.iter_mut().zip(c.colour) {
+                *v = (colour * shade).min(255.0);
             }
         }
     }
