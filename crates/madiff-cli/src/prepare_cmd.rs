@@ -1,12 +1,12 @@
 //! `madiff prepare`: the files the official loaders read (motion files, EK's homography cache,
 //! hand tracks), computed from a raw dataset split, resumably and in shards
-//! (`madiff_train::dataprep`; usage in `docs/prepare.md`).
+//! (`madiff_dataprep`; usage in `docs/prepare.md`).
 
 use crate::homography_cmd::EstimateOpts;
 use anyhow::bail;
 use madiff_data::{Format, LoadOptions, Split};
-use madiff_train::config::{FeatureKind, TrainConfig};
-use madiff_train::dataprep::{prepare, FeatureSettings, PrepareOptions, Shard, TrackerSettings};
+use madiff_dataprep::{prepare_dataset, DatasetPrepOptions, FeatureSettings, Shard, TrackerSettings};
+use madiff_experiment::config::{FeatureKind, TrainConfig};
 use madiff_vision::Provider;
 use serde_json::json;
 use std::path::PathBuf;
@@ -103,13 +103,13 @@ fn onnx_settings(path: &std::path::Path) -> anyhow::Result<FeatureSettings> {
     let Some(spec) = f.onnx.clone() else {
         bail!("{}: features.onnx: source = \"onnx\" needs a [features.onnx] section", path.display());
     };
-    madiff_train::features::onnx::check_files(&spec)
+    madiff_experiment::features::onnx::check_files(&spec)
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     Ok(FeatureSettings::Onnx { spec: Box::new(spec), input_size: f.input_size })
 }
 
 /// Where each asked stage of `opts` runs (`cpu`, `cuda:N`), for the summary.
-fn stage_devices(opts: &PrepareOptions) -> serde_json::Value {
+fn stage_devices(opts: &DatasetPrepOptions) -> serde_json::Value {
     let provider = |p: Provider| match p {
         Provider::Cpu => "cpu".to_string(),
         Provider::Cuda(n) => format!("cuda:{n}"),
@@ -183,7 +183,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
                 "stride16" => madiff_vision::backbones::Tap::Stride16,
                 t => bail!("--tap {t:?}: expected stride32 or stride16"),
             };
-            let weights = madiff_train::features::pretrained::weight_path(
+            let weights = madiff_experiment::features::pretrained::weight_path(
                 args.weights.as_ref().map(|p| p.to_string_lossy().into_owned()).as_deref(),
             );
             if !weights.is_file() {
@@ -198,7 +198,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
                     args.format
                 );
             }
-            let model = madiff_train::features::handfeat::model_path(
+            let model = madiff_experiment::features::handfeat::model_path(
                 args.weights.as_ref().map(|p| p.to_string_lossy().into_owned()).as_deref(),
             );
             if !model.is_file() {
@@ -236,7 +236,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         bail!("--jobs must be at least 1");
     }
     let workers = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let opts = PrepareOptions {
+    let opts = DatasetPrepOptions {
         format,
         format_name: args.format.to_ascii_lowercase(),
         root: args.root.clone(),
@@ -257,7 +257,7 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<ExitCode> {
         progress: !args.quiet,
     };
     let devices = stage_devices(&opts);
-    let s = prepare(&opts)?;
+    let s = prepare_dataset(&opts)?;
     let rate = (s.written + s.skipped) as f64 / s.seconds.max(1e-9);
     eprintln!(
         "madiff prepare: {} {} shard {}: {} of {} clips; {} written, {} skipped, {} failed in {:.1} s ({:.2} clips/s); report {}",

@@ -103,8 +103,8 @@ pub struct ServeArgs {
 pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
     let device = madiff_model::parse_device(&a.device)?;
     let provider = madiff_vision::Provider::parse(&a.device)?;
-    let file = madiff_train::commands::resolve_checkpoint(&a.checkpoint)?;
-    let (mut exp, _) = madiff_train::Experiment::load(&file, &device, false)
+    let file = madiff_experiment::runs::resolve_checkpoint(&a.checkpoint)?;
+    let (mut exp, _) = madiff_experiment::Experiment::load(&file, &device, false)
         .with_context(|| format!("loading {}", file.display()))?;
     if a.bf16 {
         anyhow::ensure!(
@@ -113,7 +113,7 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         );
         exp.precision = madiff_model::diffusion::Precision::Bf16;
     }
-    if exp.cfg.features.source == madiff_train::config::FeatureKind::Npy {
+    if exp.cfg.features.source == madiff_experiment::config::FeatureKind::Npy {
         eprintln!(
             "madiff serve: {} reads precomputed maps (features.source \"npy\"): every frame must carry its [{}, 7, 12] map (`madiff client --maps`)",
             file.display(),

@@ -1,9 +1,10 @@
-//! `madiff train | eval | predict | report`: argument parsing over `madiff_train::commands`.
+//! `madiff train | eval | predict | report`: argument parsing over `madiff_train::commands` and `madiff_experiment::runs`.
 
 use anyhow::Context;
 use clap::Args;
-use madiff_train::commands::{self, EvalRunOptions};
-use madiff_train::dataset::{parse_format, parse_split};
+use madiff_experiment::dataset::{parse_format, parse_split};
+use madiff_experiment::runs::{self, EvalRunOptions};
+use madiff_train::commands;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -162,7 +163,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// Names the clips `--skip-bad-clips` left out, and how many, on stderr.
-fn report_left_out(command: &str, left_out: &[madiff_train::bad_clips::BadClip]) {
+fn report_left_out(command: &str, left_out: &[madiff_experiment::bad_clips::BadClip]) {
     for b in left_out {
         eprintln!("madiff {command}: left out {}: {}", b.id, b.reason);
     }
@@ -196,7 +197,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         gap: a.gap,
         temperature: a.temperature,
     };
-    let out = commands::eval_run_checked(
+    let out = runs::eval_run_checked(
         &a.checkpoint,
         format,
         &a.data,
@@ -211,7 +212,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         let rows: Vec<_> = out.methods.iter().map(|(k, r)| (k.clone(), r.overall)).collect();
-        print!("{}", madiff_train::report::markdown_table(&rows));
+        print!("{}", madiff_experiment::report::markdown_table(&rows));
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -225,12 +226,12 @@ pub fn predict(a: PredictArgs) -> anyhow::Result<ExitCode> {
     let clip = a.clip.as_ref().context("give --clip or --video")?;
     let format = parse_format(&a.format, clip)?;
     let split = parse_split(&a.split, clip)?;
-    let mut clips = madiff_train::dataset::load_split(format, clip, split)?;
+    let mut clips = madiff_experiment::dataset::load_split(format, clip, split)?;
     if let Some(id) = &a.id {
         clips.retain(|c| &c.id == id);
         anyhow::ensure!(!clips.is_empty(), "{}: no clip with id {id} in split {}", clip.display(), a.split);
     }
-    let preds = commands::predict_run(&a.checkpoint, &clips, a.samples, a.seed, &a.out, &device)
+    let preds = runs::predict_run(&a.checkpoint, &clips, a.samples, a.seed, &a.out, &device)
         .with_context(|| format!("predicting {}", clip.display()))?;
     println!("{}", serde_json::to_string_pretty(&preds)?);
     Ok(ExitCode::SUCCESS)
@@ -247,8 +248,8 @@ fn predict_video(
     } else {
         madiff_vision::Provider::parse(&a.device)?
     };
-    let opts = madiff_train::video::VideoOptions {
-        forecast: madiff_train::video::forecast::ForecastOptions {
+    let opts = madiff_video::VideoOptions {
+        forecast: madiff_video::forecast::ForecastOptions {
             every: a.every,
             stride: a.stride,
             samples: a.samples,
@@ -261,7 +262,7 @@ fn predict_video(
         provider,
         progress: true,
     };
-    let p = madiff_train::video::predict_video(&a.checkpoint, video, &opts, &a.out, device)
+    let p = madiff_video::predict_video(&a.checkpoint, video, &opts, &a.out, device)
         .with_context(|| format!("predicting {}", video.display()))?;
     let summary = serde_json::json!({
         "frames": p.frames,
@@ -281,6 +282,6 @@ fn predict_video(
 /// Runs `madiff report`.
 pub fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(!a.runs.is_empty(), "give at least one run folder");
-    print!("{}", commands::report_table(&a.runs, &a.split)?);
+    print!("{}", runs::report_table(&a.runs, &a.split)?);
     Ok(ExitCode::SUCCESS)
 }

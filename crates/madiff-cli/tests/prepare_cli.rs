@@ -534,15 +534,15 @@ fn onnx_features_are_the_training_sources_maps() {
         &["--config".as_ref(), cfg.as_os_str()],
     );
     // The training source on the same clips: the last observed frame's map.
-    let exp = madiff_train::Experiment::new(
-        &madiff_train::TrainConfig::load(&cfg).unwrap(),
+    let exp = madiff_experiment::Experiment::new(
+        &madiff_experiment::TrainConfig::load(&cfg).unwrap(),
         &candle_core::Device::Cpu,
         false,
     )
     .unwrap();
     let clips = madiff_data::load(Format::Synth, &d, Split::Train, &LoadOptions::default()).unwrap();
     assert!(!clips.is_empty());
-    let mut items = madiff_train::prepare::prepare(&clips, &exp.prepare_options()).unwrap();
+    let mut items = madiff_experiment::prepare::prepare_clips(&clips, &exp.prepare_options()).unwrap();
     exp.features.precompute(&mut items).unwrap();
     for (clip, p) in clips.iter().zip(&items) {
         let fr = clip.features.as_ref().expect("the loader finds the prepared maps");

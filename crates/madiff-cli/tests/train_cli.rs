@@ -363,8 +363,8 @@ fn a_mobilenet_v2_run_with_the_goal_detector_trains_and_evaluates() {
     );
     let run_dir = tiny_run(&dir, &cfg);
     assert!(run_dir.join("goal.json").exists() && run_dir.join("goal.safetensors").exists());
-    let ck =
-        madiff_train::experiment::Experiment::read_checkpoint(&run_dir.join("last.safetensors")).unwrap();
+    let ck = madiff_experiment::experiment::Experiment::read_checkpoint(&run_dir.join("last.safetensors"))
+        .unwrap();
     assert_eq!(ck.tensors["pretrained.project.weight"].dims(), &[12 - 5, 1280]);
     evaluates(&run_dir, &dir.join("data"));
     // A goal frame that does not divide mobilenet_v2's is named.
@@ -389,9 +389,9 @@ fn a_fine_tuned_mobilenet_v2_run_trains_and_evaluates() {
     );
     let run_dir = tiny_run(&dir, &cfg);
     let data = dir.join("data");
-    let ck =
-        madiff_train::experiment::Experiment::read_checkpoint(&run_dir.join("last.safetensors")).unwrap();
-    let weights = madiff_train::features::pretrained::weight_path(None);
+    let ck = madiff_experiment::experiment::Experiment::read_checkpoint(&run_dir.join("last.safetensors"))
+        .unwrap();
+    let weights = madiff_experiment::features::pretrained::weight_path(None);
     let net = madiff_vision::backbones::MobileNetV2::load(&weights, &candle_core::Device::Cpu).unwrap();
     let pretrained = net.suffix(madiff_vision::backbones::Tap::Stride32, 1).unwrap().params();
     assert_eq!(pretrained.len(), 8);

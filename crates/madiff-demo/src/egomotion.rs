@@ -4,8 +4,8 @@
 
 use madiff_data::homography::apply;
 use madiff_data::{Clip, FrameSource};
+use madiff_experiment::{Result, TrainError};
 use madiff_geometry::{clip_homographies, CanvasChoice, GreyImage, PairParams};
-use madiff_train::{Result, TrainError};
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -57,7 +57,7 @@ impl Estimates {
 /// what that measured. Keypoints are detected on frames shrunk by `downscale` (1 = native);
 /// homographies are always in native pixels. Clips run in parallel on the current rayon pool.
 pub fn estimate_in_place(clips: &mut [&mut Clip], downscale: f64, progress: bool) -> Result<Estimates> {
-    let bar = madiff_train::progress::bar(
+    let bar = madiff_experiment::progress::bar(
         clips.len() as u64,
         progress,
         "{bar:30} {pos}/{len} clips {msg} {elapsed}",

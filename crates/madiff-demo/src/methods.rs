@@ -3,11 +3,11 @@
 use crate::options::DemoOptions;
 use crate::world::Worlds;
 use madiff_eval::Prediction;
-use madiff_train::config::{Method, TrainConfig};
-use madiff_train::evaluate::predict_prepared;
-use madiff_train::prepare::prepare;
+use madiff_experiment::config::{Method, TrainConfig};
+use madiff_experiment::predictions::predict_prepared;
+use madiff_experiment::prepare::prepare_clips;
+use madiff_experiment::{Experiment, Result};
 use madiff_train::trainer::{train, TrainOptions, TrainSummary};
-use madiff_train::{Experiment, Result};
 use std::path::Path;
 
 /// The demo's base experiment (`configs/demo/base.toml`).
@@ -41,7 +41,7 @@ pub fn known_methods() -> Vec<&'static str> {
 pub fn check_methods(o: &DemoOptions) -> Result<()> {
     let known = known_methods();
     match o.methods.iter().find(|m| !known.contains(&m.as_str())) {
-        Some(bad) => Err(madiff_train::TrainError::input(
+        Some(bad) => Err(madiff_experiment::TrainError::input(
             "madiff demo",
             "methods",
             format!("unknown method {bad:?}: the demo's methods are {}", known.join(", ")),
@@ -122,7 +122,7 @@ pub fn train_all(
         .zip(configs)
         .map(|(m, (name, _))| {
             m.into_inner().unwrap_or_else(|e| e.into_inner()).unwrap_or_else(|| {
-                Err(madiff_train::TrainError::input(&o.out, name, "the method's run did not finish"))
+                Err(madiff_experiment::TrainError::input(&o.out, name, "the method's run did not finish"))
             })
         })
         .collect()
@@ -131,7 +131,7 @@ pub fn train_all(
 fn train_and_predict(cfg: &TrainConfig, name: &str, o: &DemoOptions, w: &Worlds) -> Result<Trained> {
     let mut exp = Experiment::new(cfg, &o.device, true)?;
     let opts = exp.prepare_options();
-    let (tp, vp) = (prepare(&w.train, &opts)?, prepare(&w.val, &opts)?);
+    let (tp, vp) = (prepare_clips(&w.train, &opts)?, prepare_clips(&w.val, &opts)?);
     let run = o.out.join("runs").join(name);
     let summary = train(
         &mut exp,
@@ -144,8 +144,8 @@ fn train_and_predict(cfg: &TrainConfig, name: &str, o: &DemoOptions, w: &Worlds)
     let best = run.join("best.safetensors");
     let exp = if best.exists() { Experiment::load(&best, &o.device, false)?.0 } else { exp };
     let k = if cfg.method == Method::Seq2seq { 1 } else { o.samples };
-    let sp = prepare(&w.seen, &opts)?;
-    let up = prepare(&w.unseen, &opts)?;
+    let sp = prepare_clips(&w.seen, &opts)?;
+    let up = prepare_clips(&w.unseen, &opts)?;
     let seeds = exp.seeds();
     let seen = predict_prepared(&exp, &w.seen, &sp, k, seeds.stream("demo.test_seen"), false)?;
     let unseen = predict_prepared(&exp, &w.unseen, &up, k, seeds.stream("demo.test_unseen"), false)?;

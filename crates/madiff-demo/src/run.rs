@@ -6,10 +6,10 @@ use crate::options::DemoOptions;
 use crate::report::{markdown, DemoReport, MethodResult, Timings};
 use madiff_data::Clip;
 use madiff_eval::{EvalOptions, MetricSet, Prediction};
-use madiff_train::config::TrainConfig;
-use madiff_train::evaluate::{predict_cvh, score};
-use madiff_train::prepare::prepare;
-use madiff_train::{Experiment, Result, TrainError};
+use madiff_experiment::config::TrainConfig;
+use madiff_experiment::predictions::{predict_cvh, score};
+use madiff_experiment::prepare::prepare_clips;
+use madiff_experiment::{Experiment, Result, TrainError};
 use std::collections::BTreeMap;
 use std::time::Instant;
 
@@ -79,7 +79,7 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let t_train = Instant::now();
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
     timings.workers = workers;
-    let bar = madiff_train::progress::bar(
+    let bar = madiff_experiment::progress::bar(
         configs.len() as u64,
         o.progress,
         "{bar:30} {pos}/{len} methods trained {elapsed} {msg}",
@@ -128,9 +128,9 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let mut images = Vec::new();
     if let Some(ps) = &madiff_seen {
         for (k, (clip, pred)) in worlds.seen.iter().zip(ps).take(4).enumerate() {
-            let cp = madiff_train::evaluate::clip_prediction(clip, pred);
+            let cp = madiff_experiment::predictions::clip_prediction(clip, pred);
             let name = format!("prediction_{k}.png");
-            madiff_train::figures::prediction_png(&o.out.join(&name), clip, &cp)?;
+            madiff_experiment::figures::prediction_png(&o.out.join(&name), clip, &cp)?;
             images.push(name);
         }
     }
@@ -168,7 +168,7 @@ fn goal_stage(
     let exp = Experiment::new(first, &o.device, true)?;
     let Some(det) = exp.goal() else { return Ok(None) };
     let opts = exp.prepare_options();
-    let (tp, vp) = (prepare(train, &opts)?, prepare(val, &opts)?);
+    let (tp, vp) = (prepare_clips(train, &opts)?, prepare_clips(val, &opts)?);
     let r = madiff_train::goal::fit(det, exp.seeds(), &tp, &vp, &dir, o.progress)?;
     tracing::info!(val_error = r.val_error, mean_goal = r.val_mean_goal_error, "goal detector trained");
     let summary = serde_json::json!({

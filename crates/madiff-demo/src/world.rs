@@ -3,7 +3,7 @@
 
 use crate::options::DemoOptions;
 use madiff_data::{Clip, Format, Split};
-use madiff_train::{Result, TrainError};
+use madiff_experiment::{Result, TrainError};
 use std::path::Path;
 
 /// The clips of both worlds, by split.
@@ -75,8 +75,11 @@ fn synthesise(root: &Path, cfg: &madiff_synth::SynthConfig, progress: bool, what
         tracing::info!("{what}: reusing {}", root.display());
         return Ok(());
     }
-    let bar =
-        madiff_train::progress::bar(cfg.clips as u64, progress, "{bar:30} {pos}/{len} clips {msg} {elapsed}");
+    let bar = madiff_experiment::progress::bar(
+        cfg.clips as u64,
+        progress,
+        "{bar:30} {pos}/{len} clips {msg} {elapsed}",
+    );
     bar.set_message(what.to_string());
     madiff_synth::write_dataset_with_progress(root, cfg, &|| bar.inc(1))
         .map_err(|e| TrainError::input(root, "synth", e.to_string()))?;

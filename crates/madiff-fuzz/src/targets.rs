@@ -206,7 +206,7 @@ const BASE_TOML: &str = include_str!("../../../configs/demo/base.toml");
 /// `TrainConfig::from_toml`; the text before the first NUL byte, if any, is parsed as a base
 /// layer under the rest (`from_toml_layers`), and the whole input also over the demo base file.
 pub fn experiment_toml(data: &[u8]) -> bool {
-    use madiff_train::TrainConfig;
+    use madiff_experiment::TrainConfig;
     let path = Path::new("fuzz.toml");
     let Some(text) = text(data) else { return false };
     let alone = TrainConfig::from_toml(text, path).is_ok();

@@ -4,8 +4,9 @@
 
 use crate::error::{BindError, Result};
 use crate::metrics::eval_options;
-use madiff_train::commands::{self, EvalRunOptions};
-use madiff_train::dataset::{parse_format, parse_split};
+use madiff_experiment::dataset::{parse_format, parse_split};
+use madiff_experiment::runs::{self, EvalRunOptions};
+use madiff_train::commands;
 use std::path::Path;
 
 /// `madiff train --config --data --format --out [--resume] --device`: the run's summary.
@@ -73,7 +74,7 @@ pub fn evaluate(checkpoint: &Path, data: &Path, a: &EvalArgs) -> Result<String> 
         temperature: a.temperature,
     };
     let device = madiff_model::parse_device(&a.device)?;
-    let out = commands::eval_run(checkpoint, format, data, split, &a.split, &o, &device)?;
+    let out = runs::eval_run(checkpoint, format, data, split, &a.split, &o, &device)?;
     json(&out)
 }
 

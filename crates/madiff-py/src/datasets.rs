@@ -8,9 +8,9 @@ use std::path::Path;
 /// The clips of split `split` of the dataset at `root` in `format` (the names `madiff eval
 /// --format` and `--split` take; `auto` picks `synth` where a synth manifest exists).
 pub fn load(format: &str, root: &Path, split: &str) -> Result<Vec<Clip>> {
-    let f = madiff_train::dataset::parse_format(format, root)?;
-    let s = madiff_train::dataset::parse_split(split, root)?;
-    Ok(madiff_train::dataset::load_split(f, root, s)?)
+    let f = madiff_experiment::dataset::parse_format(format, root)?;
+    let s = madiff_experiment::dataset::parse_split(split, root)?;
+    Ok(madiff_experiment::dataset::load_split(f, root, s)?)
 }
 
 /// Where a clip's images are, as plain values.

@@ -88,9 +88,9 @@ fn kind_of_vision(e: &madiff_vision::VisionError) -> ErrorKind {
     }
 }
 
-impl From<madiff_train::TrainError> for BindError {
-    fn from(e: madiff_train::TrainError) -> Self {
-        use madiff_train::TrainError as T;
+impl From<madiff_experiment::TrainError> for BindError {
+    fn from(e: madiff_experiment::TrainError) -> Self {
+        use madiff_experiment::TrainError as T;
         let kind = match &e {
             T::Config(_) => ErrorKind::Config,
             T::Input { .. } => ErrorKind::InvalidInput,
@@ -185,10 +185,11 @@ mod tests {
 
     #[test]
     fn train_errors_keep_their_message_and_kind() {
-        let e: BindError = madiff_train::TrainError::input("clip.json", "points", "bad").into();
+        let e: BindError = madiff_experiment::TrainError::input("clip.json", "points", "bad").into();
         assert_eq!(e.kind, ErrorKind::InvalidInput);
         assert_eq!(e.message, "clip.json: points: bad");
-        let e: BindError = madiff_train::TrainError::config("a.toml", "optim.lr", "must be positive").into();
+        let e: BindError =
+            madiff_experiment::TrainError::config("a.toml", "optim.lr", "must be positive").into();
         assert_eq!(e.kind, ErrorKind::Config);
         assert!(e.message.contains("a.toml") && e.message.contains("optim.lr"), "{}", e.message);
     }

@@ -7,10 +7,10 @@ use crate::arrays::{expect, finite_f32, finite_f64, matrices, points};
 use crate::error::{BindError, ErrorKind, Result};
 use candle_core::Device;
 use madiff_data::{Canvas, Clip, FrameSource};
-use madiff_train::config::{FeatureKind, Preset};
-use madiff_train::evaluate::predict_prepared;
-use madiff_train::prepare::{prepare, with_future_slots};
-use madiff_train::{Experiment, TrainConfig};
+use madiff_experiment::config::{FeatureKind, Preset};
+use madiff_experiment::predictions::predict_prepared;
+use madiff_experiment::prepare::{prepare_clips, with_future_slots};
+use madiff_experiment::{Experiment, TrainConfig};
 use std::path::{Path, PathBuf};
 
 /// Cells of a hotspot map's side (madiff-eval's 32×32 grid).
@@ -108,7 +108,7 @@ impl Forecaster {
         if path.is_file() && is_official(path) {
             return Self::load_official(path, &device);
         }
-        let file = madiff_train::commands::resolve_checkpoint(path)?;
+        let file = madiff_experiment::runs::resolve_checkpoint(path)?;
         let (exp, _) = Experiment::load(&file, &device, false)?;
         Ok(Self { exp, source: Some(file) })
     }
@@ -120,7 +120,7 @@ impl Forecaster {
         cfg.model = model;
         cfg.features.source = FeatureKind::Npy;
         cfg.run.max_len = cfg.run.max_len.min(cfg.model.max_positions);
-        cfg.validate(path).map_err(madiff_train::TrainError::from)?;
+        cfg.validate(path).map_err(madiff_experiment::TrainError::from)?;
         let exp = Experiment::new(&cfg, device, false)?;
         madiff_model::checkpoint::check_against(&exp.store.expected(), &tensors, path)?;
         exp.store.load(&tensors.into_iter().collect(), path)?;
@@ -130,13 +130,13 @@ impl Forecaster {
     /// A freshly initialised (untrained) model of the experiment file `config` on `device`.
     pub fn from_config(config: &Path, device: &str) -> Result<Self> {
         let device = madiff_model::parse_device(device)?;
-        let cfg = TrainConfig::load(config).map_err(madiff_train::TrainError::from)?;
+        let cfg = TrainConfig::load(config).map_err(madiff_experiment::TrainError::from)?;
         Ok(Self { exp: Experiment::new(&cfg, &device, false)?, source: None })
     }
 
     /// The observed waypoints the model takes: a longer past keeps its last this many.
     pub fn observed(&self) -> usize {
-        madiff_train::video::forecast::observed_length(self.exp.cfg.run.max_len)
+        madiff_experiment::prepare::observed_length(self.exp.cfg.run.max_len)
     }
 
     /// The visual input this model needs: `none`, `maps` or `images`.
@@ -201,7 +201,7 @@ impl Forecaster {
         }
         let mut popts = self.exp.prepare_options();
         let npy = popts.npy_channels.take();
-        let mut prepared = prepare(&built, &popts)?;
+        let mut prepared = prepare_clips(&built, &popts)?;
         if let (Some(c), Visual::Maps { data, .. }) = (npy, clips.visual) {
             for (i, p) in prepared.iter_mut().enumerate() {
                 let per = c * MAP_CELLS;
@@ -226,7 +226,7 @@ impl Forecaster {
         for p in &preds {
             out.trajectories.extend(p.samples.iter().flatten().flatten());
             out.mean.extend(p.mean().iter().flatten());
-            let map = madiff_train::figures::sample_hotspot(&p.samples, &[]);
+            let map = madiff_experiment::figures::sample_hotspot(&p.samples, &[]);
             out.hotspot.extend(map.iter().flatten());
         }
         Ok(out)

@@ -7,12 +7,12 @@
 //!
 //! | Python | module | calls |
 //! |---|---|---|
-//! | `madiff.Forecaster` | [`forecaster`] | `madiff_train` prepare + `evaluate::predict_prepared` (what `madiff predict` runs) |
+//! | `madiff.Forecaster` | [`forecaster`] | `madiff_experiment` `prepare_clips` + `predictions::predict_prepared` (what `madiff predict` runs) |
 //! | `madiff.metrics` | [`metrics`] | `madiff_eval::evaluate` (what `madiff eval` scores with) |
 //! | `madiff.datasets` | [`datasets`] | `madiff_data::load` |
 //! | `madiff.homography` | [`geometry`] | `madiff_geometry::{estimate_images, clip_homographies}` |
 //! | `madiff.hands` | [`hands`] | `madiff_vision::hands` (MediaPipe on ONNX Runtime) |
-//! | `madiff.train`, `madiff.evaluate`, `madiff.synth` | [`commands`] | `madiff_train::commands`, `madiff_synth` |
+//! | `madiff.train`, `madiff.evaluate`, `madiff.synth` | [`commands`] | `madiff_train::commands`, `madiff_experiment::runs`, `madiff_synth` |
 //!
 //! Errors are [`BindError`]s: the library's message unchanged and a [`ErrorKind`] that picks the
 //! Python exception class. Without the `python` feature (the default, so `cargo test` links no

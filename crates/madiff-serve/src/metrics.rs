@@ -238,11 +238,8 @@ mod tests {
         let m = Metrics::default();
         m.request("/healthz", 200, 0.002);
         m.request("/healthz", 200, 0.3);
-        let stages = madiff_train::video::forecast::Latency {
-            total_ms: 120.0,
-            forecast_ms: 80.0,
-            ..Default::default()
-        };
+        let stages =
+            madiff_video::forecast::Latency { total_ms: 120.0, forecast_ms: 80.0, ..Default::default() };
         m.keyframe(&StageLatency { queue_ms: 0.0, stages });
         m.frames_dropped.fetch_add(3, Ordering::Relaxed);
         let text = m.render();

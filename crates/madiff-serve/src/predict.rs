@@ -4,9 +4,10 @@
 use crate::limits::Limits;
 use crate::protocol::{ClientHand, FrameHeader, StageLatency, StreamOptions};
 use crate::stream::{FrameError, Shared, StreamState};
-use madiff_train::config::FeatureKind;
-use madiff_train::video::forecast::{forecast_keyframe, observed_length, ForecastOptions};
-use madiff_train::video::observe::{FrameObservation, Observation};
+use madiff_experiment::config::FeatureKind;
+use madiff_experiment::prepare::observed_length;
+use madiff_video::forecast::{forecast_keyframe, ForecastOptions};
+use madiff_video::observe::{FrameObservation, Observation};
 use madiff_vision::hands::{HandRecord, Side};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -71,7 +72,7 @@ pub struct PrecomputedClip {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PredictAnswer {
     /// One forecast per hand at the clip's last frame.
-    pub hands: Vec<madiff_train::video::forecast::HandForecast>,
+    pub hands: Vec<madiff_video::forecast::HandForecast>,
     /// Hands seen there without a forecast, and why.
     pub skipped: Vec<String>,
     /// Per-stage latency of the last frame.
@@ -230,7 +231,7 @@ fn predict_clip(
         Some(k) => PredictAnswer {
             latency: StageLatency {
                 queue_ms: 0.0,
-                stages: madiff_train::video::forecast::Latency {
+                stages: madiff_video::forecast::Latency {
                     features_ms: k.latency.features_ms,
                     forecast_ms: k.latency.forecast_ms,
                     total_ms: total,

@@ -5,7 +5,7 @@
 //! then the image (JPEG or PNG). Text messages from the client are JSON control messages
 //! ([`ClientControl`]); everything the service sends is a JSON text message ([`ServerMessage`]).
 
-use madiff_train::video::forecast::{HandForecast, Latency};
+use madiff_video::forecast::{HandForecast, Latency};
 use serde::{Deserialize, Serialize};
 
 /// How a stream's forecasts are laid out (`POST /v1/streams`); every field has a default.

@@ -477,7 +477,7 @@ async fn healthz(State(svc): State<Arc<Service>>) -> Json<serde_json::Value> {
     Json(serde_json::json!({
         "status": status,
         "checkpoint": svc.checkpoint.display().to_string(),
-        "window": madiff_train::video::forecast::observed_length(svc.shared.exp.cfg.run.max_len),
+        "window": madiff_experiment::prepare::observed_length(svc.shared.exp.cfg.run.max_len),
         "streams": svc.metrics.active_streams.load(Ordering::SeqCst),
         "uptime_s": svc.started.elapsed().as_secs_f64(),
     }))

@@ -4,11 +4,12 @@
 //! forecast of `madiff predict --video` on that window.
 
 use crate::protocol::{ClientHand, FrameHeader, SeenHand, StageLatency, StreamOptions};
+use madiff_experiment::config::FeatureKind;
+use madiff_experiment::experiment::Experiment;
+use madiff_experiment::prepare::observed_length;
 use madiff_geometry::{estimate_pair, frame_features, Features, GreyImage, MaskBox, PairParams, IDENTITY};
-use madiff_train::config::FeatureKind;
-use madiff_train::experiment::Experiment;
-use madiff_train::video::forecast::{self, is_keyframe, observed_length, ForecastOptions, Latency};
-use madiff_train::video::observe::{FrameObservation, Observation};
+use madiff_video::forecast::{self, is_keyframe, ForecastOptions, Latency};
+use madiff_video::observe::{FrameObservation, Observation};
 use madiff_vision::hands::{HandRecord, Side, TrackState};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -49,7 +50,7 @@ pub struct KeyframeOutcome {
     /// The stream's keyframe count before this one.
     pub keyframe: usize,
     /// One forecast per hand.
-    pub hands: Vec<madiff_train::video::forecast::HandForecast>,
+    pub hands: Vec<madiff_video::forecast::HandForecast>,
     /// Per-stage latency (no queueing; the caller adds it).
     pub latency: StageLatency,
 }
@@ -484,7 +485,7 @@ fn client_hands(given: &[ClientHand], (w, h): (u32, u32)) -> Result<Vec<HandReco
 
 /// The keypoint mask of a hand: its box grown as `madiff predict --video` grows it.
 fn hand_mask(h: &HandRecord) -> MaskBox {
-    madiff_train::video::observe::hand_mask(h, madiff_train::video::observe::HAND_MASK_MARGIN)
+    madiff_video::observe::hand_mask(h, madiff_video::observe::HAND_MASK_MARGIN)
 }
 
 /// A fresh scratch folder for one stream under `root`.

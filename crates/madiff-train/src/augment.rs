@@ -8,9 +8,9 @@
 //! of that frame; uncovered pixels are mid-grey, 0). Draws depend on the run seed and the step
 //! only, so a resumed run augments exactly as an uninterrupted one.
 
-use crate::config::{AugmentConfig, MotionUnits, Origin};
-use crate::prepare::{PrepareOptions, Prepared};
 use madiff_data::Homography;
+use madiff_experiment::config::{AugmentConfig, MotionUnits, Origin};
+use madiff_experiment::prepare::{ClipPrepOptions, Prepared};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -61,7 +61,7 @@ pub fn draws(cfg: &AugmentConfig, seed: u64, n: usize, image: Option<[usize; 2]>
 
 /// `p` (prepared with `opts`) moved by the draw: waypoints of its valid slots, their
 /// homographies and the backbone frame. Padding stays zero.
-pub fn apply(p: &Prepared, d: &Draw, opts: &PrepareOptions) -> Prepared {
+pub fn apply(p: &Prepared, d: &Draw, opts: &ClipPrepOptions) -> Prepared {
     let mut q = p.clone();
     let a_norm = d.matrix((1.0, 1.0));
     let map = |u: [f32; 2]| [a_norm[0][0] as f32 * u[0] + a_norm[0][2] as f32, u[1] + a_norm[1][2] as f32];
@@ -180,8 +180,8 @@ mod tests {
         (p, hm)
     }
 
-    fn opts(units: MotionUnits, origin: Origin) -> PrepareOptions {
-        PrepareOptions {
+    fn opts(units: MotionUnits, origin: Origin) -> ClipPrepOptions {
+        ClipPrepOptions {
             max_len: 6,
             motion_units: units,
             image_size: Some([24, 14]),

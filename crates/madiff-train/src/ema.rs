@@ -2,8 +2,8 @@
 //! validation, the best checkpoint and therefore `madiff eval RUN` see the averaged weights,
 //! while the optimiser keeps stepping the raw ones. Off unless `optim.ema_decay > 0`.
 
-use crate::error::Result;
 use candle_core::Tensor;
+use madiff_experiment::error::Result;
 use madiff_model::params::ParamStore;
 
 /// The averaged copy of every parameter, updated after each optimiser step.

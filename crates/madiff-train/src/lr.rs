@@ -1,6 +1,6 @@
 //! Learning-rate schedules: linear warm-up, then constant or cosine decay.
 
-use crate::config::{LrSchedule, OptimConfig};
+use madiff_experiment::config::{LrSchedule, OptimConfig};
 
 /// The learning rate at 0-based `step` of a run of `total` steps.
 pub fn learning_rate(o: &OptimConfig, step: usize, total: usize) -> f64 {

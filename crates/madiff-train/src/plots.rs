@@ -1,6 +1,6 @@
 //! The figures a run writes (thin wrappers over `madiff-viz`, errors named by file).
 
-use crate::error::{Result, TrainError};
+use madiff_experiment::error::{Result, TrainError};
 use std::path::Path;
 
 /// Loss (and validation) curves over epochs as a PNG, logarithmic y axis (losses fall over

@@ -3,9 +3,9 @@
 
 use candle_core::Device;
 use madiff_data::{Canvas, Clip};
-use madiff_train::evaluate::{predict_clips, predict_cvh, score};
+use madiff_experiment::predictions::{predict_clips, predict_cvh, score};
+use madiff_experiment::{Experiment, TrainConfig, TrainError};
 use madiff_train::trainer::{read_metrics, train, TrainOptions, TrainState};
-use madiff_train::{Experiment, TrainConfig, TrainError};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use std::path::Path;
 
@@ -86,8 +86,8 @@ fn setup_on(
 ) -> Result<madiff_train::TrainSummary, TrainError> {
     let mut exp = Experiment::new(cfg, &Device::Cpu, true)?;
     let opts = exp.prepare_options();
-    let tr = madiff_train::prepare::prepare(train_clips, &opts)?;
-    let va = madiff_train::prepare::prepare(val_clips, &opts)?;
+    let tr = madiff_experiment::prepare::prepare_clips(train_clips, &opts)?;
+    let va = madiff_experiment::prepare::prepare_clips(val_clips, &opts)?;
     train(
         &mut exp,
         &tr,
@@ -274,7 +274,7 @@ fn a_trained_model_beats_constant_velocity_on_decelerating_reaches() {
     let mut exp = Experiment::new(&cfg, &Device::Cpu, true).unwrap();
     let opts = exp.prepare_options();
     let train_clips = clips(64, 5);
-    let tr = madiff_train::prepare::prepare(&train_clips, &opts).unwrap();
+    let tr = madiff_experiment::prepare::prepare_clips(&train_clips, &opts).unwrap();
     train(&mut exp, &tr, &[], d.path(), &TrainOptions { frame_size: (320, 180), ..Default::default() })
         .unwrap();
     let test = clips(32, 9);
@@ -334,7 +334,8 @@ fn the_goal_detector_trains_first_stays_frozen_and_resumption_stays_exact() {
         serde_json::from_slice(&std::fs::read(a.path().join("goal.json")).unwrap()).unwrap();
     assert_eq!(report["losses"].as_array().unwrap().len(), 3);
     let (stage, _) =
-        madiff_train::state_file::read_tensors(&a.path().join("goal.safetensors"), &Device::Cpu).unwrap();
+        madiff_experiment::state_file::read_tensors(&a.path().join("goal.safetensors"), &Device::Cpu)
+            .unwrap();
     let stage: Vec<(String, Vec<f32>)> =
         stage.into_iter().map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1::<f32>().unwrap())).collect();
     let in_run = detector(&a.path().join("last.safetensors"));

@@ -32,8 +32,8 @@ max_len = 12
 /// The tiny model with its trackers (their models are never found: frames give their hands).
 pub fn shared(max_hands: usize) -> Shared {
     let cfg =
-        madiff_train::config::TrainConfig::from_toml(CONFIG, std::path::Path::new("tiny.toml")).unwrap();
-    let exp = madiff_train::Experiment::new(&cfg, &candle_core::Device::Cpu, false).unwrap();
+        madiff_experiment::config::TrainConfig::from_toml(CONFIG, std::path::Path::new("tiny.toml")).unwrap();
+    let exp = madiff_experiment::Experiment::new(&cfg, &candle_core::Device::Cpu, false).unwrap();
     let config = madiff_vision::hands::TrackerConfig { max_hands, ..Default::default() };
     let missing = std::env::temp_dir().join("madiff-serve-test-no-models");
     Shared {

@@ -1,14 +1,13 @@
 //! The detector stage of a run: fit (or load) → measure → write `goal.json` and
-//! `goal.safetensors` → annotate prepared clips with the detector's answer.
+//! `goal.safetensors` (annotating the prepared clips is `madiff_experiment::goal::annotate`).
 
-use super::detector::GoalDetector;
 use super::training::{goal_error, train_chosen};
-use crate::error::{Result, TrainError};
-use crate::prepare::Prepared;
-use crate::seeds::Seeds;
 use candle_core::Tensor;
+use madiff_experiment::error::{Result, TrainError};
+use madiff_experiment::goal::GoalDetector;
+use madiff_experiment::prepare::Prepared;
+use madiff_experiment::seeds::Seeds;
 use serde::{Deserialize, Serialize};
-use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -62,7 +61,7 @@ pub fn fit(
         }
         None => {
             let epochs = cfg.epochs + cfg.candidates.saturating_sub(1) * cfg.probe_epochs;
-            let bar = crate::progress::bar(
+            let bar = madiff_experiment::progress::bar(
                 epochs as u64,
                 progress,
                 "{bar:30} {pos}/{len} goal detector epochs {msg}",
@@ -104,12 +103,12 @@ pub fn fit(
 pub fn save_weights(det: &GoalDetector, path: &Path) -> Result<()> {
     let settings = serde_json::to_string(det.config())
         .map_err(|e| TrainError::input_from(path, GOAL_CONFIG_KEY, "cannot be written", e))?;
-    crate::state_file::write_tensors(path, &det.store().tensors(), &[(GOAL_CONFIG_KEY, settings)])
+    madiff_experiment::state_file::write_tensors(path, &det.store().tensors(), &[(GOAL_CONFIG_KEY, settings)])
 }
 
 /// Loads weights written by [`save_weights`] into `det`.
 pub fn load_weights(det: &GoalDetector, path: &Path) -> Result<()> {
-    let (tensors, meta) = crate::state_file::read_tensors(path, det.store().device())?;
+    let (tensors, meta) = madiff_experiment::state_file::read_tensors(path, det.store().device())?;
     if !meta.contains_key(GOAL_CONFIG_KEY) {
         return Err(TrainError::input(
             path,
@@ -119,25 +118,4 @@ pub fn load_weights(det: &GoalDetector, path: &Path) -> Result<()> {
     }
     let map: HashMap<String, Tensor> = tensors.into_iter().collect();
     det.load(&map, path)
-}
-
-/// Stores the detector's answer for each clip's frame in `Prepared::located_goal`, one clip
-/// at a time.
-pub fn annotate(det: &GoalDetector, items: &mut [Prepared]) -> Result<()> {
-    for p in items {
-        p.located_goal = Some(det.locate_one(p)?);
-    }
-    Ok(())
-}
-
-/// `items` annotated by `det` (a copy), or `items` themselves when there is no detector.
-pub fn annotated<'a>(det: Option<&GoalDetector>, items: &'a [Prepared]) -> Result<Cow<'a, [Prepared]>> {
-    match det {
-        None => Ok(Cow::Borrowed(items)),
-        Some(det) => {
-            let mut owned = items.to_vec();
-            annotate(det, &mut owned)?;
-            Ok(Cow::Owned(owned))
-        }
-    }
 }

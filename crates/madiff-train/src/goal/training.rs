@@ -1,11 +1,11 @@
 //! Fitting the goal detector on the training clips: seeded epochs (each clip once as it is and
 //! once mirrored), cosine-decayed AdamW, and the choice between candidate initialisations.
 
-use super::detector::GoalDetector;
-use crate::error::{Result, TrainError};
-use crate::prepare::Prepared;
-use crate::seeds::Seeds;
 use candle_core::{DType, Tensor};
+use madiff_experiment::error::{Result, TrainError};
+use madiff_experiment::goal::GoalDetector;
+use madiff_experiment::prepare::Prepared;
+use madiff_experiment::seeds::Seeds;
 use madiff_model::optim::{AdamW, AdamWConfig};
 use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
 use std::collections::HashMap;
@@ -179,8 +179,8 @@ pub fn goal_error(det: &GoalDetector, items: &[&Prepared]) -> Result<(f64, f64)>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::GoalConfig;
     use candle_core::Device;
+    use madiff_experiment::config::GoalConfig;
     use rand::Rng;
 
     const SIZE: [usize; 2] = [24, 14];
@@ -394,7 +394,7 @@ mod tests {
         let cfg = GoalConfig { width: 4, depth: 1, epochs: 1, ..GoalConfig::default() };
         let det = detector(&cfg);
         let mut clips = items(5, 6);
-        super::super::annotate(&det, &mut clips).unwrap();
+        madiff_experiment::goal::annotate(&det, &mut clips).unwrap();
         let refs: Vec<&Prepared> = clips.iter().collect();
         let batch = det.locate_items(&refs).unwrap().to_vec2::<f32>().unwrap();
         for (p, row) in clips.iter().zip(&batch) {

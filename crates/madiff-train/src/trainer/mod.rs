@@ -9,7 +9,7 @@
 //! Run folder: `last.safetensors` (parameters + config), `state.safetensors` ([`TrainState`]),
 //! `best.safetensors` (the averaged weights with EMA), `metrics.jsonl`, `loss.png`, and with a
 //! goal detector `goal.json` and `goal.safetensors`. Everything random comes from the run's
-//! named seed streams ([`crate::seeds`]) indexed by epoch or step, and the sampler's history is
+//! named seed streams ([`madiff_experiment::seeds`]) indexed by epoch or step, and the sampler's history is
 //! saved, so a resumed run computes exactly what the uninterrupted run computes.
 
 pub mod state;
@@ -17,14 +17,14 @@ pub mod state;
 pub use state::{EmaState, TrainState};
 
 use crate::augment;
-use crate::config::FeatureKind;
 use crate::ema::Ema;
-use crate::error::{Result, TrainError};
-use crate::experiment::Experiment;
-use crate::features::pretrained::FINETUNED;
 use crate::lr::learning_rate;
-use crate::prepare::Prepared;
 use candle_core::Tensor;
+use madiff_experiment::config::FeatureKind;
+use madiff_experiment::error::{Result, TrainError};
+use madiff_experiment::experiment::Experiment;
+use madiff_experiment::features::pretrained::FINETUNED;
+use madiff_experiment::prepare::Prepared;
 use madiff_model::diffusion::{LossAwareSampler, TimestepDraw};
 use madiff_model::optim::{AdamW, AdamWConfig};
 use madiff_model::ParamStore;
@@ -228,7 +228,7 @@ pub fn train(
     let (train, val) = (&train[..], &val[..]);
     // Stage 3: the model.
     let last_epoch = opts.stop_after.unwrap_or(o.epochs).min(o.epochs);
-    let bar = crate::progress::bar(
+    let bar = madiff_experiment::progress::bar(
         (last_epoch.saturating_sub(start_epoch) * steps_per_epoch) as u64,
         opts.progress,
         "{bar:30} {pos}/{len} steps {per_sec} {msg}",

@@ -1,7 +1,7 @@
 //! The training state beside the parameters (`state.safetensors`): one typed struct, saved
 //! and loaded as a whole.
 
-use crate::error::{Result, TrainError};
+use madiff_experiment::error::{Result, TrainError};
 use madiff_model::diffusion::LossAwareSampler;
 use madiff_model::optim::AdamWState;
 use serde::{Deserialize, Serialize};
@@ -69,12 +69,12 @@ impl TrainState {
         };
         let json = serde_json::to_string(&header)
             .map_err(|e| TrainError::input_from(path, STATE_KEY, "cannot be written", e))?;
-        crate::state_file::write(path, &tensors, &[(STATE_KEY, json)])
+        madiff_experiment::state_file::write(path, &tensors, &[(STATE_KEY, json)])
     }
 
     /// Reads a state written by [`TrainState::save`].
     pub fn load(path: &Path) -> Result<Self> {
-        let (tensors, meta) = crate::state_file::read(path)?;
+        let (tensors, meta) = madiff_experiment::state_file::read(path)?;
         let json =
             meta.get(STATE_KEY).ok_or_else(|| TrainError::input(path, STATE_KEY, "missing metadata"))?;
         let header: Header = serde_json::from_str(json)

@@ -16,9 +16,9 @@
 //! Jobs are sorted by [`Job::clip`] and unique, so the list (and its shards) is the same in every
 //! process.
 
-use crate::error::{Result, TrainError};
 use madiff_data::adapters::{egopat_clip_ids, read_manifest, EK_PAST, MANIFEST};
 use madiff_data::{Clip, Format, FrameSource, LoadOptions, Split};
+use madiff_experiment::error::{Result, TrainError};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

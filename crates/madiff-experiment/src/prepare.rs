@@ -45,9 +45,9 @@ pub struct Prepared {
     pub canvas: Canvas,
 }
 
-/// What [`prepare`] needs to know.
+/// What [`prepare_clips`] needs to know.
 #[derive(Debug, Clone)]
-pub struct PrepareOptions {
+pub struct ClipPrepOptions {
     /// Padded length L.
     pub max_len: usize,
     /// Units of the homographies.
@@ -64,12 +64,12 @@ pub struct PrepareOptions {
 }
 
 /// Prepares every clip (in parallel), failing on the first clip that cannot be read.
-pub fn prepare(clips: &[Clip], opts: &PrepareOptions) -> Result<Vec<Prepared>> {
+pub fn prepare_clips(clips: &[Clip], opts: &ClipPrepOptions) -> Result<Vec<Prepared>> {
     clips.par_iter().enumerate().map(|(i, c)| prepare_one(i, c, opts)).collect()
 }
 
 /// Prepares one clip.
-pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<Prepared> {
+pub fn prepare_one(index: usize, clip: &Clip, opts: &ClipPrepOptions) -> Result<Prepared> {
     let l = opts.max_len;
     let src = Path::new(&clip.id);
     if clip.n_obs < 1 || clip.n_obs >= clip.n_valid() {
@@ -152,6 +152,11 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &PrepareOptions) -> Result<P
     })
 }
 
+/// The observed waypoints a checkpoint takes (as [`with_future_slots`] keeps of a user's clip).
+pub fn observed_length(max_len: usize) -> usize {
+    ((max_len as f64) * 0.6).floor().max(1.0) as usize
+}
+
 /// A clip to predict from: a clip that already has future slots is returned as it is; one
 /// whose points are all observed (a user's clip) keeps its last `floor(0.6·max_len)` points as
 /// the past and gets future slots after them, in the official 0.6 ratio (⌈2/3 · past⌉, within
@@ -161,7 +166,7 @@ pub fn with_future_slots(clip: &Clip, max_len: usize) -> Clip {
         return clip.clone();
     }
     let n = clip.n_obs;
-    let keep = n.min(((max_len as f64) * 0.6).floor().max(1.0) as usize);
+    let keep = n.min(observed_length(max_len));
     let drop = n - keep;
     let future = (keep * 2).div_ceil(3).max(1).min(max_len.saturating_sub(keep).max(1));
     let mut c = clip.clone();
@@ -393,8 +398,8 @@ mod tests {
     }
 
     /// Options with no frame and no feature files.
-    fn options(max_len: usize, motion_units: MotionUnits, origin: Origin) -> PrepareOptions {
-        PrepareOptions { max_len, motion_units, origin, image_size: None, glimpse: None, npy_channels: None }
+    fn options(max_len: usize, motion_units: MotionUnits, origin: Origin) -> ClipPrepOptions {
+        ClipPrepOptions { max_len, motion_units, origin, image_size: None, glimpse: None, npy_channels: None }
     }
 
     #[test]
@@ -463,7 +468,7 @@ mod tests {
                 files.push(f);
             }
             c.frames = Some(FrameSource::Files(files));
-            let opts = PrepareOptions {
+            let opts = ClipPrepOptions {
                 image_size: Some([24, 14]),
                 glimpse: Some(0.25),
                 ..options(8, MotionUnits::Normalised, Origin::LastObserved)
@@ -483,7 +488,8 @@ mod tests {
             let bright = (0..14 * 24).filter(|&i| g[i] > -0.4).count();
             assert!((2..=16).contains(&bright), "{canvas:?}: {bright} bright pixels");
             // The whole-frame path sees the square off-centre.
-            let whole = prepare_one(0, &c, &PrepareOptions { glimpse: None, ..opts }).unwrap().image.unwrap();
+            let whole =
+                prepare_one(0, &c, &ClipPrepOptions { glimpse: None, ..opts }).unwrap().image.unwrap();
             assert_ne!(whole, g);
         }
     }
@@ -518,13 +524,15 @@ mod tests {
         madiff_data::npy::write(&path, &arr).unwrap();
         let mut c = clip(5, 3);
         c.features = Some(madiff_data::FeatureRef { path: path.clone(), frames: 2..7 });
-        let opts =
-            PrepareOptions { npy_channels: Some(2), ..options(6, MotionUnits::Pixels, Origin::CanvasCentre) };
+        let opts = ClipPrepOptions {
+            npy_channels: Some(2),
+            ..options(6, MotionUnits::Pixels, Origin::CanvasCentre)
+        };
         let g = prepare_one(0, &c, &opts).unwrap().glip.unwrap();
         assert_eq!(g.len(), 6 * 168);
         assert_eq!((g[0], g[167], g[168], g[4 * 168 + 5]), (2000.0, 2167.0, 3000.0, 6005.0));
         assert!(g[5 * 168..].iter().all(|&v| v == 0.0));
-        let opts3 = PrepareOptions { npy_channels: Some(3), ..opts };
+        let opts3 = ClipPrepOptions { npy_channels: Some(3), ..opts };
         let e = prepare_one(0, &c, &opts3).unwrap_err().to_string();
         assert!(e.contains("video_clips_hand__1__r_1__c.npy") && e.contains("shape"), "{e}");
     }

@@ -2,7 +2,7 @@
 //! waypoints and the predicted interaction hotspot.
 
 use crate::error::{Result, TrainError};
-use crate::evaluate::ClipPrediction;
+use crate::predictions::ClipPrediction;
 use madiff_data::Clip;
 use madiff_eval::heatmap::{compute_heatmap, PRED_SIGMA};
 use madiff_eval::interaction::{affordance_centre, interaction_point};

@@ -8,7 +8,7 @@
 //! others and the caller says how many were left out.
 
 use crate::error::{Result, TrainError};
-use crate::prepare::{prepare_one, PrepareOptions, Prepared};
+use crate::prepare::{prepare_one, ClipPrepOptions, Prepared};
 use madiff_data::homography::{apply, invert};
 use madiff_data::{Canvas, Clip};
 use rayon::prelude::*;
@@ -73,7 +73,7 @@ pub struct Checked {
 /// clips and the left-out ones.
 pub fn prepare_checked(
     clips: Vec<Clip>,
-    opts: &PrepareOptions,
+    opts: &ClipPrepOptions,
     root: &Path,
     split: &str,
     skip: bool,

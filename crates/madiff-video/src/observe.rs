@@ -3,7 +3,7 @@
 //! masked out of the keypoints (SIFT + RANSAC). Keyframes are kept as PNGs for the feature
 //! source; everything else is reduced to per-frame records as it streams.
 
-use crate::error::{Result, TrainError};
+use madiff_experiment::error::{Result, TrainError};
 use madiff_geometry::{estimate_pair, frame_features, GreyImage, MaskBox, Mat3, PairParams, IDENTITY};
 use madiff_vision::hands::{HandRecord, HandTracker};
 use std::path::{Path, PathBuf};

@@ -7,7 +7,7 @@ use crate::error::{Result, TrainError};
 use crate::features::backbone::Backbone;
 use crate::features::{FeatureSource, NoFeatures, NpyFeatures};
 use crate::goal::GoalDetector;
-use crate::prepare::{PrepareOptions, Prepared};
+use crate::prepare::{ClipPrepOptions, Prepared};
 use crate::seeds::Seeds;
 use candle_core::{Device, Tensor};
 use madiff_model::diffusion::{
@@ -171,8 +171,8 @@ impl Experiment {
     }
 
     /// How clips must be prepared for this experiment.
-    pub fn prepare_options(&self) -> PrepareOptions {
-        PrepareOptions {
+    pub fn prepare_options(&self) -> ClipPrepOptions {
+        ClipPrepOptions {
             max_len: self.cfg.run.max_len,
             motion_units: self.cfg.run.motion_units,
             origin: self.cfg.run.origin,

@@ -4,8 +4,8 @@
 
 use super::forecast::{between, KeyframeForecast};
 use super::observe::Observation;
-use crate::error::{Result, TrainError};
 use madiff_data::homography::{apply, invert};
+use madiff_experiment::error::{Result, TrainError};
 use madiff_viz::{overlay_size, render_overlay, OverlayLayers, VideoWriter};
 use std::path::Path;
 

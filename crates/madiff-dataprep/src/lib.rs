@@ -11,7 +11,7 @@
 //! Every output is written atomically (a temporary file renamed over the target), so an output
 //! that exists is complete; a rerun skips it and a killed run rerun ends with the same bytes
 //! (estimation is deterministic: seeded RANSAC, results independent of the thread count).
-//! Not to be confused with [`crate::prepare`], which pads clips into batches.
+//! Not to be confused with [`madiff_experiment::prepare`], which pads clips into batches.
 
 pub mod jobs;
 pub mod run;
@@ -19,7 +19,7 @@ pub mod shard;
 pub mod work;
 
 pub use jobs::{split_jobs, FrameInput, Job, JobInput};
-pub use run::{prepare, BadPairs, Failure};
+pub use run::{prepare_dataset, BadPairs, Failure};
 pub use shard::Shard;
 
 use madiff_data::{Format, LoadOptions, Split};
@@ -77,7 +77,7 @@ pub enum FeatureSettings {
 
 /// What to prepare.
 #[derive(Debug, Clone)]
-pub struct PrepareOptions {
+pub struct DatasetPrepOptions {
     /// The dataset layout.
     pub format: Format,
     /// Its name in the report (`egopat3d`, `ek100`, …).
@@ -98,7 +98,7 @@ pub struct PrepareOptions {
     pub shard: Shard,
     /// SIFT + RANSAC parameters.
     pub pair: PairParams,
-    /// The hand tracker, for [`PrepareOptions::hands`].
+    /// The hand tracker, for [`DatasetPrepOptions::hands`].
     pub tracker: TrackerSettings,
     /// Clips in flight at once (worker threads).
     pub workers: usize,
@@ -127,7 +127,7 @@ pub struct PairTotals {
 
 /// What a run did.
 #[derive(Debug, Clone)]
-pub struct PrepareSummary {
+pub struct DatasetPrepSummary {
     /// Jobs in the whole split.
     pub split_jobs: usize,
     /// Jobs in this shard.

@@ -3,7 +3,7 @@
 
 use crate::error::{Result, TrainError};
 use crate::experiment::Experiment;
-use crate::prepare::{prepare, Prepared};
+use crate::prepare::{prepare_clips, Prepared};
 use crate::seeds::Seeds;
 use madiff_data::{Canvas, Clip};
 use madiff_eval::{EvalOptions, EvalReport, Prediction, Protocol};
@@ -45,7 +45,7 @@ pub fn predict_clips(
     seed: u64,
     progress: bool,
 ) -> Result<Vec<Prediction>> {
-    let prepared = prepare(clips, &exp.prepare_options())?;
+    let prepared = prepare_clips(clips, &exp.prepare_options())?;
     predict_prepared(exp, clips, &prepared, k, seed, progress)
 }
 

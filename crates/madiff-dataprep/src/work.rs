@@ -4,12 +4,12 @@
 //! clip has a hands file.
 
 use super::jobs::{FrameInput, JobInput};
-use crate::error::{Result, TrainError};
-use crate::video::observe::{hand_mask, HAND_MASK_MARGIN};
 use madiff_data::npy::{self, NdArray};
+use madiff_experiment::error::{Result, TrainError};
 use madiff_geometry::{
     clip_homographies_stream_masked, frames, CanvasChoice, FrameMasks, FrameReader, PairCounts, PairParams,
 };
+use madiff_video::observe::{hand_mask, HAND_MASK_MARGIN};
 use madiff_vision::hands::{FrameRecord, HandTracker, HandsFile};
 use std::path::Path;
 
@@ -113,7 +113,7 @@ impl FrameNet {
                 Self::Palm(madiff_vision::backbones::palm_map::PalmMap::load(model, *provider, 1)?)
             }
             super::FeatureSettings::Onnx { spec, input_size } => {
-                Self::Onnx(Box::new(crate::features::onnx::load(spec)?), *input_size)
+                Self::Onnx(Box::new(madiff_experiment::features::onnx::load(spec)?), *input_size)
             }
         })
     }
@@ -158,8 +158,8 @@ impl FrameNet {
                 // Exactly the training source's frames and map.
                 let mut out = Vec::with_capacity(frames.len() * net.channels() * 84);
                 for f in frames {
-                    let frame = crate::prepare::frame_values(f, *size);
-                    out.extend(crate::features::onnx::frame_map(net, &frame, *size)?);
+                    let frame = madiff_experiment::prepare::frame_values(f, *size);
+                    out.extend(madiff_experiment::features::onnx::frame_map(net, &frame, *size)?);
                 }
                 Ok(out)
             }

@@ -6,11 +6,12 @@ pub mod forecast;
 pub mod observe;
 pub mod overlay;
 
-use crate::config::FeatureKind;
-use crate::error::{Result, TrainError};
-use crate::experiment::Experiment;
 use candle_core::Device;
-use forecast::{forecast_keyframes, keyframes, observed_length, ForecastOptions, KeyframeForecast, Skipped};
+use forecast::{forecast_keyframes, keyframes, ForecastOptions, KeyframeForecast, Skipped};
+use madiff_experiment::config::FeatureKind;
+use madiff_experiment::error::{Result, TrainError};
+use madiff_experiment::experiment::Experiment;
+use madiff_experiment::prepare::observed_length;
 use madiff_geometry::PairParams;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -85,7 +86,7 @@ pub fn predict_video(
     out: &Path,
     device: &Device,
 ) -> Result<VideoPredictions> {
-    let file = crate::commands::resolve_checkpoint(checkpoint)?;
+    let file = madiff_experiment::runs::resolve_checkpoint(checkpoint)?;
     let (exp, _) = Experiment::load(&file, device, false)?;
     if exp.cfg.features.source == FeatureKind::Npy {
         return Err(TrainError::input(
@@ -115,8 +116,11 @@ pub fn predict_video(
     std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
     let scratch = tempdir(out)?;
     let result = (|| {
-        let bar =
-            crate::progress::bar(0, opts.progress, "observe {spinner} {pos} frames {per_sec} {elapsed}");
+        let bar = madiff_experiment::progress::bar(
+            0,
+            opts.progress,
+            "observe {spinner} {pos} frames {per_sec} {elapsed}",
+        );
         // Keep the frame of every keyframe for the feature source.
         let keep = |i: usize| forecast::is_keyframe(i, window, f);
         let obs = observe::observe(video, &mut tracker, &opts.pair, &keep, &scratch, &|_| bar.inc(1))?;
@@ -141,7 +145,7 @@ pub fn predict_video(
             ));
         }
         let keys = keyframes(n, window, f);
-        let bar = crate::progress::bar(
+        let bar = madiff_experiment::progress::bar(
             keys.len() as u64,
             opts.progress,
             "forecast {bar:30} {pos}/{len} keyframes {per_sec}",
@@ -158,8 +162,11 @@ pub fn predict_video(
                 ),
             ));
         }
-        let bar =
-            crate::progress::bar(n as u64, opts.progress, "overlay {bar:30} {pos}/{len} frames {per_sec}");
+        let bar = madiff_experiment::progress::bar(
+            n as u64,
+            opts.progress,
+            "overlay {bar:30} {pos}/{len} frames {per_sec}",
+        );
         overlay::write_overlay(video, &obs, &done, &out.join(&opts.overlay), &|| bar.inc(1))?;
         bar.finish_and_clear();
         let lat =

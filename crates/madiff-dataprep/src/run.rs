@@ -4,8 +4,8 @@
 
 use super::jobs::{split_jobs, Job, JobInput};
 use super::work::{hand_masks, homographies, track_hands};
-use super::{PairTotals, PrepareOptions, PrepareSummary};
-use crate::error::{Result, TrainError};
+use super::{DatasetPrepOptions, DatasetPrepSummary, PairTotals};
+use madiff_experiment::error::{Result, TrainError};
 use madiff_geometry::PairCounts;
 use madiff_vision::hands::{load_tracker, HandTracker};
 use rayon::prelude::*;
@@ -67,7 +67,7 @@ struct Slot {
     net: Option<super::work::FrameNet>,
 }
 
-fn run_job(input: &JobInput, opts: &PrepareOptions, slot: &mut Slot) -> Result<Outcome> {
+fn run_job(input: &JobInput, opts: &DatasetPrepOptions, slot: &mut Slot) -> Result<Outcome> {
     let mut wrote = false;
     let mut counts = None;
     if opts.hands && !input.hands.is_file() {
@@ -119,7 +119,7 @@ impl PairTotals {
 }
 
 /// Runs one job, turning an error or a panic into a failure.
-fn guarded(job: &Job, opts: &PrepareOptions, slot: &mut Slot) -> std::result::Result<Outcome, Failure> {
+fn guarded(job: &Job, opts: &DatasetPrepOptions, slot: &mut Slot) -> std::result::Result<Outcome, Failure> {
     let fail = |reason: String| Failure { clip: job.clip.clone(), reason };
     let input = job.input.as_ref().map_err(|r| fail(r.clone()))?;
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_job(input, opts, slot))) {
@@ -138,8 +138,8 @@ fn guarded(job: &Job, opts: &PrepareOptions, slot: &mut Slot) -> std::result::Re
     }
 }
 
-/// Prepares this shard's part of the split (see [`PrepareOptions`]).
-pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
+/// Prepares this shard's part of the split (see [`DatasetPrepOptions`]).
+pub fn prepare_dataset(opts: &DatasetPrepOptions) -> Result<DatasetPrepSummary> {
     let started = Instant::now();
     let all = split_jobs(opts.format, &opts.root, opts.split, &opts.load)?;
     let mine: Vec<&Job> =
@@ -151,7 +151,7 @@ pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
         of = all.len(),
         "preparing"
     );
-    let bar = crate::progress::bar(
+    let bar = madiff_experiment::progress::bar(
         mine.len() as u64,
         opts.progress,
         "prepare {bar:30} {pos}/{len} clips {per_sec} ETA {eta} {msg}",
@@ -206,7 +206,7 @@ pub fn prepare(opts: &PrepareOptions) -> Result<PrepareSummary> {
         .map_err(|e| TrainError::input_from(&report_path, "(json)", "cannot serialise the report", e))?;
     ensure_parent(&report_path)?;
     madiff_data::write_atomic(&report_path, &json)?;
-    Ok(PrepareSummary {
+    Ok(DatasetPrepSummary {
         split_jobs: all.len(),
         jobs: mine.len(),
         written,

@@ -5,13 +5,13 @@
 //! Results are given in the keyframe's own pixels.
 
 use super::observe::Observation;
-use crate::error::{Result, TrainError};
-use crate::evaluate::{clip_prediction, predict_prepared};
-use crate::experiment::Experiment;
-use crate::figures::sample_hotspot;
-use crate::prepare::{prepare, with_future_slots, Prepared};
 use madiff_data::homography::{apply, compose, invert, IDENTITY};
 use madiff_data::{Canvas, Clip, FrameSource, Hand, Homography};
+use madiff_experiment::error::{Result, TrainError};
+use madiff_experiment::experiment::Experiment;
+use madiff_experiment::figures::sample_hotspot;
+use madiff_experiment::predictions::{clip_prediction, predict_prepared};
+use madiff_experiment::prepare::{observed_length, prepare_clips, with_future_slots, Prepared};
 use madiff_vision::hands::Side;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -89,11 +89,6 @@ pub struct Skipped {
     pub frame: usize,
     /// Why nothing was forecast there.
     pub reason: String,
-}
-
-/// The observed waypoints a checkpoint takes (as `predict` keeps of a user's clip).
-pub fn observed_length(max_len: usize) -> usize {
-    ((max_len as f64) * 0.6).floor().max(1.0) as usize
 }
 
 /// The homography mapping frame `b`'s pixels into frame `a`'s (`a ≤ b`), from the
@@ -224,7 +219,7 @@ fn window_clip(
 fn prepare_window(exp: &Experiment, clips: &[Clip], maps: Option<&[&[f32]]>) -> Result<Vec<Prepared>> {
     let mut popts = exp.prepare_options();
     let Some(channels) = popts.npy_channels.take() else {
-        return prepare(clips, &popts);
+        return prepare_clips(clips, &popts);
     };
     let maps = maps.ok_or_else(|| {
         TrainError::input(
@@ -233,7 +228,7 @@ fn prepare_window(exp: &Experiment, clips: &[Clip], maps: Option<&[&[f32]]>) -> 
             "a run on precomputed maps needs the window's maps",
         )
     })?;
-    let mut prepared = prepare(clips, &popts)?;
+    let mut prepared = prepare_clips(clips, &popts)?;
     for p in &mut prepared {
         p.glip = Some(window_maps(maps, channels, p.n_valid, popts.max_len)?);
     }
@@ -387,7 +382,7 @@ pub fn forecast_keyframe(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::video::observe::FrameObservation;
+    use crate::observe::FrameObservation;
     use madiff_vision::hands::HandRecord;
 
     fn frame(hand: Option<[f32; 2]>, shift: f64) -> FrameObservation {

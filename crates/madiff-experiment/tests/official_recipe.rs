@@ -2,11 +2,11 @@
 //! official preset's network, losses and sampler, and the settings the release's training and
 //! test loops use (docs/official-parity.md).
 
+use madiff_experiment::config::{FeatureKind, LrSchedule, Method, MotionUnits, Origin, Preset};
+use madiff_experiment::TrainConfig;
 use madiff_model::diffusion::{SampleOptions, SamplerKind};
 use madiff_model::losses::LossWeights;
 use madiff_model::ModelConfig;
-use madiff_train::config::{FeatureKind, LrSchedule, Method, MotionUnits, Origin, Preset};
-use madiff_train::TrainConfig;
 use std::path::Path;
 
 fn load(name: &str) -> TrainConfig {
