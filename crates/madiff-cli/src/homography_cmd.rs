@@ -79,6 +79,7 @@ pub struct EstimateOpts {
     #[arg(long, value_name = "LO,HI")]
     det_range: Option<String>,
     /// Gate: largest |H[2][0]|·width + |H[2][1]|·height [default: 0.2].
+    #[allow(rustdoc::broken_intra_doc_links)] // `H[2][0]` is an index, not a link
     #[arg(long, value_name = "P")]
     max_perspective: Option<f64>,
     /// Gate: largest frame-corner displacement, as a fraction of the frame's longer side

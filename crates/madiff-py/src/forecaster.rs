@@ -1,7 +1,7 @@
 //! `madiff.Forecaster`: a trained run (or an official `.pth.tar`, or a fresh model from an
 //! experiment file) forecasting clips given as arrays, through the code `madiff predict` runs:
 //! the clip gets its future slots (`prepare::with_future_slots`), is prepared for the
-//! experiment, and `evaluate::predict_prepared` samples it.
+//! experiment, and `predictions::predict_prepared` samples it.
 
 use crate::arrays::{expect, finite_f32, finite_f64, matrices, points};
 use crate::error::{BindError, ErrorKind, Result};
