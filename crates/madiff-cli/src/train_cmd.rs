@@ -25,6 +25,11 @@ pub struct TrainArgs {
     /// Continue the run in --out exactly where it stopped.
     #[arg(long)]
     resume: bool,
+    /// Start from the weights of this checkpoint (a madiff .safetensors, a run folder, or an
+    /// official checkpoint_N.pth.tar) instead of the seeded initialisation; it must hold the
+    /// experiment's architecture.
+    #[arg(long, conflicts_with = "resume")]
+    init: Option<PathBuf>,
     /// Where the model runs: cpu, cuda or cuda:N (a build with the `cuda` feature).
     #[arg(long, default_value = "cpu")]
     device: String,
@@ -155,6 +160,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         true,
         &madiff_model::parse_device(&a.device)?,
         a.skip_bad_clips,
+        a.init.as_deref(),
     )?;
     report_left_out("train", &left_out);
     println!("{}", serde_json::to_string_pretty(&s)?);

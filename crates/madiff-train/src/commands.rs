@@ -27,13 +27,15 @@ pub fn train_run(
     progress: bool,
     device: &Device,
 ) -> Result<TrainSummary> {
-    train_run_checked(config, format, root, out, resume, progress, device, false).map(|(s, _)| s)
+    train_run_checked(config, format, root, out, resume, progress, device, false, None).map(|(s, _)| s)
 }
 
 /// [`train_run`], where `skip_bad_clips` trains and validates on the usable clips only; returns
 /// the clips left out (train split first, then val) with the summary. Without it, the clips
 /// that cannot be used (homographies not invertible, non-finite waypoints, missing frames …)
-/// are all named in one error before anything is written.
+/// are all named in one error before anything is written. `init` starts the run from a
+/// checkpoint's weights ([`Experiment::init_from`]) instead of the seeded initialisation; it
+/// cannot be combined with `resume`.
 #[allow(clippy::too_many_arguments)]
 pub fn train_run_checked(
     config: &Path,
@@ -44,11 +46,18 @@ pub fn train_run_checked(
     progress: bool,
     device: &Device,
     skip_bad_clips: bool,
+    init: Option<&Path>,
 ) -> Result<(TrainSummary, Vec<BadClip>)> {
     let cfg = TrainConfig::load(config)?;
+    let mut exp = Experiment::new(&cfg, device, true)?;
+    if let Some(init) = init {
+        if resume {
+            return Err(TrainError::input(init, "init", "a resumed run continues from its own weights"));
+        }
+        exp.init_from(&resolve_checkpoint(init)?)?;
+    }
     let train_clips = load_split(format, root, Split::Train)?;
     let val_clips = load_split(format, root, Split::Val).unwrap_or_default();
-    let mut exp = Experiment::new(&cfg, device, true)?;
     let opts = exp.prepare_options();
     // Both splits are checked before either error is raised, so one run names every bad clip.
     let train_c = prepare_checked(train_clips, &opts, root, "train", skip_bad_clips);

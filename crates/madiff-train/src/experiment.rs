@@ -328,6 +328,51 @@ impl Experiment {
         Ok(())
     }
 
+    /// Replaces the seeded initialisation of the network's parameters by the weights of a
+    /// checkpoint: a madiff checkpoint (safetensors, [`Experiment::save`]) or an official MADiff
+    /// checkpoint (`checkpoint_N.pth.tar`, read by [`madiff_model::checkpoint::read_official`]).
+    ///
+    /// The checkpoint must hold this experiment's architecture: every parameter with its shape,
+    /// and no tensor the experiment does not have. An official file holds the six official
+    /// modules only, so it is compared with the parameters under those modules, and any other
+    /// parameter (a feature extractor's) keeps its seeded value. A madiff checkpoint's goal
+    /// detector is not read: the detector of a new run is fitted as usual.
+    ///
+    /// # Errors
+    /// [`TrainError::Model`] naming `path` and the first tensor that is missing, has another
+    /// shape or is not part of this experiment; nothing is changed then.
+    pub fn init_from(&self, path: &Path) -> Result<()> {
+        use madiff_model::checkpoint::{check_against, read_official, OFFICIAL_MODULES};
+        let mut magic = [0u8; 4];
+        let official = std::fs::File::open(path)
+            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
+            .map_err(|e| TrainError::io(path, e))
+            .map(|()| magic == *b"PK\x03\x04")?;
+        let mut expected = self.store.expected();
+        let found: Vec<(String, Tensor)> = if official {
+            expected.retain(|(n, _)| OFFICIAL_MODULES.iter().any(|m| n.starts_with(&format!("{m}."))));
+            read_official(path)?
+        } else {
+            let mut found: Vec<_> = Self::read_checkpoint(path)?
+                .tensors
+                .into_iter()
+                .filter(|(n, _)| !n.starts_with(GOAL_TENSORS))
+                .collect();
+            found.sort_by(|a, b| a.0.cmp(&b.0));
+            found
+        };
+        check_against(&expected, &found, path)?;
+        let found: HashMap<String, Tensor> = found.into_iter().collect();
+        if official {
+            for m in OFFICIAL_MODULES {
+                self.store.load_prefix(&found, &format!("{m}."), path)?;
+            }
+        } else {
+            self.store.load(&found, path)?;
+        }
+        Ok(())
+    }
+
     /// Loads an experiment saved by [`Experiment::save`] onto `device`, with its metadata.
     pub fn load(path: &Path, device: &Device, trainable: bool) -> Result<(Self, BTreeMap<String, String>)> {
         let ck = Self::read_checkpoint(path)?;
