@@ -59,6 +59,9 @@ SUBSTITUTIONS = [
     "the work folder, not the checkout",
     "unseen split: the evaluation pass also scores test_novel (build_dataloaders builds it, "
     "traineval.py scores only test)",
+    "initial weights (--save-init, parity.py --same-init): the six modules' state dicts and the "
+    "optimizer's state are saved once, in the TrainLoop's checkpoint format, after the TrainLoop "
+    "is built and before its first step; this only reads them and draws nothing random",
     "widths other than 512 (--hidden): the modules are built by their constructors with the "
     "sizes given, and the integer literal 512 (the latent width) is replaced by --hidden in "
     "HOIMamba, Mamba.forward and TrainLoop.epoch_pass, compiled from the checkout's own source",
@@ -388,10 +391,13 @@ def train(args):
             loc_encoder=mods["loc_encoder"], glip_encoder=mods["glip_encoder"],
             schedule_sampler=schedule_sampler, resume=None,
         )
+    if args.save_init:
+        save_initial(torch, loop, optimizer, args.save_init)
     terms = StepTerms(off, loop, mods)
     params = sum(p.numel() for k, m in mods.items() if k != "diffusion" for p in m.parameters())
     out = {
         "side": "official",
+        "init": os.path.abspath(args.save_init) if args.save_init else None,
         "sizes": {"hidden": args.hidden, "n_layers": args.layers, "loc_mid": args.loc_mid,
                   "post_h1": args.post_h1, "post_h2": args.post_h2},
         "parameters": params,
@@ -423,6 +429,21 @@ def train(args):
     ck = os.path.join(args.work, "diffip_weights", f"checkpoint_{args.epochs}.pth.tar")
     out["checkpoint"] = ck if os.path.isfile(ck) else None
     write_json(json_path, out)
+
+
+def save_initial(torch, loop, optimizer, path):
+    """The weights the first step starts from, as the official TrainLoop saves a checkpoint
+    (epoch 0, the six modules' state dicts as DDP names them, the optimizer's state), written
+    through a temporary file so that a reader never sees half of it. Nothing random is drawn."""
+    ck = {"epoch": 0}
+    for m in ["pre_encoder", "model_denoise", "post_encoder", "motion_encoder", "loc_encoder", "glip_encoder"]:
+        ck[f"{m}_state_dict"] = getattr(loop, m).state_dict()
+    ck["optimizer"] = optimizer.state_dict()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp"
+    torch.save(ck, tmp)
+    os.replace(tmp, path)
+    sys.stderr.write(f"official initial weights: {path}\n")
 
 
 class StepTerms:
@@ -545,6 +566,7 @@ def main(argv=None):
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--seed", type=int, default=1)
     t.add_argument("--validate-every", type=int, default=1)
+    t.add_argument("--save-init", help="write the initial weights (before the first step) to this checkpoint_0.pth.tar")
     e = sub.choices["eval"]
     e.add_argument("--test-root", required=True, help="madiff root of the held-out world (test, test_unseen)")
     e.add_argument("--checkpoint", required=True, help="checkpoint_N.pth.tar")

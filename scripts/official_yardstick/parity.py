@@ -110,7 +110,8 @@ def side_args(a):
 
 
 def dirs(a):
-    tag = f"h{a.width}-e{a.epochs}-s{a.seed}" + ("-true-homographies" if a.true_homographies else "")
+    tag = (f"h{a.width}-e{a.epochs}-s{a.seed}" + ("-true-homographies" if a.true_homographies else "")
+           + ("-same-init" if a.same_init else ""))
     return tag, os.path.join(a.work, f"official-{tag}"), os.path.join(a.work, f"madiff-{tag}")
 
 
@@ -140,24 +141,35 @@ def madiff_config(a, run_dir):
     return path
 
 
+def init_checkpoint(off_dir):
+    """With --same-init: where the official side saves the weights its first step starts from."""
+    return os.path.join(off_dir, "init", "checkpoint_0.pth.tar")
+
+
 def cmd_train(a):
     train_root, _ = worlds(a)
     tag, off_dir, mad_dir = dirs(a)
     procs = []
+    init = init_checkpoint(off_dir) if a.same_init else None
     if not os.path.isfile(os.path.join(off_dir, "done")):
         cmd = nice([sys.executable, os.path.join(HERE, "official_side.py"), "train", "--official", a.official,
                     "--work", off_dir, "--train-root", train_root, "--epochs", str(a.epochs), "--seed", str(a.seed),
-                    "--validate-every", str(a.validate_every), "--checkpoint-every", str(a.epochs)] + side_args(a))
+                    "--validate-every", str(a.validate_every), "--checkpoint-every", str(a.epochs)] + side_args(a)
+                   + (["--save-init", init] if init else []))
         os.makedirs(off_dir, exist_ok=True)
         procs.append(("official", off_dir, cmd))
     if not os.path.isfile(os.path.join(mad_dir, "done")):
         cfg = madiff_config(a, mad_dir + "-config")
         if os.path.isdir(mad_dir):
             shutil.rmtree(mad_dir)
-        cmd = nice([a.madiff, "train", "--config", cfg, "--data", train_root, "--out", mad_dir])
+        cmd = nice([a.madiff, "train", "--config", cfg, "--data", train_root, "--out", mad_dir]
+                   + (["--init", init] if init else []))
         procs.append(("madiff", mad_dir, cmd))
     running = []
     for name, d, cmd in procs:
+        if name == "madiff" and init:
+            # madiff starts from the official side's initial weights: wait until they are written.
+            wait_for(init, running)
         log("$ " + " ".join(cmd))
         logf = open(d.rstrip("/") + ".log", "w")
         running.append((name, d, subprocess.Popen(cmd, env=dict(os.environ, **ONE_THREAD), stdout=logf, stderr=subprocess.STDOUT)))
@@ -168,6 +180,16 @@ def cmd_train(a):
             sys.exit(f"parity: the {name} side failed with status {rc} (log: {d}.log)")
         open(os.path.join(d, "done"), "w").close()
         log(f"{name} side trained ({time.time() - t0:.0f} s since start)")
+
+
+def wait_for(path, running):
+    """Waits until `path` exists; fails if every process in `running` has ended without it."""
+    while not os.path.isfile(path):
+        if running and all(p.poll() is not None for _, _, p in running):
+            sys.exit(f"parity: {path} was not written (logs: " + ", ".join(d + ".log" for _, d, _ in running) + ")")
+        if not running:
+            sys.exit(f"parity: {path} is missing: rerun the official side (remove its done file)")
+        time.sleep(1)
 
 
 def madiff_eval(a, checkpoint, root, split, seed, out):
@@ -301,7 +323,9 @@ def markdown(s):
         f"{w['post_h1']} → {w['post_h2']}; {s['epochs']} epochs, seed {s['seed']}, batch "
         f"{s['official']['batch_size']}, {s['official']['train_clips']} training clips, "
         f"{s['official']['val_clips']} validation clips; one thread each, side by side. Loss terms are "
-        "unweighted per-clip means (the loss weighs them 1, 1, 1, 0.2, 0.01).",
+        "unweighted per-clip means (the loss weighs them 1, 1, 1, 0.2, 0.01)."
+        + (" Both sides start from the same initial weights: the official side's draw, which madiff "
+           "reads with `madiff train --init`." if s["official"].get("init") else ""),
         "",
         "| epoch | side | loss | latent | prior | decoded | reg | angle | val ADE | val FDE | s/epoch |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
@@ -372,6 +396,9 @@ def main(argv=None):
     p.add_argument("--jobs", type=int, default=1, help="madiff prepare's parallel clips")
     p.add_argument("--true-homographies", action="store_true",
                    help="keep the synthesiser's true homographies instead of SIFT + RANSAC estimates")
+    p.add_argument("--same-init", action="store_true",
+                   help="start madiff from the official side's initial weights (`madiff train --init` of the "
+                        "checkpoint_0.pth.tar the official side saves before its first step)")
     a = p.parse_args(argv)
     a.official, a.madiff, a.work = os.path.abspath(a.official), os.path.abspath(a.madiff), os.path.abspath(a.work)
     os.makedirs(a.work, exist_ok=True)
