@@ -9,6 +9,7 @@ use madiff_experiment::config::TrainConfig;
 use madiff_experiment::dataset::load_split;
 use madiff_experiment::error::{Result, TrainError};
 use madiff_experiment::experiment::Experiment;
+use madiff_experiment::runs::resolve_checkpoint;
 use std::path::Path;
 
 /// `madiff train`: trains the experiment of `config` on `root`'s train split, validating on its

@@ -4,7 +4,7 @@
 use candle_core::Device;
 use madiff_data::{Canvas, Clip};
 use madiff_train::trainer::{train, TrainOptions};
-use madiff_train::{Experiment, TrainConfig};
+use madiff_experiment::{Experiment, TrainConfig};
 use std::path::Path;
 
 const TINY: &str = r#"
@@ -74,7 +74,7 @@ fn clips(n: usize) -> Vec<Clip> {
 
 fn train_one_epoch(exp: &mut Experiment, dir: &Path) {
     let opts = exp.prepare_options();
-    let tr = madiff_train::prepare::prepare(&clips(16), &opts).unwrap();
+    let tr = madiff_experiment::prepare::prepare_clips(&clips(16), &opts).unwrap();
     let o = TrainOptions { stop_after: Some(1), frame_size: (320, 180), ..Default::default() };
     train(exp, &tr, &[], dir, &o).unwrap();
 }
