@@ -3,8 +3,8 @@
 
 use candle_core::Device;
 use madiff_data::{Canvas, Clip};
-use madiff_train::trainer::{train, TrainOptions};
 use madiff_experiment::{Experiment, TrainConfig};
+use madiff_train::trainer::{train, TrainOptions};
 use std::path::Path;
 
 const TINY: &str = r#"
