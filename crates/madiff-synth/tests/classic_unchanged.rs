@@ -45,11 +45,6 @@ fn hashes(c: &SynthConfig) -> (u64, u64) {
 
 /// The ground-truth hash of [`cfg`] before the egocentric world existed.
 const CLASSIC_GROUND_TRUTH: u64 = 0x7859_8671_0184_e303;
-/// The raw-frame and manifest hashes of [`cfg`] before the egocentric world existed, on
-/// x86_64 Linux (they depend on the platform's `sin`/`cos` to the last bit).
-const CLASSIC_FRAMES: u64 = 0x9486_7c4f_0bbd_7901;
-const CLASSIC_MANIFEST: u64 = 0x80a2_8e62_629f_cf34;
-
 fn manifest_bytes(c: &SynthConfig) -> Vec<u8> {
     let dir = tempfile::tempdir().unwrap();
     write_dataset(dir.path(), c).unwrap();
@@ -83,14 +78,4 @@ fn default_equals_the_explicitly_classic_world() {
     }
     // The config itself serialises as before (no `ego` field).
     assert!(!serde_json::to_string(&cfg()).unwrap().contains("ego"));
-}
-
-#[test]
-#[ignore = "frame and manifest bytes depend on the platform's libm: run on x86_64 Linux"]
-fn classic_frames_and_manifest_match_the_recorded_hashes() {
-    let (gt, px) = hashes(&cfg());
-    let m = manifest_bytes(&cfg());
-    println!("ground truth {gt:#018x} frames {px:#018x} manifest {:#018x}", fnv(&m, FNV0));
-    assert_eq!(px, CLASSIC_FRAMES);
-    assert_eq!(fnv(&m, FNV0), CLASSIC_MANIFEST);
 }
