@@ -13,11 +13,11 @@
 //!
 //! | file | job |
 //! |---|---|
-//! | the value tree | [`value`](self::value) |
+//! | the value tree | [`value`] |
 //! | the machine's objects and their iterative drop | `objects` |
 //! | the virtual machine | `machine` |
 //! | objects → [`Value`], numpy recognised | `convert` |
-//! | [`Value`] → pickle bytes | [`to_bytes`], [`write`] |
+//! | [`Value`] → pickle bytes | [`to_bytes`], [`write()`] |
 
 mod convert;
 mod machine;
