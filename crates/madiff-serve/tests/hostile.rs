@@ -33,13 +33,27 @@ async fn a_failed_upgrade_gives_its_slot_back() {
         let url = s.url.clone();
         async move { metric(&url, &format!("madiff_streams_ended_total{{reason=\"{reason}\"}}")).await }
     };
-    let mut resets = 0.0;
-    let mut created = None;
-    for _round in 0..12 {
-        if let Some(id) = created.take() {
-            let c = madiff_serve::client::ServiceClient::new(&s.url);
-            c.request("DELETE", &format!("/v1/streams/{id}"), None).await.unwrap();
+    let gone = || async { ended("no socket").await + ended("client closed").await };
+    // The test's own streams are deleted as soon as they exist; one the reaper took first
+    // (a loaded machine can let the short idle timeout pass) is counted, so that it is never
+    // taken for a failed upgrade.
+    let mut own_reaped = 0.0;
+    let delete = |id: String| {
+        let url = s.url.clone();
+        async move {
+            let c = madiff_serve::client::ServiceClient::new(&url);
+            let (status, _) = c.request("DELETE", &format!("/v1/streams/{id}"), None).await.unwrap();
+            assert!(status == 204 || status == 200 || status == 404, "DELETE answered {status}");
+            if status == 404 {
+                1.0
+            } else {
+                0.0
+            }
         }
+    };
+    let mut resets = 0.0;
+    for _round in 0..12 {
+        let gone_before = gone().await - own_reaped;
         for _ in 0..2 {
             let id = create(&s.url, &opts()).await.unwrap();
             // The upgrade request, then a reset (linger 0) before reading the answer.
@@ -52,35 +66,65 @@ async fn a_failed_upgrade_gives_its_slot_back() {
             drop(c);
             resets += 1.0;
         }
-        assert!(create(&s.url, &opts()).await.unwrap_err().contains("503"), "the limit holds meanwhile");
+        // Meanwhile the limit holds, unless a reset came after its upgrade completed (that
+        // stream ends at once as a closed connection) or the idle timeout passed already:
+        // then a reset stream has ended and its slot is free.
+        match create(&s.url, &opts()).await {
+            Err(e) => assert!(e.contains("503"), "the limit holds meanwhile: {e}"),
+            Ok(id) => {
+                own_reaped += delete(id).await;
+                let t = Instant::now();
+                while gone().await - own_reaped <= gone_before {
+                    assert!(
+                        t.elapsed() < Duration::from_secs(5),
+                        "a slot came free while both resets held theirs"
+                    );
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+            }
+        }
         // After the idle timeout both slots are free again.
         let t = Instant::now();
-        created = Some(loop {
-            match create(&s.url, &opts()).await {
-                Ok(id) => break id,
-                Err(e) => assert!(
-                    t.elapsed() < Duration::from_secs(5),
-                    "the failed upgrades still hold their slots: {e}"
-                ),
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        });
+        for _ in 0..2 {
+            let id = loop {
+                match create(&s.url, &opts()).await {
+                    Ok(id) => break id,
+                    Err(e) => assert!(
+                        t.elapsed() < Duration::from_secs(5),
+                        "the failed upgrades still hold their slots: {e}"
+                    ),
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            };
+            own_reaped += delete(id).await;
+        }
         // Every reset stream ended as a failed upgrade (`no socket`) or a closed connection,
         // never as a message the service could not read.
         let t = Instant::now();
-        while ended("no socket").await + ended("client closed").await < resets {
+        while gone().await - own_reaped < resets {
             assert!(t.elapsed() < Duration::from_secs(5), "a reset stream was not counted");
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
         assert_eq!(ended("unreadable message").await, 0.0, "a reset read as an unreadable message");
-        if ended("no socket").await >= 1.0 {
+        if ended("no socket").await - own_reaped >= 1.0 {
             break;
         }
     }
-    assert!(ended("no socket").await >= 1.0, "no upgrade failed in {resets} resets");
-    // And the new stream still connects and works.
-    let created = created.unwrap();
-    let (mut ws, _) = tokio_tungstenite::connect_async(ws_url(&s.url, &created)).await.unwrap();
+    assert!(ended("no socket").await - own_reaped >= 1.0, "no upgrade failed in {resets} resets");
+    // And a new stream still connects and works (a stream the reaper took before the
+    // connection, on a loaded machine, is answered 404: then a new one is made).
+    let mut ws = None;
+    for _ in 0..5 {
+        let id = create(&s.url, &opts()).await.unwrap();
+        match tokio_tungstenite::connect_async(ws_url(&s.url, &id)).await {
+            Ok((w, _)) => {
+                ws = Some(w);
+                break;
+            }
+            Err(e) => assert!(e.to_string().contains("404"), "the connection failed: {e}"),
+        }
+    }
+    let mut ws = ws.expect("five new streams were reaped before their connection");
     ws.send(Message::Text(r#"{"type":"end"}"#.into())).await.unwrap();
     let mut reason = None;
     while let Some(Ok(m)) = ws.next().await {
@@ -164,7 +208,7 @@ async fn connected_clients_that_go_silent_or_stop_reading_lose_their_streams() {
     assert_eq!(end_reason(&healthy).as_deref(), Some("client"));
     let processed = healthy.iter().filter(|m| matches!(m, ServerMessage::Observed { .. })).count();
     assert_eq!(processed, 15);
-    assert_eq!(wait_metric(&s.url, "madiff_active_streams", 0.0, Duration::from_secs(1)).await, 0.0);
+    assert_eq!(wait_metric(&s.url, "madiff_active_streams", 0.0, Duration::from_secs(5)).await, 0.0);
     drop(deaf);
     // Every slot is free again.
     for _ in 0..3 {

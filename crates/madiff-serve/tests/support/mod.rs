@@ -139,12 +139,13 @@ pub async fn metric(url: &str, name: &str) -> f64 {
         .unwrap_or(0.0)
 }
 
-/// Waits (at most `limit`) until the metric `name` reaches `want`; returns its last value.
+/// Waits (at most `limit`) until the metric `name` equals `want` (a gauge may have to fall to
+/// it, a counter to rise); returns its last value.
 pub async fn wait_metric(url: &str, name: &str, want: f64, limit: Duration) -> f64 {
     let t = Instant::now();
     loop {
         let v = metric(url, name).await;
-        if v >= want || t.elapsed() > limit {
+        if v == want || t.elapsed() > limit {
             return v;
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
