@@ -11,9 +11,19 @@ pub struct DemoArgs {
     /// Output folder (report.md, report.json, figures, runs/, data-*/).
     #[arg(long, default_value = "madiff-demo")]
     out: PathBuf,
-    /// Seed of the training world, initialisation and sampling (the test world uses seed + 1).
+    /// Seed of the training world and of the first training run (the test world uses seed + 1,
+    /// the other training runs seed + 1, seed + 2, …).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Training seeds: every method trains and is scored once per seed, and the report gives
+    /// mean ± std over them.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=100))]
+    seeds: u64,
+    /// The synthetic world: egocentric (look-alike candidates, gaze-led head motion, hands
+    /// entering and occluded, two hands, varied speeds, retargeting) or classic (one marked
+    /// target on a table).
+    #[arg(long, default_value = "egocentric", value_parser = ["egocentric", "classic"])]
+    world: String,
     /// Clips of the training world.
     #[arg(long, default_value_t = 400)]
     train_clips: usize,
@@ -23,9 +33,14 @@ pub struct DemoArgs {
     /// Epochs per method (default: configs/demo/base.toml's).
     #[arg(long)]
     epochs: Option<usize>,
-    /// Only these methods (comma-separated names from the report); CVH always runs.
+    /// Only these methods (comma-separated names from the report; default: madiff,
+    /// v1_no_egomotion, seq2seq); CVH always runs.
     #[arg(long, value_delimiter = ',', value_parser = clap::builder::PossibleValuesParser::new(madiff_demo::methods::known_methods()))]
     methods: Vec<String>,
+    /// Every method: trajectory-only, the other ablations (v2-v4) and denoisers (MLP,
+    /// Transformer) too.
+    #[arg(long, conflicts_with = "methods")]
+    all_methods: bool,
     /// Use the synthetic world's true homographies instead of estimating them.
     #[arg(long)]
     true_homographies: bool,
@@ -55,6 +70,9 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
     let o = DemoOptions {
         out: a.out.clone(),
         seed: a.seed,
+        seeds: a.seeds as usize,
+        world: madiff_synth::WorldPreset::parse(&a.world)?,
+        all_methods: a.all_methods,
         train_clips: a.train_clips,
         test_clips: a.test_clips,
         epochs: a.epochs,

@@ -48,7 +48,7 @@ enum Command {
     Eval(train_cmd::EvalArgs),
     /// Predict future waypoints of clips and draw them.
     Predict(train_cmd::PredictArgs),
-    /// Lay several runs' evaluations side by side in one table.
+    /// Mean ± std of several runs (seeds) per method, and every run, in one table.
     Report(train_cmd::ReportArgs),
     /// Write a synthetic egocentric dataset (EgoPAT3D-DT layout plus synth_manifest.json).
     Synth(synth_cmd::SynthArgs),

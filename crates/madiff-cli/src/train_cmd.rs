@@ -142,9 +142,10 @@ pub struct PredictArgs {
 /// `madiff report`.
 #[derive(Args)]
 pub struct ReportArgs {
-    /// Run folders with an `eval-<split>.json` each.
-    runs: Vec<PathBuf>,
-    /// Which evaluation to tabulate.
+    /// Run folders with an `eval-<split>.json` each, or `madiff demo` folders (their
+    /// `report.json`); `LABEL=PATH` pools a run under LABEL instead of its method's name.
+    runs: Vec<String>,
+    /// Which evaluation to tabulate (for a demo report: test or test_unseen).
     #[arg(long, default_value = "test")]
     split: String,
 }

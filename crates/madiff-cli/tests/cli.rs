@@ -217,28 +217,30 @@ fn bench_rejects_an_unknown_config_key_naming_it() {
     assert!(err.contains("model.json"), "{err}");
 }
 
-/// The committed `report.json` of the embedded default made on a CPU of this one's kind, and its
-/// path: AVX-512 and AVX2 run different gemm kernels, whose sums differ in order, so training
-/// ends at other weights. The README's tables are generated from the AVX-512 one
-/// (`scripts/demo-tables.py`).
-fn committed_demo_report() -> (serde_json::Value, &'static str) {
+/// The CPU kind whose gemm kernels a run uses: AVX-512 and AVX2 sum in different orders, so
+/// training ends at other weights (`avx512` or `avx2`; other architectures count as `avx2`).
+fn cpu_kind() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     let avx512 = std::arch::is_x86_feature_detected!("avx512f");
     #[cfg(not(target_arch = "x86_64"))]
     let avx512 = false;
-    let rel = match avx512 {
-        true => "docs/demo/report.json",
-        false => "docs/demo/avx2/report.json",
-    };
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel);
-    (serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap(), rel)
+    if avx512 {
+        "avx512"
+    } else {
+        "avx2"
+    }
 }
 
-/// End to end: the README's main command trains, samples, beats constant velocity and
-/// reproduces the committed report of this CPU's kind (MADiff's ADE within 5 %).
+/// End to end: the README's main command trains every default method on three seeds, samples,
+/// beats constant velocity, and agrees with the committed `docs/demo/report.json` within the
+/// spread over seeds: every method's mean seen ADE and FDE within twice the larger of the two
+/// reports' standard deviations (on a CPU of another kind, or within 5 % of the committed mean).
+/// A CPU of another kind than the committed report's (its `timings.json` names it) trains to
+/// other weights, like another seed; one of the same kind normally gives the same scores, and
+/// the test says whether it did.
 #[test]
-#[ignore = "heavy: the README's main command, about 10-15 minutes on 2 cores"]
-fn demo_runs_end_to_end_and_reproduces_the_committed_report() {
+#[ignore = "heavy: the README's main command, about 15 minutes on 2 cores"]
+fn demo_runs_end_to_end_and_agrees_with_the_committed_report_within_its_spread() {
     let dir = scratch("demo");
     let out = madiff().args(["demo", "--out"]).arg(&dir).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -246,27 +248,64 @@ fn demo_runs_end_to_end_and_reproduces_the_committed_report() {
     println!("{md}");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    assert_eq!(v["seeds"].as_array().map(Vec::len), Some(3), "three seeds by default");
+    assert_eq!(v["world"], "egocentric");
     let m = &v["methods"];
-    for name in ["madiff", "cvh", "seq2seq", "v1_no_egomotion", "v3_sum_fusion", "v4_bidirectional"] {
+    for name in ["madiff", "cvh", "seq2seq", "v1_no_egomotion"] {
         for metric in ["ADE", "FDE", "SIM", "AUC_J", "NSS"] {
             assert!(m[name][metric].as_f64().is_some_and(f64::is_finite), "{name} {metric}: {}", m[name]);
+        }
+        for seed in ["1", "2", "3"] {
+            assert!(v["per_seed"][seed][name]["ADE"].as_f64().is_some(), "seed {seed} {name}");
         }
     }
     for metric in ["ADE", "FDE"] {
         let (ours, cvh) = (m["madiff"][metric].as_f64().unwrap(), m["cvh"][metric].as_f64().unwrap());
         assert!(ours < cvh, "{metric}: madiff {ours} vs cvh {cvh}");
     }
-    let (report, rel) = committed_demo_report();
-    let committed = report["methods"]["madiff"]["ADE"].as_f64().unwrap();
-    let ade = m["madiff"]["ADE"].as_f64().unwrap();
-    assert!(
-        (ade - committed).abs() <= 0.05 * committed,
-        "MADiff ADE {ade} is more than 5 % from the committed {rel} ({committed})"
-    );
-    for f in ["loss_curves.png", "prediction_0.png", "runs/madiff/best.safetensors", "timings.json"] {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo/report.json");
+    let committed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let timings_path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo/timings.json");
+    let timings: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&timings_path).unwrap()).unwrap();
+    let same_kind = timings["cpu"] == cpu_kind();
+    for (name, spread) in committed["spread"].as_object().unwrap() {
+        for metric in ["ADE", "FDE"] {
+            let c = &spread["seen"][metric];
+            let r = &v["spread"][name]["seen"][metric];
+            let (cm, cs) = (c["mean"].as_f64().unwrap(), c["std"].as_f64().unwrap());
+            let (rm, rs) = (r["mean"].as_f64().unwrap(), r["std"].as_f64().unwrap());
+            println!(
+                "{name} {metric}: {rm:.4} ± {rs:.4} against the committed {cm:.4} ± {cs:.4} ({}, {})",
+                if same_kind { "same CPU kind" } else { "another CPU kind" },
+                if (rm - cm).abs() <= 1e-12 { "identical" } else { "different" }
+            );
+            // Three seeds estimate a spread coarsely: a run on another CPU kind may also be
+            // within 5 % of the committed mean.
+            let floor = if same_kind { 0.0 } else { 0.05 * cm.abs() };
+            assert!(
+                (rm - cm).abs() <= (2.0 * cs.max(rs)).max(floor) + 1e-6,
+                "{name} {metric}: {rm} ± {rs} is more than twice the spread from the committed {cm} ± {cs}"
+            );
+        }
+    }
+    for f in [
+        "loss_curves.png",
+        "error_bars.png",
+        "prediction_0.png",
+        "runs/madiff/best.safetensors",
+        "runs/seed-3/madiff/best.safetensors",
+        "timings.json",
+    ] {
         assert!(dir.join(f).exists(), "{f} missing");
     }
     assert!(v["clips"]["test_seen"].as_u64().unwrap() + v["clips"]["test_unseen"].as_u64().unwrap() >= 300);
+    // `madiff report` on the run gives the same mean ± std as the report.
+    let table = String::from_utf8(madiff().arg("report").arg(&dir).output().unwrap().stdout).unwrap();
+    let ade = &v["spread"]["madiff"]["seen"]["ADE"];
+    let cell = format!("{:.4} ± {:.4}", ade["mean"].as_f64().unwrap(), ade["std"].as_f64().unwrap());
+    assert!(table.contains(&format!("| madiff | 3 | {cell} |")), "{table}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -283,6 +322,7 @@ fn a_reduced_demo_gives_the_same_report_from_two_folders() {
             .current_dir(&cwd)
             .args(["demo", "--out", "demo", "--train-clips", "14", "--test-clips", "8", "--epochs", "2"])
             .args(["--methods", "madiff,seq2seq", "--samples", "2", "--frames", "12", "--size", "160x90"])
+            .args(["--seeds", "2"])
             .output()
             .unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -292,6 +332,22 @@ fn a_reduced_demo_gives_the_same_report_from_two_folders() {
     assert_eq!(reports[0], reports[1], "report.json differs between two runs of the same seed");
     let v: serde_json::Value = serde_json::from_slice(&reports[0]).unwrap();
     assert!(v["methods"]["madiff"]["ADE"].as_f64().is_some_and(f64::is_finite), "{v}");
+    // Two seeds: each method's mean and sample std over them, and `madiff report` agrees.
+    let (a, b) = (
+        v["per_seed"]["1"]["madiff"]["ADE"].as_f64().unwrap(),
+        v["per_seed"]["2"]["madiff"]["ADE"].as_f64().unwrap(),
+    );
+    let s = &v["spread"]["madiff"]["seen"]["ADE"];
+    assert!((s["mean"].as_f64().unwrap() - (a + b) / 2.0).abs() < 1e-12, "{s}");
+    assert!((s["std"].as_f64().unwrap() - (a - b).abs() / 2f64.sqrt()).abs() < 1e-12, "{s}");
+    assert_eq!(v["spread"]["cvh"]["seen"]["ADE"]["std"], 0.0);
+    assert!(root.join("first/demo/runs/seed-2/madiff/best.safetensors").exists());
+    let out = madiff().arg("report").arg(root.join("first/demo")).output().unwrap();
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cell = format!("{:.4} ± {:.4}", s["mean"].as_f64().unwrap(), s["std"].as_f64().unwrap());
+    assert!(table.contains(&format!("| madiff | 2 | {cell} |")), "{table}");
+    assert!(table.contains("| seed 2/seq2seq |"), "{table}");
     let _ = std::fs::remove_dir_all(&root);
 }
 

@@ -68,3 +68,45 @@ fn synth_rejects_bad_options_with_a_message() {
     assert!(!d.join("synth_manifest.json").exists());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `--world egocentric` writes the egocentric world and records it in the manifest; `--ego`
+/// picks single properties (and implies that world); `--world classic` with `--ego`, or an
+/// unknown world or property, is refused naming the option.
+#[test]
+fn synth_world_and_ego_options_reach_the_manifest() {
+    let d = scratch("ego");
+    let out = synth(&d, &["--world", "egocentric"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("synth_manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["world"], "egocentric");
+    assert!(m["ego"]["candidates"]["count"].as_u64().unwrap() >= 2, "{}", m["ego"]);
+    let clip = &m["clips"][0];
+    assert_eq!(clip["visible"].as_array().unwrap().len(), 10, "one visibility flag per frame");
+    assert!(clip["objects"].as_array().unwrap().len() >= 2, "look-alike candidates: {}", clip["objects"]);
+
+    let d = scratch("ego-one");
+    let out = synth(&d, &["--ego", "gaze"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("synth_manifest.json")).unwrap()).unwrap();
+    assert!(m["ego"]["gaze"].is_object() && m["ego"]["candidates"].is_null(), "{}", m["ego"]);
+
+    let d = scratch("classic");
+    let out = synth(&d, &[]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("synth_manifest.json")).unwrap()).unwrap();
+    assert!(m["world"].is_null() || m["world"] == "classic", "{}", m["world"]);
+
+    for (args, needle) in [
+        (&["--world", "classic", "--ego", "gaze"][..], "--ego"),
+        (&["--world", "forest"][..], "forest"),
+        (&["--ego", "telepathy"][..], "telepathy"),
+    ] {
+        let out = synth(&scratch("bad"), args);
+        assert!(!out.status.success(), "{args:?} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}

@@ -28,8 +28,16 @@ pub const METHODS: &[(&str, &str)] = &[
         "trajectory_only",
         "[model]\nuse_visual = false\n[features]\nsource = \"none\"\n[features.goal]\nenabled = false\n",
     ),
-    ("seq2seq", "method = \"seq2seq\"\n"),
+    // 30 epochs: on the egocentric world's validation clips Seq2Seq is best at epochs 20-40
+    // and then overfits (seeds 1-3 at 75 epochs: best validation ADE at epochs 40, 25, 20).
+    ("seq2seq", "method = \"seq2seq\"\n[optim]\nepochs = 30\n"),
 ];
+
+/// The methods a plain `madiff demo` trains: MADiff, what it is without egomotion (v1) and the
+/// strongest baseline (Seq2Seq); CVH always runs. Trajectory-only, the other ablations and the
+/// other denoisers run with `--all-methods` (each would take the default run further past 15
+/// minutes on 2 cores with three seeds).
+pub const DEFAULT_METHODS: &[&str] = &["madiff", "v1_no_egomotion", "seq2seq"];
 
 /// The names [`DemoOptions::methods`] takes: those of [`METHODS`], and `cvh` (the baseline,
 /// which always runs).
@@ -50,11 +58,15 @@ pub fn check_methods(o: &DemoOptions) -> Result<()> {
     }
 }
 
-/// The experiment configurations of the methods `o` asks for, in [`METHODS`] order; an error
-/// for an unknown name ([`check_methods`]).
+/// The experiment configurations of the methods `o` asks for, in [`METHODS`] order, with the
+/// first seed; an error for an unknown name ([`check_methods`]).
 pub fn configs(o: &DemoOptions) -> Result<Vec<(String, TrainConfig)>> {
     check_methods(o)?;
-    let wanted = |name: &str| o.methods.is_empty() || o.methods.iter().any(|m| m == name);
+    let wanted = |name: &str| match (o.methods.is_empty(), o.all_methods) {
+        (false, _) => o.methods.iter().any(|m| m == name),
+        (true, true) => true,
+        (true, false) => DEFAULT_METHODS.contains(&name),
+    };
     METHODS
         .iter()
         .filter(|(n, _)| wanted(n))
@@ -71,6 +83,44 @@ pub fn configs(o: &DemoOptions) -> Result<Vec<(String, TrainConfig)>> {
         .collect()
 }
 
+/// The training seeds of `o`: `seed`, `seed + 1`, … (`seeds` of them, at least one).
+pub fn seeds(o: &DemoOptions) -> Vec<u64> {
+    (0..o.seeds.max(1) as u64).map(|k| o.seed + k).collect()
+}
+
+/// One training run of the demo: a method with one seed, and its run folder.
+pub struct Job {
+    /// The method's name.
+    pub method: String,
+    /// The training seed.
+    pub seed: u64,
+    /// The method's configuration with that seed.
+    pub cfg: TrainConfig,
+    /// `runs/<method>` for the first seed (the run the README's commands load),
+    /// `runs/seed-<S>/<method>` for the others.
+    pub run: std::path::PathBuf,
+}
+
+/// Every method of `configs` with every seed of `o`, the longest methods first (the order of
+/// [`METHODS`]) and each method's seeds together, so that no worker is left with a long run
+/// while the other idles.
+pub fn jobs(o: &DemoOptions, configs: &[(String, TrainConfig)]) -> Vec<Job> {
+    let seeds = seeds(o);
+    let mut out = Vec::new();
+    for (name, cfg) in configs {
+        for &seed in &seeds {
+            let mut cfg = cfg.clone();
+            cfg.seed = seed;
+            let run = match seed == o.seed {
+                true => o.out.join("runs").join(name),
+                false => o.out.join("runs").join(format!("seed-{seed}")).join(name),
+            };
+            out.push(Job { method: name.clone(), seed, cfg, run });
+        }
+    }
+    out
+}
+
 /// What one method's run gives the report.
 pub struct Trained {
     /// The training run's summary (loss curve, throughput).
@@ -83,14 +133,14 @@ pub struct Trained {
     pub params: usize,
 }
 
-/// Trains every configuration and predicts the test clips with its best validated weights.
+/// Trains every job and predicts the test clips with its best validated weights.
 ///
 /// The demo's models are small enough that one core runs each at full speed (threading
 /// overhead exceeds the work), so up to `workers` methods train at once, each in a
 /// single-threaded pool of its own: every result is the one a sequential, single-threaded run
-/// gives. Results come back in `configs` order.
+/// gives. Results come back in `jobs` order.
 pub fn train_all(
-    configs: &[(String, TrainConfig)],
+    jobs: &[Job],
     o: &DemoOptions,
     worlds: &Worlds,
     workers: usize,
@@ -100,14 +150,15 @@ pub fn train_all(
     // single-threaded pool of its own.
     let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<Result<Trained>>>> =
-        configs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+        jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
     std::thread::scope(|s| {
-        for _ in 0..workers.clamp(1, configs.len().max(1)) {
+        for _ in 0..workers.clamp(1, jobs.len().max(1)) {
             s.spawn(|| loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                let (Some((name, cfg)), Some(slot)) = (configs.get(i), slots.get(i)) else { break };
-                tracing::info!(method = %name, "training");
-                let run = || train_and_predict(cfg, name, o, worlds);
+                let (Some(job), Some(slot)) = (jobs.get(i), slots.get(i)) else { break };
+                let name = &job.method;
+                tracing::info!(method = %name, seed = job.seed, "training");
+                let run = || train_and_predict(job, o, worlds);
                 let r = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
                     Ok(single) => single.install(run),
                     Err(_) => run(),
@@ -119,20 +170,25 @@ pub fn train_all(
     });
     slots
         .into_iter()
-        .zip(configs)
-        .map(|(m, (name, _))| {
+        .zip(jobs)
+        .map(|(m, job)| {
             m.into_inner().unwrap_or_else(|e| e.into_inner()).unwrap_or_else(|| {
-                Err(madiff_experiment::TrainError::input(&o.out, name, "the method's run did not finish"))
+                Err(madiff_experiment::TrainError::input(
+                    &job.run,
+                    &job.method,
+                    "the method's run did not finish",
+                ))
             })
         })
         .collect()
 }
 
-fn train_and_predict(cfg: &TrainConfig, name: &str, o: &DemoOptions, w: &Worlds) -> Result<Trained> {
+fn train_and_predict(job: &Job, o: &DemoOptions, w: &Worlds) -> Result<Trained> {
+    let cfg = &job.cfg;
     let mut exp = Experiment::new(cfg, &o.device, true)?;
     let opts = exp.prepare_options();
     let (tp, vp) = (prepare_clips(&w.train, &opts)?, prepare_clips(&w.val, &opts)?);
-    let run = o.out.join("runs").join(name);
+    let run = job.run.clone();
     let summary = train(
         &mut exp,
         &tp,
@@ -175,6 +231,29 @@ mod tests {
         };
         let names: Vec<String> = configs(&o).unwrap().into_iter().map(|(n, _)| n).collect();
         assert_eq!(names, ["madiff", "seq2seq"]);
-        assert_eq!(configs(&DemoOptions::default()).unwrap().len(), METHODS.len());
+        let names = |o: &DemoOptions| configs(o).unwrap().into_iter().map(|(n, _)| n).collect::<Vec<_>>();
+        let plain = names(&DemoOptions::default());
+        assert_eq!(plain.len(), DEFAULT_METHODS.len());
+        assert!(DEFAULT_METHODS.iter().all(|m| plain.iter().any(|n| n == m)));
+        assert_eq!(names(&DemoOptions { all_methods: true, ..DemoOptions::default() }).len(), METHODS.len());
+    }
+
+    #[test]
+    fn every_method_runs_once_per_seed_and_the_first_seed_keeps_the_plain_folder() {
+        let o = DemoOptions {
+            seeds: 3,
+            seed: 5,
+            methods: vec!["madiff".into(), "seq2seq".into()],
+            ..DemoOptions::default()
+        };
+        let jobs = jobs(&o, &configs(&o).unwrap());
+        let got: Vec<(String, u64, u64)> =
+            jobs.iter().map(|j| (j.method.clone(), j.seed, j.cfg.seed)).collect();
+        let want: Vec<(String, u64, u64)> =
+            ["madiff", "seq2seq"].iter().flat_map(|m| (5..8).map(move |s| (m.to_string(), s, s))).collect();
+        assert_eq!(got, want);
+        assert_eq!(jobs[0].run, o.out.join("runs/madiff"));
+        assert_eq!(jobs[1].run, o.out.join("runs/seed-6/madiff"));
+        assert_eq!(seeds(&DemoOptions { seeds: 0, ..DemoOptions::default() }), vec![1]);
     }
 }

@@ -1,9 +1,9 @@
 //! The demo end to end: worlds → egomotion → goal detector → every method → scores → report.
 
 use crate::egomotion::{estimate_in_place, Estimates};
-use crate::methods::{configs, train_all};
+use crate::methods::{configs, jobs, seeds, train_all};
 use crate::options::DemoOptions;
-use crate::report::{markdown, DemoReport, MethodResult, Timings};
+use crate::report::{markdown, over_seeds, DemoReport, MethodResult, Timings};
 use madiff_data::Clip;
 use madiff_eval::{EvalOptions, MetricSet, Prediction};
 use madiff_experiment::config::TrainConfig;
@@ -40,16 +40,18 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let estimated_train = estimate(train.iter_mut().chain(val.iter_mut()).collect(), o.progress)?;
     timings.seconds.insert("homographies_train".into(), t.elapsed().as_secs_f64());
 
-    // 3. The goal detector, while the held-out world's egomotion runs beside it on one thread of
-    // its own (the detector's small convolutions keep about one of two cores busy).
+    // 3. The goal detector (when a method uses it), while the held-out world's egomotion runs
+    // beside it on one thread of its own (the detector's small convolutions keep about one of
+    // two cores busy); without it the estimation has every core.
     let t = Instant::now();
+    let with_goal = configs.iter().any(|(_, c)| needs_goal(c));
     let (goal, test_estimates) = std::thread::scope(|s| {
         let test = s.spawn(|| {
             let t = Instant::now();
             let clips: Vec<&mut Clip> = seen.iter_mut().chain(unseen.iter_mut()).collect();
-            let r = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
-                Ok(one) => one.install(|| estimate(clips, false)),
-                Err(_) => estimate(clips, false),
+            let r = match (with_goal, rayon::ThreadPoolBuilder::new().num_threads(1).build()) {
+                (true, Ok(one)) => one.install(|| estimate(clips, false)),
+                _ => estimate(clips, false),
             };
             (r, t.elapsed().as_secs_f64())
         });
@@ -75,28 +77,36 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
         _ => serde_json::json!({"estimated": false}),
     };
 
-    // 4. Train every method, 5. score it on both test splits.
+    // 4. Train every method with every seed, 5. score each run on both test splits.
     let t_train = Instant::now();
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
     timings.workers = workers;
+    timings.cpu = crate::report::cpu_kind();
+    let jobs = jobs(o, &configs);
     let bar = madiff_experiment::progress::bar(
-        configs.len() as u64,
+        jobs.len() as u64,
         o.progress,
-        "{bar:30} {pos}/{len} methods trained {elapsed} {msg}",
+        "{bar:30} {pos}/{len} runs trained {elapsed} {msg}",
     );
-    let trained = train_all(&configs, o, &worlds, workers, &|name| {
+    let trained = train_all(&jobs, o, &worlds, workers, &|name| {
         bar.set_message(name.to_string());
         bar.inc(1);
     })?;
     bar.finish_and_clear();
     let eval_opts = EvalOptions::default();
-    let mut methods = BTreeMap::new();
+    let mut per_seed: BTreeMap<u64, BTreeMap<String, MethodResult>> = BTreeMap::new();
     let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
     let mut madiff_seen: Option<Vec<Prediction>> = None;
-    for ((name, _), run) in configs.iter().zip(trained) {
-        curves.push((name.clone(), run.summary.epochs.iter().map(|m| (m.epoch as f64, m.loss)).collect()));
+    let mut throughput: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for (job, run) in jobs.iter().zip(trained) {
+        let name = &job.method;
+        let first = job.seed == o.seed;
+        if first {
+            curves
+                .push((name.clone(), run.summary.epochs.iter().map(|m| (m.epoch as f64, m.loss)).collect()));
+        }
         let seen = score(&worlds.seen, &run.seen, &eval_opts)?;
-        methods.insert(
+        per_seed.entry(job.seed).or_default().insert(
             name.clone(),
             MethodResult {
                 seen: seen.overall,
@@ -105,22 +115,27 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
                 params: Some(run.params),
             },
         );
-        timings.train_clips_per_second.insert(name.clone(), run.summary.clips_per_second);
-        if name == "madiff" {
+        throughput.entry(name.clone()).or_default().push(run.summary.clips_per_second);
+        if name == "madiff" && first {
             madiff_seen = Some(run.seen);
         }
     }
+    for (name, v) in throughput {
+        timings.train_clips_per_second.insert(name, v.iter().sum::<f64>() / v.len().max(1) as f64);
+    }
     timings.seconds.insert("train_and_evaluate".into(), t_train.elapsed().as_secs_f64());
+    // CVH has no seed: the same scores in every seed's column (std 0).
     let cvh_seen = score(&worlds.seen, &predict_cvh(&worlds.seen)?, &eval_opts)?;
-    methods.insert(
-        "cvh".into(),
-        MethodResult {
-            seen: cvh_seen.overall,
-            per_verb: cvh_seen.per_verb,
-            unseen: score_or_default(&worlds.unseen, &predict_cvh(&worlds.unseen)?, &eval_opts)?,
-            params: None,
-        },
-    );
+    let cvh = MethodResult {
+        seen: cvh_seen.overall,
+        per_verb: cvh_seen.per_verb,
+        unseen: score_or_default(&worlds.unseen, &predict_cvh(&worlds.unseen)?, &eval_opts)?,
+        params: None,
+    };
+    for seed in seeds(o) {
+        per_seed.entry(seed).or_default().insert("cvh".into(), cvh.clone());
+    }
+    let (methods, spread) = over_seeds(&per_seed);
 
     // 6. Figures and the report.
     let series: Vec<(&str, &[(f64, f64)])> = curves.iter().map(|(n, c)| (n.as_str(), c.as_slice())).collect();
@@ -141,7 +156,18 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
         ("test_unseen".to_string(), worlds.unseen.len()),
     ]);
     timings.seconds.insert("total".into(), t_all.elapsed().as_secs_f64());
-    let report = DemoReport { methods, clips, homography, goal_detector, seed: o.seed };
+    crate::figures::error_bars(&o.out.join("error_bars.png"), &spread, seeds(o).len())?;
+    let report = DemoReport {
+        methods,
+        spread,
+        per_seed,
+        seeds: seeds(o),
+        world: o.world.label().to_string(),
+        clips,
+        homography,
+        goal_detector,
+        seed: o.seed,
+    };
     write_json(&o.out.join("report.json"), &report)?;
     write_json(&o.out.join("timings.json"), &timings)?;
     madiff_data::write_atomic(&o.out.join("report.md"), markdown(&report, &timings, &images).as_bytes())?;

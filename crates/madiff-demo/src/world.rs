@@ -33,6 +33,7 @@ pub fn world_config(
         frames: o.frames,
         split_mix,
         photo_dir: o.photos.clone(),
+        ego: o.world.behaviour(),
         ..Default::default()
     }
 }

@@ -12,7 +12,8 @@
 //! What it is not: no model, no I/O beyond serde of the report, no plotting (`madiff-viz`).
 //!
 //! Entry points: [`evaluate()`] (dataset level, [`EvalReport`]), [`cvh()`] (the baseline), and the
-//! low-level metric functions in [`displacement`], [`heatmap`], [`saliency`], [`interaction`].
+//! low-level metric functions in [`displacement`], [`heatmap`], [`saliency`], [`interaction`];
+//! [`spread`] summarises scores over seeds (mean ± std, ranks with ties).
 
 #![warn(missing_docs)]
 
@@ -25,6 +26,7 @@ pub mod heatmap;
 pub mod interaction;
 pub mod report;
 pub mod saliency;
+pub mod spread;
 
 pub use aggregate::{SampleReduction, SampleStats};
 pub use cvh::{cvh, cvh_predictions};
@@ -33,3 +35,4 @@ pub use evaluate::{evaluate, evaluate_splits, Compat, EvalOptions, Prediction, P
 pub use heatmap::{compute_heatmap, Heatmap};
 pub use report::{ClipMetrics, EvalReport, MetricSet};
 pub use saliency::{hotspot_scores, HotspotScores, Jitter};
+pub use spread::{rank_with_ties, MetricSpread, Spread};

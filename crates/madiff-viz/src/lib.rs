@@ -4,7 +4,8 @@
 //! ([`loss_curves`]), a prediction over its canvas frame ([`trajectory_overlay`]: past red,
 //! samples faint white, mean bold white, true future blue, hotspot heatmap blended), a heatmap
 //! on its own ([`hotspot_map`]) and a contact sheet of a clip's frames with its hand track
-//! ([`track_over_frames`]). Text uses an embedded DejaVu Sans (no system fonts); every PNG is
+//! ([`track_over_frames`]), and scores over seeds as mean ± std bars ([`error_bars`]). Text
+//! uses an embedded DejaVu Sans (no system fonts); every PNG is
 //! written atomically (temporary file in the same folder, then rename).
 //!
 //! What it is not: no metric computation (`madiff-eval`), no video decoding (`madiff-geometry`).
@@ -14,6 +15,7 @@
 mod canvas;
 pub mod colormap;
 pub mod error;
+pub mod errorbars;
 mod font;
 pub mod hands;
 pub mod hotspot;
@@ -24,6 +26,7 @@ pub mod sheet;
 pub mod video;
 
 pub use error::{Result, VizError};
+pub use errorbars::{error_bars, ErrorBar, ErrorPanel};
 pub use hands::{draw_hands, HandDrawing};
 pub use hotspot::{hotspot_map, hotspot_size};
 pub use loss::{loss_curves, loss_curves_with, LossPlot};
