@@ -142,7 +142,8 @@ def section(report, timings):
         parts = [p for p in parts if p]
         out.append(
             f"MADiff's seen ADE is {m[0]:.4f} ± {m[1]:.4f}, rank {rank} of {len(order)}; against "
-            + "; ".join(parts) + "."
+            + "; ".join(parts) + ". Every method over the seeds, and what the world shows: "
+            "[docs/train.md](docs/train.md#what-the-egocentric-world-shows)."
         )
         out.append("")
     g = report.get("goal_detector")
