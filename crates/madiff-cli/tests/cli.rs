@@ -217,20 +217,6 @@ fn bench_rejects_an_unknown_config_key_naming_it() {
     assert!(err.contains("model.json"), "{err}");
 }
 
-/// The CPU kind whose gemm kernels a run uses: AVX-512 and AVX2 sum in different orders, so
-/// training ends at other weights (`avx512` or `avx2`; other architectures count as `avx2`).
-fn cpu_kind() -> &'static str {
-    #[cfg(target_arch = "x86_64")]
-    let avx512 = std::arch::is_x86_feature_detected!("avx512f");
-    #[cfg(not(target_arch = "x86_64"))]
-    let avx512 = false;
-    if avx512 {
-        "avx512"
-    } else {
-        "avx2"
-    }
-}
-
 /// End to end: the README's main command trains every default method on three seeds, samples,
 /// beats constant velocity, and agrees with the committed `docs/demo/report.json` within the
 /// spread over seeds: every method's mean seen ADE and FDE within twice the larger of the two
@@ -266,10 +252,13 @@ fn demo_runs_end_to_end_and_agrees_with_the_committed_report_within_its_spread()
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo/report.json");
     let committed: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    let timings_path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo/timings.json");
-    let timings: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&timings_path).unwrap()).unwrap();
-    let same_kind = timings["cpu"] == cpu_kind();
+    // Both runs' timings.json name the CPU kind they ran on.
+    let cpu = |p: PathBuf| -> serde_json::Value {
+        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(p).unwrap()).unwrap()["cpu"]
+            .clone()
+    };
+    let committed_cpu = cpu(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo/timings.json"));
+    let same_kind = committed_cpu == cpu(dir.join("timings.json"));
     for (name, spread) in committed["spread"].as_object().unwrap() {
         for metric in ["ADE", "FDE"] {
             let c = &spread["seen"][metric];

@@ -188,12 +188,12 @@ fn train_and_predict(job: &Job, o: &DemoOptions, w: &Worlds) -> Result<Trained> 
     let mut exp = Experiment::new(cfg, &o.device, true)?;
     let opts = exp.prepare_options();
     let (tp, vp) = (prepare_clips(&w.train, &opts)?, prepare_clips(&w.val, &opts)?);
-    let run = job.run.clone();
+    let run = &job.run;
     let summary = train(
         &mut exp,
         &tp,
         &vp,
-        &run,
+        run,
         &TrainOptions { resume: false, progress: false, stop_after: None, frame_size: o.size },
     )?;
     // Score the best validated parameters, as a user of `madiff eval RUN` would.

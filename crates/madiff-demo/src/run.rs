@@ -83,6 +83,7 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     timings.workers = workers;
     timings.cpu = crate::report::cpu_kind();
     let jobs = jobs(o, &configs);
+    let seeds = seeds(o);
     let bar = madiff_experiment::progress::bar(
         jobs.len() as u64,
         o.progress,
@@ -132,7 +133,7 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
         unseen: score_or_default(&worlds.unseen, &predict_cvh(&worlds.unseen)?, &eval_opts)?,
         params: None,
     };
-    for seed in seeds(o) {
+    for &seed in &seeds {
         per_seed.entry(seed).or_default().insert("cvh".into(), cvh.clone());
     }
     let (methods, spread) = over_seeds(&per_seed);
@@ -156,12 +157,12 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
         ("test_unseen".to_string(), worlds.unseen.len()),
     ]);
     timings.seconds.insert("total".into(), t_all.elapsed().as_secs_f64());
-    crate::figures::error_bars(&o.out.join("error_bars.png"), &spread, seeds(o).len())?;
+    crate::figures::error_bars(&o.out.join("error_bars.png"), &spread, seeds.len())?;
     let report = DemoReport {
         methods,
         spread,
         per_seed,
-        seeds: seeds(o),
+        seeds,
         world: o.world.label().to_string(),
         clips,
         homography,
