@@ -2,8 +2,9 @@
 through madiff-vision, as ``madiff hands`` runs it.
 
 It needs the two hand models and the ONNX Runtime library that ``scripts/setup-assets.sh``
-downloads (``.assets/hands`` and ``.assets/onnxruntime``, or ``$MADIFF_HAND_MODELS`` and
-``$ORT_DYLIB_PATH``); without them :func:`track` raises :class:`madiff.AssetError`.
+downloads (``.assets/hands`` and ``.assets/onnxruntime`` of a clone, or the assets folder named
+by ``$MADIFF_ASSETS``, or the files named by ``$MADIFF_PALM_MODEL``, ``$MADIFF_LANDMARK_MODEL`` and
+``$MADIFF_ONNXRUNTIME``); without them :func:`track` raises :class:`madiff.AssetError`.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use madiff_vision::hands::{self, FrameRecord, HandRecord, HandsFile, TrackerConfig};
+use madiff_vision::hands::{self, HandRecord, TrackerConfig};
 use madiff_vision::Provider;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -25,8 +25,9 @@ pub struct HandsArgs {
     /// Also write every frame with its hands drawn, as PNGs into this folder.
     #[arg(long)]
     png: Option<PathBuf>,
-    /// Folder holding palm_detection_full.onnx and hand_landmark_full.onnx (default:
-    /// $MADIFF_HAND_MODELS, then .assets/hands/ from scripts/setup-assets.sh).
+    /// Folder holding palm_detection_full.onnx and hand_landmark_full.onnx (default: each as
+    /// installed: $MADIFF_PALM_MODEL / $MADIFF_LANDMARK_MODEL, then hands/ of $MADIFF_ASSETS or of
+    /// the .assets/ that scripts/setup-assets.sh writes).
     #[arg(long)]
     models: Option<PathBuf>,
     /// Most hands followed at once.
@@ -89,29 +90,20 @@ pub fn run(args: HandsArgs) -> Result<ExitCode> {
         bar.set_style(style);
     }
     let started = Instant::now();
-    let (mut frames, mut size) = (Vec::new(), None);
-    let (mut palm_ms, mut palm_runs, mut landmark_ms, mut tracking_ms) = (0.0, 0usize, 0.0, 0.0);
-    while let Some(frame) = reader.next_rgb() {
-        let index = frames.len();
-        let frame = frame.with_context(|| format!("frame {index} of {}", args.input.display()))?;
-        let dims = frame.dimensions();
-        size.get_or_insert(dims);
-        let t = Instant::now();
-        let (records, times) = hands::track(&mut tracker, &frame)?;
-        tracking_ms += t.elapsed().as_secs_f64() * 1e3;
-        palm_ms += times.palm_ms;
-        palm_runs += usize::from(times.palm_ms > 0.0);
-        landmark_ms += times.landmarks_ms;
-        if let Some(dir) = &png_partial {
-            draw(&dir.join(format!("frame_{index:06}.png")), frame, &records, index)?;
-        }
-        frames.push(FrameRecord { frame: index, hands: records });
-        bar.inc(1);
-    }
+    let input = &args.input;
+    let frames = std::iter::from_fn(|| reader.next_rgb())
+        .enumerate()
+        .map(|(i, f)| f.with_context(|| format!("frame {i} of {}", input.display())));
+    let (file, times) =
+        hands::track_stream(&mut tracker, frames, input.display().to_string(), |index, frame, records| {
+            if let Some(dir) = &png_partial {
+                draw(&dir.join(format!("frame_{index:06}.png")), frame, records, index)?;
+            }
+            bar.inc(1);
+            Ok(())
+        })?;
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
-    let (w, h) = size.context("no frames")?;
-    let file = HandsFile { source: args.input.display().to_string(), frame_size: [w, h], frames };
     let json = serde_json::to_vec_pretty(&file)?;
     madiff_data::write_atomic(&args.out, &json)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
@@ -137,10 +129,10 @@ pub fn run(args: HandsArgs) -> Result<ExitCode> {
         "frames_with_hands": with_hand,
         "tracks": file.tracks().iter().map(|(id, len)| serde_json::json!({"id": id, "frames": len})).collect::<Vec<_>>(),
         "frames_per_second": n as f64 / seconds,
-        "tracking_ms_per_frame": tracking_ms / n as f64,
-        "palm_detector_runs": palm_runs,
-        "palm_ms_mean": if palm_runs > 0 { palm_ms / palm_runs as f64 } else { 0.0 },
-        "landmarks_ms_per_frame": landmark_ms / n as f64,
+        "tracking_ms_per_frame": times.tracking_ms / n as f64,
+        "palm_detector_runs": times.palm_runs,
+        "palm_ms_mean": if times.palm_runs > 0 { times.palm_ms / times.palm_runs as f64 } else { 0.0 },
+        "landmarks_ms_per_frame": times.landmarks_ms / n as f64,
         "out": args.out,
     });
     println!("{}", serde_json::to_string_pretty(&summary)?);

@@ -113,7 +113,7 @@ pub struct PredictArgs {
     /// With --video: the overlay as an animated GIF instead of MP4.
     #[arg(long, conflicts_with = "clip")]
     gif: bool,
-    /// With --video: folder of the hand models (default: $MADIFF_HAND_MODELS, then .assets/hands/).
+    /// With --video: folder of the hand models (default: as installed, see `madiff hands --help`).
     #[arg(long, conflicts_with = "clip")]
     models: Option<PathBuf>,
     /// Clip id inside a dataset root (with --format and --split).

@@ -1,6 +1,6 @@
 //! `madiff homography` as a user drives it: pair JSON, clip .npy, errors and flagged failures.
 
-use madiff_geometry::homography::{invert, mean_corner_error, Mat3};
+use madiff_geometry::homography::{invert, mean_corner_error, Homography};
 use madiff_geometry::synthetic::{self, BlobScene};
 use madiff_geometry::GreyImage;
 use std::path::{Path, PathBuf};
@@ -31,11 +31,11 @@ fn scene(w: usize, h: usize) -> GreyImage {
 }
 
 /// `B(x) = A(G^-1 x)`.
-fn warp(a: &GreyImage, g: &Mat3) -> GreyImage {
+fn warp(a: &GreyImage, g: &Homography) -> GreyImage {
     synthetic::warp(a, g).unwrap()
 }
 
-const G: Mat3 = [[0.98, -0.06, 7.0], [0.05, 0.99, -4.0], [2e-5, -1e-5, 1.0]];
+const G: Homography = [[0.98, -0.06, 7.0], [0.05, 0.99, -4.0], [2e-5, -1e-5, 1.0]];
 
 fn pair_json(a: &Path, b: &Path, extra: &[&str]) -> serde_json::Value {
     let out = madiff().args(["homography", "pair"]).arg(a).arg(b).arg("--json").args(extra).output().unwrap();
@@ -43,7 +43,7 @@ fn pair_json(a: &Path, b: &Path, extra: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
-fn mat(v: &serde_json::Value) -> Mat3 {
+fn mat(v: &serde_json::Value) -> Homography {
     let mut m = [[0.0; 3]; 3];
     for (r, row) in m.iter_mut().enumerate() {
         for (c, x) in row.iter_mut().enumerate() {
@@ -149,7 +149,7 @@ fn clip_writes_an_f_by_3_by_3_float64_stack() {
         assert_eq!(arr.data.dtype_name(), "float64");
         let v = arr.to_f64();
         for k in 0..3 {
-            let m: Mat3 = std::array::from_fn(|r| std::array::from_fn(|c| v[k * 9 + r * 3 + c]));
+            let m: Homography = std::array::from_fn(|r| std::array::from_fn(|c| v[k * 9 + r * 3 + c]));
             // Frame k maps into the canvas frame by a shift of 3 (anchor - k) pixels.
             let shift = 3.0 * (anchor as f64 - k as f64);
             let expect = [[1.0, 0.0, shift], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];

@@ -69,7 +69,7 @@ pub fn invert(m: &Homography) -> Option<Homography> {
 
 /// `m` scaled so that `m[2][2] == 1` (OpenCV's convention for `findHomography` results and the
 /// convention of the benchmarks' motion files); returned unchanged when `|m[2][2]| < 1e-15`.
-pub fn normalize(m: &Homography) -> Homography {
+pub fn scale_to_unit_corner(m: &Homography) -> Homography {
     let s = m[2][2];
     if s.abs() < 1e-15 {
         return *m;
@@ -143,14 +143,14 @@ mod tests {
     }
 
     #[test]
-    fn normalize_sets_the_corner_to_one_and_keeps_the_map() {
+    fn scaling_sets_the_corner_to_one_and_keeps_the_map() {
         let m = H.map(|r| r.map(|v| v * -3.5));
-        let n = normalize(&m);
+        let n = scale_to_unit_corner(&m);
         assert_eq!(n[2][2], 1.0);
         let (a, b) = (apply(&m, [10.0, 20.0]).unwrap(), apply(&n, [10.0, 20.0]).unwrap());
         assert!((a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12);
         let affine_at_infinity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
-        assert_eq!(normalize(&affine_at_infinity), affine_at_infinity);
+        assert_eq!(scale_to_unit_corner(&affine_at_infinity), affine_at_infinity);
     }
 
     /// A well-conditioned homography: a perturbed similarity with a mild perspective part.
@@ -179,18 +179,18 @@ mod tests {
 
         #[test]
         fn inverse_of_a_composition(a in homography(), b in homography()) {
-            let lhs = normalize(&invert(&compose(&a, &b)).unwrap());
-            let rhs = normalize(&compose(&invert(&b).unwrap(), &invert(&a).unwrap()));
+            let lhs = scale_to_unit_corner(&invert(&compose(&a, &b)).unwrap());
+            let rhs = scale_to_unit_corner(&compose(&invert(&b).unwrap(), &invert(&a).unwrap()));
             for (u, v) in lhs.iter().flatten().zip(rhs.iter().flatten()) {
                 prop_assert!((u - v).abs() < 1e-9 * (1.0 + u.abs()));
             }
         }
 
         #[test]
-        fn normalize_is_idempotent_and_scale_free(h in homography(), k in 0.01f64..100.0) {
-            let n = normalize(&h);
-            prop_assert_eq!(normalize(&n), n);
-            let scaled = normalize(&h.map(|r| r.map(|v| v * k)));
+        fn scaling_to_the_unit_corner_is_idempotent_and_scale_free(h in homography(), k in 0.01f64..100.0) {
+            let n = scale_to_unit_corner(&h);
+            prop_assert_eq!(scale_to_unit_corner(&n), n);
+            let scaled = scale_to_unit_corner(&h.map(|r| r.map(|v| v * k)));
             for (u, v) in scaled.iter().flatten().zip(n.iter().flatten()) {
                 prop_assert!((u - v).abs() < 1e-12 * (1.0 + u.abs()));
             }

@@ -10,7 +10,8 @@ use madiff_geometry::{
     clip_homographies_stream_masked, frames, CanvasChoice, FrameMasks, FrameReader, PairCounts, PairParams,
 };
 use madiff_video::observe::{hand_mask, HAND_MASK_MARGIN};
-use madiff_vision::hands::{FrameRecord, HandTracker, HandsFile};
+use madiff_vision::hands::{track_stream, HandTracker, HandsFile};
+use madiff_vision::input::{chw_input, InputScale};
 use std::path::Path;
 
 /// A reader over a job's frames.
@@ -33,19 +34,9 @@ fn source_name(input: &FrameInput, root: &Path) -> String {
 
 /// Tracks the hands of every frame of `job` (from a fresh track) and writes `job.hands`.
 pub fn track_hands(job: &JobInput, root: &Path, tracker: &mut HandTracker) -> Result<()> {
-    tracker.reset();
     let mut reader = open(&job.frames)?;
-    let (mut records, mut size) = (Vec::new(), None);
-    while let Some(frame) = reader.next_rgb() {
-        let index = records.len();
-        let frame = frame?;
-        size.get_or_insert(frame.dimensions());
-        let (hands, _) = madiff_vision::hands::track(tracker, &frame)?;
-        records.push(FrameRecord { frame: index, hands });
-    }
-    let (w, h) =
-        size.ok_or_else(|| TrainError::input(source_name(&job.frames, root), "frames", "no frames"))?;
-    let file = HandsFile { source: source_name(&job.frames, root), frame_size: [w, h], frames: records };
+    let frames = std::iter::from_fn(|| reader.next_rgb()).map(|f| f.map_err(TrainError::from));
+    let (file, _) = track_stream(tracker, frames, source_name(&job.frames, root), |_, _, _| Ok(()))?;
     let json = serde_json::to_vec_pretty(&file)
         .map_err(|e| TrainError::input_from(&job.hands, "(json)", "cannot serialise the hand tracks", e))?;
     madiff_data::write_atomic(&job.hands, &json)?;
@@ -143,13 +134,7 @@ impl FrameNet {
                     Vec::with_capacity(frames.len() * madiff_vision::backbones::palm_map::CHANNELS * 84);
                 for f in frames {
                     // As the training clips' frames: 384×224, values in [0, 1].
-                    let small = image::imageops::resize(f, 384, 224, image::imageops::FilterType::Triangle);
-                    let mut chw = vec![0f32; 3 * 224 * 384];
-                    for (x, y, p) in small.enumerate_pixels() {
-                        for c in 0..3 {
-                            chw[c * 224 * 384 + y as usize * 384 + x as usize] = p[c] as f32 / 255.0;
-                        }
-                    }
+                    let chw = chw_input(f, [384, 224], InputScale::Unit);
                     out.extend(net.map(&chw, 384, 224)?);
                 }
                 Ok(out)

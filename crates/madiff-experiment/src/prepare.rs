@@ -111,7 +111,7 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &ClipPrepOptions) -> Result<
         };
         let h = match opts.motion_units {
             MotionUnits::Pixels => h,
-            MotionUnits::Normalised => normalise(&h, clip.frame_size),
+            MotionUnits::Normalised => in_unit_coordinates(&h, clip.frame_size),
         };
         for (j, v) in h.iter().flatten().enumerate() {
             if !v.is_finite() {
@@ -204,7 +204,7 @@ pub fn with_future_slots(clip: &Clip, max_len: usize) -> Clip {
 pub const IDENTITY: Homography = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
 /// S·H·S⁻¹ with S = diag(1/w, 1/h, 1): the same map between normalised coordinates.
-pub fn normalise(h: &Homography, (w, hh): (u32, u32)) -> Homography {
+pub fn in_unit_coordinates(h: &Homography, (w, hh): (u32, u32)) -> Homography {
     let s = [1.0 / w as f64, 1.0 / hh as f64, 1.0];
     let mut out = [[0.0; 3]; 3];
     for i in 0..3 {
@@ -224,14 +224,7 @@ pub fn load_frame(clip: &Clip, k: usize, size: [usize; 2]) -> Result<Vec<f32>> {
 /// A frame resized to `[w, h]` (triangle filter) as (3, h, w) values in [−0.5, 0.5]: what a
 /// backbone is given as a clip's frame ([`Prepared::image`]).
 pub fn frame_values(img: &image::RgbImage, [w, h]: [usize; 2]) -> Vec<f32> {
-    let small = image::imageops::resize(img, w as u32, h as u32, image::imageops::FilterType::Triangle);
-    let mut out = vec![0f32; 3 * h * w];
-    for (x, y, px) in small.enumerate_pixels() {
-        for c in 0..3 {
-            out[(c * h + y as usize) * w + x as usize] = px.0[c] as f32 / 255.0 - 0.5;
-        }
-    }
-    out
+    madiff_vision::input::chw_input(img, [w as u32, h as u32], madiff_vision::input::InputScale::Centred)
 }
 
 /// Waypoint `k` in pixels of its own frame (see [`point_in_frame`]).

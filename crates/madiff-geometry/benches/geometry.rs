@@ -4,7 +4,7 @@
 //! `scripts/opencv_yardstick.py` (it needs the setup script's venv).
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use madiff_geometry::homography::Mat3;
+use madiff_geometry::homography::Homography;
 use madiff_geometry::synthetic::{self, BlobScene};
 use madiff_geometry::{
     detect, estimate_pair, frame_features, match_features, GreyImage, PairParams, SiftParams,
@@ -24,12 +24,12 @@ fn scene(w: usize, h: usize) -> GreyImage {
     .render(w, h)
 }
 
-fn warp(a: &GreyImage, g: &Mat3) -> GreyImage {
+fn warp(a: &GreyImage, g: &Homography) -> GreyImage {
     synthetic::warp(a, g).unwrap()
 }
 
 fn bench(c: &mut Criterion) {
-    let g: Mat3 = [[0.99, -0.03, 6.0], [0.03, 0.99, -3.0], [1e-5, 0.0, 1.0]];
+    let g: Homography = [[0.99, -0.03, 6.0], [0.03, 0.99, -3.0], [1e-5, 0.0, 1.0]];
     let p = PairParams::default();
     for (w, h) in [(960, 540), (456, 256)] {
         let a = scene(w, h);

@@ -5,7 +5,7 @@
 //! stored values match what the official loaders read.
 
 use crate::error::{GeometryError, Result};
-use crate::homography::{invert, mul, Mat3, IDENTITY};
+use crate::homography::{invert, mul, Homography, IDENTITY};
 use serde::{Deserialize, Serialize};
 
 /// Which frame is the canvas the stack maps into.
@@ -24,7 +24,7 @@ pub enum CanvasChoice {
 /// * `First`: `M_0 = I`, `M_k = M_{k−1} · H(k → k−1)`;
 /// * `Last`: `M_{F−1} = I`, `M_k = M_{k+1} · H(k+1 → k)^−1` (a singular pair, which
 ///   [`crate::estimate_pair`] never returns, is replaced by the identity).
-pub fn chain_to_canvas(pairs: &[Mat3], canvas: CanvasChoice) -> Vec<Mat3> {
+pub fn chain_to_canvas(pairs: &[Homography], canvas: CanvasChoice) -> Vec<Homography> {
     let f = pairs.len() + 1;
     let mut out = vec![IDENTITY; f];
     match canvas {
@@ -47,7 +47,7 @@ pub fn chain_to_canvas(pairs: &[Mat3], canvas: CanvasChoice) -> Vec<Mat3> {
 /// start `start`: element `j` of the result is `inverse(H_start) · H_{start+j}`, mapping frame
 /// `start + j` into frame `start` (as the MADiff H2O loader does). Covers
 /// frames `start..stack.len()`; slice the result for a window.
-pub fn reanchor(stack: &[Mat3], start: usize) -> Result<Vec<Mat3>> {
+pub fn reanchor(stack: &[Homography], start: usize) -> Result<Vec<Homography>> {
     let base = stack.get(start).ok_or_else(|| GeometryError::BadParam {
         name: "start",
         message: format!("window start {start} is past the stack's {} frames", stack.len()),
@@ -64,7 +64,7 @@ mod tests {
     use super::*;
     use crate::homography::{apply, mean_corner_error};
 
-    fn pairs() -> Vec<Mat3> {
+    fn pairs() -> Vec<Homography> {
         vec![
             [[1.0, 0.01, 3.0], [-0.02, 1.0, 1.0], [1e-5, 0.0, 1.0]],
             [[0.98, 0.0, -2.0], [0.0, 1.01, 4.0], [0.0, 2e-5, 1.0]],

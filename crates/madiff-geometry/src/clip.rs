@@ -5,11 +5,11 @@
 use crate::chain::{chain_to_canvas, CanvasChoice};
 use crate::error::{GeometryError, Result};
 use crate::gates::{fill_pairs, guard_chain, Gate};
-use crate::homography::Mat3;
+use crate::homography::{Homography, IDENTITY};
 use crate::image::GreyImage;
 use crate::masks::FrameMasks;
 use crate::pair::{estimate_pair, frame_features, PairFailure, PairParams, PairResult};
-use crate::sift::Features;
+use crate::sift::{Features, MaskBox};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -89,8 +89,8 @@ fn chain(
     canvas: CanvasChoice,
     params: &PairParams,
     size: (usize, usize),
-) -> Vec<Mat3> {
-    let pairs: Vec<Mat3> = results.iter().map(|r| r.h).collect();
+) -> Vec<Homography> {
+    let pairs: Vec<Homography> = results.iter().map(|r| r.h).collect();
     let ok: Vec<bool> = results.iter().map(|r| r.ok).collect();
     let (mut filled, interpolated) = fill_pairs(&pairs, &ok, params.fill, &params.gates, size);
     for (r, i) in reports.iter_mut().zip(interpolated) {
@@ -116,7 +116,7 @@ pub fn clip_homographies(
     frames: &[GreyImage],
     canvas: CanvasChoice,
     params: &PairParams,
-) -> (Vec<Mat3>, Vec<PairReport>) {
+) -> (Vec<Homography>, Vec<PairReport>) {
     let feats: Vec<Features> = frames.par_iter().map(|f| frame_features(f, params, &[])).collect();
     let results: Vec<PairResult> =
         (1..feats.len()).into_par_iter().map(|k| estimate_pair(&feats[k - 1], &feats[k], params)).collect();
@@ -136,7 +136,7 @@ pub fn clip_homographies_stream<I>(
     frames: I,
     canvas: CanvasChoice,
     params: &PairParams,
-) -> Result<(Vec<Mat3>, Vec<PairReport>)>
+) -> Result<(Vec<Homography>, Vec<PairReport>)>
 where
     I: Iterator<Item = Result<GreyImage>>,
 {
@@ -150,7 +150,7 @@ pub fn clip_homographies_stream_masked<I>(
     canvas: CanvasChoice,
     params: &PairParams,
     masks: &FrameMasks,
-) -> Result<(Vec<Mat3>, Vec<PairReport>)>
+) -> Result<(Vec<Homography>, Vec<PairReport>)>
 where
     I: Iterator<Item = Result<GreyImage>>,
 {
@@ -230,6 +230,17 @@ impl OnlineEstimator {
         self.push_features(f).map(|(r, _)| r)
     }
 
+    /// Adds a frame whose keypoints inside `masks` are dropped, and returns its homography into
+    /// the previous frame and whether it was estimated: the identity and `false` for the first
+    /// frame and where the pair estimate fails (the step of online egomotion).
+    pub fn step_masked(&mut self, frame: &GreyImage, masks: &[MaskBox]) -> (Homography, bool) {
+        let f = frame_features(frame, &self.params, masks);
+        match self.push_features(f) {
+            Some((r, _)) if r.ok => (r.h, true),
+            _ => (IDENTITY, false),
+        }
+    }
+
     /// Adds precomputed features; returns the pair result and the new frame's keypoint count.
     pub fn push_features(&mut self, f: Features) -> Option<(PairResult, usize)> {
         let out = self.prev.as_ref().map(|p| (estimate_pair(p, &f, &self.params), f.len()));
@@ -241,7 +252,6 @@ impl OnlineEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::homography::IDENTITY;
 
     #[test]
     fn degenerate_clips() {
@@ -286,5 +296,30 @@ mod tests {
         assert!(plain[1].ok && plain[1].keypoints > 20);
         assert_eq!((masked[1].keypoints, masked[1].ok), (0, false));
         assert_eq!(h[2], h[1]); // the failed pair contributes the identity
+    }
+
+    #[test]
+    fn the_online_step_is_the_identity_until_a_pair_is_estimated() {
+        let scene = crate::synthetic::BlobScene {
+            blobs: 120,
+            r_min: 1.5,
+            r_span: 6.0,
+            amplitude: 80.0,
+            base: 110.0,
+            ramp: 0.0,
+            seed: 11,
+        };
+        let img = scene.render(160, 120);
+        let mut online = OnlineEstimator::new(PairParams::default());
+        assert_eq!(online.step_masked(&img, &[]), (IDENTITY, false));
+        let (h, estimated) = online.step_masked(&img, &[]);
+        assert!(estimated);
+        assert!(
+            h.iter().flatten().zip(IDENTITY.iter().flatten()).all(|(a, b)| (a - b).abs() < 1e-3),
+            "{h:?}"
+        );
+        // A frame masked whole has no keypoints: the identity stands in, not estimated.
+        let all = MaskBox { x0: 0.0, y0: 0.0, x1: 160.0, y1: 120.0 };
+        assert_eq!(online.step_masked(&img, &[all]), (IDENTITY, false));
     }
 }

@@ -1,8 +1,8 @@
 //! Frame input: a folder of PNG/JPEG frames (sorted by file name) or a video file decoded by the
 //! ffmpeg executable (raw RGB frames over a pipe, converted to grey with OpenCV's weights).
 //!
-//! ffmpeg is looked up as `$MADIFF_FFMPEG`, then `<repo>/.assets/ffmpeg/ffmpeg` (installed by
-//! `scripts/setup-assets.sh`; searched upwards from the current directory), then `ffmpeg` on PATH.
+//! ffmpeg is looked up as every asset is ([`madiff_data::assets`]: `$MADIFF_FFMPEG`, then
+//! `ffmpeg/ffmpeg` below `$MADIFF_ASSETS` or a clone's `.assets/`), then as `ffmpeg` on PATH.
 
 use crate::error::{GeometryError, Result};
 use crate::image::GreyImage;

@@ -23,7 +23,7 @@
 //! A pair that failed or was rejected gets a stand-in when its clip is chained ([`Fill`]):
 //! the identity, or the interpolation of its nearest accepted neighbours.
 
-use crate::homography::{apply, mul, Mat3, IDENTITY};
+use crate::homography::{apply, mul, Homography, IDENTITY};
 use serde::{Deserialize, Serialize};
 
 /// Which gate rejected an estimate.
@@ -114,7 +114,7 @@ impl PairGates {
 
     /// The first gate that `h` (mapping a `w × h_px` frame into its predecessor, with
     /// `support`) fails, or `None` if it passes all (or the gates are off).
-    pub fn check(&self, h: &Mat3, support: &Support, w: usize, h_px: usize) -> Option<Gate> {
+    pub fn check(&self, h: &Homography, support: &Support, w: usize, h_px: usize) -> Option<Gate> {
         if !self.enabled {
             return None;
         }
@@ -131,7 +131,7 @@ impl PairGates {
     }
 
     /// The geometric gates alone (determinant, perspective, convexity, corner shift).
-    pub fn check_geometry(&self, h: &Mat3, w: usize, h_px: usize) -> Option<Gate> {
+    pub fn check_geometry(&self, h: &Homography, w: usize, h_px: usize) -> Option<Gate> {
         if !self.enabled {
             return None;
         }
@@ -185,7 +185,7 @@ pub struct WarpShape {
 
 /// Determinant, perspective, corner shift and convexity of `h` on a `w × h` frame; `None` if
 /// `h` is not finite or `H[2][2]` is zero.
-pub fn shape_of(h: &Mat3, w: f64, hgt: f64) -> Option<WarpShape> {
+pub fn shape_of(h: &Homography, w: f64, hgt: f64) -> Option<WarpShape> {
     if h.iter().flatten().any(|v| !v.is_finite()) || h[2][2].abs() < 1e-300 {
         return None;
     }
@@ -238,14 +238,14 @@ pub enum Fill {
 /// The matrices a clip is chained from: `pairs[i]` where `accepted[i]`, the stand-in of
 /// `fill` elsewhere. Returns the matrices and, per pair, whether it was filled by interpolation.
 pub fn fill_pairs(
-    pairs: &[Mat3],
+    pairs: &[Homography],
     accepted: &[bool],
     fill: Fill,
     gates: &PairGates,
     size: (usize, usize),
-) -> (Vec<Mat3>, Vec<bool>) {
+) -> (Vec<Homography>, Vec<bool>) {
     let n = pairs.len();
-    let mut out: Vec<Mat3> = (0..n).map(|i| if accepted[i] { pairs[i] } else { IDENTITY }).collect();
+    let mut out: Vec<Homography> = (0..n).map(|i| if accepted[i] { pairs[i] } else { IDENTITY }).collect();
     let mut interpolated = vec![false; n];
     if fill == Fill::Identity {
         return (out, interpolated);
@@ -253,7 +253,7 @@ pub fn fill_pairs(
     for i in (0..n).filter(|&i| !accepted[i]) {
         let before = (0..i).rev().find(|&j| accepted[j]);
         let after = (i + 1..n).find(|&j| accepted[j]);
-        let norm = |m: &Mat3| {
+        let norm = |m: &Homography| {
             let s = 1.0 / m[2][2];
             m.map(|r| r.map(|v| v * s))
         };
@@ -284,7 +284,7 @@ pub fn fill_pairs(
 /// True if `m` is no usable frame → canvas map of a `w × h` frame: not finite, mirroring, or
 /// sending part of the frame to or past the horizon (the frame's image is then no convex
 /// quadrilateral of the frame's orientation).
-pub fn degenerate(m: &Mat3, w: usize, h: usize) -> bool {
+pub fn degenerate(m: &Homography, w: usize, h: usize) -> bool {
     match shape_of(m, w as f64, h as f64) {
         Some(s) => !(s.det > 0.0) || !s.convex,
         None => true,
@@ -294,7 +294,7 @@ pub fn degenerate(m: &Mat3, w: usize, h: usize) -> bool {
 /// Chains `pairs` (H(k → k−1)) from the first frame and replaces by the identity every pair
 /// through which the chain would become [`degenerate`], so that no frame → first-frame matrix
 /// of the clip is; returns the indices replaced. A zero `size` checks nothing.
-pub fn guard_chain(pairs: &mut [Mat3], size: (usize, usize)) -> Vec<usize> {
+pub fn guard_chain(pairs: &mut [Homography], size: (usize, usize)) -> Vec<usize> {
     let mut replaced = Vec::new();
     if size.0 == 0 || size.1 == 0 {
         return replaced;
@@ -323,7 +323,7 @@ mod tests {
         Support { inliers, matches, spread: 0.5 }
     }
 
-    fn shift(dx: f64, dy: f64) -> Mat3 {
+    fn shift(dx: f64, dy: f64) -> Homography {
         [[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]]
     }
 

@@ -1,15 +1,15 @@
 //! 3x3 homographies: the normalised DLT (Hartley & Zisserman, *Multiple View Geometry*, 2nd ed.,
 //! Alg. 4.2), degeneracy tests of minimal samples and the mean corner error. The type and its
 //! basic maths (product, inverse, point mapping, normalisation) are `madiff_data::homography`'s,
-//! re-exported here under this crate's names (`Mat3`, `mul`).
+//! re-exported here (`compose` as `mul`).
 
 pub use madiff_data::homography::{
-    apply, compose as mul, det, invert, normalize, Homography as Mat3, IDENTITY,
+    apply, compose as mul, det, invert, scale_to_unit_corner, Homography, IDENTITY,
 };
 
 /// Mean distance between the images of the four corners of a `w x h` image under `a` and
 /// `b` (the "mean corner error" of the accuracy targets); infinite if a corner maps to infinity.
-pub fn mean_corner_error(a: &Mat3, b: &Mat3, w: f64, h: f64) -> f64 {
+pub fn mean_corner_error(a: &Homography, b: &Homography, w: f64, h: f64) -> f64 {
     let corners = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
     let mut sum = 0.0;
     for c in corners {
@@ -23,7 +23,7 @@ pub fn mean_corner_error(a: &Mat3, b: &Mat3, w: f64, h: f64) -> f64 {
 
 /// Similarity transform that moves the centroid of `pts` to the origin and makes the mean
 /// distance from it sqrt(2) (H&Z §4.4.4).
-pub fn normalizing_transform(pts: &[[f64; 2]]) -> Mat3 {
+pub fn normalizing_transform(pts: &[[f64; 2]]) -> Homography {
     let n = pts.len().max(1) as f64;
     let (cx, cy) = pts.iter().fold((0.0, 0.0), |(a, b), p| (a + p[0], b + p[1]));
     let (cx, cy) = (cx / n, cy / n);
@@ -89,7 +89,7 @@ fn smallest_eigenvector<const N: usize>(mut a: [[f64; N]; N]) -> [f64; N] {
 /// Normalised DLT: the homography `H` with `dst ~ H src` minimising the algebraic error over
 /// all correspondences (>= 4); `None` for fewer points, non-finite input or a singular result.
 /// The result is scaled so that `H[2][2] == 1` where possible.
-pub fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Mat3> {
+pub fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Homography> {
     if src.len() < 4
         || src.len() != dst.len()
         || src.iter().chain(dst).any(|p| !p[0].is_finite() || !p[1].is_finite())
@@ -120,7 +120,7 @@ pub fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Mat3> {
     // Denormalise: H = Td^-1 Hn Ts.
     let h = mul(&invert(&td)?, &mul(&hn, &ts));
     invert(&h)?;
-    Some(normalize(&h))
+    Some(scale_to_unit_corner(&h))
 }
 
 /// Signed doubled area of the triangle `a, b, c`.
@@ -159,7 +159,7 @@ pub fn orientation_consistent(s: &[[f64; 2]; 4], d: &[[f64; 2]; 4]) -> bool {
 mod tests {
     use super::*;
 
-    const H: Mat3 = [[0.9, -0.2, 30.0], [0.15, 1.1, -12.0], [2e-4, -1e-4, 1.0]];
+    const H: Homography = [[0.9, -0.2, 30.0], [0.15, 1.1, -12.0], [2e-4, -1e-4, 1.0]];
 
     #[test]
     fn inverse_and_product() {

@@ -38,13 +38,10 @@ pub use clip::{
 pub use error::{GeometryError, Result};
 pub use frames::FrameReader;
 pub use gates::{Fill, Gate, PairGates};
-pub use homography::{Mat3, IDENTITY};
+pub use homography::{Homography, IDENTITY};
 pub use image::GreyImage;
 pub use masks::{load_clip_masks, load_pair_masks, FrameMasks, PairMasks};
 pub use matching::{match_features, Match};
 pub use pair::{estimate_images, estimate_pair, frame_features, PairFailure, PairParams, PairResult};
 pub use ransac::{find_homography, find_homography_two_sided, find_homography_weighted, RansacParams};
 pub use sift::{detect, detect_masked, Features, Keypoint, MaskBox, SiftParams};
-
-/// Alias of [`Features`] (the keypoints and descriptors of one image).
-pub type Keypoints = Features;

@@ -3,7 +3,7 @@
 //! set, more than 4 ratio-test matches are required, and `H` maps frame-k pixels into frame k−1.
 
 use crate::gates::{Fill, Gate, PairGates, Support};
-use crate::homography::{self, Mat3, IDENTITY};
+use crate::homography::{self, Homography, IDENTITY};
 use crate::image::GreyImage;
 use crate::matching::match_features;
 use crate::ransac::{find_homography_two_sided, FitFailure, RansacParams};
@@ -81,7 +81,7 @@ impl PairFailure {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PairResult {
     /// The homography, `h[2][2] = 1`.
-    pub h: Mat3,
+    pub h: Homography,
     /// Matches consistent with `h` within the RANSAC threshold.
     pub inliers: usize,
     /// Ratio-test matches.
@@ -92,7 +92,7 @@ pub struct PairResult {
     pub failure: Option<PairFailure>,
     /// The model a gate rejected (`failure` is [`PairFailure::Rejected`]), for inspection.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rejected: Option<Mat3>,
+    pub rejected: Option<Homography>,
     /// Area of the inliers' bounding box in the later frame as a fraction of the frame (0 when
     /// there is no model).
     #[serde(default)]

@@ -12,7 +12,7 @@
 //! threshold, and the final pool is re-selected under the refined model.
 
 use crate::homography::{
-    self, apply, has_collinear_triple, normalizing_transform, orientation_consistent, Mat3,
+    self, apply, has_collinear_triple, normalizing_transform, orientation_consistent, Homography,
 };
 use serde::{Deserialize, Serialize};
 
@@ -58,7 +58,7 @@ impl Default for RansacParams {
 #[derive(Clone, Debug, PartialEq)]
 pub struct RansacFit {
     /// The homography, `dst ~ H src`, `H[2][2] = 1`.
-    pub h: Mat3,
+    pub h: Homography,
     /// Inlier flags at the sampling threshold under the final model.
     pub inliers: Vec<bool>,
     /// Number of inliers at the sampling threshold under the final model.
@@ -95,7 +95,7 @@ impl SplitMix64 {
 
 /// Squared forward reprojection error `|H s - d|^2` (infinite if `s` maps to infinity).
 #[inline]
-fn err2(h: &Mat3, s: [f64; 2], d: [f64; 2]) -> f64 {
+fn err2(h: &Homography, s: [f64; 2], d: [f64; 2]) -> f64 {
     match apply(h, s) {
         Some(p) => (p[0] - d[0]).powi(2) + (p[1] - d[1]).powi(2),
         None => f64::INFINITY,
@@ -109,7 +109,7 @@ pub type Info = [f64; 3];
 
 /// Squared whitened transfer error `r^T W r` with `r = H s - d` (infinite if `s` maps to infinity).
 #[inline]
-fn err2w(h: &Mat3, s: [f64; 2], d: [f64; 2], w: &Info) -> f64 {
+fn err2w(h: &Homography, s: [f64; 2], d: [f64; 2], w: &Info) -> f64 {
     match apply(h, s) {
         Some(p) => {
             let (x, y) = (p[0] - d[0], p[1] - d[1]);
@@ -120,7 +120,7 @@ fn err2w(h: &Mat3, s: [f64; 2], d: [f64; 2], w: &Info) -> f64 {
 }
 
 /// Jacobian `d(H s)/ds` of the point mapping at `s` (`None` where `s` maps to infinity).
-pub fn transfer_jacobian(h: &Mat3, s: [f64; 2]) -> Option<[[f64; 2]; 2]> {
+pub fn transfer_jacobian(h: &Homography, s: [f64; 2]) -> Option<[[f64; 2]; 2]> {
     let w = h[2][0] * s[0] + h[2][1] * s[1] + h[2][2];
     if w.abs() < madiff_data::homography::MIN_W || !w.is_finite() {
         return None;
@@ -136,7 +136,7 @@ pub fn transfer_jacobian(h: &Mat3, s: [f64; 2]) -> Option<[[f64; 2]; 2]> {
 /// Information matrix of `H s - d` when `s` and `d` carry isotropic noise of variances `var_s`
 /// and `var_d` (first order: covariance `var_d I + var_s J J^T`, `J` the Jacobian of `H` at `s`).
 /// With `var_s = 0` this is the scalar weight `1 / var_d`.
-pub fn transfer_info(h: &Mat3, s: [f64; 2], var_s: f64, var_d: f64) -> Info {
+pub fn transfer_info(h: &Homography, s: [f64; 2], var_s: f64, var_d: f64) -> Info {
     if var_s == 0.0 {
         let w = 1.0 / var_d;
         return [w, 0.0, w];
@@ -162,12 +162,12 @@ struct Noise<'a> {
 
 impl Noise<'_> {
     /// Information matrix of correspondence `i` (source point `s`) under `h`.
-    fn info(&self, h: &Mat3, s: [f64; 2], i: usize) -> Info {
+    fn info(&self, h: &Homography, s: [f64; 2], i: usize) -> Info {
         transfer_info(h, s, self.var_s[i], self.var_d[i])
     }
 
     /// Information matrices of all correspondences under `h`.
-    fn infos(&self, h: &Mat3, src: &[[f64; 2]]) -> Vec<Info> {
+    fn infos(&self, h: &Homography, src: &[[f64; 2]]) -> Vec<Info> {
         src.iter().enumerate().map(|(i, &s)| self.info(h, s, i)).collect()
     }
 }
@@ -203,7 +203,7 @@ fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; 
 
 /// Exact homography through 4 correspondences (8x8 system with `h33 = 1`, in normalised
 /// coordinates for conditioning).
-fn minimal_solve(s: &[[f64; 2]; 4], d: &[[f64; 2]; 4]) -> Option<Mat3> {
+fn minimal_solve(s: &[[f64; 2]; 4], d: &[[f64; 2]; 4]) -> Option<Homography> {
     let (ts, td) = (normalizing_transform(s), normalizing_transform(d));
     let mut a = [[0.0; 8]; 8];
     let mut b = [0.0; 8];
@@ -219,7 +219,7 @@ fn minimal_solve(s: &[[f64; 2]; 4], d: &[[f64; 2]; 4]) -> Option<Mat3> {
     let hn = [[h[0], h[1], h[2]], [h[3], h[4], h[5]], [h[6], h[7], 1.0]];
     let full = homography::mul(&homography::invert(&td)?, &homography::mul(&hn, &ts));
     homography::invert(&full)?;
-    Some(homography::normalize(&full))
+    Some(homography::scale_to_unit_corner(&full))
 }
 
 /// Iterations needed so that an all-inlier sample is drawn with probability `conf` given the
@@ -244,12 +244,12 @@ fn needed_iterations(conf: f64, w: f64, max_iters: usize) -> usize {
 /// forward reprojection errors of the selected correspondences (in normalised coordinates, which
 /// scales all residuals by the same factor and so has the same minimiser as pixels).
 pub fn refine_lm(
-    h0: &Mat3,
+    h0: &Homography,
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
     weights: &[f64],
     iters: usize,
-) -> Option<Mat3> {
+) -> Option<Homography> {
     let infos: Vec<Info> = weights.iter().map(|&w| [w, 0.0, w]).collect();
     refine_lm_info(h0, src, dst, &infos, iters)
 }
@@ -257,23 +257,23 @@ pub fn refine_lm(
 /// [`refine_lm`] with a 2x2 information matrix per correspondence: minimises
 /// `sum r_i^T W_i r_i`, `r_i = H s_i - d_i` (the matrices are held fixed during the call).
 pub fn refine_lm_info(
-    h0: &Mat3,
+    h0: &Homography,
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
     weights: &[Info],
     iters: usize,
-) -> Option<Mat3> {
+) -> Option<Homography> {
     if src.len() < 4 || weights.len() != src.len() || dst.len() != src.len() {
         return None;
     }
     let (ts, td) = (normalizing_transform(src), normalizing_transform(dst));
     let tsi = homography::invert(&ts)?;
     let tdi = homography::invert(&td)?;
-    let hn = homography::normalize(&homography::mul(&td, &homography::mul(h0, &tsi)));
-    let map = |m: &Mat3, p: [f64; 2]| [m[0][0] * p[0] + m[0][2], m[1][1] * p[1] + m[1][2]];
+    let hn = homography::scale_to_unit_corner(&homography::mul(&td, &homography::mul(h0, &tsi)));
+    let map = |m: &Homography, p: [f64; 2]| [m[0][0] * p[0] + m[0][2], m[1][1] * p[1] + m[1][2]];
     let s: Vec<[f64; 2]> = src.iter().map(|&p| map(&ts, p)).collect();
     let d: Vec<[f64; 2]> = dst.iter().map(|&p| map(&td, p)).collect();
-    let to_vec = |m: &Mat3| [m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1]];
+    let to_vec = |m: &Homography| [m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1]];
     let to_mat = |v: &[f64; 8]| [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], 1.0]];
     let cost = |v: &[f64; 8]| -> f64 {
         let m = to_mat(v);
@@ -343,7 +343,7 @@ pub fn refine_lm_info(
     }
     let h = homography::mul(&tdi, &homography::mul(&to_mat(&v), &ts));
     homography::invert(&h)?;
-    Some(homography::normalize(&h))
+    Some(homography::scale_to_unit_corner(&h))
 }
 
 /// One sampling stage over all correspondences: the 4-point model with the best MSAC
@@ -357,23 +357,28 @@ fn sample_stage(
     dst: &[[f64; 2]],
     w: &[Info],
     thr: f64,
-    init: Option<&Mat3>,
+    init: Option<&Homography>,
     p: &RansacParams,
     rng: &mut SplitMix64,
-) -> Option<(Mat3, usize)> {
+) -> Option<(Homography, usize)> {
     let n = src.len().min(dst.len()).min(w.len());
     if n < 4 {
         return None;
     }
     let thr2 = thr * thr;
-    let mut best: Option<(Mat3, f64, usize)> = None;
+    let mut best: Option<(Homography, f64, usize)> = None;
     let mut needed = p.max_iters.max(1);
     // The iteration count for a confidence: from the inlier ratio when any all-inlier sample
     // will do; in a refinement stage, whose threshold is near the noise level, from the ratio
     // within thr / 2: a sample's points must be that precise for its model to land within thr.
     let precise = init.is_some();
-    let support =
-        |h: &Mat3, count: usize| if precise { inliers_of(h, src, dst, w, 0.5 * thr).len() } else { count };
+    let support = |h: &Homography, count: usize| {
+        if precise {
+            inliers_of(h, src, dst, w, 0.5 * thr).len()
+        } else {
+            count
+        }
+    };
     if let Some(h) = init {
         let (cost, count) = msac(h, src, dst, w, thr2);
         if count >= 4 {
@@ -437,14 +442,14 @@ fn sample_stage(
 /// model and refits by LM with them scaled by `1 / (1 + e_i^2 / c^2)`. Smooth, so it does not
 /// jump between competing inlier sets.
 fn irls_cauchy(
-    h0: &Mat3,
+    h0: &Homography,
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
     noise: &Noise,
     sel: &[usize],
     c: f64,
     rounds: usize,
-) -> Mat3 {
+) -> Homography {
     let mut h = *h0;
     let s: Vec<[f64; 2]> = sel.iter().map(|&i| src[i]).collect();
     let d: Vec<[f64; 2]> = sel.iter().map(|&i| dst[i]).collect();
@@ -476,7 +481,7 @@ fn irls_cauchy(
 /// as the partial cost reaches `bound` (the model cannot score below it; checked every 16
 /// correspondences).
 fn msac_below(
-    h: &Mat3,
+    h: &Homography,
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
     w: &[Info],
@@ -506,18 +511,18 @@ fn msac_below(
 }
 
 /// MSAC cost (squared errors truncated at `thr2`) and inlier count of `h`.
-fn msac(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], thr2: f64) -> (f64, usize) {
+fn msac(h: &Homography, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], thr2: f64) -> (f64, usize) {
     msac_below(h, src, dst, w, thr2, f64::INFINITY).unwrap_or((f64::INFINITY, 0))
 }
 
 /// Indices of the correspondences with whitened error below `thr` under `h`.
-fn inliers_of(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], thr: f64) -> Vec<usize> {
+fn inliers_of(h: &Homography, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], thr: f64) -> Vec<usize> {
     let t2 = thr * thr;
     (0..src.len().min(dst.len()).min(w.len())).filter(|&i| err2w(h, src[i], dst[i], &w[i]) < t2).collect()
 }
 
 /// LM refit on the correspondences `sel`; keeps `h` if the refit fails.
-fn refit(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], sel: &[usize]) -> Mat3 {
+fn refit(h: &Homography, src: &[[f64; 2]], dst: &[[f64; 2]], w: &[Info], sel: &[usize]) -> Homography {
     let s: Vec<[f64; 2]> = sel.iter().map(|&i| src[i]).collect();
     let d: Vec<[f64; 2]> = sel.iter().map(|&i| dst[i]).collect();
     let ws: Vec<Info> = sel.iter().map(|&i| w[i]).collect();
@@ -648,7 +653,7 @@ mod tests {
     use super::*;
     use crate::homography::mean_corner_error;
 
-    const H: Mat3 = [[0.95, -0.12, 20.0], [0.08, 1.05, -9.0], [1e-4, -5e-5, 1.0]];
+    const H: Homography = [[0.95, -0.12, 20.0], [0.08, 1.05, -9.0], [1e-4, -5e-5, 1.0]];
 
     fn points(n: usize, seed: u64) -> Vec<[f64; 2]> {
         let mut r = SplitMix64(seed);

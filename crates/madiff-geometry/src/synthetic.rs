@@ -1,7 +1,7 @@
 //! Procedural test scenes and exact warps: textured images with known homographies, for the
 //! tests, benchmarks and examples of this crate and its users (no assets needed).
 
-use crate::homography::{apply, invert, Mat3};
+use crate::homography::{apply, invert, Homography};
 use crate::image::GreyImage;
 
 /// A deterministic textured scene: `blobs` Gaussian blobs of random position, radius
@@ -53,7 +53,7 @@ impl BlobScene {
 
 /// `B(x) = A(G⁻¹ x)` with bilinear sampling: the image `a` seen through the homography `g`
 /// (a point p of `a` lands at g·p in the result). `None` if `g` is singular.
-pub fn warp(a: &GreyImage, g: &Mat3) -> Option<GreyImage> {
+pub fn warp(a: &GreyImage, g: &Homography) -> Option<GreyImage> {
     let gi = invert(g)?;
     let (w, h) = (a.width(), a.height());
     let data = (0..w * h)

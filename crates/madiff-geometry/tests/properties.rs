@@ -1,12 +1,12 @@
 //! Property tests: homographies recovered from exactly mapped points, chaining and
 //! re-anchoring identities.
 
-use madiff_geometry::homography::{apply, dlt, invert, mean_corner_error, mul, Mat3};
+use madiff_geometry::homography::{apply, dlt, invert, mean_corner_error, mul, Homography};
 use madiff_geometry::{chain_to_canvas, find_homography, reanchor, CanvasChoice, RansacParams};
 use proptest::prelude::*;
 
 /// A random plausible inter-frame homography: rotation, scale, shear, perspective, shift.
-fn homography() -> impl Strategy<Value = Mat3> {
+fn homography() -> impl Strategy<Value = Homography> {
     (-0.3f64..0.3, 0.7f64..1.4, -0.1f64..0.1, -2e-4f64..2e-4, -2e-4f64..2e-4, -60.0f64..60.0, -60.0f64..60.0)
         .prop_map(|(a, s, sh, px, py, tx, ty)| {
             [[s * a.cos(), -s * a.sin() + sh, tx], [s * a.sin(), s * a.cos(), ty], [px, py, 1.0]]

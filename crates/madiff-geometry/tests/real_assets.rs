@@ -2,7 +2,7 @@
 //! `cargo test -p madiff-geometry --test real_assets -- --ignored`.
 
 use madiff_geometry::gates::Support;
-use madiff_geometry::homography::{apply, invert, mean_corner_error, mul, Mat3};
+use madiff_geometry::homography::{apply, invert, mean_corner_error, mul, Homography};
 use madiff_geometry::{
     clip_homographies_stream, estimate_images, frames, CanvasChoice, GreyImage, PairGates, PairParams,
 };
@@ -25,7 +25,7 @@ fn asset(rel: &str) -> PathBuf {
 }
 
 /// The 3x3 matrix of an OpenCV XML storage file (`<data>` of the first matrix).
-fn opencv_xml_matrix(path: &std::path::Path) -> Mat3 {
+fn opencv_xml_matrix(path: &std::path::Path) -> Homography {
     let s = std::fs::read_to_string(path).unwrap();
     let d = &s[s.find("<data>").expect("<data>") + 6..s.find("</data>").expect("</data>")];
     let v: Vec<f64> = d.split_whitespace().map(|t| t.parse().unwrap()).collect();
@@ -34,7 +34,7 @@ fn opencv_xml_matrix(path: &std::path::Path) -> Mat3 {
 }
 
 /// graf1, graf3 and H1to3p (graf1 -> graf3).
-fn graf() -> (GreyImage, GreyImage, Mat3) {
+fn graf() -> (GreyImage, GreyImage, Homography) {
     let g1 = GreyImage::load(&asset("opencv-doc/graf1.png")).unwrap();
     let g3 = GreyImage::load(&asset("opencv-doc/graf3.png")).unwrap();
     (g1, g3, opencv_xml_matrix(&asset("opencv-doc/H1to3p.xml")))
@@ -92,7 +92,7 @@ impl Rng {
 }
 
 /// Rotation <= 15 deg, scale 0.8-1.25, perspective <= 1e-4, shift <= 5 %, about the centre.
-fn random_warp(rng: &mut Rng, w: f64, h: f64) -> Mat3 {
+fn random_warp(rng: &mut Rng, w: f64, h: f64) -> Homography {
     let a = rng.uniform(-15.0, 15.0).to_radians();
     let s = rng.uniform(0.8f64.ln(), 1.25f64.ln()).exp();
     let (px, py) = (rng.uniform(-1e-4, 1e-4), rng.uniform(-1e-4, 1e-4));
@@ -105,7 +105,7 @@ fn random_warp(rng: &mut Rng, w: f64, h: f64) -> Mat3 {
 }
 
 /// `B(x) = A(G^-1 x)` by bilinear sampling (borders clamped).
-fn warp(a: &GreyImage, g: &Mat3) -> GreyImage {
+fn warp(a: &GreyImage, g: &Homography) -> GreyImage {
     let gi = invert(g).unwrap();
     let (w, h) = (a.width(), a.height());
     let data = (0..w * h)
@@ -193,7 +193,7 @@ fn gates_on_the_yardstick_images() {
     let gates = PairGates::default();
     let photos = photos();
     let mut rng = Rng(2);
-    let mut cases: Vec<(madiff_geometry::PairResult, Mat3, usize, usize)> = Vec::new();
+    let mut cases: Vec<(madiff_geometry::PairResult, Homography, usize, usize)> = Vec::new();
     for i in 0..50 {
         let a0 = &photos[i % photos.len()];
         let (w, h) = (a0.width() as f64, a0.height() as f64);

@@ -17,6 +17,7 @@
 #![warn(missing_docs)]
 
 pub mod autograd;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod denoiser;

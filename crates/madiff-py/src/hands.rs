@@ -10,7 +10,7 @@ use std::path::Path;
 /// The tracker's knobs (the options of `madiff hands`).
 #[derive(Debug, Clone)]
 pub struct TrackOptions {
-    /// Folder of the two hand models (default: `$MADIFF_HAND_MODELS`, then `.assets/hands/`).
+    /// Folder of the two hand models (default: `$MADIFF_PALM_MODEL` / `$MADIFF_LANDMARK_MODEL`, then `hands/` of `$MADIFF_ASSETS` or of `.assets/`).
     pub models: Option<std::path::PathBuf>,
     /// Hands tracked at most.
     pub max_hands: usize,

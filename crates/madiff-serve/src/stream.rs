@@ -7,7 +7,7 @@ use crate::protocol::{ClientHand, FrameHeader, SeenHand, StageLatency, StreamOpt
 use madiff_experiment::config::FeatureKind;
 use madiff_experiment::experiment::Experiment;
 use madiff_experiment::prepare::observed_length;
-use madiff_geometry::{estimate_pair, frame_features, Features, GreyImage, MaskBox, PairParams, IDENTITY};
+use madiff_geometry::{GreyImage, MaskBox, OnlineEstimator, PairParams};
 use madiff_video::forecast::{self, is_keyframe, ForecastOptions, Latency};
 use madiff_video::observe::{FrameObservation, Observation};
 use madiff_vision::hands::{HandRecord, Side, TrackState};
@@ -75,7 +75,8 @@ pub struct StreamState {
     /// The stream's own hand tracks, lent to a shared tracker for each of its frames.
     tracks: TrackState,
     size: Option<(u32, u32)>,
-    previous: Option<Features>,
+    /// The egomotion of each frame into the previous one.
+    egomotion: OnlineEstimator,
     last_frame: Option<u64>,
     /// The ring: the last `keep` processed frames, as the observation a keyframe's forecast
     /// reads, and their client numbers.
@@ -141,7 +142,7 @@ impl StreamState {
             window,
             tracks: TrackState::default(),
             size: None,
-            previous: None,
+            egomotion: OnlineEstimator::new(shared.pair.clone()),
             last_frame: None,
             ring: Observation { size: (0, 0), fps: None, frames: Vec::new(), images: Vec::new() },
             numbers: VecDeque::new(),
@@ -231,22 +232,10 @@ impl StreamState {
     ) -> Result<FrameOutcome, FrameError> {
         let t = Instant::now();
         let masks: Vec<MaskBox> = hands.iter().map(hand_mask).collect();
-        let features = frame_features(grey, &shared.pair, &masks);
-        let (to_previous, estimated) = match &self.previous {
-            Some(prev) => {
-                let r = estimate_pair(prev, &features, &shared.pair);
-                if r.ok {
-                    (r.h, true)
-                } else {
-                    (IDENTITY, false)
-                }
-            }
-            None => (IDENTITY, false),
-        };
+        let (to_previous, estimated) = self.egomotion.step_masked(grey, &masks);
         let homography_ms = ms(t);
         let seen = hands.iter().map(|h| SeenHand { id: h.id, position: h.box_centre }).collect();
         self.ring.size = *self.size.get_or_insert(rgb.dimensions());
-        self.previous = Some(features);
         self.last_frame = Some(frame);
         self.latest = Some(rgb);
         self.ring.frames.push(FrameObservation {

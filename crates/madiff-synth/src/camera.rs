@@ -107,7 +107,7 @@ pub fn backproject_to_plane(pose: &CameraPose, k: &Intrinsics, px: [f64; 2]) -> 
 /// direction matches the official motion features (frame → canvas).
 pub fn frame_to_canvas(canvas: &CameraPose, frame: &CameraPose, k: &Intrinsics) -> Option<Mat3> {
     let inv = homography::invert(&frame.plane_to_image(k))?;
-    Some(homography::normalize(&linalg::matmul(&canvas.plane_to_image(k), &inv)))
+    Some(homography::scale_to_unit_corner(&linalg::matmul(&canvas.plane_to_image(k), &inv)))
 }
 
 #[cfg(test)]

@@ -51,7 +51,7 @@ pub fn skeleton(state: &HandState, shoulder: Vec3, side: Side, look: &HandLook) 
     let skin = look.skin;
     let mut caps = Vec::with_capacity(8);
     let wrist = at(-0.055, 0.0, h + 0.008);
-    let toward_shoulder = linalg::normalize(linalg::sub(shoulder, wrist));
+    let toward_shoulder = linalg::unit(linalg::sub(shoulder, wrist));
     let elbow = linalg::add(wrist, linalg::scale(toward_shoulder, 0.30));
     match look.sleeve {
         Some(cloth) => {
@@ -212,7 +212,7 @@ pub fn draw_shadows(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, caps
 pub fn draw_capsules(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, capsules: &[Capsule]) {
     // Light towards the scene from the upper left of the image, in (image x, image y, toward
     // camera) coordinates.
-    let l = linalg::normalize([-0.45, -0.6, 0.65]);
+    let l = linalg::unit([-0.45, -0.6, 0.65]);
     for c in capsules {
         let Some(pc) = project_capsule(pose, k, c.a, c.b, c.ra, c.rb) else { continue };
         for_each_pixel(&pc, canvas.w, canvas.h, 1.0, |i, off, r| {

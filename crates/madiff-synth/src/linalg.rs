@@ -39,7 +39,7 @@ pub fn norm(a: Vec3) -> f64 {
 }
 
 /// `a / |a|` (returns `a` unchanged when it is the zero vector).
-pub fn normalize(a: Vec3) -> Vec3 {
+pub fn unit(a: Vec3) -> Vec3 {
     let n = norm(a);
     if n > 0.0 {
         scale(a, 1.0 / n)

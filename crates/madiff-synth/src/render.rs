@@ -78,7 +78,7 @@ fn draw_cylinder(canvas: &mut Canvas, pose: &CameraPose, k: &Intrinsics, c: &Cyl
     let x1 = ((b[1] + 1.0).ceil().min(w as f64 - 1.0)).max(-1.0) as i64;
     let y1 = ((b[3] + 1.0).ceil().min(h as f64 - 1.0)).max(-1.0) as i64;
     let cam_to_world = linalg::transpose(&pose.world_to_cam);
-    let light = linalg::normalize([-0.35, 0.25, 1.0]);
+    let light = linalg::unit([-0.35, 0.25, 1.0]);
     for y in y0 as i64..=y1 {
         for x in x0 as i64..=x1 {
             let ray_cam = [(x as f64 - k.cx) / k.fx, (y as f64 - k.cy) / k.fy, 1.0];

@@ -8,7 +8,7 @@
 //! (`MADIFF_GATES_CLIPS` sets the clip count, 60 by default).
 
 use madiff_geometry::gates::{fill_pairs, guard_chain, shape_of, Fill, PairGates, Support};
-use madiff_geometry::homography::{invert, mean_corner_error, mul, Mat3};
+use madiff_geometry::homography::{invert, mean_corner_error, mul, Homography};
 use madiff_geometry::{
     chain_to_canvas, clip_homographies, estimate_pair, frame_features, CanvasChoice, GreyImage, PairParams,
 };
@@ -19,14 +19,14 @@ const RIGHT_PX: f64 = 4.0;
 
 /// One pair: the raw RANSAC model (gates off), whether the default gates accept it, the truth.
 struct PairCase {
-    raw: Option<Mat3>,
+    raw: Option<Homography>,
     support: Support,
-    truth: Mat3,
+    truth: Homography,
 }
 
 struct ClipCase {
     pairs: Vec<PairCase>,
-    truth: Vec<Mat3>,
+    truth: Vec<Homography>,
     size: (usize, usize),
 }
 
@@ -64,7 +64,7 @@ fn cases(cfg: &SynthConfig) -> (Vec<ClipCase>, f64) {
 
 /// A chain matrix that is no usable frame → canvas map: not finite, orientation-flipping, or
 /// sending part of the frame to or past the horizon.
-fn degenerate(m: &Mat3, size: (usize, usize)) -> bool {
+fn degenerate(m: &Homography, size: (usize, usize)) -> bool {
     madiff_geometry::gates::degenerate(m, size.0, size.1) || invert(m).is_none()
 }
 
@@ -132,7 +132,8 @@ fn table(clips: &[ClipCase], gates: &PairGates) -> Table {
     ] {
         let (mut bad, mut errs, mut guarded) = (0, Vec::new(), 0);
         for c in clips {
-            let raw: Vec<Mat3> = c.pairs.iter().map(|p| p.raw.unwrap_or(madiff_geometry::IDENTITY)).collect();
+            let raw: Vec<Homography> =
+                c.pairs.iter().map(|p| p.raw.unwrap_or(madiff_geometry::IDENTITY)).collect();
             let ok: Vec<bool> = c
                 .pairs
                 .iter()
@@ -195,7 +196,7 @@ fn gated_clip_estimates_equal_the_gates_applied_to_raw_estimates() {
             let grey: Vec<GreyImage> =
                 clip.frames.iter().map(|f| GreyImage::from_rgb8(320, 180, f.as_raw()).unwrap()).collect();
             let (stack, reports) = clip_homographies(&grey, CanvasChoice::First, &params);
-            let raw: Vec<Mat3> =
+            let raw: Vec<Homography> =
                 case.pairs.iter().map(|p| p.raw.unwrap_or(madiff_geometry::IDENTITY)).collect();
             let ok: Vec<bool> = case
                 .pairs

@@ -4,7 +4,7 @@
 //! source; everything else is reduced to per-frame records as it streams.
 
 use madiff_experiment::error::{Result, TrainError};
-use madiff_geometry::{estimate_pair, frame_features, GreyImage, MaskBox, Mat3, PairParams, IDENTITY};
+use madiff_geometry::{GreyImage, Homography, MaskBox, OnlineEstimator, PairParams};
 use madiff_vision::hands::{HandRecord, HandTracker};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,7 +16,7 @@ pub struct FrameObservation {
     pub hands: Vec<HandRecord>,
     /// The homography mapping this frame's pixels into the previous frame's (identity for the
     /// first frame and where the estimate failed).
-    pub to_previous: Mat3,
+    pub to_previous: Homography,
     /// Whether `to_previous` is an estimate (false: the identity stands in).
     pub estimated: bool,
     /// Decoding time (ms).
@@ -66,7 +66,7 @@ pub fn observe(
     let mut frames: Vec<FrameObservation> = Vec::new();
     let mut images = Vec::new();
     let mut size = None;
-    let mut previous = None;
+    let mut egomotion = OnlineEstimator::new(pair.clone());
     loop {
         let t = Instant::now();
         let Some(rgb) = reader.next_rgb() else { break };
@@ -83,19 +83,7 @@ pub fn observe(
 
         let t = Instant::now();
         let masks: Vec<MaskBox> = hands.iter().map(|h| hand_mask(h, HAND_MASK_MARGIN)).collect();
-        let features = frame_features(&grey, pair, &masks);
-        let (to_previous, estimated) = match &previous {
-            Some(prev) => {
-                let r = estimate_pair(prev, &features, pair);
-                if r.ok {
-                    (r.h, true)
-                } else {
-                    (IDENTITY, false)
-                }
-            }
-            None => (IDENTITY, false),
-        };
-        previous = Some(features);
+        let (to_previous, estimated) = egomotion.step_masked(&grey, &masks);
         let homography_ms = t.elapsed().as_secs_f64() * 1e3;
 
         if keep(index) {

@@ -6,10 +6,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum VisionError {
     /// ONNX Runtime's shared library was not found.
-    #[error(
-        "ONNX Runtime's library (libonnxruntime.so) was not found: run scripts/setup-assets.sh \
-         (installs .assets/onnxruntime/), or set $MADIFF_ONNXRUNTIME to the file"
-    )]
+    #[error("ONNX Runtime's library (libonnxruntime.so) was not found: {}", madiff_data::assets::ONNXRUNTIME.hint())]
     RuntimeMissing,
     /// ONNX Runtime's shared library could not be loaded.
     #[error("cannot load ONNX Runtime from {path}: {message}")]
@@ -20,11 +17,11 @@ pub enum VisionError {
         message: String,
     },
     /// A model file is missing.
-    #[error("model file {path} not found: run scripts/setup-assets.sh{hint}")]
+    #[error("model file {path} not found: {hint}")]
     ModelMissing {
         /// The model file looked for.
         path: PathBuf,
-        /// Where else it may be given (an option or variable), with a leading separator.
+        /// How to provide it (the setup script, an option or a variable).
         hint: String,
     },
     /// ONNX Runtime refused or failed on a model.

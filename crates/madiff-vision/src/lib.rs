@@ -1,5 +1,6 @@
 //! Perception: ONNX Runtime loaded at run time ([`runtime`]) with intermediate tensors exposed
-//! as outputs ([`graph_taps`]), frame resampling into model inputs ([`crop`]), MediaPipe's
+//! as outputs ([`graph_taps`]), frames resized into network inputs ([`input`]), rotated hand
+//! crops ([`crop`]), MediaPipe's
 //! two-stage hand tracker ([`hands`]), pretrained image backbones ([`backbones`]: torchvision's
 //! ImageNet MobileNetV2 as a candle module, the palm detector's map, any ONNX model's map) and
 //! text prompts for models that take them ([`prompt`]).
@@ -15,6 +16,7 @@ pub mod crop;
 pub mod error;
 pub mod graph_taps;
 pub mod hands;
+pub mod input;
 pub mod prompt;
 pub mod runtime;
 

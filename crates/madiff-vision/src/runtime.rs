@@ -1,8 +1,8 @@
 //! ONNX Runtime, loaded at run time from the shared library of the PyPI `onnxruntime` wheel.
 //!
-//! The library is looked up as `$MADIFF_ONNXRUNTIME`, then `.assets/onnxruntime/libonnxruntime.so`
-//! (installed by `scripts/setup-assets.sh`) in the current directory or a folder above it, then
-//! in the repository the binary was built from. Nothing is downloaded, at build or at run time.
+//! The library is looked up as every asset is ([`madiff_data::assets`]): `$MADIFF_ONNXRUNTIME`,
+//! then `onnxruntime/libonnxruntime.so` below `$MADIFF_ASSETS` or below the `.assets/` that
+//! `scripts/setup-assets.sh` installs in a clone. Nothing is downloaded, at build or at run time.
 //! A GPU build of the library (the `onnxruntime-gpu` wheel) adds the CUDA execution provider;
 //! asking for `cuda` with a CPU-only library is an error that says so.
 
@@ -40,7 +40,7 @@ impl Provider {
 
 /// The library file ONNX Runtime would be loaded from (see the module doc).
 pub fn library_path() -> Option<PathBuf> {
-    madiff_data::assets::find("MADIFF_ONNXRUNTIME", "onnxruntime/libonnxruntime.so")
+    madiff_data::assets::ONNXRUNTIME.find()
 }
 
 /// Loads ONNX Runtime once per process and returns its environment; later calls return the
@@ -136,7 +136,7 @@ impl OnnxModel {
         threads: usize,
     ) -> Result<ort::session::builder::SessionBuilder> {
         if !path.is_file() {
-            return Err(VisionError::ModelMissing { path: path.to_path_buf(), hint: String::new() });
+            return Err(VisionError::ModelMissing { path: path.to_path_buf(), hint: "no such file".into() });
         }
         let env = environment()?;
         let onnx = |e: &dyn std::fmt::Display| VisionError::Onnx {
@@ -253,9 +253,9 @@ mod tests {
     }
 
     #[test]
-    fn a_missing_model_names_the_setup_script() {
+    fn a_missing_model_names_its_path() {
         let err = OnnxModel::load(Path::new("/no/such/model.onnx"), Provider::Cpu, 1).err().unwrap();
         let msg = err.to_string();
-        assert!(msg.contains("/no/such/model.onnx") && msg.contains("setup-assets.sh"), "{msg}");
+        assert!(msg.contains("/no/such/model.onnx") && msg.contains("no such file"), "{msg}");
     }
 }

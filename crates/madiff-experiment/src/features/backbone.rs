@@ -320,7 +320,7 @@ mod tests {
         p.canvas = madiff_data::Canvas::First;
         let g = goal_channels(&p, &f, MotionUnits::Pixels);
         assert!((g[0] - (0.2 + 0.1)).abs() < 1e-6 && (g[1] - (-0.2 - 0.1)).abs() < 1e-6, "{g:?}");
-        let norm = crate::prepare::normalise(&h.map(|r| r.map(|v| v as f64)), (320, 180));
+        let norm = crate::prepare::in_unit_coordinates(&h.map(|r| r.map(|v| v as f64)), (320, 180));
         for (j, v) in norm.iter().flatten().enumerate() {
             p.motion[9 + j] = *v as f32;
         }

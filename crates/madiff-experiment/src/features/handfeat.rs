@@ -27,7 +27,7 @@ pub fn model_path(weights: Option<&str>) -> PathBuf {
     match weights {
         Some(w) => PathBuf::from(w),
         None => madiff_vision::hands::model_path(None, madiff_vision::hands::PALM_MODEL)
-            .unwrap_or_else(|_| Path::new(".assets/hands/palm_detection_full.onnx").to_path_buf()),
+            .unwrap_or_else(|_| madiff_vision::hands::PALM_MODEL.default_path()),
     }
 }
 

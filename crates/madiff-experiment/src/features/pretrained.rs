@@ -47,8 +47,9 @@ pub struct PretrainedMobileNet {
 pub fn weight_path(weights: Option<&str>) -> PathBuf {
     match weights {
         Some(w) => PathBuf::from(w),
-        None => madiff_data::assets::find_installed("mobilenet/mobilenet_v2-b0353104.pth")
-            .unwrap_or_else(|| Path::new(".assets/mobilenet/mobilenet_v2-b0353104.pth").to_path_buf()),
+        None => madiff_data::assets::MOBILENET_V2
+            .find()
+            .unwrap_or_else(|| madiff_data::assets::MOBILENET_V2.default_path()),
     }
 }
 

@@ -90,15 +90,7 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// `img` resized to `width`×`height` (bilinear) as a (3, height, width) tensor normalised with
 /// ImageNet's mean and standard deviation.
 pub fn imagenet_input(img: &RgbImage, width: u32, height: u32, device: &Device) -> Result<Tensor> {
-    let r = image::imageops::resize(img, width, height, image::imageops::FilterType::Triangle);
-    let plane = (width * height) as usize;
-    let mut v = vec![0f32; 3 * plane];
-    for (i, p) in r.pixels().enumerate() {
-        for c in 0..3 {
-            v[c * plane + i] = p[c] as f32 / 255.0;
-        }
-    }
-    imagenet_normalise(&mut v);
+    let v = crate::input::chw_input(img, [width, height], crate::input::InputScale::ImageNet);
     Tensor::from_vec(v, (3, height as usize, width as usize), device).map_err(candle_err)
 }
 
@@ -133,7 +125,7 @@ impl MobileNetV2 {
         if !path.is_file() {
             return Err(VisionError::ModelMissing {
                 path: path.to_path_buf(),
-                hint: " (installs .assets/mobilenet/mobilenet_v2-b0353104.pth)".into(),
+                hint: madiff_data::assets::MOBILENET_V2.hint(),
             });
         }
         let ck = madiff_data::torch_legacy::read_legacy(path).map_err(|e| VisionError::Interface {

@@ -1,40 +1,47 @@
 //! MediaPipe's hand tracker on its ONNX models: palm detection ([`palm`]), the rotated hand
-//! square ([`roi`]), 21 landmarks ([`landmarks`]), the tracking loop ([`tracker`]) and the
-//! records `madiff hands` writes ([`record`]).
+//! square ([`roi`]), 21 landmarks ([`landmarks`]), the tracking loop ([`tracker`]), the
+//! records `madiff hands` writes ([`record`]) and a whole stream tracked into them ([`stream`]).
 
 pub mod anchors;
 pub mod landmarks;
 pub mod palm;
 pub mod record;
 pub mod roi;
+pub mod stream;
 pub mod tracker;
 
 use crate::error::{Result, VisionError};
 use crate::runtime::Provider;
+use madiff_data::assets::Asset;
 use std::path::{Path, PathBuf};
 
 pub use record::{FrameRecord, HandRecord, HandsFile, Side};
+pub use stream::{track_stream, StreamTimes};
 pub use tracker::{HandTracker, StageTimes, TrackState, TrackedHand, TrackerConfig};
 
-/// File names of the two models in the assets folder (`.assets/hands/`).
-pub const PALM_MODEL: &str = "palm_detection_full.onnx";
-/// See [`PALM_MODEL`].
-pub const LANDMARK_MODEL: &str = "hand_landmark_full.onnx";
+/// The palm detector, as installed (`hands/palm_detection_full.onnx` of the assets folder).
+pub const PALM_MODEL: Asset = madiff_data::assets::PALM_MODEL;
+/// The landmark model, as installed (`hands/hand_landmark_full.onnx` of the assets folder).
+pub const LANDMARK_MODEL: Asset = madiff_data::assets::LANDMARK_MODEL;
 
-/// Finds a hand model: in `dir` when given, else `$MADIFF_HAND_MODELS/<name>`, else the assets
-/// folder (`.assets/hands/<name>`, see `madiff_data::assets`).
-pub fn model_path(dir: Option<&Path>, name: &str) -> Result<PathBuf> {
-    let found = match dir {
-        Some(d) => Some(d.join(name)).filter(|p| p.is_file()),
-        None => std::env::var_os("MADIFF_HAND_MODELS")
-            .map(|d| PathBuf::from(d).join(name))
-            .filter(|p| p.is_file())
-            .or_else(|| madiff_data::assets::find_installed(&format!("hands/{name}"))),
-    };
-    found.ok_or_else(|| VisionError::ModelMissing {
-        path: dir.map(|d| d.join(name)).unwrap_or_else(|| PathBuf::from(".assets/hands").join(name)),
-        hint: " (installs .assets/hands/), or pass --models DIR / set $MADIFF_HAND_MODELS".into(),
-    })
+/// Finds a hand model: `<dir>/<file name>` when `dir` is given (a `--models` folder holding
+/// both), else where [`madiff_data::assets`] finds installed files.
+pub fn model_path(dir: Option<&Path>, model: Asset) -> Result<PathBuf> {
+    match dir {
+        Some(d) => Some(d.join(model.file_name())).filter(|p| p.is_file()).ok_or_else(|| {
+            VisionError::ModelMissing {
+                path: d.join(model.file_name()),
+                hint: format!(
+                    "the --models folder must hold {} and {} (scripts/setup-assets.sh installs both into .assets/hands/)",
+                    PALM_MODEL.file_name(),
+                    LANDMARK_MODEL.file_name()
+                ),
+            }
+        }),
+        None => model
+            .find()
+            .ok_or_else(|| VisionError::ModelMissing { path: model.default_path(), hint: model.hint() }),
+    }
 }
 
 /// Tracks the hands of the next frame and turns them into records in that frame's pixels.

@@ -22,13 +22,13 @@ pub struct Roi {
 }
 
 /// Wraps an angle into `[-π, π)`.
-pub fn normalize_angle(a: f32) -> f32 {
+pub fn wrap_angle(a: f32) -> f32 {
     a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor()
 }
 
 /// The rotation that makes the direction `from → to` point up (MediaPipe's target angle 90°).
 pub fn upright_rotation(from: (f32, f32), to: (f32, f32)) -> f32 {
-    normalize_angle(PI / 2.0 - (-(to.1 - from.1)).atan2(to.0 - from.0))
+    wrap_angle(PI / 2.0 - (-(to.1 - from.1)).atan2(to.0 - from.0))
 }
 
 impl Roi {
@@ -178,7 +178,7 @@ mod tests {
     proptest! {
         #[test]
         fn angles_wrap_into_range(a in -100.0f32..100.0) {
-            let n = normalize_angle(a);
+            let n = wrap_angle(a);
             prop_assert!((-PI..PI + 1e-5).contains(&n));
             prop_assert!(((n - a) / (2.0 * PI)).fract().abs() < 1e-3 || ((n - a) / (2.0 * PI)).fract().abs() > 1.0 - 1e-3);
         }
