@@ -105,14 +105,14 @@ pub fn run(args: HandsArgs) -> Result<ExitCode> {
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     let json = serde_json::to_vec_pretty(&file)?;
-    madiff_data::write_atomic(&args.out, &json)
+    madiff_files::write_atomic(&args.out, &json)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     if let Some(csv) = &args.csv {
         let text = file.waypoints_csv(args.track).with_context(|| match args.track {
             Some(t) => format!("no frame has track {t}; {} not written", csv.display()),
             None => format!("no frame has a hand; {} not written", csv.display()),
         })?;
-        madiff_data::write_atomic(csv, text.as_bytes())
+        madiff_files::write_atomic(csv, text.as_bytes())
             .with_context(|| format!("cannot write {}", csv.display()))?;
     }
     if let (Some(dir), Some(partial)) = (&args.png, &png_partial) {

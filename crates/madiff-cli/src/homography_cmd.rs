@@ -337,7 +337,7 @@ fn clip(
     if let Some(path) = report {
         let text =
             serde_json::to_string_pretty(&json!({ "input": input, "counts": counts, "pairs": pairs }))?;
-        madiff_data::write_atomic(path, text.as_bytes())?;
+        madiff_files::write_atomic(path, text.as_bytes())?;
     }
     let fill = match params.fill {
         Fill::Identity => "identity",

@@ -292,7 +292,7 @@ pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
             rt.block_on(madiff_serve::load::run_load(&a.server, &opts, &video, a.streams, a.fps))?;
         let json = serde_json::to_string_pretty(&report)?;
         if let Some(out) = &a.out {
-            madiff_data::write_atomic(out, json.as_bytes())?;
+            madiff_files::write_atomic(out, json.as_bytes())?;
         }
         println!("{json}");
         return Ok(if report.frames_accounted { ExitCode::SUCCESS } else { ExitCode::from(1) });
@@ -334,7 +334,7 @@ pub fn client(a: ClientArgs) -> anyhow::Result<ExitCode> {
         lines.push('\n');
     }))?;
     if let Some(out) = &a.out {
-        madiff_data::write_atomic(out, lines.as_bytes())?;
+        madiff_files::write_atomic(out, lines.as_bytes())?;
     }
     let summary = serde_json::json!({
         "stream": report.id,

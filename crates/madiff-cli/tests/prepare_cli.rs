@@ -217,7 +217,7 @@ fn the_loader_reads_the_prepared_split_back_close_to_the_true_homographies() {
         let hs = c.homographies.as_ref().expect("the loader finds the prepared motion file");
         assert_eq!(hs.len(), c.n_valid());
         assert!(hs.iter().flatten().flatten().all(|v| v.is_finite()));
-        assert_eq!(hs[0], madiff_data::homography::IDENTITY);
+        assert_eq!(hs[0], madiff_linalg::homography::IDENTITY);
         let name = format!("video_clips_hand__{}.npy", c.id.replace('/', "__"));
         let path = d.join("true.npy");
         std::fs::write(&path, &truth[&name]).unwrap();
@@ -226,8 +226,8 @@ fn the_loader_reads_the_prepared_split_back_close_to_the_true_homographies() {
         for (e, t) in hs.iter().zip(&true_h) {
             for p in corners {
                 let (a, b) = (
-                    madiff_data::homography::apply(e, p).unwrap(),
-                    madiff_data::homography::apply(t, p).unwrap(),
+                    madiff_linalg::homography::apply(e, p).unwrap(),
+                    madiff_linalg::homography::apply(t, p).unwrap(),
                 );
                 err = err.max((a[0] - b[0]).abs().max((a[1] - b[1]).abs()));
             }
@@ -273,7 +273,7 @@ fn ek100_writes_the_homography_cache_the_loader_reads() {
     assert!(cache.is_file(), "{}", String::from_utf8_lossy(&out.stdout));
     let stack = madiff_data::features::read_homographies(&cache).unwrap();
     assert_eq!(stack.len(), 10);
-    assert_eq!(stack[0], madiff_data::homography::IDENTITY);
+    assert_eq!(stack[0], madiff_linalg::homography::IDENTITY);
     let again = madiff_data::load(Format::Ek100, &root, Split::Train, &LoadOptions::default()).unwrap();
     assert_eq!(again.len(), clips.len());
 }
@@ -411,7 +411,7 @@ fn h2o_writes_per_video_motion_files_the_loader_re_anchors() {
     let stack =
         madiff_data::features::read_homographies(&root.join("motion_feats/video__sub1_h1_0.npy")).unwrap();
     assert_eq!(stack.len(), 270);
-    assert_eq!(stack[0], madiff_data::homography::IDENTITY);
+    assert_eq!(stack[0], madiff_linalg::homography::IDENTITY);
     let clips = madiff_data::load(Format::H2o, &root, Split::Test, &LoadOptions::default()).unwrap();
     assert_eq!(clips.len(), 4);
     for c in &clips {
@@ -420,7 +420,7 @@ fn h2o_writes_per_video_motion_files_the_loader_re_anchors() {
         let off: f64 = hs[0]
             .iter()
             .flatten()
-            .zip(madiff_data::homography::IDENTITY.iter().flatten())
+            .zip(madiff_linalg::homography::IDENTITY.iter().flatten())
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         assert!(off < 1e-9, "{}: not re-anchored to the window start: {:?}", c.id, hs[0]);

@@ -51,7 +51,7 @@ pub struct FeatureRef {
     pub frames: Range<usize>,
 }
 
-pub use crate::homography::Homography;
+pub use madiff_linalg::homography::Homography;
 
 /// One hand's trajectory clip, as a dataset protocol defines it.
 ///

@@ -104,3 +104,9 @@ impl DataError {
 pub(crate) fn read_bytes(path: &Path) -> Result<Vec<u8>, DataError> {
     std::fs::read(path).map_err(|e| DataError::io(path, e))
 }
+
+impl From<madiff_files::WriteError> for DataError {
+    fn from(e: madiff_files::WriteError) -> Self {
+        DataError::Io { path: e.path, source: e.source }
+    }
+}

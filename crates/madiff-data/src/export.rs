@@ -2,9 +2,9 @@
 //! `n_valid`, `n_obs`, `past`, `future` (normalised [0, 1] of the protocol's target frame, not
 //! centred), `valid` (per future point), `canvas`, `affordance` and `verb` (when known).
 
-use crate::atomic::write_atomic;
 use crate::clip::{Canvas, Clip, Hand};
 use crate::error::DataError;
+use madiff_files::atomic::write_atomic;
 use serde::Serialize;
 use std::path::Path;
 
@@ -65,5 +65,5 @@ pub fn to_jsonl(clips: &[Clip]) -> String {
 
 /// Write `clips` as JSON lines to `path`, atomically.
 pub fn write_jsonl(path: &Path, clips: &[Clip]) -> Result<(), DataError> {
-    write_atomic(path, to_jsonl(clips).as_bytes())
+    Ok(write_atomic(path, to_jsonl(clips).as_bytes())?)
 }

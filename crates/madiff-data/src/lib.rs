@@ -9,15 +9,12 @@
 //! future homographies at test time (the model's `hold_future_motion`). Formats are documented
 //! in `docs/formats.md`.
 //!
-//! Below every other crate of the workspace, it also owns the one [`Homography`] type and its
-//! maths ([`homography`]: apply, invert, compose, normalise) and the one atomic file writer
-//! ([`atomic`]: [`AtomicFile`], [`write_atomic`]).
+//! Homographies and their maths are `madiff-linalg`'s; files are written through
+//! `madiff-files`' atomic writer.
 
 #![warn(missing_docs)]
 
 pub mod adapters;
-pub mod assets;
-pub mod atomic;
 pub mod clip;
 pub mod csv;
 pub mod epic;
@@ -25,8 +22,6 @@ pub mod error;
 pub mod export;
 pub mod features;
 mod fields;
-pub mod homography;
-pub mod linalg;
 pub mod npy;
 pub mod oct;
 pub mod pickle;
@@ -34,7 +29,6 @@ pub mod torch_legacy;
 pub mod usst;
 
 pub use adapters::{load, n_obs_for, Format, LoadOptions, Split};
-pub use atomic::{write_atomic, AtomicFile};
 pub use clip::{Canvas, Clip, FeatureRef, FrameSource, Hand, Homography};
 pub use error::DataError;
 pub use npy::{ArrayData, NdArray};

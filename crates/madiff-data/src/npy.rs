@@ -4,8 +4,8 @@
 //! literal `{'descr': '<f4', 'fortran_order': False, 'shape': (40, 2), }` padded with spaces and
 //! a final `\n`, then the raw data).
 
-use crate::atomic::write_atomic;
 use crate::error::{read_bytes, DataError};
+use madiff_files::atomic::write_atomic;
 use std::path::Path;
 
 /// The element data of an array, in C (row-major) order.
@@ -530,7 +530,7 @@ pub fn write(path: &Path, arr: &NdArray) -> Result<(), DataError> {
             msg: format!("shape {:?} does not match {} elements", arr.shape, arr.len()),
         });
     }
-    write_atomic(path, &to_bytes(arr))
+    Ok(write_atomic(path, &to_bytes(arr))?)
 }
 
 /// The raw little-endian element bytes and numpy descriptor of an array (for the pickle writer).

@@ -205,7 +205,7 @@ pub fn prepare_dataset(opts: &DatasetPrepOptions) -> Result<DatasetPrepSummary> 
     let json = serde_json::to_vec_pretty(&report)
         .map_err(|e| TrainError::input_from(&report_path, "(json)", "cannot serialise the report", e))?;
     ensure_parent(&report_path)?;
-    madiff_data::write_atomic(&report_path, &json)?;
+    madiff_files::write_atomic(&report_path, &json)?;
     Ok(DatasetPrepSummary {
         split_jobs: all.len(),
         jobs: mine.len(),

@@ -39,7 +39,7 @@ pub fn track_hands(job: &JobInput, root: &Path, tracker: &mut HandTracker) -> Re
     let (file, _) = track_stream(tracker, frames, source_name(&job.frames, root), |_, _, _| Ok(()))?;
     let json = serde_json::to_vec_pretty(&file)
         .map_err(|e| TrainError::input_from(&job.hands, "(json)", "cannot serialise the hand tracks", e))?;
-    madiff_data::write_atomic(&job.hands, &json)?;
+    madiff_files::write_atomic(&job.hands, &json)?;
     Ok(())
 }
 

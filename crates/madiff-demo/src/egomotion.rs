@@ -2,10 +2,10 @@
 //! to the first frame, as the clips' canvas convention expects) and measuring it against the
 //! homographies the clips carried before.
 
-use madiff_data::homography::apply;
 use madiff_data::{Clip, FrameSource};
 use madiff_experiment::{Result, TrainError};
 use madiff_geometry::{clip_homographies, CanvasChoice, GreyImage, PairParams};
+use madiff_linalg::homography::apply;
 use rayon::prelude::*;
 use std::path::Path;
 

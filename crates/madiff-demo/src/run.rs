@@ -171,7 +171,7 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     };
     write_json(&o.out.join("report.json"), &report)?;
     write_json(&o.out.join("timings.json"), &timings)?;
-    madiff_data::write_atomic(&o.out.join("report.md"), markdown(&report, &timings, &images).as_bytes())?;
+    madiff_files::write_atomic(&o.out.join("report.md"), markdown(&report, &timings, &images).as_bytes())?;
     Ok((report, timings))
 }
 
@@ -210,7 +210,7 @@ fn goal_stage(
 /// Writes `v` as pretty JSON with a final newline, atomically.
 fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> Result<()> {
     let text = serde_json::to_string_pretty(v).map_err(|e| TrainError::input(path, "json", e.to_string()))?;
-    Ok(madiff_data::write_atomic(path, format!("{text}\n").as_bytes())?)
+    Ok(madiff_files::write_atomic(path, format!("{text}\n").as_bytes())?)
 }
 
 fn score_or_default(clips: &[Clip], preds: &[Prediction], opts: &EvalOptions) -> Result<MetricSet> {

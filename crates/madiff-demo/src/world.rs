@@ -84,7 +84,7 @@ fn synthesise(root: &Path, cfg: &madiff_synth::SynthConfig, progress: bool, what
     bar.set_message(what.to_string());
     madiff_synth::write_dataset_with_progress(root, cfg, &|| bar.inc(1))
         .map_err(|e| TrainError::input(root, "synth", e.to_string()))?;
-    madiff_data::write_atomic(&marker, format!("{cfg:?}").as_bytes())?;
+    madiff_files::write_atomic(&marker, format!("{cfg:?}").as_bytes())?;
     bar.finish_and_clear();
     Ok(())
 }

@@ -9,8 +9,8 @@
 
 use crate::error::{Result, TrainError};
 use crate::prepare::{prepare_one, ClipPrepOptions, Prepared};
-use madiff_data::homography::{apply, invert};
 use madiff_data::{Canvas, Clip};
+use madiff_linalg::homography::{apply, invert};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -119,7 +119,7 @@ pub fn prepare_checked(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use madiff_data::homography::IDENTITY;
+    use madiff_linalg::homography::IDENTITY;
 
     fn clip(id: &str, hs: Vec<madiff_data::Homography>) -> Clip {
         let n = hs.len();

@@ -93,3 +93,9 @@ impl TrainError {
 
 /// Result with [`TrainError`].
 pub type Result<T, E = TrainError> = std::result::Result<T, E>;
+
+impl From<madiff_files::WriteError> for TrainError {
+    fn from(e: madiff_files::WriteError) -> Self {
+        Self::Io { path: e.path, source: e.source }
+    }
+}

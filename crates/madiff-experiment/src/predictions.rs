@@ -110,14 +110,14 @@ pub fn hotspot_frames(clips: &[Clip]) -> Vec<Clip> {
                     .homographies
                     .as_ref()
                     .and_then(|hs| hs.get(c.n_valid() - 1))
-                    .and_then(madiff_data::homography::invert)
+                    .and_then(madiff_linalg::homography::invert)
                 {
                     let (w, hh) = (c.frame_size.0 as f64, c.frame_size.1 as f64);
                     c.affordance = c
                         .affordance
                         .iter()
                         .map(|p| {
-                            match madiff_data::homography::apply(&h, [p[0] as f64 * w, p[1] as f64 * hh]) {
+                            match madiff_linalg::homography::apply(&h, [p[0] as f64 * w, p[1] as f64 * hh]) {
                                 Some(q) => [(q[0] / w) as f32, (q[1] / hh) as f32],
                                 // A contact point mapped to infinity lies in no frame: NaN is
                                 // scored as a point outside every map.

@@ -259,11 +259,11 @@ fn point_in_frame(clip: &Clip, k: usize, point: usize) -> Result<[f64; 2]> {
         return Ok(p);
     }
     let p = match clip.canvas {
-        Canvas::Local => madiff_data::homography::apply(&at(point), p).ok_or_else(bad)?,
+        Canvas::Local => madiff_linalg::homography::apply(&at(point), p).ok_or_else(bad)?,
         Canvas::First | Canvas::Last => p,
     };
-    madiff_data::homography::invert(&at(k))
-        .and_then(|inv| madiff_data::homography::apply(&inv, p))
+    madiff_linalg::homography::invert(&at(k))
+        .and_then(|inv| madiff_linalg::homography::apply(&inv, p))
         .filter(|q| q[0].is_finite() && q[1].is_finite())
         .ok_or_else(bad)
 }

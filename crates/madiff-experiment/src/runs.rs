@@ -130,7 +130,7 @@ pub fn eval_run_checked(
     if checkpoint.is_dir() {
         let json = serde_json::to_string_pretty(&out)
             .map_err(|e| TrainError::input_from(checkpoint, "eval", "cannot be written", e))?;
-        madiff_data::write_atomic(&checkpoint.join(format!("eval-{split_name}.json")), json.as_bytes())?;
+        madiff_files::write_atomic(&checkpoint.join(format!("eval-{split_name}.json")), json.as_bytes())?;
     }
     Ok(out)
 }
@@ -254,7 +254,7 @@ pub fn predict_run(
     }
     let json = serde_json::to_string_pretty(&all)
         .map_err(|e| TrainError::input_from(out, "json", "cannot be written", e))?;
-    madiff_data::write_atomic(&out.join("predictions.json"), json.as_bytes())?;
+    madiff_files::write_atomic(&out.join("predictions.json"), json.as_bytes())?;
     Ok(all)
 }
 

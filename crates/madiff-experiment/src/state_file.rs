@@ -30,7 +30,7 @@ fn write_views(path: &Path, views: Vec<(String, View)>, meta: &[(&str, String)])
     let metadata: HashMap<String, String> = meta.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
     let bytes = safetensors::serialize(views.iter().map(|(n, v)| (n.as_str(), v)), Some(metadata))
         .map_err(|e| TrainError::input_from(path, "safetensors", "cannot be serialised", e))?;
-    Ok(madiff_data::write_atomic(path, &bytes)?)
+    Ok(madiff_files::write_atomic(path, &bytes)?)
 }
 
 fn le_bytes(v: &[f32]) -> Vec<u8> {

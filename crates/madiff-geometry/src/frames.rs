@@ -1,7 +1,7 @@
 //! Frame input: a folder of PNG/JPEG frames (sorted by file name) or a video file decoded by the
 //! ffmpeg executable (raw RGB frames over a pipe, converted to grey with OpenCV's weights).
 //!
-//! ffmpeg is looked up as every asset is ([`madiff_data::assets`]: `$MADIFF_FFMPEG`, then
+//! ffmpeg is looked up as every asset is ([`madiff_files::assets`]: `$MADIFF_FFMPEG`, then
 //! `ffmpeg/ffmpeg` below `$MADIFF_ASSETS` or a clone's `.assets/`), then as `ffmpeg` on PATH.
 
 use crate::error::{GeometryError, Result};
@@ -70,7 +70,7 @@ fn is_image_file(p: &Path) -> bool {
 
 /// Finds the ffmpeg executable (see the module doc); `None` if there is none.
 pub fn find_ffmpeg() -> Option<PathBuf> {
-    madiff_data::assets::ffmpeg()
+    madiff_files::assets::ffmpeg()
 }
 
 /// Parses the first video stream's frame rate from ffmpeg's stream banner (`…, 15 fps, …`).

@@ -1,9 +1,9 @@
 //! 3x3 homographies: the normalised DLT (Hartley & Zisserman, *Multiple View Geometry*, 2nd ed.,
 //! Alg. 4.2), degeneracy tests of minimal samples and the mean corner error. The type and its
-//! basic maths (product, inverse, point mapping, normalisation) are `madiff_data::homography`'s,
+//! basic maths (product, inverse, point mapping, normalisation) are `madiff_linalg::homography`'s,
 //! re-exported here (`compose` as `mul`).
 
-pub use madiff_data::homography::{
+pub use madiff_linalg::homography::{
     apply, compose as mul, det, invert, scale_to_unit_corner, Homography, IDENTITY,
 };
 

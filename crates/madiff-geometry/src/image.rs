@@ -116,7 +116,7 @@ impl GreyImage {
             }
         })?;
         let io = |source| GeometryError::Io { path: path.into(), source };
-        let file = madiff_data::AtomicFile::new(path).map_err(io)?;
+        let file = madiff_files::AtomicFile::new(path).map_err(io)?;
         img.save_with_format(file.path(), image::ImageFormat::Png).map_err(|e| GeometryError::Decode {
             path: path.into(),
             message: format!("cannot encode PNG: {e}"),

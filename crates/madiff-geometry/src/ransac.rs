@@ -122,7 +122,7 @@ fn err2w(h: &Homography, s: [f64; 2], d: [f64; 2], w: &Info) -> f64 {
 /// Jacobian `d(H s)/ds` of the point mapping at `s` (`None` where `s` maps to infinity).
 pub fn transfer_jacobian(h: &Homography, s: [f64; 2]) -> Option<[[f64; 2]; 2]> {
     let w = h[2][0] * s[0] + h[2][1] * s[1] + h[2][2];
-    if w.abs() < madiff_data::homography::MIN_W || !w.is_finite() {
+    if w.abs() < madiff_linalg::homography::MIN_W || !w.is_finite() {
         return None;
     }
     let u = (h[0][0] * s[0] + h[0][1] * s[1] + h[0][2]) / w;

@@ -359,7 +359,7 @@ pub fn save(
     }
 
     let io = |source| Error::Io { path: path.to_path_buf(), source };
-    let file = madiff_data::AtomicFile::new(path).map_err(io)?;
+    let file = madiff_files::AtomicFile::new(path).map_err(io)?;
     let views = data.iter().map(|(n, b)| (*n, b));
     safetensors::serialize_to_file(views, Some(metadata), file.path()).map_err(|e| match e {
         safetensors::SafeTensorError::IoError(source) => Error::Io { path: path.to_path_buf(), source },

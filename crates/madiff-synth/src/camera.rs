@@ -6,7 +6,7 @@
 //! `Z` forward.
 
 use crate::linalg::{self, Mat3, Vec3};
-use madiff_data::homography;
+use madiff_linalg::homography;
 
 /// Pinhole intrinsics in pixels; [`Intrinsics::egopat_scaled`] gives the synthetic frames the
 /// field of view of EgoPAT3D-DT's camera.
@@ -113,7 +113,7 @@ pub fn frame_to_canvas(canvas: &CameraPose, frame: &CameraPose, k: &Intrinsics) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use madiff_data::homography::apply as apply_homography;
+    use madiff_linalg::homography::apply as apply_homography;
 
     fn pose_a() -> CameraPose {
         CameraPose::from_head([0.02, -0.05, 0.55], 0.05, 0.95, 0.03)

@@ -1,12 +1,12 @@
 //! Tiny fixed-size linear algebra (3-vectors, 3×3 matrices, rotations) for camera geometry.
-//! Homographies (inverse, point mapping, normalisation) are `madiff_data::homography`'s.
+//! Homographies (inverse, point mapping, normalisation) are `madiff_linalg::homography`'s.
 
 /// A 3-vector of `f64`.
 pub type Vec3 = [f64; 3];
 /// A row-major 3×3 matrix of `f64`.
 pub type Mat3 = [[f64; 3]; 3];
 
-pub use madiff_data::homography::IDENTITY;
+pub use madiff_linalg::homography::IDENTITY;
 
 /// `a + b`.
 pub fn add(a: Vec3, b: Vec3) -> Vec3 {
@@ -107,6 +107,6 @@ mod tests {
                 assert!((rtr[i][j] - want).abs() < 1e-12);
             }
         }
-        assert!((madiff_data::homography::det(&r) - 1.0).abs() < 1e-12);
+        assert!((madiff_linalg::homography::det(&r) - 1.0).abs() < 1e-12);
     }
 }

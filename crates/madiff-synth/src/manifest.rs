@@ -110,8 +110,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
 
 /// [`write_atomic`] with the flush to disk optional: frames skip it (thousands of `fsync`s
 /// dominate writing time, and the manifest, written last and flushed, marks a complete set).
-/// The writer is `madiff_data::atomic::write_atomic_io`.
+/// The writer is `madiff_files::atomic::write_atomic_io`.
 pub fn write_via_rename(path: &Path, bytes: &[u8], durable: bool) -> Result<(), SynthError> {
-    madiff_data::atomic::write_atomic_io(path, bytes, durable)
+    madiff_files::atomic::write_atomic_io(path, bytes, durable)
         .map_err(|source| SynthError::Io { path: path.to_path_buf(), source })
 }

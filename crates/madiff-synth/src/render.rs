@@ -9,7 +9,7 @@ use crate::linalg;
 use crate::objects::Object;
 use crate::texture::PlaneTexture;
 use image::RgbImage;
-use madiff_data::homography;
+use madiff_linalg::homography;
 
 /// Per-recording lighting of the table: a broad light pool on a dim ambient, and a colour cast.
 #[derive(Debug, Clone, Copy, PartialEq)]

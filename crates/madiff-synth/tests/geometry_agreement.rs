@@ -5,10 +5,10 @@
 //! Numbers are printed with `--nocapture`.
 
 use image::RgbImage;
-use madiff_data::homography::apply as apply_homography;
 use madiff_geometry::{
     clip_homographies, homography::mean_corner_error, CanvasChoice, GreyImage, PairParams,
 };
+use madiff_linalg::homography::apply as apply_homography;
 use madiff_synth::{generate, SynthConfig};
 
 /// Median absolute grey difference between `later` and `first` warped through `h` (later →

@@ -1,7 +1,7 @@
 //! Properties of the synthetic world as a whole: determinism, ground-truth consistency, and
 //! the "hard in the right way" properties the brief asks for.
 
-use madiff_data::homography::apply as apply_homography;
+use madiff_linalg::homography::apply as apply_homography;
 use madiff_synth::{generate, HeadSpeed, SynthClip, SynthConfig};
 
 fn small(clips: usize, seed: u64) -> SynthConfig {

@@ -71,7 +71,7 @@ pub fn train_run_checked(
     }
     std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
     let text = std::fs::read(config).map_err(|e| TrainError::io(config, e))?;
-    madiff_data::write_atomic(&out.join("config.toml"), &text)?;
+    madiff_files::write_atomic(&out.join("config.toml"), &text)?;
     let frame_size = train_c.clips.first().map_or((960, 540), |c| c.frame_size);
     let summary = train(
         &mut exp,

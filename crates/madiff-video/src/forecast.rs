@@ -5,13 +5,13 @@
 //! Results are given in the keyframe's own pixels.
 
 use super::observe::Observation;
-use madiff_data::homography::{apply, compose, invert, IDENTITY};
 use madiff_data::{Canvas, Clip, FrameSource, Hand, Homography};
 use madiff_experiment::error::{Result, TrainError};
 use madiff_experiment::experiment::Experiment;
 use madiff_experiment::figures::sample_hotspot;
 use madiff_experiment::predictions::{clip_prediction, predict_prepared};
 use madiff_experiment::prepare::{observed_length, prepare_clips, with_future_slots, Prepared};
+use madiff_linalg::homography::{apply, compose, invert, IDENTITY};
 use madiff_vision::hands::Side;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

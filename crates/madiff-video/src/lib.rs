@@ -196,7 +196,7 @@ pub fn predict_video(
         };
         let json = serde_json::to_vec_pretty(&preds)
             .map_err(|e| TrainError::input_from(out, "json", "cannot be written", e))?;
-        madiff_data::write_atomic(&out.join("predictions.json"), &json)?;
+        madiff_files::write_atomic(&out.join("predictions.json"), &json)?;
         Ok(preds)
     })();
     let _ = std::fs::remove_dir_all(&scratch);

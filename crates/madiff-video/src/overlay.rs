@@ -4,8 +4,8 @@
 
 use super::forecast::{between, KeyframeForecast};
 use super::observe::Observation;
-use madiff_data::homography::{apply, invert};
 use madiff_experiment::error::{Result, TrainError};
+use madiff_linalg::homography::{apply, invert};
 use madiff_viz::{overlay_size, render_overlay, OverlayLayers, VideoWriter};
 use std::path::Path;
 
@@ -42,7 +42,7 @@ pub fn write_overlay(
         let mut img = None;
         if let Some(kf) = current {
             // Keyframe pixels → this frame's: the inverse of (this frame → keyframe).
-            let carry = invert(&between(obs, kf.frame, index)).unwrap_or(madiff_data::homography::IDENTITY);
+            let carry = invert(&between(obs, kf.frame, index)).unwrap_or(madiff_linalg::homography::IDENTITY);
             let norm = |p: &[f32; 2]| -> [f32; 2] {
                 let q = apply(&carry, [p[0] as f64, p[1] as f64]).unwrap_or([p[0] as f64, p[1] as f64]);
                 [(q[0] / w as f64) as f32, (q[1] / h as f64) as f32]

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum VisionError {
     /// ONNX Runtime's shared library was not found.
-    #[error("ONNX Runtime's library (libonnxruntime.so) was not found: {}", madiff_data::assets::ONNXRUNTIME.hint())]
+    #[error("ONNX Runtime's library (libonnxruntime.so) was not found: {}", madiff_files::assets::ONNXRUNTIME.hint())]
     RuntimeMissing,
     /// ONNX Runtime's shared library could not be loaded.
     #[error("cannot load ONNX Runtime from {path}: {message}")]

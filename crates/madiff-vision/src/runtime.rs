@@ -1,6 +1,6 @@
 //! ONNX Runtime, loaded at run time from the shared library of the PyPI `onnxruntime` wheel.
 //!
-//! The library is looked up as every asset is ([`madiff_data::assets`]): `$MADIFF_ONNXRUNTIME`,
+//! The library is looked up as every asset is ([`madiff_files::assets`]): `$MADIFF_ONNXRUNTIME`,
 //! then `onnxruntime/libonnxruntime.so` below `$MADIFF_ASSETS` or below the `.assets/` that
 //! `scripts/setup-assets.sh` installs in a clone. Nothing is downloaded, at build or at run time.
 //! A GPU build of the library (the `onnxruntime-gpu` wheel) adds the CUDA execution provider;
@@ -40,7 +40,7 @@ impl Provider {
 
 /// The library file ONNX Runtime would be loaded from (see the module doc).
 pub fn library_path() -> Option<PathBuf> {
-    madiff_data::assets::ONNXRUNTIME.find()
+    madiff_files::assets::ONNXRUNTIME.find()
 }
 
 /// Loads ONNX Runtime once per process and returns its environment; later calls return the

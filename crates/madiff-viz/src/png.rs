@@ -37,7 +37,7 @@ fn write_png(path: &Path, img: &RgbImage, how: Durability) -> Result<()> {
             reason: "has no file name".into(),
         });
     }
-    let file = madiff_data::AtomicFile::new(path).map_err(io)?;
+    let file = madiff_files::AtomicFile::new(path).map_err(io)?;
     let mut w = std::io::BufWriter::new(file.create().map_err(io)?);
     let encoded = match how {
         Durability::Synced => img.write_to(&mut w, image::ImageFormat::Png),

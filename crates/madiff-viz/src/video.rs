@@ -1,5 +1,5 @@
 //! Writing frames as a video (`.mp4`, H.264) or an animated GIF through the ffmpeg executable
-//! (`madiff_data::assets::ffmpeg`). The file appears only when every frame is written: ffmpeg
+//! (`madiff_files::assets::ffmpeg`). The file appears only when every frame is written: ffmpeg
 //! writes a temporary file next to it, renamed by [`VideoWriter::finish`].
 
 use crate::error::{Result, VizError};
@@ -29,7 +29,7 @@ impl VideoWriter {
         if width == 0 || height == 0 || !(fps.is_finite() && fps > 0.0) {
             return Err(fail(path, format!("bad size {width}×{height} or rate {fps}")));
         }
-        let ffmpeg = madiff_data::assets::ffmpeg().ok_or_else(|| {
+        let ffmpeg = madiff_files::assets::ffmpeg().ok_or_else(|| {
             fail(path, "no ffmpeg executable found: run scripts/setup-assets.sh, set $MADIFF_FFMPEG, or put ffmpeg on PATH".into())
         })?;
         let gif = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif"));

@@ -29,8 +29,8 @@ use crate::epic::{
 };
 use crate::error::{read_bytes, DataError};
 use crate::features::read_homographies;
-use crate::homography::{apply, compose, invert};
 use crate::oct::{read_eval_labels, read_label, EvalLabel, OctLabel, OCT_FRAME};
+use madiff_linalg::homography::{apply, compose, invert};
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 

@@ -15,9 +15,9 @@ use super::{n_obs_for, Split};
 use crate::clip::{Canvas, Clip, FrameSource, Hand, Homography};
 use crate::error::{read_bytes, DataError};
 use crate::features::{glip_handle, read_homographies};
-use crate::homography::{compose, invert};
-use crate::linalg::{inverse, transform_point};
 use crate::usst::{read_h2o_trajectory, H2oSegment, Intrinsics};
+use madiff_linalg::homography::{compose, invert};
+use madiff_linalg::matrix::{inverse, transform_point};
 use std::path::Path;
 
 /// `DATA.max_frames` of the H2O configs.

@@ -2,9 +2,9 @@
 //! real numpy arrays.
 
 use super::Value;
-use crate::atomic::write_atomic;
 use crate::error::DataError;
 use crate::npy::{raw_le, NdArray};
+use madiff_files::atomic::write_atomic;
 use std::path::Path;
 
 /// `_reconstruct` + `BUILD` form, which numpy 1.x and 2.x both load); [`Value::Unknown`] is
@@ -18,7 +18,7 @@ pub fn to_bytes(v: &Value) -> Vec<u8> {
 
 /// Write a pickle file atomically (temporary file + rename).
 pub fn write(path: &Path, v: &Value) -> Result<(), DataError> {
-    write_atomic(path, &to_bytes(v))
+    Ok(write_atomic(path, &to_bytes(v))?)
 }
 
 struct Writer {

@@ -166,7 +166,7 @@ pub fn goal_channels(p: &Prepared, f: &[f32], units: MotionUnits) -> [f32; GOAL_
         let k = p.n_obs - 1;
         let hm: [[f64; 3]; 3] =
             std::array::from_fn(|i| std::array::from_fn(|j| p.motion[k * 9 + i * 3 + j] as f64));
-        madiff_data::homography::apply(&hm, [u[0] * sw, u[1] * sh]).map_or(u, |c| [c[0] / sw, c[1] / sh])
+        madiff_linalg::homography::apply(&hm, [u[0] * sw, u[1] * sh]).map_or(u, |c| [c[0] / sw, c[1] / sh])
     };
     [(q[0] - p.origin[0] as f64) as f32, (q[1] - p.origin[1] as f64) as f32, f[0], f[1], f[2]]
 }

@@ -47,9 +47,9 @@ pub struct PretrainedMobileNet {
 pub fn weight_path(weights: Option<&str>) -> PathBuf {
     match weights {
         Some(w) => PathBuf::from(w),
-        None => madiff_data::assets::MOBILENET_V2
+        None => madiff_files::assets::MOBILENET_V2
             .find()
-            .unwrap_or_else(|| madiff_data::assets::MOBILENET_V2.default_path()),
+            .unwrap_or_else(|| madiff_files::assets::MOBILENET_V2.default_path()),
     }
 }
 

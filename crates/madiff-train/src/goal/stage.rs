@@ -95,7 +95,7 @@ pub fn fit(
     save_weights(det, &dir.join("goal.safetensors"))?;
     let json = serde_json::to_vec_pretty(&report)
         .map_err(|e| TrainError::input_from(dir, "goal.json", "cannot be written", e))?;
-    madiff_data::write_atomic(&dir.join("goal.json"), &json)?;
+    madiff_files::write_atomic(&dir.join("goal.json"), &json)?;
     Ok(report)
 }
 

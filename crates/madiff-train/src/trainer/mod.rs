@@ -424,7 +424,7 @@ fn write_metrics(path: &Path, rows: &[EpochMetrics]) -> Result<()> {
         );
         text.push('\n');
     }
-    Ok(madiff_data::write_atomic(path, text.as_bytes())?)
+    Ok(madiff_files::write_atomic(path, text.as_bytes())?)
 }
 
 fn plot_losses(path: &Path, rows: &[EpochMetrics]) -> Result<()> {

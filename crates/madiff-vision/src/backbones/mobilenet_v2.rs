@@ -125,7 +125,7 @@ impl MobileNetV2 {
         if !path.is_file() {
             return Err(VisionError::ModelMissing {
                 path: path.to_path_buf(),
-                hint: madiff_data::assets::MOBILENET_V2.hint(),
+                hint: madiff_files::assets::MOBILENET_V2.hint(),
             });
         }
         let ck = madiff_data::torch_legacy::read_legacy(path).map_err(|e| VisionError::Interface {

@@ -12,7 +12,7 @@ pub mod tracker;
 
 use crate::error::{Result, VisionError};
 use crate::runtime::Provider;
-use madiff_data::assets::Asset;
+use madiff_files::assets::Asset;
 use std::path::{Path, PathBuf};
 
 pub use record::{FrameRecord, HandRecord, HandsFile, Side};
@@ -20,12 +20,12 @@ pub use stream::{track_stream, StreamTimes};
 pub use tracker::{HandTracker, StageTimes, TrackState, TrackedHand, TrackerConfig};
 
 /// The palm detector, as installed (`hands/palm_detection_full.onnx` of the assets folder).
-pub const PALM_MODEL: Asset = madiff_data::assets::PALM_MODEL;
+pub const PALM_MODEL: Asset = madiff_files::assets::PALM_MODEL;
 /// The landmark model, as installed (`hands/hand_landmark_full.onnx` of the assets folder).
-pub const LANDMARK_MODEL: Asset = madiff_data::assets::LANDMARK_MODEL;
+pub const LANDMARK_MODEL: Asset = madiff_files::assets::LANDMARK_MODEL;
 
 /// Finds a hand model: `<dir>/<file name>` when `dir` is given (a `--models` folder holding
-/// both), else where [`madiff_data::assets`] finds installed files.
+/// both), else where [`madiff_files::assets`] finds installed files.
 pub fn model_path(dir: Option<&Path>, model: Asset) -> Result<PathBuf> {
     match dir {
         Some(d) => Some(d.join(model.file_name())).filter(|p| p.is_file()).ok_or_else(|| {

@@ -3,7 +3,6 @@
 //! never half a file. Every crate of the workspace writes its outputs through [`AtomicFile`]
 //! (or [`write_atomic`] for bytes already in memory).
 
-use crate::error::DataError;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -74,16 +73,23 @@ impl Drop for AtomicFile {
     }
 }
 
-/// Writes `bytes` to `path` atomically and durably (temporary file beside it, `fsync`, rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
-    if path.file_name().is_none() {
-        return Err(DataError::invalid(path, "not a file path"));
-    }
-    write_atomic_io(path, bytes, true).map_err(|source| DataError::Io { path: path.to_path_buf(), source })
+/// A failed atomic write: the target and what the operating system said (nothing was replaced).
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {}: {source}", path.display())]
+pub struct WriteError {
+    /// The file that was to be written.
+    pub path: PathBuf,
+    /// What went wrong.
+    #[source]
+    pub source: std::io::Error,
 }
 
-/// [`write_atomic`] with a plain `std::io::Error` and the `fsync` optional, for crates with their
-/// own error types.
+/// Writes `bytes` to `path` atomically and durably (temporary file beside it, `fsync`, rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    write_atomic_io(path, bytes, true).map_err(|source| WriteError { path: path.to_path_buf(), source })
+}
+
+/// [`write_atomic`] with a plain `std::io::Error` and the `fsync` optional.
 pub fn write_atomic_io(path: &Path, bytes: &[u8], durable: bool) -> std::io::Result<()> {
     let file = AtomicFile::new(path)?;
     let mut f = file.create()?;
