@@ -20,7 +20,7 @@ seed = 2
 [model]
 hidden = 16
 n_layers = 1
-glip_channels = 12
+visual_channels = 12
 loc_mid = 8
 post_h1 = 16
 post_h2 = 8

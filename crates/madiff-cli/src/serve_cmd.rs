@@ -117,7 +117,7 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<ExitCode> {
         eprintln!(
             "madiff serve: {} reads precomputed maps (features.source \"npy\"): every frame must carry its [{}, 7, 12] map (`madiff client --maps`)",
             file.display(),
-            exp.cfg.model.glip_channels
+            exp.cfg.model.visual_channels
         );
     }
     anyhow::ensure!(

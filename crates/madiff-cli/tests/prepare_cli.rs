@@ -472,7 +472,7 @@ fn features_are_written_where_the_npy_source_reads_them(
     let cfg = d.join("npy.toml");
     std::fs::write(
         &cfg,
-        format!("preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nglip_channels = {channels}\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"npy\"\n[optim]\nbatch_size = 4\nepochs = 1\n[run]\nmax_len = 12\n"),
+        format!("preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nvisual_channels = {channels}\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"npy\"\n[optim]\nbatch_size = 4\nepochs = 1\n[run]\nmax_len = 12\n"),
     )
     .unwrap();
     let out = madiff()
@@ -551,7 +551,7 @@ fn onnx_features_are_the_training_sources_maps() {
         let row = fr.frames.start + p.n_obs - 1;
         let written = &arr.to_f32()[row * 8 * 84..(row + 1) * 8 * 84];
         assert!(written.iter().any(|v| *v != written[0]), "{}: a constant map", clip.id);
-        let trained = p.glip.as_ref().expect("precomputed");
+        let trained = p.visual.as_ref().expect("precomputed");
         assert_eq!(written, trained.as_slice(), "{}: row {row}", clip.id);
     }
 }

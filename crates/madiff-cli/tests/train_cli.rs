@@ -437,7 +437,7 @@ fn a_handfeat_run_trains_evaluates_and_forecasts_a_video() {
             "source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1",
             "source = \"handfeat\"\ninput_size = [384, 224]",
         )
-        .replace("glip_channels = 12", "glip_channels = 256");
+        .replace("visual_channels = 12", "visual_channels = 256");
     let run_dir = tiny_run(&dir, &cfg);
     let data = dir.join("data");
     evaluates(&run_dir, &data);

@@ -115,8 +115,8 @@ fn egopat3d_test_has_frames_folder_and_glip_handle() {
     let root = fixture("egopat3d");
     let dir = root.join(format!("video_clips_hand/5/microwave_8/{name}"));
     assert_eq!(c.frames, Some(FrameSource::Files((0..7).map(|i| dir.join(format!("{i:05}.png"))).collect())));
-    let glip = root.join(format!("glip_feats/video_clips_hand__5__microwave_8__{name}.npy"));
-    assert_eq!(c.features, Some(FeatureRef { path: glip.clone(), frames: 0..7 }));
+    let visual = root.join(format!("glip_feats/video_clips_hand__5__microwave_8__{name}.npy"));
+    assert_eq!(c.features, Some(FeatureRef { path: visual.clone(), frames: 0..7 }));
     let (rows, shape) = madiff_data::features::load_features(c.features.as_ref().unwrap()).unwrap();
     assert_eq!(shape, [2, 7, 12]);
     assert_eq!(rows.len(), 7 * 168);

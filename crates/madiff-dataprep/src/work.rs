@@ -157,7 +157,7 @@ impl FrameNet {
 /// resized to 384×224 and letterboxed; a user's ONNX model: frames resized to its `input_size`
 /// and normalised as its spec says, the tap average-pooled to 7×12), written to `out` as an
 /// (F, C, 7, 12) float32 `.npy`: the official `glip_feats/` layout, which
-/// `features.source = "npy"` reads with `model.glip_channels = C`.
+/// `features.source = "npy"` reads with `model.visual_channels = C`.
 pub fn feature_maps(job: &JobInput, out: &Path, net: &mut FrameNet) -> Result<()> {
     let mut reader = open(&job.frames)?;
     let (mut data, mut frames, mut batch) = (Vec::new(), 0usize, Vec::new());

@@ -86,7 +86,7 @@ impl Experiment {
                 Net::Seq2seq(madiff_model::seq2seq::Seq2Seq::new(&cfg.model, cfg.seq2seq.hidden, &store)?)
             }
         };
-        let c = cfg.model.glip_channels;
+        let c = cfg.model.visual_channels;
         let features: Box<dyn FeatureSource + Send + Sync> = match cfg.features.source {
             FeatureKind::Backbone => Box::new(Backbone::new(
                 &store.root().pp("backbone"),
@@ -183,7 +183,7 @@ impl Experiment {
             .then_some(self.cfg.features.input_size),
             glimpse: (self.cfg.features.glimpse > 0.0).then_some(self.cfg.features.glimpse),
             npy_channels: (self.cfg.features.source == FeatureKind::Npy)
-                .then_some(self.cfg.model.glip_channels),
+                .then_some(self.cfg.model.visual_channels),
         }
     }
 
@@ -195,15 +195,15 @@ impl Experiment {
         let motion: Vec<f32> = items.iter().flat_map(|p| p.motion.iter().copied()).collect();
         let n_valid: Vec<usize> = items.iter().map(|p| p.n_valid).collect();
         let n_obs: Vec<usize> = items.iter().map(|p| p.n_obs).collect();
-        let mut glip = self.features.batch_features(items, l)?;
-        if matches!(self.net, Net::Seq2seq(_)) && glip.dim(1)? == 1 {
+        let mut visual = self.features.batch_features(items, l)?;
+        if matches!(self.net, Net::Seq2seq(_)) && visual.dim(1)? == 1 {
             // Seq2Seq pools one map per frame: give every slot the shared map.
-            let d = glip.dims().to_vec();
-            glip = glip.broadcast_as((b, l, d[2], d[3], d[4]))?.contiguous()?;
+            let d = visual.dims().to_vec();
+            visual = visual.broadcast_as((b, l, d[2], d[3], d[4]))?.contiguous()?;
         }
         let batch = Batch {
             traj: Tensor::from_vec(traj, (b, l, 2), &self.device)?,
-            glip,
+            visual,
             motion: Tensor::from_vec(motion, (b, l, 3, 3), &self.device)?,
             n_valid: n_valid.clone(),
         };

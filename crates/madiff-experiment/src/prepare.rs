@@ -28,7 +28,7 @@ pub struct Prepared {
     /// (3, h, w) RGB of the last observed frame in [−0.5, 0.5], when the backbone needs it.
     pub image: Option<Vec<f32>>,
     /// (L, C, 7, 12) precomputed feature maps, when read from `.npy`.
-    pub glip: Option<Vec<f32>>,
+    pub visual: Option<Vec<f32>>,
     /// Frame size in pixels (the units of pixel homographies).
     pub frame_size: (u32, u32),
     /// The point `traj` is measured from (normalised `[0,1]` canvas coordinates).
@@ -132,7 +132,7 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &ClipPrepOptions) -> Result<
         }
         (None, _) => None,
     };
-    let glip = match opts.npy_channels {
+    let visual = match opts.npy_channels {
         Some(c) => Some(load_features(clip, n, l, c)?),
         None => None,
     };
@@ -143,7 +143,7 @@ pub fn prepare_one(index: usize, clip: &Clip, opts: &ClipPrepOptions) -> Result<
         traj,
         motion,
         image,
-        glip,
+        visual,
         frame_size: clip.frame_size,
         origin,
         goal,
@@ -521,7 +521,7 @@ mod tests {
             npy_channels: Some(2),
             ..options(6, MotionUnits::Pixels, Origin::CanvasCentre)
         };
-        let g = prepare_one(0, &c, &opts).unwrap().glip.unwrap();
+        let g = prepare_one(0, &c, &opts).unwrap().visual.unwrap();
         assert_eq!(g.len(), 6 * 168);
         assert_eq!((g[0], g[167], g[168], g[4 * 168 + 5]), (2000.0, 2167.0, 3000.0, 6005.0));
         assert!(g[5 * 168..].iter().all(|&v| v == 0.0));

@@ -19,7 +19,7 @@ fn assert_official_recipe(cfg: &TrainConfig) {
     assert_eq!((cfg.method, cfg.preset), (Method::Madiff, Preset::Official));
     assert_eq!(cfg.losses, LossWeights::official());
     assert_eq!(cfg.features.source, FeatureKind::Npy);
-    assert_eq!(cfg.model.glip_channels, 256);
+    assert_eq!(cfg.model.visual_channels, 256);
     let o = &cfg.optim;
     // AdamW at a constant 1e-4 (the release never steps its cosine schedule), batch 64,
     // 800 epochs, decay 0.01 but none on the denoiser, no EMA.

@@ -191,8 +191,8 @@ impl<'a> Shapes<'a> {
 /// * From layer 0's mixer: `expand` = (rows of `in_proj.weight` / 2) / d_model, `d_conv` =
 ///   dim 2 of `conv1d.weight`, `d_state` = dim 1 of `A_log`, `dt_rank` = dim 1 of
 ///   `dt_proj.weight` (kept as `Some` only when it differs from ceil(d_model/16)).
-/// * `glip_channels` = dim 1 of `glip_encoder.conv1x1.weight`; the cell count c = dim 1 of
-///   `glip_encoder.feat_embed.0.weight` gives `glip_h` = 7, `glip_w` = c/7 when 7 divides c,
+/// * `visual_channels` = dim 1 of `glip_encoder.conv1x1.weight`; the cell count c = dim 1 of
+///   `glip_encoder.feat_embed.0.weight` gives `visual_h` = 7, `visual_w` = c/7 when 7 divides c,
 ///   else 1 × c.
 /// * `loc_mid` = rows of `loc_encoder.fc1.weight`; `post_h1`, `post_h2` = rows of
 ///   `post_encoder.feat_embed.0.weight` and `.1.weight`; `max_positions` = rows of
@@ -258,9 +258,9 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
     let rank = s.dim(&format!("{l0}mixer.dt_proj.weight"), 1)?;
     let dt_rank = (rank != d_model.div_ceil(16)).then_some(rank);
 
-    let glip_channels = s.dim("glip_encoder.conv1x1.weight", 1)?;
+    let visual_channels = s.dim("glip_encoder.conv1x1.weight", 1)?;
     let cells = s.dim("glip_encoder.feat_embed.0.weight", 1)?;
-    let (glip_h, glip_w) = if cells % 7 == 0 { (7, cells / 7) } else { (1, cells) };
+    let (visual_h, visual_w) = if cells % 7 == 0 { (7, cells / 7) } else { (1, cells) };
     let loc_mid = s.dim("loc_encoder.fc1.weight", 0)?;
     let post_h1 = s.dim("post_encoder.feat_embed.0.weight", 0)?;
     let post_h2 = s.dim("post_encoder.feat_embed.1.weight", 0)?;
@@ -278,9 +278,9 @@ pub fn infer_config(tensors: &[(String, Tensor)], path: &Path) -> Result<ModelCo
         d_conv,
         d_state,
         dt_rank,
-        glip_channels,
-        glip_h,
-        glip_w,
+        visual_channels,
+        visual_h,
+        visual_w,
         loc_mid,
         post_h1,
         post_h2,
@@ -584,7 +584,7 @@ mod tests {
         assert_eq!((c.expand, c.d_conv, c.d_state), (2, 4, 16));
         assert_eq!(c.dt_rank, None);
         assert_eq!(c.dt_rank(), 4);
-        assert_eq!((c.glip_channels, c.glip_h, c.glip_w), (8, 7, 12));
+        assert_eq!((c.visual_channels, c.visual_h, c.visual_w), (8, 7, 12));
         assert_eq!((c.loc_mid, c.post_h1, c.post_h2), (16, 16, 8));
         assert_eq!(c.max_positions, 1000);
         assert_eq!(c.scan, ScanDirection::Forward);

@@ -74,11 +74,14 @@ pub struct ModelConfig {
     #[serde(default)]
     pub dt_rank: Option<usize>,
     /// Channels of the visual feature map (GLIP: 256).
-    pub glip_channels: usize,
+    #[serde(alias = "glip_channels")]
+    pub visual_channels: usize,
     /// Height of the visual feature map (GLIP P7: 7).
-    pub glip_h: usize,
+    #[serde(alias = "glip_h")]
+    pub visual_h: usize,
     /// Width of the visual feature map (GLIP P7: 12).
-    pub glip_w: usize,
+    #[serde(alias = "glip_w")]
+    pub visual_w: usize,
     /// Hidden width of LocEncoder (official 256).
     pub loc_mid: usize,
     /// First hidden width of PostEncoder (official 256).
@@ -104,7 +107,7 @@ pub struct ModelConfig {
     #[serde(default)]
     pub denoiser: DenoiserKind,
     /// Whether visual features enter the latent. `false` is the trajectory-only ablation: no
-    /// GLIPEncoder is built, `Batch::glip` is ignored and PreEncoder sees zeros in its visual
+    /// GLIPEncoder is built, `Batch::visual` is ignored and PreEncoder sees zeros in its visual
     /// half, so F = W_loc·p + b is a location-only fusion with unchanged parameter shapes.
     #[serde(default = "default_true")]
     pub use_visual: bool,
@@ -150,9 +153,9 @@ impl ModelConfig {
             d_conv: 4,
             d_state: 16,
             dt_rank: None,
-            glip_channels: 256,
-            glip_h: 7,
-            glip_w: 12,
+            visual_channels: 256,
+            visual_h: 7,
+            visual_w: 12,
             loc_mid: 256,
             post_h1: 256,
             post_h2: 64,
@@ -179,7 +182,7 @@ impl ModelConfig {
         Self {
             hidden: 32,
             n_layers: 2,
-            glip_channels: 8,
+            visual_channels: 8,
             loc_mid: 16,
             post_h1: 16,
             post_h2: 8,
@@ -220,8 +223,8 @@ impl ModelConfig {
     }
 
     /// Spatial cells of the visual feature map (7·12 = 84 for GLIP P7).
-    pub fn glip_cells(&self) -> usize {
-        self.glip_h * self.glip_w
+    pub fn visual_cells(&self) -> usize {
+        self.visual_h * self.visual_w
     }
 
     /// Checks that every size is usable, naming the first bad field.
@@ -232,9 +235,9 @@ impl ModelConfig {
             ("expand", self.expand),
             ("d_conv", self.d_conv),
             ("d_state", self.d_state),
-            ("glip_channels", self.glip_channels),
-            ("glip_h", self.glip_h),
-            ("glip_w", self.glip_w),
+            ("visual_channels", self.visual_channels),
+            ("visual_h", self.visual_h),
+            ("visual_w", self.visual_w),
             ("loc_mid", self.loc_mid),
             ("post_h1", self.post_h1),
             ("post_h2", self.post_h2),
@@ -272,7 +275,7 @@ mod tests {
         assert_eq!(c.d_model(), 1024);
         assert_eq!(c.d_inner(), 2048);
         assert_eq!(c.dt_rank(), 64);
-        assert_eq!(c.glip_cells(), 84);
+        assert_eq!(c.visual_cells(), 84);
     }
 
     #[test]

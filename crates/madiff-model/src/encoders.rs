@@ -18,7 +18,7 @@ pub struct GlipEncoder {
 impl GlipEncoder {
     /// Creates `glip_encoder.conv1x1.weight` (H, C, 1, 1) and `glip_encoder.feat_embed.0.weight`.
     pub fn new(cfg: &ModelConfig, s: &Scope) -> Result<Self> {
-        let (c, h, cells) = (cfg.glip_channels, cfg.hidden, cfg.glip_cells());
+        let (c, h, cells) = (cfg.visual_channels, cfg.hidden, cfg.visual_cells());
         let conv = s.pp("conv1x1").param("weight", &[h, c, 1, 1], Init::Uniform(1.0 / (c as f32).sqrt()))?;
         let pool =
             s.pp("feat_embed.0").param("weight", &[1, cells], Init::Uniform(1.0 / (cells as f32).sqrt()))?;
@@ -29,10 +29,10 @@ impl GlipEncoder {
     ///
     /// Conv and pooling are both linear and per cell, so pooling first (C·84 → C) and then
     /// projecting (C → H) computes the same map with 84× fewer operations.
-    pub fn forward(&self, glip: &Tensor) -> candle_core::Result<Tensor> {
-        let dims = glip.dims();
+    pub fn forward(&self, visual: &Tensor) -> candle_core::Result<Tensor> {
+        let dims = visual.dims();
         let (b, l) = (dims[0], dims[1]);
-        let pooled = glip.reshape((b * l * self.channels, self.cells))?.matmul(&self.pool.t()?)?;
+        let pooled = visual.reshape((b * l * self.channels, self.cells))?.matmul(&self.pool.t()?)?;
         let h = self.conv.dim(0)?;
         let w = self.conv.reshape((h, self.channels))?;
         pooled.reshape((b * l, self.channels))?.matmul(&w.t()?)?.reshape((b, l, h))
@@ -74,8 +74,8 @@ impl PreEncoder {
     }
 
     /// f = Linear(concat[g, p]): the clean diffusion latent x0 (B, L, H).
-    pub fn forward(&self, glip: &Tensor, loc: &Tensor) -> candle_core::Result<Tensor> {
-        self.lin.forward(&Tensor::cat(&[glip, loc], 2)?)
+    pub fn forward(&self, visual: &Tensor, loc: &Tensor) -> candle_core::Result<Tensor> {
+        self.lin.forward(&Tensor::cat(&[visual, loc], 2)?)
     }
 }
 

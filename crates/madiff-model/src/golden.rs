@@ -75,9 +75,9 @@ pub fn config_from_metadata(
         expand: g("expand")?,
         d_conv: g("d_conv")?,
         d_state: g("d_state")?,
-        glip_channels: g("glip_channels")?,
-        glip_h: g("glip_h")?,
-        glip_w: g("glip_w")?,
+        visual_channels: g("glip_channels")?,
+        visual_h: g("glip_h")?,
+        visual_w: g("glip_w")?,
         loc_mid: g("loc_mid")?,
         post_h1: g("post_h1")?,
         post_h2: g("post_h2")?,
@@ -179,7 +179,7 @@ pub fn run_on(path: &Path, kernels: Kernels, dev: &Device) -> Result<GoldenRepor
     got.insert("input.mask_future".into(), (masks.future.clone(), false));
     let batch = Batch {
         traj,
-        glip: gold.get("input.glip")?.clone(),
+        visual: gold.get("input.glip")?.clone(),
         motion: gold.get("input.motion_test")?.clone(),
         n_valid: n_valid.clone(),
     };
@@ -187,7 +187,7 @@ pub fn run_on(path: &Path, kernels: Kernels, dev: &Device) -> Result<GoldenRepor
     got.insert("input.motion_test".into(), (held, false));
     let enc = model.encode(&batch, &masks)?;
     got.insert("encode.motion".into(), (enc.motion.clone(), false));
-    got.insert("encode.glip".into(), (enc.glip.clone(), false));
+    got.insert("encode.glip".into(), (enc.visual.clone(), false));
     got.insert("encode.loc".into(), (enc.loc.clone(), false));
     got.insert("encode.latent".into(), (enc.latent.clone(), false));
     got.insert("encode.decoded_latent".into(), (model.decode(&enc.latent)?, false));

@@ -19,7 +19,7 @@ pub struct Batch {
     pub traj: Tensor,
     /// (B, L, C, h, w) visual feature maps; ignored (any shape) by a trajectory-only model
     /// (`ModelConfig::use_visual` false).
-    pub glip: Tensor,
+    pub visual: Tensor,
     /// (B, L, 3, 3) homographies frame → canvas (zeros on padding).
     pub motion: Tensor,
     /// Valid frames per clip (n ≤ L).
@@ -27,11 +27,11 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// Errors naming the first field (`traj`, `glip`, `motion`) holding a non-finite value.
+    /// Errors naming the first field (`traj`, `visual`, `motion`) holding a non-finite value.
     /// Copies every tensor to the host, so it is not part of [`Madiff::encode`]; data loaders
     /// check their values where they are read.
     pub fn check_finite(&self) -> Result<()> {
-        for (name, t) in [("traj", &self.traj), ("glip", &self.glip), ("motion", &self.motion)] {
+        for (name, t) in [("traj", &self.traj), ("visual", &self.visual), ("motion", &self.motion)] {
             let v = t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
             if let Some(i) = v.iter().position(|v| !v.is_finite()) {
                 return Err(Error::input(name, format!("non-finite value at flat index {i}")));
@@ -95,7 +95,7 @@ pub struct Encoded {
     /// MotionEncoder output (B, L, H); zeros for a model without egomotion.
     pub motion: Tensor,
     /// GLIPEncoder output (B, L, H); zeros for a trajectory-only model.
-    pub glip: Tensor,
+    pub visual: Tensor,
     /// LocEncoder output of traj·mask_valid (B, L, H).
     pub loc: Tensor,
     /// PreEncoder output f (B, L, H): the diffusion latent x0.
@@ -145,7 +145,7 @@ impl Madiff {
     }
 
     /// Checks a batch's shapes and its `n_valid` against them, naming the first bad field
-    /// (`glip` only when the model uses visual features). Reads dimensions only, so the tensors
+    /// (`visual` only when the model uses visual features). Reads dimensions only, so the tensors
     /// may stay on the device; [`Batch::check_finite`] checks the values.
     pub fn check_batch(&self, b: &Batch) -> Result<()> {
         let (bs, l, _) = match b.traj.dims() {
@@ -156,8 +156,8 @@ impl Madiff {
         let mut checks: Vec<(&str, &Tensor, Vec<usize>)> = vec![("motion", &b.motion, vec![bs, l, 3, 3])];
         if c.use_visual {
             // One map per slot, or one map per clip shared by every slot (L = 1).
-            let gl = if b.glip.dims().get(1) == Some(&1) { 1 } else { l };
-            checks.insert(0, ("glip", &b.glip, vec![bs, gl, c.glip_channels, c.glip_h, c.glip_w]));
+            let gl = if b.visual.dims().get(1) == Some(&1) { 1 } else { l };
+            checks.insert(0, ("visual", &b.visual, vec![bs, gl, c.visual_channels, c.visual_h, c.visual_w]));
         }
         for (name, t, want) in checks {
             if t.dims() != want.as_slice() {
@@ -177,12 +177,12 @@ impl Madiff {
     pub fn encode(&self, b: &Batch, masks: &Masks) -> Result<Encoded> {
         self.check_batch(b)?;
         let loc = self.loc_encoder.forward(&b.traj.broadcast_mul(&masks.valid.unsqueeze(2)?)?)?;
-        let glip = match &self.glip_encoder {
+        let visual = match &self.glip_encoder {
             // A per-clip map (L = 1) is encoded once and shared by every slot.
-            Some(enc) if b.glip.dim(1)? == 1 && loc.dim(1)? > 1 => {
-                enc.forward(&b.glip)?.broadcast_as(loc.shape())?.contiguous()?
+            Some(enc) if b.visual.dim(1)? == 1 && loc.dim(1)? > 1 => {
+                enc.forward(&b.visual)?.broadcast_as(loc.shape())?.contiguous()?
             }
-            Some(enc) => enc.forward(&b.glip)?,
+            Some(enc) => enc.forward(&b.visual)?,
             // Trajectory-only: PreEncoder's visual half sees zeros, a location-only fusion.
             None => loc.zeros_like()?,
         };
@@ -191,8 +191,8 @@ impl Madiff {
             // Unused by a denoiser without egomotion; zeros keep the shapes uniform.
             None => loc.zeros_like()?,
         };
-        let latent = self.pre_encoder.forward(&glip, &loc)?;
-        Ok(Encoded { motion, glip, loc, latent })
+        let latent = self.pre_encoder.forward(&visual, &loc)?;
+        Ok(Encoded { motion, visual, loc, latent })
     }
 
     /// Decodes latents (B, L, H) to centred waypoints (B, L, 2).
@@ -202,8 +202,8 @@ impl Madiff {
 
     /// Re-encodes waypoints (B, L, 2) and fuses them with visual features g (B, L, H): the
     /// discrete → continuous half of the CDC operation.
-    pub fn reencode(&self, traj: &Tensor, glip: &Tensor) -> Result<Tensor> {
-        Ok(self.pre_encoder.forward(glip, &self.loc_encoder.forward(traj)?)?)
+    pub fn reencode(&self, traj: &Tensor, visual: &Tensor) -> Result<Tensor> {
+        Ok(self.pre_encoder.forward(visual, &self.loc_encoder.forward(traj)?)?)
     }
 }
 
@@ -220,7 +220,7 @@ impl LatentDenoiser for Madiff {
 
     /// PreEncoder(g, LocEncoder(traj)) with the encoded visual features g.
     fn reencode(&self, traj: &Tensor, cond: &Encoded) -> Result<Tensor> {
-        Madiff::reencode(self, traj, &cond.glip)
+        Madiff::reencode(self, traj, &cond.visual)
     }
 
     /// HOIMamba with concatenated egomotion and causal scans, on f32 CPU tensors:

@@ -36,11 +36,11 @@ pub struct Seq2SeqConfig {
     /// Width of each input embedding (waypoint and, when used, visual).
     pub embed: usize,
     /// Channels of the visual feature maps (GLIP: 256).
-    pub glip_channels: usize,
+    pub visual_channels: usize,
     /// Height of the visual feature maps (GLIP P7: 7).
-    pub glip_h: usize,
+    pub visual_h: usize,
     /// Width of the visual feature maps (GLIP P7: 12).
-    pub glip_w: usize,
+    pub visual_w: usize,
     /// Whether the encoder sees the pooled visual features (false: waypoints only).
     #[serde(default = "default_true")]
     pub use_visual: bool,
@@ -57,9 +57,9 @@ impl Seq2SeqConfig {
         Self {
             hidden,
             embed: (hidden / 2).max(1),
-            glip_channels: cfg.glip_channels,
-            glip_h: cfg.glip_h,
-            glip_w: cfg.glip_w,
+            visual_channels: cfg.visual_channels,
+            visual_h: cfg.visual_h,
+            visual_w: cfg.visual_w,
             use_visual: cfg.use_visual,
         }
     }
@@ -69,9 +69,9 @@ impl Seq2SeqConfig {
         let fields = [
             ("hidden", self.hidden),
             ("embed", self.embed),
-            ("glip_channels", self.glip_channels),
-            ("glip_h", self.glip_h),
-            ("glip_w", self.glip_w),
+            ("visual_channels", self.visual_channels),
+            ("visual_h", self.visual_h),
+            ("visual_w", self.visual_w),
         ];
         match fields.iter().find(|(_, v)| *v == 0) {
             Some((name, _)) => Err(format!("seq2seq config field `{name}` must be positive")),
@@ -163,7 +163,7 @@ impl Seq2Seq {
         let (h, e) = (cfg.hidden, cfg.embed);
         let loc_embed = Linear::new(&s.pp("loc_embed"), 2, e, true)?;
         let visual_embed = match cfg.use_visual {
-            true => Some(Linear::new(&s.pp("visual_embed"), cfg.glip_channels, e, true)?),
+            true => Some(Linear::new(&s.pp("visual_embed"), cfg.visual_channels, e, true)?),
             false => None,
         };
         let enc_in = if cfg.use_visual { 2 * e } else { e };
@@ -182,7 +182,7 @@ impl Seq2Seq {
         &self.cfg
     }
 
-    /// Checks the batch and masks, naming the first bad field (`glip` only with visual input).
+    /// Checks the batch and masks, naming the first bad field (`visual` only with visual input).
     fn check(&self, b: &Batch, masks: &Masks) -> Result<(usize, usize)> {
         let (bs, l, two) = b
             .traj
@@ -194,11 +194,14 @@ impl Seq2Seq {
         let c = &self.cfg;
         let mut checks = vec![("traj", &b.traj)];
         if c.use_visual {
-            let want = [bs, l, c.glip_channels, c.glip_h, c.glip_w];
-            if b.glip.dims() != want {
-                return Err(Error::input("glip", format!("shape {:?}, expected {want:?}", b.glip.dims())));
+            let want = [bs, l, c.visual_channels, c.visual_h, c.visual_w];
+            if b.visual.dims() != want {
+                return Err(Error::input(
+                    "visual",
+                    format!("shape {:?}, expected {want:?}", b.visual.dims()),
+                ));
             }
-            checks.push(("glip", &b.glip));
+            checks.push(("visual", &b.visual));
         }
         for (name, t) in checks {
             let bad = t.flatten_all()?.to_vec1::<f32>()?.iter().position(|v| !v.is_finite());
@@ -227,9 +230,9 @@ impl Seq2Seq {
         let loc = self.loc_embed.forward(&past)?.gelu_erf()?;
         let x = match &self.visual_embed {
             Some(lin) => {
-                let c = self.cfg.glip_channels;
-                let cells = self.cfg.glip_h * self.cfg.glip_w;
-                let pooled = batch.glip.reshape((bs, l, c, cells))?.mean(3)?;
+                let c = self.cfg.visual_channels;
+                let cells = self.cfg.visual_h * self.cfg.visual_w;
+                let pooled = batch.visual.reshape((bs, l, c, cells))?.mean(3)?;
                 Tensor::cat(&[&loc, &lin.forward(&pooled)?.gelu_erf()?], 2)?
             }
             None => loc,
@@ -276,7 +279,7 @@ mod tests {
     use crate::diffusion::{NoiseSource, SeededNoise};
 
     fn cfg() -> Seq2SeqConfig {
-        Seq2SeqConfig { hidden: 8, embed: 4, glip_channels: 3, glip_h: 2, glip_w: 2, use_visual: true }
+        Seq2SeqConfig { hidden: 8, embed: 4, visual_channels: 3, visual_h: 2, visual_w: 2, use_visual: true }
     }
 
     fn batch(n_valid: &[usize], len: usize) -> Batch {
@@ -285,7 +288,7 @@ mod tests {
         let b = n_valid.len();
         Batch {
             traj: (rng.draw(&[b, len, 2], &dev).unwrap() * 0.2).unwrap(),
-            glip: rng.draw(&[b, len, 3, 2, 2], &dev).unwrap(),
+            visual: rng.draw(&[b, len, 3, 2, 2], &dev).unwrap(),
             motion: Tensor::zeros((b, len, 3, 3), candle_core::DType::F32, &dev).unwrap(),
             n_valid: n_valid.to_vec(),
         }
@@ -323,8 +326,8 @@ mod tests {
         let model = Seq2Seq::from_config(&cfg(), &store).unwrap();
         let mut b = batch(&[6], 6);
         let masks = Masks::new(&b.n_valid, 6, &Device::Cpu).unwrap();
-        b.glip = Tensor::zeros((1, 6, 4, 2, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
-        assert!(model.loss(&b, &masks).unwrap_err().to_string().contains("glip"));
+        b.visual = Tensor::zeros((1, 6, 4, 2, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
+        assert!(model.loss(&b, &masks).unwrap_err().to_string().contains("visual"));
         let b = batch(&[6], 6);
         let other = Masks::new(&[6], 8, &Device::Cpu).unwrap();
         assert!(model.predict(&b, &other).unwrap_err().to_string().contains("masks"));

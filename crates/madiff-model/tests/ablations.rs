@@ -208,17 +208,17 @@ fn trajectory_only_models_ignore_visual_features() {
         let masks = Masks::new(&b.n_valid, LEN, &Device::Cpu).unwrap();
         let e1 = model.encode(&b, &masks).unwrap();
         // Other values, even another shape: ignored.
-        b.glip = Tensor::ones((2, LEN, 1), DType::F32, &Device::Cpu).unwrap();
+        b.visual = Tensor::ones((2, LEN, 1), DType::F32, &Device::Cpu).unwrap();
         let e2 = model.encode(&b, &masks).unwrap();
         assert_eq!(values(&e1.latent), values(&e2.latent));
-        assert_eq!(values(&e1.glip), vec![0.0; 2 * LEN * cfg.hidden]);
+        assert_eq!(values(&e1.visual), vec![0.0; 2 * LEN * cfg.hidden]);
     }
     // With visual features the same change is rejected by name.
     let model = Madiff::new(&tiny(), &ParamStore::new(&Device::Cpu, 1, false)).unwrap();
     let mut b = batch(&tiny(), &[LEN], LEN, 3);
     let masks = Masks::new(&b.n_valid, LEN, &Device::Cpu).unwrap();
-    b.glip = Tensor::ones((1, LEN, 1), DType::F32, &Device::Cpu).unwrap();
-    assert!(model.encode(&b, &masks).unwrap_err().to_string().contains("glip"));
+    b.visual = Tensor::ones((1, LEN, 1), DType::F32, &Device::Cpu).unwrap();
+    assert!(model.encode(&b, &masks).unwrap_err().to_string().contains("visual"));
 }
 
 fn seq_cfg(use_visual: bool) -> Seq2SeqConfig {
@@ -282,8 +282,11 @@ fn seq2seq_predicts_only_from_the_past() {
     let future = Tensor::ones((1, 4, 2), DType::F32, &dev).unwrap();
     b.traj = b.traj.slice_assign(&[0..1, 6..LEN, 0..2], &future).unwrap();
     let g = tiny();
-    let gf = Tensor::ones((1, 4, g.glip_channels, g.glip_h, g.glip_w), DType::F32, &dev).unwrap();
-    b.glip = b.glip.slice_assign(&[0..1, 6..LEN, 0..g.glip_channels, 0..g.glip_h, 0..g.glip_w], &gf).unwrap();
+    let gf = Tensor::ones((1, 4, g.visual_channels, g.visual_h, g.visual_w), DType::F32, &dev).unwrap();
+    b.visual = b
+        .visual
+        .slice_assign(&[0..1, 6..LEN, 0..g.visual_channels, 0..g.visual_h, 0..g.visual_w], &gf)
+        .unwrap();
     assert_eq!(values(&p1), values(&model.predict(&b, &masks).unwrap()));
 }
 

@@ -188,9 +188,9 @@ fn bad_inputs_name_the_field() {
     short.n_valid = vec![9];
     short.traj = b.traj.clone();
     assert!(model.encode(&short, &masks).unwrap_err().to_string().contains("n_valid"));
-    let b = batch(&ModelConfig { glip_channels: 3, ..cfg.clone() }, &[8], 8, 4);
+    let b = batch(&ModelConfig { visual_channels: 3, ..cfg.clone() }, &[8], 8, 4);
     let err = model.encode(&b, &masks).unwrap_err().to_string();
-    assert!(err.contains("glip"), "{err}");
+    assert!(err.contains("visual"), "{err}");
     assert!(Masks::new(&[9], 8, &Device::Cpu).unwrap_err().to_string().contains("n_valid"));
 }
 

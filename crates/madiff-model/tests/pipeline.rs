@@ -62,7 +62,7 @@ fn reference(
         let mut x0 = model.denoiser.forward(&x, &vec![t as f32; b], &enc.motion).unwrap();
         if let Some(grid) = &opts.cdc {
             let px = grid.round(&model.decode(&x0).unwrap()).unwrap();
-            x0 = fut3.where_cond_f32(&model.reencode(&px, &enc.glip).unwrap(), &x0).unwrap();
+            x0 = fut3.where_cond_f32(&model.reencode(&px, &enc.visual).unwrap(), &x0).unwrap();
         }
         let z = noise.draw(f.dims(), &dev).unwrap().affine(tau, 0.0).unwrap();
         x = match opts.kind {
@@ -165,7 +165,7 @@ fn schedulers_built_by_hand_equal_the_options_and_many_samples_equal_a_tiled_run
     let tile = |t: &Tensor| Tensor::cat(&vec![t; k], 0).unwrap();
     let enc_k = Encoded {
         motion: tile(&enc.motion),
-        glip: tile(&enc.glip),
+        visual: tile(&enc.visual),
         loc: tile(&enc.loc),
         latent: tile(&enc.latent),
     };
@@ -371,7 +371,7 @@ fn the_pipeline_runs_any_latent_denoiser_and_anchors_the_past() {
     let dev = Device::Cpu;
     let latent = SeededNoise::new(1).draw(&[2, 6, 2], &dev).unwrap();
     let z = latent.zeros_like().unwrap();
-    let cond = Encoded { motion: z.clone(), glip: z.clone(), loc: z, latent: latent.clone() };
+    let cond = Encoded { motion: z.clone(), visual: z.clone(), loc: z, latent: latent.clone() };
     let masks = Masks::new(&[6, 4], 6, &dev).unwrap(); // n_obs 3 and 2
     for kind in [SamplerKind::Ddpm, SamplerKind::Ddim] {
         let opts = SampleOptions { kind, ..SampleOptions::official() };

@@ -208,7 +208,7 @@ impl Forecaster {
                 let clip_maps = &data[i * t * per..(i + 1) * t * per];
                 // The maps of the waypoints kept (the last `n_obs` of the T observed).
                 let kept = &clip_maps[(t - p.n_obs) * per..];
-                p.glip = Some(window_maps(kept, per, p.n_valid, self.exp.cfg.run.max_len));
+                p.visual = Some(window_maps(kept, per, p.n_valid, self.exp.cfg.run.max_len));
             }
         }
         let preds = predict_prepared(&self.exp, &built, &prepared, k, seed, false)?;
@@ -261,7 +261,7 @@ fn check(f: &Forecaster, c: &ClipBatch<'_>, k: usize) -> Result<()> {
     match (needs, c.visual) {
         ("none", Visual::None) => Ok(()),
         ("maps", Visual::Maps { data, channels }) => {
-            let want = f.exp.cfg.model.glip_channels;
+            let want = f.exp.cfg.model.visual_channels;
             if channels != want {
                 return Err(BindError::input(
                     "features",
@@ -280,7 +280,7 @@ fn check(f: &Forecaster, c: &ClipBatch<'_>, k: usize) -> Result<()> {
         (needs, got) => {
             let what = match needs {
                 "none" => "no features (features=None)".to_string(),
-                "maps" => format!("(T, {}, 7, 12) feature maps per clip", f.exp.cfg.model.glip_channels),
+                "maps" => format!("(T, {}, 7, 12) feature maps per clip", f.exp.cfg.model.visual_channels),
                 _ => "the last observed frame of each clip as an (H, W, 3) uint8 image".to_string(),
             };
             let given = match got {
@@ -342,7 +342,7 @@ mod tests {
         std::fs::write(
             &cfg,
             format!(
-                "preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nglip_channels = 4\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"{source}\"\n[run]\nmax_len = 12\n"
+                "preset = \"small\"\n[model]\nhidden = 16\nn_layers = 1\nvisual_channels = 4\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n[features]\nsource = \"{source}\"\n[run]\nmax_len = 12\n"
             ),
         )
         .unwrap();
@@ -428,7 +428,7 @@ mod tests {
             concat!(env!("CARGO_MANIFEST_DIR"), "/../madiff-model/tests/fixtures/madiff_small.pth.tar");
         let f = Forecaster::load(Path::new(fixture), "cpu").unwrap();
         assert_eq!(f.visual_input(), "maps");
-        assert_eq!(f.exp.cfg.model.glip_channels, 8);
+        assert_eq!(f.exp.cfg.model.visual_channels, 8);
         let e = Forecaster::load(Path::new("/nonexistent/run"), "cpu").err().expect("no run there");
         assert!(e.message.contains("/nonexistent/run"), "{}", e.message);
     }

@@ -118,7 +118,7 @@ impl PyForecaster {
     /// Channels of the feature maps.
     #[getter]
     fn map_channels(&self) -> usize {
-        self.inner.exp.cfg.model.glip_channels
+        self.inner.exp.cfg.model.visual_channels
     }
 
     /// The experiment configuration as JSON text.

@@ -359,7 +359,7 @@ impl Drop for StreamState {
 /// refused for any other run.
 fn check_map(shared: &Shared, map: Option<Vec<f32>>) -> Result<Option<Vec<f32>>, FrameError> {
     let cfg = &shared.exp.cfg;
-    let c = cfg.model.glip_channels;
+    let c = cfg.model.visual_channels;
     match (cfg.features.source, map) {
         (FeatureKind::Npy, None) => Err(FrameError::new(
             "features",

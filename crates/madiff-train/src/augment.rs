@@ -173,7 +173,7 @@ mod tests {
             goal: Some([0.1, -0.2]),
             located_goal: Some([0.1, -0.2, 0.7]),
             canvas: madiff_data::Canvas::Local,
-            glip: None,
+            visual: None,
             frame_size: (320, 180),
             origin: [0.5, 0.5],
         };

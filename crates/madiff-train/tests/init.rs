@@ -13,7 +13,7 @@ seed = 3
 [model]
 hidden = 16
 n_layers = 1
-glip_channels = 4
+visual_channels = 4
 loc_mid = 8
 post_h1 = 16
 post_h2 = 8
@@ -110,7 +110,7 @@ fn init_reads_an_official_checkpoint() {
     let path = Path::new(OFFICIAL);
     let exp = Experiment::new(
         &cfg(
-            "[model]\nhidden = 32\nn_layers = 2\nglip_channels = 8\nloc_mid = 16\npost_h1 = 16\npost_h2 = 8",
+            "[model]\nhidden = 32\nn_layers = 2\nvisual_channels = 8\nloc_mid = 16\npost_h1 = 16\npost_h2 = 8",
         ),
         &Device::Cpu,
         true,

@@ -15,7 +15,7 @@ seed = 3
 [model]
 hidden = 16
 n_layers = 1
-glip_channels = 4
+visual_channels = 4
 loc_mid = 8
 post_h1 = 16
 post_h2 = 8
@@ -310,7 +310,7 @@ fn the_goal_detector_trains_first_stays_frozen_and_resumption_stays_exact() {
         &format!(
             "{}\n{}",
             TINY.replace("source = \"none\"", "source = \"backbone\"\ninput_size = [24, 14]\nblocks = 1")
-                .replace("glip_channels = 4", "glip_channels = 16"),
+                .replace("visual_channels = 4", "visual_channels = 16"),
             "[features.goal]\nenabled = true\nwidth = 4\ndepth = 1\nepochs = 3\nbatch_size = 8\n"
         ),
         Path::new("tiny.toml"),

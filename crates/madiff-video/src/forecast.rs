@@ -230,7 +230,7 @@ fn prepare_window(exp: &Experiment, clips: &[Clip], maps: Option<&[&[f32]]>) -> 
     })?;
     let mut prepared = prepare_clips(clips, &popts)?;
     for p in &mut prepared {
-        p.glip = Some(window_maps(maps, channels, p.n_valid, popts.max_len)?);
+        p.visual = Some(window_maps(maps, channels, p.n_valid, popts.max_len)?);
     }
     Ok(prepared)
 }

@@ -118,8 +118,8 @@ pub(super) fn load_clip(root: &Path, id: &str, pkl: &Path, frame: (u32, u32)) ->
     } else {
         None
     };
-    let glip = root.join("glip_feats").join(&flat);
-    let features = if glip.is_file() { Some(glip_handle(&glip, 0..n)?) } else { None };
+    let visual = root.join("glip_feats").join(&flat);
+    let features = if visual.is_file() { Some(glip_handle(&visual, 0..n)?) } else { None };
     Ok(Clip {
         id: id.to_owned(),
         hand: None,

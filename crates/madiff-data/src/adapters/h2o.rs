@@ -77,7 +77,7 @@ pub(super) fn load(root: &Path, split: Split) -> Result<Vec<Clip>, DataError> {
         let t = read_h2o_trajectory(&pkl)?;
         let motion_path = root.join("motion_feats").join(format!("video__{s}.npy"));
         let motion = if motion_path.is_file() { Some(read_homographies(&motion_path)?) } else { None };
-        let glip = root.join("glip_feats").join(format!("video__{s}.npy"));
+        let visual = root.join("glip_feats").join(format!("video__{s}.npy"));
         let video = root.join("video").join(format!("{s}.mp4"));
         let ctx = Ctx {
             sample: &s,
@@ -85,7 +85,7 @@ pub(super) fn load(root: &Path, split: Split) -> Result<Vec<Clip>, DataError> {
             k: t.intrinsics,
             motion: motion.as_deref(),
             motion_path: &motion_path,
-            glip: &glip,
+            visual: &visual,
             video: &video,
         };
         for (hand, segs, key) in [(Hand::Left, &t.left, "left_hand"), (Hand::Right, &t.right, "right_hand")] {
@@ -105,7 +105,7 @@ struct Ctx<'a> {
     k: Intrinsics,
     motion: Option<&'a [Homography]>,
     motion_path: &'a Path,
-    glip: &'a Path,
+    visual: &'a Path,
     video: &'a Path,
 }
 
@@ -152,7 +152,7 @@ impl Ctx<'_> {
             None => None,
         };
         let features =
-            if self.glip.is_file() { Some(glip_handle(self.glip, start..start + len)?) } else { None };
+            if self.visual.is_file() { Some(glip_handle(self.visual, start..start + len)?) } else { None };
         let frames = self.video.is_file().then(|| FrameSource::Video {
             path: self.video.to_path_buf(),
             frames: (start..start + len).collect(),

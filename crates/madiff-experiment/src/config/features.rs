@@ -15,7 +15,7 @@ pub enum FeatureKind {
     None,
     /// torchvision's ImageNet MobileNetV2, frozen, on the last observed frame at 384×224: its
     /// stride-32 (1280×7×12) or stride-16 (96×14×24, pooled to 7×12) map, computed once per
-    /// clip, brought to `glip_channels` by a trained 1×1 projection.
+    /// clip, brought to `visual_channels` by a trained 1×1 projection.
     /// With `finetune_stages = n`, its last n stages (and the head for the stride-32 map) train
     /// with the model instead, on the frozen start's map computed once per clip.
     /// With `[features.goal]`, the goal detector's answer fills the map's last
@@ -23,11 +23,11 @@ pub enum FeatureKind {
     MobilenetV2,
     /// MediaPipe's palm detector (ONNX), frozen, on the last observed frame at 384×224: its
     /// hand-aware 256×12×12 map resampled over the frame's rows to 256×7×12, computed once per
-    /// clip (a 1×1 projection where `glip_channels` is not 256).
+    /// clip (a 1×1 projection where `visual_channels` is not 256).
     Handfeat,
     /// A user's ONNX model (`[features.onnx]`: file, image input, layout, normalisation, tap,
     /// optional text prompt), frozen, on the last observed frame at `input_size`: its tapped map
-    /// average-pooled to C×7×12, computed once per clip, brought to `glip_channels` by a trained
+    /// average-pooled to C×7×12, computed once per clip, brought to `visual_channels` by a trained
     /// 1×1 projection.
     Onnx,
 }

@@ -150,7 +150,7 @@ impl TrainConfig {
         for text in layers {
             let layer: toml::Table = toml::from_str(text)
                 .map_err(|e| ConfigError::caused_by(path, "toml", "not valid TOML", e))?;
-            merge_tables(&mut table, layer);
+            merge_tables(&mut table, rename_former_keys(layer));
         }
         let preset = match table.get("preset") {
             None => Preset::Small,
@@ -199,9 +199,9 @@ impl TrainConfig {
         let backbone = features.source == FeatureKind::Backbone;
         check(self.run.max_len <= model.max_positions, "run.max_len", "exceeds model.max_positions")?;
         check(
-            !backbone || (model.glip_h == 7 && model.glip_w == 12),
-            "model.glip_h",
-            "the backbone makes C×7×12 maps: set glip_h = 7, glip_w = 12",
+            !backbone || (model.visual_h == 7 && model.visual_w == 12),
+            "model.visual_h",
+            "the backbone makes C×7×12 maps: set visual_h = 7, visual_w = 12",
         )?;
         check(
             !(self.run.origin == Origin::LastObserved && self.sample_options((1, 1)).cdc.is_some()),
@@ -246,19 +246,19 @@ impl TrainConfig {
             )?;
             if backbone {
                 check(
-                    model.glip_channels > 2 * WHERE_HEADS + GOAL_CHANNELS,
+                    model.visual_channels > 2 * WHERE_HEADS + GOAL_CHANNELS,
                     field,
                     format!(
-                        "model.glip_channels must exceed {} ({} soft-argmax and {GOAL_CHANNELS} goal channels)",
+                        "model.visual_channels must exceed {} ({} soft-argmax and {GOAL_CHANNELS} goal channels)",
                         2 * WHERE_HEADS + GOAL_CHANNELS,
                         2 * WHERE_HEADS
                     ),
                 )?;
             } else {
                 check(
-                    model.glip_channels > GOAL_CHANNELS,
+                    model.visual_channels > GOAL_CHANNELS,
                     field,
-                    format!("model.glip_channels must exceed {GOAL_CHANNELS} (the goal channels)"),
+                    format!("model.visual_channels must exceed {GOAL_CHANNELS} (the goal channels)"),
                 )?;
             }
         }
@@ -294,6 +294,23 @@ impl TrainConfig {
             temperature: self.sampling.temperature,
         }
     }
+}
+
+/// The former names of `[model]` keys (the visual map's sizes were named after GLIP, the
+/// official source), accepted and read as their current names.
+const FORMER_MODEL_KEYS: &[(&str, &str)] =
+    &[("glip_channels", "visual_channels"), ("glip_h", "visual_h"), ("glip_w", "visual_w")];
+
+/// `layer` with the former `[model]` key names replaced by the current ones.
+fn rename_former_keys(mut layer: toml::Table) -> toml::Table {
+    if let Some(toml::Value::Table(model)) = layer.get_mut("model") {
+        for (old, new) in FORMER_MODEL_KEYS {
+            if let Some(v) = model.remove(*old) {
+                model.entry(new.to_string()).or_insert(v);
+            }
+        }
+    }
+    layer
 }
 
 /// Recursively overlays TOML table `b` on `a`.
@@ -396,7 +413,7 @@ mod tests {
                 "features.goal.input_size",
             ),
             (
-                "[model]\nglip_channels = 5\n[features]\nsource = \"mobilenet_v2\"\ninput_size = [384, 224]\n[features.goal]\nenabled = true\n",
+                "[model]\nvisual_channels = 5\n[features]\nsource = \"mobilenet_v2\"\ninput_size = [384, 224]\n[features.goal]\nenabled = true\n",
                 "features.goal.enabled",
             ),
         ] {
@@ -440,6 +457,14 @@ mod tests {
         .unwrap();
         assert_eq!((cfg.model.hidden, cfg.model.n_layers), (48, 3));
         assert_eq!(cfg.model.motion_fusion, madiff_model::MotionFusion::Sum);
+    }
+
+    #[test]
+    fn the_former_visual_map_keys_still_read() {
+        let cfg = TrainConfig::from_toml("[model]\nglip_channels = 24\n", Path::new("x.toml")).unwrap();
+        assert_eq!(cfg.model.visual_channels, 24);
+        let now = TrainConfig::from_toml("[model]\nvisual_channels = 24\n", Path::new("x.toml")).unwrap();
+        assert_eq!(cfg, now);
     }
 
     #[test]

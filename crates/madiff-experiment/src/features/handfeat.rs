@@ -1,9 +1,9 @@
 //! The palm detector's hand-aware map as the feature source (`handfeat`): MediaPipe's palm
 //! detection network, frozen, on the last observed frame at 384×224 letterboxed to 192², read at
 //! its 256×12×12 PReLU map and resampled over the frame's rows to 256×7×12
-//! (`madiff_vision::backbones::palm_map`), computed once per clip. With `glip_channels = 256`
+//! (`madiff_vision::backbones::palm_map`), computed once per clip. With `visual_channels = 256`
 //! the map goes to GLIPEncoder as it is (the official 256-channel input); otherwise a trained
-//! 1×1 projection brings it to `glip_channels`. A hand detector's features, not
+//! 1×1 projection brings it to `visual_channels`. A hand detector's features, not
 //! language-fused ones.
 
 use super::FeatureSource;
@@ -56,13 +56,13 @@ impl FeatureSource for HandFeatures {
     fn precompute(&self, items: &mut [Prepared]) -> candle_core::Result<()> {
         let per = CHANNELS * 84;
         let mut net = self.net.lock().map_err(|_| candle_core::Error::Msg("the palm model's lock".into()))?;
-        for p in items.iter_mut().filter(|p| p.glip.as_ref().is_none_or(|g| g.len() != per)) {
+        for p in items.iter_mut().filter(|p| p.visual.as_ref().is_none_or(|g| g.len() != per)) {
             let frame: Vec<f32> = match &p.image {
                 Some(img) if img.len() == 3 * 224 * 384 => img.iter().map(|v| v + 0.5).collect(),
                 _ => candle_core::bail!("clip {} has no 384×224 frame for handfeat", p.index),
             };
             let map = net.map(&frame, 384, 224).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-            p.glip = Some(map);
+            p.visual = Some(map);
             // The frame has done its work: keep only the map.
             p.image = None;
         }

@@ -30,12 +30,12 @@ pub trait FeatureSource {
     }
 }
 
-/// The precomputed per-clip values of a source `name` (`per` each, `Prepared::glip`) of
+/// The precomputed per-clip values of a source `name` (`per` each, `Prepared::visual`) of
 /// `items`, stacked; a clip without them is an error naming it.
 pub(crate) fn stacked(items: &[&Prepared], per: usize, name: &str) -> candle_core::Result<Vec<f32>> {
     let mut v = Vec::with_capacity(items.len() * per);
     for p in items {
-        match &p.glip {
+        match &p.visual {
             Some(g) if g.len() == per => v.extend_from_slice(g),
             _ => candle_core::bail!("clip {} has no precomputed {name} map (precompute first)", p.index),
         }
@@ -74,7 +74,7 @@ pub(crate) fn frozen_batch(
     project_cells(&raw, project)
 }
 
-/// Precomputed maps read at preparation time (`Prepared::glip`).
+/// Precomputed maps read at preparation time (`Prepared::visual`).
 pub struct NpyFeatures {
     /// Channels C.
     pub channels: usize,
@@ -91,7 +91,7 @@ impl FeatureSource for NpyFeatures {
         let per = len * self.channels * 84;
         let mut v = Vec::with_capacity(items.len() * per);
         for p in items {
-            match &p.glip {
+            match &p.visual {
                 Some(g) if g.len() == per => v.extend_from_slice(g),
                 _ => candle_core::bail!("clip {} has no ({len}, {}, 7, 12) features", p.index, self.channels),
             }

@@ -2,7 +2,7 @@
 //! (with a text prompt where the model takes one, e.g. a GLIP or GroundingDINO export) on the last
 //! observed frame at `input_size`, read at the tap `[features.onnx]` names and average-pooled to
 //! C×7×12 (`madiff_vision::backbones::onnx_map`), computed once per clip and brought to
-//! `glip_channels` by a trained 1×1 projection.
+//! `visual_channels` by a trained 1×1 projection.
 
 use super::FeatureSource;
 use crate::prepare::Prepared;
@@ -89,13 +89,13 @@ impl FeatureSource for OnnxFeatures {
         let [w, h] = self.size;
         let mut net = self.net.lock().map_err(|_| candle_core::Error::Msg("the ONNX model's lock".into()))?;
         let per = net.channels() * 84;
-        for p in items.iter_mut().filter(|p| p.glip.as_ref().is_none_or(|g| g.len() != per)) {
+        for p in items.iter_mut().filter(|p| p.visual.as_ref().is_none_or(|g| g.len() != per)) {
             let map = match &p.image {
                 Some(img) if img.len() == 3 * w * h => frame_map(&mut net, img, self.size)
                     .map_err(|e| candle_core::Error::Msg(format!("clip {}: {e}", p.index)))?,
                 _ => candle_core::bail!("clip {} has no {w}×{h} frame for the onnx source", p.index),
             };
-            p.glip = Some(map);
+            p.visual = Some(map);
             p.image = None;
         }
         Ok(())

@@ -1,16 +1,16 @@
 //! A pretrained backbone as the feature source: torchvision's ImageNet MobileNetV2
 //! (`madiff_vision::backbones`) on the last observed frame, and a trained 1×1 projection to the
-//! model's `glip_channels`.
+//! model's `visual_channels`.
 //!
 //! Frozen (`finetune_stages = 0`), its map at the tap is computed once per clip
-//! ([`FeatureSource::precompute`], kept in `Prepared::glip`). With `finetune_stages = n`, the
+//! ([`FeatureSource::precompute`], kept in `Prepared::visual`). With `finetune_stages = n`, the
 //! map just before the tap's last n stages is what is computed once per clip and kept; those
 //! stages (and the 1×1 head for the stride-32 tap) run on every batch as candle modules on the
 //! model's device, their weights parameters of the run (`pretrained.finetune.*`, initialised
 //! from the pretrained ones, batch norms folded) that train with the model and are saved in
 //! its checkpoints.
 //!
-//! With `[features.goal]`, the projection makes `glip_channels` − [`GOAL_CHANNELS`] channels
+//! With `[features.goal]`, the projection makes `visual_channels` − [`GOAL_CHANNELS`] channels
 //! and the goal detector's answer fills the last [`GOAL_CHANNELS`], the same in every cell, as
 //! in the backbone's map ([`super::backbone::goal_rows`]).
 
@@ -129,7 +129,7 @@ impl FeatureSource for PretrainedMobileNet {
     fn precompute(&self, items: &mut [Prepared]) -> candle_core::Result<()> {
         let per = self.cached_len();
         let todo: Vec<usize> =
-            (0..items.len()).filter(|&i| items[i].glip.as_ref().is_none_or(|g| g.len() != per)).collect();
+            (0..items.len()).filter(|&i| items[i].visual.as_ref().is_none_or(|g| g.len() != per)).collect();
         for chunk in todo.chunks(CHUNK) {
             let frames: Vec<&[f32]> = chunk
                 .iter()
@@ -143,7 +143,7 @@ impl FeatureSource for PretrainedMobileNet {
                 .collect::<candle_core::Result<_>>()?;
             let maps = self.maps(&frames)?;
             for (k, &i) in chunk.iter().enumerate() {
-                items[i].glip = Some(maps[k * per..(k + 1) * per].to_vec());
+                items[i].visual = Some(maps[k * per..(k + 1) * per].to_vec());
                 // The frame has done its work: keep only the map.
                 items[i].image = None;
             }
@@ -187,7 +187,7 @@ impl MapHead {
             Some(_) if channels <= GOAL_CHANNELS => {
                 return Err(crate::TrainError::config(
                     "<features>",
-                    "model.glip_channels",
+                    "model.visual_channels",
                     format!("{channels}: must exceed the {GOAL_CHANNELS} goal channels"),
                 ))
             }
@@ -223,7 +223,7 @@ mod tests {
             traj: vec![0.0; 2 * len],
             motion: (0..len).flat_map(|_| [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]).collect(),
             image,
-            glip: None,
+            visual: None,
             frame_size: (384, 224),
             origin: [0.5, 0.5],
             goal: None,
@@ -274,7 +274,7 @@ mod tests {
 
     fn experiment_config(finetune: usize, goal: bool) -> TrainConfig {
         let text = format!(
-            "[model]\nhidden = 16\nn_layers = 1\nglip_channels = 12\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n\
+            "[model]\nhidden = 16\nn_layers = 1\nvisual_channels = 12\nloc_mid = 8\npost_h1 = 16\npost_h2 = 8\n\
              [features]\nsource = \"mobilenet_v2\"\ninput_size = [384, 224]\nfinetune_stages = {finetune}\n\
              [features.goal]\nenabled = {goal}\ninput_size = [96, 56]\nwidth = 4\ndepth = 1\n[run]\nmax_len = 6\n"
         );

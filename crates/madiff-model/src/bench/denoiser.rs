@@ -281,8 +281,8 @@ pub(super) fn random_clip(cfg: &ModelConfig, len: usize) -> Result<Batch> {
     let dev = Device::Cpu;
     let mut r = SeededNoise::new(3);
     let traj = (r.draw(&[1, len, 2], &dev)? * 0.2)?;
-    let glip = r.draw(&[1, len, cfg.glip_channels, cfg.glip_h, cfg.glip_w], &dev)?;
+    let visual = r.draw(&[1, len, cfg.visual_channels, cfg.visual_h, cfg.visual_w], &dev)?;
     let eye = Tensor::eye(3, candle_core::DType::F32, &dev)?.reshape((1, 1, 3, 3))?;
     let motion = (r.draw(&[1, len, 3, 3], &dev)? * 0.05)?.broadcast_add(&eye)?;
-    Ok(Batch { traj, glip, motion, n_valid: vec![len] })
+    Ok(Batch { traj, visual, motion, n_valid: vec![len] })
 }

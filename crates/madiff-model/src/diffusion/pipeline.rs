@@ -77,7 +77,7 @@ fn tile(cond: &Encoded, masks: &Masks, k: usize) -> Result<(Encoded, Masks)> {
     let t = |t: &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&vec![t; k], 0) };
     let cond_k = Encoded {
         motion: t(&cond.motion)?,
-        glip: t(&cond.glip)?,
+        visual: t(&cond.visual)?,
         loc: t(&cond.loc)?,
         latent: t(&cond.latent)?,
     };

@@ -707,7 +707,7 @@ mod tests {
     /// A random encoded clip of `L` slots for `cfg`.
     fn clip(cfg: &ModelConfig, seed: u64) -> Encoded {
         let r = |i: u64| randn(&[1, L, cfg.hidden], 10 * seed + i);
-        Encoded { motion: r(1), glip: r(2), loc: r(3), latent: r(4) }
+        Encoded { motion: r(1), visual: r(2), loc: r(3), latent: r(4) }
     }
 
     fn masks(n_obs: usize) -> Masks {
@@ -937,7 +937,7 @@ mod tests {
         let mut cache = PrefixCache::new();
         let two = Encoded {
             motion: Tensor::cat(&[&cond.motion, &cond.motion], 0).unwrap(),
-            glip: Tensor::cat(&[&cond.glip, &cond.glip], 0).unwrap(),
+            visual: Tensor::cat(&[&cond.visual, &cond.visual], 0).unwrap(),
             loc: Tensor::cat(&[&cond.loc, &cond.loc], 0).unwrap(),
             latent: Tensor::cat(&[&cond.latent, &cond.latent], 0).unwrap(),
         };

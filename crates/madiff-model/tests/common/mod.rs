@@ -13,9 +13,9 @@ use std::path::Path;
 pub fn tiny() -> ModelConfig {
     ModelConfig {
         hidden: 16,
-        glip_channels: 4,
-        glip_h: 2,
-        glip_w: 3,
+        visual_channels: 4,
+        visual_h: 2,
+        visual_w: 3,
         loc_mid: 8,
         post_h1: 8,
         post_h2: 4,
@@ -33,10 +33,10 @@ pub fn batch(cfg: &ModelConfig, n_valid: &[usize], len: usize, seed: u64) -> Bat
     let mut rng = SeededNoise::new(seed);
     let b = n_valid.len();
     let traj = (rng.draw(&[b, len, 2], &dev).unwrap() * 0.2).unwrap();
-    let glip = rng.draw(&[b, len, cfg.glip_channels, cfg.glip_h, cfg.glip_w], &dev).unwrap();
+    let visual = rng.draw(&[b, len, cfg.visual_channels, cfg.visual_h, cfg.visual_w], &dev).unwrap();
     let eye = Tensor::eye(3, DType::F32, &dev).unwrap().reshape((1, 1, 3, 3)).unwrap();
     let motion = (rng.draw(&[b, len, 3, 3], &dev).unwrap() * 0.05).unwrap().broadcast_add(&eye).unwrap();
-    Batch { traj, glip, motion, n_valid: n_valid.to_vec() }
+    Batch { traj, visual, motion, n_valid: n_valid.to_vec() }
 }
 
 /// All values of `t`, flattened.

@@ -204,7 +204,7 @@ mod tests {
             traj: vec![0.0; 4],
             motion: vec![0.0; 18],
             image: Some(img),
-            glip: None,
+            visual: None,
             frame_size: (240, 140),
             origin: [0.5, 0.5],
             goal: Some(goal),
