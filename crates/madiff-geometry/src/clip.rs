@@ -253,6 +253,20 @@ impl OnlineEstimator {
 mod tests {
     use super::*;
 
+    /// A 160×120 frame with enough texture for SIFT.
+    fn blobs() -> GreyImage {
+        let scene = crate::synthetic::BlobScene {
+            blobs: 120,
+            r_min: 1.5,
+            r_span: 6.0,
+            amplitude: 80.0,
+            base: 110.0,
+            ramp: 0.0,
+            seed: 11,
+        };
+        scene.render(160, 120)
+    }
+
     #[test]
     fn degenerate_clips() {
         let p = PairParams::default();
@@ -277,16 +291,7 @@ mod tests {
     #[test]
     fn masks_apply_to_their_frames_only() {
         let p = PairParams::default();
-        let scene = crate::synthetic::BlobScene {
-            blobs: 120,
-            r_min: 1.5,
-            r_span: 6.0,
-            amplitude: 80.0,
-            base: 110.0,
-            ramp: 0.0,
-            seed: 11,
-        };
-        let img = scene.render(160, 120);
+        let img = blobs();
         let frames = || vec![Ok(img.clone()), Ok(img.clone()), Ok(img.clone())].into_iter();
         let (_, plain) = clip_homographies_stream(frames(), CanvasChoice::First, &p).unwrap();
         let mut masks = FrameMasks::new();
@@ -300,16 +305,7 @@ mod tests {
 
     #[test]
     fn the_online_step_is_the_identity_until_a_pair_is_estimated() {
-        let scene = crate::synthetic::BlobScene {
-            blobs: 120,
-            r_min: 1.5,
-            r_span: 6.0,
-            amplitude: 80.0,
-            base: 110.0,
-            ramp: 0.0,
-            seed: 11,
-        };
-        let img = scene.render(160, 120);
+        let img = blobs();
         let mut online = OnlineEstimator::new(PairParams::default());
         assert_eq!(online.step_masked(&img, &[]), (IDENTITY, false));
         let (h, estimated) = online.step_masked(&img, &[]);
