@@ -45,7 +45,7 @@ pub fn det(m: &Homography) -> f64 {
 /// its scale (`|det| ≤ SINGULAR_REL · max|mᵢⱼ|³`), all zero, or not finite.
 ///
 /// The result is not normalised: `compose(m, invert(m))` is the identity up to rounding. Apply
-/// [`normalize`] for `H[2][2] = 1`.
+/// [`scale_to_unit_corner`] for `H[2][2] = 1`.
 pub fn invert(m: &Homography) -> Option<Homography> {
     let d = det(m);
     let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
