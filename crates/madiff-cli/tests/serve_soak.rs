@@ -22,22 +22,6 @@ use std::time::{Duration, Instant};
 use tokio::io::AsyncWriteExt;
 use tokio_tungstenite::tungstenite::Message;
 
-fn panning(n: usize, (w, h): (u32, u32)) -> EncodedVideo {
-    let mut state = 12345u32;
-    let scene = image::RgbImage::from_fn(w + n as u32, h, |x, y| {
-        state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-        let v = ((x / 3 + y / 3) % 2) as u8 * 120 + (state >> 25) as u8;
-        image::Rgb([v, v / 2 + 40, 255 - v])
-    });
-    let frames = (0..n)
-        .map(|i| {
-            let f = image::imageops::crop_imm(&scene, i as u32, 0, w, h).to_image();
-            madiff_serve::client::encode_image(&f, madiff_serve::client::Encoding::Png).unwrap()
-        })
-        .collect();
-    EncodedVideo { size: (w, h), frames, maps: Vec::new() }
-}
-
 fn hand(i: usize) -> Vec<ClientHand> {
     vec![ClientHand { id: 1, position: [10.0 + i as f32, 20.0], side: None, bbox: None }]
 }

@@ -3,7 +3,7 @@
 //! `hands.json` structure `madiff hands` writes.
 
 use crate::error::{BindError, Result};
-use madiff_vision::hands::{self, FrameRecord, HandsFile, TrackerConfig};
+use madiff_vision::hands::{self, HandsFile, TrackerConfig};
 use madiff_vision::Provider;
 use std::path::Path;
 
@@ -49,18 +49,10 @@ fn tracker(o: &TrackOptions) -> Result<hands::HandTracker> {
 pub fn track_file(path: &Path, o: &TrackOptions) -> Result<HandsFile> {
     let mut reader = madiff_geometry::frames::open(path)?;
     let mut t = tracker(o)?;
-    let mut frames = Vec::new();
-    let mut size = None;
-    while let Some(frame) = reader.next_rgb() {
-        let index = frames.len();
-        let frame = frame
-            .map_err(|e| BindError::input("video", format!("frame {index} of {}: {e}", path.display())))?;
-        size.get_or_insert(frame.dimensions());
-        let (records, _) = hands::track(&mut t, &frame)?;
-        frames.push(FrameRecord { frame: index, hands: records });
-    }
-    let (w, h) = size.ok_or_else(|| BindError::input("video", format!("{}: no frames", path.display())))?;
-    Ok(HandsFile { source: path.display().to_string(), frame_size: [w, h], frames })
+    let frames = std::iter::from_fn(|| reader.next_rgb()).enumerate().map(|(index, frame)| {
+        frame.map_err(|e| BindError::input("video", format!("frame {index} of {}: {e}", path.display())))
+    });
+    Ok(hands::track_stream(&mut t, frames, path.display().to_string(), |_, _, _| Ok(()))?.0)
 }
 
 /// Tracks hands over `(N, H, W, 3)` RGB frames.
@@ -76,15 +68,11 @@ pub fn track_frames(
     }
     let mut t = tracker(o)?;
     let per = height * width * 3;
-    let mut frames = Vec::with_capacity(n);
-    for i in 0..n {
-        let img =
-            image::RgbImage::from_raw(width as u32, height as u32, rgb[i * per..(i + 1) * per].to_vec())
-                .ok_or_else(|| BindError::input("frames", "buffer of the wrong size"))?;
-        let (records, _) = hands::track(&mut t, &img)?;
-        frames.push(FrameRecord { frame: i, hands: records });
-    }
-    Ok(HandsFile { source: "<array>".into(), frame_size: [width as u32, height as u32], frames })
+    let frames = (0..n).map(|i| {
+        image::RgbImage::from_raw(width as u32, height as u32, rgb[i * per..(i + 1) * per].to_vec())
+            .ok_or_else(|| BindError::input("frames", "buffer of the wrong size"))
+    });
+    Ok(hands::track_stream(&mut t, frames, "<array>".into(), |_, _, _| Ok(()))?.0)
 }
 
 #[cfg(test)]
