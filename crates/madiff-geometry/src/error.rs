@@ -40,10 +40,7 @@ pub enum GeometryError {
         message: String,
     },
     /// No ffmpeg executable was found.
-    #[error(
-        "no ffmpeg executable found to decode {path}: set $MADIFF_FFMPEG, run \
-         scripts/setup-assets.sh (installs .assets/ffmpeg/ffmpeg), or put ffmpeg on PATH"
-    )]
+    #[error("no ffmpeg executable found to decode {path}: {}, or put ffmpeg on PATH", madiff_files::assets::FFMPEG.hint())]
     FfmpegMissing {
         /// The video that needed decoding.
         path: PathBuf,

@@ -30,7 +30,13 @@ impl VideoWriter {
             return Err(fail(path, format!("bad size {width}×{height} or rate {fps}")));
         }
         let ffmpeg = madiff_files::assets::ffmpeg().ok_or_else(|| {
-            fail(path, "no ffmpeg executable found: run scripts/setup-assets.sh, set $MADIFF_FFMPEG, or put ffmpeg on PATH".into())
+            fail(
+                path,
+                format!(
+                    "no ffmpeg executable found: {}, or put ffmpeg on PATH",
+                    madiff_files::assets::FFMPEG.hint()
+                ),
+            )
         })?;
         let gif = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif"));
         let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
