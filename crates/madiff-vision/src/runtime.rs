@@ -136,7 +136,10 @@ impl OnnxModel {
         threads: usize,
     ) -> Result<ort::session::builder::SessionBuilder> {
         if !path.is_file() {
-            return Err(VisionError::ModelMissing { path: path.to_path_buf(), hint: "no such file (madiff's own models are installed by scripts/setup-assets.sh)".into() });
+            return Err(VisionError::ModelMissing {
+                path: path.to_path_buf(),
+                hint: "no such file (madiff's own models are installed by scripts/setup-assets.sh)".into(),
+            });
         }
         let env = environment()?;
         let onnx = |e: &dyn std::fmt::Display| VisionError::Onnx {
