@@ -1,5 +1,5 @@
-//! A frame resized into a network's (3, H, W) input: one resampler (the triangle filter of the
-//! `image` crate, bilinear when shrinking by less than two) with the value range as a parameter.
+//! A frame resized into a network's (3, H, W) input: one resampler (the `image` crate's triangle
+//! filter, antialiased when shrinking) with the value range as a parameter.
 //! Clip preparation, the MobileNetV2 maps and the palm detector's maps all read frames through it.
 
 use crate::backbones::mobilenet_v2::imagenet_normalise;

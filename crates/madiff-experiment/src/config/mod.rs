@@ -297,7 +297,8 @@ impl TrainConfig {
 }
 
 /// The former names of `[model]` keys (the visual map's sizes were named after GLIP, the
-/// official source), accepted and read as their current names.
+/// official source), read as their current names. A file giving both names of one key keeps
+/// both, so that reading it fails naming the duplicate.
 const FORMER_MODEL_KEYS: &[(&str, &str)] =
     &[("glip_channels", "visual_channels"), ("glip_h", "visual_h"), ("glip_w", "visual_w")];
 
@@ -305,8 +306,10 @@ const FORMER_MODEL_KEYS: &[(&str, &str)] =
 fn rename_former_keys(mut layer: toml::Table) -> toml::Table {
     if let Some(toml::Value::Table(model)) = layer.get_mut("model") {
         for (old, new) in FORMER_MODEL_KEYS {
-            if let Some(v) = model.remove(*old) {
-                model.entry(new.to_string()).or_insert(v);
+            if !model.contains_key(*new) {
+                if let Some(v) = model.remove(*old) {
+                    model.insert(new.to_string(), v);
+                }
             }
         }
     }
@@ -465,6 +468,9 @@ mod tests {
         assert_eq!(cfg.model.visual_channels, 24);
         let now = TrainConfig::from_toml("[model]\nvisual_channels = 24\n", Path::new("x.toml")).unwrap();
         assert_eq!(cfg, now);
+        let both = "[model]\nglip_channels = 24\nvisual_channels = 12\n";
+        let e = TrainConfig::from_toml(both, Path::new("x.toml")).unwrap_err().to_string();
+        assert!(e.contains("x.toml") && e.contains("visual_channels"), "{e}");
     }
 
     #[test]

@@ -28,16 +28,20 @@ pub const LANDMARK_MODEL: Asset = madiff_files::assets::LANDMARK_MODEL;
 /// both), else where [`madiff_files::assets`] finds installed files.
 pub fn model_path(dir: Option<&Path>, model: Asset) -> Result<PathBuf> {
     match dir {
-        Some(d) => Some(d.join(model.file_name())).filter(|p| p.is_file()).ok_or_else(|| {
-            VisionError::ModelMissing {
-                path: d.join(model.file_name()),
+        Some(d) => {
+            let path = d.join(model.file_name());
+            if path.is_file() {
+                return Ok(path);
+            }
+            Err(VisionError::ModelMissing {
+                path,
                 hint: format!(
                     "the --models folder must hold {} and {} (scripts/setup-assets.sh installs both into .assets/hands/)",
                     PALM_MODEL.file_name(),
                     LANDMARK_MODEL.file_name()
                 ),
-            }
-        }),
+            })
+        }
         None => model
             .find()
             .ok_or_else(|| VisionError::ModelMissing { path: model.default_path(), hint: model.hint() }),
