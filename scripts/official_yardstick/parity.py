@@ -19,6 +19,10 @@ Stages (each also a subcommand; `all` runs them in order and skips what is alrea
   sample per clip, repeated over --eval-seeds sampling seeds; then the cross-evaluation: the
   official checkpoint scored by ``madiff eval`` and madiff's checkpoint by the official test
   loop.
+* ``baseline``: madiff's Seq2Seq on the same world, features and run settings, trained under
+  the official recipe of the runs (the same epochs) and under the demo's Seq2Seq recipe, scored
+  by ``madiff eval`` on both test splits beside constant velocity.
+* ``pool`` (not part of ``all``): the reports of --seeds pooled into one mean ± std table.
 * ``report``: docs/official-parity/<tag>.json (every number), docs/official-parity/<tag>.png
   (per-epoch loss terms and validation ADE, both sides) and the table between the markers of
   docs/official-parity.md.
@@ -115,24 +119,35 @@ def dirs(a):
     return tag, os.path.join(a.work, f"official-{tag}"), os.path.join(a.work, f"madiff-{tag}")
 
 
-def madiff_config(a, run_dir):
-    """The experiment file of this width with the run's epochs, seed and checkpoint cadence."""
+def madiff_config(a, run_dir, method="madiff", optim=None):
+    """The experiment file of this width with the run's epochs, seed and checkpoint cadence.
+
+    `method` replaces the file's method (the Seq2Seq baseline reads the same features and run
+    settings); `optim` replaces keys of its [optim] section."""
     src = os.path.join(REPO, sizes(a)["config"])
     text = open(src).read()
+    optim = dict(optim or {})
+    epochs = optim.get("epochs", a.epochs)
     out = []
     section = ""
     for line in text.splitlines():
         s = line.strip()
         if s.startswith("["):
             section = s
-        if section == "" and s.startswith("seed ="):
+        key = s.split("=", 1)[0].strip() if "=" in s and not s.startswith("#") else None
+        if section == "" and key == "method":
+            line = f'method = "{method}"'
+        if section == "" and key == "seed":
             line = f"seed = {a.seed}"
-        if section == "[optim]" and s.startswith("epochs ="):
-            line = f"epochs = {a.epochs}"
-        if section == "[run]" and s.startswith("checkpoint_every ="):
-            line = f"checkpoint_every = {a.epochs}"
-        if section == "[run]" and s.startswith("validate_every ="):
-            line = f"validate_every = {a.validate_every}"
+        if section == "[optim]" and key == "epochs":
+            line = f"epochs = {epochs}"
+        elif section == "[optim]" and key in optim:
+            v = optim[key]
+            line = f"{key} = " + (f'"{v}"' if isinstance(v, str) else repr(v))
+        if section == "[run]" and key == "checkpoint_every":
+            line = f"checkpoint_every = {epochs}"
+        if section == "[run]" and key == "validate_every":
+            line = f"validate_every = {min(a.validate_every, epochs)}"
         out.append(line)
     path = os.path.join(run_dir, "experiment.toml")
     os.makedirs(run_dir, exist_ok=True)
@@ -263,6 +278,65 @@ def cmd_eval(a):
     json.dump(out, open(os.path.join(ev, "eval.json"), "w"), indent=1)
 
 
+# madiff's GRU Seq2Seq on the same world, features and run settings, under two readings of "its
+# recipe": the official MADiff recipe of the runs beside it (AdamW 1e-4 constant, batch 64, the
+# same epochs), and the demo's Seq2Seq recipe (configs/demo/base.toml's [optim] with the demo's
+# 30 Seq2Seq epochs).
+BASELINE_RECIPES = {
+    "official-recipe": {},
+    "demo-recipe": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 30, "batch_size": 32, "epochs": 30},
+}
+
+
+def baseline_dir(a, recipe):
+    epochs = BASELINE_RECIPES[recipe].get("epochs", a.epochs)
+    tag = f"seq2seq-{recipe}-e{epochs}-s{a.seed}" + ("-true-homographies" if a.true_homographies else "")
+    return tag, os.path.join(a.work, tag)
+
+
+def cmd_baseline(a):
+    """Trains madiff's Seq2Seq under each recipe and scores it on both test splits (it is
+    deterministic: one evaluation per split)."""
+    train_root, test_root = worlds(a)
+    for recipe, optim in BASELINE_RECIPES.items():
+        tag, d = baseline_dir(a, recipe)
+        if not os.path.isfile(os.path.join(d, "done")):
+            cfg = madiff_config(a, d + "-config", method="seq2seq", optim=optim)
+            if os.path.isdir(d):
+                shutil.rmtree(d)
+            run(nice([a.madiff, "train", "--config", cfg, "--data", train_root, "--out", d]), env=ONE_THREAD,
+                quiet_to=d + ".log")
+            open(os.path.join(d, "done"), "w").close()
+        res = {}
+        for split in SPLITS_TEST:
+            out = os.path.join(d, f"eval-{split}.json")
+            if not os.path.isfile(out):
+                cmd = nice([a.madiff, "eval", "--checkpoint", os.path.join(d, "last.safetensors"), "--data", test_root,
+                            "--split", split, "--samples", "1", "--seed", "0", "--json"])
+                log("$ " + " ".join(cmd))
+                r = subprocess.run(cmd, env=dict(os.environ, **ONE_THREAD), capture_output=True, text=True)
+                if r.returncode != 0:
+                    sys.exit(f"parity: madiff eval failed: {r.stderr[-2000:]}")
+                methods = json.loads(r.stdout)["methods"]
+                row = {m: {"ade": methods[m]["overall"]["ADE"], "fde": methods[m]["overall"]["FDE"],
+                           "clips": methods[m]["n_clips"]} for m in ("seq2seq", "cvh")}
+                json.dump(row, open(out, "w"))
+            res[split] = json.load(open(out))
+        json.dump({"recipe": recipe, "optim": optim, "epochs": optim.get("epochs", a.epochs), "seed": a.seed,
+                   "splits": res}, open(os.path.join(d, "baseline.json"), "w"), indent=1)
+        log(f"{tag}: seen ADE {res['test']['seq2seq']['ade']:.4f}, unseen {res['test_unseen']['seq2seq']['ade']:.4f}")
+
+
+def baselines(a):
+    """The Seq2Seq results of this seed that `baseline` wrote, by recipe."""
+    out = {}
+    for recipe in BASELINE_RECIPES:
+        path = os.path.join(baseline_dir(a, recipe)[1], "baseline.json")
+        if os.path.isfile(path):
+            out[recipe] = json.load(open(path))
+    return out
+
+
 def madiff_rows(mad_dir):
     rows = []
     for line in open(os.path.join(mad_dir, "metrics.jsonl")):
@@ -282,7 +356,7 @@ def cmd_report(a):
     ev_path = os.path.join(a.work, f"eval-{tag}", "eval.json")
     ev = json.load(open(ev_path)) if os.path.isfile(ev_path) else None
     summary = {"tag": tag, "width": sizes(a), "epochs": a.epochs, "seed": a.seed,
-               "official": official, "madiff": {"rows": mad}, "eval": ev}
+               "official": official, "madiff": {"rows": mad}, "eval": ev, "baselines": baselines(a)}
     out_dir = os.path.join(REPO, "docs", "official-parity")
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, f"{tag}.json"), "w") as f:
@@ -305,6 +379,62 @@ def cmd_report(a):
                 f.write(table)
             log(f"{doc}: no {begin} … {end} markers; table written to docs/official-parity/{tag}.md")
     log(f"wrote docs/official-parity/{tag}.json and .png")
+
+
+def cmd_pool(a):
+    """Pools the reports of several seeds (--seeds) at one width and length: the last epoch's
+    training loss and validation ADE / FDE, and each side's test scores under its own test loop,
+    as mean ± sample std over the seeds; the table goes between the markers
+    `parity:pool-<tag>` of docs/official-parity.md."""
+    import statistics as st
+
+    seeds = [int(x) for x in a.seeds.split(",")]
+    reports = []
+    for seed in seeds:
+        b = argparse.Namespace(**{**vars(a), "seed": seed})
+        tag, _, _ = dirs(b)
+        path = os.path.join(REPO, "docs", "official-parity", f"{tag}.json")
+        if not os.path.isfile(path):
+            sys.exit(f"parity: {path} is missing: run the report stage for seed {seed} first")
+        reports.append((seed, json.load(open(path)), baselines(b)))
+    ms = lambda v: f"{st.mean(v):.4f} ± {(st.stdev(v) if len(v) > 1 else 0.0):.4f}"
+    lines = [f"Mean ± sample std over seeds {', '.join(map(str, seeds))} (one run per seed and side), epoch "
+             f"{a.epochs}. Validation: 60 clips, one sample per clip. Test: each side's checkpoint under its "
+             "own test loop, each run's value the mean over its sampling seeds.", "",
+             "| side | training loss | val ADE | val FDE | seen ADE | seen FDE | unseen ADE | unseen FDE |",
+             "|---|---|---|---|---|---|---|---|"]
+    for side, key in [("official", "official_by_official"), ("madiff", "madiff_by_madiff")]:
+        last = [r[side]["rows"][-1] for _, r, _ in reports]
+        if any(l["epoch"] != a.epochs for l in last):
+            sys.exit(f"parity: a {side} run did not reach epoch {a.epochs}")
+        cells = [ms([l["loss"] for l in last]), ms([l["val_ade"] for l in last]), ms([l["val_fde"] for l in last])]
+        if all(r.get("eval") for _, r, _ in reports):
+            for sp in SPLITS_TEST:
+                for m in ("ade", "fde"):
+                    cells.append(ms([r["eval"][key][sp][m + "_mean"] for _, r, _ in reports]))
+        else:
+            cells += ["–"] * 4
+        lines.append(f"| {side} | " + " | ".join(cells) + " |")
+    for recipe in BASELINE_RECIPES:
+        runs = [b[recipe] for _, _, b in reports if recipe in b]
+        if len(runs) == len(reports):
+            name = "madiff Seq2Seq, " + ("the official recipe" if recipe == "official-recipe" else "the demo's recipe")
+            cells = ["–"] * 3 + [ms([b["splits"][sp]["seq2seq"][m] for b in runs]) for sp in SPLITS_TEST for m in ("ade", "fde")]
+            lines.append(f"| {name} ({runs[0]['epochs']} epochs) | " + " | ".join(cells) + " |")
+    table = "\n".join(lines) + "\n"
+    b = argparse.Namespace(**{**vars(a), "seed": seeds[0]})
+    tag = "pool-" + dirs(b)[0].replace(f"-s{seeds[0]}", "")
+    doc = os.path.join(REPO, "docs", "official-parity.md")
+    begin, end = f"<!-- parity:{tag}:begin -->", f"<!-- parity:{tag}:end -->"
+    text = open(doc).read()
+    if begin in text and end in text:
+        pre, rest = text.split(begin, 1)
+        _, post = rest.split(end, 1)
+        open(doc, "w").write(pre + begin + "\n" + table + end + post)
+        log(f"{doc}: table {tag} replaced")
+    else:
+        sys.stdout.write(table)
+        log(f"{doc}: no {begin} … {end} markers; the table is printed")
 
 
 def fmt(v, digits=4):
@@ -331,7 +461,12 @@ def markdown(s):
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     n = max(len(off), len(mad))
-    pick = sorted(set([1, 2, 3, 5] + list(range(10, n + 1, max(1, n // 8))) + [n]))
+    validated = [r["epoch"] for r in off if r.get("val_ade") is not None]
+    if n > 50 and validated:
+        # A long run: the first epochs and every validated one.
+        pick = sorted(set([1, 2, 3, 5] + validated + [n]))
+    else:
+        pick = sorted(set([1, 2, 3, 5] + list(range(10, n + 1, max(1, n // 8))) + [n]))
     for e in pick:
         for side, rows in [("official", off), ("madiff", mad)]:
             r = next((r for r in rows if r["epoch"] == e), None)
@@ -353,6 +488,18 @@ def markdown(s):
             cell = lambda sp, m: f"{e[sp][m + '_mean']:.4f} ± {e[sp][m + '_std']:.4f}"
             lines.append(f"| {ck} | {by} | {cell('test', 'ade')} | {cell('test', 'fde')} | "
                          f"{cell('test_unseen', 'ade')} | {cell('test_unseen', 'fde')} |")
+    base = s.get("baselines") or {}
+    if base:
+        lines += ["", "Baselines on the same clips, scored by `madiff eval` (deterministic: one evaluation):", "",
+                  "| predictor | seen ADE | seen FDE | unseen ADE | unseen FDE |", "|---|---|---|---|---|"]
+        first = next(iter(base.values()))["splits"]
+        row = lambda name, sp: (f"| {name} | {sp['test']['ade']:.4f} | {sp['test']['fde']:.4f} | "
+                                f"{sp['test_unseen']['ade']:.4f} | {sp['test_unseen']['fde']:.4f} |")
+        lines.append(row("constant velocity (CVH)", {k: v["cvh"] for k, v in first.items()}))
+        for recipe, b in base.items():
+            name = (f"madiff Seq2Seq, the official recipe ({b['epochs']} epochs)" if recipe == "official-recipe"
+                    else f"madiff Seq2Seq, the demo's recipe ({b['epochs']} epochs)")
+            lines.append(row(name, {k: v["seq2seq"] for k, v in b["splits"].items()}))
     return "\n".join(lines) + "\n"
 
 
@@ -384,13 +531,14 @@ def plot(off, mad, png, tag):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("stage", choices=["all", "data", "train", "eval", "report"])
+    p.add_argument("stage", choices=["all", "data", "train", "eval", "baseline", "report", "pool"])
     p.add_argument("--official", default=os.path.join(REPO, ".yardstick", "MADiff"), help="checkout of the MADiff code release")
     p.add_argument("--madiff", default=os.path.join(REPO, "target", "debug", "madiff"), help="the madiff binary")
     p.add_argument("--work", default=os.path.join(REPO, ".yardstick", "parity"), help="worlds, runs and evaluations")
     p.add_argument("--width", type=int, choices=sorted(WIDTHS), default=64, help="64 (configs/official-h64.toml) or 512 (configs/official.toml)")
     p.add_argument("--epochs", type=int, default=800)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seeds", default="1,2,3", help="the seeds that `pool` pools")
     p.add_argument("--validate-every", type=int, default=1)
     p.add_argument("--eval-seeds", type=int, default=10)
     p.add_argument("--jobs", type=int, default=1, help="madiff prepare's parallel clips")
@@ -408,8 +556,12 @@ def main(argv=None):
         cmd_train(a)
     if a.stage in ("all", "eval"):
         cmd_eval(a)
+    if a.stage in ("all", "baseline"):
+        cmd_baseline(a)
     if a.stage in ("all", "report"):
         cmd_report(a)
+    if a.stage == "pool":
+        cmd_pool(a)
 
 
 if __name__ == "__main__":
