@@ -365,19 +365,10 @@ def cmd_report(a):
     png = os.path.join(out_dir, f"{tag}.png")
     plot(official["rows"], mad, png, tag)
     table = markdown(summary)
-    doc = os.path.join(REPO, "docs", "official-parity.md")
-    begin, end = f"<!-- parity:{tag}:begin -->", f"<!-- parity:{tag}:end -->"
-    if os.path.isfile(doc):
-        text = open(doc).read()
-        if begin in text and end in text:
-            pre, rest = text.split(begin, 1)
-            _, post = rest.split(end, 1)
-            open(doc, "w").write(pre + begin + "\n" + table + end + post)
-            log(f"{doc}: table {tag} replaced")
-        else:
-            with open(os.path.join(out_dir, f"{tag}.md"), "w") as f:
-                f.write(table)
-            log(f"{doc}: no {begin} … {end} markers; table written to docs/official-parity/{tag}.md")
+    if not replace_marked(tag, table):
+        with open(os.path.join(out_dir, f"{tag}.md"), "w") as f:
+            f.write(table)
+        log(f"docs/official-parity.md has no markers for {tag}; table written to docs/official-parity/{tag}.md")
     log(f"wrote docs/official-parity/{tag}.json and .png")
 
 
@@ -424,17 +415,27 @@ def cmd_pool(a):
     table = "\n".join(lines) + "\n"
     b = argparse.Namespace(**{**vars(a), "seed": seeds[0]})
     tag = "pool-" + dirs(b)[0].replace(f"-s{seeds[0]}", "")
+    if not replace_marked(tag, table):
+        sys.stdout.write(table)
+        log(f"docs/official-parity.md has no markers for {tag}; the table is printed")
+
+
+def replace_marked(tag, table):
+    """Writes `table` between the markers of `tag` in docs/official-parity.md; False when the
+    page has no such markers."""
     doc = os.path.join(REPO, "docs", "official-parity.md")
     begin, end = f"<!-- parity:{tag}:begin -->", f"<!-- parity:{tag}:end -->"
-    text = open(doc).read()
-    if begin in text and end in text:
-        pre, rest = text.split(begin, 1)
-        _, post = rest.split(end, 1)
-        open(doc, "w").write(pre + begin + "\n" + table + end + post)
-        log(f"{doc}: table {tag} replaced")
-    else:
-        sys.stdout.write(table)
-        log(f"{doc}: no {begin} … {end} markers; the table is printed")
+    text = open(doc).read() if os.path.isfile(doc) else ""
+    if begin not in text or end not in text:
+        return False
+    pre, rest = text.split(begin, 1)
+    _, post = rest.split(end, 1)
+    tmp = doc + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(pre + begin + "\n" + table + end + post)
+    os.replace(tmp, doc)
+    log(f"{doc}: table {tag} replaced")
+    return True
 
 
 def fmt(v, digits=4):
