@@ -113,9 +113,14 @@ def side_args(a):
             "--post-h1", str(s["post_h1"]), "--post-h2", str(s["post_h2"]), "--threads", "1"]
 
 
+def run_tag(a, with_seed=True):
+    """The runs' name: width, epochs, seed (left out for a pool of seeds) and options."""
+    return (f"h{a.width}-e{a.epochs}" + (f"-s{a.seed}" if with_seed else "")
+            + ("-true-homographies" if a.true_homographies else "") + ("-same-init" if a.same_init else ""))
+
+
 def dirs(a):
-    tag = (f"h{a.width}-e{a.epochs}-s{a.seed}" + ("-true-homographies" if a.true_homographies else "")
-           + ("-same-init" if a.same_init else ""))
+    tag = run_tag(a)
     return tag, os.path.join(a.work, f"official-{tag}"), os.path.join(a.work, f"madiff-{tag}")
 
 
@@ -207,17 +212,24 @@ def wait_for(path, running):
         time.sleep(1)
 
 
-def madiff_eval(a, checkpoint, root, split, seed, out):
-    if os.path.isfile(out):
-        return json.load(open(out))
+def madiff_eval_methods(a, checkpoint, root, split, seed, methods):
+    """`madiff eval --samples 1` of one split: ADE, FDE and clip count of each named method of
+    its report (the checkpoint's method, and the baselines it scores beside it)."""
     cmd = nice([a.madiff, "eval", "--checkpoint", checkpoint, "--data", root, "--split", split,
                 "--samples", "1", "--seed", str(seed), "--json"])
     log("$ " + " ".join(cmd))
     r = subprocess.run(cmd, env=dict(os.environ, **ONE_THREAD), capture_output=True, text=True)
     if r.returncode != 0:
         sys.exit(f"parity: madiff eval failed: {r.stderr[-2000:]}")
-    rep = json.loads(r.stdout)["methods"]["madiff"]
-    row = {"ade": rep["overall"]["ADE"], "fde": rep["overall"]["FDE"], "clips": rep["n_clips"]}
+    rep = json.loads(r.stdout)["methods"]
+    return {m: {"ade": rep[m]["overall"]["ADE"], "fde": rep[m]["overall"]["FDE"], "clips": rep[m]["n_clips"]}
+            for m in methods}
+
+
+def madiff_eval(a, checkpoint, root, split, seed, out):
+    if os.path.isfile(out):
+        return json.load(open(out))
+    row = madiff_eval_methods(a, checkpoint, root, split, seed, ["madiff"])["madiff"]
     json.dump(row, open(out, "w"))
     return row
 
@@ -286,6 +298,12 @@ BASELINE_RECIPES = {
     "official-recipe": {},
     "demo-recipe": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 30, "batch_size": 32, "epochs": 30},
 }
+BASELINE_NAMES = {"official-recipe": "the official recipe", "demo-recipe": "the demo's recipe"}
+
+
+def baseline_label(b):
+    """A table row's name for one `baseline.json`."""
+    return f"madiff Seq2Seq, {BASELINE_NAMES[b['recipe']]} ({b['epochs']} epochs)"
 
 
 def baseline_dir(a, recipe):
@@ -311,15 +329,7 @@ def cmd_baseline(a):
         for split in SPLITS_TEST:
             out = os.path.join(d, f"eval-{split}.json")
             if not os.path.isfile(out):
-                cmd = nice([a.madiff, "eval", "--checkpoint", os.path.join(d, "last.safetensors"), "--data", test_root,
-                            "--split", split, "--samples", "1", "--seed", "0", "--json"])
-                log("$ " + " ".join(cmd))
-                r = subprocess.run(cmd, env=dict(os.environ, **ONE_THREAD), capture_output=True, text=True)
-                if r.returncode != 0:
-                    sys.exit(f"parity: madiff eval failed: {r.stderr[-2000:]}")
-                methods = json.loads(r.stdout)["methods"]
-                row = {m: {"ade": methods[m]["overall"]["ADE"], "fde": methods[m]["overall"]["FDE"],
-                           "clips": methods[m]["n_clips"]} for m in ("seq2seq", "cvh")}
+                row = madiff_eval_methods(a, os.path.join(d, "last.safetensors"), test_root, split, 0, ["seq2seq", "cvh"])
                 json.dump(row, open(out, "w"))
             res[split] = json.load(open(out))
         json.dump({"recipe": recipe, "optim": optim, "epochs": optim.get("epochs", a.epochs), "seed": a.seed,
@@ -409,12 +419,10 @@ def cmd_pool(a):
     for recipe in BASELINE_RECIPES:
         runs = [b[recipe] for _, _, b in reports if recipe in b]
         if len(runs) == len(reports):
-            name = "madiff Seq2Seq, " + ("the official recipe" if recipe == "official-recipe" else "the demo's recipe")
             cells = ["–"] * 3 + [ms([b["splits"][sp]["seq2seq"][m] for b in runs]) for sp in SPLITS_TEST for m in ("ade", "fde")]
-            lines.append(f"| {name} ({runs[0]['epochs']} epochs) | " + " | ".join(cells) + " |")
+            lines.append(f"| {baseline_label(runs[0])} | " + " | ".join(cells) + " |")
     table = "\n".join(lines) + "\n"
-    b = argparse.Namespace(**{**vars(a), "seed": seeds[0]})
-    tag = "pool-" + dirs(b)[0].replace(f"-s{seeds[0]}", "")
+    tag = "pool-" + run_tag(a, with_seed=False)
     if not replace_marked(tag, table):
         sys.stdout.write(table)
         log(f"docs/official-parity.md has no markers for {tag}; the table is printed")
@@ -497,10 +505,8 @@ def markdown(s):
         row = lambda name, sp: (f"| {name} | {sp['test']['ade']:.4f} | {sp['test']['fde']:.4f} | "
                                 f"{sp['test_unseen']['ade']:.4f} | {sp['test_unseen']['fde']:.4f} |")
         lines.append(row("constant velocity (CVH)", {k: v["cvh"] for k, v in first.items()}))
-        for recipe, b in base.items():
-            name = (f"madiff Seq2Seq, the official recipe ({b['epochs']} epochs)" if recipe == "official-recipe"
-                    else f"madiff Seq2Seq, the demo's recipe ({b['epochs']} epochs)")
-            lines.append(row(name, {k: v["seq2seq"] for k, v in b["splits"].items()}))
+        for b in base.values():
+            lines.append(row(baseline_label(b), {k: v["seq2seq"] for k, v in b["splits"].items()}))
     return "\n".join(lines) + "\n"
 
 
