@@ -13,4 +13,7 @@ cd "$(dirname "$0")/.."
 export MADIFF_FUZZ_CASES="${MADIFF_FUZZ_CASES:-100000}"
 export MADIFF_FUZZ_OUT="${MADIFF_FUZZ_OUT:-$PWD/target/madiff-fuzz-findings}"
 echo "fuzz: ${MADIFF_FUZZ_CASES} mutants per target, seed ${MADIFF_FUZZ_SEED:-default}, findings to ${MADIFF_FUZZ_OUT}"
-exec cargo test -p madiff-fuzz --test fuzz -- --nocapture --test-threads="${MADIFF_FUZZ_THREADS:-2}"
+# `--workspace --test fuzz` (madiff-fuzz's targets and madiff-data's property tests, both named
+# `fuzz`) builds under the workspace's feature set, so it reuses what `cargo test --workspace`
+# built; `-p madiff-fuzz` alone would resolve other features and build most dependencies again.
+exec cargo test --workspace --test fuzz -- --nocapture --test-threads="${MADIFF_FUZZ_THREADS:-2}"

@@ -41,6 +41,10 @@ pub struct DemoArgs {
     /// Transformer) too.
     #[arg(long, conflicts_with = "methods")]
     all_methods: bool,
+    /// Also train a MADiff variant of your own, NAME=FILE: configs/demo/base.toml with FILE's
+    /// TOML on top (e.g. `[model]` or `[losses]` keys), reported as NAME; repeatable.
+    #[arg(long = "variant", value_name = "NAME=FILE")]
+    variants: Vec<String>,
     /// Use the synthetic world's true homographies instead of estimating them.
     #[arg(long)]
     true_homographies: bool,
@@ -77,6 +81,11 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
         test_clips: a.test_clips,
         epochs: a.epochs,
         methods: a.methods,
+        variants: a
+            .variants
+            .iter()
+            .map(|v| madiff_demo::methods::Variant::parse(v))
+            .collect::<Result<_, _>>()?,
         samples: a.samples,
         true_homographies: a.true_homographies,
         frames: a.frames,

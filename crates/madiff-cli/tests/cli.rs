@@ -298,6 +298,81 @@ fn demo_runs_end_to_end_and_agrees_with_the_committed_report_within_its_spread()
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The README's main command with its first seed only (`--seeds 1`: the same worlds, egomotion
+/// and goal detector, every default method trained once; what CI runs, the three-seed run
+/// above being its longest check). Every method's seen ADE and FDE against the committed
+/// `docs/demo/report.json`: on a CPU of the committed report's kind, against that report's own
+/// first seed, within twice its spread over seeds (the test says whether they are identical);
+/// on another kind, which trains to other weights like another seed, against the committed
+/// mean within three times that spread or 5 % of the mean.
+#[test]
+#[ignore = "heavy: the README's main command with one seed, about 10 minutes on 2 cores"]
+fn the_demo_s_first_seed_agrees_with_the_committed_report() {
+    let dir = scratch("demo-seed-1");
+    let out = madiff().args(["demo", "--seeds", "1", "--out"]).arg(&dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let read = |p: PathBuf| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+            .unwrap()
+    };
+    let docs = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/demo");
+    let (run, committed) = (read(dir.join("report.json")), read(docs.join("report.json")));
+    assert_eq!(run["seeds"], serde_json::json!([1]), "one seed");
+    let same_kind = read(docs.join("timings.json"))["cpu"] == read(dir.join("timings.json"))["cpu"];
+    let names: Vec<&String> = committed["per_seed"]["1"].as_object().unwrap().keys().collect();
+    assert!(names.len() >= 4, "{names:?}");
+    for name in names {
+        for metric in ["ADE", "FDE"] {
+            let got =
+                run["per_seed"]["1"][name][metric].as_f64().unwrap_or_else(|| panic!("{name} {metric}"));
+            let c = &committed["spread"][name]["seen"][metric];
+            let (cm, cs) = (c["mean"].as_f64().unwrap(), c["std"].as_f64().unwrap());
+            let (want, tol) = match same_kind {
+                true => (committed["per_seed"]["1"][name][metric].as_f64().unwrap(), 2.0 * cs),
+                false => (cm, (3.0 * cs).max(0.05 * cm.abs())),
+            };
+            println!(
+                "{name} {metric}: {got:.4} against {want:.4} ({}, {})",
+                if same_kind {
+                    "the committed seed 1, same CPU kind"
+                } else {
+                    "the committed mean, another CPU kind"
+                },
+                if (got - want).abs() <= 1e-12 { "identical" } else { "different" }
+            );
+            assert!(
+                (got - want).abs() <= tol + 1e-6,
+                "{name} {metric}: {got} is more than {tol} from {want}"
+            );
+        }
+    }
+    for f in
+        ["report.md", "loss_curves.png", "error_bars.png", "prediction_0.png", "runs/madiff/best.safetensors"]
+    {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A variant whose overlay has an unknown key, or that is not NAME=FILE, is refused by name
+/// before the demo synthesises or writes anything.
+#[test]
+fn demo_refuses_a_bad_variant_before_any_work() {
+    let dir = scratch("demo-bad-variant");
+    let overlay = dir.join("typo.toml");
+    std::fs::write(&overlay, "[model]\nvisual_guidanse = true\n").unwrap();
+    let out_dir = dir.join("out");
+    for (arg, want) in
+        [(format!("typo={}", overlay.display()), "visual_guidanse"), ("typo".to_string(), "NAME=FILE")]
+    {
+        let out = madiff().args(["demo", "--out"]).arg(&out_dir).arg("--variant").arg(&arg).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(want), "{arg}: {err}");
+        assert!(!out_dir.exists(), "{arg}: the demo wrote {}", out_dir.display());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The same seed gives the same `report.json`, byte for byte, from two different working
 /// folders (a reduced demo: few clips, two epochs, two methods).
 #[test]

@@ -8,7 +8,7 @@ use madiff_experiment::predictions::predict_prepared;
 use madiff_experiment::prepare::prepare_clips;
 use madiff_experiment::{Experiment, Result};
 use madiff_train::trainer::{train, TrainOptions, TrainSummary};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The demo's base experiment (`configs/demo/base.toml`).
 pub const BASE_CONFIG: &str = include_str!("../../../configs/demo/base.toml");
@@ -45,21 +45,69 @@ pub fn known_methods() -> Vec<&'static str> {
     METHODS.iter().map(|(n, _)| *n).chain(["cvh"]).collect()
 }
 
-/// Refuses a method name that is not one of [`known_methods`], naming it and the known ones.
-pub fn check_methods(o: &DemoOptions) -> Result<()> {
-    let known = known_methods();
-    match o.methods.iter().find(|m| !known.contains(&m.as_str())) {
-        Some(bad) => Err(madiff_experiment::TrainError::input(
-            "madiff demo",
-            "methods",
-            format!("unknown method {bad:?}: the demo's methods are {}", known.join(", ")),
-        )),
-        None => Ok(()),
+/// A MADiff variant of the user's own: [`BASE_CONFIG`] with the TOML `overlay` on top (as
+/// each of [`METHODS`] is), trained and reported beside the methods under `name`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variant {
+    /// The name the report gives it (letters, digits, `_` and `-`; not a method's name).
+    pub name: String,
+    /// The TOML layered on the base experiment.
+    pub overlay: String,
+    /// The file the overlay came from (named in errors).
+    pub path: PathBuf,
+}
+
+impl Variant {
+    /// Reads `NAME=FILE`: the name, and the overlay in FILE.
+    pub fn parse(arg: &str) -> Result<Self> {
+        let bad = |msg: String| madiff_experiment::TrainError::input("madiff demo", "variant", msg);
+        let Some((name, file)) = arg.split_once('=') else {
+            return Err(bad(format!(
+                "{arg:?} is not NAME=FILE (a name, then a TOML overlay of configs/demo/base.toml)"
+            )));
+        };
+        let path = PathBuf::from(file);
+        let overlay = std::fs::read_to_string(&path).map_err(|e| {
+            madiff_experiment::TrainError::input_from(
+                &path,
+                "variant",
+                format!("variant {name:?}: cannot read the overlay"),
+                e,
+            )
+        })?;
+        Ok(Self { name: name.to_string(), overlay, path })
     }
 }
 
-/// The experiment configurations of the methods `o` asks for, in [`METHODS`] order, with the
-/// first seed; an error for an unknown name ([`check_methods`]).
+/// Refuses a method name that is not one of [`known_methods`], and a variant name that is
+/// empty, repeated, a method's, or not made of letters, digits, `_` and `-`, naming it.
+pub fn check_methods(o: &DemoOptions) -> Result<()> {
+    let known = known_methods();
+    let bad = |field: &str, msg: String| Err(madiff_experiment::TrainError::input("madiff demo", field, msg));
+    if let Some(m) = o.methods.iter().find(|m| !known.contains(&m.as_str())) {
+        return bad("methods", format!("unknown method {m:?}: the demo's methods are {}", known.join(", ")));
+    }
+    for (i, v) in o.variants.iter().enumerate() {
+        let n = &v.name;
+        if n.is_empty() || !n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+            return bad(
+                "variant",
+                format!("variant name {n:?} (from {}): use letters, digits, `_` and `-`", v.path.display()),
+            );
+        }
+        if known.contains(&n.as_str()) {
+            return bad("variant", format!("variant name {n:?} is one of the demo's methods; pick another"));
+        }
+        if o.variants[..i].iter().any(|w| &w.name == n) {
+            return bad("variant", format!("variant name {n:?} is given twice"));
+        }
+    }
+    Ok(())
+}
+
+/// The experiment configurations of the variants of `o` (first: each is a MADiff-sized run),
+/// then of the methods it asks for, in [`METHODS`] order, with the first seed; an error for an
+/// unknown or clashing name ([`check_methods`]) or a bad overlay (naming its file).
 pub fn configs(o: &DemoOptions) -> Result<Vec<(String, TrainConfig)>> {
     check_methods(o)?;
     let wanted = |name: &str| match (o.methods.is_empty(), o.all_methods) {
@@ -67,12 +115,13 @@ pub fn configs(o: &DemoOptions) -> Result<Vec<(String, TrainConfig)>> {
         (true, true) => true,
         (true, false) => DEFAULT_METHODS.contains(&name),
     };
-    METHODS
-        .iter()
-        .filter(|(n, _)| wanted(n))
-        .map(|(name, overlay)| {
-            let mut cfg =
-                TrainConfig::from_toml_layers(&[BASE_CONFIG, overlay], Path::new("configs/demo/base.toml"))?;
+    let base = Path::new("configs/demo/base.toml");
+    let variants = o.variants.iter().map(|v| (v.name.as_str(), v.overlay.as_str(), v.path.as_path()));
+    let methods = METHODS.iter().filter(|(n, _)| wanted(n)).map(|&(n, overlay)| (n, overlay, base));
+    variants
+        .chain(methods)
+        .map(|(name, overlay, path)| {
+            let mut cfg = TrainConfig::from_toml_layers(&[BASE_CONFIG, overlay], path)?;
             cfg.seed = o.seed;
             cfg.run.max_len = o.frames.min(cfg.model.max_positions);
             if let Some(e) = o.epochs {
@@ -236,6 +285,46 @@ mod tests {
         assert_eq!(plain.len(), DEFAULT_METHODS.len());
         assert!(DEFAULT_METHODS.iter().all(|m| plain.iter().any(|n| n == m)));
         assert_eq!(names(&DemoOptions { all_methods: true, ..DemoOptions::default() }).len(), METHODS.len());
+    }
+
+    #[test]
+    fn variants_train_first_on_the_base_with_their_overlay_and_bad_ones_are_named() {
+        let dir = std::env::temp_dir().join(format!("madiff-variant-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("guided.toml");
+        std::fs::write(&file, "[model]\nvisual_guidance = true\n[optim]\nepochs = 7\n").unwrap();
+        let v = Variant::parse(&format!("guided={}", file.display())).unwrap();
+        let o = DemoOptions {
+            methods: vec!["madiff".into()],
+            variants: vec![v.clone()],
+            ..DemoOptions::default()
+        };
+        let cfgs = configs(&o).unwrap();
+        let names: Vec<&str> = cfgs.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["guided", "madiff"]);
+        let (guided, plain) = (&cfgs[0].1, &cfgs[1].1);
+        assert!(guided.model.visual_guidance && !plain.model.visual_guidance);
+        assert_eq!((guided.optim.epochs, guided.model.hidden), (7, plain.model.hidden));
+        assert_eq!(guided.optim.lr, plain.optim.lr, "the base's other keys stay");
+        // Bad variants, each named.
+        let with = |v: Variant| DemoOptions { variants: vec![v], ..DemoOptions::default() };
+        for (name, why) in
+            [("madiff", "one of the demo's methods"), ("a b", "letters, digits"), ("", "letters")]
+        {
+            let e = configs(&with(Variant { name: name.into(), ..v.clone() })).err().unwrap().to_string();
+            assert!(e.contains(why), "{name:?}: {e}");
+        }
+        let twice = DemoOptions { variants: vec![v.clone(), v.clone()], ..DemoOptions::default() };
+        assert!(configs(&twice).err().unwrap().to_string().contains("twice"));
+        std::fs::write(&file, "[model]\nvisual_guidanse = true\n").unwrap();
+        let typo = Variant::parse(&format!("guided={}", file.display())).unwrap();
+        let e = configs(&with(typo)).err().unwrap().to_string();
+        assert!(e.contains("visual_guidanse") && e.contains("guided.toml"), "{e}");
+        assert!(Variant::parse("no-equals-sign").err().unwrap().to_string().contains("NAME=FILE"));
+        let e =
+            Variant::parse(&format!("x={}", dir.join("missing.toml").display())).err().unwrap().to_string();
+        assert!(e.contains("missing.toml"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

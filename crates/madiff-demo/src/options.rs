@@ -32,6 +32,8 @@ pub struct DemoOptions {
     pub methods: Vec<String>,
     /// Every method of [`crate::methods::METHODS`] when `methods` is empty.
     pub all_methods: bool,
+    /// MADiff variants of the user's own, trained and reported beside the methods.
+    pub variants: Vec<crate::methods::Variant>,
     /// Samples per clip at evaluation.
     pub samples: usize,
     /// Use the true homographies instead of estimating them (faster; for tests).
@@ -62,6 +64,7 @@ impl Default for DemoOptions {
             epochs: None,
             methods: Vec::new(),
             all_methods: false,
+            variants: Vec::new(),
             samples: 10,
             true_homographies: false,
             homography_downscale: 2.0,

@@ -18,7 +18,8 @@ use std::time::Instant;
 pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     let t_all = Instant::now();
     let mut timings = Timings::default();
-    crate::methods::check_methods(o)?;
+    // Every method's and variant's experiment first: a bad name or overlay fails before any work.
+    let mut configs = configs(o)?;
     std::fs::create_dir_all(&o.out).map_err(|e| TrainError::io(&o.out, e))?;
 
     // 1. Two synthetic worlds: one to learn on, one (another seed) to test on.
@@ -29,7 +30,6 @@ pub fn run(o: &DemoOptions) -> Result<(DemoReport, Timings)> {
     // 2. Egomotion of the training world from its frames (SIFT + RANSAC), replacing the true
     // homographies: the goal detector's labels are placed in the last observed frame with it.
     let t = Instant::now();
-    let mut configs = configs(o)?;
     let crate::world::Worlds { train, val, seen, unseen } = &mut worlds;
     let estimate = |mut clips: Vec<&mut Clip>, progress: bool| -> Result<Option<Estimates>> {
         if o.true_homographies {

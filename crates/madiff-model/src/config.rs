@@ -56,6 +56,24 @@ pub enum DenoiserKind {
     Transformer,
 }
 
+/// Which slots' clean latents carry the encoded visual token g.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VisualSlots {
+    /// Every slot (official): each frame's own map, or one keyframe map held over every slot.
+    #[default]
+    All,
+    /// The observed slots only: PreEncoder's visual half is zero on future and padding slots.
+    Observed,
+}
+
+impl VisualSlots {
+    /// Whether this is the official `All`.
+    pub fn is_all(&self) -> bool {
+        *self == VisualSlots::All
+    }
+}
+
 /// Every size and switch of a MADiff network. Widths follow the official state-dict shapes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -122,6 +140,16 @@ pub struct ModelConfig {
     /// previous frames) to every block; without it every frame is denoised on its own.
     #[serde(default = "default_true")]
     pub mlp_temporal_mix: bool,
+    /// Whether the encoded visual token g also joins the egomotion μ that guides every block
+    /// (μ + g), so the cue reaches the noised future slots directly. `false` (official): g enters
+    /// only the clean latent f, so the future slots read it through the anchored past. Written
+    /// to checkpoints only when on.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub visual_guidance: bool,
+    /// Which slots' clean latents carry g (official: all). Written to checkpoints only when not
+    /// the official `all`.
+    #[serde(default, skip_serializing_if = "VisualSlots::is_all")]
+    pub visual_slots: VisualSlots,
 }
 
 fn default_max_positions() -> usize {
@@ -169,6 +197,8 @@ impl ModelConfig {
             attn_heads: None,
             ff_mult: default_ff_mult(),
             mlp_temporal_mix: true,
+            visual_guidance: false,
+            visual_slots: VisualSlots::All,
         }
     }
 
@@ -261,6 +291,11 @@ impl ModelConfig {
                 self.hidden
             ));
         }
+        if self.visual_guidance && !(self.use_visual && self.uses_motion()) {
+            return Err("model config field `visual_guidance` needs `use_visual = true` and a \
+                `motion_fusion` other than `none` (g joins the egomotion μ)"
+                .into());
+        }
         Ok(())
     }
 }
@@ -290,6 +325,9 @@ mod tests {
     fn configs_without_the_ablation_fields_read_as_the_default_model() {
         let mut v = serde_json::to_value(ModelConfig::small()).unwrap();
         let obj = v.as_object_mut().unwrap();
+        // The structure options off by default are not written at all, so a checkpoint of the
+        // official structure reads in versions that predate them.
+        assert!(obj.get("visual_guidance").is_none() && obj.get("visual_slots").is_none());
         for k in ["denoiser", "use_visual", "attn_heads", "ff_mult", "mlp_temporal_mix"] {
             assert!(obj.remove(k).is_some(), "{k} is serialised");
         }
@@ -309,6 +347,27 @@ mod tests {
         );
         assert_eq!(c.d_model(), c.hidden);
         v["denoiser"] = "rnn".into();
+        assert!(serde_json::from_value::<ModelConfig>(v).is_err());
+    }
+
+    #[test]
+    fn visual_guidance_needs_the_cue_and_the_egomotion() {
+        let c = ModelConfig { visual_guidance: true, ..ModelConfig::small() };
+        assert!(c.validate().is_ok());
+        for bad in [
+            ModelConfig { use_visual: false, ..c.clone() },
+            ModelConfig { motion_fusion: MotionFusion::None, ..c.clone() },
+        ] {
+            assert!(bad.validate().unwrap_err().contains("visual_guidance"));
+        }
+        let written = serde_json::to_value(&c).unwrap();
+        assert_eq!(written["visual_guidance"], true);
+        assert_eq!(serde_json::from_value::<ModelConfig>(written).unwrap(), c);
+        let mut v = serde_json::to_value(ModelConfig::small()).unwrap();
+        v["visual_slots"] = "observed".into();
+        let c: ModelConfig = serde_json::from_value(v.clone()).unwrap();
+        assert_eq!(c.visual_slots, VisualSlots::Observed);
+        v["visual_slots"] = "future".into();
         assert!(serde_json::from_value::<ModelConfig>(v).is_err());
     }
 

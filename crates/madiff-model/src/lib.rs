@@ -39,7 +39,7 @@ pub mod seq2seq;
 #[cfg(test)]
 mod testing;
 
-pub use config::{DenoiserKind, ModelConfig, MotionFusion, ScanDirection};
+pub use config::{DenoiserKind, ModelConfig, MotionFusion, ScanDirection, VisualSlots};
 pub use denoisers::Denoiser;
 pub use device::parse_device;
 pub use error::{Error, Result};

@@ -1,6 +1,6 @@
 //! The whole MADiff network: encoders, denoiser and decoder, built from one config.
 
-use crate::config::ModelConfig;
+use crate::config::{ModelConfig, VisualSlots};
 use crate::denoiser::SharedHoiMamba;
 use crate::denoisers::Denoiser;
 use crate::diffusion::{
@@ -92,9 +92,11 @@ impl Masks {
 /// The encoded batch: egomotion m, visual g, location p and the clean latent f = x0.
 #[derive(Debug, Clone)]
 pub struct Encoded {
-    /// MotionEncoder output (B, L, H); zeros for a model without egomotion.
+    /// MotionEncoder output (B, L, H), the denoiser's guidance; zeros for a model without
+    /// egomotion; plus g with `ModelConfig::visual_guidance`.
     pub motion: Tensor,
-    /// GLIPEncoder output (B, L, H); zeros for a trajectory-only model.
+    /// GLIPEncoder output (B, L, H) as PreEncoder sees it; zeros for a trajectory-only model,
+    /// and on future and padding slots with `VisualSlots::Observed`.
     pub visual: Tensor,
     /// LocEncoder output of traj·mask_valid (B, L, H).
     pub loc: Tensor,
@@ -190,6 +192,16 @@ impl Madiff {
             Some(enc) => enc.forward(&b.motion)?,
             // Unused by a denoiser without egomotion; zeros keep the shapes uniform.
             None => loc.zeros_like()?,
+        };
+        // Optional departures from the official structure (off by default): g beside μ in every
+        // block, and g kept out of the future slots' latents.
+        let motion = match self.cfg.visual_guidance {
+            true => (motion + &visual)?,
+            false => motion,
+        };
+        let visual = match self.cfg.visual_slots {
+            VisualSlots::All => visual,
+            VisualSlots::Observed => visual.broadcast_mul(&masks.obs.unsqueeze(2)?)?,
         };
         let latent = self.pre_encoder.forward(&visual, &loc)?;
         Ok(Encoded { motion, visual, loc, latent })

@@ -13,7 +13,7 @@ use madiff_model::diffusion::{
 use madiff_model::losses::LossWeights;
 use madiff_model::optim::{AdamW, AdamWConfig};
 use madiff_model::seq2seq::{Seq2Seq, Seq2SeqConfig};
-use madiff_model::{DenoiserKind, Madiff, Masks, ModelConfig, MotionFusion, ParamStore};
+use madiff_model::{DenoiserKind, Madiff, Masks, ModelConfig, MotionFusion, ParamStore, VisualSlots};
 
 const LEN: usize = 10;
 
@@ -30,6 +30,11 @@ fn variants() -> Vec<(String, ModelConfig)> {
         (
             "transformer-trajectory-only".to_string(),
             ModelConfig { denoiser: DenoiserKind::Transformer, use_visual: false, ..t.clone() },
+        ),
+        ("mamba-visual-guidance".to_string(), ModelConfig { visual_guidance: true, ..t.clone() }),
+        (
+            "mamba-visual-observed".to_string(),
+            ModelConfig { visual_slots: VisualSlots::Observed, ..t.clone() },
         ),
     ];
     for kind in [DenoiserKind::Mlp, DenoiserKind::Transformer] {
@@ -194,6 +199,51 @@ fn egomotion_matters_exactly_when_fused() {
         assert_ne!(outs[2], outs[1], "{kind:?}");
         assert_ne!(outs[2], outs[0], "{kind:?}");
     }
+}
+
+/// Rows (b, l) of a (B, L, H) tensor's values.
+fn row(v: &[f32], l: usize, b: usize, i: usize, h: usize) -> Vec<f32> {
+    v[(b * l + i) * h..(b * l + i + 1) * h].to_vec()
+}
+
+#[test]
+fn the_cue_options_route_the_visual_token_where_they_say() {
+    let base = tiny();
+    let b = batch(&base, &[LEN, 8], LEN, 3);
+    let masks = Masks::new(&b.n_valid, LEN, &Device::Cpu).unwrap();
+    let mut other = b.clone();
+    other.visual = (&b.visual * 3.0).unwrap();
+    let h = base.hidden;
+    let encode = |cfg: &ModelConfig, batch: &madiff_model::Batch| {
+        let model = Madiff::new(cfg, &ParamStore::new(&Device::Cpu, 5, false)).unwrap();
+        model.encode(batch, &masks).unwrap()
+    };
+    // Official: the guidance is the egomotion alone, and every valid slot's latent sees g.
+    let (e, e3) = (encode(&base, &b), encode(&base, &other));
+    assert_eq!(values(&e.motion), values(&e3.motion));
+    let (f, f3) = (values(&e.latent), values(&e3.latent));
+    for (clip, n) in b.n_valid.iter().enumerate() {
+        for i in 0..*n {
+            assert_ne!(row(&f, LEN, clip, i, h), row(&f3, LEN, clip, i, h), "clip {clip} slot {i}");
+        }
+    }
+    // Guidance: μ + g, with the same latent as official.
+    let guided = ModelConfig { visual_guidance: true, ..base.clone() };
+    let g = encode(&guided, &b);
+    let want = (&e.motion + &e.visual).unwrap();
+    assert!(max_abs_diff(&g.motion, &want) < 1e-6);
+    assert_eq!(values(&g.latent), values(&e.latent));
+    // Observed slots only: future and padding latents no longer depend on g.
+    let observed = ModelConfig { visual_slots: VisualSlots::Observed, ..base.clone() };
+    let (o, o3) = (encode(&observed, &b), encode(&observed, &other));
+    let (fo, fo3) = (values(&o.latent), values(&o3.latent));
+    for (clip, &no) in masks.n_obs.iter().enumerate() {
+        for i in 0..LEN {
+            let same = row(&fo, LEN, clip, i, h) == row(&fo3, LEN, clip, i, h);
+            assert_eq!(same, i >= no, "clip {clip} slot {i} (n_obs {no})");
+        }
+    }
+    assert_eq!(values(&o.motion), values(&e.motion));
 }
 
 #[test]
