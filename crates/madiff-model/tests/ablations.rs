@@ -201,7 +201,7 @@ fn egomotion_matters_exactly_when_fused() {
     }
 }
 
-/// Rows (b, l) of a (B, L, H) tensor's values.
+/// Row (b, i) of a (B, L, H) tensor's values, L = `l` and H = `h`.
 fn row(v: &[f32], l: usize, b: usize, i: usize, h: usize) -> Vec<f32> {
     v[(b * l + i) * h..(b * l + i + 1) * h].to_vec()
 }
